@@ -1,0 +1,483 @@
+//! Captures on disk: a folder with `manifest.json` and EXR images.
+//!
+//! ```json
+//! {"format": "btfgpu-capture", "version": 1, "width": 256, "height": 256,
+//!  "images": [{"file": "img-0000.exr", "kind": "mono",
+//!              "view": {"theta": 45.0, "phi": 90.0}, "light": {"theta": 22.5, "phi": 10.0},
+//!              "mask": "optional-mask.exr"}]}
+//! ```
+//!
+//! Directions are degrees in the sample's frame (turntable already applied). `mono` images
+//! hold luminance in channel `Y`, `rgb` images channels `R`, `G`, `B`; linear values in the
+//! database's units, half or float. Row 0 is the top row. A mask is a one-channel EXR whose
+//! non-zero pixels are valid. A dense capture (every view-light pair of a direction set)
+//! uses the same format; [`DenseLayout`] finds and checks its pairs.
+//!
+//! [`CaptureWriter`] writes into a hidden temporary folder beside the target and renames it
+//! into place in [`CaptureWriter::finish`], so a failed run leaves no half capture.
+
+mod dense;
+pub use dense::{compress_dense, DenseSource};
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::directions::{Direction, DirectionSet};
+use crate::formats::image::{self, ExrPrecision, Image, ImageError};
+
+/// The manifest's file name inside a capture folder.
+pub const MANIFEST: &str = "manifest.json";
+/// The manifest's `format` value.
+pub const FORMAT: &str = "btfgpu-capture";
+
+/// Errors reading or writing a capture.
+#[derive(Debug, Error)]
+pub enum CaptureError {
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The manifest is not valid JSON of the expected shape.
+    #[error("{path}: invalid manifest: {message}")]
+    Manifest { path: String, message: String },
+    /// An image file failed to decode.
+    #[error(transparent)]
+    Image(#[from] ImageError),
+    /// An image's size differs from the manifest's.
+    #[error("{path}: image is {found_w}x{found_h}, the manifest says {width}x{height}")]
+    Size {
+        path: String,
+        width: usize,
+        height: usize,
+        found_w: usize,
+        found_h: usize,
+    },
+    /// A pixel is NaN or infinite.
+    #[error("{path}: pixel (x {x}, y {y}) channel {channel} is not finite ({value})")]
+    NonFinite {
+        path: String,
+        x: usize,
+        y: usize,
+        channel: usize,
+        value: f32,
+    },
+    /// A dense capture lacks a view-light pair, or has one twice.
+    #[error("{path}: not a dense capture: {message}")]
+    NotDense { path: String, message: String },
+}
+
+/// What an image holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Kind {
+    /// Luminance, EXR channel `Y`.
+    Mono,
+    /// Color, EXR channels `R`, `G`, `B`.
+    Rgb,
+}
+
+impl Kind {
+    /// The EXR channel names of this kind.
+    pub fn channel_names(self) -> &'static [&'static str] {
+        match self {
+            Kind::Mono => &["Y"],
+            Kind::Rgb => &["R", "G", "B"],
+        }
+    }
+}
+
+/// A direction in degrees, as in the manifest.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Angles {
+    /// Zenith, degrees.
+    pub theta: f64,
+    /// Azimuth, degrees.
+    pub phi: f64,
+}
+
+impl Angles {
+    /// The direction in radians.
+    pub fn direction(self) -> Direction {
+        Direction::from_degrees(self.theta, self.phi)
+    }
+
+    /// From a direction in radians.
+    pub fn from_direction(d: Direction) -> Self {
+        let (theta, phi) = d.to_degrees();
+        Self { theta, phi }
+    }
+}
+
+/// One image of a capture.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Entry {
+    /// Image file, relative to the capture folder.
+    pub file: String,
+    /// `mono` or `rgb`.
+    pub kind: Kind,
+    /// View direction in the sample frame.
+    pub view: Angles,
+    /// Light direction in the sample frame.
+    pub light: Angles,
+    /// Optional one-channel mask file (non-zero = valid).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mask: Option<String>,
+}
+
+/// The content of `manifest.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// Always `btfgpu-capture`.
+    pub format: String,
+    /// Always 1.
+    pub version: u32,
+    /// Image width in pixels (texels).
+    pub width: usize,
+    /// Image height.
+    pub height: usize,
+    /// The images.
+    pub images: Vec<Entry>,
+}
+
+/// One loaded capture image.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CaptureImage {
+    /// Its manifest entry.
+    pub entry: Entry,
+    /// Pixels: 1 (mono) or 3 (rgb) channels.
+    pub image: Image,
+    /// Per-pixel validity from the mask; `None` when the entry has none.
+    pub mask: Option<Vec<bool>>,
+}
+
+/// A capture folder with its parsed manifest.
+#[derive(Clone, Debug)]
+pub struct Capture {
+    /// The folder.
+    pub dir: PathBuf,
+    /// The manifest.
+    pub manifest: Manifest,
+}
+
+fn in_hemisphere(a: Angles) -> bool {
+    a.theta.is_finite() && a.phi.is_finite() && (0.0..=90.0).contains(&a.theta)
+}
+
+impl Capture {
+    /// Opens a capture folder and checks its manifest (format, version, sizes, directions,
+    /// that every image and mask file exists).
+    pub fn open(dir: &Path) -> Result<Self, CaptureError> {
+        let path = dir.join(MANIFEST);
+        let p = path.display().to_string();
+        let text = std::fs::read_to_string(&path).map_err(|source| CaptureError::Io {
+            path: p.clone(),
+            source,
+        })?;
+        let manifest: Manifest =
+            serde_json::from_str(&text).map_err(|e| CaptureError::Manifest {
+                path: p.clone(),
+                message: e.to_string(),
+            })?;
+        let bad = |message: String| CaptureError::Manifest {
+            path: p.clone(),
+            message,
+        };
+        if manifest.format != FORMAT {
+            return Err(bad(format!(
+                "format is {:?}, expected {FORMAT:?}",
+                manifest.format
+            )));
+        }
+        if manifest.version != 1 {
+            return Err(bad(format!("version {} is not supported (1 is)", manifest.version)));
+        }
+        if manifest.width == 0 || manifest.height == 0 {
+            return Err(bad(format!(
+                "image size {}x{} is empty",
+                manifest.width, manifest.height
+            )));
+        }
+        if manifest.images.is_empty() {
+            return Err(bad("no images".into()));
+        }
+        for (i, e) in manifest.images.iter().enumerate() {
+            for (what, a) in [("view", e.view), ("light", e.light)] {
+                if !in_hemisphere(a) {
+                    return Err(bad(format!(
+                        "image {i} ({}): {what} direction (theta {}, phi {}) is not in the sample hemisphere (theta in 0..=90 degrees)",
+                        e.file, a.theta, a.phi
+                    )));
+                }
+            }
+            for f in std::iter::once(&e.file).chain(e.mask.as_ref()) {
+                if !dir.join(f).is_file() {
+                    return Err(bad(format!("image {i}: file '{f}' does not exist in {}", dir.display())));
+                }
+            }
+        }
+        Ok(Self {
+            dir: dir.to_path_buf(),
+            manifest,
+        })
+    }
+
+    /// Number of images.
+    pub fn len(&self) -> usize {
+        self.manifest.images.len()
+    }
+
+    /// True when there are no images (never for an opened capture).
+    pub fn is_empty(&self) -> bool {
+        self.manifest.images.is_empty()
+    }
+
+    /// Loads image `i`, checking its channels, size and that every pixel is finite
+    /// (masked-out pixels may be anything).
+    pub fn load(&self, i: usize) -> Result<CaptureImage, CaptureError> {
+        let entry = self.manifest.images[i].clone();
+        let path = self.dir.join(&entry.file);
+        let image = image::read_exr_channels(&path, entry.kind.channel_names())?;
+        self.check_size(&path, &image)?;
+        let mask = match &entry.mask {
+            Some(m) => {
+                let mpath = self.dir.join(m);
+                let mimg = image::read_exr_mask(&mpath)?;
+                self.check_size(&mpath, &mimg)?;
+                Some(mimg.data.iter().map(|&v| v != 0.0).collect::<Vec<bool>>())
+            }
+            None => None,
+        };
+        let c = image.channels;
+        for (idx, &v) in image.data.iter().enumerate() {
+            let px = idx / c;
+            if !v.is_finite() && mask.as_ref().is_none_or(|m| m[px]) {
+                return Err(CaptureError::NonFinite {
+                    path: path.display().to_string(),
+                    x: px % image.width,
+                    y: px / image.width,
+                    channel: idx % c,
+                    value: v,
+                });
+            }
+        }
+        Ok(CaptureImage { entry, image, mask })
+    }
+
+    fn check_size(&self, path: &Path, img: &Image) -> Result<(), CaptureError> {
+        let m = &self.manifest;
+        if img.width != m.width || img.height != m.height {
+            return Err(CaptureError::Size {
+                path: path.display().to_string(),
+                width: m.width,
+                height: m.height,
+                found_w: img.width,
+                found_h: img.height,
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The view set, light set and row order of a dense capture.
+#[derive(Clone, Debug)]
+pub struct DenseLayout {
+    /// Distinct views in order of first appearance.
+    pub views: DirectionSet,
+    /// Distinct lights in order of first appearance.
+    pub lights: DirectionSet,
+    /// Image index of row `view * lights + light`.
+    pub image_of_row: Vec<usize>,
+}
+
+/// Directions closer than this (degrees) are the same direction.
+const SAME_DIRECTION_DEG: f64 = 1e-6;
+
+fn key(a: Angles) -> (i64, i64) {
+    let q = |x: f64| (x / SAME_DIRECTION_DEG).round() as i64;
+    // The pole has one direction whatever its azimuth.
+    if a.theta.abs() < SAME_DIRECTION_DEG {
+        return (0, 0);
+    }
+    (q(a.theta), q(a.phi.rem_euclid(360.0)))
+}
+
+impl DenseLayout {
+    /// Finds the distinct views and lights and checks that every pair is present exactly
+    /// once.
+    pub fn of(capture: &Capture) -> Result<Self, CaptureError> {
+        let p = capture.dir.join(MANIFEST).display().to_string();
+        let mut views: Vec<Angles> = Vec::new();
+        let mut lights: Vec<Angles> = Vec::new();
+        let mut view_index = HashMap::new();
+        let mut light_index = HashMap::new();
+        let mut pairs = Vec::with_capacity(capture.len());
+        for e in &capture.manifest.images {
+            let v = *view_index.entry(key(e.view)).or_insert_with(|| {
+                views.push(e.view);
+                views.len() - 1
+            });
+            let l = *light_index.entry(key(e.light)).or_insert_with(|| {
+                lights.push(e.light);
+                lights.len() - 1
+            });
+            pairs.push((v, l));
+        }
+        let nl = lights.len();
+        let mut image_of_row = vec![usize::MAX; views.len() * nl];
+        for (i, &(v, l)) in pairs.iter().enumerate() {
+            let row = v * nl + l;
+            if image_of_row[row] != usize::MAX {
+                let e = &capture.manifest.images[image_of_row[row]];
+                return Err(CaptureError::NotDense {
+                    path: p,
+                    message: format!(
+                        "images '{}' and '{}' have the same view and light",
+                        e.file, capture.manifest.images[i].file
+                    ),
+                });
+            }
+            image_of_row[row] = i;
+        }
+        if let Some(row) = image_of_row.iter().position(|&i| i == usize::MAX) {
+            let missing = image_of_row.iter().filter(|&&i| i == usize::MAX).count();
+            let (v, l) = (views[row / nl], lights[row % nl]);
+            return Err(CaptureError::NotDense {
+                path: p,
+                message: format!(
+                    "{missing} of {} view-light pairs are missing, e.g. view ({}, {}) with light ({}, {})",
+                    image_of_row.len(),
+                    v.theta,
+                    v.phi,
+                    l.theta,
+                    l.phi
+                ),
+            });
+        }
+        let set = |a: &[Angles]| DirectionSet::new(a.iter().map(|x| x.direction()).collect());
+        Ok(Self {
+            views: set(&views),
+            lights: set(&lights),
+            image_of_row,
+        })
+    }
+}
+
+/// Writes a capture folder atomically: images go into a hidden temporary folder beside
+/// `dir`, renamed to `dir` by [`CaptureWriter::finish`]. Dropping the writer without
+/// finishing removes the temporary folder.
+pub struct CaptureWriter {
+    target: PathBuf,
+    tmp: Option<tempfile::TempDir>,
+    manifest: Manifest,
+    precision: ExrPrecision,
+}
+
+impl CaptureWriter {
+    /// Starts a capture of `width` x `height` images. Fails if `dir` exists and is not an
+    /// empty folder.
+    pub fn new(
+        dir: &Path,
+        width: usize,
+        height: usize,
+        precision: ExrPrecision,
+    ) -> Result<Self, CaptureError> {
+        let io = |source| CaptureError::Io {
+            path: dir.display().to_string(),
+            source,
+        };
+        if dir.exists() {
+            let empty = std::fs::read_dir(dir).map_err(io)?.next().is_none();
+            if !empty {
+                return Err(io(std::io::Error::new(
+                    std::io::ErrorKind::AlreadyExists,
+                    "output folder exists and is not empty",
+                )));
+            }
+        }
+        let parent = match dir.parent() {
+            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+            _ => PathBuf::from("."),
+        };
+        let tmp = tempfile::Builder::new()
+            .prefix(".btfgpu-partial-")
+            .tempdir_in(&parent)
+            .map_err(io)?;
+        Ok(Self {
+            target: dir.to_path_buf(),
+            tmp: Some(tmp),
+            manifest: Manifest {
+                format: FORMAT.into(),
+                version: 1,
+                width,
+                height,
+                images: Vec::new(),
+            },
+            precision,
+        })
+    }
+
+    /// The file name the next image will get.
+    pub fn next_file_name(&self) -> String {
+        format!("img-{:05}.exr", self.manifest.images.len())
+    }
+
+    /// Adds an image (1 channel for mono, 3 for rgb).
+    pub fn add(
+        &mut self,
+        kind: Kind,
+        view: Direction,
+        light: Direction,
+        img: &Image,
+    ) -> Result<(), CaptureError> {
+        let file = self.next_file_name();
+        self.add_named(&file, kind, view, light, img)
+    }
+
+    /// Adds an image under a given file name.
+    pub fn add_named(
+        &mut self,
+        file: &str,
+        kind: Kind,
+        view: Direction,
+        light: Direction,
+        img: &Image,
+    ) -> Result<(), CaptureError> {
+        let dir = self.tmp.as_ref().expect("not finished").path();
+        image::write_exr(&dir.join(file), img, kind.channel_names(), self.precision)?;
+        self.manifest.images.push(Entry {
+            file: file.to_string(),
+            kind,
+            view: Angles::from_direction(view),
+            light: Angles::from_direction(light),
+            mask: None,
+        });
+        Ok(())
+    }
+
+    /// Writes the manifest and moves the folder into place.
+    pub fn finish(mut self) -> Result<PathBuf, CaptureError> {
+        let tmp = self.tmp.take().expect("not finished");
+        let mpath = tmp.path().join(MANIFEST);
+        let io = |p: &Path| {
+            let p = p.display().to_string();
+            move |source| CaptureError::Io { path: p, source }
+        };
+        let json = serde_json::to_string_pretty(&self.manifest).expect("manifest serialises");
+        std::fs::write(&mpath, json).map_err(io(&mpath))?;
+        if self.target.exists() {
+            std::fs::remove_dir(&self.target).map_err(io(&self.target))?;
+        }
+        let kept = tmp.keep();
+        std::fs::rename(&kept, &self.target).map_err(|e| {
+            let _ = std::fs::remove_dir_all(&kept);
+            io(&self.target)(e)
+        })?;
+        Ok(self.target.clone())
+    }
+}

@@ -1,0 +1,416 @@
+//! The `btfgpu` command line: parsed arguments -> checked settings -> one library call per
+//! command. Errors are `anyhow` here only, printed by `main` as `btfgpu: <chain>`.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::capture::{self, Capture, DenseLayout};
+use crate::compress::CompressParams;
+use crate::directions::Direction;
+use crate::example::ExampleMaterial;
+use crate::formats::dfmf::{self, FactorizedBtf, Scalar};
+use crate::formats::image::{self as img, ExrPrecision, Image};
+use crate::render;
+
+/// Sparse SVBRDF-scanner measurements to full BTFs.
+#[derive(Debug, Parser)]
+#[command(name = "btfgpu", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The commands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Print what a .btf file holds: header, directions, sizes, channels.
+    Info(InfoArgs),
+    /// Decode one image of a .btf (nearest stored view and light) or of a capture folder.
+    Render(RenderArgs),
+    /// Compress a dense capture folder into a DFMF .btf (color model 11, truncated SVD).
+    Compress(CompressArgs),
+    /// Run the pipeline on the built-in example material: compress it, write the .btf and
+    /// a PNG grid of decoded images.
+    Example(ExampleArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct InfoArgs {
+    /// The .btf file.
+    pub file: PathBuf,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct RenderArgs {
+    /// A .btf file or a capture folder.
+    pub input: PathBuf,
+    /// View direction "THETA,PHI" in degrees (for a .btf).
+    #[arg(long, value_parser = parse_angles, allow_hyphen_values = true)]
+    pub view: Option<Direction>,
+    /// Light direction "THETA,PHI" in degrees (for a .btf).
+    #[arg(long, value_parser = parse_angles, allow_hyphen_values = true)]
+    pub light: Option<Direction>,
+    /// Image index (for a capture folder).
+    #[arg(long)]
+    pub image: Option<usize>,
+    /// Output image: .exr (linear RGB, float) or .png (tone-mapped sRGB).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Multiplier applied before tone mapping (PNG only).
+    #[arg(long, default_value_t = 1.0)]
+    pub exposure: f32,
+}
+
+/// Scalar precision of written factors.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Precision {
+    /// IEEE half.
+    F16,
+    /// f32.
+    F32,
+}
+
+impl From<Precision> for Scalar {
+    fn from(p: Precision) -> Self {
+        match p {
+            Precision::F16 => Scalar::F16,
+            Precision::F32 => Scalar::F32,
+        }
+    }
+}
+
+#[derive(Debug, Args)]
+pub struct CompressArgs {
+    /// The dense capture folder (every view-light pair present).
+    pub capture: PathBuf,
+    /// Components kept per channel.
+    #[arg(long, short = 'c')]
+    pub components: usize,
+    /// Output .btf file.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Scalar type of the stored factors.
+    #[arg(long, value_enum, default_value_t = Precision::F16)]
+    pub precision: Precision,
+    /// Extra working rank while streaming (accuracy when the data's rank is higher).
+    #[arg(long, default_value_t = 16)]
+    pub oversample: usize,
+    /// Images folded into the factorization per step.
+    #[arg(long, default_value_t = 302)]
+    pub block_rows: usize,
+}
+
+#[derive(Debug, Args)]
+pub struct ExampleArgs {
+    /// Output folder (created): example.btf and example.png.
+    #[arg(long, default_value = "btfgpu-example")]
+    pub out: PathBuf,
+    /// Texels per side.
+    #[arg(long, default_value_t = 64)]
+    pub size: usize,
+    /// Components per channel.
+    #[arg(long, default_value_t = 24)]
+    pub components: usize,
+}
+
+fn parse_angles(s: &str) -> std::result::Result<Direction, String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    let [t, p] = parts[..] else {
+        return Err(format!("expected THETA,PHI in degrees, got {s:?}"));
+    };
+    let t: f64 = t.parse().map_err(|_| format!("theta {t:?} is not a number"))?;
+    let p: f64 = p.parse().map_err(|_| format!("phi {p:?} is not a number"))?;
+    if !(0.0..=90.0).contains(&t) || !p.is_finite() {
+        return Err(format!(
+            "direction ({t}, {p}) is not in the upper hemisphere (theta 0..=90)"
+        ));
+    }
+    Ok(Direction::from_degrees(t, p))
+}
+
+/// Runs a parsed command line.
+pub fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Info(a) => info(&a),
+        Command::Render(a) => render_cmd(&a),
+        Command::Compress(a) => compress_cmd(&a),
+        Command::Example(a) => example_cmd(&a),
+    }
+}
+
+fn bar(len: u64, what: &str) -> ProgressBar {
+    let pb = ProgressBar::new(len);
+    pb.set_style(
+        ProgressStyle::with_template(&format!(
+            "{what} [{{bar:40}}] {{pos}}/{{len}} {{per_sec}} eta {{eta}}"
+        ))
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    pb
+}
+
+fn info(a: &InfoArgs) -> Result<()> {
+    let btf = FactorizedBtf::read(&a.file)?;
+    let h = &btf.header;
+    let names: Vec<String> = if h.version > 3 {
+        h.channel_names
+            .iter()
+            .map(|n| String::from_utf8_lossy(n).into_owned())
+            .collect()
+    } else {
+        vec!["R".into(), "G".into(), "B".into()]
+    };
+    let signature = if btf.rotations.is_some() {
+        "!DFMF08FCR"
+    } else {
+        "!DFMF08FC"
+    };
+    if a.json {
+        let channels: Vec<serde_json::Value> = btf
+            .channels
+            .iter()
+            .zip(&names)
+            .map(|(c, n)| {
+                serde_json::json!({"name": n, "scalar_size": c.scalar.size(), "components": c.components})
+            })
+            .collect();
+        let obj = serde_json::json!({
+            "file": a.file.display().to_string(),
+            "signature": signature,
+            "header_version": h.version,
+            "measurement_setup": dfmf::text80_str(&h.measurement_setup),
+            "image_sensor": dfmf::text80_str(&h.image_sensor),
+            "light_source": dfmf::text80_str(&h.light_source),
+            "cosine_flag": h.cosine_flag,
+            "width": btf.width,
+            "height": btf.height,
+            "views": btf.views.len(),
+            "lights": btf.lights.len(),
+            "rotations": btf.rotations.as_ref().map_or(0, |r| r.len()),
+            "components": btf.max_components(),
+            "color_model": btf.color_model,
+            "channels": channels,
+        });
+        println!("{}", serde_json::to_string_pretty(&obj)?);
+        return Ok(());
+    }
+    println!("file            {}", a.file.display());
+    println!("signature       {signature} (header version {})", h.version);
+    println!("setup           {}", dfmf::text80_str(&h.measurement_setup));
+    println!("sensor          {}", dfmf::text80_str(&h.image_sensor));
+    println!("light source    {}", dfmf::text80_str(&h.light_source));
+    println!("cosine flag     {}", h.cosine_flag);
+    println!("texels          {} x {}", btf.width, btf.height);
+    println!(
+        "directions      {} views x {} lights = {} rows",
+        btf.views.len(),
+        btf.lights.len(),
+        btf.rows()
+    );
+    let model = match btf.color_model {
+        11 => "11 (log Y, U/Y, V/Y)",
+        0 => "0 (plain channels)",
+        _ => "unknown",
+    };
+    println!("color model     {} {model}", btf.color_model);
+    for (c, n) in btf.channels.iter().zip(&names) {
+        println!(
+            "channel {n:<7} {} components, {}-byte scalars",
+            c.components,
+            c.scalar.size()
+        );
+    }
+    Ok(())
+}
+
+enum OutKind {
+    Exr,
+    Png,
+}
+
+fn out_kind(path: &Path) -> Result<OutKind> {
+    match path
+        .extension()
+        .and_then(|e| e.to_str())
+        .map(str::to_ascii_lowercase)
+        .as_deref()
+    {
+        Some("exr") => Ok(OutKind::Exr),
+        Some("png") => Ok(OutKind::Png),
+        _ => bail!(
+            "output '{}' must end in .exr or .png",
+            path.display()
+        ),
+    }
+}
+
+fn write_rgb(path: &Path, image: &Image, exposure: f32) -> Result<()> {
+    match out_kind(path)? {
+        OutKind::Exr => img::write_exr(path, image, &["R", "G", "B"], ExrPrecision::Float)?,
+        OutKind::Png => img::write_png(path, image, exposure)?,
+    }
+    Ok(())
+}
+
+fn render_cmd(a: &RenderArgs) -> Result<()> {
+    out_kind(&a.out)?;
+    if a.input.is_dir() {
+        let Some(i) = a.image else {
+            bail!("{} is a capture folder: give --image N", a.input.display());
+        };
+        let cap = Capture::open(&a.input)?;
+        if i >= cap.len() {
+            bail!(
+                "{}: image {i} does not exist (the capture has {})",
+                a.input.display(),
+                cap.len()
+            );
+        }
+        let ci = cap.load(i)?;
+        let rgb = render::to_rgb(&ci.image);
+        write_rgb(&a.out, &rgb, a.exposure)?;
+        eprintln!(
+            "image {i} ({}, view {:.2},{:.2}, light {:.2},{:.2}) -> {}",
+            ci.entry.file,
+            ci.entry.view.theta,
+            ci.entry.view.phi,
+            ci.entry.light.theta,
+            ci.entry.light.phi,
+            a.out.display()
+        );
+        return Ok(());
+    }
+    let (Some(view), Some(light)) = (a.view, a.light) else {
+        bail!("rendering a .btf needs --view THETA,PHI and --light THETA,PHI");
+    };
+    let btf = FactorizedBtf::read(&a.input)?;
+    let (v, l) = render::nearest_pair(&btf, view, light);
+    let image = render::decode_rgb(&btf, v, l)
+        .with_context(|| format!("decoding {}", a.input.display()))?;
+    write_rgb(&a.out, &image, a.exposure)?;
+    let deg = |x: [f32; 2]| (x[0].to_degrees(), x[1].to_degrees());
+    let (vt, vp) = deg(btf.views[v]);
+    let (lt, lp) = deg(btf.lights[l]);
+    eprintln!(
+        "view {v} ({vt:.2}, {vp:.2}), light {l} ({lt:.2}, {lp:.2}) -> {}",
+        a.out.display()
+    );
+    Ok(())
+}
+
+fn compress_cmd(a: &CompressArgs) -> Result<()> {
+    if a.components == 0 {
+        bail!("--components must be at least 1");
+    }
+    if a.block_rows == 0 {
+        bail!("--block-rows must be at least 1");
+    }
+    let cap = Capture::open(&a.capture)?;
+    let layout = DenseLayout::of(&cap)?;
+    let rows = layout.image_of_row.len();
+    eprintln!(
+        "{}: {} views x {} lights, {} x {} texels -> {} components per channel",
+        a.capture.display(),
+        layout.views.len(),
+        layout.lights.len(),
+        cap.manifest.width,
+        cap.manifest.height,
+        a.components
+    );
+    let params = CompressParams {
+        components: a.components,
+        oversample: a.oversample,
+        block_rows: a.block_rows,
+        scalar: a.precision.into(),
+        ..CompressParams::default()
+    };
+    let pb = bar(rows as u64, "compress");
+    let start = std::time::Instant::now();
+    let btf = capture::compress_dense(&cap, &layout, &params, &mut |done| {
+        pb.set_position(done as u64)
+    })
+    .with_context(|| format!("compressing {}", a.capture.display()))?;
+    pb.finish_and_clear();
+    btf.write(&a.out)?;
+    eprintln!(
+        "wrote {} in {:.1} s",
+        a.out.display(),
+        start.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn example_cmd(a: &ExampleArgs) -> Result<()> {
+    if a.size == 0 || a.components == 0 {
+        bail!("--size and --components must be at least 1");
+    }
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("creating {}", a.out.display()))?;
+    let mut mat = ExampleMaterial::new(a.size);
+    let (views, lights) = (mat.views().clone(), mat.lights().clone());
+    let rows = views.len() * lights.len();
+    let params = CompressParams {
+        components: a.components,
+        ..CompressParams::default()
+    };
+    let pb = bar(rows as u64, "example");
+    let start = std::time::Instant::now();
+    let channels = crate::compress::compress(&mut mat, &params, &mut |d| pb.set_position(d as u64))?;
+    pb.finish_and_clear();
+    let btf = FactorizedBtf::model11(&views, &lights, a.size, a.size, channels);
+    let btf_path = a.out.join("example.btf");
+    btf.write(&btf_path)?;
+    // A grid: rows are view zeniths, columns light azimuths.
+    let mut tiles = Vec::new();
+    for vt in [0.0, 45.0, 67.5] {
+        for lp in [0.0, 90.0, 180.0, 270.0] {
+            let (v, l) = render::nearest_pair(
+                &btf,
+                Direction::from_degrees(vt, 0.0),
+                Direction::from_degrees(45.0, lp),
+            );
+            tiles.push(render::decode_rgb(&btf, v, l)?);
+        }
+    }
+    let png = a.out.join("example.png");
+    img::write_png(&png, &render::grid(&tiles, 4, 2), 2.0)?;
+    eprintln!(
+        "example: {} x {} texels, {} x {} directions, {} components -> {} and {} in {:.1} s",
+        a.size,
+        a.size,
+        views.len(),
+        lights.len(),
+        a.components,
+        btf_path.display(),
+        png.display(),
+        start.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn cli_is_well_formed() {
+        Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn angles_parse_and_reject() {
+        let d = parse_angles("45,90").unwrap();
+        assert!((d.theta - 45f64.to_radians()).abs() < 1e-12);
+        assert!(parse_angles("45").is_err());
+        assert!(parse_angles("95,0").is_err());
+        assert!(parse_angles("a,b").is_err());
+    }
+}

@@ -1,0 +1,141 @@
+//! Color model 11: linear RGB <-> (log Y, U/Y, V/Y).
+//!
+//! The decoding is fixed by the public UBO2014 readers (FACTS.md):
+//!
+//! ```text
+//! Y = exp(c0) - EPS,  U = c1 * Y + EPS,  V = c2 * Y + EPS       (EPS = 1e-5)
+//! R = Y + 1.13983 V,  G = Y - 0.39465 U - 0.5806 V,  B = Y + 2.03211 U
+//! ```
+//!
+//! [`encode`] is its exact inverse (the YUV matrix is inverted exactly, not replaced by
+//! the BT.601 rounding), so `decode(encode(rgb)) == rgb` up to rounding for every RGB whose
+//! luminance is above [`Y_MIN`].
+//!
+//! Policy for the values the logarithm cannot take:
+//! - `Y <= Y_MIN` (black, or negative from noise): luminance is clamped to `Y_MIN` and the
+//!   chroma channels are set to 0, which decodes to near-black gray (`Y_MIN`, `U = V = EPS`).
+//! - Non-finite input (NaN, inf): [`encode`] returns `None`; the caller decides (captures
+//!   reject it with an error naming the file, reconstruction treats it as a missing sample).
+
+/// The dynamic-range epsilon the readers hard-code.
+pub const EPS: f64 = 1e-5;
+
+/// Smallest luminance encoded; darker values are clamped to it.
+pub const Y_MIN: f64 = 1e-6;
+
+/// The color model number of this transform in DFMF files.
+pub const COLOR_MODEL_LOG_YUV: u32 = 11;
+
+const KR_V: f64 = 1.13983;
+const KG_U: f64 = 0.39465;
+const KG_V: f64 = 0.5806;
+const KB_U: f64 = 2.03211;
+
+/// Linear RGB -> linear (Y, U, V), the exact inverse of the readers' YUV -> RGB matrix.
+pub fn rgb_to_yuv([r, g, b]: [f64; 3]) -> [f64; 3] {
+    // From B = Y + kb U and R = Y + kr V: U = (B - Y)/kb, V = (R - Y)/kr; substituting in
+    // G = Y - kgu U - kgv V gives Y (1 + a + c) = G + a B + c R with a = kgu/kb, c = kgv/kr.
+    let a = KG_U / KB_U;
+    let c = KG_V / KR_V;
+    let y = (g + a * b + c * r) / (1.0 + a + c);
+    [y, (b - y) / KB_U, (r - y) / KR_V]
+}
+
+/// Linear (Y, U, V) -> linear RGB, the readers' matrix.
+pub fn yuv_to_rgb([y, u, v]: [f64; 3]) -> [f64; 3] {
+    [y + KR_V * v, y - KG_U * u - KG_V * v, y + KB_U * u]
+}
+
+/// Encodes linear RGB into the three channels of color model 11; `None` for non-finite
+/// input.
+pub fn encode(rgb: [f64; 3]) -> Option<[f64; 3]> {
+    if !rgb.iter().all(|x| x.is_finite()) {
+        return None;
+    }
+    let [y, u, v] = rgb_to_yuv(rgb);
+    if y <= Y_MIN {
+        return Some([(Y_MIN + EPS).ln(), 0.0, 0.0]);
+    }
+    Some([(y + EPS).ln(), (u - EPS) / y, (v - EPS) / y])
+}
+
+/// Encodes a luminance-only measurement: channel 0 of color model 11 (`log(Y + EPS)`),
+/// with the same policy as [`encode`].
+pub fn encode_luminance(y: f64) -> Option<f64> {
+    if !y.is_finite() {
+        return None;
+    }
+    Some((y.max(Y_MIN) + EPS).ln())
+}
+
+/// Decodes the three channels of color model 11 into linear RGB, exactly as the readers
+/// do (before their clamp to `[0, 1]`).
+pub fn decode([c0, c1, c2]: [f64; 3]) -> [f64; 3] {
+    let y = c0.exp() - EPS;
+    let u = c1 * y + EPS;
+    let v = c2 * y + EPS;
+    yuv_to_rgb([y, u, v])
+}
+
+/// Decodes in f32 arithmetic, as the C++ reader does.
+pub fn decode_f32([c0, c1, c2]: [f32; 3]) -> [f32; 3] {
+    let eps = EPS as f32;
+    let y = c0.exp() - eps;
+    let u = c1 * y + eps;
+    let v = c2 * y + eps;
+    [
+        y + KR_V as f32 * v,
+        y - KG_U as f32 * u - KG_V as f32 * v,
+        y + KB_U as f32 * u,
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn yuv_matrix_round_trip() {
+        for rgb in [[0.2, 0.5, 0.9], [1.0, 1.0, 1.0], [3.0, 0.01, 0.4]] {
+            let back = yuv_to_rgb(rgb_to_yuv(rgb));
+            for k in 0..3 {
+                assert!((back[k] - rgb[k]).abs() < 1e-14, "{back:?} {rgb:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn encode_is_exact_inverse_of_decode() {
+        let mut s = 1u64;
+        for _ in 0..1000 {
+            let mut rgb = [0.0; 3];
+            for c in &mut rgb {
+                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                *c = 1e-3 + 5.0 * ((s >> 11) as f64 / (1u64 << 53) as f64);
+            }
+            let back = decode(encode(rgb).unwrap());
+            for k in 0..3 {
+                assert!((back[k] - rgb[k]).abs() <= 1e-12 * rgb[k].max(1.0), "{back:?} {rgb:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn gray_has_zero_chroma_offset_only() {
+        let [y, u, v] = rgb_to_yuv([0.5, 0.5, 0.5]);
+        assert!((y - 0.5).abs() < 1e-15 && u.abs() < 1e-15 && v.abs() < 1e-15);
+    }
+
+    #[test]
+    fn policy_for_dark_and_non_finite() {
+        let c = encode([0.0, 0.0, 0.0]).unwrap();
+        assert_eq!(c, [(Y_MIN + EPS).ln(), 0.0, 0.0]);
+        let rgb = decode(c);
+        assert!(rgb.iter().all(|x| x.abs() < 1e-4));
+        assert!(encode([-1.0, -1.0, -1.0]).is_some());
+        assert!(encode([f64::NAN, 0.0, 0.0]).is_none());
+        assert!(encode([f64::INFINITY, 0.0, 0.0]).is_none());
+        assert_eq!(encode_luminance(-2.0), Some((Y_MIN + EPS).ln()));
+        assert_eq!(encode_luminance(f64::NAN), None);
+    }
+}

@@ -1,0 +1,272 @@
+//! Streaming truncated SVD: a dense BTF, delivered in blocks of rows (view-light pairs),
+//! into DFMF factors, without ever holding the dense matrix.
+//!
+//! Each channel keeps a rank-`k` factorization `A_seen ~ U diag(s) W^T` (U: rows seen x k,
+//! W: texels x k, both orthonormal) and folds in a block `B` (b rows x texels) by one
+//! incremental SVD step (Brand 2002):
+//!
+//! ```text
+//! [W diag(s) | B^T] = Q R            (thin QR, texels x (k + b))
+//! R = P S Z^T                        (SVD of the small factor)
+//! W <- Q P[:, :k],  s <- S[:k],  U <- [[U, 0], [0, I]] Z[:, :k]
+//! ```
+//!
+//! which is exact when the data's rank is at most `k`; otherwise each step discards the
+//! smallest singular values of what it has seen. The working rank is the requested
+//! component count plus an oversampling margin, and only the leading `components` are
+//! written. Memory: `O((rows + texels) * k + texels * b)` per channel, f64 throughout.
+//!
+//! The result is stored the Bonn way: `U` = left singular vectors, `SxV = W diag(s)`.
+
+use faer::{Mat, MatRef, Par};
+use thiserror::Error;
+
+use crate::formats::dfmf::{Channel, Scalar};
+
+/// Errors of the compressor.
+#[derive(Debug, Error)]
+pub enum CompressError {
+    /// The data source failed (an unreadable image, say).
+    #[error(transparent)]
+    Source(Box<dyn std::error::Error + Send + Sync>),
+    /// The SVD of a small factor did not converge.
+    #[error("SVD did not converge while folding in rows {start}..{end}")]
+    Svd { start: usize, end: usize },
+    /// Parameters that cannot work.
+    #[error("invalid compression parameters: {0}")]
+    Params(String),
+}
+
+/// A dense matrix delivered in blocks of rows, several channels at once.
+pub trait RowSource {
+    /// Number of rows (view-light pairs).
+    fn rows(&self) -> usize;
+    /// Number of columns (texels).
+    fn cols(&self) -> usize;
+    /// Number of channels.
+    fn channels(&self) -> usize;
+    /// Fills `out[c]` (`end - start` x cols) with rows `start..end` of channel `c`.
+    fn fill(
+        &mut self,
+        start: usize,
+        end: usize,
+        out: &mut [Mat<f64>],
+    ) -> Result<(), Box<dyn std::error::Error + Send + Sync>>;
+}
+
+/// Compression settings.
+#[derive(Clone, Debug)]
+pub struct CompressParams {
+    /// Components kept per channel.
+    pub components: usize,
+    /// Extra working rank during streaming (improves accuracy when the data's rank is
+    /// above `components`).
+    pub oversample: usize,
+    /// Rows folded in per step.
+    pub block_rows: usize,
+    /// Scalar type of the written factors.
+    pub scalar: Scalar,
+    /// Parallelism of the dense kernels.
+    pub par: Par,
+}
+
+impl Default for CompressParams {
+    fn default() -> Self {
+        Self {
+            components: 32,
+            oversample: 16,
+            block_rows: 302,
+            scalar: Scalar::F16,
+            par: Par::rayon(0),
+        }
+    }
+}
+
+/// A rank-k factorization of the rows seen so far.
+pub struct IncrementalSvd {
+    k_max: usize,
+    u: Mat<f64>,
+    s: Vec<f64>,
+    w: Mat<f64>,
+}
+
+impl IncrementalSvd {
+    /// An empty factorization of matrices with `cols` columns, keeping rank `k_max`.
+    pub fn new(cols: usize, k_max: usize) -> Self {
+        Self {
+            k_max,
+            u: Mat::zeros(0, 0),
+            s: Vec::new(),
+            w: Mat::zeros(cols, 0),
+        }
+    }
+
+    /// Rows folded in so far.
+    pub fn rows(&self) -> usize {
+        self.u.nrows()
+    }
+
+    /// Folds in a block of rows (`b` x cols).
+    pub fn push(&mut self, block: MatRef<'_, f64>, par: Par) -> Result<(), ()> {
+        let k = self.s.len();
+        let b = block.nrows();
+        let cols = self.w.nrows();
+        assert_eq!(block.ncols(), cols, "block width");
+        if b == 0 {
+            return Ok(());
+        }
+        let mut m = Mat::<f64>::zeros(cols, k + b);
+        for j in 0..k {
+            let s = self.s[j];
+            for i in 0..cols {
+                m[(i, j)] = self.w[(i, j)] * s;
+            }
+        }
+        m.as_mut()
+            .submatrix_mut(0, k, cols, b)
+            .copy_from(block.transpose());
+        let qr = m.qr();
+        let q = qr.compute_thin_Q();
+        let r = qr.thin_R().to_owned();
+        let svd = r.thin_svd().map_err(|_| ())?;
+        let (p, sv, z) = (svd.U(), svd.S().column_vector(), svd.V());
+        let r_dim = sv.nrows();
+        // Keep at most k_max, and drop exact zeros (rank-deficient data).
+        let smax = if r_dim > 0 { sv[0] } else { 0.0 };
+        let mut k_new = r_dim.min(self.k_max);
+        while k_new > 0 && sv[k_new - 1] <= smax * 1e-15 {
+            k_new -= 1;
+        }
+        let mut w = Mat::<f64>::zeros(cols, k_new);
+        faer::linalg::matmul::matmul(
+            w.as_mut(),
+            faer::Accum::Replace,
+            q.as_ref(),
+            p.subcols(0, k_new),
+            1.0,
+            par,
+        );
+        let rows_old = self.u.nrows();
+        let mut u = Mat::<f64>::zeros(rows_old + b, k_new);
+        if k > 0 {
+            faer::linalg::matmul::matmul(
+                u.as_mut().subrows_mut(0, rows_old),
+                faer::Accum::Replace,
+                self.u.as_ref(),
+                z.submatrix(0, 0, k, k_new),
+                1.0,
+                par,
+            );
+        }
+        u.as_mut()
+            .subrows_mut(rows_old, b)
+            .copy_from(z.submatrix(k, 0, b, k_new));
+        self.u = u;
+        self.w = w;
+        self.s = (0..k_new).map(|i| sv[i]).collect();
+        Ok(())
+    }
+
+    /// The leading `c` components as a DFMF channel (`U`, `SxV = W diag(s)`), padded with
+    /// zero components when the data had lower rank.
+    pub fn to_channel(&self, c: usize, scalar: Scalar) -> Channel {
+        let rows = self.u.nrows();
+        let cols = self.w.nrows();
+        let k = self.s.len().min(c);
+        let mut u = vec![0.0; rows * c];
+        let mut sxv = vec![0.0; cols * c];
+        for i in 0..rows {
+            for j in 0..k {
+                u[i * c + j] = self.u[(i, j)];
+            }
+        }
+        for i in 0..cols {
+            for j in 0..k {
+                sxv[i * c + j] = self.w[(i, j)] * self.s[j];
+            }
+        }
+        let mut sigma = self.s[..k].to_vec();
+        sigma.resize(c, 0.0);
+        Channel {
+            scalar,
+            components: c,
+            sigma,
+            u,
+            sxv,
+        }
+    }
+
+    /// Singular values kept so far.
+    pub fn singular_values(&self) -> &[f64] {
+        &self.s
+    }
+}
+
+/// Compresses every channel of a row source; `progress(rows_done)` is called after each
+/// block. Returns one DFMF channel per source channel.
+pub fn compress(
+    source: &mut dyn RowSource,
+    params: &CompressParams,
+    progress: &mut dyn FnMut(usize),
+) -> Result<Vec<Channel>, CompressError> {
+    let (rows, cols, nch) = (source.rows(), source.cols(), source.channels());
+    if params.components == 0 {
+        return Err(CompressError::Params("components must be at least 1".into()));
+    }
+    if params.block_rows == 0 {
+        return Err(CompressError::Params("block_rows must be at least 1".into()));
+    }
+    let k_max = params.components + params.oversample;
+    let mut svds: Vec<IncrementalSvd> = (0..nch).map(|_| IncrementalSvd::new(cols, k_max)).collect();
+    let mut start = 0;
+    while start < rows {
+        let end = (start + params.block_rows).min(rows);
+        let mut blocks: Vec<Mat<f64>> = (0..nch).map(|_| Mat::zeros(end - start, cols)).collect();
+        source
+            .fill(start, end, &mut blocks)
+            .map_err(CompressError::Source)?;
+        for (svd, block) in svds.iter_mut().zip(&blocks) {
+            svd.push(block.as_ref(), params.par)
+                .map_err(|_| CompressError::Svd { start, end })?;
+        }
+        start = end;
+        progress(end);
+    }
+    Ok(svds
+        .iter()
+        .map(|s| s.to_channel(params.components, params.scalar))
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    fn random_low_rank(m: usize, n: usize, r: usize, seed: u64) -> Mat<f64> {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let a = Mat::from_fn(m, r, |_, _| rng.random::<f64>() - 0.5);
+        let b = Mat::from_fn(r, n, |_, _| rng.random::<f64>() - 0.5);
+        &a * &b
+    }
+
+    #[test]
+    fn exact_for_low_rank_in_uneven_blocks() {
+        let a = random_low_rank(97, 40, 6, 1);
+        let mut svd = IncrementalSvd::new(40, 8);
+        let mut start = 0;
+        for b in [1, 13, 30, 7, 46] {
+            svd.push(a.as_ref().subrows(start, b), Par::Seq).unwrap();
+            start += b;
+        }
+        assert_eq!(svd.rows(), 97);
+        let ch = svd.to_channel(6, Scalar::F64);
+        let mut err: f64 = 0.0;
+        for i in 0..97 {
+            for t in 0..40 {
+                err = err.max((ch.value(i, t) - a[(i, t)]).abs());
+            }
+        }
+        assert!(err < 1e-12, "{err}");
+    }
+}
