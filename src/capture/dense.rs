@@ -105,3 +105,27 @@ pub fn compress_dense(
         channels,
     ))
 }
+
+/// Writes the dense capture of a factorized BTF: one linear RGB image per view-light pair,
+/// in row order, at the BTF's own directions. Fails for a BTF that cannot be decoded to
+/// RGB.
+pub fn write_dense_from_btf(
+    btf: &crate::formats::dfmf::FactorizedBtf,
+    dir: &std::path::Path,
+    precision: crate::formats::image::ExrPrecision,
+    progress: &mut dyn FnMut(usize),
+) -> Result<std::path::PathBuf, CaptureError> {
+    let mut w = super::CaptureWriter::new(dir, btf.width, btf.height, precision)?;
+    let (views, lights) = (btf.view_set(), btf.light_set());
+    for v in 0..views.len() {
+        for l in 0..lights.len() {
+            let img = crate::render::decode_rgb(btf, v, l).map_err(|e| CaptureError::Manifest {
+                path: dir.display().to_string(),
+                message: e.to_string(),
+            })?;
+            w.add(Kind::Rgb, views.get(v), lights.get(l), &img)?;
+            progress(v * lights.len() + l + 1);
+        }
+    }
+    w.finish()
+}

@@ -17,7 +17,7 @@
 //! into place in [`CaptureWriter::finish`], so a failed run leaves no half capture.
 
 mod dense;
-pub use dense::{compress_dense, DenseSource};
+pub use dense::{compress_dense, write_dense_from_btf, DenseSource};
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
