@@ -124,8 +124,12 @@ fn parse_angles(s: &str) -> std::result::Result<Direction, String> {
     let [t, p] = parts[..] else {
         return Err(format!("expected THETA,PHI in degrees, got {s:?}"));
     };
-    let t: f64 = t.parse().map_err(|_| format!("theta {t:?} is not a number"))?;
-    let p: f64 = p.parse().map_err(|_| format!("phi {p:?} is not a number"))?;
+    let t: f64 = t
+        .parse()
+        .map_err(|_| format!("theta {t:?} is not a number"))?;
+    let p: f64 = p
+        .parse()
+        .map_err(|_| format!("phi {p:?} is not a number"))?;
     if !(0.0..=90.0).contains(&t) || !p.is_finite() {
         return Err(format!(
             "direction ({t}, {p}) is not in the upper hemisphere (theta 0..=90)"
@@ -244,10 +248,7 @@ fn out_kind(path: &Path) -> Result<OutKind> {
     {
         Some("exr") => Ok(OutKind::Exr),
         Some("png") => Ok(OutKind::Png),
-        _ => bail!(
-            "output '{}' must end in .exr or .png",
-            path.display()
-        ),
+        _ => bail!("output '{}' must end in .exr or .png", path.display()),
     }
 }
 
@@ -351,8 +352,7 @@ fn example_cmd(a: &ExampleArgs) -> Result<()> {
     if a.size == 0 || a.components == 0 {
         bail!("--size and --components must be at least 1");
     }
-    std::fs::create_dir_all(&a.out)
-        .with_context(|| format!("creating {}", a.out.display()))?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let mut mat = ExampleMaterial::new(a.size);
     let (views, lights) = (mat.views().clone(), mat.lights().clone());
     let rows = views.len() * lights.len();
@@ -362,7 +362,8 @@ fn example_cmd(a: &ExampleArgs) -> Result<()> {
     };
     let pb = bar(rows as u64, "example");
     let start = std::time::Instant::now();
-    let channels = crate::compress::compress(&mut mat, &params, &mut |d| pb.set_position(d as u64))?;
+    let channels =
+        crate::compress::compress(&mut mat, &params, &mut |d| pb.set_position(d as u64))?;
     pb.finish_and_clear();
     let btf = FactorizedBtf::model11(&views, &lights, a.size, a.size, channels);
     let btf_path = a.out.join("example.btf");

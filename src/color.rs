@@ -110,12 +110,17 @@ mod tests {
         for _ in 0..1000 {
             let mut rgb = [0.0; 3];
             for c in &mut rgb {
-                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
                 *c = 1e-3 + 5.0 * ((s >> 11) as f64 / (1u64 << 53) as f64);
             }
             let back = decode(encode(rgb).unwrap());
             for k in 0..3 {
-                assert!((back[k] - rgb[k]).abs() <= 1e-12 * rgb[k].max(1.0), "{back:?} {rgb:?}");
+                assert!(
+                    (back[k] - rgb[k]).abs() <= 1e-12 * rgb[k].max(1.0),
+                    "{back:?} {rgb:?}"
+                );
             }
         }
     }

@@ -107,7 +107,11 @@ impl IncrementalSvd {
     }
 
     /// Folds in a block of rows (`b` x cols).
-    pub fn push(&mut self, block: MatRef<'_, f64>, par: Par) -> Result<(), ()> {
+    pub fn push(
+        &mut self,
+        block: MatRef<'_, f64>,
+        par: Par,
+    ) -> Result<(), faer::linalg::svd::SvdError> {
         let k = self.s.len();
         let b = block.nrows();
         let cols = self.w.nrows();
@@ -128,7 +132,7 @@ impl IncrementalSvd {
         let qr = m.qr();
         let q = qr.compute_thin_Q();
         let r = qr.thin_R().to_owned();
-        let svd = r.thin_svd().map_err(|_| ())?;
+        let svd = r.thin_svd()?;
         let (p, sv, z) = (svd.U(), svd.S().column_vector(), svd.V());
         let r_dim = sv.nrows();
         // Keep at most k_max, and drop exact zeros (rank-deficient data).
@@ -211,13 +215,18 @@ pub fn compress(
 ) -> Result<Vec<Channel>, CompressError> {
     let (rows, cols, nch) = (source.rows(), source.cols(), source.channels());
     if params.components == 0 {
-        return Err(CompressError::Params("components must be at least 1".into()));
+        return Err(CompressError::Params(
+            "components must be at least 1".into(),
+        ));
     }
     if params.block_rows == 0 {
-        return Err(CompressError::Params("block_rows must be at least 1".into()));
+        return Err(CompressError::Params(
+            "block_rows must be at least 1".into(),
+        ));
     }
     let k_max = params.components + params.oversample;
-    let mut svds: Vec<IncrementalSvd> = (0..nch).map(|_| IncrementalSvd::new(cols, k_max)).collect();
+    let mut svds: Vec<IncrementalSvd> =
+        (0..nch).map(|_| IncrementalSvd::new(cols, k_max)).collect();
     let mut start = 0;
     while start < rows {
         let end = (start + params.block_rows).min(rows);

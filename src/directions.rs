@@ -62,7 +62,10 @@ impl Direction {
     /// azimuth `a` becomes `a - angle` (FACTS.md), normalised to `[0, 2 pi)`.
     pub fn rotated_by_turntable(self, angle: f64) -> Self {
         let phi = (self.phi - angle).rem_euclid(std::f64::consts::TAU);
-        Self { theta: self.theta, phi }
+        Self {
+            theta: self.theta,
+            phi,
+        }
     }
 
     /// Angle between two directions, in radians.
@@ -75,9 +78,7 @@ impl Direction {
 
     /// True when the direction lies in the closed upper hemisphere.
     pub fn is_in_hemisphere(self) -> bool {
-        self.theta.is_finite()
-            && self.phi.is_finite()
-            && self.to_vec().z >= -1e-9
+        self.theta.is_finite() && self.phi.is_finite() && self.to_vec().z >= -1e-9
     }
 }
 
@@ -95,7 +96,9 @@ pub enum DirectionsError {
     #[error("direction file '{path}' is not a JSON list of [theta_deg, phi_deg] pairs: {message}")]
     Parse { path: String, message: String },
     /// An entry is outside the upper hemisphere or not finite.
-    #[error("direction {index} ({theta_deg}, {phi_deg}) in '{path}' is not in the upper hemisphere")]
+    #[error(
+        "direction {index} ({theta_deg}, {phi_deg}) in '{path}' is not in the upper hemisphere"
+    )]
     OutOfHemisphere {
         path: String,
         index: usize,

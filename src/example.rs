@@ -105,8 +105,8 @@ impl ExampleMaterial {
         let h = l + v;
         let tan2 = (h.x * h.x + h.y * h.y) / (h.z * h.z);
         let a2 = p.alpha * p.alpha;
-        let spec = p.specular * h.dot(h) / (std::f64::consts::PI * a2 * h.z.powi(4))
-            * (-tan2 / a2).exp();
+        let spec =
+            p.specular * h.dot(h) / (std::f64::consts::PI * a2 * h.z.powi(4)) * (-tan2 / a2).exp();
         let cos = l.z;
         p.diffuse
             .map(|d| (d / std::f64::consts::PI + spec) * cos + 1e-4)

@@ -40,11 +40,22 @@ fn recovers_a_low_rank_capture_through_the_cli() {
     write_dense_from_btf(&truth, &cap, ExrPrecision::Float, &mut |_| {}).unwrap();
     let out = dir.join("c.btf");
     btfgpu_ok(&[
-        "compress", s(&cap), "--components", "5", "--precision", "f32", "--block-rows", "17",
-        "--out", s(&out),
+        "compress",
+        s(&cap),
+        "--components",
+        "5",
+        "--precision",
+        "f32",
+        "--block-rows",
+        "17",
+        "--out",
+        s(&out),
     ]);
     let btf = FactorizedBtf::read(&out).unwrap();
-    assert_eq!((btf.views.len(), btf.lights.len(), btf.width, btf.height), (12, 9, 6, 5));
+    assert_eq!(
+        (btf.views.len(), btf.lights.len(), btf.width, btf.height),
+        (12, 9, 6, 5)
+    );
     assert_eq!(btf.color_model, 11);
     let mut worst = 0f64;
     for ch in 0..3 {
@@ -78,18 +89,26 @@ fn truncation_error_equals_discarded_singular_values() {
             scalar: Scalar::F64,
             ..CompressParams::default()
         };
-        let channels = compress(&mut DenseSource::new(&cap, &layout), &params, &mut |_| {}).unwrap();
+        let channels =
+            compress(&mut DenseSource::new(&cap, &layout), &params, &mut |_| {}).unwrap();
         let btf = FactorizedBtf::model11(&views, &lights, 8, 7, channels);
         for (ch, a) in dense.iter().enumerate() {
             let sv = a.thin_svd().unwrap();
             let s = sv.S().column_vector();
             let tail: f64 = (keep..s.nrows()).map(|i| s[i] * s[i]).sum::<f64>().sqrt();
             let err = frobenius_error(a, &btf, ch);
-            eprintln!("oversample {oversample}, channel {ch}: error / discarded = {}", err / tail);
+            eprintln!(
+                "oversample {oversample}, channel {ch}: error / discarded = {}",
+                err / tail
+            );
             // Exact while the data's rank fits the working rank; otherwise within a few
             // percent of optimal (streaming discards a little at every block).
             let rank = truth.channels[ch].components;
-            let slack = if rank <= keep + oversample { 1.0 + 1e-6 } else { 1.02 };
+            let slack = if rank <= keep + oversample {
+                1.0 + 1e-6
+            } else {
+                1.02
+            };
             assert!(
                 err <= tail * slack + 1e-9,
                 "oversample {oversample}, channel {ch}: error {err} vs discarded {tail}"
@@ -98,7 +117,12 @@ fn truncation_error_equals_discarded_singular_values() {
             assert!(err >= tail * (1.0 - 1e-6), "channel {ch}: {err} < {tail}");
             for k in 0..keep {
                 let rel = (btf.channels[ch].sigma[k] - s[k]).abs() / s[k];
-                assert!(rel < 0.05, "sigma {k}: {} vs {}", btf.channels[ch].sigma[k], s[k]);
+                assert!(
+                    rel < 0.05,
+                    "sigma {k}: {} vs {}",
+                    btf.channels[ch].sigma[k],
+                    s[k]
+                );
             }
         }
     }

@@ -16,19 +16,34 @@ fn bytes_of(btf: &FactorizedBtf) -> Vec<u8> {
 
 fn small(scalar: Scalar, seed: u64) -> FactorizedBtf {
     // 5 x 3 texels: odd height exercises the bottom-up flip's middle row.
-    random_btf(&ubo_subset(4), &ubo_subset(3), 5, 3, [4, 2, 3], scalar, seed)
+    random_btf(
+        &ubo_subset(4),
+        &ubo_subset(3),
+        5,
+        3,
+        [4, 2, 3],
+        scalar,
+        seed,
+    )
 }
 
 #[test]
 fn round_trip_is_bit_identical_for_every_scalar_version_and_signature() {
     let dir = scratch("dfmf-round-trip");
-    for (i, scalar) in [Scalar::F16, Scalar::F32, Scalar::F64].into_iter().enumerate() {
+    for (i, scalar) in [Scalar::F16, Scalar::F32, Scalar::F64]
+        .into_iter()
+        .enumerate()
+    {
         for version in 1..=4 {
             for rotations in [None, Some(vec![]), Some(vec![[0.5f32; 9], [0.25; 9]])] {
                 let mut btf = small(scalar, i as u64 * 10 + version as u64);
                 btf.header.version = version;
                 btf.header.cosine_flag = version > 1;
-                btf.header.xml = if version > 2 { b"<x/>".to_vec() } else { vec![] };
+                btf.header.xml = if version > 2 {
+                    b"<x/>".to_vec()
+                } else {
+                    vec![]
+                };
                 if version <= 3 {
                     btf.header.channel_names.clear();
                 }
@@ -74,8 +89,6 @@ fn truncation_at_every_offset_is_a_clean_error() {
                 assert!(offset <= cut as u64, "{field} at {offset} > {cut}");
             }
             Err(DfmfError::Signature { .. }) if cut < 9 => {}
-            // A component count the bytes left cannot hold.
-            Err(DfmfError::Invalid { field: "channel components", .. }) => {}
             other => panic!("cut at {cut}: {other:?}"),
         }
     }
@@ -123,11 +136,16 @@ fn absurd_counts_are_rejected_before_allocating() {
     let ch0 = first_channel_offset(&btf);
     assert_eq!(bytes[ch0], 2, "layout arithmetic");
     for (what, at, value, needle) in [
-        ("components 2^31", ch0 + 1, 1u32 << 31, "channel components"),
-        ("components max", ch0 + 1, u32::MAX, "channel components"),
+        ("components 2^31", ch0 + 1, 1u32 << 31, "channel factors"),
+        ("components max", ch0 + 1, u32::MAX, "channel factors"),
         ("rows", ch0 + 5, 13, "rows"),
         ("cols", ch0 + 9, 16, "cols"),
-        ("view count", 10 + btf.header.byte_size() as usize, u32::MAX, "views"),
+        (
+            "view count",
+            10 + btf.header.byte_size() as usize,
+            u32::MAX,
+            "views",
+        ),
     ] {
         let mut b = bytes.clone();
         b[at..at + 4].copy_from_slice(&value.to_le_bytes());
@@ -205,7 +223,16 @@ fn ubo2014_layout_file_with_info_and_render() {
 
     // Render the pair nearest to view (45, 21) and light (11, 14): (45, 20) and (11, 15).
     let out = dir.join("img.exr");
-    btfgpu_ok(&["render", s(&path), "--view", "45,21", "--light", "11,14", "--out", s(&out)]);
+    btfgpu_ok(&[
+        "render",
+        s(&path),
+        "--view",
+        "45,21",
+        "--light",
+        "11,14",
+        "--out",
+        s(&out),
+    ]);
     let img = btfgpu::formats::image::read_exr_channels(&out, &["R", "G", "B"]).unwrap();
     let v = 1 + 6 + 12 + 12 + 12 + 1;
     assert_eq!(set.get(v).to_degrees(), (45.0, 20.0));
@@ -213,7 +240,16 @@ fn ubo2014_layout_file_with_info_and_render() {
     assert_eq!((img.width, img.height), (6, 4));
     assert_eq!(img.data, expect.data);
     let png = dir.join("img.png");
-    btfgpu_ok(&["render", s(&path), "--view", "0,0", "--light", "0,0", "--out", s(&png)]);
+    btfgpu_ok(&[
+        "render",
+        s(&path),
+        "--view",
+        "0,0",
+        "--light",
+        "0,0",
+        "--out",
+        s(&png),
+    ]);
     assert!(png.is_file());
 }
 

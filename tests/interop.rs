@@ -19,7 +19,9 @@ use btfgpu::formats::image::ExrPrecision;
 use common::*;
 
 fn run(cmd: &mut Command) {
-    let out = cmd.output().unwrap_or_else(|e| panic!("cannot run {cmd:?}: {e}"));
+    let out = cmd
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {cmd:?}: {e}"));
     assert!(
         out.status.success(),
         "{cmd:?} failed:\n{}\n{}",
@@ -82,7 +84,8 @@ fn read_f32(path: &Path) -> Vec<f32> {
 /// Compares btf-extractor's decode of `file` with btfgpu's at several pairs.
 fn compare(py: &Path, file: &Path, pairs: &[(usize, usize)], work: &Path) -> f32 {
     let btf = FactorizedBtf::read(file).unwrap();
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/interop/decode_btf_extractor.py");
+    let script =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/interop/decode_btf_extractor.py");
     let mut cmd = Command::new(py);
     cmd.arg(&script).arg(file).arg(work);
     for (l, v) in pairs {
@@ -104,11 +107,25 @@ fn compare(py: &Path, file: &Path, pairs: &[(usize, usize)], work: &Path) -> f32
     let mut worst = 0f32;
     for (line, &(l, v)) in lines.iter().zip(pairs) {
         // The reader's angle key (degrees, 0.1 rounding) names our directions.
-        let key: Vec<f64> = line["key"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
-        let (lt, lp) = (btf.lights[l][0].to_degrees() as f64, btf.lights[l][1].to_degrees() as f64);
-        let (vt, vp) = (btf.views[v][0].to_degrees() as f64, btf.views[v][1].to_degrees() as f64);
+        let key: Vec<f64> = line["key"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        let (lt, lp) = (
+            btf.lights[l][0].to_degrees() as f64,
+            btf.lights[l][1].to_degrees() as f64,
+        );
+        let (vt, vp) = (
+            btf.views[v][0].to_degrees() as f64,
+            btf.views[v][1].to_degrees() as f64,
+        );
         let dphi = |a: f64, b: f64| ((a - b + 180.0).rem_euclid(360.0) - 180.0).abs();
-        assert!((key[0] - lt).abs() < 0.11 && (key[2] - vt).abs() < 0.11, "{key:?} vs {lt} {vt}");
+        assert!(
+            (key[0] - lt).abs() < 0.11 && (key[2] - vt).abs() < 0.11,
+            "{key:?} vs {lt} {vt}"
+        );
         if lt > 0.0 {
             assert!(dphi(key[1], lp) < 0.11, "{key:?} light phi {lp}");
         }
@@ -120,7 +137,11 @@ fn compare(py: &Path, file: &Path, pairs: &[(usize, usize)], work: &Path) -> f32
         for suffix in ["f32", "angles.f32"] {
             let theirs = read_f32(&work.join(format!("{l}_{v}.{suffix}")));
             assert_eq!(theirs.len(), ours.data.len());
-            for (px, (t, o)) in theirs.chunks_exact(3).zip(ours.data.chunks_exact(3)).enumerate() {
+            for (px, (t, o)) in theirs
+                .chunks_exact(3)
+                .zip(ours.data.chunks_exact(3))
+                .enumerate()
+            {
                 for c in 0..3 {
                     // BGR on their side, clamped to [0, 1].
                     let d = (t[2 - c] - o[c].clamp(0.0, 1.0)).abs();

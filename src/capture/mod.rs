@@ -195,7 +195,10 @@ impl Capture {
             )));
         }
         if manifest.version != 1 {
-            return Err(bad(format!("version {} is not supported (1 is)", manifest.version)));
+            return Err(bad(format!(
+                "version {} is not supported (1 is)",
+                manifest.version
+            )));
         }
         if manifest.width == 0 || manifest.height == 0 {
             return Err(bad(format!(
@@ -217,7 +220,10 @@ impl Capture {
             }
             for f in std::iter::once(&e.file).chain(e.mask.as_ref()) {
                 if !dir.join(f).is_file() {
-                    return Err(bad(format!("image {i}: file '{f}' does not exist in {}", dir.display())));
+                    return Err(bad(format!(
+                        "image {i}: file '{f}' does not exist in {}",
+                        dir.display()
+                    )));
                 }
             }
         }

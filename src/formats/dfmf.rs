@@ -126,7 +126,11 @@ pub enum DfmfError {
     },
     /// Bytes follow the last channel.
     #[error("{path}: {count} trailing bytes after the last channel, at byte offset {offset}")]
-    TrailingBytes { path: String, offset: u64, count: u64 },
+    TrailingBytes {
+        path: String,
+        offset: u64,
+        count: u64,
+    },
     /// The in-memory BTF is inconsistent and cannot be written.
     #[error("{path}: cannot write: {message}")]
     Inconsistent { path: String, message: String },
@@ -206,7 +210,11 @@ impl Header {
             n += 4 + self.xml.len() as u64;
         }
         if self.version > 3 {
-            n += 4 + self.channel_names.iter().map(|c| 4 + c.len() as u64).sum::<u64>();
+            n += 4 + self
+                .channel_names
+                .iter()
+                .map(|c| 4 + c.len() as u64)
+                .sum::<u64>();
         }
         n
     }
@@ -304,7 +312,11 @@ impl FactorizedBtf {
 
     /// The largest component count over the channels (the file's `components` field).
     pub fn max_components(&self) -> usize {
-        self.channels.iter().map(|c| c.components).max().unwrap_or(0)
+        self.channels
+            .iter()
+            .map(|c| c.components)
+            .max()
+            .unwrap_or(0)
     }
 
     /// Reads a DFMF file.
@@ -614,7 +626,7 @@ impl<R: Read> Cursor<'_, R> {
         count: u64,
     ) -> Result<Vec<f64>, DfmfError> {
         let size = scalar.size() as u64;
-        let bytes = count.checked_mul(size).unwrap_or(u64::MAX);
+        let bytes = count.saturating_mul(size);
         self.need(field, bytes)?;
         let mut out = Vec::with_capacity(count as usize);
         let mut buf = vec![0u8; (1usize << 16) * size as usize];
@@ -688,7 +700,11 @@ fn read_from<R: Read>(r: R, len: u64, path: &str) -> Result<FactorizedBtf, DfmfE
     let image_sensor = cur.text80("image sensor text")?;
     let light_source = cur.text80("light source text")?;
     let ppmm = cur.f32("ppmm")?;
-    let rgb_scale = [cur.f32("rgb scale")?, cur.f32("rgb scale")?, cur.f32("rgb scale")?];
+    let rgb_scale = [
+        cur.f32("rgb scale")?,
+        cur.f32("rgb scale")?,
+        cur.f32("rgb scale")?,
+    ];
     let cosine_flag = if version > 1 {
         let at = cur.offset;
         match cur.u32("cosine flag")? {
@@ -784,7 +800,10 @@ fn read_from<R: Read>(r: R, len: u64, path: &str) -> Result<FactorizedBtf, DfmfE
         }
     }
     for (what, list) in [("view direction", &views), ("light direction", &lights)] {
-        if let Some(i) = list.iter().position(|a| !a[0].is_finite() || !a[1].is_finite()) {
+        if let Some(i) = list
+            .iter()
+            .position(|a| !a[0].is_finite() || !a[1].is_finite())
+        {
             return Err(cur.invalid(what, at, format!("entry {i} is not finite")));
         }
     }
@@ -841,7 +860,11 @@ fn read_from<R: Read>(r: R, len: u64, path: &str) -> Result<FactorizedBtf, DfmfE
         let at = cur.offset;
         let c = cur.u32("channel components")? as u64;
         if c == 0 {
-            return Err(cur.invalid("channel components", at, format!("channel {ci} has 0 components")));
+            return Err(cur.invalid(
+                "channel components",
+                at,
+                format!("channel {ci} has 0 components"),
+            ));
         }
         let at_rows = cur.offset;
         let n_rows = cur.u32("rows")? as u64;
@@ -867,13 +890,21 @@ fn read_from<R: Read>(r: R, len: u64, path: &str) -> Result<FactorizedBtf, DfmfE
             .and_then(|n| n.checked_mul(scalar.size() as u64));
         match total {
             Some(t) if t <= cur.remaining() => {}
-            _ => {
+            Some(t) => {
+                return Err(DfmfError::Truncated {
+                    path: path.to_string(),
+                    field: "channel factors (C x (1 + rows + texels) scalars)",
+                    offset: at,
+                    needed: t,
+                    available: cur.remaining(),
+                })
+            }
+            None => {
                 return Err(cur.invalid(
                     "channel components",
                     at,
                     format!(
-                        "channel {ci}: {c} components x ({rows} rows + {texels} texels) of {size}-byte scalars need more than the {} bytes left",
-                        cur.remaining()
+                        "channel {ci}: {c} components x ({rows} rows + {texels} texels) overflow"
                     ),
                 ))
             }

@@ -100,7 +100,11 @@ pub fn read_exr_mask(path: &Path) -> std::result::Result<Image, ImageError> {
         });
     }
     let plane: Vec<f32> = list[0].sample_data.values_as_f32().collect();
-    Ok(interleave(layer.size.width(), layer.size.height(), &[plane]))
+    Ok(interleave(
+        layer.size.width(),
+        layer.size.height(),
+        &[plane],
+    ))
 }
 
 fn interleave(width: usize, height: usize, planes: &[Vec<f32>]) -> Image {

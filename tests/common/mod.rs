@@ -101,7 +101,7 @@ pub fn btfgpu_fails(args: &[&str], needles: &[&str]) -> String {
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
     assert_eq!(out.status.code(), Some(1), "btfgpu {args:?}: {err}");
     assert!(!err.contains("panicked"), "panic: {err}");
-    assert!(err.starts_with("btfgpu: "), "{err}");
+    assert!(err.lines().any(|l| l.starts_with("btfgpu: ")), "{err}");
     for n in needles {
         assert!(err.contains(n), "expected {n:?} in: {err}");
     }

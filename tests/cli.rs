@@ -1,0 +1,247 @@
+//! End-to-end bad input through the real binary: each case exits 1 with a `btfgpu:` message
+//! naming the file and what is wrong, never panics, and writes no output.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use btfgpu::capture::{CaptureWriter, Kind, Manifest, MANIFEST};
+use btfgpu::directions::Direction;
+use btfgpu::formats::image::{write_exr, ExrPrecision, Image};
+use common::*;
+
+const W: usize = 4;
+const H: usize = 3;
+
+fn image(channels: usize, value: f32) -> Image {
+    Image {
+        width: W,
+        height: H,
+        channels,
+        data: (0..W * H * channels)
+            .map(|i| value + 0.01 * i as f32)
+            .collect(),
+    }
+}
+
+/// A valid dense capture: 2 views x 2 lights, rgb.
+fn good_capture(root: &Path) -> PathBuf {
+    let dir = root.join("cap");
+    let mut w = CaptureWriter::new(&dir, W, H, ExrPrecision::Half).unwrap();
+    for v in [0.0, 30.0] {
+        for l in [10.0, 50.0] {
+            w.add(
+                Kind::Rgb,
+                Direction::from_degrees(v, 0.0),
+                Direction::from_degrees(l, 90.0),
+                &image(3, 0.2),
+            )
+            .unwrap();
+        }
+    }
+    w.finish().unwrap()
+}
+
+fn edit_manifest(dir: &Path, f: impl FnOnce(&mut Manifest)) {
+    let p = dir.join(MANIFEST);
+    let mut m: Manifest = serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+    f(&mut m);
+    std::fs::write(&p, serde_json::to_string(&m).unwrap()).unwrap();
+}
+
+/// Runs `compress` on a broken capture and checks the failure and that no output exists.
+fn compress_fails(root: &Path, cap: &Path, needles: &[&str]) {
+    let out = root.join("out.btf");
+    btfgpu_fails(&["compress", s(cap), "-c", "2", "--out", s(&out)], needles);
+    assert!(!out.exists());
+    let leftovers: Vec<_> = files_in(root)
+        .into_iter()
+        .filter(|f| f.contains("partial"))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+#[test]
+fn good_capture_compresses_and_renders() {
+    let root = scratch("cli-good");
+    let cap = good_capture(&root);
+    let out = root.join("out.btf");
+    btfgpu_ok(&["compress", s(&cap), "-c", "2", "--out", s(&out)]);
+    assert!(out.is_file());
+    let png = root.join("img.png");
+    btfgpu_ok(&["render", s(&cap), "--image", "3", "--out", s(&png)]);
+    assert!(png.is_file());
+}
+
+#[test]
+fn missing_manifest_and_invalid_json() {
+    let root = scratch("cli-manifest");
+    let cap = good_capture(&root);
+    std::fs::write(cap.join(MANIFEST), "{not json").unwrap();
+    compress_fails(&root, &cap, &["manifest.json", "invalid manifest"]);
+    std::fs::remove_file(cap.join(MANIFEST)).unwrap();
+    compress_fails(&root, &cap, &["manifest.json", "No such file"]);
+}
+
+#[test]
+fn manifest_naming_a_missing_file() {
+    let root = scratch("cli-missing-file");
+    let cap = good_capture(&root);
+    std::fs::remove_file(cap.join("img-00002.exr")).unwrap();
+    compress_fails(&root, &cap, &["img-00002.exr", "does not exist"]);
+}
+
+#[test]
+fn wrong_channel_names() {
+    let root = scratch("cli-channels");
+    let cap = good_capture(&root);
+    edit_manifest(&cap, |m| m.images[1].kind = Kind::Mono);
+    compress_fails(&root, &cap, &["img-00001.exr", "missing channel 'Y'"]);
+}
+
+#[test]
+fn mismatched_image_size() {
+    let root = scratch("cli-size");
+    let cap = good_capture(&root);
+    let big = Image {
+        width: W + 1,
+        height: H,
+        channels: 3,
+        data: vec![0.5; (W + 1) * H * 3],
+    };
+    write_exr(
+        &cap.join("img-00003.exr"),
+        &big,
+        &["R", "G", "B"],
+        ExrPrecision::Float,
+    )
+    .unwrap();
+    compress_fails(
+        &root,
+        &cap,
+        &["img-00003.exr", "image is 5x3, the manifest says 4x3"],
+    );
+}
+
+#[test]
+fn nan_pixels() {
+    let root = scratch("cli-nan");
+    let cap = good_capture(&root);
+    let mut img = image(3, 0.3);
+    img.data[3 * (2 * W + 1) + 1] = f32::NAN;
+    write_exr(
+        &cap.join("img-00000.exr"),
+        &img,
+        &["R", "G", "B"],
+        ExrPrecision::Float,
+    )
+    .unwrap();
+    compress_fails(
+        &root,
+        &cap,
+        &["img-00000.exr", "pixel (x 1, y 2) channel 1 is not finite"],
+    );
+}
+
+#[test]
+fn not_dense_and_outside_hemisphere() {
+    let root = scratch("cli-dense");
+    let cap = good_capture(&root);
+    edit_manifest(&cap, |m| {
+        m.images.pop();
+    });
+    compress_fails(
+        &root,
+        &cap,
+        &["not a dense capture", "1 of 4 view-light pairs are missing"],
+    );
+    edit_manifest(&cap, |m| m.images[0].light.theta = 120.0);
+    compress_fails(
+        &root,
+        &cap,
+        &["manifest.json", "not in the sample hemisphere"],
+    );
+    edit_manifest(&cap, |m| {
+        m.images[0].light.theta = 10.0;
+        let dup = m.images[0].clone();
+        m.images.push(dup);
+    });
+    compress_fails(&root, &cap, &["have the same view and light"]);
+    edit_manifest(&cap, |m| m.format = "other".into());
+    compress_fails(&root, &cap, &["format is \"other\""]);
+}
+
+#[test]
+fn corrupt_btf_for_info_and_render() {
+    let root = scratch("cli-corrupt-btf");
+    let set = ubo_subset(3);
+    let btf = random_btf(
+        &set,
+        &set,
+        3,
+        2,
+        [2, 1, 1],
+        btfgpu::formats::dfmf::Scalar::F16,
+        3,
+    );
+    let good = root.join("good.btf");
+    btf.write(&good).unwrap();
+    let bytes = std::fs::read(&good).unwrap();
+    let cut = root.join("cut.btf");
+    std::fs::write(&cut, &bytes[..bytes.len() - 7]).unwrap();
+    btfgpu_fails(&["info", s(&cut)], &["cut.btf", "truncated", "byte offset"]);
+    let out = root.join("x.png");
+    btfgpu_fails(
+        &[
+            "render",
+            s(&cut),
+            "--view",
+            "0,0",
+            "--light",
+            "0,0",
+            "--out",
+            s(&out),
+        ],
+        &["cut.btf", "truncated"],
+    );
+    assert!(!out.exists());
+    std::fs::write(&cut, b"hello").unwrap();
+    btfgpu_fails(&["info", s(&cut)], &["cut.btf", "not a DFMF file"]);
+    btfgpu_fails(&["info", s(&root.join("none.btf"))], &["none.btf"]);
+    btfgpu_fails(
+        &[
+            "render",
+            s(&good),
+            "--view",
+            "0,0",
+            "--light",
+            "0,0",
+            "--out",
+            s(&root.join("x.jpg")),
+        ],
+        &["must end in .exr or .png"],
+    );
+    btfgpu_fails(&["render", s(&good), "--out", s(&out)], &["--view"]);
+    // clap's own errors exit 2.
+    let o = btfgpu(&[
+        "render",
+        s(&good),
+        "--view",
+        "100,0",
+        "--light",
+        "0,0",
+        "--out",
+        s(&out),
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("upper hemisphere"));
+    assert!(!out.exists());
+}
+
+#[test]
+fn every_command_has_help() {
+    for cmd in ["info", "render", "compress", "example"] {
+        let out = btfgpu_ok(&[cmd, "--help"]);
+        assert!(out.contains("Usage"), "{cmd}: {out}");
+    }
+}
