@@ -101,9 +101,15 @@ pub struct CompressArgs {
     /// Extra working rank while streaming (accuracy when the data's rank is higher).
     #[arg(long, default_value_t = 16)]
     pub oversample: usize,
-    /// Images folded into the factorization per step.
-    #[arg(long, default_value_t = 302)]
+    /// Images folded into the factorization per step (0: automatic, from the rank).
+    #[arg(long, default_value_t = 0)]
     pub block_rows: usize,
+    /// Mark the data as multiplied by the light's cosine (the header's cosine flag).
+    #[arg(long)]
+    pub cosine_flag: bool,
+    /// Print time and peak memory at the end.
+    #[arg(long, short = 'v')]
+    pub verbose: bool,
 }
 
 #[derive(Debug, Args)]
@@ -158,6 +164,17 @@ fn bar(len: u64, what: &str) -> ProgressBar {
         .progress_chars("=> "),
     );
     pb
+}
+
+/// Prints elapsed time and peak memory (`--verbose`).
+fn report_resources(start: std::time::Instant) {
+    let peak = crate::peak_memory_bytes()
+        .map(|b| format!("{:.2} GiB", b as f64 / (1u64 << 30) as f64))
+        .unwrap_or_else(|| "unknown".into());
+    eprintln!(
+        "time {:.2} s, peak memory {peak}",
+        start.elapsed().as_secs_f64()
+    );
 }
 
 fn info(a: &InfoArgs) -> Result<()> {
@@ -219,9 +236,9 @@ fn info(a: &InfoArgs) -> Result<()> {
         btf.rows()
     );
     let model = match btf.color_model {
-        11 => "11 (log Y, U/Y, V/Y)",
-        0 => "0 (plain channels)",
-        _ => "unknown",
+        11 => "(log Y, U/Y, V/Y)",
+        0 => "(plain channels)",
+        _ => "(unknown)",
     };
     println!("color model     {} {model}", btf.color_model);
     for (c, n) in btf.channels.iter().zip(&names) {
@@ -310,9 +327,6 @@ fn compress_cmd(a: &CompressArgs) -> Result<()> {
     if a.components == 0 {
         bail!("--components must be at least 1");
     }
-    if a.block_rows == 0 {
-        bail!("--block-rows must be at least 1");
-    }
     let cap = Capture::open(&a.capture)?;
     let layout = DenseLayout::of(&cap)?;
     let rows = layout.image_of_row.len();
@@ -339,12 +353,17 @@ fn compress_cmd(a: &CompressArgs) -> Result<()> {
     })
     .with_context(|| format!("compressing {}", a.capture.display()))?;
     pb.finish_and_clear();
+    let mut btf = btf;
+    btf.header.cosine_flag = a.cosine_flag;
     btf.write(&a.out)?;
     eprintln!(
         "wrote {} in {:.1} s",
         a.out.display(),
         start.elapsed().as_secs_f64()
     );
+    if a.verbose {
+        report_resources(start);
+    }
     Ok(())
 }
 
@@ -365,7 +384,9 @@ fn example_cmd(a: &ExampleArgs) -> Result<()> {
     let channels =
         crate::compress::compress(&mut mat, &params, &mut |d| pb.set_position(d as u64))?;
     pb.finish_and_clear();
-    let btf = FactorizedBtf::model11(&views, &lights, a.size, a.size, channels);
+    let mut btf = FactorizedBtf::model11(&views, &lights, a.size, a.size, channels);
+    // The example's values include the light's cosine.
+    btf.header.cosine_flag = true;
     let btf_path = a.out.join("example.btf");
     btf.write(&btf_path)?;
     // A grid: rows are view zeniths, columns light azimuths.

@@ -6,9 +6,9 @@
 //! incremental SVD step (Brand 2002):
 //!
 //! ```text
-//! [W diag(s) | B^T] = Q R            (thin QR, texels x (k + b))
-//! R = P S Z^T                        (SVD of the small factor)
-//! W <- Q P[:, :k],  s <- S[:k],  U <- [[U, 0], [0, I]] Z[:, :k]
+//! M = [W diag(s) | B^T]              (texels x (k + b))
+//! M^T M = Z S^2 Z^T                  (eigendecomposition of the small Gram matrix)
+//! W <- M Z[:, :k] S[:k]^-1,  s <- S[:k],  U <- [[U, 0], [0, I]] Z[:, :k]
 //! ```
 //!
 //! which is exact when the data's rank is at most `k`; otherwise each step discards the
@@ -29,8 +29,8 @@ pub enum CompressError {
     /// The data source failed (an unreadable image, say).
     #[error(transparent)]
     Source(Box<dyn std::error::Error + Send + Sync>),
-    /// The SVD of a small factor did not converge.
-    #[error("SVD did not converge while folding in rows {start}..{end}")]
+    /// The eigendecomposition of a small Gram matrix did not converge.
+    #[error("eigendecomposition did not converge while folding in rows {start}..{end}")]
     Svd { start: usize, end: usize },
     /// Parameters that cannot work.
     #[error("invalid compression parameters: {0}")]
@@ -62,7 +62,7 @@ pub struct CompressParams {
     /// Extra working rank during streaming (improves accuracy when the data's rank is
     /// above `components`).
     pub oversample: usize,
-    /// Rows folded in per step.
+    /// Rows folded in per step; 0 picks [`auto_block_rows`] of the working rank.
     pub block_rows: usize,
     /// Scalar type of the written factors.
     pub scalar: Scalar,
@@ -75,12 +75,22 @@ impl Default for CompressParams {
         Self {
             components: 32,
             oversample: 16,
-            block_rows: 302,
+            block_rows: 0,
             scalar: Scalar::F16,
             par: Par::rayon(0),
         }
     }
 }
+
+/// Rows per step for working rank `k`: a step costs about `texels * (k + b)^2` flops for
+/// `b` rows, least per row near `b = k`; larger blocks keep the matrix products efficient
+/// and amortise the left-factor update (measured with `btfgpu example`).
+pub fn auto_block_rows(k: usize) -> usize {
+    (2 * k).max(BLOCK_ROWS_MIN)
+}
+
+/// Smallest automatic block.
+pub const BLOCK_ROWS_MIN: usize = 96;
 
 /// A rank-k factorization of the rows seen so far.
 pub struct IncrementalSvd {
@@ -107,11 +117,15 @@ impl IncrementalSvd {
     }
 
     /// Folds in a block of rows (`b` x cols).
-    pub fn push(
-        &mut self,
-        block: MatRef<'_, f64>,
-        par: Par,
-    ) -> Result<(), faer::linalg::svd::SvdError> {
+    ///
+    /// `M = [W diag(s) | B^T]` has the same singular values as the stacked rows, and its
+    /// small Gram matrix `G = M^T M = Z Lambda Z^T` gives them without a QR of the tall
+    /// `M`: the new right factor is `M Z Lambda^-1/2` and the new left factor
+    /// `[[U, 0], [0, I]] Z`. `G` is formed from the actual `W`, so any loss of
+    /// orthogonality in `W` does not accumulate from block to block.
+    pub fn push(&mut self, block: MatRef<'_, f64>, par: Par) -> Result<(), faer::linalg::evd::EvdError> {
+        use faer::linalg::matmul::matmul;
+        use faer::Accum;
         let k = self.s.len();
         let b = block.nrows();
         let cols = self.w.nrows();
@@ -119,55 +133,49 @@ impl IncrementalSvd {
         if b == 0 {
             return Ok(());
         }
-        let mut m = Mat::<f64>::zeros(cols, k + b);
+        let n = k + b;
+        let mut m = Mat::<f64>::zeros(cols, n);
         for j in 0..k {
             let s = self.s[j];
-            for i in 0..cols {
-                m[(i, j)] = self.w[(i, j)] * s;
+            let (src, dst) = (self.w.col(j), m.col_mut(j));
+            for (d, &x) in dst.iter_mut().zip(src.iter()) {
+                *d = x * s;
             }
         }
-        m.as_mut()
-            .submatrix_mut(0, k, cols, b)
-            .copy_from(block.transpose());
-        let qr = m.qr();
-        let q = qr.compute_thin_Q();
-        let r = qr.thin_R().to_owned();
-        let svd = r.thin_svd()?;
-        let (p, sv, z) = (svd.U(), svd.S().column_vector(), svd.V());
-        let r_dim = sv.nrows();
-        // Keep at most k_max, and drop exact zeros (rank-deficient data).
-        let smax = if r_dim > 0 { sv[0] } else { 0.0 };
-        let mut k_new = r_dim.min(self.k_max);
-        while k_new > 0 && sv[k_new - 1] <= smax * 1e-15 {
+        m.as_mut().subcols_mut(k, b).copy_from(block.transpose());
+        let mut g = Mat::<f64>::zeros(n, n);
+        matmul(g.as_mut(), Accum::Replace, m.transpose(), m.as_ref(), 1.0, par);
+        let evd = g.self_adjoint_eigen(faer::Side::Lower)?;
+        let (z, lambda) = (evd.U(), evd.S().column_vector());
+        // Eigenvalues come in nondecreasing order; take the largest first.
+        let lmax = lambda[n - 1].max(0.0);
+        let mut k_new = n.min(self.k_max);
+        // Directions at rounding level of the Gram matrix carry no data.
+        while k_new > 0 && lambda[n - k_new] <= lmax * 1e-24 {
             k_new -= 1;
         }
+        let order: Vec<usize> = (0..k_new).map(|i| n - 1 - i).collect();
+        let sigma: Vec<f64> = order.iter().map(|&i| lambda[i].sqrt()).collect();
+        let zk = Mat::<f64>::from_fn(n, k_new, |r, c| z[(r, order[c])]);
+        let zk_scaled = Mat::<f64>::from_fn(n, k_new, |r, c| zk[(r, c)] / sigma[c]);
         let mut w = Mat::<f64>::zeros(cols, k_new);
-        faer::linalg::matmul::matmul(
-            w.as_mut(),
-            faer::Accum::Replace,
-            q.as_ref(),
-            p.subcols(0, k_new),
-            1.0,
-            par,
-        );
+        matmul(w.as_mut(), Accum::Replace, m.as_ref(), zk_scaled.as_ref(), 1.0, par);
         let rows_old = self.u.nrows();
         let mut u = Mat::<f64>::zeros(rows_old + b, k_new);
         if k > 0 {
-            faer::linalg::matmul::matmul(
+            matmul(
                 u.as_mut().subrows_mut(0, rows_old),
-                faer::Accum::Replace,
+                Accum::Replace,
                 self.u.as_ref(),
-                z.submatrix(0, 0, k, k_new),
+                zk.as_ref().subrows(0, k),
                 1.0,
                 par,
             );
         }
-        u.as_mut()
-            .subrows_mut(rows_old, b)
-            .copy_from(z.submatrix(k, 0, b, k_new));
+        u.as_mut().subrows_mut(rows_old, b).copy_from(zk.as_ref().subrows(k, b));
         self.u = u;
         self.w = w;
-        self.s = (0..k_new).map(|i| sv[i]).collect();
+        self.s = sigma;
         Ok(())
     }
 
@@ -219,17 +227,16 @@ pub fn compress(
             "components must be at least 1".into(),
         ));
     }
-    if params.block_rows == 0 {
-        return Err(CompressError::Params(
-            "block_rows must be at least 1".into(),
-        ));
-    }
     let k_max = params.components + params.oversample;
+    let block_rows = match params.block_rows {
+        0 => auto_block_rows(k_max),
+        b => b,
+    };
     let mut svds: Vec<IncrementalSvd> =
         (0..nch).map(|_| IncrementalSvd::new(cols, k_max)).collect();
     let mut start = 0;
     while start < rows {
-        let end = (start + params.block_rows).min(rows);
+        let end = (start + block_rows).min(rows);
         let mut blocks: Vec<Mat<f64>> = (0..nch).map(|_| Mat::zeros(end - start, cols)).collect();
         source
             .fill(start, end, &mut blocks)

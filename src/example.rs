@@ -15,7 +15,8 @@ struct Texel {
     diffuse: [f64; 3],
     specular: f64,
     alpha: f64,
-    normal: glam::DVec3,
+    /// Local frame: tangent, bitangent, normal.
+    frame: [glam::DVec3; 3],
 }
 
 /// A procedural tiled material: diffuse color and gloss vary over bumpy cells.
@@ -52,11 +53,12 @@ impl ExampleMaterial {
                     _ => [0.15, 0.45, 0.20],
                 };
                 let groove = 1.0 - 0.8 * (-(fu.abs().max(fv.abs()) - 0.5).abs() * 30.0).exp();
+                let tangent = glam::DVec3::Y.cross(normal).normalize();
                 texels.push(Texel {
                     diffuse: diffuse.map(|c| c * groove),
                     specular: if cell % 2 == 0 { 0.08 } else { 0.02 },
                     alpha: if cell % 2 == 0 { 0.15 } else { 0.35 },
-                    normal,
+                    frame: [tangent, normal.cross(tangent), normal],
                 });
             }
         }
@@ -91,13 +93,16 @@ impl ExampleMaterial {
 
     /// Linear RGB reflectance (times the light cosine) of texel `t` at a view and light.
     pub fn rgb(&self, t: usize, view: Direction, light: Direction) -> [f64; 3] {
+        self.rgb_vec(t, view.to_vec(), light.to_vec())
+    }
+
+    /// [`ExampleMaterial::rgb`] for unit vectors.
+    fn rgb_vec(&self, t: usize, view: glam::DVec3, light: glam::DVec3) -> [f64; 3] {
         let p = &self.texels[t];
         // Rotate into the texel's local frame by the tilt of its normal.
-        let n = p.normal;
-        let tangent = glam::DVec3::Y.cross(n).normalize();
-        let bitangent = n.cross(tangent);
-        let local = |d: glam::DVec3| glam::DVec3::new(d.dot(tangent), d.dot(bitangent), d.dot(n));
-        let (v, l) = (local(view.to_vec()), local(light.to_vec()));
+        let [tx, ty, n] = p.frame;
+        let local = |d: glam::DVec3| glam::DVec3::new(d.dot(tx), d.dot(ty), d.dot(n));
+        let (v, l) = (local(view), local(light));
         if v.z <= 0.0 || l.z <= 0.0 {
             return [1e-4; 3];
         }
@@ -138,9 +143,10 @@ impl RowSource for ExampleMaterial {
         let rows: Vec<Vec<[f64; 3]>> = (start..end)
             .into_par_iter()
             .map(|row| {
-                let (v, l) = (self.views.get(row / nl), self.lights.get(row % nl));
+                let v = self.views.get(row / nl).to_vec();
+                let l = self.lights.get(row % nl).to_vec();
                 (0..cols)
-                    .map(|t| color::encode(self.rgb(t, v, l)).expect("finite"))
+                    .map(|t| color::encode(self.rgb_vec(t, v, l)).expect("finite"))
                     .collect()
             })
             .collect();
@@ -152,5 +158,21 @@ impl RowSource for ExampleMaterial {
             }
         }
         Ok(())
+    }
+}
+
+impl ExampleMaterial {
+    /// The linear RGB image at a view and light (3 channels, row 0 at the top).
+    pub fn rgb_image(&self, view: Direction, light: Direction) -> crate::formats::image::Image {
+        let (v, l) = (view.to_vec(), light.to_vec());
+        let data = (0..self.width * self.height)
+            .flat_map(|t| self.rgb_vec(t, v, l).map(|x| x as f32))
+            .collect();
+        crate::formats::image::Image {
+            width: self.width,
+            height: self.height,
+            channels: 3,
+            data,
+        }
     }
 }

@@ -117,15 +117,33 @@ pub fn write_dense_from_btf(
 ) -> Result<std::path::PathBuf, CaptureError> {
     let mut w = super::CaptureWriter::new(dir, btf.width, btf.height, precision)?;
     let (views, lights) = (btf.view_set(), btf.light_set());
-    for v in 0..views.len() {
-        for l in 0..lights.len() {
-            let img = crate::render::decode_rgb(btf, v, l).map_err(|e| CaptureError::Manifest {
-                path: dir.display().to_string(),
-                message: e.to_string(),
+    let nl = lights.len();
+    let rows = views.len() * nl;
+    // Decode and write a view's worth of images in parallel, list them in row order.
+    let mut done = 0;
+    for chunk_start in (0..rows).step_by(nl.max(64)) {
+        let chunk_end = (chunk_start + nl.max(64)).min(rows);
+        (chunk_start..chunk_end)
+            .into_par_iter()
+            .try_for_each(|row| {
+                let img = crate::render::decode_rgb(btf, row / nl, row % nl).map_err(|e| {
+                    CaptureError::Manifest {
+                        path: dir.display().to_string(),
+                        message: e.to_string(),
+                    }
+                })?;
+                w.write_file(&dense_file_name(row), Kind::Rgb, &img)
             })?;
-            w.add(Kind::Rgb, views.get(v), lights.get(l), &img)?;
-            progress(v * lights.len() + l + 1);
+        for row in chunk_start..chunk_end {
+            w.push_entry(&dense_file_name(row), Kind::Rgb, views.get(row / nl), lights.get(row % nl));
         }
+        done = chunk_end;
+        progress(done);
     }
+    debug_assert_eq!(done, rows);
     w.finish()
+}
+
+fn dense_file_name(row: usize) -> String {
+    format!("img-{row:05}.exr")
 }

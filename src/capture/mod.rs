@@ -454,8 +454,21 @@ impl CaptureWriter {
         light: Direction,
         img: &Image,
     ) -> Result<(), CaptureError> {
+        self.write_file(file, kind, img)?;
+        self.push_entry(file, kind, view, light);
+        Ok(())
+    }
+
+    /// Writes an image file without listing it yet (callable from several threads);
+    /// [`CaptureWriter::push_entry`] lists it.
+    pub fn write_file(&self, file: &str, kind: Kind, img: &Image) -> Result<(), CaptureError> {
         let dir = self.tmp.as_ref().expect("not finished").path();
         image::write_exr(&dir.join(file), img, kind.channel_names(), self.precision)?;
+        Ok(())
+    }
+
+    /// Lists an image written by [`CaptureWriter::write_file`] in the manifest.
+    pub fn push_entry(&mut self, file: &str, kind: Kind, view: Direction, light: Direction) {
         self.manifest.images.push(Entry {
             file: file.to_string(),
             kind,
@@ -463,7 +476,6 @@ impl CaptureWriter {
             light: Angles::from_direction(light),
             mask: None,
         });
-        Ok(())
     }
 
     /// Writes the manifest and moves the folder into place.
