@@ -15,7 +15,10 @@ use btfgpu::formats::image::ExrPrecision;
 use rayon::prelude::*;
 
 fn main() {
-    let args: Vec<String> = std::env::args().skip(1).filter(|a| !a.starts_with("--")).collect();
+    let args: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with("--"))
+        .collect();
     let components: usize = args.first().and_then(|a| a.parse().ok()).unwrap_or(32);
     let size: usize = args.get(1).and_then(|a| a.parse().ok()).unwrap_or(128);
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target/bench-data");
@@ -31,20 +34,39 @@ fn main() {
         let mut w = CaptureWriter::new(&cap, size, size, ExrPrecision::Float).unwrap();
         (0..rows).into_par_iter().for_each(|row| {
             let img = mat.rgb_image(views.get(row / nl), lights.get(row % nl));
-            w.write_file(&format!("img-{row:05}.exr"), Kind::Rgb, &img).unwrap();
+            w.write_file(&format!("img-{row:05}.exr"), Kind::Rgb, &img)
+                .unwrap();
         });
         for row in 0..rows {
-            w.push_entry(&format!("img-{row:05}.exr"), Kind::Rgb, views.get(row / nl), lights.get(row % nl));
+            w.push_entry(
+                &format!("img-{row:05}.exr"),
+                Kind::Rgb,
+                views.get(row / nl),
+                lights.get(row % nl),
+            );
         }
         w.finish().unwrap();
-        eprintln!("wrote {rows} images of {size} x {size} in {:.1} s", t.elapsed().as_secs_f64());
+        eprintln!(
+            "wrote {rows} images of {size} x {size} in {:.1} s",
+            t.elapsed().as_secs_f64()
+        );
     }
     let out = root.join(format!("dense-ubo2014-{size}-c{components}.btf"));
     let bin = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target/release/btfgpu");
-    assert!(bin.is_file(), "build the binary first: cargo build --release");
+    assert!(
+        bin.is_file(),
+        "build the binary first: cargo build --release"
+    );
     let t = Instant::now();
     let status = Command::new(&bin)
-        .args(["compress", cap.to_str().unwrap(), "--components", &components.to_string(), "--verbose", "--out"])
+        .args([
+            "compress",
+            cap.to_str().unwrap(),
+            "--components",
+            &components.to_string(),
+            "--verbose",
+            "--out",
+        ])
         .arg(&out)
         .status()
         .unwrap();

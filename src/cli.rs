@@ -32,14 +32,53 @@ pub enum Command {
     Render(RenderArgs),
     /// Compress a dense capture folder into a DFMF .btf (color model 11, truncated SVD).
     Compress(CompressArgs),
+    /// Learn a class basis from DFMF .btf files (per-material SVD, eigenspace merging).
+    Basis(BasisArgs),
     /// Run the pipeline on the built-in example material: compress it, write the .btf and
     /// a PNG grid of decoded images.
     Example(ExampleArgs),
 }
 
 #[derive(Debug, Args)]
+pub struct BasisArgs {
+    /// Output basis file (safetensors).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The class's materials: DFMF .btf files in color model 11, one direction set.
+    #[arg(required = true)]
+    pub files: Vec<PathBuf>,
+    /// Rank per channel: K for all three, or KY,KC for luminance and the two color channels.
+    #[arg(long, value_parser = parse_ranks, default_value = "512")]
+    pub rank: crate::basis::Ranks,
+    /// Leave out the material with this file stem (leave-one-out studies).
+    #[arg(long)]
+    pub exclude: Vec<String>,
+    /// Print time and peak memory at the end.
+    #[arg(long, short = 'v')]
+    pub verbose: bool,
+}
+
+fn parse_ranks(s: &str) -> std::result::Result<crate::basis::Ranks, String> {
+    let parse = |x: &str| -> std::result::Result<usize, String> {
+        match x.trim().parse::<usize>() {
+            Ok(0) | Err(_) => Err(format!("rank {x:?} is not a positive integer")),
+            Ok(k) => Ok(k),
+        }
+    };
+    let parts: Vec<&str> = s.split(',').collect();
+    match parts[..] {
+        [k] => Ok(crate::basis::Ranks([parse(k)?; 3])),
+        [ky, kc] => {
+            let kc = parse(kc)?;
+            Ok(crate::basis::Ranks([parse(ky)?, kc, kc]))
+        }
+        _ => Err(format!("expected K or KY,KC, got {s:?}")),
+    }
+}
+
+#[derive(Debug, Args)]
 pub struct InfoArgs {
-    /// The .btf file.
+    /// The .btf or .basis file.
     pub file: PathBuf,
     /// Print one JSON object instead of text.
     #[arg(long)]
@@ -150,6 +189,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Info(a) => info(&a),
         Command::Render(a) => render_cmd(&a),
         Command::Compress(a) => compress_cmd(&a),
+        Command::Basis(a) => basis_cmd(&a),
         Command::Example(a) => example_cmd(&a),
     }
 }
@@ -177,7 +217,134 @@ fn report_resources(start: std::time::Instant) {
     );
 }
 
+fn is_dfmf(path: &Path) -> Result<bool> {
+    use std::io::Read;
+    let mut f = std::fs::File::open(path).with_context(|| format!("{}", path.display()))?;
+    let mut head = [0u8; 5];
+    let n = f
+        .read(&mut head)
+        .with_context(|| format!("{}", path.display()))?;
+    Ok(head[..n] == b"!DFMF"[..n] && n == 5 || path.extension().is_some_and(|e| e == "btf"))
+}
+
+fn stem(path: &Path) -> String {
+    path.file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
+fn basis_info(a: &InfoArgs) -> Result<()> {
+    let basis = crate::basis::Basis::load(&a.file)?;
+    let ranks: Vec<usize> = basis.channels.iter().map(|c| c.rank()).collect();
+    if a.json {
+        let channels: Vec<serde_json::Value> = crate::basis::CHANNEL_NAMES
+            .iter()
+            .zip(&basis.channels)
+            .map(|(n, c)| {
+                serde_json::json!({"name": n, "rank": c.rank(),
+                    "sigma_first": c.sigma.first(), "sigma_last": c.sigma.last()})
+            })
+            .collect();
+        let obj = serde_json::json!({
+            "file": a.file.display().to_string(),
+            "format": crate::basis::BASIS_FORMAT,
+            "views": basis.views.len(),
+            "lights": basis.lights.len(),
+            "rows": basis.rows(),
+            "color_model": 11,
+            "materials": basis.materials,
+            "channels": channels,
+        });
+        println!("{}", serde_json::to_string_pretty(&obj)?);
+        return Ok(());
+    }
+    println!("file            {}", a.file.display());
+    println!(
+        "format          {} version {}",
+        crate::basis::BASIS_FORMAT,
+        crate::basis::BASIS_VERSION
+    );
+    println!(
+        "directions      {} views x {} lights = {} rows",
+        basis.views.len(),
+        basis.lights.len(),
+        basis.rows()
+    );
+    println!("color model     11 (log Y, U/Y, V/Y)");
+    println!("materials       {}", basis.materials.join(", "));
+    for ((n, c), k) in crate::basis::CHANNEL_NAMES
+        .iter()
+        .zip(&basis.channels)
+        .zip(ranks)
+    {
+        let first = c.sigma.first().copied().unwrap_or(0.0);
+        let last = c.sigma.last().copied().unwrap_or(0.0);
+        println!("channel {n:<7} rank {k}, singular values {first:.4e} .. {last:.4e}");
+    }
+    Ok(())
+}
+
+fn basis_cmd(a: &BasisArgs) -> Result<()> {
+    let start = std::time::Instant::now();
+    let stems: Vec<String> = a.files.iter().map(|f| stem(f)).collect();
+    for ex in &a.exclude {
+        if !stems.contains(ex) {
+            bail!(
+                "--exclude {ex}: no input file has that stem (inputs: {})",
+                stems.join(", ")
+            );
+        }
+    }
+    let files: Vec<(&PathBuf, &String)> = a
+        .files
+        .iter()
+        .zip(&stems)
+        .filter(|(_, s)| !a.exclude.contains(s))
+        .collect();
+    if files.is_empty() {
+        bail!("no materials left after --exclude");
+    }
+    let mut learner = crate::basis::BasisLearner::new(faer::Par::rayon(0));
+    let pb = bar(files.len() as u64, "basis");
+    for (path, name) in &files {
+        pb.set_message(name.to_string());
+        let btf = FactorizedBtf::read(path)?;
+        learner
+            .add(name, &btf)
+            .with_context(|| format!("adding {}", path.display()))?;
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    let (basis, caps) = learner.finish(a.rank)?;
+    for c in &caps {
+        eprintln!(
+            "warning: channel {}: rank {} requested, the data support {}; the basis has rank {}",
+            c.channel, c.requested, c.available, c.available
+        );
+    }
+    basis.save(&a.out)?;
+    let ranks: Vec<String> = basis
+        .channels
+        .iter()
+        .map(|c| c.rank().to_string())
+        .collect();
+    eprintln!(
+        "wrote {}: {} materials, {} rows, ranks Y,U,V = {}",
+        a.out.display(),
+        basis.materials.len(),
+        basis.rows(),
+        ranks.join(",")
+    );
+    if a.verbose {
+        report_resources(start);
+    }
+    Ok(())
+}
+
 fn info(a: &InfoArgs) -> Result<()> {
+    if !is_dfmf(&a.file)? {
+        return basis_info(a);
+    }
     let btf = FactorizedBtf::read(&a.file)?;
     let h = &btf.header;
     let names: Vec<String> = if h.version > 3 {

@@ -123,7 +123,11 @@ impl IncrementalSvd {
     /// `M`: the new right factor is `M Z Lambda^-1/2` and the new left factor
     /// `[[U, 0], [0, I]] Z`. `G` is formed from the actual `W`, so any loss of
     /// orthogonality in `W` does not accumulate from block to block.
-    pub fn push(&mut self, block: MatRef<'_, f64>, par: Par) -> Result<(), faer::linalg::evd::EvdError> {
+    pub fn push(
+        &mut self,
+        block: MatRef<'_, f64>,
+        par: Par,
+    ) -> Result<(), faer::linalg::evd::EvdError> {
         use faer::linalg::matmul::matmul;
         use faer::Accum;
         let k = self.s.len();
@@ -144,7 +148,14 @@ impl IncrementalSvd {
         }
         m.as_mut().subcols_mut(k, b).copy_from(block.transpose());
         let mut g = Mat::<f64>::zeros(n, n);
-        matmul(g.as_mut(), Accum::Replace, m.transpose(), m.as_ref(), 1.0, par);
+        matmul(
+            g.as_mut(),
+            Accum::Replace,
+            m.transpose(),
+            m.as_ref(),
+            1.0,
+            par,
+        );
         let evd = g.self_adjoint_eigen(faer::Side::Lower)?;
         let (z, lambda) = (evd.U(), evd.S().column_vector());
         // Eigenvalues come in nondecreasing order; take the largest first.
@@ -159,7 +170,14 @@ impl IncrementalSvd {
         let zk = Mat::<f64>::from_fn(n, k_new, |r, c| z[(r, order[c])]);
         let zk_scaled = Mat::<f64>::from_fn(n, k_new, |r, c| zk[(r, c)] / sigma[c]);
         let mut w = Mat::<f64>::zeros(cols, k_new);
-        matmul(w.as_mut(), Accum::Replace, m.as_ref(), zk_scaled.as_ref(), 1.0, par);
+        matmul(
+            w.as_mut(),
+            Accum::Replace,
+            m.as_ref(),
+            zk_scaled.as_ref(),
+            1.0,
+            par,
+        );
         let rows_old = self.u.nrows();
         let mut u = Mat::<f64>::zeros(rows_old + b, k_new);
         if k > 0 {
@@ -172,7 +190,9 @@ impl IncrementalSvd {
                 par,
             );
         }
-        u.as_mut().subrows_mut(rows_old, b).copy_from(zk.as_ref().subrows(k, b));
+        u.as_mut()
+            .subrows_mut(rows_old, b)
+            .copy_from(zk.as_ref().subrows(k, b));
         self.u = u;
         self.w = w;
         self.s = sigma;

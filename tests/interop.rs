@@ -44,7 +44,7 @@ fn build_python() -> PathBuf {
     let py = venv.join("bin/python");
     let ok = py.is_file()
         && Command::new(&py)
-            .args(["-c", "import btf_extractor"])
+            .args(["-c", "import btf_extractor, safetensors.numpy"])
             .output()
             .is_ok_and(|o| o.status.success());
     if !ok {
@@ -68,6 +68,7 @@ fn build_python() -> PathBuf {
             "-q",
             "--no-build-isolation",
             "btf-extractor==1.7.0",
+            "safetensors",
         ]));
     }
     py
@@ -200,4 +201,53 @@ fn btf_extractor_reads_a_ubo2014_layout_file() {
     let work = dir.join("out");
     std::fs::create_dir_all(&work).unwrap();
     compare(&py, &file, &[(0, 0), (150, 0), (77, 140), (12, 99)], &work);
+}
+
+#[test]
+fn safetensors_numpy_reads_a_basis() {
+    use btfgpu::basis::{Basis, Ranks};
+    let py = python();
+    let dir = scratch("interop-basis");
+    let (views, lights) = (ubo_subset(6), ubo_subset(5));
+    let mats: Vec<FactorizedBtf> = (0..2)
+        .map(|i| random_btf(&views, &lights, 4, 3, [4, 3, 3], Scalar::F64, 50 + i))
+        .collect();
+    let basis = Basis::learn(&mats, Ranks([5, 3, 3])).unwrap();
+    let path = dir.join("class.basis");
+    basis.save(&path).unwrap();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/interop/read_basis.py");
+    let out = Command::new(&py).arg(&script).arg(&path).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let meta = &v["metadata"];
+    assert_eq!(meta["format"], "btfgpu-basis");
+    assert_eq!(meta["version"], "1");
+    assert_eq!(meta["color_model"], "11");
+    let views_meta: Vec<[f64; 2]> = serde_json::from_str(meta["views"].as_str().unwrap()).unwrap();
+    assert_eq!(views_meta, basis.views);
+    let materials: Vec<String> = serde_json::from_str(meta["materials"].as_str().unwrap()).unwrap();
+    assert_eq!(materials, basis.materials);
+    for (name, ch) in ["Y", "U", "V"].iter().zip(&basis.channels) {
+        let t = &v["tensors"][*name];
+        assert_eq!(t["dtype"], "float32");
+        assert_eq!(t["shape"], serde_json::json!([30, ch.rank()]));
+        assert_eq!(t["first"].as_f64().unwrap(), ch.u[(0, 0)] as f32 as f64);
+        let (r, k) = (ch.u.nrows(), ch.u.ncols());
+        assert_eq!(
+            t["last"].as_f64().unwrap(),
+            ch.u[(r - 1, k - 1)] as f32 as f64
+        );
+        let sum: f64 = (0..r)
+            .flat_map(|i| (0..k).map(move |j| (i, j)))
+            .map(|(i, j)| ch.u[(i, j)] as f32 as f64)
+            .sum();
+        assert!((t["sum"].as_f64().unwrap() - sum).abs() < 1e-9 * sum.abs().max(1.0));
+        let sg = &v["tensors"][format!("sigma_{name}")];
+        assert_eq!(sg["dtype"], "float64");
+        assert_eq!(sg["first"].as_f64().unwrap(), ch.sigma[0]);
+    }
 }

@@ -135,7 +135,12 @@ pub fn write_dense_from_btf(
                 w.write_file(&dense_file_name(row), Kind::Rgb, &img)
             })?;
         for row in chunk_start..chunk_end {
-            w.push_entry(&dense_file_name(row), Kind::Rgb, views.get(row / nl), lights.get(row % nl));
+            w.push_entry(
+                &dense_file_name(row),
+                Kind::Rgb,
+                views.get(row / nl),
+                lights.get(row % nl),
+            );
         }
         done = chunk_end;
         progress(done);

@@ -1,0 +1,168 @@
+//! The basis file: safetensors, readable from Python with `safetensors.numpy`.
+//!
+//! | tensor | dtype | shape | content |
+//! |---|---|---|---|
+//! | `Y`, `U`, `V` | f32 | (rows, k) | `Ubar * Sigmabar`, rows in `view * light_count + light` order |
+//! | `sigma_Y`, `sigma_U`, `sigma_V` | f64 | (k,) | singular values |
+//!
+//! Metadata: `format = "btfgpu-basis"`, `version = "1"`, `color_model = "11"`, `views` and
+//! `lights` (JSON lists of `[theta, phi]` radians), `materials` (JSON list of file stems).
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use faer::Mat;
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+
+use super::{Basis, BasisChannel, BasisError, CHANNEL_NAMES};
+
+/// The `format` metadata value.
+pub const BASIS_FORMAT: &str = "btfgpu-basis";
+/// The `version` metadata value.
+pub const BASIS_VERSION: &str = "1";
+
+impl Basis {
+    /// Serialises into safetensors bytes.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut owned: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
+        for (name, ch) in CHANNEL_NAMES.iter().zip(&self.channels) {
+            let (rows, k) = (ch.u.nrows(), ch.u.ncols());
+            let mut data = Vec::with_capacity(rows * k * 4);
+            for i in 0..rows {
+                for j in 0..k {
+                    data.extend_from_slice(&(ch.u[(i, j)] as f32).to_le_bytes());
+                }
+            }
+            owned.push((name.to_string(), Dtype::F32, vec![rows, k], data));
+            let sigma: Vec<u8> = ch.sigma.iter().flat_map(|s| s.to_le_bytes()).collect();
+            owned.push((format!("sigma_{name}"), Dtype::F64, vec![ch.rank()], sigma));
+        }
+        let views: Vec<TensorView<'_>> = owned
+            .iter()
+            .map(|(_, d, s, b)| TensorView::new(*d, s.clone(), b).expect("consistent tensor"))
+            .collect();
+        let dirs = |v: &[[f64; 2]]| serde_json::to_string(v).expect("directions serialise");
+        let meta: HashMap<String, String> = [
+            ("format", BASIS_FORMAT.to_string()),
+            ("version", BASIS_VERSION.to_string()),
+            ("color_model", "11".to_string()),
+            ("views", dirs(&self.views)),
+            ("lights", dirs(&self.lights)),
+            (
+                "materials",
+                serde_json::to_string(&self.materials).expect("names serialise"),
+            ),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
+        safetensors::tensor::serialize(owned.iter().map(|(n, ..)| n.clone()).zip(views), Some(meta))
+            .expect("tensors serialise")
+    }
+
+    /// Writes the basis atomically.
+    pub fn save(&self, path: &Path) -> Result<(), BasisError> {
+        let bytes = self.to_bytes();
+        crate::formats::write_atomically(path, |w| {
+            use std::io::Write;
+            w.write_all(&bytes)
+        })
+        .map_err(|source| BasisError::Io {
+            path: path.display().to_string(),
+            source,
+        })
+    }
+
+    /// Reads a basis file.
+    pub fn load(path: &Path) -> Result<Basis, BasisError> {
+        let p = path.display().to_string();
+        let bytes = std::fs::read(path).map_err(|source| BasisError::Io {
+            path: p.clone(),
+            source,
+        })?;
+        Self::from_bytes(&bytes, &p)
+    }
+
+    /// Parses safetensors bytes; `name` is used in errors.
+    pub fn from_bytes(bytes: &[u8], name: &str) -> Result<Basis, BasisError> {
+        let bad = |message: String| BasisError::Format {
+            path: name.to_string(),
+            message,
+        };
+        let (_, metadata) =
+            SafeTensors::read_metadata(bytes).map_err(|e| bad(format!("safetensors: {e}")))?;
+        let st = SafeTensors::deserialize(bytes).map_err(|e| bad(format!("safetensors: {e}")))?;
+        let meta = metadata
+            .metadata()
+            .clone()
+            .ok_or_else(|| bad("no metadata".into()))?;
+        let get = |k: &str| {
+            meta.get(k)
+                .cloned()
+                .ok_or_else(|| bad(format!("metadata '{k}' is missing")))
+        };
+        if get("format")? != BASIS_FORMAT {
+            return Err(bad(format!("metadata format is not {BASIS_FORMAT:?}")));
+        }
+        let version = get("version")?;
+        if version != BASIS_VERSION {
+            return Err(bad(format!(
+                "version {version} is not supported ({BASIS_VERSION} is)"
+            )));
+        }
+        let model = get("color_model")?;
+        if model != "11" {
+            return Err(bad(format!("color model {model}, expected 11")));
+        }
+        let dirs = |k: &str| -> Result<Vec<[f64; 2]>, BasisError> {
+            serde_json::from_str(&get(k)?).map_err(|e| bad(format!("metadata '{k}': {e}")))
+        };
+        let views = dirs("views")?;
+        let lights = dirs("lights")?;
+        let materials: Vec<String> = serde_json::from_str(&get("materials")?)
+            .map_err(|e| bad(format!("metadata 'materials': {e}")))?;
+        let rows = views.len() * lights.len();
+        let mut channels = Vec::with_capacity(3);
+        for cname in CHANNEL_NAMES {
+            let t = st
+                .tensor(cname)
+                .map_err(|_| bad(format!("tensor '{cname}' is missing")))?;
+            let s = st
+                .tensor(&format!("sigma_{cname}"))
+                .map_err(|_| bad(format!("tensor 'sigma_{cname}' is missing")))?;
+            if t.dtype() != Dtype::F32 || s.dtype() != Dtype::F64 {
+                return Err(bad(format!(
+                    "tensor '{cname}' must be f32 and 'sigma_{cname}' f64"
+                )));
+            }
+            let [r, k] = t.shape() else {
+                return Err(bad(format!("tensor '{cname}' is not 2-dimensional")));
+            };
+            let (r, k) = (*r, *k);
+            if r != rows || s.shape() != [k] {
+                return Err(bad(format!(
+                    "tensor '{cname}' is {r} x {k} and 'sigma_{cname}' {:?}; expected {rows} rows (views x lights) and k singular values",
+                    s.shape()
+                )));
+            }
+            let vals: Vec<f32> = t
+                .data()
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes(b.try_into().expect("4 bytes")))
+                .collect();
+            let u = Mat::<f64>::from_fn(r, k, |i, j| vals[i * k + j] as f64);
+            let sigma = s
+                .data()
+                .chunks_exact(8)
+                .map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes")))
+                .collect();
+            channels.push(BasisChannel { u, sigma });
+        }
+        Ok(Basis {
+            views,
+            lights,
+            channels: channels.try_into().expect("three channels"),
+            materials,
+        })
+    }
+}

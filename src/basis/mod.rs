@@ -1,0 +1,288 @@
+//! The class basis: per-material SVDs from stored factors, merged into one truncated SVD
+//! of the whole (uncentred) class matrix (paper section 3.3, "Basis Computation").
+//!
+//! A material stored as `A = U_m SxV^T` (rows x texels, per channel) has the thin QR
+//! `SxV = Q R`, so `A = (U_m R^T) Q^T` and its left singular space and singular values are
+//! those of the small `X = U_m R^T` (rows x C): `X = P S W^T` (FACTS.md). The class matrix
+//! `D = [A_1, ..., A_m]` then has `D D^T = sum_i X_i X_i^T`, the Gram matrix of
+//! `[X_1, ..., X_m]`, so the thin SVD of that concatenation (rows x sum C_i) gives the
+//! class's left singular vectors `Ubar` and values `Sigmabar` exactly, without forming `D`.
+//! [`BasisLearner`] folds materials in one at a time and keeps only the `X_i`, so memory is
+//! one material's factors plus the concatenation. f64 throughout.
+//!
+//! The basis stores `U = Ubar * Sigmabar` (the paper's U) per channel, rows in
+//! `view * light_count + light` order.
+
+mod file;
+
+pub use file::{BASIS_FORMAT, BASIS_VERSION};
+
+use faer::{Mat, Par};
+use thiserror::Error;
+
+use crate::color::COLOR_MODEL_LOG_YUV;
+use crate::directions::Direction;
+use crate::formats::dfmf::FactorizedBtf;
+
+/// Channel names of color model 11, in order.
+pub const CHANNEL_NAMES: [&str; 3] = ["Y", "U", "V"];
+
+/// Default rank per channel (the paper's choice).
+pub const DEFAULT_RANK: usize = 512;
+
+/// Largest angle (radians) by which two materials' directions may differ.
+pub const DIRECTION_TOLERANCE: f64 = 1e-6;
+
+/// Errors learning, reading or writing a basis.
+#[derive(Debug, Error)]
+pub enum BasisError {
+    /// A material's directions differ from the first material's.
+    #[error("{name}: its {what} directions differ from those of '{first}' ({detail})")]
+    Directions {
+        name: String,
+        first: String,
+        what: &'static str,
+        detail: String,
+    },
+    /// A material is not in color model 11 with three channels.
+    #[error("{name}: color model {model} with {channels} channels; the basis needs color model 11 (log Y, U/Y, V/Y) with 3 channels")]
+    ColorModel {
+        name: String,
+        model: u32,
+        channels: usize,
+    },
+    /// No materials to learn from.
+    #[error("no materials to learn a basis from")]
+    Empty,
+    /// The SVD did not converge.
+    #[error("the SVD of channel {channel} did not converge")]
+    Svd { channel: &'static str },
+    /// The basis file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The basis file is not a valid btfgpu basis.
+    #[error("{path}: not a btfgpu basis: {message}")]
+    Format { path: String, message: String },
+}
+
+/// Requested ranks per channel (Y, U, V).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Ranks(pub [usize; 3]);
+
+impl Default for Ranks {
+    fn default() -> Self {
+        Ranks([DEFAULT_RANK; 3])
+    }
+}
+
+/// One channel of a basis.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BasisChannel {
+    /// `Ubar * Sigmabar`, rows x k.
+    pub u: Mat<f64>,
+    /// Singular values, k.
+    pub sigma: Vec<f64>,
+}
+
+impl BasisChannel {
+    /// The rank k.
+    pub fn rank(&self) -> usize {
+        self.sigma.len()
+    }
+}
+
+/// A class basis.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Basis {
+    /// View directions (theta, phi), radians.
+    pub views: Vec<[f64; 2]>,
+    /// Light directions (theta, phi), radians.
+    pub lights: Vec<[f64; 2]>,
+    /// Channels Y, U, V of color model 11.
+    pub channels: [BasisChannel; 3],
+    /// File stem names of the materials it was learned from.
+    pub materials: Vec<String>,
+}
+
+impl Basis {
+    /// Learns a basis from factorized BTFs named `material-1`, ... (see
+    /// [`BasisLearner`] for named, streaming use).
+    pub fn learn(materials: &[FactorizedBtf], ranks: Ranks) -> Result<Basis, BasisError> {
+        let mut learner = BasisLearner::new(Par::rayon(0));
+        for (i, m) in materials.iter().enumerate() {
+            learner.add(&format!("material-{}", i + 1), m)?;
+        }
+        learner.finish(ranks).map(|(basis, _)| basis)
+    }
+
+    /// Number of view-light pairs (rows).
+    pub fn rows(&self) -> usize {
+        self.views.len() * self.lights.len()
+    }
+}
+
+/// A rank that had to be lowered to what the data support.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RankCap {
+    /// The channel.
+    pub channel: &'static str,
+    /// Requested rank.
+    pub requested: usize,
+    /// Rank the data support (and the basis has).
+    pub available: usize,
+}
+
+/// The first material's name and directions, which every later one must match.
+struct Reference {
+    name: String,
+    views: Vec<[f32; 2]>,
+    lights: Vec<[f32; 2]>,
+}
+
+/// Folds materials into a class basis one at a time.
+pub struct BasisLearner {
+    par: Par,
+    first: Option<Reference>,
+    names: Vec<String>,
+    /// Per channel, the `X_i = U_m R^T` blocks.
+    blocks: [Vec<Mat<f64>>; 3],
+}
+
+fn directions_match(a: &[[f32; 2]], b: &[[f32; 2]]) -> Result<(), String> {
+    if a.len() != b.len() {
+        return Err(format!("{} vs {} directions", b.len(), a.len()));
+    }
+    for (i, (x, y)) in a.iter().zip(b).enumerate() {
+        let dx = Direction::new(x[0] as f64, x[1] as f64);
+        let dy = Direction::new(y[0] as f64, y[1] as f64);
+        let angle = dx.angle_to(dy);
+        if angle > DIRECTION_TOLERANCE {
+            return Err(format!("direction {i} is {angle:.3e} rad apart"));
+        }
+    }
+    Ok(())
+}
+
+impl BasisLearner {
+    /// An empty learner.
+    pub fn new(par: Par) -> Self {
+        Self {
+            par,
+            first: None,
+            names: Vec::new(),
+            blocks: [Vec::new(), Vec::new(), Vec::new()],
+        }
+    }
+
+    /// Materials added so far.
+    pub fn materials(&self) -> &[String] {
+        &self.names
+    }
+
+    /// Adds a material: checks its color model and directions, then keeps `U_m R^T` per
+    /// channel.
+    pub fn add(&mut self, name: &str, btf: &FactorizedBtf) -> Result<(), BasisError> {
+        if btf.color_model != COLOR_MODEL_LOG_YUV || btf.channels.len() != 3 {
+            return Err(BasisError::ColorModel {
+                name: name.to_string(),
+                model: btf.color_model,
+                channels: btf.channels.len(),
+            });
+        }
+        match &self.first {
+            None => self.first = Some((name.to_string(), btf.views.clone(), btf.lights.clone())),
+            Some((first, views, lights)) => {
+                for (what, ours, theirs) in
+                    [("view", views, &btf.views), ("light", lights, &btf.lights)]
+                {
+                    directions_match(ours, theirs).map_err(|detail| BasisError::Directions {
+                        name: name.to_string(),
+                        first: first.clone(),
+                        what,
+                        detail,
+                    })?;
+                }
+            }
+        }
+        let rows = btf.rows();
+        let texels = btf.texels();
+        for (ci, ch) in btf.channels.iter().enumerate() {
+            let c = ch.components;
+            let sxv = Mat::<f64>::from_fn(texels, c, |t, k| ch.sxv[t * c + k]);
+            let u = Mat::<f64>::from_fn(rows, c, |i, k| ch.u[i * c + k]);
+            // R of the thin QR of SxV (c x c, or texels x c when there are fewer texels).
+            let r = sxv.qr().thin_R().to_owned();
+            let mut x = Mat::<f64>::zeros(rows, r.nrows());
+            faer::linalg::matmul::matmul(
+                x.as_mut(),
+                faer::Accum::Replace,
+                u.as_ref(),
+                r.transpose(),
+                1.0,
+                self.par,
+            );
+            self.blocks[ci].push(x);
+        }
+        self.names.push(name.to_string());
+        Ok(())
+    }
+
+    /// Merges everything added into the class basis, truncated to `ranks` (capped to the
+    /// rank the data support; each cap is returned).
+    pub fn finish(self, ranks: Ranks) -> Result<(Basis, Vec<RankCap>), BasisError> {
+        let Some(Reference { views, lights, .. }) = self.first else {
+            return Err(BasisError::Empty);
+        };
+        let mut caps = Vec::new();
+        let mut channels = Vec::with_capacity(3);
+        for (ci, blocks) in self.blocks.iter().enumerate() {
+            let rows = blocks[0].nrows();
+            let total: usize = blocks.iter().map(|b| b.ncols()).sum();
+            let mut cat = Mat::<f64>::zeros(rows, total);
+            let mut at = 0;
+            for b in blocks {
+                cat.as_mut().subcols_mut(at, b.ncols()).copy_from(b);
+                at += b.ncols();
+            }
+            let svd = cat.thin_svd().map_err(|_| BasisError::Svd {
+                channel: CHANNEL_NAMES[ci],
+            })?;
+            let s = svd.S().column_vector();
+            let smax = if s.nrows() > 0 { s[0] } else { 0.0 };
+            // Numerically zero directions carry nothing: the available rank stops there.
+            let available = (0..s.nrows())
+                .take_while(|&i| s[i] > smax * 1e-13 && s[i] > 0.0)
+                .count();
+            let want = ranks.0[ci];
+            let k = want.min(available);
+            if k < want {
+                caps.push(RankCap {
+                    channel: CHANNEL_NAMES[ci],
+                    requested: want,
+                    available,
+                });
+            }
+            let u_bar = svd.U();
+            let u = Mat::<f64>::from_fn(rows, k, |i, j| u_bar[(i, j)] * s[j]);
+            channels.push(BasisChannel {
+                u,
+                sigma: (0..k).map(|j| s[j]).collect(),
+            });
+        }
+        let to_f64 = |v: &[[f32; 2]]| v.iter().map(|a| [a[0] as f64, a[1] as f64]).collect();
+        let channels: [BasisChannel; 3] = channels.try_into().expect("three channels");
+        Ok((
+            Basis {
+                views: to_f64(&views),
+                lights: to_f64(&lights),
+                channels,
+                materials: self.names,
+            },
+            caps,
+        ))
+    }
+}

@@ -1,0 +1,236 @@
+//! The class basis: the merged basis equals the SVD of the explicit dense class matrix,
+//! leave-one-out, rank caps, the file format, and bad input.
+
+mod common;
+
+use btfgpu::basis::{Basis, BasisLearner, Ranks};
+use btfgpu::formats::dfmf::{FactorizedBtf, Scalar};
+use common::*;
+use faer::{Mat, Par};
+
+/// The dense matrix of one channel (rows x texels).
+fn dense(btf: &FactorizedBtf, ch: usize) -> Mat<f64> {
+    Mat::from_fn(btf.rows(), btf.texels(), |i, t| {
+        btf.channels[ch].value(i, t)
+    })
+}
+
+fn materials(n: usize, texels: (usize, usize), comps: [usize; 3], seed: u64) -> Vec<FactorizedBtf> {
+    let (views, lights) = (ubo_subset(5), ubo_subset(4));
+    (0..n)
+        .map(|i| {
+            random_btf(
+                &views,
+                &lights,
+                texels.0,
+                texels.1,
+                comps,
+                Scalar::F64,
+                seed + i as u64,
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn merged_basis_equals_svd_of_the_dense_class_matrix() {
+    // 3 materials of ranks 4/3/3 over 20 rows: the class has rank 12 (Y) and 9 (U, V).
+    let mats = materials(3, (6, 5), [4, 3, 3], 10);
+    let ranks = Ranks([5, 4, 4]);
+    let basis = Basis::learn(&mats, ranks).unwrap();
+    for ch in 0..3 {
+        let blocks: Vec<Mat<f64>> = mats.iter().map(|m| dense(m, ch)).collect();
+        let rows = blocks[0].nrows();
+        let cols: usize = blocks.iter().map(|b| b.ncols()).sum();
+        let mut d = Mat::<f64>::zeros(rows, cols);
+        let mut at = 0;
+        for b in &blocks {
+            d.as_mut().subcols_mut(at, b.ncols()).copy_from(b);
+            at += b.ncols();
+        }
+        let svd = d.thin_svd().unwrap();
+        let s = svd.S().column_vector();
+        let k = ranks.0[ch];
+        let bc = &basis.channels[ch];
+        assert_eq!(bc.rank(), k);
+        for j in 0..k {
+            let rel = (bc.sigma[j] - s[j]).abs() / s[j];
+            assert!(
+                rel < 1e-9,
+                "channel {ch} sigma {j}: {} vs {} ({rel:e})",
+                bc.sigma[j],
+                s[j]
+            );
+        }
+        // Orthonormal basis of ours: U / sigma.
+        let ub = Mat::<f64>::from_fn(rows, k, |i, j| bc.u[(i, j)] / bc.sigma[j]);
+        let ud = svd.U().subcols(0, k).to_owned();
+        // sin of the largest principal angle = ||(I - Ud Ud^T) Ub||_2.
+        let resid = &ub - &ud * (ud.transpose() * &ub);
+        let sin_max = resid.thin_svd().unwrap().S().column_vector()[0];
+        assert!(sin_max < 1e-8, "channel {ch}: principal angle {sin_max:e}");
+        // Truncation error equals the discarded singular values.
+        let proj = &ub * (ub.transpose() * &d);
+        let err = (&d - &proj).norm_l2();
+        let tail: f64 = (k..s.nrows()).map(|i| s[i] * s[i]).sum::<f64>().sqrt();
+        assert!(
+            (err - tail).abs() <= 1e-9 * tail.max(1e-300),
+            "channel {ch}: {err} vs {tail}"
+        );
+    }
+}
+
+#[test]
+fn file_round_trip_and_rank_cap() {
+    let dir = scratch("basis-file");
+    let mats = materials(2, (4, 3), [3, 2, 2], 20);
+    let mut learner = BasisLearner::new(Par::Seq);
+    learner.add("leather01", &mats[0]).unwrap();
+    learner.add("leather02", &mats[1]).unwrap();
+    let (basis, caps) = learner.finish(Ranks([512, 4, 4])).unwrap();
+    // 2 materials x 3 (Y) or 2 (U, V) components, sharing the constant first column of U:
+    // ranks 5 and 3.
+    assert_eq!(caps.len(), 3, "{caps:?}");
+    assert_eq!(
+        (caps[0].channel, caps[0].requested, caps[0].available),
+        ("Y", 512, 5)
+    );
+    assert_eq!(
+        (caps[2].channel, caps[2].requested, caps[2].available),
+        ("V", 4, 3)
+    );
+    assert_eq!(basis.channels[0].rank(), 5);
+    assert_eq!(basis.channels[1].rank(), 3);
+    let path = dir.join("class.basis");
+    basis.save(&path).unwrap();
+    let back = Basis::load(&path).unwrap();
+    assert_eq!(back.materials, vec!["leather01", "leather02"]);
+    assert_eq!(back.views, basis.views);
+    for (a, b) in back.channels.iter().zip(&basis.channels) {
+        assert_eq!(a.sigma, b.sigma);
+        for i in 0..a.u.nrows() {
+            for j in 0..a.u.ncols() {
+                assert_eq!(a.u[(i, j)], b.u[(i, j)] as f32 as f64);
+            }
+        }
+    }
+}
+
+#[test]
+fn cli_leave_one_out_info_and_rank_warning() {
+    let dir = scratch("basis-cli");
+    let mats = materials(3, (4, 3), [3, 2, 2], 30);
+    let mut paths = Vec::new();
+    for (i, m) in mats.iter().enumerate() {
+        let p = dir.join(format!("leather0{}.btf", i + 1));
+        m.write(&p).unwrap();
+        paths.push(p);
+    }
+    let all = dir.join("all.basis");
+    let out = btfgpu(&[
+        "basis",
+        "--out",
+        s(&all),
+        s(&paths[0]),
+        s(&paths[1]),
+        s(&paths[2]),
+        "--exclude",
+        "leather02",
+        "--rank",
+        "4,2",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let pair = dir.join("pair.basis");
+    btfgpu_ok(&[
+        "basis",
+        "--out",
+        s(&pair),
+        s(&paths[0]),
+        s(&paths[2]),
+        "--rank",
+        "4,2",
+    ]);
+    let (a, b) = (Basis::load(&all).unwrap(), Basis::load(&pair).unwrap());
+    assert_eq!(a, b, "--exclude must equal learning without the file");
+    assert_eq!(a.materials, vec!["leather01", "leather03"]);
+    // Rank above what 2 materials support (5, see above): capped, with a warning.
+    let capped = dir.join("capped.basis");
+    let out = btfgpu(&["basis", "--out", s(&capped), s(&paths[0]), s(&paths[2])]);
+    assert!(out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("warning: channel Y: rank 512 requested, the data support 5"),
+        "{err}"
+    );
+    let json = btfgpu_ok(&["info", s(&capped), "--json"]);
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(v["channels"][0]["rank"], 5);
+    assert_eq!(v["views"], 5);
+    assert_eq!(v["materials"][1], "leather03");
+    assert!(btfgpu_ok(&["info", s(&capped)]).contains("rank 5"));
+}
+
+#[test]
+fn bad_inputs_write_no_basis() {
+    let dir = scratch("basis-bad");
+    let mats = materials(2, (4, 3), [3, 2, 2], 40);
+    let good = dir.join("good.btf");
+    mats[0].write(&good).unwrap();
+    let out = dir.join("class.basis");
+
+    // Other directions.
+    let other = random_btf(
+        &ubo_subset(6),
+        &ubo_subset(4),
+        4,
+        3,
+        [2, 2, 2],
+        Scalar::F32,
+        1,
+    );
+    let p = dir.join("otherdirs.btf");
+    other.write(&p).unwrap();
+    btfgpu_fails(
+        &["basis", "--out", s(&out), s(&good), s(&p)],
+        &["otherdirs", "view directions differ", "6 vs 5"],
+    );
+    let mut shifted = mats[1].clone();
+    shifted.lights[2][1] += 1e-3;
+    let p = dir.join("shifted.btf");
+    shifted.write(&p).unwrap();
+    btfgpu_fails(
+        &["basis", "--out", s(&out), s(&good), s(&p)],
+        &["shifted", "light directions differ", "direction 2"],
+    );
+
+    // Color model 0.
+    let mut m0 = mats[1].clone();
+    m0.color_model = 0;
+    let p = dir.join("model0.btf");
+    m0.write(&p).unwrap();
+    btfgpu_fails(
+        &["basis", "--out", s(&out), s(&good), s(&p)],
+        &["model0", "color model 0"],
+    );
+
+    // A corrupt file in the list.
+    let bytes = std::fs::read(&good).unwrap();
+    let p = dir.join("corrupt.btf");
+    std::fs::write(&p, &bytes[..bytes.len() / 2]).unwrap();
+    btfgpu_fails(
+        &["basis", "--out", s(&out), s(&good), s(&p)],
+        &["corrupt.btf", "truncated"],
+    );
+
+    btfgpu_fails(
+        &["basis", "--out", s(&out), s(&good), "--exclude", "nope"],
+        &["--exclude nope"],
+    );
+    btfgpu_fails(&["info", s(&p.with_extension("basis"))], &["corrupt.basis"]);
+    assert!(!out.exists());
+    assert!(files_in(&dir).iter().all(|f| !f.contains("partial")));
+}
