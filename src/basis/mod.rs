@@ -194,8 +194,18 @@ impl BasisLearner {
             });
         }
         match &self.first {
-            None => self.first = Some((name.to_string(), btf.views.clone(), btf.lights.clone())),
-            Some((first, views, lights)) => {
+            None => {
+                self.first = Some(Reference {
+                    name: name.to_string(),
+                    views: btf.views.clone(),
+                    lights: btf.lights.clone(),
+                })
+            }
+            Some(Reference {
+                name: first,
+                views,
+                lights,
+            }) => {
                 for (what, ours, theirs) in
                     [("view", views, &btf.views), ("light", lights, &btf.lights)]
                 {
