@@ -28,7 +28,9 @@ pub mod compress;
 pub mod directions;
 pub mod example;
 pub mod formats;
+pub mod gpu;
 pub mod render;
+pub mod solve;
 
 /// Peak resident memory of this process in bytes (Linux `VmHWM`), if known.
 pub fn peak_memory_bytes() -> Option<u64> {

@@ -1,0 +1,95 @@
+//! Launcher of `shaders/gather.wgsl`: per texel, its measurements from the image stack,
+//! color-transformed, into the measurement matrices, and a validity flag per texel.
+//!
+//! Uniform layout (`Params`, 16 bytes): `texels, stride, n_y, n_c` (u32 each).
+
+use bytemuck::{Pod, Zeroable};
+
+/// Invocations per workgroup (one texel each).
+pub const WORKGROUP: u32 = 64;
+
+/// The shader's uniform block.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct GatherParams {
+    /// Texels in the chunk.
+    pub texels: u32,
+    /// Row stride of the measurement matrices (texels padded to a multiple of 4).
+    pub stride: u32,
+    /// Y samples.
+    pub n_y: u32,
+    /// U and V samples.
+    pub n_c: u32,
+}
+
+/// Flag bit: some Y sample of the texel is invalid.
+pub const FLAG_Y: u32 = 1;
+/// Flag bit: some U/V sample of the texel is invalid.
+pub const FLAG_C: u32 = 2;
+
+/// The WGSL source with the workgroup size substituted.
+pub fn source() -> String {
+    include_str!("../../shaders/gather.wgsl").replace("{{WG}}", &WORKGROUP.to_string())
+}
+
+/// The gather pipeline.
+pub struct GatherKernel {
+    pipeline: wgpu::ComputePipeline,
+}
+
+/// Buffers of one gather launch, in binding order after the uniform.
+pub struct GatherBuffers<'a> {
+    /// planes x texels.
+    pub stack: &'a wgpu::Buffer,
+    /// Per Y sample: plane | rgb << 31.
+    pub samples_y: &'a wgpu::Buffer,
+    /// Per U/V sample: the R plane.
+    pub samples_c: &'a wgpu::Buffer,
+    /// n_y x stride output.
+    pub sb_y: &'a wgpu::Buffer,
+    /// 2 n_c x stride output.
+    pub sb_c: &'a wgpu::Buffer,
+    /// texels output.
+    pub flags: &'a wgpu::Buffer,
+}
+
+impl GatherKernel {
+    /// Compiles the kernel.
+    pub fn new(device: &wgpu::Device) -> Self {
+        Self {
+            pipeline: super::pipeline(device, "btfgpu gather", &source()),
+        }
+    }
+
+    /// Records one launch into `encoder`.
+    pub fn encode(
+        &self,
+        device: &wgpu::Device,
+        encoder: &mut wgpu::CommandEncoder,
+        params: GatherParams,
+        bufs: &GatherBuffers<'_>,
+    ) {
+        let uniform = super::uniform_buffer(device, "btfgpu gather params", &params);
+        let bg = super::bind_group(
+            device,
+            &self.pipeline,
+            "btfgpu gather",
+            &[
+                &uniform,
+                bufs.stack,
+                bufs.samples_y,
+                bufs.samples_c,
+                bufs.sb_y,
+                bufs.sb_c,
+                bufs.flags,
+            ],
+        );
+        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some("btfgpu gather"),
+            timestamp_writes: None,
+        });
+        pass.set_pipeline(&self.pipeline);
+        pass.set_bind_group(0, &bg, &[]);
+        pass.dispatch_workgroups(params.texels.div_ceil(WORKGROUP), 1, 1);
+    }
+}

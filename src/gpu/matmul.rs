@@ -1,0 +1,166 @@
+//! Launcher of `shaders/matmul.wgsl`: the batched multiply `C = A B` (A: k x n, the shared
+//! inverse; B: n x texels, the measurements; C: k x texels, the coefficients), register
+//! blocked with vec4 accumulators.
+//!
+//! Buffer layouts: `a` is A transposed, n x k4 vec4 (k4 = ceil(k / 4), zero padded); `b`
+//! is n x t4 vec4; `dst` is k x t4 vec4. Uniform layout (`Params`, 16 bytes):
+//! `n, k, k4, t4` (u32 each).
+
+use bytemuck::{Pod, Zeroable};
+
+/// The register tile of one invocation: `rows` rows of A (a multiple of 4) by `cols` vec4
+/// columns of B, `workgroup` invocations per workgroup.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Tile {
+    /// Invocations per workgroup.
+    pub workgroup: u32,
+    /// Output rows per invocation (multiple of 4).
+    pub rows: u32,
+    /// vec4 output columns per invocation.
+    pub cols: u32,
+}
+
+/// The tile used by default, chosen by measurement on lavapipe
+/// (`cargo bench --bench reconstruct`, README).
+pub const DEFAULT_TILE: Tile = Tile {
+    workgroup: 64,
+    rows: 8,
+    cols: 2,
+};
+
+impl Tile {
+    /// Texels covered by one workgroup along x.
+    pub fn texels_per_workgroup(&self) -> u32 {
+        self.workgroup * self.cols * 4
+    }
+}
+
+/// The shader's uniform block.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Pod, Zeroable)]
+pub struct MatmulParams {
+    /// Inner dimension (samples).
+    pub n: u32,
+    /// Output rows (basis rank).
+    pub k: u32,
+    /// vec4 groups of rows of A^T.
+    pub k4: u32,
+    /// vec4 columns of B and C.
+    pub t4: u32,
+}
+
+/// The WGSL source for a tile: constants substituted and the R x C block unrolled into
+/// named accumulators (WGSL has no register arrays; a private array would live in memory).
+pub fn source(tile: Tile) -> String {
+    assert!(tile.rows % 4 == 0 && tile.rows > 0 && tile.cols > 0 && tile.workgroup > 0);
+    let (r, c, wg) = (tile.rows, tile.cols, tile.workgroup);
+    let mut decls = String::new();
+    for ci in 0..c {
+        decls += &format!("    let col_{ci} = min(col0 + {}u, last_col);\n", ci * wg);
+    }
+    for ri in 0..r {
+        for ci in 0..c {
+            decls += &format!("    var acc_{ri}_{ci} = vec4<f32>(0.0);\n");
+        }
+    }
+    let mut body = String::new();
+    for ci in 0..c {
+        body += &format!("        let b_{ci} = b[bb + col_{ci}];\n");
+    }
+    for q in 0..r / 4 {
+        body += &format!("        let a_{q} = a[ab + min(g0 + {q}u, last_g)];\n");
+        for (e, comp) in ["x", "y", "z", "w"].iter().enumerate() {
+            let ri = 4 * q + e as u32;
+            for ci in 0..c {
+                body += &format!(
+                    "        acc_{ri}_{ci} = fma(vec4<f32>(a_{q}.{comp}), b_{ci}, acc_{ri}_{ci});\n"
+                );
+            }
+        }
+    }
+    let mut stores = String::new();
+    for ri in 0..r {
+        stores += &format!("    if (row0 + {ri}u < params.k) {{\n");
+        for ci in 0..c {
+            stores += &format!(
+                "        if (col0 + {}u < params.t4) {{ dst[(row0 + {ri}u) * params.t4 + col0 + {}u] = acc_{ri}_{ci}; }}\n",
+                ci * wg,
+                ci * wg
+            );
+        }
+        stores += "    }\n";
+    }
+    include_str!("../../shaders/matmul.wgsl")
+        .replace("{{DECLS}}", decls.trim_end())
+        .replace("{{BODY}}", body.trim_end())
+        .replace("{{STORES}}", stores.trim_end())
+        .replace("{{WG}}", &wg.to_string())
+        .replace("{{R}}", &r.to_string())
+        .replace("{{C}}", &c.to_string())
+}
+
+/// The matmul pipeline for one tile.
+pub struct MatmulKernel {
+    pipeline: wgpu::ComputePipeline,
+    tile: Tile,
+}
+
+impl MatmulKernel {
+    /// Compiles the kernel for a tile.
+    pub fn new(device: &wgpu::Device, tile: Tile) -> Self {
+        Self {
+            pipeline: super::pipeline(device, "btfgpu matmul", &source(tile)),
+            tile,
+        }
+    }
+
+    /// The tile.
+    pub fn tile(&self) -> Tile {
+        self.tile
+    }
+
+    /// Records `dst = A b` into `encoder` (layouts in the module docs).
+    pub fn encode(
+        &self,
+        device: &wgpu::Device,
+        encoder: &mut wgpu::CommandEncoder,
+        params: MatmulParams,
+        a_t: &wgpu::Buffer,
+        b: &wgpu::Buffer,
+        dst: &wgpu::Buffer,
+    ) {
+        if params.k == 0 || params.t4 == 0 {
+            return;
+        }
+        let uniform = super::uniform_buffer(device, "btfgpu matmul params", &params);
+        let bg = super::bind_group(
+            device,
+            &self.pipeline,
+            "btfgpu matmul",
+            &[&uniform, a_t, b, dst],
+        );
+        let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+            label: Some("btfgpu matmul"),
+            timestamp_writes: None,
+        });
+        pass.set_pipeline(&self.pipeline);
+        pass.set_bind_group(0, &bg, &[]);
+        let x = params.t4.div_ceil(self.tile.workgroup * self.tile.cols);
+        let y = params.k.div_ceil(self.tile.rows);
+        pass.dispatch_workgroups(x, y, 1);
+    }
+}
+
+/// A (k x n, row-major f64) as the kernel's `a` buffer content: transposed, rows padded
+/// to a multiple of 4, f32.
+pub fn pack_a(a: faer::MatRef<'_, f64>) -> (Vec<f32>, u32) {
+    let (k, n) = (a.nrows(), a.ncols());
+    let k4 = k.div_ceil(4);
+    let mut out = vec![0f32; n * k4 * 4];
+    for s in 0..n {
+        for j in 0..k {
+            out[s * k4 * 4 + j] = a[(j, s)] as f32;
+        }
+    }
+    (out, k4 as u32)
+}

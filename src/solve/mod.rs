@@ -1,0 +1,404 @@
+//! Reconstruction (paper section 3.3): from a sparse capture and a class basis to the
+//! coefficients of every texel, per channel of color model 11.
+//!
+//! - [`Sampling`]: each capture image's view and light map separately to the nearest basis
+//!   view and light; mono images feed channel Y, rgb images Y, U and V. Images that map to
+//!   the same basis pair are all kept as rows.
+//! - [`shared_inverse`]: `M = ((SU)^T SU + lambda^2 I)^-1 (SU)^T` (k x n_s), f64, Cholesky.
+//! - [`Stack`] and [`gather`]: the capture's images and the per-texel measurement matrix
+//!   `SB` (n_s x texels), color-transformed (log Y; U/Y, V/Y), with the texels whose
+//!   samples are not all valid (mask zero, non-finite, Y <= 0) flagged.
+//! - [`solve_flagged`]: those texels solved exactly with their own normal equations over
+//!   their valid rows; texels sharing a validity pattern share one factorization.
+//! - [`reconstruct_cpu`]: the faer reference, `V = M SB` for all texels.
+//!
+//! The GPU path ([`crate::gpu`]) runs the gather and the multiply as WGSL kernels and is
+//! measured against this module.
+
+use std::collections::HashMap;
+
+use faer::{Mat, MatRef, Par};
+use thiserror::Error;
+
+use crate::basis::Basis;
+use crate::capture::{CaptureImage, Entry, Kind};
+use crate::color::{rgb_to_yuv, EPS};
+use crate::directions::{Direction, DirectionSet};
+
+/// Largest angle (degrees) between a capture direction and its nearest basis direction.
+pub const MAX_MAPPING_DEGREES: f64 = 10.0;
+
+/// Errors of the reconstruction.
+#[derive(Debug, Error)]
+pub enum SolveError {
+    /// A capture direction has no basis direction near it.
+    #[error("image {index} ('{file}'): its {what} direction ({theta:.2}, {phi:.2}) is {distance:.1} degrees from the nearest basis direction (at most {MAX_MAPPING_DEGREES} allowed): the basis's direction set does not cover this capture")]
+    Unmatched {
+        index: usize,
+        file: String,
+        what: &'static str,
+        theta: f64,
+        phi: f64,
+        distance: f64,
+    },
+    /// A regularisation weight is negative or not finite.
+    #[error("lambda must be finite and >= 0, got {0}")]
+    Lambda(f64),
+    /// The normal equations are singular (lambda 0 with too few samples).
+    #[error("channel {channel}: the normal equations are singular ({samples} samples for rank {rank}); use lambda > 0")]
+    Singular {
+        channel: &'static str,
+        samples: usize,
+        rank: usize,
+    },
+    /// Image sizes do not agree.
+    #[error("image {index} is {found} texels, expected {expected}")]
+    Size {
+        index: usize,
+        found: usize,
+        expected: usize,
+    },
+    /// A GPU failure.
+    #[error(transparent)]
+    Gpu(#[from] crate::gpu::GpuError),
+}
+
+/// Tikhonov weights `lambda` (R = lambda I): one for luminance, one for both color
+/// channels.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Lambda {
+    /// Channel Y.
+    pub luminance: f64,
+    /// Channels U and V.
+    pub color: f64,
+}
+
+impl Lambda {
+    /// The weight of channel `c` (0 = Y).
+    pub fn of(&self, c: usize) -> f64 {
+        if c == 0 {
+            self.luminance
+        } else {
+            self.color
+        }
+    }
+
+    /// Checks that both weights are finite and non-negative.
+    pub fn check(&self) -> Result<(), SolveError> {
+        for l in [self.luminance, self.color] {
+            if !l.is_finite() || l < 0.0 {
+                return Err(SolveError::Lambda(l));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Which basis row and which capture image each sample of each channel uses.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sampling {
+    /// Per channel (Y, U, V): the basis row of each sample.
+    pub rows: [Vec<usize>; 3],
+    /// Per channel: the capture image of each sample.
+    pub images: [Vec<usize>; 3],
+    /// Per image: (basis view, basis light).
+    pub pairs: Vec<(usize, usize)>,
+    /// Largest mapping distance over all images, degrees.
+    pub max_distance_deg: f64,
+}
+
+impl Sampling {
+    /// Maps every capture image to the nearest basis view and light.
+    pub fn new(entries: &[Entry], basis: &Basis) -> Result<Self, SolveError> {
+        let set = |v: &[[f64; 2]]| {
+            DirectionSet::new(v.iter().map(|a| Direction::new(a[0], a[1])).collect())
+        };
+        let (views, lights) = (set(&basis.views), set(&basis.lights));
+        let nl = lights.len();
+        let mut s = Sampling {
+            rows: [Vec::new(), Vec::new(), Vec::new()],
+            images: [Vec::new(), Vec::new(), Vec::new()],
+            pairs: Vec::with_capacity(entries.len()),
+            max_distance_deg: 0.0,
+        };
+        for (i, e) in entries.iter().enumerate() {
+            let mut idx = [0usize; 2];
+            for (slot, (what, angles, dirs)) in
+                [("view", e.view, &views), ("light", e.light, &lights)]
+                    .into_iter()
+                    .enumerate()
+            {
+                let (j, dist) = dirs.nearest(angles.direction()).expect("non-empty basis");
+                let deg = dist.to_degrees();
+                if deg > MAX_MAPPING_DEGREES {
+                    return Err(SolveError::Unmatched {
+                        index: i,
+                        file: e.file.clone(),
+                        what,
+                        theta: angles.theta,
+                        phi: angles.phi,
+                        distance: deg,
+                    });
+                }
+                s.max_distance_deg = s.max_distance_deg.max(deg);
+                idx[slot] = j;
+            }
+            let row = idx[0] * nl + idx[1];
+            s.pairs.push((idx[0], idx[1]));
+            s.rows[0].push(row);
+            s.images[0].push(i);
+            if e.kind == Kind::Rgb {
+                for c in 1..3 {
+                    s.rows[c].push(row);
+                    s.images[c].push(i);
+                }
+            }
+        }
+        Ok(s)
+    }
+
+    /// Number of samples of channel `c`.
+    pub fn len(&self, c: usize) -> usize {
+        self.rows[c].len()
+    }
+}
+
+/// `M = ((SU)^T SU + lambda^2 I)^-1 (SU)^T` (k x n) for the basis rows `rows`, f64.
+pub fn shared_inverse(
+    basis_u: MatRef<'_, f64>,
+    rows: &[usize],
+    lambda: f64,
+    channel: &'static str,
+) -> Result<Mat<f64>, SolveError> {
+    let k = basis_u.ncols();
+    let n = rows.len();
+    let su = Mat::<f64>::from_fn(n, k, |i, j| basis_u[(rows[i], j)]);
+    let mut g = Mat::<f64>::zeros(k, k);
+    faer::linalg::matmul::matmul(
+        g.as_mut(),
+        faer::Accum::Replace,
+        su.transpose(),
+        su.as_ref(),
+        1.0,
+        Par::rayon(0),
+    );
+    for j in 0..k {
+        g[(j, j)] += lambda * lambda;
+    }
+    let llt = g.llt(faer::Side::Lower).map_err(|_| SolveError::Singular {
+        channel,
+        samples: n,
+        rank: k,
+    })?;
+    use faer::linalg::solvers::Solve;
+    Ok(llt.solve(su.transpose()))
+}
+
+/// A capture's images, masks applied (masked pixels are NaN), one plane per color
+/// channel, texels in image order.
+#[derive(Clone, Debug)]
+pub struct Stack {
+    /// Texels per image.
+    pub texels: usize,
+    /// Per image: its kind and planes (1 for mono, 3 for rgb: R, G, B).
+    pub images: Vec<(Kind, Vec<Vec<f32>>)>,
+}
+
+impl Stack {
+    /// Builds the stack from loaded capture images.
+    pub fn new(images: Vec<CaptureImage>) -> Result<Self, SolveError> {
+        let texels = images.first().map_or(0, |i| i.image.width * i.image.height);
+        let mut out = Vec::with_capacity(images.len());
+        for (index, ci) in images.into_iter().enumerate() {
+            let n = ci.image.width * ci.image.height;
+            if n != texels {
+                return Err(SolveError::Size {
+                    index,
+                    found: n,
+                    expected: texels,
+                });
+            }
+            let c = ci.image.channels;
+            let planes = (0..c)
+                .map(|p| {
+                    (0..n)
+                        .map(|t| {
+                            let ok = ci.mask.as_ref().is_none_or(|m| m[t]);
+                            if ok {
+                                ci.image.data[t * c + p]
+                            } else {
+                                f32::NAN
+                            }
+                        })
+                        .collect()
+                })
+                .collect();
+            out.push((ci.entry.kind, planes));
+        }
+        Ok(Self {
+            texels,
+            images: out,
+        })
+    }
+}
+
+/// The encoded measurement of image `img` at texel `t` for channel `c`, `None` when
+/// invalid (masked, non-finite, Y <= 0).
+pub fn encoded(stack: &Stack, img: usize, c: usize, t: usize) -> Option<f64> {
+    let (kind, planes) = &stack.images[img];
+    let yuv = match kind {
+        Kind::Mono => [planes[0][t] as f64, 0.0, 0.0],
+        Kind::Rgb => rgb_to_yuv([
+            planes[0][t] as f64,
+            planes[1][t] as f64,
+            planes[2][t] as f64,
+        ]),
+    };
+    if !yuv.iter().all(|x| x.is_finite()) || yuv[0] <= 0.0 {
+        return None;
+    }
+    Some(match c {
+        0 => (yuv[0] + EPS).ln(),
+        1 => (yuv[1] - EPS) / yuv[0],
+        _ => (yuv[2] - EPS) / yuv[0],
+    })
+}
+
+/// The measurement matrix of channel `c` for texels `t0..t1` (n_s x (t1 - t0); invalid
+/// entries 0) and which texels have an invalid sample.
+pub fn gather(
+    stack: &Stack,
+    sampling: &Sampling,
+    c: usize,
+    t0: usize,
+    t1: usize,
+) -> (Mat<f64>, Vec<bool>) {
+    let imgs = &sampling.images[c];
+    let mut flagged = vec![false; t1 - t0];
+    let mut sb = Mat::<f64>::zeros(imgs.len(), t1 - t0);
+    for (s, &img) in imgs.iter().enumerate() {
+        for t in t0..t1 {
+            match encoded(stack, img, c, t) {
+                Some(v) => sb[(s, t - t0)] = v,
+                None => flagged[t - t0] = true,
+            }
+        }
+    }
+    (sb, flagged)
+}
+
+/// Coefficients of one channel: k x texels, f32 (what the GPU computes).
+pub type Coefficients = Mat<f32>;
+
+/// Counts of texels that needed their own solve.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct FlaggedCounts {
+    /// Texels with some invalid sample, solved with their own normal equations.
+    pub partial: usize,
+    /// Texels with no valid sample at all: zero coefficients.
+    pub empty: usize,
+}
+
+/// Solves the flagged texels of channel `c` exactly over their valid rows and writes their
+/// columns of `coef` (k x texels). Texels sharing a validity pattern share a
+/// factorization.
+pub fn solve_flagged(
+    basis_u: MatRef<'_, f64>,
+    stack: &Stack,
+    sampling: &Sampling,
+    c: usize,
+    lambda: f64,
+    flagged: &[usize],
+    coef: &mut Coefficients,
+) -> Result<FlaggedCounts, SolveError> {
+    let imgs = &sampling.images[c];
+    let rows = &sampling.rows[c];
+    let mut groups: HashMap<Vec<bool>, Vec<usize>> = HashMap::new();
+    for &t in flagged {
+        let pattern: Vec<bool> = imgs
+            .iter()
+            .map(|&i| encoded(stack, i, c, t).is_some())
+            .collect();
+        groups.entry(pattern).or_default().push(t);
+    }
+    let mut counts = FlaggedCounts::default();
+    let k = basis_u.ncols();
+    for (pattern, texels) in groups {
+        let valid: Vec<usize> = (0..pattern.len()).filter(|&s| pattern[s]).collect();
+        if valid.is_empty() {
+            counts.empty += texels.len();
+            for &t in &texels {
+                for j in 0..k {
+                    coef[(j, t)] = 0.0;
+                }
+            }
+            continue;
+        }
+        counts.partial += texels.len();
+        let vrows: Vec<usize> = valid.iter().map(|&s| rows[s]).collect();
+        let m = shared_inverse(basis_u, &vrows, lambda, crate::basis::CHANNEL_NAMES[c])?;
+        let b = Mat::<f64>::from_fn(valid.len(), texels.len(), |s, i| {
+            encoded(stack, imgs[valid[s]], c, texels[i]).expect("valid sample")
+        });
+        let x = &m * &b;
+        for (i, &t) in texels.iter().enumerate() {
+            for j in 0..k {
+                coef[(j, t)] = x[(j, i)] as f32;
+            }
+        }
+    }
+    Ok(counts)
+}
+
+/// The faer reference: coefficients of every channel for all texels (k x texels each),
+/// with flagged texels solved exactly. `chunk` texels are gathered at a time.
+pub fn reconstruct_cpu(
+    basis: &Basis,
+    stack: &Stack,
+    sampling: &Sampling,
+    lambda: Lambda,
+    chunk: usize,
+) -> Result<([Coefficients; 3], [FlaggedCounts; 3]), SolveError> {
+    lambda.check()?;
+    let texels = stack.texels;
+    let mut out: Vec<Coefficients> = Vec::with_capacity(3);
+    let mut counts = [FlaggedCounts::default(); 3];
+    for (c, count) in counts.iter_mut().enumerate() {
+        let bu = basis.channels[c].u.as_ref();
+        let k = bu.ncols();
+        let m = shared_inverse(
+            bu,
+            &sampling.rows[c],
+            lambda.of(c),
+            crate::basis::CHANNEL_NAMES[c],
+        )?;
+        let m32 = Mat::<f32>::from_fn(m.nrows(), m.ncols(), |i, j| m[(i, j)] as f32);
+        let mut coef = Mat::<f32>::zeros(k, texels);
+        let mut flagged = Vec::new();
+        let mut t0 = 0;
+        while t0 < texels {
+            let t1 = (t0 + chunk.max(1)).min(texels);
+            let (sb, flags) = gather(stack, sampling, c, t0, t1);
+            let sb32 = Mat::<f32>::from_fn(sb.nrows(), sb.ncols(), |i, j| sb[(i, j)] as f32);
+            faer::linalg::matmul::matmul(
+                coef.as_mut().subcols_mut(t0, t1 - t0),
+                faer::Accum::Replace,
+                m32.as_ref(),
+                sb32.as_ref(),
+                1.0,
+                Par::rayon(0),
+            );
+            flagged.extend(
+                flags
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, &f)| f)
+                    .map(|(i, _)| t0 + i),
+            );
+            t0 = t1;
+        }
+        *count = solve_flagged(bu, stack, sampling, c, lambda.of(c), &flagged, &mut coef)?;
+        out.push(coef);
+    }
+    Ok((out.try_into().expect("three channels"), counts))
+}

@@ -1,0 +1,472 @@
+//! GPU kernels against the CPU reference, on whatever adapter is present (Mesa lavapipe
+//! in CI, where a missing adapter fails the test). Fresh random inputs, outputs poisoned
+//! with NaN first, sizes that are not multiples of the tile, several chunks.
+
+#![allow(clippy::needless_range_loop)] // channel loops index several arrays at once
+
+mod common;
+
+use btfgpu::basis::{Basis, BasisChannel};
+use btfgpu::capture::{Angles, Entry, Kind};
+use btfgpu::gpu::gather::{GatherBuffers, GatherKernel, GatherParams, FLAG_C, FLAG_Y};
+use btfgpu::gpu::matmul::{pack_a, MatmulKernel, MatmulParams, Tile, DEFAULT_TILE};
+use btfgpu::gpu::{
+    output_buffer, read_buffer, storage_buffer, AdapterChoice, GpuContext, Reconstructor,
+    ReconstructorOptions,
+};
+use btfgpu::solve::{gather, reconstruct_cpu, Lambda, Sampling, Stack};
+use common::*;
+use faer::linalg::solvers::Solve;
+use faer::Mat;
+use rand::Rng;
+
+fn context() -> GpuContext {
+    let ctx =
+        GpuContext::new(AdapterChoice::Any).expect("a GPU adapter (CI installs Mesa lavapipe)");
+    eprintln!("adapter: {}", ctx.describe());
+    ctx
+}
+
+fn poison(ctx: &GpuContext, buf: &wgpu::Buffer) {
+    let nan = vec![0xFFFF_FFFFu32; (buf.size() / 4) as usize];
+    ctx.queue.write_buffer(buf, 0, bytemuck::cast_slice(&nan));
+}
+
+fn rel_err(a: &[f32], b: &[f64]) -> f64 {
+    let num: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (*x as f64 - y).powi(2))
+        .sum::<f64>();
+    let den: f64 = b.iter().map(|y| y * y).sum::<f64>();
+    assert!(
+        a.iter().all(|x| x.is_finite()),
+        "non-finite output (unwritten element?)"
+    );
+    (num / den.max(1e-300)).sqrt()
+}
+
+fn matmul_case(ctx: &GpuContext, tile: Tile, k: usize, n: usize, texels: usize, seed: u64) {
+    let mut r = rng(seed);
+    let a = Mat::<f64>::from_fn(k, n, |_, _| r.random::<f64>() - 0.5);
+    let stride = texels.next_multiple_of(4);
+    let b = Mat::<f64>::from_fn(n, stride, |_, t| {
+        if t < texels {
+            r.random::<f64>() - 0.5
+        } else {
+            0.0
+        }
+    });
+    let (packed, k4) = pack_a(a.as_ref());
+    let b32: Vec<f32> = (0..n)
+        .flat_map(|s| (0..stride).map(move |t| (s, t)))
+        .map(|(s, t)| b[(s, t)] as f32)
+        .collect();
+    let dev = &ctx.device;
+    let (abuf, bbuf) = (
+        storage_buffer(dev, "a", &packed),
+        storage_buffer(dev, "b", &b32),
+    );
+    let out = output_buffer(dev, "c", (k * stride * 4) as u64);
+    poison(ctx, &out);
+    let kernel = MatmulKernel::new(dev, tile);
+    let mut enc = dev.create_command_encoder(&Default::default());
+    let params = MatmulParams {
+        n: n as u32,
+        k: k as u32,
+        k4,
+        t4: (stride / 4) as u32,
+    };
+    kernel.encode(dev, &mut enc, params, &abuf, &bbuf, &out);
+    ctx.queue.submit([enc.finish()]);
+    let got = read_buffer::<f32>(dev, &ctx.queue, &out, k * stride).unwrap();
+    let want = &a * &b;
+    let (mut g, mut w) = (Vec::new(), Vec::new());
+    for j in 0..k {
+        for t in 0..texels {
+            g.push(got[j * stride + t]);
+            w.push(want[(j, t)]);
+        }
+    }
+    let e = rel_err(&g, &w);
+    assert!(
+        e <= 1e-5,
+        "tile {tile:?} k {k} n {n} texels {texels}: relative error {e:e}"
+    );
+}
+
+#[test]
+fn matmul_matches_cpu_for_uneven_shapes_and_tiles() {
+    let ctx = context();
+    let tiles = [
+        DEFAULT_TILE,
+        Tile {
+            workgroup: 64,
+            rows: 4,
+            cols: 1,
+        },
+        Tile {
+            workgroup: 32,
+            rows: 8,
+            cols: 4,
+        },
+        Tile {
+            workgroup: 16,
+            rows: 12,
+            cols: 3,
+        },
+    ];
+    for (i, tile) in tiles.into_iter().enumerate() {
+        for (k, n, texels) in [(1, 1, 1), (13, 7, 63), (9, 40, 4097), (33, 3, 130)] {
+            matmul_case(&ctx, tile, k, n, texels, 100 + i as u64);
+        }
+    }
+}
+
+/// A random problem: basis on 12 x 12 directions, images at exact directions, a sixth
+/// of them rgb.
+struct Problem {
+    basis: Basis,
+    entries: Vec<Entry>,
+    stack: Stack,
+}
+
+fn problem(
+    texels: usize,
+    ranks: [usize; 3],
+    images: usize,
+    seed: u64,
+    bad_fraction: f64,
+) -> Problem {
+    let mut r = rng(seed);
+    let (views, lights) = (ubo_subset(12), ubo_subset(12));
+    let rows = 144;
+    let channels = ranks.map(|k| BasisChannel {
+        u: Mat::from_fn(rows, k, |_, _| r.random::<f64>() - 0.5),
+        sigma: vec![1.0; k],
+    });
+    let to = |s: &btfgpu::directions::DirectionSet| {
+        s.as_slice().iter().map(|d| [d.theta, d.phi]).collect()
+    };
+    let basis = Basis {
+        views: to(&views),
+        lights: to(&lights),
+        channels,
+        materials: vec![],
+    };
+    let mut entries = Vec::new();
+    let mut imgs = Vec::new();
+    for i in 0..images {
+        let kind = if i % 6 == 5 { Kind::Rgb } else { Kind::Mono };
+        let (v, l) = (r.random_range(0..12), r.random_range(0..12));
+        entries.push(Entry {
+            file: format!("img-{i}.exr"),
+            kind,
+            view: Angles::from_direction(views.get(v)),
+            light: Angles::from_direction(lights.get(l)),
+            mask: None,
+        });
+        let nplanes = if kind == Kind::Rgb { 3 } else { 1 };
+        let planes: Vec<Vec<f32>> = (0..nplanes)
+            .map(|_| {
+                (0..texels)
+                    .map(|_| {
+                        let x = 0.05 + r.random::<f32>();
+                        if r.random_bool(bad_fraction) {
+                            [f32::NAN, -0.5, 0.0, f32::INFINITY][r.random_range(0..4)]
+                        } else {
+                            x
+                        }
+                    })
+                    .collect()
+            })
+            .collect();
+        imgs.push((kind, planes));
+    }
+    Problem {
+        basis,
+        entries,
+        stack: Stack {
+            texels,
+            images: imgs,
+        },
+    }
+}
+
+#[test]
+fn gather_matches_cpu_gather() {
+    let ctx = context();
+    let dev = &ctx.device;
+    let kernel = GatherKernel::new(dev);
+    for (texels, seed) in [(1usize, 1u64), (63, 2), (4097, 3)] {
+        let p = problem(texels, [4, 3, 3], 30, seed, 0.01);
+        let sampling = Sampling::new(&p.entries, &p.basis).unwrap();
+        let mut plane_of = Vec::new();
+        let mut planes = Vec::new();
+        for (_, ps) in &p.stack.images {
+            plane_of.push(planes.len() / texels);
+            for pl in ps {
+                planes.extend_from_slice(pl);
+            }
+        }
+        let sy: Vec<u32> = sampling.images[0]
+            .iter()
+            .map(|&i| {
+                plane_of[i] as u32
+                    | if p.stack.images[i].0 == Kind::Rgb {
+                        1 << 31
+                    } else {
+                        0
+                    }
+            })
+            .collect();
+        let sc: Vec<u32> = sampling.images[1]
+            .iter()
+            .map(|&i| plane_of[i] as u32)
+            .collect();
+        let stride = texels.next_multiple_of(4);
+        let (ny, nc) = (sampling.len(0), sampling.len(1));
+        let stack = storage_buffer(dev, "stack", &planes);
+        let (sy_b, sc_b) = (
+            storage_buffer(dev, "sy", &sy),
+            storage_buffer(dev, "sc", &sc),
+        );
+        let sb_y = output_buffer(dev, "sb_y", (ny * stride * 4) as u64);
+        let sb_c = output_buffer(dev, "sb_c", (2 * nc * stride * 4) as u64);
+        let flags = output_buffer(dev, "flags", (texels * 4) as u64);
+        for b in [&sb_y, &sb_c, &flags] {
+            poison(&ctx, b);
+        }
+        let mut enc = dev.create_command_encoder(&Default::default());
+        let params = GatherParams {
+            texels: texels as u32,
+            stride: stride as u32,
+            n_y: ny as u32,
+            n_c: nc as u32,
+        };
+        kernel.encode(
+            dev,
+            &mut enc,
+            params,
+            &GatherBuffers {
+                stack: &stack,
+                samples_y: &sy_b,
+                samples_c: &sc_b,
+                sb_y: &sb_y,
+                sb_c: &sb_c,
+                flags: &flags,
+            },
+        );
+        ctx.queue.submit([enc.finish()]);
+        let gy = read_buffer::<f32>(dev, &ctx.queue, &sb_y, ny * stride).unwrap();
+        let gc = read_buffer::<f32>(dev, &ctx.queue, &sb_c, 2 * nc * stride).unwrap();
+        let gf = read_buffer::<u32>(dev, &ctx.queue, &flags, texels).unwrap();
+        let (cy, fy) = gather(&p.stack, &sampling, 0, 0, texels);
+        let (cu, fc) = gather(&p.stack, &sampling, 1, 0, texels);
+        let (cv, _) = gather(&p.stack, &sampling, 2, 0, texels);
+        let mut nflag = 0;
+        for t in 0..texels {
+            assert_eq!(gf[t] & FLAG_Y != 0, fy[t], "texels {texels}: Y flag of {t}");
+            assert_eq!(gf[t] & FLAG_C != 0, fc[t], "texels {texels}: C flag of {t}");
+            nflag += fy[t] as usize;
+            for s in 0..ny {
+                let (g, w) = (gy[s * stride + t] as f64, cy[(s, t)]);
+                assert!(
+                    (g - w).abs() <= 1e-5 * w.abs().max(1.0),
+                    "Y sample {s} texel {t}: {g} vs {w}"
+                );
+            }
+            for s in 0..nc {
+                for (g, w) in [
+                    (gc[s * stride + t], cu[(s, t)]),
+                    (gc[(nc + s) * stride + t], cv[(s, t)]),
+                ] {
+                    assert!(
+                        (g as f64 - w).abs() <= 1e-4 * w.abs().max(1.0),
+                        "C sample {s} texel {t}: {g} vs {w}"
+                    );
+                }
+            }
+        }
+        if texels > 1000 {
+            assert!(nflag > 0, "the test must exercise invalid samples");
+        }
+    }
+}
+
+fn compare_coefficients(gpu: &[Mat<f32>; 3], cpu: &[Mat<f32>; 3], what: &str) {
+    for c in 0..3 {
+        let (g, w) = (&gpu[c], &cpu[c]);
+        let gv: Vec<f32> = (0..g.nrows())
+            .flat_map(|j| (0..g.ncols()).map(move |t| g[(j, t)]))
+            .collect();
+        let wv: Vec<f64> = (0..w.nrows())
+            .flat_map(|j| (0..w.ncols()).map(move |t| w[(j, t)] as f64))
+            .collect();
+        let e = rel_err(&gv, &wv);
+        assert!(e <= 1e-4, "{what}: channel {c} relative error {e:e}");
+    }
+}
+
+#[test]
+fn reconstruction_matches_cpu_reference_including_chunks() {
+    let ctx = context();
+    let lambda = Lambda {
+        luminance: 0.3,
+        color: 0.2,
+    };
+    for (texels, max_chunk, seed) in [
+        (1usize, 0usize, 11u64),
+        (63, 0, 12),
+        (4097, 0, 13),
+        (4097, 1000, 14),
+        (2500, 512, 15),
+    ] {
+        let p = problem(texels, [9, 5, 6], 48, seed, 0.0);
+        let sampling = Sampling::new(&p.entries, &p.basis).unwrap();
+        let opts = ReconstructorOptions {
+            max_chunk_texels: max_chunk,
+            poison_outputs: true,
+            ..Default::default()
+        };
+        let rec = Reconstructor::with_options(&ctx.device, &ctx.queue, &p.basis, opts);
+        if max_chunk > 0 {
+            let chunk = rec
+                .chunk_texels(p.stack.images.len() * 3, &sampling)
+                .unwrap();
+            assert!(
+                texels.div_ceil(chunk) >= 3,
+                "must force several chunks ({chunk})"
+            );
+        }
+        let (gpu, gc) = rec
+            .reconstruct(&p.stack, &sampling, lambda, &mut |_| {})
+            .unwrap();
+        let (cpu, cc) = reconstruct_cpu(&p.basis, &p.stack, &sampling, lambda, 777).unwrap();
+        assert_eq!(gc, cc);
+        compare_coefficients(&gpu, &cpu, &format!("texels {texels}, chunk {max_chunk}"));
+    }
+}
+
+#[test]
+fn masked_and_empty_texels_match_per_texel_solve() {
+    let ctx = context();
+    let lambda = Lambda {
+        luminance: 0.5,
+        color: 0.5,
+    };
+    let mut p = problem(300, [6, 4, 4], 36, 21, 0.05);
+    // Texel 7 has no valid sample in any image.
+    for (_, planes) in &mut p.stack.images {
+        for pl in planes.iter_mut() {
+            pl[7] = f32::NAN;
+        }
+    }
+    let sampling = Sampling::new(&p.entries, &p.basis).unwrap();
+    let opts = ReconstructorOptions {
+        poison_outputs: true,
+        ..Default::default()
+    };
+    let rec = Reconstructor::with_options(&ctx.device, &ctx.queue, &p.basis, opts);
+    let (gpu, counts) = rec
+        .reconstruct(&p.stack, &sampling, lambda, &mut |_| {})
+        .unwrap();
+    assert!(counts[0].partial > 50, "{counts:?}");
+    assert_eq!(counts[0].empty, 1);
+    assert_eq!(counts[1].empty, 1);
+    for c in 0..3 {
+        for j in 0..gpu[c].nrows() {
+            assert_eq!(gpu[c][(j, 7)], 0.0, "empty texel gets zero coefficients");
+        }
+    }
+    // Each texel against its own normal equations, written out plainly.
+    for t in [0usize, 3, 150, 299] {
+        for c in 0..3 {
+            let bu = &p.basis.channels[c].u;
+            let valid: Vec<(usize, f64)> = sampling.images[c]
+                .iter()
+                .zip(&sampling.rows[c])
+                .filter_map(|(&img, &row)| {
+                    btfgpu::solve::encoded(&p.stack, img, c, t).map(|v| (row, v))
+                })
+                .collect();
+            let k = bu.ncols();
+            let a = Mat::<f64>::from_fn(valid.len(), k, |i, j| bu[(valid[i].0, j)]);
+            let b = Mat::<f64>::from_fn(valid.len(), 1, |i, _| valid[i].1);
+            let l = lambda.of(c);
+            let g = a.transpose() * &a
+                + Mat::<f64>::from_fn(k, k, |i, j| if i == j { l * l } else { 0.0 });
+            let rhs = a.transpose() * &b;
+            let x = g.partial_piv_lu().solve(&rhs);
+            let got: Vec<f32> = (0..k).map(|j| gpu[c][(j, t)]).collect();
+            let want: Vec<f64> = (0..k).map(|j| x[(j, 0)]).collect();
+            let e = rel_err(&got, &want);
+            assert!(e <= 1e-4, "texel {t} channel {c}: {e:e}");
+        }
+    }
+}
+
+#[test]
+fn coefficients_left_on_the_device() {
+    let ctx = context();
+    let lambda = Lambda {
+        luminance: 0.3,
+        color: 0.3,
+    };
+    let p = problem(130, [5, 4, 4], 24, 31, 0.02);
+    let sampling = Sampling::new(&p.entries, &p.basis).unwrap();
+    let rec = Reconstructor::new(&ctx.device, &ctx.queue, &p.basis);
+    let gc = rec
+        .reconstruct_to_buffers(&p.stack, &sampling, lambda)
+        .unwrap();
+    let (cpu, counts) = reconstruct_cpu(&p.basis, &p.stack, &sampling, lambda, 64).unwrap();
+    assert_eq!(gc.flagged, counts);
+    for c in 0..3 {
+        let k = gc.ranks[c];
+        let data =
+            read_buffer::<f32>(&ctx.device, &ctx.queue, &gc.buffers[c], k * gc.stride).unwrap();
+        let got: Vec<f32> = (0..k)
+            .flat_map(|j| (0..130).map(move |t| (j, t)))
+            .map(|(j, t)| data[j * gc.stride + t])
+            .collect();
+        let want: Vec<f64> = (0..k)
+            .flat_map(|j| (0..130).map(move |t| (j, t)))
+            .map(|(j, t)| cpu[c][(j, t)] as f64)
+            .collect();
+        assert!(rel_err(&got, &want) <= 1e-4);
+    }
+}
+
+#[test]
+fn every_shader_validates_with_naga() {
+    let mut sources = vec![("gather", btfgpu::gpu::gather::source())];
+    for tile in [
+        DEFAULT_TILE,
+        Tile {
+            workgroup: 32,
+            rows: 16,
+            cols: 1,
+        },
+    ] {
+        sources.push(("matmul", btfgpu::gpu::matmul::source(tile)));
+    }
+    // Every file in shaders/ must be covered above.
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");
+    for f in files_in(&dir) {
+        let stem = f.trim_end_matches(".wgsl");
+        assert!(
+            sources.iter().any(|(n, _)| *n == stem),
+            "shaders/{f} is not validated"
+        );
+    }
+    for (name, src) in sources {
+        let module = naga::front::wgsl::parse_str(&src)
+            .unwrap_or_else(|e| panic!("{name}: {}", e.emit_to_string(&src)));
+        naga::valid::Validator::new(
+            naga::valid::ValidationFlags::all(),
+            naga::valid::Capabilities::all(),
+        )
+        .validate(&module)
+        .unwrap_or_else(|e| panic!("{name}: {e:?}"));
+    }
+}
