@@ -34,9 +34,76 @@ pub enum Command {
     Compress(CompressArgs),
     /// Learn a class basis from DFMF .btf files (per-material SVD, eigenspace merging).
     Basis(BasisArgs),
+    /// Reconstruct a full BTF from a sparse capture and a class basis (Tikhonov, per texel).
+    Reconstruct(ReconstructArgs),
     /// Run the pipeline on the built-in example material: compress it, write the .btf and
     /// a PNG grid of decoded images.
     Example(ExampleArgs),
+}
+
+/// Where the per-texel solve runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum BackendArg {
+    /// A hardware GPU if present, else the CPU.
+    Auto,
+    /// The WGSL kernels on any adapter (lavapipe included).
+    Gpu,
+    /// The faer CPU reference.
+    Cpu,
+}
+
+#[derive(Debug, Args)]
+pub struct ReconstructArgs {
+    /// The class basis (from `btfgpu basis`).
+    #[arg(long)]
+    pub basis: PathBuf,
+    /// The capture folder.
+    #[arg(long)]
+    pub capture: PathBuf,
+    /// Output .btf file.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Tikhonov weights "LY,LC" (R = lambda I): luminance, then both color channels. The
+    /// default is the paper's choice for UBO2014-scale data; the useful range depends on
+    /// the data's scale.
+    #[arg(long, value_parser = parse_lambda, default_value = "5000,100", allow_hyphen_values = true)]
+    pub lambda: crate::solve::Lambda,
+    /// Where the per-texel work runs.
+    #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
+    pub backend: BackendArg,
+    /// Scalar type of the stored factors.
+    #[arg(long, value_enum, default_value_t = Precision::F16)]
+    pub precision: Precision,
+    /// Print time and peak memory at the end.
+    #[arg(long, short = 'v')]
+    pub verbose: bool,
+}
+
+fn parse_lambda(s: &str) -> std::result::Result<crate::solve::Lambda, String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    let num = |x: &str| -> std::result::Result<f64, String> {
+        let v: f64 = x
+            .parse()
+            .map_err(|_| format!("lambda {x:?} is not a number"))?;
+        if !v.is_finite() || v < 0.0 {
+            return Err(format!("lambda must be finite and >= 0, got {x}"));
+        }
+        Ok(v)
+    };
+    match parts[..] {
+        [l] => {
+            let l = num(l)?;
+            Ok(crate::solve::Lambda {
+                luminance: l,
+                color: l,
+            })
+        }
+        [ly, lc] => Ok(crate::solve::Lambda {
+            luminance: num(ly)?,
+            color: num(lc)?,
+        }),
+        _ => Err(format!("expected LY,LC, got {s:?}")),
+    }
 }
 
 #[derive(Debug, Args)]
@@ -190,6 +257,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Render(a) => render_cmd(&a),
         Command::Compress(a) => compress_cmd(&a),
         Command::Basis(a) => basis_cmd(&a),
+        Command::Reconstruct(a) => reconstruct_cmd(&a),
         Command::Example(a) => example_cmd(&a),
     }
 }
@@ -334,6 +402,66 @@ fn basis_cmd(a: &BasisArgs) -> Result<()> {
         basis.materials.len(),
         basis.rows(),
         ranks.join(",")
+    );
+    if a.verbose {
+        report_resources(start);
+    }
+    Ok(())
+}
+
+fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
+    use crate::solve::{reconstruct_capture, Backend};
+    let start = std::time::Instant::now();
+    let basis = crate::basis::Basis::load(&a.basis)?;
+    let cap = Capture::open(&a.capture)?;
+    let backend = match a.backend {
+        BackendArg::Auto => Backend::Auto,
+        BackendArg::Gpu => Backend::Gpu,
+        BackendArg::Cpu => Backend::Cpu,
+    };
+    let texels = cap.manifest.width * cap.manifest.height;
+    let pb = bar(texels as u64, "reconstruct");
+    let rec = reconstruct_capture(
+        &basis,
+        &cap,
+        a.lambda,
+        backend,
+        a.precision.into(),
+        &mut |d| pb.set_position(d as u64),
+    )
+    .with_context(|| {
+        format!(
+            "reconstructing {} with {}",
+            a.capture.display(),
+            a.basis.display()
+        )
+    })?;
+    pb.finish_and_clear();
+    if let Some(n) = &rec.notice {
+        eprintln!("notice: {n}");
+    }
+    let s = &rec.sampling;
+    eprintln!(
+        "{}: {} images ({} Y samples, {} color samples), mapped to the basis directions within {:.2} degrees; backend: {}",
+        a.capture.display(),
+        cap.len(),
+        s.len(0),
+        s.len(1),
+        s.max_distance_deg,
+        rec.backend
+    );
+    let f = &rec.flagged;
+    if f.iter().any(|c| c.partial + c.empty > 0) {
+        eprintln!(
+            "warning: texels with missing samples, solved on their own: Y {}, color {}; with no valid sample (zero coefficients): Y {}, color {}",
+            f[0].partial, f[1].partial, f[0].empty, f[1].empty
+        );
+    }
+    rec.btf.write(&a.out)?;
+    eprintln!(
+        "wrote {} in {:.2} s",
+        a.out.display(),
+        start.elapsed().as_secs_f64()
     );
     if a.verbose {
         report_resources(start);

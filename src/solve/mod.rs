@@ -15,6 +15,10 @@
 //! The GPU path ([`crate::gpu`]) runs the gather and the multiply as WGSL kernels and is
 //! measured against this module.
 
+mod pipeline;
+
+pub use pipeline::{reconstruct_capture, Backend, Reconstruction};
+
 use std::collections::HashMap;
 
 use faer::{Mat, MatRef, Par};
@@ -61,6 +65,9 @@ pub enum SolveError {
     /// A GPU failure.
     #[error(transparent)]
     Gpu(#[from] crate::gpu::GpuError),
+    /// The capture could not be read.
+    #[error(transparent)]
+    Capture(#[from] crate::capture::CaptureError),
 }
 
 /// Tikhonov weights `lambda` (R = lambda I): one for luminance, one for both color
@@ -264,6 +271,46 @@ pub fn encoded(stack: &Stack, img: usize, c: usize, t: usize) -> Option<f64> {
     })
 }
 
+/// One sample's encoded measurements for texels `t0..t1` (invalid entries 0) and which
+/// of them are invalid.
+fn encode_row(stack: &Stack, img: usize, c: usize, t0: usize, t1: usize) -> (Vec<f64>, Vec<bool>) {
+    let mut vals = Vec::with_capacity(t1 - t0);
+    let mut bad = Vec::with_capacity(t1 - t0);
+    for t in t0..t1 {
+        let e = encoded(stack, img, c, t);
+        vals.push(e.unwrap_or(0.0));
+        bad.push(e.is_none());
+    }
+    (vals, bad)
+}
+
+/// Encodes every sample of channel `c` for texels `t0..t1` in parallel, and ORs the
+/// invalid flags per texel.
+fn encode_rows(
+    stack: &Stack,
+    sampling: &Sampling,
+    c: usize,
+    t0: usize,
+    t1: usize,
+) -> (Vec<Vec<f64>>, Vec<bool>) {
+    use rayon::prelude::*;
+    let rows: Vec<(Vec<f64>, Vec<bool>)> = sampling.images[c]
+        .par_iter()
+        .map(|&img| encode_row(stack, img, c, t0, t1))
+        .collect();
+    let mut flagged = vec![false; t1 - t0];
+    let vals = rows
+        .into_iter()
+        .map(|(v, bad)| {
+            for (f, b) in flagged.iter_mut().zip(bad) {
+                *f |= b;
+            }
+            v
+        })
+        .collect();
+    (vals, flagged)
+}
+
 /// The measurement matrix of channel `c` for texels `t0..t1` (n_s x (t1 - t0); invalid
 /// entries 0) and which texels have an invalid sample.
 pub fn gather(
@@ -273,17 +320,8 @@ pub fn gather(
     t0: usize,
     t1: usize,
 ) -> (Mat<f64>, Vec<bool>) {
-    let imgs = &sampling.images[c];
-    let mut flagged = vec![false; t1 - t0];
-    let mut sb = Mat::<f64>::zeros(imgs.len(), t1 - t0);
-    for (s, &img) in imgs.iter().enumerate() {
-        for t in t0..t1 {
-            match encoded(stack, img, c, t) {
-                Some(v) => sb[(s, t - t0)] = v,
-                None => flagged[t - t0] = true,
-            }
-        }
-    }
+    let (rows, flagged) = encode_rows(stack, sampling, c, t0, t1);
+    let sb = Mat::<f64>::from_fn(rows.len(), t1 - t0, |s, t| rows[s][t]);
     (sb, flagged)
 }
 
@@ -378,13 +416,15 @@ pub fn reconstruct_cpu(
         let mut t0 = 0;
         while t0 < texels {
             let t1 = (t0 + chunk.max(1)).min(texels);
-            let (sb, flags) = gather(stack, sampling, c, t0, t1);
-            let sb32 = Mat::<f32>::from_fn(sb.nrows(), sb.ncols(), |i, j| sb[(i, j)] as f32);
+            let (rows, flags) = encode_rows(stack, sampling, c, t0, t1);
+            // SB transposed, column-major: each sample's texels are contiguous.
+            let sbt = Mat::<f32>::from_fn(t1 - t0, rows.len(), |t, s| rows[s][t] as f32);
+            drop(rows);
             faer::linalg::matmul::matmul(
                 coef.as_mut().subcols_mut(t0, t1 - t0),
                 faer::Accum::Replace,
                 m32.as_ref(),
-                sb32.as_ref(),
+                sbt.transpose(),
                 1.0,
                 Par::rayon(0),
             );
@@ -401,4 +441,63 @@ pub fn reconstruct_cpu(
         out.push(coef);
     }
     Ok((out.try_into().expect("three channels"), counts))
+}
+
+/// The reconstructed BTF: the basis as the left factor and the coefficients as `SxV`,
+/// color model 11, the basis's directions.
+pub fn to_btf(
+    basis: &Basis,
+    width: usize,
+    height: usize,
+    coef: &[Coefficients; 3],
+    scalar: crate::formats::dfmf::Scalar,
+) -> crate::formats::dfmf::FactorizedBtf {
+    use rayon::prelude::*;
+    let channels = (0..3)
+        .into_par_iter()
+        .map(|c| {
+            let bc = &basis.channels[c];
+            let (rows, k) = (bc.u.nrows(), bc.u.ncols());
+            let co = &coef[c];
+            let texels = co.ncols();
+            let mut u = vec![0.0; rows * k];
+            for j in 0..k {
+                let col = bc.u.col(j);
+                for i in 0..rows {
+                    u[i * k + j] = col[i];
+                }
+            }
+            let mut sxv = vec![0.0; texels * k];
+            sxv.par_chunks_mut(k.max(1))
+                .enumerate()
+                .for_each(|(t, dst)| {
+                    let col = co.col(t);
+                    for (d, &x) in dst.iter_mut().zip(col.iter()) {
+                        *d = x as f64;
+                    }
+                });
+            crate::formats::dfmf::Channel {
+                scalar,
+                components: k,
+                sigma: bc.sigma.clone(),
+                u,
+                sxv,
+            }
+        })
+        .collect();
+    let views = DirectionSet::new(
+        basis
+            .views
+            .iter()
+            .map(|a| Direction::new(a[0], a[1]))
+            .collect(),
+    );
+    let lights = DirectionSet::new(
+        basis
+            .lights
+            .iter()
+            .map(|a| Direction::new(a[0], a[1]))
+            .collect(),
+    );
+    crate::formats::dfmf::FactorizedBtf::model11(&views, &lights, width, height, channels)
 }

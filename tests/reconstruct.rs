@@ -1,0 +1,284 @@
+//! `btfgpu reconstruct` end to end: exact recovery of a BTF inside the basis span on both
+//! backends, and bad input.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use btfgpu::basis::{Basis, BasisChannel};
+use btfgpu::capture::{CaptureWriter, Kind};
+use btfgpu::color;
+use btfgpu::directions::DirectionSet;
+use btfgpu::formats::dfmf::FactorizedBtf;
+use btfgpu::formats::image::{ExrPrecision, Image};
+use common::*;
+use faer::Mat;
+use rand::Rng;
+
+struct Setup {
+    basis_path: PathBuf,
+    capture: PathBuf,
+    /// Channel values of the truth, per channel rows x texels.
+    truth: [Mat<f64>; 3],
+}
+
+const W: usize = 9;
+const H: usize = 7;
+
+/// A basis on 10 x 10 directions and a capture of a BTF inside its span, at the basis's
+/// own directions: 40 mono and 12 rgb images.
+fn setup(dir: &Path, seed: u64) -> Setup {
+    let mut r = rng(seed);
+    let set = ubo_subset(10);
+    let rows = 100;
+    let texels = W * H;
+    let ranks = [6, 4, 4];
+    let channels = ranks.map(|k| BasisChannel {
+        u: Mat::from_fn(rows, k, |i, j| {
+            if j == 0 {
+                1.0
+            } else {
+                0.3 * ((i * 7 + j * 13) as f64).sin() + 0.1 * (r.random::<f64>() - 0.5)
+            }
+        }),
+        sigma: vec![1.0; k],
+    });
+    let to = |s: &DirectionSet| {
+        s.as_slice()
+            .iter()
+            .map(|d| [d.theta, d.phi])
+            .collect::<Vec<_>>()
+    };
+    let basis = Basis {
+        views: to(&set),
+        lights: to(&set),
+        channels,
+        materials: vec!["synthetic".into()],
+    };
+    let basis_path = dir.join("class.basis");
+    basis.save(&basis_path).unwrap();
+    let basis = Basis::load(&basis_path).unwrap(); // f32-rounded, as the solver sees it
+    let truth: [Mat<f64>; 3] = [0, 1, 2].map(|c| {
+        let k = ranks[c];
+        let base = if c == 0 { -1.2 } else { 0.0 };
+        let v = Mat::<f64>::from_fn(
+            k,
+            texels,
+            |j, _| if j == 0 { base } else { 0.0 } + 0.1 * (r.random::<f64>() - 0.5),
+        );
+        &basis.channels[c].u * &v
+    });
+    let capture = dir.join("capture");
+    let mut w = CaptureWriter::new(&capture, W, H, ExrPrecision::Float).unwrap();
+    for i in 0..52 {
+        let kind = if i % 13 < 3 { Kind::Rgb } else { Kind::Mono };
+        let row = (i * 37 + 11) % rows;
+        let (v, l) = (row / 10, row % 10);
+        let rgb: Vec<[f64; 3]> = (0..texels)
+            .map(|t| color::decode([truth[0][(row, t)], truth[1][(row, t)], truth[2][(row, t)]]))
+            .collect();
+        let img = match kind {
+            Kind::Rgb => Image {
+                width: W,
+                height: H,
+                channels: 3,
+                data: rgb.iter().flat_map(|p| p.map(|x| x as f32)).collect(),
+            },
+            Kind::Mono => Image {
+                width: W,
+                height: H,
+                channels: 1,
+                data: (0..texels)
+                    .map(|t| (truth[0][(row, t)].exp() - color::EPS) as f32)
+                    .collect(),
+            },
+        };
+        w.add(kind, set.get(v), set.get(l), &img).unwrap();
+    }
+    w.finish().unwrap();
+    Setup {
+        basis_path,
+        capture,
+        truth,
+    }
+}
+
+#[test]
+fn span_member_is_recovered_on_both_backends() {
+    let dir = scratch("reconstruct-exact");
+    let su = setup(&dir, 3);
+    for backend in ["cpu", "gpu"] {
+        let out = dir.join(format!("{backend}.btf"));
+        let o = btfgpu(&[
+            "reconstruct",
+            "--basis",
+            s(&su.basis_path),
+            "--capture",
+            s(&su.capture),
+            "--out",
+            s(&out),
+            "--lambda",
+            "1e-6,1e-6",
+            "--backend",
+            backend,
+            "--precision",
+            "f32",
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "{backend}: {err}");
+        assert!(err.contains("backend:"), "{err}");
+        let btf = FactorizedBtf::read(&out).unwrap();
+        assert_eq!(
+            (btf.width, btf.height, btf.views.len(), btf.lights.len()),
+            (W, H, 10, 10)
+        );
+        for c in 0..3 {
+            let (mut num, mut den) = (0.0, 0.0);
+            for row in 0..100 {
+                for t in 0..W * H {
+                    let d = btf.channels[c].value(row, t) - su.truth[c][(row, t)];
+                    num += d * d;
+                    den += su.truth[c][(row, t)].powi(2);
+                }
+            }
+            let rel = (num / den).sqrt();
+            assert!(rel <= 1e-4, "{backend} channel {c}: relative error {rel:e}");
+        }
+    }
+}
+
+#[test]
+fn auto_backend_falls_back_with_a_notice_or_names_a_hardware_gpu() {
+    let dir = scratch("reconstruct-auto");
+    let su = setup(&dir, 4);
+    let out = dir.join("auto.btf");
+    let o = btfgpu(&[
+        "reconstruct",
+        "--basis",
+        s(&su.basis_path),
+        "--capture",
+        s(&su.capture),
+        "--out",
+        s(&out),
+        "--lambda",
+        "0.01",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let hardware = !err.contains("backend: cpu (faer)");
+    assert!(
+        hardware || err.contains("notice: no hardware GPU adapter found; using the CPU"),
+        "{err}"
+    );
+    assert!(
+        !err.contains("llvmpipe"),
+        "auto must not pick a CPU Vulkan driver: {err}"
+    );
+}
+
+#[test]
+fn bad_inputs() {
+    let dir = scratch("reconstruct-bad");
+    let su = setup(&dir, 5);
+    let out = dir.join("out.btf");
+    let run = |basis: &Path, cap: &Path, extra: &[&str], needles: &[&str]| {
+        let mut args = vec![
+            "reconstruct",
+            "--basis",
+            s(basis),
+            "--capture",
+            s(cap),
+            "--out",
+            s(&out),
+            "--backend",
+            "cpu",
+        ];
+        args.extend_from_slice(extra);
+        btfgpu_fails(&args, needles);
+        assert!(!out.exists());
+    };
+    // A basis whose directions cannot cover the capture: only the pole and the 11-degree
+    // ring, while the capture reaches 23.5 degrees.
+    let mut small = Basis::load(&su.basis_path).unwrap();
+    small.views.truncate(7);
+    small.lights.truncate(7);
+    for ch in &mut small.channels {
+        ch.u = ch.u.subrows(0, 49).to_owned();
+    }
+    let small_path = dir.join("small.basis");
+    small.save(&small_path).unwrap();
+    run(
+        &small_path,
+        &su.capture,
+        &[],
+        &["the basis's direction set does not cover this capture"],
+    );
+    // A capture direction outside the hemisphere.
+    let m = su.capture.join("manifest.json");
+    let text = std::fs::read_to_string(&m).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["images"][3]["view"]["theta"] = serde_json::json!(100.0);
+    std::fs::write(&m, v.to_string()).unwrap();
+    run(
+        &su.basis_path,
+        &su.capture,
+        &[],
+        &["not in the sample hemisphere"],
+    );
+    std::fs::write(&m, &text).unwrap();
+    // Mismatched image size.
+    let img = Image {
+        width: W + 2,
+        height: H,
+        channels: 1,
+        data: vec![0.5; (W + 2) * H],
+    };
+    let first = v["images"][0]["file"].as_str().unwrap().to_string();
+    let kind = v["images"][0]["kind"].as_str().unwrap().to_string();
+    let names: &[&str] = if kind == "rgb" {
+        &["R", "G", "B"]
+    } else {
+        &["Y"]
+    };
+    let img = if kind == "rgb" {
+        Image {
+            channels: 3,
+            data: vec![0.5; (W + 2) * H * 3],
+            ..img
+        }
+    } else {
+        img
+    };
+    btfgpu::formats::image::write_exr(&su.capture.join(&first), &img, names, ExrPrecision::Float)
+        .unwrap();
+    run(
+        &su.basis_path,
+        &su.capture,
+        &[],
+        &[&first, "the manifest says 9x7"],
+    );
+    // Not a basis.
+    let not_basis = dir.join("x.basis");
+    std::fs::write(&not_basis, b"garbage").unwrap();
+    run(
+        &not_basis,
+        &su.capture,
+        &[],
+        &["x.basis", "not a btfgpu basis"],
+    );
+    // Negative lambda: a command-line error (exit 2) that says why.
+    let o = btfgpu(&[
+        "reconstruct",
+        "--basis",
+        s(&su.basis_path),
+        "--capture",
+        s(&su.capture),
+        "--out",
+        s(&out),
+        "--lambda",
+        "-1,5",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("lambda must be finite and >= 0"));
+    assert!(!out.exists());
+}
