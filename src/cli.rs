@@ -36,6 +36,9 @@ pub enum Command {
     Basis(BasisArgs),
     /// Reconstruct a full BTF from a sparse capture and a class basis (Tikhonov, per texel).
     Reconstruct(ReconstructArgs),
+    /// Benchmarks (the same as `cargo bench`).
+    #[command(subcommand)]
+    Bench(BenchCommand),
     /// Run the pipeline on the built-in example material: compress it, write the .btf and
     /// a PNG grid of decoded images.
     Example(ExampleArgs),
@@ -50,6 +53,30 @@ pub enum BackendArg {
     Gpu,
     /// The faer CPU reference.
     Cpu,
+}
+
+/// The benchmarks.
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Reconstruction at the paper's scale end to end, and the WGSL multiply against
+    /// faer's f32 GEMM on the same shapes.
+    Reconstruct {
+        /// Texels per side.
+        #[arg(long, default_value_t = 256)]
+        size: usize,
+        /// Basis rank per channel.
+        #[arg(long, default_value_t = 512)]
+        rank: usize,
+        /// Device preset or file.
+        #[arg(long, default_value = "tac7-30")]
+        device: String,
+        /// Folder for the generated data (reused).
+        #[arg(long, default_value = "btfgpu-bench")]
+        work: PathBuf,
+        /// Texels of the multiply comparison.
+        #[arg(long, default_value_t = 16384)]
+        gemm_texels: usize,
+    },
 }
 
 #[derive(Debug, Args)]
@@ -258,6 +285,21 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Compress(a) => compress_cmd(&a),
         Command::Basis(a) => basis_cmd(&a),
         Command::Reconstruct(a) => reconstruct_cmd(&a),
+        Command::Bench(BenchCommand::Reconstruct {
+            size,
+            rank,
+            device,
+            work,
+            gemm_texels,
+        }) => crate::bench::run_reconstruct(&crate::bench::ReconstructBench {
+            size,
+            rank,
+            device,
+            work,
+            tiles: crate::gpu::matmul::BENCH_TILES.to_vec(),
+            gemm_texels,
+        })
+        .map_err(|e| anyhow::anyhow!("{e}")),
         Command::Example(a) => example_cmd(&a),
     }
 }

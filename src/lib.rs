@@ -21,6 +21,7 @@
 //! ```
 
 pub mod basis;
+pub mod bench;
 pub mod capture;
 pub mod cli;
 pub mod color;

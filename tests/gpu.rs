@@ -104,16 +104,19 @@ fn matmul_matches_cpu_for_uneven_shapes_and_tiles() {
             workgroup: 64,
             rows: 4,
             cols: 1,
+            unroll: 1,
         },
         Tile {
             workgroup: 32,
             rows: 8,
             cols: 4,
+            unroll: 4,
         },
         Tile {
             workgroup: 16,
             rows: 12,
             cols: 3,
+            unroll: 3,
         },
     ];
     for (i, tile) in tiles.into_iter().enumerate() {
@@ -446,6 +449,7 @@ fn every_shader_validates_with_naga() {
             workgroup: 32,
             rows: 16,
             cols: 1,
+            unroll: 2,
         },
     ] {
         sources.push(("matmul", btfgpu::gpu::matmul::source(tile)));

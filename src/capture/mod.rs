@@ -17,6 +17,7 @@
 //! into place in [`CaptureWriter::finish`], so a failed run leaves no half capture.
 
 mod dense;
+pub mod device;
 pub use dense::{compress_dense, write_dense_from_btf, DenseSource};
 
 use std::collections::HashMap;

@@ -57,7 +57,7 @@ impl GatherKernel {
     /// Compiles the kernel.
     pub fn new(device: &wgpu::Device) -> Self {
         Self {
-            pipeline: super::pipeline(device, "btfgpu gather", &source()),
+            pipeline: super::pipeline(device, "btfgpu gather", &source(), true),
         }
     }
 

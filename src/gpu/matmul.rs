@@ -18,15 +18,49 @@ pub struct Tile {
     pub rows: u32,
     /// vec4 output columns per invocation.
     pub cols: u32,
+    /// Samples per iteration of the inner loop (1: no unrolling).
+    pub unroll: u32,
 }
 
-/// The tile used by default, chosen by measurement on lavapipe
-/// (`cargo bench --bench reconstruct`, README).
+/// The tile used by default, chosen by measurement on lavapipe (`cargo bench --bench
+/// reconstruct`, README): a workgroup of 8 is one 256-bit SIMD batch there; 32 x 4 vec4
+/// accumulators amortise the per-sample loads; larger tiles gain nothing, unrolling the
+/// sample loop gains nothing.
 pub const DEFAULT_TILE: Tile = Tile {
-    workgroup: 64,
-    rows: 8,
-    cols: 2,
+    workgroup: 8,
+    rows: 32,
+    cols: 4,
+    unroll: 1,
 };
+
+/// Tiles measured by the benchmarks.
+pub const BENCH_TILES: [Tile; 5] = [
+    DEFAULT_TILE,
+    Tile {
+        workgroup: 8,
+        rows: 16,
+        cols: 4,
+        unroll: 1,
+    },
+    Tile {
+        workgroup: 8,
+        rows: 64,
+        cols: 4,
+        unroll: 1,
+    },
+    Tile {
+        workgroup: 8,
+        rows: 8,
+        cols: 2,
+        unroll: 1,
+    },
+    Tile {
+        workgroup: 64,
+        rows: 8,
+        cols: 2,
+        unroll: 1,
+    },
+];
 
 impl Tile {
     /// Texels covered by one workgroup along x.
@@ -63,20 +97,45 @@ pub fn source(tile: Tile) -> String {
             decls += &format!("    var acc_{ri}_{ci} = vec4<f32>(0.0);\n");
         }
     }
-    let mut body = String::new();
-    for ci in 0..c {
-        body += &format!("        let b_{ci} = b[bb + col_{ci}];\n");
-    }
-    for q in 0..r / 4 {
-        body += &format!("        let a_{q} = a[ab + min(g0 + {q}u, last_g)];\n");
-        for (e, comp) in ["x", "y", "z", "w"].iter().enumerate() {
-            let ri = 4 * q + e as u32;
-            for ci in 0..c {
-                body += &format!(
-                    "        acc_{ri}_{ci} = fma(vec4<f32>(a_{q}.{comp}), b_{ci}, acc_{ri}_{ci});\n"
-                );
+    // One step of the inner loop for sample offset `o` (0 for the plain loop).
+    let step = |o: u32| {
+        let mut body = String::new();
+        let sfx = format!("{o}");
+        for ci in 0..c {
+            body += &format!("        let b_{ci}_{sfx} = b[bb + {o}u * params.t4 + col_{ci}];\n");
+        }
+        for q in 0..r / 4 {
+            body += &format!(
+                "        let a_{q}_{sfx} = a[ab + {o}u * params.k4 + min(g0 + {q}u, last_g)];\n"
+            );
+            for (e, comp) in ["x", "y", "z", "w"].iter().enumerate() {
+                let ri = 4 * q + e as u32;
+                for ci in 0..c {
+                    body += &format!(
+                        "        acc_{ri}_{ci} = fma(vec4<f32>(a_{q}_{sfx}.{comp}), b_{ci}_{sfx}, acc_{ri}_{ci});\n"
+                    );
+                }
             }
         }
+        body
+    };
+    let u = tile.unroll.max(1);
+    let mut body = String::new();
+    if u > 1 {
+        // Main loop u samples at a time, then the remainder one by one.
+        let mut inner = String::new();
+        for o in 0..u {
+            inner += &step(o);
+        }
+        body += &format!(
+            "    var s = 0u;\n    for (; s + {u}u <= params.n; s = s + {u}u) {{\n        let ab = s * params.k4;\n        let bb = s * params.t4;\n{inner}    }}\n    for (; s < params.n; s = s + 1u) {{\n        let ab = s * params.k4;\n        let bb = s * params.t4;\n{}    }}\n",
+            step(0)
+        );
+    } else {
+        body += &format!(
+            "    for (var s = 0u; s < params.n; s = s + 1u) {{\n        let ab = s * params.k4;\n        let bb = s * params.t4;\n{}    }}\n",
+            step(0)
+        );
     }
     let mut stores = String::new();
     for ri in 0..r {
@@ -99,6 +158,10 @@ pub fn source(tile: Tile) -> String {
         .replace("{{C}}", &c.to_string())
 }
 
+/// Whether wgpu's injected bounds checks stay on. Every index in the generated shader is
+/// clamped (`min`) or guarded before use, so they are redundant.
+const CHECKED: bool = false;
+
 /// The matmul pipeline for one tile.
 pub struct MatmulKernel {
     pipeline: wgpu::ComputePipeline,
@@ -109,7 +172,7 @@ impl MatmulKernel {
     /// Compiles the kernel for a tile.
     pub fn new(device: &wgpu::Device, tile: Tile) -> Self {
         Self {
-            pipeline: super::pipeline(device, "btfgpu matmul", &source(tile)),
+            pipeline: super::pipeline(device, "btfgpu matmul", &source(tile), CHECKED),
             tile,
         }
     }
@@ -145,8 +208,8 @@ impl MatmulKernel {
         });
         pass.set_pipeline(&self.pipeline);
         pass.set_bind_group(0, &bg, &[]);
-        let x = params.t4.div_ceil(self.tile.workgroup * self.tile.cols);
-        let y = params.k.div_ceil(self.tile.rows);
+        let x = params.k.div_ceil(self.tile.rows);
+        let y = params.t4.div_ceil(self.tile.workgroup * self.tile.cols);
         pass.dispatch_workgroups(x, y, 1);
     }
 }

@@ -200,12 +200,25 @@ pub fn read_buffer<T: bytemuck::Pod>(
     Ok(out)
 }
 
-/// Creates a compute pipeline from WGSL source with its default layout.
-pub fn pipeline(device: &wgpu::Device, label: &str, source: &str) -> wgpu::ComputePipeline {
-    let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+/// Creates a compute pipeline from WGSL source with its default layout. `checked: false`
+/// drops the bounds checks wgpu injects: only for kernels whose every index is in range
+/// by construction (clamped or guarded in the shader, tables built by the host).
+pub fn pipeline(
+    device: &wgpu::Device,
+    label: &str,
+    source: &str,
+    checked: bool,
+) -> wgpu::ComputePipeline {
+    let desc = wgpu::ShaderModuleDescriptor {
         label: Some(label),
         source: wgpu::ShaderSource::Wgsl(source.into()),
-    });
+    };
+    let module = if checked {
+        device.create_shader_module(desc)
+    } else {
+        // SAFETY: the caller guarantees every buffer access of the shader is in bounds.
+        unsafe { device.create_shader_module_trusted(desc, wgpu::ShaderRuntimeChecks::unchecked()) }
+    };
     device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
         label: Some(label),
         layout: None,
