@@ -12,6 +12,25 @@
 //! - [`capture`]: capture folders (`manifest.json` + EXR images), dense or sparse.
 //! - [`compress`]: streaming truncated SVD of a dense BTF into DFMF factors.
 //! - [`render`]: decoding images from a factorized BTF.
+//! - [`basis`]: the class basis (per-material SVD, exact merge, safetensors files).
+//! - [`solve`]: reconstruction: sampling, shared inverse, CPU reference, pipeline.
+//! - [`gpu`]: the WGSL kernels through wgpu and the GPU reconstructor.
+//! - [`bench`]: benchmarks shared by `btfgpu bench` and `cargo bench`.
+//!
+//! Reconstructing a capture with a class basis:
+//!
+//! ```no_run
+//! use btfgpu::{basis::Basis, capture::Capture, formats::dfmf::Scalar};
+//! use btfgpu::solve::{reconstruct_capture, Backend, Lambda};
+//! let basis = Basis::load("leather.basis".as_ref())?;
+//! let capture = Capture::open("scan".as_ref())?;
+//! let lambda = Lambda { luminance: 5000.0, color: 100.0 };
+//! let rec = reconstruct_capture(&basis, &capture, lambda, Backend::Auto, Scalar::F16, &mut |_| {})?;
+//! rec.btf.write("scan.btf".as_ref())?;
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+//!
+//! Decoding one image of a `.btf`:
 //!
 //! ```no_run
 //! use btfgpu::formats::dfmf::FactorizedBtf;
