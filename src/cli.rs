@@ -36,6 +36,11 @@ pub enum Command {
     Basis(BasisArgs),
     /// Reconstruct a full BTF from a sparse capture and a class basis (Tikhonov, per texel).
     Reconstruct(ReconstructArgs),
+    /// Synthesize a class of measured-like materials (height field, parallax, shadows,
+    /// inter-reflection), each as a DFMF .btf and its parameters as JSON.
+    Synth(SynthArgs),
+    /// Simulate a scanner: write the capture a device would deliver of a material.
+    Capture(CaptureArgs),
     /// Benchmarks (the same as `cargo bench`).
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -53,6 +58,87 @@ pub enum BackendArg {
     Gpu,
     /// The faer CPU reference.
     Cpu,
+}
+
+/// A material class.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ClassArg {
+    /// Cellular grain with creases.
+    Leather,
+    /// A plain weave of yarns.
+    Fabric,
+}
+
+#[derive(Debug, Args)]
+pub struct SynthArgs {
+    /// The class.
+    #[arg(long, value_enum)]
+    pub class: ClassArg,
+    /// Number of materials.
+    #[arg(long, default_value_t = 1)]
+    pub count: usize,
+    /// Texels "WxH".
+    #[arg(long, default_value = "256x256", value_parser = parse_size)]
+    pub size: (usize, usize),
+    /// Direction set: ubo2014, ubo2003, or a JSON file of [theta_deg, phi_deg] pairs.
+    #[arg(long, default_value = "ubo2014")]
+    pub directions: String,
+    /// Components per channel of the stored SVD.
+    #[arg(long, default_value_t = 64)]
+    pub components: usize,
+    /// Seed of the first material (material i uses seed + i).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Output folder (created).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Scalar type of the stored factors.
+    #[arg(long, value_enum, default_value_t = Precision::F16)]
+    pub precision: Precision,
+}
+
+fn parse_size(s: &str) -> std::result::Result<(usize, usize), String> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("expected WxH, got {s:?}"))?;
+    let p = |x: &str| match x.trim().parse::<usize>() {
+        Ok(v) if v > 0 && v <= 1 << 14 => Ok(v),
+        _ => Err(format!("size {x:?} is not an integer in 1..=16384")),
+    };
+    Ok((p(w)?, p(h)?))
+}
+
+/// Noise of simulated photographs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum NoiseArg {
+    /// Exact values.
+    None,
+    /// Poisson shot noise at the given exposure.
+    Shot,
+}
+
+#[derive(Debug, Args)]
+pub struct CaptureArgs {
+    /// The material: a JSON written by `btfgpu synth` (rendered exactly), or a .btf (each
+    /// configuration's nearest stored view and light).
+    #[arg(long)]
+    pub material: PathBuf,
+    /// Device: tac7-45, tac7-30, a device JSON file, or dense:SET for every pair of a
+    /// direction set (ubo2014, ubo2003 or a file).
+    #[arg(long)]
+    pub device: String,
+    /// Output capture folder (must not exist, or be empty).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Photon noise.
+    #[arg(long, value_enum, default_value_t = NoiseArg::None)]
+    pub noise: NoiseArg,
+    /// Photon counts per unit of reflectance, for --noise shot.
+    #[arg(long, default_value_t = 2000.0)]
+    pub exposure: f64,
+    /// Seed of the noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
 }
 
 /// The benchmarks.
@@ -285,6 +371,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Compress(a) => compress_cmd(&a),
         Command::Basis(a) => basis_cmd(&a),
         Command::Reconstruct(a) => reconstruct_cmd(&a),
+        Command::Synth(a) => synth_cmd(&a),
+        Command::Capture(a) => capture_cmd(&a),
         Command::Bench(BenchCommand::Reconstruct {
             size,
             rank,
@@ -448,6 +536,119 @@ fn basis_cmd(a: &BasisArgs) -> Result<()> {
     if a.verbose {
         report_resources(start);
     }
+    Ok(())
+}
+
+fn synth_cmd(a: &SynthArgs) -> Result<()> {
+    use crate::synth::{synthesize, Class, Material, MaterialSpec};
+    if a.count == 0 || a.components == 0 {
+        bail!("--count and --components must be at least 1");
+    }
+    let set = crate::directions::DirectionSet::by_name_or_file(&a.directions)?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    let class = match a.class {
+        ClassArg::Leather => Class::Leather,
+        ClassArg::Fabric => Class::Fabric,
+    };
+    let rows = set.len() * set.len();
+    let pb = bar((rows * a.count) as u64, "synth");
+    let start = std::time::Instant::now();
+    for i in 0..a.count {
+        let name = format!("{}-{:02}", class.name(), i + 1);
+        pb.set_message(name.clone());
+        let spec = MaterialSpec::draw(class, a.size.0, a.size.1, a.seed + i as u64);
+        let material = Material::new(spec.clone());
+        let params = CompressParams {
+            components: a.components,
+            scalar: a.precision.into(),
+            ..CompressParams::default()
+        };
+        let btf = synthesize(&material, &set, &set, &params, &mut |d| {
+            pb.set_position((i * rows + d) as u64)
+        })?;
+        btf.write(&a.out.join(format!("{name}.btf")))?;
+        let json = a.out.join(format!("{name}.json"));
+        let text = serde_json::to_string_pretty(&spec)?;
+        crate::formats::write_atomically(&json, |w| {
+            use std::io::Write;
+            w.write_all(text.as_bytes())
+        })
+        .with_context(|| format!("writing {}", json.display()))?;
+    }
+    pb.finish_and_clear();
+    eprintln!(
+        "wrote {} {} materials ({} x {} texels, {} x {} directions, {} components) to {} in {:.1} s",
+        a.count,
+        class.name(),
+        a.size.0,
+        a.size.1,
+        set.len(),
+        set.len(),
+        a.components,
+        a.out.display(),
+        start.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn capture_cmd(a: &CaptureArgs) -> Result<()> {
+    use crate::capture::simulate::{dense_configurations, simulate, Noise, Subject};
+    let configs = match a.device.strip_prefix("dense:") {
+        Some(set) => dense_configurations(&crate::directions::DirectionSet::by_name_or_file(set)?),
+        None => crate::capture::device::Device::by_name_or_file(&a.device)?.configurations(),
+    };
+    let noise = match a.noise {
+        NoiseArg::None => Noise::None,
+        NoiseArg::Shot => {
+            if !(a.exposure.is_finite() && a.exposure > 0.0) {
+                bail!("--exposure must be a positive number, got {}", a.exposure);
+            }
+            Noise::Shot {
+                exposure: a.exposure,
+                seed: a.seed,
+            }
+        }
+    };
+    let pb = bar(configs.len() as u64, "capture");
+    let mut progress = |d: usize| pb.set_position(d as u64);
+    let is_btf = is_dfmf(&a.material)?;
+    let out = if is_btf {
+        let btf = FactorizedBtf::read(&a.material)?;
+        simulate(&Subject::Btf(&btf), &configs, noise, &a.out, &mut progress)?
+    } else {
+        let text = std::fs::read_to_string(&a.material)
+            .with_context(|| format!("reading {}", a.material.display()))?;
+        let spec: crate::synth::MaterialSpec = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a btfgpu material JSON", a.material.display()))?;
+        if spec.width == 0 || spec.height == 0 || spec.width > 1 << 14 || spec.height > 1 << 14 {
+            bail!(
+                "{}: size {}x{} is not in 1..=16384",
+                a.material.display(),
+                spec.width,
+                spec.height
+            );
+        }
+        let m = crate::synth::Material::new(spec);
+        simulate(
+            &Subject::Material(&m),
+            &configs,
+            noise,
+            &a.out,
+            &mut progress,
+        )?
+    };
+    pb.finish_and_clear();
+    let mono = configs
+        .iter()
+        .filter(|c| c.kind == crate::capture::Kind::Mono)
+        .count();
+    eprintln!(
+        "wrote {}: {} images ({} mono, {} rgb)",
+        out.display(),
+        configs.len(),
+        mono,
+        configs.len() - mono
+    );
     Ok(())
 }
 

@@ -51,6 +51,7 @@ pub mod formats;
 pub mod gpu;
 pub mod render;
 pub mod solve;
+pub mod synth;
 
 /// Peak resident memory of this process in bytes (Linux `VmHWM`), if known.
 pub fn peak_memory_bytes() -> Option<u64> {

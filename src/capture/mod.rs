@@ -18,6 +18,7 @@
 
 mod dense;
 pub mod device;
+pub mod simulate;
 pub use dense::{compress_dense, write_dense_from_btf, DenseSource};
 
 use std::collections::HashMap;
