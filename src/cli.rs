@@ -84,8 +84,12 @@ pub struct SynthArgs {
     #[arg(long, default_value = "ubo2014")]
     pub directions: String,
     /// Components per channel of the stored SVD.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = 32)]
     pub components: usize,
+    /// Also write a PNG grid of the materials (rows) under a few lights (columns), rendered
+    /// exactly from their parameters.
+    #[arg(long)]
+    pub grid: Option<PathBuf>,
     /// Seed of the first material (material i uses seed + i).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -553,6 +557,7 @@ fn synth_cmd(a: &SynthArgs) -> Result<()> {
     let rows = set.len() * set.len();
     let pb = bar((rows * a.count) as u64, "synth");
     let start = std::time::Instant::now();
+    let mut tiles = Vec::new();
     for i in 0..a.count {
         let name = format!("{}-{:02}", class.name(), i + 1);
         pb.set_message(name.clone());
@@ -566,6 +571,23 @@ fn synth_cmd(a: &SynthArgs) -> Result<()> {
         let btf = synthesize(&material, &set, &set, &params, &mut |d| {
             pb.set_position((i * rows + d) as u64)
         })?;
+        if a.grid.is_some() {
+            let vs = material.view_samples(glam::DVec3::Z);
+            for (zenith, azimuth) in [(0.0, 0.0), (60.0, 0.0), (60.0, 120.0), (75.0, 240.0)] {
+                let mut rgb = vec![[0.0; 3]; material.width() * material.height()];
+                material.shade(
+                    &vs,
+                    Direction::from_degrees(zenith, azimuth).to_vec(),
+                    &mut rgb,
+                );
+                tiles.push(Image {
+                    width: material.width(),
+                    height: material.height(),
+                    channels: 3,
+                    data: rgb.iter().flat_map(|c| c.map(|x| x as f32)).collect(),
+                });
+            }
+        }
         btf.write(&a.out.join(format!("{name}.btf")))?;
         let json = a.out.join(format!("{name}.json"));
         let text = serde_json::to_string_pretty(&spec)?;
@@ -576,6 +598,10 @@ fn synth_cmd(a: &SynthArgs) -> Result<()> {
         .with_context(|| format!("writing {}", json.display()))?;
     }
     pb.finish_and_clear();
+    if let Some(g) = &a.grid {
+        img::write_png(g, &render::grid(&tiles, 4, 2), 3.0)?;
+        eprintln!("wrote {}", g.display());
+    }
     eprintln!(
         "wrote {} {} materials ({} x {} texels, {} x {} directions, {} components) to {} in {:.1} s",
         a.count,

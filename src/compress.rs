@@ -138,24 +138,56 @@ impl IncrementalSvd {
             return Ok(());
         }
         let n = k + b;
-        let mut m = Mat::<f64>::zeros(cols, n);
-        for j in 0..k {
-            let s = self.s[j];
-            let (src, dst) = (self.w.col(j), m.col_mut(j));
-            for (d, &x) in dst.iter_mut().zip(src.iter()) {
-                *d = x * s;
-            }
-        }
-        m.as_mut().subcols_mut(k, b).copy_from(block.transpose());
+        // G = M^T M in blocks, without forming M = [W S | B^T]:
+        // [[S W^T W S, S W^T B^T], [B W S, B B^T]].
+        let bt = block.transpose();
         let mut g = Mat::<f64>::zeros(n, n);
+        let mut wtw = Mat::<f64>::zeros(k, k);
         matmul(
-            g.as_mut(),
+            wtw.as_mut(),
             Accum::Replace,
-            m.transpose(),
-            m.as_ref(),
+            self.w.transpose(),
+            self.w.as_ref(),
             1.0,
             par,
         );
+        let mut wtb = Mat::<f64>::zeros(k, b);
+        matmul(
+            wtb.as_mut(),
+            Accum::Replace,
+            self.w.transpose(),
+            bt,
+            1.0,
+            par,
+        );
+        let mut bbt = Mat::<f64>::zeros(b, b);
+        faer::linalg::matmul::triangular::matmul(
+            bbt.as_mut(),
+            faer::linalg::matmul::triangular::BlockStructure::TriangularLower,
+            Accum::Replace,
+            block,
+            faer::linalg::matmul::triangular::BlockStructure::Rectangular,
+            bt,
+            faer::linalg::matmul::triangular::BlockStructure::Rectangular,
+            1.0,
+            par,
+        );
+        let s = &self.s;
+        for i in 0..k {
+            for j in 0..k {
+                g[(i, j)] = s[i] * wtw[(i, j)] * s[j];
+            }
+            for j in 0..b {
+                g[(i, k + j)] = s[i] * wtb[(i, j)];
+                g[(k + j, i)] = s[i] * wtb[(i, j)];
+            }
+        }
+        for i in 0..b {
+            for j in 0..=i {
+                g[(k + i, k + j)] = bbt[(i, j)];
+                g[(k + j, k + i)] = bbt[(i, j)];
+            }
+        }
         let evd = g.self_adjoint_eigen(faer::Side::Lower)?;
         let (z, lambda) = (evd.U(), evd.S().column_vector());
         // Eigenvalues come in nondecreasing order; take the largest first.
@@ -168,13 +200,25 @@ impl IncrementalSvd {
         let order: Vec<usize> = (0..k_new).map(|i| n - 1 - i).collect();
         let sigma: Vec<f64> = order.iter().map(|&i| lambda[i].sqrt()).collect();
         let zk = Mat::<f64>::from_fn(n, k_new, |r, c| z[(r, order[c])]);
-        let zk_scaled = Mat::<f64>::from_fn(n, k_new, |r, c| zk[(r, c)] / sigma[c]);
+        // W' = M Z_k Sigma^-1 = W (S Z_top Sigma^-1) + B^T (Z_bot Sigma^-1).
+        let top = Mat::<f64>::from_fn(k, k_new, |r, c| s[r] * zk[(r, c)] / sigma[c]);
+        let bottom = Mat::<f64>::from_fn(b, k_new, |r, c| zk[(k + r, c)] / sigma[c]);
         let mut w = Mat::<f64>::zeros(cols, k_new);
+        if k > 0 {
+            matmul(
+                w.as_mut(),
+                Accum::Replace,
+                self.w.as_ref(),
+                top.as_ref(),
+                1.0,
+                par,
+            );
+        }
         matmul(
             w.as_mut(),
-            Accum::Replace,
-            m.as_ref(),
-            zk_scaled.as_ref(),
+            if k > 0 { Accum::Add } else { Accum::Replace },
+            bt,
+            bottom.as_ref(),
             1.0,
             par,
         );

@@ -512,9 +512,10 @@ impl Material {
             .collect()
     }
 
-    /// [`Material::shade`] on one thread (callers parallelise over lights).
-    pub fn shade_serial(&self, vs: &ViewSamples, light: DVec3, out: &mut [[f64; 3]]) {
-        self.shade_slice(vs.view, &vs.samples, light, out);
+    /// [`Material::shade`] for texels `t0..t0 + out.len()` on one thread (callers
+    /// parallelise over texel ranges).
+    pub fn shade_texels(&self, vs: &ViewSamples, t0: usize, light: DVec3, out: &mut [[f64; 3]]) {
+        self.shade_slice(vs.view, &vs.samples[t0..t0 + out.len()], light, out);
     }
 
     fn shade_slice(

@@ -16,6 +16,9 @@ use crate::compress::{compress, CompressError, CompressParams, RowSource};
 use crate::directions::DirectionSet;
 use crate::formats::dfmf::FactorizedBtf;
 
+/// Texels rendered together by one task.
+const TEXEL_CHUNK: usize = 1024;
+
 /// A material as a row source: rows `view * lights + light`, color model 11.
 pub struct SynthSource<'a> {
     material: &'a Material,
@@ -57,7 +60,6 @@ impl RowSource for SynthSource<'_> {
     ) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
         use rayon::prelude::*;
         let nl = self.lights.len();
-        let texels = self.cols();
         let mut row = start;
         while row < end {
             // The rows of one view: its ray march once, then its lights in parallel.
@@ -69,27 +71,30 @@ impl RowSource for SynthSource<'_> {
             }
             let (_, vs) = self.cached.as_ref().expect("cached view");
             let (material, lights) = (self.material, self.lights);
-            let encoded: Vec<Vec<[f64; 3]>> = (row..group_end)
-                .into_par_iter()
-                .map(|r| {
-                    let mut rgb = vec![[0.0; 3]; texels];
-                    material.shade_serial(vs, lights.get(r % nl).to_vec(), &mut rgb);
-                    for c in rgb.iter_mut() {
-                        *c = crate::color::encode(*c).expect("rendered values are finite");
+            // Parallel over texel ranges; each range renders all lights of the view and
+            // writes its own columns of the three (column-major) blocks.
+            let [o0, o1, o2] = out else {
+                return Err("the synthetic source has three channels".into());
+            };
+            o0.as_mut()
+                .par_col_chunks_mut(TEXEL_CHUNK)
+                .zip(o1.as_mut().par_col_chunks_mut(TEXEL_CHUNK))
+                .zip(o2.as_mut().par_col_chunks_mut(TEXEL_CHUNK))
+                .enumerate()
+                .for_each(|(ci, ((mut c0, mut c1), mut c2))| {
+                    let t0 = ci * TEXEL_CHUNK;
+                    let mut rgb = vec![[0.0; 3]; c0.ncols()];
+                    for r in row..group_end {
+                        material.shade_texels(vs, t0, lights.get(r % nl).to_vec(), &mut rgb);
+                        let i = r - start;
+                        for (j, c) in rgb.iter().enumerate() {
+                            let e = crate::color::encode(*c).expect("rendered values are finite");
+                            c0[(i, j)] = e[0];
+                            c1[(i, j)] = e[1];
+                            c2[(i, j)] = e[2];
+                        }
                     }
-                    rgb
-                })
-                .collect();
-            // Column-major blocks: write channel by channel, texel-major, row-minor.
-            for (k, m) in out.iter_mut().enumerate() {
-                for t in 0..texels {
-                    let col = m.col_mut(t);
-                    let mut col = col.try_as_col_major_mut().expect("contiguous column");
-                    for (i, e) in encoded.iter().enumerate() {
-                        col[row - start + i] = e[t][k];
-                    }
-                }
-            }
+                });
             row = group_end;
         }
         Ok(())
