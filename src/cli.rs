@@ -41,6 +41,9 @@ pub enum Command {
     Synth(SynthArgs),
     /// Simulate a scanner: write the capture a device would deliver of a material.
     Capture(CaptureArgs),
+    /// Compare a BTF with a reference: relative errors per channel of color model 11, with
+    /// the basis's best (projection) and the class mean as reference points.
+    Eval(EvalArgs),
     /// Benchmarks (the same as `cargo bench`).
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -143,6 +146,24 @@ pub struct CaptureArgs {
     /// Seed of the noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+}
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// The ground truth .btf.
+    #[arg(long)]
+    pub reference: PathBuf,
+    /// The .btf to score.
+    pub test: PathBuf,
+    /// A basis: also report the error of the reference's projection onto it.
+    #[arg(long)]
+    pub basis: Option<PathBuf>,
+    /// Training materials: also report the error of predicting their mean aBRDF.
+    #[arg(long, num_args = 1..)]
+    pub training: Vec<PathBuf>,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// The benchmarks.
@@ -376,6 +397,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Basis(a) => basis_cmd(&a),
         Command::Reconstruct(a) => reconstruct_cmd(&a),
         Command::Synth(a) => synth_cmd(&a),
+        Command::Eval(a) => eval_cmd(&a),
         Command::Capture(a) => capture_cmd(&a),
         Command::Bench(BenchCommand::Reconstruct {
             size,
@@ -539,6 +561,62 @@ fn basis_cmd(a: &BasisArgs) -> Result<()> {
     );
     if a.verbose {
         report_resources(start);
+    }
+    Ok(())
+}
+
+fn eval_cmd(a: &EvalArgs) -> Result<()> {
+    let reference = FactorizedBtf::read(&a.reference)?;
+    let test = FactorizedBtf::read(&a.test)?;
+    let errs = crate::eval::channel_errors(&test, &reference).with_context(|| {
+        format!(
+            "comparing {} with {}",
+            a.test.display(),
+            a.reference.display()
+        )
+    })?;
+    let norms: Vec<f64> = errs.iter().map(|e| e.1.max(1e-300)).collect();
+    let rel = |v: &[f64]| -> Vec<f64> { v.iter().zip(&norms).map(|(e, n)| e / n).collect() };
+    let test_rel = rel(&errs.iter().map(|e| e.0).collect::<Vec<_>>());
+    let proj = match &a.basis {
+        Some(b) => Some(rel(&crate::eval::projection_errors(
+            &crate::basis::Basis::load(b)?,
+            &reference,
+        )?)),
+        None => None,
+    };
+    let mean = if a.training.is_empty() {
+        None
+    } else {
+        let training = a
+            .training
+            .iter()
+            .map(|p| FactorizedBtf::read(p))
+            .collect::<Result<Vec<_>, _>>()?;
+        Some(rel(&crate::eval::class_mean_errors(&training, &reference)?))
+    };
+    if a.json {
+        let obj = serde_json::json!({"test": test_rel, "projection": proj, "class_mean": mean,
+            "channels": ["Y", "U", "V"]});
+        println!("{}", serde_json::to_string(&obj)?);
+        return Ok(());
+    }
+    println!(
+        "relative Frobenius error per channel (Y, U, V) against {}",
+        a.reference.display()
+    );
+    let show = |v: &[f64]| {
+        v.iter()
+            .map(|x| format!("{x:.4}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    println!("  {:<24} {}", a.test.display(), show(&test_rel));
+    if let Some(p) = &proj {
+        println!("  {:<24} {}", "projection onto basis", show(p));
+    }
+    if let Some(m) = &mean {
+        println!("  {:<24} {}", "class mean", show(m));
     }
     Ok(())
 }

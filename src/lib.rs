@@ -46,6 +46,7 @@ pub mod cli;
 pub mod color;
 pub mod compress;
 pub mod directions;
+pub mod eval;
 pub mod example;
 pub mod formats;
 pub mod gpu;

@@ -234,3 +234,38 @@ fn bad_inputs_write_no_basis() {
     assert!(!out.exists());
     assert!(files_in(&dir).iter().all(|f| !f.contains("partial")));
 }
+
+#[test]
+fn factor_error_measures_equal_dense_computation() {
+    use btfgpu::eval::{channel_errors, class_mean_errors, projection_errors};
+    let mats = materials(3, (5, 4), [3, 2, 2], 60);
+    let basis = Basis::learn(&mats[..2], Ranks([3, 2, 2])).unwrap();
+    let (a, b) = (&mats[0], &mats[2]);
+    let errs = channel_errors(a, b).unwrap();
+    let proj = projection_errors(&basis, b).unwrap();
+    let mean = class_mean_errors(&mats[..2], b).unwrap();
+    for c in 0..3 {
+        let (da, db) = (dense(a, c), dense(b, c));
+        assert!(((&da - &db).norm_l2() - errs[c].0).abs() < 1e-9 * db.norm_l2());
+        assert!((db.norm_l2() - errs[c].1).abs() < 1e-9 * db.norm_l2());
+        let q = basis.channels[c].u.qr().compute_thin_Q();
+        let p = &db - &q * (q.transpose() * &db);
+        assert!(
+            (p.norm_l2() - proj[c]).abs() < 1e-6 * db.norm_l2(),
+            "{} vs {}",
+            p.norm_l2(),
+            proj[c]
+        );
+        let rows = db.nrows();
+        let mut m = vec![0.0; rows];
+        for t in &mats[..2] {
+            let d = dense(t, c);
+            for i in 0..rows {
+                m[i] += (0..d.ncols()).map(|j| d[(i, j)]).sum::<f64>();
+            }
+        }
+        let count: usize = mats[..2].iter().map(|t| t.texels()).sum();
+        let pred = Mat::<f64>::from_fn(rows, db.ncols(), |i, _| m[i] / count as f64);
+        assert!(((&pred - &db).norm_l2() - mean[c]).abs() < 1e-9 * db.norm_l2());
+    }
+}
