@@ -15,6 +15,8 @@
 //! - [`basis`]: the class basis (per-material SVD, exact merge, safetensors files).
 //! - [`solve`]: reconstruction: sampling, shared inverse, CPU reference, pipeline.
 //! - [`gpu`]: the WGSL kernels through wgpu and the GPU reconstructor.
+//! - [`synth`]: synthetic material classes with mesoscale effects.
+//! - [`eval`]: error measures between BTFs, from their factors.
 //! - [`bench`]: benchmarks shared by `btfgpu bench` and `cargo bench`.
 //!
 //! Reconstructing a capture with a class basis:
