@@ -204,28 +204,12 @@ fn gather_matches_cpu_gather() {
     for (texels, seed) in [(1usize, 1u64), (63, 2), (4097, 3)] {
         let p = problem(texels, [4, 3, 3], 30, seed, 0.01);
         let sampling = Sampling::new(&p.entries, &p.basis).unwrap();
-        let mut plane_of = Vec::new();
-        let mut planes = Vec::new();
-        for (_, ps) in &p.stack.images {
-            plane_of.push(planes.len() / texels);
-            for pl in ps {
-                planes.extend_from_slice(pl);
-            }
-        }
-        let sy: Vec<u32> = sampling.images[0]
+        let (sy, sc, _) = btfgpu::gpu::gather::sample_tables(&p.stack, &sampling);
+        let planes: Vec<f32> = p
+            .stack
+            .images
             .iter()
-            .map(|&i| {
-                plane_of[i] as u32
-                    | if p.stack.images[i].0 == Kind::Rgb {
-                        1 << 31
-                    } else {
-                        0
-                    }
-            })
-            .collect();
-        let sc: Vec<u32> = sampling.images[1]
-            .iter()
-            .map(|&i| plane_of[i] as u32)
+            .flat_map(|(_, ps)| ps.iter().flatten().copied())
             .collect();
         let stride = texels.next_multiple_of(4);
         let (ny, nc) = (sampling.len(0), sampling.len(1));

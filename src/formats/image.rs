@@ -43,11 +43,11 @@ pub struct Image {
     pub data: Vec<f32>,
 }
 
-/// Reads the named channels of an EXR file (first valid layer), converting half and u32
-/// samples to f32; row 0 is the top row.
-pub fn read_exr_channels(path: &Path, names: &[&str]) -> std::result::Result<Image, ImageError> {
-    let p = path.display().to_string();
-    let image = read()
+type FlatImage = exr::image::Image<exr::image::Layer<exr::image::AnyChannels<FlatSamples>>>;
+
+/// The first valid layer of an EXR file, all channels.
+fn read_first_layer(path: &Path) -> std::result::Result<FlatImage, ImageError> {
+    read()
         .no_deep_data()
         .largest_resolution_level()
         .all_channels()
@@ -55,9 +55,16 @@ pub fn read_exr_channels(path: &Path, names: &[&str]) -> std::result::Result<Ima
         .all_attributes()
         .from_file(path)
         .map_err(|e| ImageError::Read {
-            path: p.clone(),
+            path: path.display().to_string(),
             message: e.to_string(),
-        })?;
+        })
+}
+
+/// Reads the named channels of an EXR file (first valid layer), converting half and u32
+/// samples to f32; row 0 is the top row.
+pub fn read_exr_channels(path: &Path, names: &[&str]) -> std::result::Result<Image, ImageError> {
+    let p = path.display().to_string();
+    let image = read_first_layer(path)?;
     let layer = &image.layer_data;
     let (width, height) = (layer.size.width(), layer.size.height());
     let list = &layer.channel_data.list;
@@ -80,17 +87,7 @@ pub fn read_exr_channels(path: &Path, names: &[&str]) -> std::result::Result<Ima
 /// Reads a one-channel EXR mask (any channel name).
 pub fn read_exr_mask(path: &Path) -> std::result::Result<Image, ImageError> {
     let p = path.display().to_string();
-    let image = read()
-        .no_deep_data()
-        .largest_resolution_level()
-        .all_channels()
-        .first_valid_layer()
-        .all_attributes()
-        .from_file(path)
-        .map_err(|e| ImageError::Read {
-            path: p.clone(),
-            message: e.to_string(),
-        })?;
+    let image = read_first_layer(path)?;
     let layer = &image.layer_data;
     let list = &layer.channel_data.list;
     if list.len() != 1 {

@@ -93,3 +93,35 @@ impl GatherKernel {
         pass.dispatch_workgroups(params.texels.div_ceil(WORKGROUP), 1, 1);
     }
 }
+
+/// The gather's sample tables for a stack: per Y sample its plane (| 1 << 31 for rgb), per
+/// U/V sample its R plane, and the total plane count. Planes are numbered image by image:
+/// one for a mono image, three (R, G, B) for an rgb one.
+pub fn sample_tables(
+    stack: &crate::solve::Stack,
+    sampling: &crate::solve::Sampling,
+) -> (Vec<u32>, Vec<u32>, usize) {
+    use crate::capture::Kind;
+    let mut plane_of_image = Vec::with_capacity(stack.images.len());
+    let mut planes = 0;
+    for (kind, _) in &stack.images {
+        plane_of_image.push(planes);
+        planes += if *kind == Kind::Rgb { 3 } else { 1 };
+    }
+    let rgb_bit = |i: usize| {
+        if stack.images[i].0 == Kind::Rgb {
+            1 << 31
+        } else {
+            0
+        }
+    };
+    let y = sampling.images[0]
+        .iter()
+        .map(|&i| plane_of_image[i] as u32 | rgb_bit(i))
+        .collect();
+    let c = sampling.images[1]
+        .iter()
+        .map(|&i| plane_of_image[i] as u32)
+        .collect();
+    (y, c, planes)
+}

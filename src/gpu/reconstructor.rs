@@ -11,7 +11,6 @@ use super::gather::{GatherBuffers, GatherKernel, GatherParams, FLAG_C, FLAG_Y};
 use super::matmul::{pack_a, MatmulKernel, MatmulParams, Tile, DEFAULT_TILE};
 use super::{output_buffer, read_buffer, storage_buffer, GpuError};
 use crate::basis::{Basis, CHANNEL_NAMES};
-use crate::capture::Kind;
 use crate::solve::{
     shared_inverse, solve_flagged, Coefficients, FlaggedCounts, Lambda, Sampling, SolveError, Stack,
 };
@@ -70,8 +69,6 @@ struct Prepared {
     samples_y: wgpu::Buffer,
     samples_c: wgpu::Buffer,
     planes: usize,
-    /// Stack plane of each image.
-    plane_of_image: Vec<usize>,
 }
 
 impl<'a> Reconstructor<'a> {
@@ -104,27 +101,7 @@ impl<'a> Reconstructor<'a> {
         lambda: Lambda,
     ) -> Result<Prepared, SolveError> {
         lambda.check()?;
-        let mut plane_of_image = Vec::with_capacity(stack.images.len());
-        let mut planes = 0;
-        for (kind, _) in &stack.images {
-            plane_of_image.push(planes);
-            planes += if *kind == Kind::Rgb { 3 } else { 1 };
-        }
-        let samples_y: Vec<u32> = sampling.images[0]
-            .iter()
-            .map(|&i| {
-                plane_of_image[i] as u32
-                    | if stack.images[i].0 == Kind::Rgb {
-                        1 << 31
-                    } else {
-                        0
-                    }
-            })
-            .collect();
-        let samples_c: Vec<u32> = sampling.images[1]
-            .iter()
-            .map(|&i| plane_of_image[i] as u32)
-            .collect();
+        let (samples_y, samples_c, planes) = super::gather::sample_tables(stack, sampling);
         let mut a = Vec::with_capacity(3);
         let mut k4 = [0u32; 3];
         for c in 0..3 {
@@ -148,7 +125,6 @@ impl<'a> Reconstructor<'a> {
             samples_y: storage_buffer(self.device, "btfgpu samples y", &samples_y),
             samples_c: storage_buffer(self.device, "btfgpu samples c", &samples_c),
             planes,
-            plane_of_image,
         })
     }
 
@@ -345,7 +321,6 @@ impl<'a> Reconstructor<'a> {
                 &mut coef[c],
             )?;
         }
-        let _ = &prep.plane_of_image;
         Ok((
             coef.try_into().map_err(|_| ()).expect("three channels"),
             counts,
