@@ -757,7 +757,7 @@ fn capture_cmd(a: &CaptureArgs) -> Result<()> {
 }
 
 fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
-    use crate::solve::{reconstruct_capture, Backend};
+    use crate::solve::{reconstruct_capture_to_file, Backend};
     let start = std::time::Instant::now();
     let basis = crate::basis::Basis::load(&a.basis)?;
     let cap = Capture::open(&a.capture)?;
@@ -768,12 +768,13 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
     };
     let texels = cap.manifest.width * cap.manifest.height;
     let pb = bar(texels as u64, "reconstruct");
-    let rec = reconstruct_capture(
+    let rec = reconstruct_capture_to_file(
         &basis,
         &cap,
         a.lambda,
         backend,
         a.precision.into(),
+        &a.out,
         &mut |d| pb.set_position(d as u64),
     )
     .with_context(|| {
@@ -804,7 +805,6 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
             f[0].partial, f[1].partial, f[0].empty, f[1].empty
         );
     }
-    rec.btf.write(&a.out)?;
     eprintln!(
         "wrote {} in {:.2} s",
         a.out.display(),

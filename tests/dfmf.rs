@@ -259,3 +259,68 @@ fn header_defaults_declare_three_named_channels() {
     assert_eq!(h.channel_count(), 3);
     assert_eq!(h.version, 4);
 }
+
+#[test]
+fn stream_writer_in_pieces_equals_whole_file() {
+    use btfgpu::formats::dfmf::StreamWriter;
+    let dir = scratch("dfmf-stream");
+    for (scalar, w, h) in [(Scalar::F16, 5usize, 3usize), (Scalar::F32, 7, 4)] {
+        let btf = random_btf(&ubo_subset(3), &ubo_subset(2), w, h, [4, 2, 3], scalar, 77);
+        let whole = dir.join("whole.btf");
+        btf.write(&whole).unwrap();
+        let mut skeleton = btf.clone();
+        for ch in &mut skeleton.channels {
+            ch.sxv.clear();
+        }
+        let path = dir.join(format!("stream-{}.btf", scalar.size()));
+        let mut sw = StreamWriter::create(&path, &skeleton).unwrap();
+        // Pieces of uneven length across row boundaries, in reverse order.
+        let texels = w * h;
+        let cuts = [0, 2, 3, 9, 10, texels];
+        for c in (0..3).rev() {
+            let k = btf.channels[c].components;
+            for p in (0..cuts.len() - 1).rev() {
+                let (t0, t1) = (cuts[p], cuts[p + 1].min(texels));
+                let vals: Vec<f32> = btf.channels[c].sxv[t0 * k..t1 * k]
+                    .iter()
+                    .map(|&x| x as f32)
+                    .collect();
+                sw.write_texels(c, t0, &vals).unwrap();
+            }
+        }
+        assert!(!path.exists(), "no file before finish");
+        sw.finish().unwrap();
+        assert_eq!(
+            std::fs::read(&path).unwrap(),
+            std::fs::read(&whole).unwrap()
+        );
+    }
+    // An incomplete stream is refused and leaves nothing.
+    let btf = random_btf(
+        &ubo_subset(2),
+        &ubo_subset(2),
+        3,
+        2,
+        [2, 2, 2],
+        Scalar::F16,
+        5,
+    );
+    let mut skeleton = btf.clone();
+    for ch in &mut skeleton.channels {
+        ch.sxv.clear();
+    }
+    let path = dir.join("partial.btf");
+    let mut sw = StreamWriter::create(&path, &skeleton).unwrap();
+    sw.write_texels(0, 0, &[0.0; 4]).unwrap();
+    let e = sw.finish().unwrap_err();
+    assert!(
+        e.to_string().contains("channel 0: 2 of 6 texels written"),
+        "{e}"
+    );
+    assert!(!path.exists());
+    assert!(
+        files_in(&dir).iter().all(|f| !f.contains("partial-")),
+        "{:?}",
+        files_in(&dir)
+    );
+}

@@ -343,6 +343,10 @@ impl FactorizedBtf {
 
     /// Checks that sizes agree with each other before writing.
     pub fn validate(&self, name: &str) -> Result<(), DfmfError> {
+        self.validate_sizes(name, true)
+    }
+
+    fn validate_sizes(&self, name: &str, with_sxv: bool) -> Result<(), DfmfError> {
         let bad = |message: String| DfmfError::Inconsistent {
             path: name.to_string(),
             message,
@@ -372,7 +376,7 @@ impl FactorizedBtf {
             let c = ch.components;
             if ch.sigma.len() != c
                 || ch.u.len() != self.rows() * c
-                || ch.sxv.len() != self.texels() * c
+                || (with_sxv && ch.sxv.len() != self.texels() * c)
             {
                 return Err(bad(format!(
                     "channel {i}: factor sizes (sigma {}, U {}, SxV {}) do not match C={c}, rows={}, texels={}",
@@ -412,6 +416,21 @@ impl FactorizedBtf {
 
     /// Serialises into a writer (no validation; see [`FactorizedBtf::validate`]).
     pub fn write_to(&self, w: &mut impl Write) -> std::io::Result<()> {
+        self.write_prefix(w)?;
+        for ch in &self.channels {
+            self.write_channel_head(w, ch)?;
+            // Bottom-up texel rows in the file.
+            let c = ch.components;
+            for y in (0..self.height).rev() {
+                let start = y * self.width * c;
+                write_scalars(w, ch.scalar, &ch.sxv[start..start + self.width * c])?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Bytes of everything before the first channel.
+    fn write_prefix(&self, w: &mut impl Write) -> std::io::Result<()> {
         let h = &self.header;
         w.write_all(SIGNATURE)?;
         let rotations: &[[f32; 9]] = match &self.rotations {
@@ -469,22 +488,17 @@ impl FactorizedBtf {
         for x in self.color_mean.iter().chain(&self.color_transform) {
             w.write_all(&x.to_le_bytes())?;
         }
-        let rows = self.rows();
-        for ch in &self.channels {
-            let c = ch.components;
-            w.write_all(&[ch.scalar.size()])?;
-            w.write_all(&(c as u32).to_le_bytes())?;
-            w.write_all(&(rows as u32).to_le_bytes())?;
-            w.write_all(&(self.texels() as u32).to_le_bytes())?;
-            write_scalars(w, ch.scalar, &ch.sigma)?;
-            write_scalars(w, ch.scalar, &ch.u)?;
-            // Bottom-up texel rows in the file.
-            for y in (0..self.height).rev() {
-                let start = y * self.width * c;
-                write_scalars(w, ch.scalar, &ch.sxv[start..start + self.width * c])?;
-            }
-        }
         Ok(())
+    }
+
+    /// A channel's bytes before its `SxV`: scalar size, counts, singular values, `U`.
+    fn write_channel_head(&self, w: &mut impl Write, ch: &Channel) -> std::io::Result<()> {
+        w.write_all(&[ch.scalar.size()])?;
+        w.write_all(&(ch.components as u32).to_le_bytes())?;
+        w.write_all(&(self.rows() as u32).to_le_bytes())?;
+        w.write_all(&(self.texels() as u32).to_le_bytes())?;
+        write_scalars(w, ch.scalar, &ch.sigma)?;
+        write_scalars(w, ch.scalar, &ch.u)
     }
 
     /// Decodes channel values at one view-light pair into `out` (texels x channels,
@@ -978,5 +992,130 @@ impl FactorizedBtf {
             color_transform: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
             channels,
         }
+    }
+}
+
+/// Writes a DFMF file whose `SxV` factors arrive in pieces (ranges of texels, any order),
+/// so a reconstruction streams its coefficients to disk instead of holding them. The
+/// layout is fixed up front; pieces go to their offsets (texel rows bottom-up). The file is
+/// a temporary beside the target until [`StreamWriter::finish`], which checks that every
+/// texel of every channel was written.
+pub struct StreamWriter {
+    file: tempfile::NamedTempFile,
+    target: std::path::PathBuf,
+    width: usize,
+    height: usize,
+    /// Per channel: scalar, components, offset of `SxV`, texels written.
+    channels: Vec<(Scalar, usize, u64, usize)>,
+}
+
+impl StreamWriter {
+    /// Lays out the file of `skeleton`, whose channels' `sxv` may be empty (they are
+    /// ignored): everything but the `SxV` factors is written now.
+    pub fn create(path: &Path, skeleton: &FactorizedBtf) -> Result<Self, DfmfError> {
+        use std::io::{Seek, SeekFrom};
+        let p = path.display().to_string();
+        skeleton.validate_sizes(&p, false)?;
+        let io = |source| DfmfError::Io {
+            path: p.clone(),
+            source,
+        };
+        let dir = match path.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d,
+            _ => Path::new("."),
+        };
+        let mut file = tempfile::Builder::new()
+            .prefix(".btfgpu-partial-")
+            .tempfile_in(dir)
+            .map_err(io)?;
+        let mut offset;
+        let mut channels = Vec::with_capacity(skeleton.channels.len());
+        {
+            let mut w = std::io::BufWriter::new(file.as_file_mut());
+            let mut head = Vec::new();
+            skeleton.write_prefix(&mut head).map_err(io)?;
+            w.write_all(&head).map_err(io)?;
+            offset = head.len() as u64;
+            for ch in &skeleton.channels {
+                let mut head = Vec::new();
+                skeleton.write_channel_head(&mut head, ch).map_err(io)?;
+                w.seek(SeekFrom::Start(offset)).map_err(io)?;
+                w.write_all(&head).map_err(io)?;
+                offset += head.len() as u64;
+                channels.push((ch.scalar, ch.components, offset, 0));
+                offset += (skeleton.texels() * ch.components * ch.scalar.size() as usize) as u64;
+            }
+            w.flush().map_err(io)?;
+        }
+        file.as_file().set_len(offset).map_err(io)?;
+        Ok(Self {
+            file,
+            target: path.to_path_buf(),
+            width: skeleton.width,
+            height: skeleton.height,
+            channels,
+        })
+    }
+
+    /// Writes the `SxV` rows of texels `t0..t0 + n` (image order) of a channel: `values`
+    /// holds n x C, texel-major. Each texel must be written once.
+    pub fn write_texels(
+        &mut self,
+        channel: usize,
+        t0: usize,
+        values: &[f32],
+    ) -> Result<(), DfmfError> {
+        use std::io::{Seek, SeekFrom};
+        let (scalar, c, base, _) = self.channels[channel];
+        assert_eq!(values.len() % c.max(1), 0, "whole texels");
+        let n = values.len() / c.max(1);
+        assert!(t0 + n <= self.width * self.height, "texels in range");
+        let io = |source| DfmfError::Io {
+            path: self.target.display().to_string(),
+            source,
+        };
+        let size = scalar.size() as u64;
+        let mut t = t0;
+        let mut buf = Vec::new();
+        while t < t0 + n {
+            // A run of texels within one image row is contiguous in the file.
+            let (y, x) = (t / self.width, t % self.width);
+            let run = (self.width - x).min(t0 + n - t);
+            let file_texel = ((self.height - 1 - y) * self.width + x) as u64;
+            buf.clear();
+            let vals: Vec<f64> = values[(t - t0) * c..(t - t0 + run) * c]
+                .iter()
+                .map(|&v| v as f64)
+                .collect();
+            write_scalars(&mut buf, scalar, &vals).map_err(io)?;
+            let f = self.file.as_file_mut();
+            f.seek(SeekFrom::Start(base + file_texel * c as u64 * size))
+                .map_err(io)?;
+            f.write_all(&buf).map_err(io)?;
+            t += run;
+        }
+        self.channels[channel].3 += n;
+        Ok(())
+    }
+
+    /// Checks completeness, then moves the file into place.
+    pub fn finish(self) -> Result<(), DfmfError> {
+        let p = self.target.display().to_string();
+        let texels = self.width * self.height;
+        for (i, ch) in self.channels.iter().enumerate() {
+            if ch.3 != texels {
+                return Err(DfmfError::Inconsistent {
+                    path: p,
+                    message: format!("channel {i}: {} of {texels} texels written", ch.3),
+                });
+            }
+        }
+        let io = |source| DfmfError::Io {
+            path: p.clone(),
+            source,
+        };
+        self.file.as_file().sync_all().map_err(io)?;
+        self.file.persist(&self.target).map_err(|e| io(e.error))?;
+        Ok(())
     }
 }

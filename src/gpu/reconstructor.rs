@@ -12,7 +12,8 @@ use super::matmul::{pack_a, MatmulKernel, MatmulParams, Tile, DEFAULT_TILE};
 use super::{output_buffer, read_buffer, storage_buffer, GpuError};
 use crate::basis::{Basis, CHANNEL_NAMES};
 use crate::solve::{
-    shared_inverse, solve_flagged, Coefficients, FlaggedCounts, Lambda, Sampling, SolveError, Stack,
+    shared_inverse, solve_flagged, ChunkSink, Coefficients, FlaggedCounts, Lambda, Sampling,
+    SolveError, Stack,
 };
 
 /// Settings of the GPU path.
@@ -266,6 +267,54 @@ impl<'a> Reconstructor<'a> {
         ))
     }
 
+    /// Reconstructs all texels chunk by chunk, handing each chunk's coefficients (k x n per
+    /// channel, flagged texels already solved) to `sink`; `progress(texels_done)`.
+    pub fn reconstruct_chunks(
+        &self,
+        stack: &Stack,
+        sampling: &Sampling,
+        lambda: Lambda,
+        progress: &mut dyn FnMut(usize),
+        sink: &mut ChunkSink<'_>,
+    ) -> Result<[FlaggedCounts; 3], SolveError> {
+        let prep = self.prepare(stack, sampling, lambda)?;
+        let texels = stack.texels;
+        let chunk = self.chunk_texels(prep.planes, sampling)?;
+        let mut counts = [FlaggedCounts::default(); 3];
+        let mut t0 = 0;
+        while t0 < texels {
+            let t1 = (t0 + chunk).min(texels);
+            let n = t1 - t0;
+            let (bufs, stride, flags) = self.run_chunk(&prep, stack, sampling, t0, t1)?;
+            let mut out = Vec::with_capacity(3);
+            for (c, count) in counts.iter_mut().enumerate() {
+                let k = self.basis.channels[c].rank();
+                let data = read_buffer::<f32>(self.device, self.queue, &bufs[c], k * stride)?;
+                let mut coef = Mat::<f32>::from_fn(k, n, |j, i| data[j * stride + i]);
+                let bit = if c == 0 { FLAG_Y } else { FLAG_C };
+                let flagged: Vec<usize> = (0..n)
+                    .filter(|&i| flags[i] & bit != 0)
+                    .map(|i| t0 + i)
+                    .collect();
+                *count += solve_flagged(
+                    self.basis.channels[c].u.as_ref(),
+                    stack,
+                    sampling,
+                    c,
+                    lambda.of(c),
+                    &flagged,
+                    &mut coef,
+                    t0,
+                )?;
+                out.push(coef);
+            }
+            sink(t0, out.try_into().map_err(|_| ()).expect("three channels"))?;
+            t0 = t1;
+            progress(t1);
+        }
+        Ok(counts)
+    }
+
     /// Reconstructs all texels and returns the coefficients (k x texels per channel) on
     /// the CPU, with the flagged texel counts.
     pub fn reconstruct(
@@ -275,56 +324,10 @@ impl<'a> Reconstructor<'a> {
         lambda: Lambda,
         progress: &mut dyn FnMut(usize),
     ) -> Result<([Coefficients; 3], [FlaggedCounts; 3]), SolveError> {
-        let prep = self.prepare(stack, sampling, lambda)?;
-        let texels = stack.texels;
-        let chunk = self.chunk_texels(prep.planes, sampling)?;
-        let mut coef: Vec<Coefficients> = (0..3)
-            .map(|c| Mat::<f32>::zeros(self.basis.channels[c].rank(), texels))
-            .collect();
-        let mut flagged: [Vec<usize>; 3] = [Vec::new(), Vec::new(), Vec::new()];
-        let mut t0 = 0;
-        while t0 < texels {
-            let t1 = (t0 + chunk).min(texels);
-            let (bufs, stride, flags) = self.run_chunk(&prep, stack, sampling, t0, t1)?;
-            for c in 0..3 {
-                let k = self.basis.channels[c].rank();
-                let data = read_buffer::<f32>(self.device, self.queue, &bufs[c], k * stride)?;
-                let dst = &mut coef[c];
-                for j in 0..k {
-                    let row = &data[j * stride..j * stride + (t1 - t0)];
-                    for (i, &v) in row.iter().enumerate() {
-                        dst[(j, t0 + i)] = v;
-                    }
-                }
-            }
-            for (i, &f) in flags.iter().enumerate() {
-                if f & FLAG_Y != 0 {
-                    flagged[0].push(t0 + i);
-                }
-                if f & FLAG_C != 0 {
-                    flagged[1].push(t0 + i);
-                    flagged[2].push(t0 + i);
-                }
-            }
-            t0 = t1;
-            progress(t1);
-        }
-        let mut counts = [FlaggedCounts::default(); 3];
-        for c in 0..3 {
-            counts[c] = solve_flagged(
-                self.basis.channels[c].u.as_ref(),
-                stack,
-                sampling,
-                c,
-                lambda.of(c),
-                &flagged[c],
-                &mut coef[c],
-            )?;
-        }
-        Ok((
-            coef.try_into().map_err(|_| ()).expect("three channels"),
-            counts,
-        ))
+        let ranks = [0, 1, 2].map(|c| self.basis.channels[c].rank());
+        crate::solve::assemble(ranks, stack.texels, |sink| {
+            self.reconstruct_chunks(stack, sampling, lambda, progress, sink)
+        })
     }
 
     /// Reconstructs a capture that fits one chunk and leaves the coefficients in device
@@ -364,6 +367,7 @@ impl<'a> Reconstructor<'a> {
                 lambda.of(c),
                 &list,
                 &mut coef,
+                0,
             )?;
             for &t in &list {
                 for j in 0..k {

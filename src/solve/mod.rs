@@ -17,7 +17,10 @@
 
 mod pipeline;
 
-pub use pipeline::{reconstruct_capture, Backend, Reconstruction};
+pub use pipeline::{
+    reconstruct_capture, reconstruct_capture_to_file, Backend, Reconstruction,
+    StreamedReconstruction,
+};
 
 use std::collections::HashMap;
 
@@ -68,6 +71,9 @@ pub enum SolveError {
     /// The capture could not be read.
     #[error(transparent)]
     Capture(#[from] crate::capture::CaptureError),
+    /// The output could not be written.
+    #[error(transparent)]
+    Dfmf(#[from] crate::formats::dfmf::DfmfError),
 }
 
 /// Tikhonov weights `lambda` (R = lambda I): one for luminance, one for both color
@@ -338,8 +344,9 @@ pub struct FlaggedCounts {
 }
 
 /// Solves the flagged texels of channel `c` exactly over their valid rows and writes their
-/// columns of `coef` (k x texels). Texels sharing a validity pattern share a
-/// factorization.
+/// columns of `coef` (k x texels, column 0 = texel `t0`). Texels sharing a validity
+/// pattern share a factorization.
+#[allow(clippy::too_many_arguments)] // the problem (basis, stack, sampling, channel, lambda) and the output window
 pub fn solve_flagged(
     basis_u: MatRef<'_, f64>,
     stack: &Stack,
@@ -348,6 +355,7 @@ pub fn solve_flagged(
     lambda: f64,
     flagged: &[usize],
     coef: &mut Coefficients,
+    t0: usize,
 ) -> Result<FlaggedCounts, SolveError> {
     let imgs = &sampling.images[c];
     let rows = &sampling.rows[c];
@@ -367,7 +375,7 @@ pub fn solve_flagged(
             counts.empty += texels.len();
             for &t in &texels {
                 for j in 0..k {
-                    coef[(j, t)] = 0.0;
+                    coef[(j, t - t0)] = 0.0;
                 }
             }
             continue;
@@ -381,11 +389,106 @@ pub fn solve_flagged(
         let x = &m * &b;
         for (i, &t) in texels.iter().enumerate() {
             for j in 0..k {
-                coef[(j, t)] = x[(j, i)] as f32;
+                coef[(j, t - t0)] = x[(j, i)] as f32;
             }
         }
     }
     Ok(counts)
+}
+
+/// Receives the coefficients of texels `t0..t0 + n` (k x n per channel) as they are
+/// computed.
+pub type ChunkSink<'a> = dyn FnMut(usize, [Coefficients; 3]) -> Result<(), SolveError> + 'a;
+
+impl std::ops::AddAssign for FlaggedCounts {
+    fn add_assign(&mut self, o: Self) {
+        self.partial += o.partial;
+        self.empty += o.empty;
+    }
+}
+
+/// The faer reference, chunk by chunk: `chunk` texels are gathered, multiplied and their
+/// flagged texels solved, then handed to `sink`.
+pub fn reconstruct_cpu_chunks(
+    basis: &Basis,
+    stack: &Stack,
+    sampling: &Sampling,
+    lambda: Lambda,
+    chunk: usize,
+    sink: &mut ChunkSink<'_>,
+) -> Result<[FlaggedCounts; 3], SolveError> {
+    lambda.check()?;
+    let texels = stack.texels;
+    let mut inverses = Vec::with_capacity(3);
+    for c in 0..3 {
+        let m = shared_inverse(
+            basis.channels[c].u.as_ref(),
+            &sampling.rows[c],
+            lambda.of(c),
+            crate::basis::CHANNEL_NAMES[c],
+        )?;
+        inverses.push(Mat::<f32>::from_fn(m.nrows(), m.ncols(), |i, j| {
+            m[(i, j)] as f32
+        }));
+    }
+    let mut counts = [FlaggedCounts::default(); 3];
+    let mut t0 = 0;
+    while t0 < texels {
+        let t1 = (t0 + chunk.max(1)).min(texels);
+        let mut out = Vec::with_capacity(3);
+        for (c, count) in counts.iter_mut().enumerate() {
+            let bu = basis.channels[c].u.as_ref();
+            let mut coef = Mat::<f32>::zeros(bu.ncols(), t1 - t0);
+            let (rows, flags) = encode_rows(stack, sampling, c, t0, t1);
+            // SB transposed, column-major: each sample's texels are contiguous.
+            let sbt = Mat::<f32>::from_fn(t1 - t0, rows.len(), |t, s| rows[s][t] as f32);
+            drop(rows);
+            faer::linalg::matmul::matmul(
+                coef.as_mut(),
+                faer::Accum::Replace,
+                inverses[c].as_ref(),
+                sbt.transpose(),
+                1.0,
+                Par::rayon(0),
+            );
+            let flagged: Vec<usize> = flags
+                .iter()
+                .enumerate()
+                .filter(|(_, &f)| f)
+                .map(|(i, _)| t0 + i)
+                .collect();
+            *count += solve_flagged(
+                bu,
+                stack,
+                sampling,
+                c,
+                lambda.of(c),
+                &flagged,
+                &mut coef,
+                t0,
+            )?;
+            out.push(coef);
+        }
+        sink(t0, out.try_into().expect("three channels"))?;
+        t0 = t1;
+    }
+    Ok(counts)
+}
+
+/// Collects chunks into whole coefficient matrices (k x texels per channel).
+pub fn assemble(
+    ranks: [usize; 3],
+    texels: usize,
+    run: impl FnOnce(&mut ChunkSink<'_>) -> Result<[FlaggedCounts; 3], SolveError>,
+) -> Result<([Coefficients; 3], [FlaggedCounts; 3]), SolveError> {
+    let mut full: [Coefficients; 3] = ranks.map(|k| Mat::<f32>::zeros(k, texels));
+    let counts = run(&mut |t0, chunk: [Coefficients; 3]| {
+        for (dst, src) in full.iter_mut().zip(&chunk) {
+            dst.as_mut().subcols_mut(t0, src.ncols()).copy_from(src);
+        }
+        Ok(())
+    })?;
+    Ok((full, counts))
 }
 
 /// The faer reference: coefficients of every channel for all texels (k x texels each),
@@ -397,50 +500,10 @@ pub fn reconstruct_cpu(
     lambda: Lambda,
     chunk: usize,
 ) -> Result<([Coefficients; 3], [FlaggedCounts; 3]), SolveError> {
-    lambda.check()?;
-    let texels = stack.texels;
-    let mut out: Vec<Coefficients> = Vec::with_capacity(3);
-    let mut counts = [FlaggedCounts::default(); 3];
-    for (c, count) in counts.iter_mut().enumerate() {
-        let bu = basis.channels[c].u.as_ref();
-        let k = bu.ncols();
-        let m = shared_inverse(
-            bu,
-            &sampling.rows[c],
-            lambda.of(c),
-            crate::basis::CHANNEL_NAMES[c],
-        )?;
-        let m32 = Mat::<f32>::from_fn(m.nrows(), m.ncols(), |i, j| m[(i, j)] as f32);
-        let mut coef = Mat::<f32>::zeros(k, texels);
-        let mut flagged = Vec::new();
-        let mut t0 = 0;
-        while t0 < texels {
-            let t1 = (t0 + chunk.max(1)).min(texels);
-            let (rows, flags) = encode_rows(stack, sampling, c, t0, t1);
-            // SB transposed, column-major: each sample's texels are contiguous.
-            let sbt = Mat::<f32>::from_fn(t1 - t0, rows.len(), |t, s| rows[s][t] as f32);
-            drop(rows);
-            faer::linalg::matmul::matmul(
-                coef.as_mut().subcols_mut(t0, t1 - t0),
-                faer::Accum::Replace,
-                m32.as_ref(),
-                sbt.transpose(),
-                1.0,
-                Par::rayon(0),
-            );
-            flagged.extend(
-                flags
-                    .iter()
-                    .enumerate()
-                    .filter(|(_, &f)| f)
-                    .map(|(i, _)| t0 + i),
-            );
-            t0 = t1;
-        }
-        *count = solve_flagged(bu, stack, sampling, c, lambda.of(c), &flagged, &mut coef)?;
-        out.push(coef);
-    }
-    Ok((out.try_into().expect("three channels"), counts))
+    let ranks = [0, 1, 2].map(|c| basis.channels[c].rank());
+    assemble(ranks, stack.texels, |sink| {
+        reconstruct_cpu_chunks(basis, stack, sampling, lambda, chunk, sink)
+    })
 }
 
 /// The reconstructed BTF: the basis as the left factor and the coefficients as `SxV`,
