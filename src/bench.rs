@@ -17,7 +17,7 @@ use crate::formats::dfmf::Scalar;
 use crate::formats::image::{ExrPrecision, Image};
 use crate::gpu::matmul::{pack_a, MatmulKernel, MatmulParams, Tile};
 use crate::gpu::{output_buffer, read_buffer, storage_buffer, AdapterChoice, GpuContext};
-use crate::solve::{reconstruct_capture, Backend, Lambda};
+use crate::solve::{reconstruct_capture_to_file, Backend, Lambda};
 
 /// Settings of the reconstruction benchmark.
 #[derive(Clone, Debug)]
