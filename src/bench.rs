@@ -97,18 +97,12 @@ pub fn end_to_end(
     let t = Instant::now();
     let basis = Basis::load(basis)?;
     let cap = Capture::open(capture)?;
-    let rec = reconstruct_capture(
-        &basis,
-        &cap,
-        Lambda {
-            luminance: 5000.0,
-            color: 100.0,
-        },
-        backend,
-        Scalar::F16,
-        &mut |_| {},
-    )?;
-    rec.btf.write(out)?;
+    let lambda = Lambda {
+        luminance: 5000.0,
+        color: 100.0,
+    };
+    let rec =
+        reconstruct_capture_to_file(&basis, &cap, lambda, backend, Scalar::F16, out, &mut |_| {})?;
     Ok((t.elapsed().as_secs_f64(), rec.backend))
 }
 
