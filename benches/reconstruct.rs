@@ -13,7 +13,7 @@ fn main() {
         work: std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR"))
             .join("target/bench-data/reconstruct"),
         tiles: btfgpu::gpu::matmul::BENCH_TILES.to_vec(),
-        gemm_texels: 16384,
+        gemm_texels: 0,
     };
     btfgpu::bench::run_reconstruct(&b).expect("benchmark");
 }

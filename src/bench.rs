@@ -32,7 +32,8 @@ pub struct ReconstructBench {
     pub work: PathBuf,
     /// Tiles of the WGSL multiply to measure.
     pub tiles: Vec<Tile>,
-    /// Texels of the multiply comparison.
+    /// Texels of the multiply comparison; 0: the chunk the reconstruction itself uses on
+    /// the adapter (from its binding limit), so the shapes are the real run's.
     pub gemm_texels: usize,
 }
 
@@ -195,21 +196,36 @@ pub fn run_reconstruct(b: &ReconstructBench) -> Result<(), Box<dyn std::error::E
         .filter(|e| e.kind == crate::capture::Kind::Rgb)
         .count();
     let ctx = GpuContext::new(AdapterChoice::Any)?;
+    let gemm_texels = if b.gemm_texels > 0 {
+        b.gemm_texels
+    } else {
+        let basis = Basis::load(&basis)?;
+        let sampling = crate::solve::Sampling::new(&capture.manifest.images, &basis)?;
+        // Mono images are one plane, rgb images three; Y samples are all images.
+        let planes = ny + 2 * nc;
+        crate::gpu::Reconstructor::new(&ctx.device, &ctx.queue, &basis)
+            .chunk_texels(planes, &sampling)?
+            .min(b.size * b.size)
+    };
     println!(
-        "WGSL batched multiply on {} vs faer f32 GEMM, k = {}, {} texels:",
+        "WGSL batched multiply on {} vs faer f32 GEMM, k = {}, {gemm_texels} texels{}:",
         ctx.describe(),
         b.rank,
-        b.gemm_texels
+        if b.gemm_texels == 0 {
+            " (the reconstruction's chunk on this adapter)"
+        } else {
+            ""
+        }
     );
     // Time of the three channels' multiplies (Y, U, V) per unit of texels, default tile.
     let (mut t_wgsl, mut t_faer, mut flops) = (0.0, 0.0, 0.0);
     for (what, n) in [("Y", ny), ("U/V", nc)] {
-        let f = faer_gflops(b.rank, n, b.gemm_texels, 5);
+        let f = faer_gflops(b.rank, n, gemm_texels, 5);
         for &tile in &b.tiles {
-            let g = wgsl_gflops(&ctx, tile, b.rank, n, b.gemm_texels, 4)?;
+            let g = wgsl_gflops(&ctx, tile, b.rank, n, gemm_texels, 4)?;
             if tile == crate::gpu::matmul::DEFAULT_TILE {
                 let times = if what == "Y" { 1.0 } else { 2.0 };
-                let fl = times * 2.0 * (b.rank * n * b.gemm_texels) as f64 / 1e9;
+                let fl = times * 2.0 * (b.rank * n * gemm_texels) as f64 / 1e9;
                 flops += fl;
                 t_wgsl += fl / g;
                 t_faer += fl / f;

@@ -184,8 +184,9 @@ pub enum BenchCommand {
         /// Folder for the generated data (reused).
         #[arg(long, default_value = "btfgpu-bench")]
         work: PathBuf,
-        /// Texels of the multiply comparison.
-        #[arg(long, default_value_t = 16384)]
+        /// Texels of the multiply comparison (0: the reconstruction's own chunk on the
+        /// adapter).
+        #[arg(long, default_value_t = 0)]
         gemm_texels: usize,
     },
 }
