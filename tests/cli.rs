@@ -240,7 +240,18 @@ fn corrupt_btf_for_info_and_render() {
 
 #[test]
 fn every_command_has_help() {
-    for cmd in ["info", "render", "compress", "example"] {
+    for cmd in [
+        "info",
+        "render",
+        "compress",
+        "basis",
+        "reconstruct",
+        "synth",
+        "capture",
+        "eval",
+        "bench",
+        "example",
+    ] {
         let out = btfgpu_ok(&[cmd, "--help"]);
         assert!(out.contains("Usage"), "{cmd}: {out}");
     }
