@@ -725,13 +725,8 @@ fn capture_cmd(a: &CaptureArgs) -> Result<()> {
             .with_context(|| format!("reading {}", a.material.display()))?;
         let spec: crate::synth::MaterialSpec = serde_json::from_str(&text)
             .with_context(|| format!("{}: not a btfgpu material JSON", a.material.display()))?;
-        if spec.width == 0 || spec.height == 0 || spec.width > 1 << 14 || spec.height > 1 << 14 {
-            bail!(
-                "{}: size {}x{} is not in 1..=16384",
-                a.material.display(),
-                spec.width,
-                spec.height
-            );
+        if let Err(e) = spec.validate() {
+            bail!("{}: {e}", a.material.display());
         }
         let m = crate::synth::Material::new(spec);
         simulate(

@@ -119,6 +119,19 @@ impl Basis {
         };
         let views = dirs("views")?;
         let lights = dirs("lights")?;
+        for (what, list) in [("views", &views), ("lights", &lights)] {
+            if list.is_empty() {
+                return Err(bad(format!("metadata '{what}' is empty")));
+            }
+            if let Some(i) = list
+                .iter()
+                .position(|d| !d[0].is_finite() || !d[1].is_finite())
+            {
+                return Err(bad(format!(
+                    "metadata '{what}': direction {i} is not finite"
+                )));
+            }
+        }
         let materials: Vec<String> = serde_json::from_str(&get("materials")?)
             .map_err(|e| bad(format!("metadata 'materials': {e}")))?;
         let rows = views.len() * lights.len();

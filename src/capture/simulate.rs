@@ -60,7 +60,7 @@ fn apply_noise(data: &mut [f32], noise: Noise, image: usize) {
         );
         for x in data.iter_mut() {
             let lambda = (*x as f64 * exposure).max(0.0);
-            if lambda > 0.0 {
+            if lambda > 0.0 && lambda.is_finite() {
                 let k: f64 = rand_distr::Poisson::new(lambda)
                     .expect("positive rate")
                     .sample(&mut r);

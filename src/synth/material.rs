@@ -157,6 +157,48 @@ impl MaterialSpec {
     }
 }
 
+impl MaterialSpec {
+    /// Checks a spec read from a file: the format, a size, and parameters that render
+    /// finite, positive values.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.format != "btfgpu-material" || self.version != 1 {
+            return Err(format!(
+                "format {:?} version {} is not btfgpu-material version 1",
+                self.format, self.version
+            ));
+        }
+        if self.width == 0 || self.height == 0 || self.width > 1 << 14 || self.height > 1 << 14 {
+            return Err(format!(
+                "size {}x{} is not in 1..=16384",
+                self.width, self.height
+            ));
+        }
+        let p = &self.params;
+        let checks = [
+            ("feature_size", p.feature_size, 1.0, 1e4),
+            ("depth", p.depth, 0.0, 1e3),
+            ("color_variation", p.color_variation, 0.0, 1.0),
+            ("specular", p.specular, 0.0, 10.0),
+            ("roughness", p.roughness, 0.01, 2.0),
+            ("roughness_low", p.roughness_low, 0.01, 2.0),
+            ("interreflection", p.interreflection, 0.0, 10.0),
+        ];
+        for (name, v, lo, hi) in checks {
+            if !(v.is_finite() && v >= lo && v <= hi) {
+                return Err(format!("parameter {name} = {v} is not in [{lo}, {hi}]"));
+            }
+        }
+        if !p
+            .color
+            .iter()
+            .all(|c| c.is_finite() && *c >= 0.0 && *c <= 1.0)
+        {
+            return Err(format!("color {:?} is not in [0, 1]", p.color));
+        }
+        Ok(())
+    }
+}
+
 /// Per-texel maps of a material.
 #[derive(Clone, Copy, Debug, Default)]
 struct TexelMaps {
