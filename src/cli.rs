@@ -26,7 +26,7 @@ pub struct Cli {
 /// The commands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
-    /// Print what a .btf file holds: header, directions, sizes, channels.
+    /// Print what a .btf file, a basis or a capture folder holds.
     Info(InfoArgs),
     /// Decode one image of a .btf (nearest stored view and light) or of a capture folder.
     Render(RenderArgs),
@@ -284,7 +284,7 @@ fn parse_ranks(s: &str) -> std::result::Result<crate::basis::Ranks, String> {
 
 #[derive(Debug, Args)]
 pub struct InfoArgs {
-    /// The .btf or .basis file.
+    /// A .btf file, a .basis file, or a capture folder.
     pub file: PathBuf,
     /// Print one JSON object instead of text.
     #[arg(long)]
@@ -812,7 +812,64 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
     Ok(())
 }
 
+fn capture_info(a: &InfoArgs) -> Result<()> {
+    let cap = Capture::open(&a.file)?;
+    let m = &cap.manifest;
+    let mono = m
+        .images
+        .iter()
+        .filter(|e| e.kind == crate::capture::Kind::Mono)
+        .count();
+    let masked = m.images.iter().filter(|e| e.mask.is_some()).count();
+    let range = |f: &dyn Fn(&crate::capture::Entry) -> f64| {
+        let v: Vec<f64> = m.images.iter().map(f).collect();
+        (
+            v.iter().copied().fold(f64::INFINITY, f64::min),
+            v.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        )
+    };
+    let (vt0, vt1) = range(&|e| e.view.theta);
+    let (lt0, lt1) = range(&|e| e.light.theta);
+    let dense = DenseLayout::of(&cap).ok();
+    if a.json {
+        let obj = serde_json::json!({
+            "folder": a.file.display().to_string(),
+            "format": m.format, "version": m.version,
+            "width": m.width, "height": m.height,
+            "images": m.images.len(), "mono": mono, "rgb": m.images.len() - mono,
+            "masked": masked,
+            "view_theta": [vt0, vt1], "light_theta": [lt0, lt1],
+            "dense": dense.as_ref().map(|d| serde_json::json!({"views": d.views.len(), "lights": d.lights.len()})),
+        });
+        println!("{}", serde_json::to_string_pretty(&obj)?);
+        return Ok(());
+    }
+    println!("capture         {}", a.file.display());
+    println!("images          {} x {} texels", m.width, m.height);
+    println!(
+        "count           {} ({} mono, {} rgb, {} with a mask)",
+        m.images.len(),
+        mono,
+        m.images.len() - mono,
+        masked
+    );
+    println!("view zenith     {vt0:.2} .. {vt1:.2} degrees");
+    println!("light zenith    {lt0:.2} .. {lt1:.2} degrees");
+    match dense {
+        Some(d) => println!(
+            "dense           yes: {} views x {} lights",
+            d.views.len(),
+            d.lights.len()
+        ),
+        None => println!("dense           no (sparse capture)"),
+    }
+    Ok(())
+}
+
 fn info(a: &InfoArgs) -> Result<()> {
+    if a.file.is_dir() {
+        return capture_info(a);
+    }
     if !is_dfmf(&a.file)? {
         return basis_info(a);
     }

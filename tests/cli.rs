@@ -71,6 +71,14 @@ fn good_capture_compresses_and_renders() {
     let png = root.join("img.png");
     btfgpu_ok(&["render", s(&cap), "--image", "3", "--out", s(&png)]);
     assert!(png.is_file());
+    let v: serde_json::Value =
+        serde_json::from_str(&btfgpu_ok(&["info", s(&cap), "--json"])).unwrap();
+    assert_eq!(
+        (v["images"].as_u64(), v["rgb"].as_u64(), v["width"].as_u64()),
+        (Some(4), Some(4), Some(4))
+    );
+    assert_eq!(v["dense"]["views"], 2);
+    assert!(btfgpu_ok(&["info", s(&cap)]).contains("dense           yes: 2 views x 2 lights"));
 }
 
 #[test]
