@@ -54,6 +54,18 @@ pub trait RowSource {
     ) -> Result<(), Box<dyn std::error::Error + Send + Sync>>;
 }
 
+/// Writes encoded rows (one `[c0, c1, c2]` per texel) into the three channel blocks of
+/// [`RowSource::fill`]: row `i` of the slice becomes row `i` of each block.
+pub fn scatter_rows(rows: &[Vec<[f64; 3]>], out: &mut [Mat<f64>]) {
+    for (i, r) in rows.iter().enumerate() {
+        for (t, c) in r.iter().enumerate() {
+            for (k, m) in out.iter_mut().enumerate() {
+                m[(i, t)] = c[k];
+            }
+        }
+    }
+}
+
 /// Compression settings.
 #[derive(Clone, Debug)]
 pub struct CompressParams {

@@ -150,13 +150,7 @@ impl RowSource for ExampleMaterial {
                     .collect()
             })
             .collect();
-        for (i, r) in rows.iter().enumerate() {
-            for (t, c) in r.iter().enumerate() {
-                for (k, m) in out.iter_mut().enumerate() {
-                    m[(i, t)] = c[k];
-                }
-            }
-        }
+        crate::compress::scatter_rows(&rows, out);
         Ok(())
     }
 }

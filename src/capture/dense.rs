@@ -76,13 +76,7 @@ impl RowSource for DenseSource<'_> {
             .into_par_iter()
             .map(|row| self.encoded_row(row))
             .collect::<Result<_, _>>()?;
-        for (i, r) in rows.iter().enumerate() {
-            for (t, c) in r.iter().enumerate() {
-                for (k, m) in out.iter_mut().enumerate() {
-                    m[(i, t)] = c[k];
-                }
-            }
-        }
+        crate::compress::scatter_rows(&rows, out);
         Ok(())
     }
 }
