@@ -221,6 +221,47 @@ pub struct Material {
     min_height: f64,
 }
 
+/// A light against the horizon maps: its elevation and its azimuth's two nearest bins.
+struct LightHorizon {
+    /// Tangent of the elevation; infinite at the zenith (or for a flat material: never
+    /// shadowed).
+    tan_elev: f64,
+    a0: usize,
+    a1: usize,
+    fa: f64,
+}
+
+impl LightHorizon {
+    fn new(light: DVec3, flat: bool) -> Self {
+        let l_xy = (light.x * light.x + light.y * light.y).sqrt();
+        let tan_elev = if l_xy > 1e-12 && !flat {
+            light.z / l_xy
+        } else {
+            f64::INFINITY
+        };
+        let az = light.y.atan2(light.x).rem_euclid(std::f64::consts::TAU) / std::f64::consts::TAU
+            * HORIZON_AZIMUTHS as f64;
+        let (a0, fa) = (az.floor() as usize % HORIZON_AZIMUTHS, az.fract());
+        Self {
+            tan_elev,
+            a0,
+            a1: (a0 + 1) % HORIZON_AZIMUTHS,
+            fa,
+        }
+    }
+
+    /// 0 shadowed, 1 lit, soft over about 3 degrees of elevation: the tan of the angle
+    /// between the light's elevation and the horizon's, which is the angle for small ones.
+    fn visibility(&self, hor: &[f32; HORIZON_AZIMUTHS]) -> f64 {
+        if self.tan_elev.is_infinite() {
+            return 1.0;
+        }
+        let horizon = hor[self.a0] as f64 * (1.0 - self.fa) + hor[self.a1] as f64 * self.fa;
+        let d = (self.tan_elev - horizon) / (1.0 + self.tan_elev * horizon);
+        ((d / 0.05) * 0.5 + 0.5).clamp(0.0, 1.0)
+    }
+}
+
 /// What one view sees at each texel: the hit point's interpolated maps.
 pub struct ViewSamples {
     view: DVec3,
@@ -536,21 +577,10 @@ impl Material {
     /// The shadowing term (0 shadowed, 1 lit) of every texel seen from a view under a light:
     /// the light against the horizon of the surface point each texel shows.
     pub fn visibility(&self, vs: &ViewSamples, light: DVec3) -> Vec<f64> {
-        let tan_elev = light.z / (light.x * light.x + light.y * light.y).sqrt().max(1e-12);
-        let az = light.y.atan2(light.x).rem_euclid(std::f64::consts::TAU) / std::f64::consts::TAU
-            * HORIZON_AZIMUTHS as f64;
-        let (a0, fa) = (az.floor() as usize % HORIZON_AZIMUTHS, az.fract());
-        let a1 = (a0 + 1) % HORIZON_AZIMUTHS;
+        let lh = LightHorizon::new(light, self.spec.flat);
         vs.samples
             .iter()
-            .map(|(_, hor)| {
-                if self.spec.flat {
-                    return 1.0;
-                }
-                let horizon = hor[a0] as f64 * (1.0 - fa) + hor[a1] as f64 * fa;
-                let d = (tan_elev - horizon) / (1.0 + tan_elev * horizon);
-                ((d / 0.05) * 0.5 + 0.5).clamp(0.0, 1.0)
-            })
+            .map(|(_, hor)| lh.visibility(hor))
             .collect()
     }
 
@@ -568,30 +598,13 @@ impl Material {
         out: &mut [[f64; 3]],
     ) {
         let lz = light.z.max(0.0);
-        let l_xy = (light.x * light.x + light.y * light.y).sqrt();
-        let tan_elev = if l_xy > 1e-12 {
-            light.z / l_xy
-        } else {
-            f64::INFINITY
-        };
-        let az = light.y.atan2(light.x).rem_euclid(std::f64::consts::TAU) / std::f64::consts::TAU
-            * HORIZON_AZIMUTHS as f64;
-        let (a0, fa) = (az.floor() as usize % HORIZON_AZIMUTHS, az.fract());
-        let a1 = (a0 + 1) % HORIZON_AZIMUTHS;
+        let lh = LightHorizon::new(light, self.spec.flat);
         let k_ir = self.spec.params.interreflection;
         let flat = self.spec.flat;
         out.iter_mut().zip(samples).for_each(|(o, (m, hor))| {
             let n = m.normal;
             let (nl, nv) = (n.dot(light), n.dot(v));
-            let vis = if flat || tan_elev.is_infinite() {
-                1.0
-            } else {
-                let horizon = hor[a0] as f64 * (1.0 - fa) + hor[a1] as f64 * fa;
-                // Soft over about 3 degrees of elevation: tan of the angle between the
-                // light's elevation and the horizon's, which is the angle for small ones.
-                let d = (tan_elev - horizon) / (1.0 + tan_elev * horizon);
-                ((d / 0.05) * 0.5 + 0.5).clamp(0.0, 1.0)
-            };
+            let vis = lh.visibility(hor);
             let mut spec = 0.0;
             if nl > 0.0 && nv > 0.0 {
                 // Ward lobe in the local frame of n (h = l + v unnormalised).
