@@ -267,6 +267,23 @@ impl<'a> Reconstructor<'a> {
         ))
     }
 
+    /// Exact solves of a chunk's flagged texels of channel `c` into `coef` (column 0 =
+    /// texel `t0`).
+    #[allow(clippy::too_many_arguments)] // the problem, the channel and the output window
+    fn solve_flagged_channel(
+        &self,
+        stack: &Stack,
+        sampling: &Sampling,
+        lambda: Lambda,
+        c: usize,
+        flagged: &[usize],
+        coef: &mut Coefficients,
+        t0: usize,
+    ) -> Result<FlaggedCounts, SolveError> {
+        let u = self.basis.channels[c].u.as_ref();
+        solve_flagged(u, stack, sampling, c, lambda.of(c), flagged, coef, t0)
+    }
+
     /// Reconstructs all texels chunk by chunk, handing each chunk's coefficients (k x n per
     /// channel, flagged texels already solved) to `sink`; `progress(texels_done)`.
     pub fn reconstruct_chunks(
@@ -291,21 +308,9 @@ impl<'a> Reconstructor<'a> {
                 let k = self.basis.channels[c].rank();
                 let data = read_buffer::<f32>(self.device, self.queue, &bufs[c], k * stride)?;
                 let mut coef = Mat::<f32>::from_fn(k, n, |j, i| data[j * stride + i]);
-                let bit = if c == 0 { FLAG_Y } else { FLAG_C };
-                let flagged: Vec<usize> = (0..n)
-                    .filter(|&i| flags[i] & bit != 0)
-                    .map(|i| t0 + i)
-                    .collect();
-                *count += solve_flagged(
-                    self.basis.channels[c].u.as_ref(),
-                    stack,
-                    sampling,
-                    c,
-                    lambda.of(c),
-                    &flagged,
-                    &mut coef,
-                    t0,
-                )?;
+                let flagged = flagged_texels(&flags, c, t0);
+                *count += self
+                    .solve_flagged_channel(stack, sampling, lambda, c, &flagged, &mut coef, t0)?;
                 out.push(coef);
             }
             sink(t0, out.try_into().map_err(|_| ()).expect("three channels"))?;
@@ -351,24 +356,15 @@ impl<'a> Reconstructor<'a> {
         let (bufs, stride, flags) = self.run_chunk(&prep, stack, sampling, 0, texels)?;
         let mut counts = [FlaggedCounts::default(); 3];
         for c in 0..3 {
-            let bit = if c == 0 { FLAG_Y } else { FLAG_C };
-            let list: Vec<usize> = (0..texels).filter(|&t| flags[t] & bit != 0).collect();
+            let list = flagged_texels(&flags, c, 0);
             if list.is_empty() {
                 continue;
             }
             let k = self.basis.channels[c].rank();
             let mut data = read_buffer::<f32>(self.device, self.queue, &bufs[c], k * stride)?;
             let mut coef = Mat::<f32>::from_fn(k, texels, |j, t| data[j * stride + t]);
-            counts[c] = solve_flagged(
-                self.basis.channels[c].u.as_ref(),
-                stack,
-                sampling,
-                c,
-                lambda.of(c),
-                &list,
-                &mut coef,
-                0,
-            )?;
+            counts[c] =
+                self.solve_flagged_channel(stack, sampling, lambda, c, &list, &mut coef, 0)?;
             for &t in &list {
                 for j in 0..k {
                     data[j * stride + t] = coef[(j, t)];
@@ -385,4 +381,14 @@ impl<'a> Reconstructor<'a> {
             flagged: counts,
         })
     }
+}
+
+/// Texels (global indices, the chunk starting at `t0`) whose gather flag marks an invalid
+/// sample of channel `c`.
+fn flagged_texels(flags: &[u32], c: usize, t0: usize) -> Vec<usize> {
+    let bit = if c == 0 { FLAG_Y } else { FLAG_C };
+    (0..flags.len())
+        .filter(|&i| flags[i] & bit != 0)
+        .map(|i| t0 + i)
+        .collect()
 }
