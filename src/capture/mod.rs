@@ -147,49 +147,15 @@ pub struct Manifest {
     pub images: Vec<Entry>,
 }
 
-/// One loaded capture image.
-#[derive(Clone, Debug, PartialEq)]
-pub struct CaptureImage {
-    /// Its manifest entry.
-    pub entry: Entry,
-    /// Pixels: 1 (mono) or 3 (rgb) channels.
-    pub image: Image,
-    /// Per-pixel validity from the mask; `None` when the entry has none.
-    pub mask: Option<Vec<bool>>,
-}
-
-/// A capture folder with its parsed manifest.
-#[derive(Clone, Debug)]
-pub struct Capture {
-    /// The folder.
-    pub dir: PathBuf,
-    /// The manifest.
-    pub manifest: Manifest,
-}
-
-fn in_hemisphere(a: Angles) -> bool {
-    a.theta.is_finite() && a.phi.is_finite() && (0.0..=90.0).contains(&a.theta)
-}
-
-impl Capture {
-    /// Opens a capture folder and checks its manifest (format, version, sizes, directions,
-    /// that every image and mask file exists).
-    pub fn open(dir: &Path) -> Result<Self, CaptureError> {
-        let path = dir.join(MANIFEST);
-        let p = path.display().to_string();
-        let text = std::fs::read_to_string(&path).map_err(|source| CaptureError::Io {
-            path: p.clone(),
-            source,
-        })?;
-        let manifest: Manifest =
-            serde_json::from_str(&text).map_err(|e| CaptureError::Manifest {
-                path: p.clone(),
-                message: e.to_string(),
-            })?;
+impl Manifest {
+    /// Parses and checks the bytes of a `manifest.json` (format, version, sizes,
+    /// directions); `path` names the file in errors. The image files are not looked at.
+    pub fn parse(bytes: &[u8], path: &str) -> Result<Self, CaptureError> {
         let bad = |message: String| CaptureError::Manifest {
-            path: p.clone(),
+            path: path.to_string(),
             message,
         };
+        let manifest: Manifest = serde_json::from_slice(bytes).map_err(|e| bad(e.to_string()))?;
         if manifest.format != FORMAT {
             return Err(bad(format!(
                 "format is {:?}, expected {FORMAT:?}",
@@ -220,12 +186,56 @@ impl Capture {
                     )));
                 }
             }
+        }
+        Ok(manifest)
+    }
+}
+
+/// One loaded capture image.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CaptureImage {
+    /// Its manifest entry.
+    pub entry: Entry,
+    /// Pixels: 1 (mono) or 3 (rgb) channels.
+    pub image: Image,
+    /// Per-pixel validity from the mask; `None` when the entry has none.
+    pub mask: Option<Vec<bool>>,
+}
+
+/// A capture folder with its parsed manifest.
+#[derive(Clone, Debug)]
+pub struct Capture {
+    /// The folder.
+    pub dir: PathBuf,
+    /// The manifest.
+    pub manifest: Manifest,
+}
+
+fn in_hemisphere(a: Angles) -> bool {
+    a.theta.is_finite() && a.phi.is_finite() && (0.0..=90.0).contains(&a.theta)
+}
+
+impl Capture {
+    /// Opens a capture folder and checks its manifest (format, version, sizes, directions,
+    /// that every image and mask file exists).
+    pub fn open(dir: &Path) -> Result<Self, CaptureError> {
+        let path = dir.join(MANIFEST);
+        let p = path.display().to_string();
+        let text = std::fs::read(&path).map_err(|source| CaptureError::Io {
+            path: p.clone(),
+            source,
+        })?;
+        let manifest = Manifest::parse(&text, &p)?;
+        for (i, e) in manifest.images.iter().enumerate() {
             for f in std::iter::once(&e.file).chain(e.mask.as_ref()) {
                 if !dir.join(f).is_file() {
-                    return Err(bad(format!(
-                        "image {i}: file '{f}' does not exist in {}",
-                        dir.display()
-                    )));
+                    return Err(CaptureError::Manifest {
+                        path: p.clone(),
+                        message: format!(
+                            "image {i}: file '{f}' does not exist in {}",
+                            dir.display()
+                        ),
+                    });
                 }
             }
         }
