@@ -11,7 +11,7 @@ use std::time::Instant;
 
 use btfgpu::capture::{CaptureWriter, Kind};
 use btfgpu::example::ExampleMaterial;
-use btfgpu::formats::image::ExrPrecision;
+use btfgpu::formats::image::Scalar;
 use rayon::prelude::*;
 
 fn main() {
@@ -31,7 +31,7 @@ fn main() {
         let (views, lights) = (mat.views().clone(), mat.lights().clone());
         let nl = lights.len();
         let rows = views.len() * nl;
-        let mut w = CaptureWriter::new(&cap, size, size, ExrPrecision::Float).unwrap();
+        let mut w = CaptureWriter::new(&cap, size, size, Scalar::F32).unwrap();
         (0..rows).into_par_iter().for_each(|row| {
             let img = mat.rgb_image(views.get(row / nl), lights.get(row % nl));
             w.write_file(&format!("img-{row:05}.exr"), Kind::Rgb, &img)

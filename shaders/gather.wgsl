@@ -2,10 +2,13 @@
 // matrices SB, color-transformed in the same pass (color model 11):
 //   Y rows: log(Y + EPS) for mono (Y = the pixel) and rgb images (Y from the YUV matrix);
 //   U, V rows (rgb images only): (U - EPS) / Y and (V - EPS) / Y.
-// A sample is invalid when non-finite (masked pixels arrive as NaN) or Y <= 0: its entry
-// is 0 and the texel's flag gets bit 0 (Y) or bit 1 (U, V); the host solves flagged
-// texels exactly. One invocation per texel: consecutive invocations touch consecutive
-// addresses. WG is substituted by the launcher.
+// Dark pixels follow the color model's one policy (docs/color-model.md#dark-pixels):
+// Y <= Y_MIN encodes as log(Y_MIN + EPS) with zero chroma. A sample is invalid only when
+// non-finite (masked pixels arrive as NaN): its entry is 0 and the texel's flag gets
+// FLAG_Y or FLAG_C; the host solves flagged texels exactly. One invocation per texel:
+// consecutive invocations touch consecutive addresses. The launcher substitutes WG and
+// every constant in double braces from the Rust definitions (src/color.rs,
+// src/gpu/gather.rs), so shader and CPU reference share one copy.
 
 struct Params {
     texels: u32,   // texels in this chunk
@@ -25,11 +28,14 @@ struct Params {
 @group(0) @binding(5) var<storage, read_write> sb_c: array<f32>;  // 2 n_c x stride: U rows, then V rows
 @group(0) @binding(6) var<storage, read_write> flags: array<u32>; // texels
 
-const EPS: f32 = 1e-5;
-const KR_V: f32 = 1.13983;
-const KG_U: f32 = 0.39465;
-const KG_V: f32 = 0.5806;
-const KB_U: f32 = 2.03211;
+const EPS: f32 = {{EPS}};
+const Y_MIN: f32 = {{Y_MIN}};
+const KR_V: f32 = {{KR_V}};
+const KG_U: f32 = {{KG_U}};
+const KG_V: f32 = {{KG_V}};
+const KB_U: f32 = {{KB_U}};
+const FLAG_Y: u32 = {{FLAG_Y}}u;
+const FLAG_C: u32 = {{FLAG_C}}u;
 const F32_MAX: f32 = 3.4028235e38;
 
 fn luminance(r: f32, g: f32, b: f32) -> f32 {
@@ -38,9 +44,9 @@ fn luminance(r: f32, g: f32, b: f32) -> f32 {
     return (g + a * b + c * r) / (1.0 + a + c);
 }
 
-// True for finite y > 0 (NaN fails both comparisons).
-fn usable(y: f32) -> bool {
-    return y > 0.0 && y <= F32_MAX;
+// True for finite y (NaN fails the comparison).
+fn finite(y: f32) -> bool {
+    return abs(y) <= F32_MAX;
 }
 
 @compute @workgroup_size({{WG}})
@@ -61,10 +67,10 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
             y = stack[p * n + t];
         }
         var v = 0.0;
-        if (usable(y)) {
-            v = log(y + EPS);
+        if (finite(y)) {
+            v = log(max(y, Y_MIN) + EPS);
         } else {
-            flag = flag | 1u;
+            flag = flag | FLAG_Y;
         }
         sb_y[s * params.stride + t] = v;
     }
@@ -76,11 +82,11 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
         let y = luminance(r, g, b);
         var cu = 0.0;
         var cv = 0.0;
-        if (usable(y)) {
+        if (!finite(y)) {
+            flag = flag | FLAG_C;
+        } else if (y > Y_MIN) {
             cu = ((b - y) / KB_U - EPS) / y;
             cv = ((r - y) / KR_V - EPS) / y;
-        } else {
-            flag = flag | 2u;
         }
         sb_c[s * params.stride + t] = cu;
         sb_c[(params.n_c + s) * params.stride + t] = cv;

@@ -14,10 +14,10 @@ use crate::capture::device::Device;
 use crate::capture::{Capture, CaptureWriter};
 use crate::directions::DirectionSet;
 use crate::formats::dfmf::Scalar;
-use crate::formats::image::{ExrPrecision, Image};
+use crate::formats::image::Image;
 use crate::gpu::matmul::{pack_a, MatmulKernel, MatmulParams, Tile};
 use crate::gpu::{output_buffer, read_buffer, storage_buffer, AdapterChoice, GpuContext};
-use crate::solve::{reconstruct_capture_to_file, Backend, Lambda};
+use crate::reconstruct::{reconstruct_capture_to_file, Backend};
 
 /// Settings of the reconstruction benchmark.
 #[derive(Clone, Debug)]
@@ -66,7 +66,7 @@ pub fn prepare(b: &ReconstructBench) -> Result<(PathBuf, PathBuf), Box<dyn std::
         let _ = std::fs::remove_dir_all(&cap);
         let device = Device::by_name_or_file(&b.device)?;
         let configs = device.configurations();
-        let mut w = CaptureWriter::new(&cap, b.size, b.size, ExrPrecision::Half)?;
+        let mut w = CaptureWriter::new(&cap, b.size, b.size, Scalar::F16)?;
         let n = b.size * b.size;
         configs.par_iter().enumerate().try_for_each(|(i, c)| {
             let mut r = rand::rngs::StdRng::seed_from_u64(i as u64);
@@ -98,10 +98,7 @@ pub fn end_to_end(
     let t = Instant::now();
     let basis = Basis::load(basis)?;
     let cap = Capture::open(capture)?;
-    let lambda = Lambda {
-        luminance: 5000.0,
-        color: 100.0,
-    };
+    let lambda = crate::solve::PAPER_LAMBDA;
     let rec =
         reconstruct_capture_to_file(&basis, &cap, lambda, backend, Scalar::F16, out, &mut |_| {})?;
     Ok((t.elapsed().as_secs_f64(), rec.backend))

@@ -1,6 +1,6 @@
 //! Color model 11: linear RGB <-> (log Y, U/Y, V/Y).
 //!
-//! The decoding is fixed by the public UBO2014 readers (FACTS.md):
+//! The decoding is fixed by the public UBO2014 readers (`docs/color-model.md#decoding`):
 //!
 //! ```text
 //! Y = exp(c0) - EPS,  U = c1 * Y + EPS,  V = c2 * Y + EPS       (EPS = 1e-5)
@@ -11,11 +11,15 @@
 //! the BT.601 rounding), so `decode(encode(rgb)) == rgb` up to rounding for every RGB whose
 //! luminance is above [`Y_MIN`].
 //!
-//! Policy for the values the logarithm cannot take:
+//! One policy for the values the logarithm cannot take (`docs/color-model.md#dark-pixels`),
+//! the same in compression ([`encode`]), in the CPU reconstruction
+//! (`solve::encoded`) and in the GPU gather (`shaders/gather.wgsl`):
 //! - `Y <= Y_MIN` (black, or negative from noise): luminance is clamped to `Y_MIN` and the
-//!   chroma channels are set to 0, which decodes to near-black gray (`Y_MIN`, `U = V = EPS`).
+//!   chroma channels are set to 0, which decodes to a near-black pixel (`Y_MIN`,
+//!   `U = V = EPS`). Such a sample is a valid measurement of "dark", not a missing one.
 //! - Non-finite input (NaN, inf): [`encode`] returns `None`; the caller decides (captures
-//!   reject it with an error naming the file, reconstruction treats it as a missing sample).
+//!   reject an unmasked one with an error naming the file; masked pixels arrive as NaN and
+//!   the reconstruction treats them as missing samples).
 
 /// The dynamic-range epsilon the readers hard-code.
 pub const EPS: f64 = 1e-5;
@@ -26,10 +30,15 @@ pub const Y_MIN: f64 = 1e-6;
 /// The color model number of this transform in DFMF files.
 pub const COLOR_MODEL_LOG_YUV: u32 = 11;
 
-const KR_V: f64 = 1.13983;
-const KG_U: f64 = 0.39465;
-const KG_V: f64 = 0.5806;
-const KB_U: f64 = 2.03211;
+/// The readers' YUV -> RGB coefficients: `R = Y + KR_V V`, `G = Y - KG_U U - KG_V V`,
+/// `B = Y + KB_U U` (also substituted into `shaders/gather.wgsl`).
+pub const KR_V: f64 = 1.13983;
+/// See [`KR_V`].
+pub const KG_U: f64 = 0.39465;
+/// See [`KR_V`].
+pub const KG_V: f64 = 0.5806;
+/// See [`KR_V`].
+pub const KB_U: f64 = 2.03211;
 
 /// Linear RGB -> linear (Y, U, V), the exact inverse of the readers' YUV -> RGB matrix.
 pub fn rgb_to_yuv([r, g, b]: [f64; 3]) -> [f64; 3] {

@@ -1,7 +1,7 @@
 //! Direction sets: the hemispherical sampling of views and lights.
 //!
 //! A direction is `(theta, phi)` in radians, theta the zenith angle and phi the azimuth,
-//! with unit vector `(cos phi sin theta, sin phi sin theta, cos theta)` (FACTS.md). A
+//! with unit vector `(cos phi sin theta, sin phi sin theta, cos theta)` (`docs/directions.md#angles-and-unit-vectors`). A
 //! [`DirectionSet`] is plain data: the built-in UBO2014 (151) and UBO2003 (81) sets, or a
 //! set read from a JSON file (a list of `[theta_deg, phi_deg]` pairs). This module also
 //! owns the turntable rotation of device directions and nearest-direction lookup by angular
@@ -11,6 +11,11 @@ use std::path::Path;
 
 use glam::DVec3;
 use thiserror::Error;
+
+/// Largest angle (degrees) between a direction and the stored direction it is mapped to,
+/// wherever btfgpu maps one set onto another (a capture onto a basis, a device onto a
+/// `.btf`): beyond it the stored set does not cover the direction.
+pub const MAX_MAPPING_DEGREES: f64 = 10.0;
 
 /// A direction on the hemisphere, in radians.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -59,7 +64,7 @@ impl Direction {
     }
 
     /// The device direction as seen by a sample on a turntable rotated by `angle` radians:
-    /// azimuth `a` becomes `a - angle` (FACTS.md), normalised to `[0, 2 pi)`.
+    /// azimuth `a` becomes `a - angle` (`docs/directions.md#turntable-rule`), normalised to `[0, 2 pi)`.
     pub fn rotated_by_turntable(self, angle: f64) -> Self {
         let phi = (self.phi - angle).rem_euclid(std::f64::consts::TAU);
         Self {
@@ -131,7 +136,7 @@ pub const UBO2014_RINGS: [(f64, usize, f64); 10] = [
     (75.0, 24, 0.0),
 ];
 
-/// Rings of the UBO2003 sampling (81 directions; ring layout unverified, FACTS.md).
+/// Rings of the UBO2003 sampling (81 directions; ring layout unverified, `docs/directions.md#ubo2003-rings`).
 pub const UBO2003_RINGS: [(f64, usize, f64); 6] = [
     (0.0, 1, 0.0),
     (15.0, 6, 0.0),

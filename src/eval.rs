@@ -15,9 +15,101 @@ use crate::formats::dfmf::{Channel, FactorizedBtf};
 /// Errors of the measures.
 #[derive(Debug, Error)]
 pub enum EvalError {
-    /// The two BTFs do not have the same rows and texels.
-    #[error("shapes differ: {0}")]
+    /// The two BTFs do not have the same rows, texels, channels or directions.
+    #[error("{0}")]
     Shape(String),
+    /// An input `.btf` could not be read.
+    #[error(transparent)]
+    Dfmf(#[from] crate::formats::dfmf::DfmfError),
+    /// The basis could not be read.
+    #[error(transparent)]
+    Basis(#[from] crate::basis::BasisError),
+}
+
+/// Relative Frobenius errors per channel of color model 11 (Y, U, V), with the two
+/// reference points when asked for.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct EvalReport {
+    /// The ground truth.
+    pub reference: String,
+    /// The BTF scored.
+    pub candidate: String,
+    /// Channel names.
+    pub channels: Vec<String>,
+    /// `||test - ref|| / ||ref||` per channel.
+    pub test: Vec<f64>,
+    /// The reference's projection onto the basis (the best the basis can do).
+    pub projection: Option<Vec<f64>>,
+    /// The training materials' mean aBRDF at every texel.
+    pub class_mean: Option<Vec<f64>>,
+}
+
+impl std::fmt::Display for EvalReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let show = |v: &[f64]| {
+            v.iter()
+                .map(|x| format!("{x:.4}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        write!(
+            f,
+            "relative Frobenius error per channel ({}) against {}",
+            self.channels.join(", "),
+            self.reference
+        )?;
+        write!(f, "\n  {:<24} {}", self.candidate, show(&self.test))?;
+        if let Some(p) = &self.projection {
+            write!(f, "\n  {:<24} {}", "projection onto basis", show(p))?;
+        }
+        if let Some(m) = &self.class_mean {
+            write!(f, "\n  {:<24} {}", "class mean", show(m))?;
+        }
+        Ok(())
+    }
+}
+
+/// Scores `candidate` against `reference` (both `.btf` files), optionally with the
+/// projection onto a basis and the class mean of training materials as reference points.
+pub fn evaluate(
+    reference: &std::path::Path,
+    candidate: &std::path::Path,
+    basis: Option<&std::path::Path>,
+    training: &[std::path::PathBuf],
+) -> Result<EvalReport, EvalError> {
+    let r = FactorizedBtf::read(reference)?;
+    let t = FactorizedBtf::read(candidate)?;
+    check(&t, &r).map_err(|e| {
+        EvalError::Shape(format!(
+            "{} and {} cannot be compared: {e}",
+            candidate.display(),
+            reference.display()
+        ))
+    })?;
+    let errs = channel_errors(&t, &r)?;
+    let norms: Vec<f64> = errs.iter().map(|e| e.1.max(1e-300)).collect();
+    let rel = |v: &[f64]| -> Vec<f64> { v.iter().zip(&norms).map(|(e, n)| e / n).collect() };
+    let projection = match basis {
+        Some(b) => Some(rel(&projection_errors(&Basis::load(b)?, &r)?)),
+        None => None,
+    };
+    let class_mean = if training.is_empty() {
+        None
+    } else {
+        let mats = training
+            .iter()
+            .map(|p| FactorizedBtf::read(p))
+            .collect::<Result<Vec<_>, _>>()?;
+        Some(rel(&class_mean_errors(&mats, &r)?))
+    };
+    Ok(EvalReport {
+        reference: reference.display().to_string(),
+        candidate: candidate.display().to_string(),
+        channels: r.channel_names(),
+        test: rel(&errs.iter().map(|e| e.0).collect::<Vec<_>>()),
+        projection,
+        class_mean,
+    })
 }
 
 fn factors(ch: &Channel, rows: usize, texels: usize) -> (Mat<f64>, Mat<f64>) {
@@ -55,7 +147,7 @@ fn trace_of_product(x: &Mat<f64>, y: &Mat<f64>) -> f64 {
 fn check(a: &FactorizedBtf, b: &FactorizedBtf) -> Result<(), EvalError> {
     if a.rows() != b.rows() || a.texels() != b.texels() || a.channels.len() != b.channels.len() {
         return Err(EvalError::Shape(format!(
-            "{} rows x {} texels x {} channels vs {} x {} x {}",
+            "shapes differ: {} rows x {} texels x {} channels vs {} x {} x {}",
             a.rows(),
             a.texels(),
             a.channels.len(),
@@ -63,6 +155,36 @@ fn check(a: &FactorizedBtf, b: &FactorizedBtf) -> Result<(), EvalError> {
             b.texels(),
             b.channels.len()
         )));
+    }
+    if a.color_model != b.color_model {
+        return Err(EvalError::Shape(format!(
+            "color models differ: {} vs {}",
+            a.color_model, b.color_model
+        )));
+    }
+    if a.channel_names() != b.channel_names() {
+        return Err(EvalError::Shape(format!(
+            "channel names differ: {:?} vs {:?}",
+            a.channel_names(),
+            b.channel_names()
+        )));
+    }
+    // Directions stored as f32 radians: equal sets agree far below 1e-5.
+    for (what, x, y) in [
+        ("view", &a.views, &b.views),
+        ("light", &a.lights, &b.lights),
+    ] {
+        if let Some(i) = (0..x.len())
+            .find(|&i| (x[i][0] - y[i][0]).abs() > 1e-5 || (x[i][1] - y[i][1]).abs() > 1e-5)
+        {
+            return Err(EvalError::Shape(format!(
+                "{what} directions differ: {what} {i} is ({:.3}, {:.3}) degrees vs ({:.3}, {:.3})",
+                x[i][0].to_degrees(),
+                x[i][1].to_degrees(),
+                y[i][0].to_degrees(),
+                y[i][1].to_degrees()
+            )));
+        }
     }
     Ok(())
 }

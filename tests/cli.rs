@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use btfgpu::capture::{CaptureWriter, Kind, Manifest, MANIFEST};
 use btfgpu::directions::Direction;
-use btfgpu::formats::image::{write_exr, ExrPrecision, Image};
+use btfgpu::formats::image::{write_exr, Image, Scalar};
 use common::*;
 
 const W: usize = 4;
@@ -27,7 +27,7 @@ fn image(channels: usize, value: f32) -> Image {
 /// A valid dense capture: 2 views x 2 lights, rgb.
 fn good_capture(root: &Path) -> PathBuf {
     let dir = root.join("cap");
-    let mut w = CaptureWriter::new(&dir, W, H, ExrPrecision::Half).unwrap();
+    let mut w = CaptureWriter::new(&dir, W, H, Scalar::F16).unwrap();
     for v in [0.0, 30.0] {
         for l in [10.0, 50.0] {
             w.add(
@@ -121,7 +121,7 @@ fn mismatched_image_size() {
         &cap.join("img-00003.exr"),
         &big,
         &["R", "G", "B"],
-        ExrPrecision::Float,
+        Scalar::F32,
     )
     .unwrap();
     compress_fails(
@@ -141,7 +141,7 @@ fn nan_pixels() {
         &cap.join("img-00000.exr"),
         &img,
         &["R", "G", "B"],
-        ExrPrecision::Float,
+        Scalar::F32,
     )
     .unwrap();
     compress_fails(

@@ -3,10 +3,10 @@
 
 mod common;
 
-use btfgpu::capture::{write_dense_from_btf, Capture, DenseLayout, DenseSource};
+use btfgpu::capture::{Capture, DenseLayout};
 use btfgpu::compress::{compress, CompressParams, RowSource};
+use btfgpu::compress::{write_dense_from_btf, DenseSource};
 use btfgpu::formats::dfmf::{FactorizedBtf, Scalar};
-use btfgpu::formats::image::ExrPrecision;
 use common::*;
 use faer::Mat;
 
@@ -37,7 +37,7 @@ fn recovers_a_low_rank_capture_through_the_cli() {
     let (views, lights) = (ubo_subset(12), ubo_subset(9));
     let truth = random_btf(&views, &lights, 6, 5, [5, 3, 4], Scalar::F64, 1);
     let cap = dir.join("dense");
-    write_dense_from_btf(&truth, &cap, ExrPrecision::Float, &mut |_| {}).unwrap();
+    write_dense_from_btf(&truth, &cap, Scalar::F32, &mut |_| {}).unwrap();
     let out = dir.join("c.btf");
     btfgpu_ok(&[
         "compress",
@@ -76,7 +76,7 @@ fn truncation_error_equals_discarded_singular_values() {
     // Ranks 7 and 40: below and above the working rank (3 + 16) of the streaming SVD.
     let truth = random_btf(&views, &lights, 8, 7, [7, 40, 40], Scalar::F64, 2);
     let cap_dir = dir.join("dense");
-    write_dense_from_btf(&truth, &cap_dir, ExrPrecision::Float, &mut |_| {}).unwrap();
+    write_dense_from_btf(&truth, &cap_dir, Scalar::F32, &mut |_| {}).unwrap();
     let cap = Capture::open(&cap_dir).unwrap();
     let dense = dense_channels(&cap);
     let layout = DenseLayout::of(&cap).unwrap();

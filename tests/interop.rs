@@ -4,7 +4,7 @@
 //! BGR order.
 //!
 //! The Python environment comes from `BTFGPU_INTEROP_PYTHON`, else the test builds a
-//! virtual environment in `target/interop-venv` (the FACTS.md recipe). If that cannot be
+//! virtual environment in `target/interop-venv` (the recipe in `docs/dfmf.md#checking-against-btf-extractor`). If that cannot be
 //! built the test fails: it never skips.
 
 mod common;
@@ -12,10 +12,9 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use btfgpu::capture::write_dense_from_btf;
+use btfgpu::compress::write_dense_from_btf;
 use btfgpu::directions::DirectionSet;
 use btfgpu::formats::dfmf::{FactorizedBtf, Scalar};
-use btfgpu::formats::image::ExrPrecision;
 use common::*;
 
 fn run(cmd: &mut Command) {
@@ -169,7 +168,7 @@ fn btf_extractor_decodes_what_compress_writes() {
     let set = ubo_subset(20);
     let truth = random_btf(&set, &set, 7, 5, [5, 3, 3], Scalar::F64, 21);
     let cap = dir.join("dense");
-    write_dense_from_btf(&truth, &cap, ExrPrecision::Float, &mut |_| {}).unwrap();
+    write_dense_from_btf(&truth, &cap, Scalar::F32, &mut |_| {}).unwrap();
     let pairs = [(0, 0), (3, 17), (19, 2), (11, 11), (7, 19)];
     for precision in ["f16", "f32"] {
         let out = dir.join(format!("compressed-{precision}.btf"));

@@ -6,13 +6,14 @@ mod common;
 
 use btfgpu::basis::{BasisLearner, Ranks};
 use btfgpu::capture::device::Device;
-use btfgpu::capture::simulate::{simulate, Noise, Subject};
 use btfgpu::capture::Capture;
 use btfgpu::compress::CompressParams;
 use btfgpu::directions::DirectionSet;
 use btfgpu::eval::{channel_errors, class_mean_errors, projection_errors};
 use btfgpu::formats::dfmf::Scalar;
-use btfgpu::solve::{reconstruct_capture, Backend, Lambda};
+use btfgpu::reconstruct::{reconstruct_capture, Backend};
+use btfgpu::solve::Lambda;
+use btfgpu::synth::simulate::{simulate, Noise, Subject};
 use btfgpu::synth::{synthesize, Class, Material, MaterialSpec};
 use common::*;
 

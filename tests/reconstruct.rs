@@ -10,7 +10,7 @@ use btfgpu::capture::{CaptureWriter, Kind};
 use btfgpu::color;
 use btfgpu::directions::DirectionSet;
 use btfgpu::formats::dfmf::FactorizedBtf;
-use btfgpu::formats::image::{ExrPrecision, Image};
+use btfgpu::formats::image::{Image, Scalar};
 use common::*;
 use faer::Mat;
 use rand::Rng;
@@ -69,7 +69,7 @@ fn setup(dir: &Path, seed: u64) -> Setup {
         &basis.channels[c].u * &v
     });
     let capture = dir.join("capture");
-    let mut w = CaptureWriter::new(&capture, W, H, ExrPrecision::Float).unwrap();
+    let mut w = CaptureWriter::new(&capture, W, H, Scalar::F32).unwrap();
     for i in 0..52 {
         let kind = if i % 13 < 3 { Kind::Rgb } else { Kind::Mono };
         let row = (i * 37 + 11) % rows;
@@ -249,8 +249,7 @@ fn bad_inputs() {
     } else {
         img
     };
-    btfgpu::formats::image::write_exr(&su.capture.join(&first), &img, names, ExrPrecision::Float)
-        .unwrap();
+    btfgpu::formats::image::write_exr(&su.capture.join(&first), &img, names, Scalar::F32).unwrap();
     run(
         &su.basis_path,
         &su.capture,

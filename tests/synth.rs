@@ -7,11 +7,11 @@
 
 mod common;
 
-use btfgpu::capture::simulate::{dense_configurations, simulate, Noise, Subject};
 use btfgpu::capture::{device::Device, Capture, Kind};
 use btfgpu::compress::CompressParams;
 use btfgpu::directions::{Direction, DirectionSet};
 use btfgpu::formats::dfmf::{FactorizedBtf, Scalar};
+use btfgpu::synth::simulate::{dense_configurations, simulate, Noise, Subject};
 use btfgpu::synth::{synthesize, Class, Material, MaterialSpec};
 use common::*;
 

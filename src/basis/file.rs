@@ -63,13 +63,12 @@ impl Basis {
     /// Writes the basis atomically.
     pub fn save(&self, path: &Path) -> Result<(), BasisError> {
         let bytes = self.to_bytes();
-        crate::formats::write_atomically(path, |w| {
+        crate::output::write_atomically(path, |w| {
             use std::io::Write;
-            w.write_all(&bytes)
-        })
-        .map_err(|source| BasisError::Io {
-            path: path.display().to_string(),
-            source,
+            w.write_all(&bytes).map_err(|source| BasisError::Io {
+                path: path.display().to_string(),
+                source,
+            })
         })
     }
 

@@ -3,7 +3,7 @@
 //!
 //! A material stored as `A = U_m SxV^T` (rows x texels, per channel) has the thin QR
 //! `SxV = Q R`, so `A = (U_m R^T) Q^T` and its left singular space and singular values are
-//! those of the small `X = U_m R^T` (rows x C): `X = P S W^T` (FACTS.md). The class matrix
+//! those of the small `X = U_m R^T` (rows x C): `X = P S W^T` (`docs/method.md#svd-from-factors`). The class matrix
 //! `D = [A_1, ..., A_m]` then has `D D^T = sum_i X_i X_i^T`, the Gram matrix of
 //! `[X_1, ..., X_m]`, so the thin SVD of that concatenation (rows x sum C_i) gives the
 //! class's left singular vectors `Ubar` and values `Sigmabar` exactly, without forming `D`.
@@ -57,8 +57,23 @@ pub enum BasisError {
     /// The SVD did not converge.
     #[error("the SVD of channel {channel} did not converge")]
     Svd { channel: &'static str },
+    /// A channel holds only zeros in every material.
+    #[error("channel {channel} is zero in every material ({materials}): no basis can be learned from it")]
+    ZeroRank {
+        channel: &'static str,
+        materials: String,
+    },
+    /// The same material is given twice.
+    #[error("{path}: given twice (as {first}); each material may appear once")]
+    Duplicate { path: String, first: String },
+    /// `--exclude` names no input.
+    #[error("--exclude {name}: no input file has that stem (inputs: {stems})")]
+    Exclude { name: String, stems: String },
+    /// A material file could not be read.
+    #[error(transparent)]
+    Dfmf(#[from] crate::formats::dfmf::DfmfError),
     /// The basis file could not be read or written.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         path: String,
         #[source]
@@ -67,6 +82,9 @@ pub enum BasisError {
     /// The basis file is not a valid btfgpu basis.
     #[error("{path}: not a btfgpu basis: {message}")]
     Format { path: String, message: String },
+    /// The output path is refused, or writing it failed.
+    #[error(transparent)]
+    Output(#[from] crate::output::OutputError),
 }
 
 /// Requested ranks per channel (Y, U, V).
@@ -267,6 +285,12 @@ impl BasisLearner {
             let available = (0..s.nrows())
                 .take_while(|&i| s[i] > smax * 1e-13 && s[i] > 0.0)
                 .count();
+            if available == 0 {
+                return Err(BasisError::ZeroRank {
+                    channel: CHANNEL_NAMES[ci],
+                    materials: self.names.join(", "),
+                });
+            }
             let want = ranks.0[ci];
             let k = want.min(available);
             if k < want {
@@ -295,4 +319,70 @@ impl BasisLearner {
             caps,
         ))
     }
+}
+
+/// What [`learn_files`] learned, with the rank caps applied.
+pub struct Learned {
+    /// The basis.
+    pub basis: Basis,
+    /// Channels whose requested rank the data do not support.
+    pub caps: Vec<RankCap>,
+}
+
+/// Learns a class basis from `.btf` files: each file once (the same file twice, by path
+/// or by content identity, is an error), leaving out the files whose stem is in
+/// `exclude`; materials are named by file stem. `progress(name, done, total)`.
+pub fn learn_files(
+    files: &[std::path::PathBuf],
+    exclude: &[String],
+    ranks: Ranks,
+    progress: &mut dyn FnMut(&str, usize, usize),
+) -> Result<Learned, BasisError> {
+    let stem = |p: &std::path::Path| {
+        p.file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    };
+    let stems: Vec<String> = files.iter().map(|f| stem(f)).collect();
+    for ex in exclude {
+        if !stems.contains(ex) {
+            return Err(BasisError::Exclude {
+                name: ex.clone(),
+                stems: stems.join(", "),
+            });
+        }
+    }
+    // The same file twice (also through another path or a link) would weigh it double.
+    let mut seen: Vec<(std::path::PathBuf, &std::path::Path)> = Vec::new();
+    for f in files {
+        let canon = f.canonicalize().unwrap_or_else(|_| f.clone());
+        if let Some((_, first)) = seen.iter().find(|(c, _)| *c == canon) {
+            return Err(BasisError::Duplicate {
+                path: f.display().to_string(),
+                first: first.display().to_string(),
+            });
+        }
+        seen.push((canon, f));
+    }
+    let chosen: Vec<(&std::path::PathBuf, &String)> = files
+        .iter()
+        .zip(&stems)
+        .filter(|(_, s)| !exclude.contains(s))
+        .collect();
+    if chosen.is_empty() {
+        return Err(BasisError::Empty);
+    }
+    let mut learner = BasisLearner::new(Par::rayon(0));
+    for (i, (path, name)) in chosen.iter().enumerate() {
+        progress(name, i, chosen.len());
+        let btf = FactorizedBtf::read(path)?;
+        // Errors name the file; the basis names the material by its stem.
+        learner.add(&path.display().to_string(), &btf)?;
+        if let Some(n) = learner.names.last_mut() {
+            *n = name.to_string();
+        }
+    }
+    progress("", chosen.len(), chosen.len());
+    let (basis, caps) = learner.finish(ranks)?;
+    Ok(Learned { basis, caps })
 }

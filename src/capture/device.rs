@@ -106,6 +106,22 @@ impl Device {
                 });
             }
         }
+        if d.cameras.is_empty() || d.lights.is_empty() {
+            return Err(CaptureError::Manifest {
+                path: p,
+                message: format!(
+                    "the device has {} cameras and {} lights; a capture needs at least one of each",
+                    d.cameras.len(),
+                    d.lights.len()
+                ),
+            });
+        }
+        if d.turntable.is_empty() {
+            return Err(CaptureError::Manifest {
+                path: p,
+                message: "the device has no turntable angles (give [0] for a fixed sample)".into(),
+            });
+        }
         Ok(d)
     }
 

@@ -16,10 +16,7 @@
 //! [`CaptureWriter`] writes into a hidden temporary folder beside the target and renames it
 //! into place in [`CaptureWriter::finish`], so a failed run leaves no half capture.
 
-mod dense;
 pub mod device;
-pub mod simulate;
-pub use dense::{compress_dense, write_dense_from_btf, DenseSource};
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -28,7 +25,7 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::directions::{Direction, DirectionSet};
-use crate::formats::image::{self, ExrPrecision, Image, ImageError};
+use crate::formats::image::{self, Image, ImageError, Scalar};
 
 /// The manifest's file name inside a capture folder.
 pub const MANIFEST: &str = "manifest.json";
@@ -39,7 +36,7 @@ pub const FORMAT: &str = "btfgpu-capture";
 #[derive(Debug, Error)]
 pub enum CaptureError {
     /// A file could not be read or written.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         path: String,
         #[source]
@@ -72,6 +69,23 @@ pub enum CaptureError {
     /// A dense capture lacks a view-light pair, or has one twice.
     #[error("{path}: not a dense capture: {message}")]
     NotDense { path: String, message: String },
+    /// A direction set file could not be read.
+    #[error(transparent)]
+    Directions(#[from] crate::directions::DirectionsError),
+    /// A device direction is too far from every stored direction of a BTF.
+    #[error("{path}: {what} direction ({theta:.2}, {phi:.2}) of configuration {index} is {distance:.1} degrees from the nearest stored direction (at most {max} allowed): the file's direction set does not cover this device")]
+    Unmatched {
+        path: String,
+        index: usize,
+        what: &'static str,
+        theta: f64,
+        phi: f64,
+        distance: f64,
+        max: f64,
+    },
+    /// The output path is refused, or writing it failed.
+    #[error(transparent)]
+    Output(#[from] crate::output::OutputError),
 }
 
 /// What an image holds.
@@ -148,6 +162,20 @@ pub struct Manifest {
 }
 
 impl Manifest {
+    /// Pairs of entries that name the same image file (each pair once, by first index).
+    pub fn duplicate_files(&self) -> Vec<(usize, usize)> {
+        let mut first = std::collections::HashMap::new();
+        let mut out = Vec::new();
+        for (i, e) in self.images.iter().enumerate() {
+            if let Some(&f) = first.get(e.file.as_str()) {
+                out.push((f, i));
+            } else {
+                first.insert(e.file.as_str(), i);
+            }
+        }
+        out
+    }
+
     /// Parses and checks the bytes of a `manifest.json` (format, version, sizes,
     /// directions); `path` names the file in errors. The image files are not looked at.
     pub fn parse(bytes: &[u8], path: &str) -> Result<Self, CaptureError> {
@@ -258,7 +286,15 @@ impl Capture {
     /// Loads image `i`, checking its channels, size and that every pixel is finite
     /// (masked-out pixels may be anything).
     pub fn load(&self, i: usize) -> Result<CaptureImage, CaptureError> {
-        let entry = self.manifest.images[i].clone();
+        let Some(entry) = self.manifest.images.get(i).cloned() else {
+            return Err(CaptureError::Manifest {
+                path: self.dir.join(MANIFEST).display().to_string(),
+                message: format!(
+                    "image {i} does not exist (the capture has {})",
+                    self.manifest.images.len()
+                ),
+            });
+        };
         let path = self.dir.join(&entry.file);
         let image = image::read_exr_channels(&path, entry.kind.channel_names())?;
         self.check_size(&path, &image)?;
@@ -390,10 +426,9 @@ impl DenseLayout {
 /// `dir`, renamed to `dir` by [`CaptureWriter::finish`]. Dropping the writer without
 /// finishing removes the temporary folder.
 pub struct CaptureWriter {
-    target: PathBuf,
-    tmp: Option<tempfile::TempDir>,
+    tmp: crate::output::PartialDir,
     manifest: Manifest,
-    precision: ExrPrecision,
+    precision: Scalar,
 }
 
 impl CaptureWriter {
@@ -403,32 +438,11 @@ impl CaptureWriter {
         dir: &Path,
         width: usize,
         height: usize,
-        precision: ExrPrecision,
+        precision: Scalar,
     ) -> Result<Self, CaptureError> {
-        let io = |source| CaptureError::Io {
-            path: dir.display().to_string(),
-            source,
-        };
-        if dir.exists() {
-            let empty = std::fs::read_dir(dir).map_err(io)?.next().is_none();
-            if !empty {
-                return Err(io(std::io::Error::new(
-                    std::io::ErrorKind::AlreadyExists,
-                    "output folder exists and is not empty",
-                )));
-            }
-        }
-        let parent = match dir.parent() {
-            Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-            _ => PathBuf::from("."),
-        };
-        let tmp = tempfile::Builder::new()
-            .prefix(".btfgpu-partial-")
-            .tempdir_in(&parent)
-            .map_err(io)?;
+        let tmp = crate::output::PartialDir::create(dir)?;
         Ok(Self {
-            target: dir.to_path_buf(),
-            tmp: Some(tmp),
+            tmp,
             manifest: Manifest {
                 format: FORMAT.into(),
                 version: 1,
@@ -474,7 +488,7 @@ impl CaptureWriter {
     /// Writes an image file without listing it yet (callable from several threads);
     /// [`CaptureWriter::push_entry`] lists it.
     pub fn write_file(&self, file: &str, kind: Kind, img: &Image) -> Result<(), CaptureError> {
-        let dir = self.tmp.as_ref().expect("not finished").path();
+        let dir = self.tmp.path();
         image::write_exr(&dir.join(file), img, kind.channel_names(), self.precision)?;
         Ok(())
     }
@@ -491,23 +505,14 @@ impl CaptureWriter {
     }
 
     /// Writes the manifest and moves the folder into place.
-    pub fn finish(mut self) -> Result<PathBuf, CaptureError> {
-        let tmp = self.tmp.take().expect("not finished");
-        let mpath = tmp.path().join(MANIFEST);
+    pub fn finish(self) -> Result<PathBuf, CaptureError> {
+        let mpath = self.tmp.path().join(MANIFEST);
         let io = |p: &Path| {
             let p = p.display().to_string();
             move |source| CaptureError::Io { path: p, source }
         };
         let json = serde_json::to_string_pretty(&self.manifest).expect("manifest serialises");
-        std::fs::write(&mpath, json).map_err(io(&mpath))?;
-        if self.target.exists() {
-            std::fs::remove_dir(&self.target).map_err(io(&self.target))?;
-        }
-        let kept = tmp.keep();
-        std::fs::rename(&kept, &self.target).map_err(|e| {
-            let _ = std::fs::remove_dir_all(&kept);
-            io(&self.target)(e)
-        })?;
-        Ok(self.target.clone())
+        std::fs::write(&mpath, json).map_err(io(self.tmp.target()))?;
+        Ok(self.tmp.commit()?)
     }
 }

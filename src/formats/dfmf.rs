@@ -53,52 +53,13 @@ const FIXED_HEADER_BYTES: u64 = 4 + 4 + 3 * 80 + 4 + 12;
 /// Most channels a file may declare (the readers support 3; spectral files have more).
 pub const MAX_CHANNELS: u32 = 64;
 
-/// Scalar type of a channel's factors.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Scalar {
-    /// IEEE 754 half (`scalar_size` 2).
-    F16,
-    /// f32 (`scalar_size` 4).
-    F32,
-    /// f64 (`scalar_size` 8).
-    F64,
-}
-
-impl Scalar {
-    /// The `scalar_size` byte.
-    pub fn size(self) -> u8 {
-        match self {
-            Scalar::F16 => 2,
-            Scalar::F32 => 4,
-            Scalar::F64 => 8,
-        }
-    }
-
-    /// From the `scalar_size` byte.
-    pub fn from_size(size: u8) -> Option<Self> {
-        match size {
-            2 => Some(Scalar::F16),
-            4 => Some(Scalar::F32),
-            8 => Some(Scalar::F64),
-            _ => None,
-        }
-    }
-
-    /// Rounds a value to this scalar type (as writing and reading it back would).
-    pub fn round(self, x: f64) -> f64 {
-        match self {
-            Scalar::F16 => f16::from_f64(x).to_f64(),
-            Scalar::F32 => x as f32 as f64,
-            Scalar::F64 => x,
-        }
-    }
-}
+pub use super::Scalar;
 
 /// Errors reading or writing a DFMF file.
 #[derive(Debug, Error)]
 pub enum DfmfError {
     /// The file could not be opened, read or written.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Io {
         path: String,
         #[source]
@@ -134,6 +95,9 @@ pub enum DfmfError {
     /// The in-memory BTF is inconsistent and cannot be written.
     #[error("{path}: cannot write: {message}")]
     Inconsistent { path: String, message: String },
+    /// The output path is refused, or writing it failed.
+    #[error(transparent)]
+    Output(#[from] crate::output::OutputError),
 }
 
 /// The common header of a DFMF file.
@@ -280,6 +244,19 @@ pub fn angles_of(set: &DirectionSet) -> Vec<[f32; 2]> {
 }
 
 impl FactorizedBtf {
+    /// Channel names: the header's (version 4), else `R`, `G`, `B`.
+    pub fn channel_names(&self) -> Vec<String> {
+        if self.header.version > 3 {
+            self.header
+                .channel_names
+                .iter()
+                .map(|n| String::from_utf8_lossy(n).into_owned())
+                .collect()
+        } else {
+            ["R", "G", "B"].iter().map(|s| s.to_string()).collect()
+        }
+    }
+
     /// Number of view-light pairs (matrix rows).
     pub fn rows(&self) -> usize {
         self.views.len() * self.lights.len()
@@ -411,7 +388,7 @@ impl FactorizedBtf {
             path: p.clone(),
             source,
         };
-        super::write_atomically(path, |w| self.write_to(w)).map_err(io)
+        crate::output::write_atomically(path, |w| self.write_to(w).map_err(io))
     }
 
     /// Serialises into a writer (no validation; see [`FactorizedBtf::validate`]).
@@ -1001,12 +978,13 @@ impl FactorizedBtf {
 /// a temporary beside the target until [`StreamWriter::finish`], which checks that every
 /// texel of every channel was written.
 pub struct StreamWriter {
-    file: tempfile::NamedTempFile,
-    target: std::path::PathBuf,
+    file: crate::output::PartialFile,
     width: usize,
     height: usize,
-    /// Per channel: scalar, components, offset of `SxV`, texels written.
-    channels: Vec<(Scalar, usize, u64, usize)>,
+    /// Per channel: scalar, components, offset of `SxV`.
+    channels: Vec<(Scalar, usize, u64)>,
+    /// Per channel and texel: written yet.
+    written: Vec<Vec<bool>>,
 }
 
 impl StreamWriter {
@@ -1020,18 +998,11 @@ impl StreamWriter {
             path: p.clone(),
             source,
         };
-        let dir = match path.parent() {
-            Some(d) if !d.as_os_str().is_empty() => d,
-            _ => Path::new("."),
-        };
-        let mut file = tempfile::Builder::new()
-            .prefix(".btfgpu-partial-")
-            .tempfile_in(dir)
-            .map_err(io)?;
+        let mut file = crate::output::PartialFile::create(path)?;
         let mut offset;
         let mut channels = Vec::with_capacity(skeleton.channels.len());
         {
-            let mut w = std::io::BufWriter::new(file.as_file_mut());
+            let mut w = std::io::BufWriter::new(file.file_mut());
             let mut head = Vec::new();
             skeleton.write_prefix(&mut head).map_err(io)?;
             w.write_all(&head).map_err(io)?;
@@ -1042,15 +1013,15 @@ impl StreamWriter {
                 w.seek(SeekFrom::Start(offset)).map_err(io)?;
                 w.write_all(&head).map_err(io)?;
                 offset += head.len() as u64;
-                channels.push((ch.scalar, ch.components, offset, 0));
+                channels.push((ch.scalar, ch.components, offset));
                 offset += (skeleton.texels() * ch.components * ch.scalar.size() as usize) as u64;
             }
             w.flush().map_err(io)?;
         }
-        file.as_file().set_len(offset).map_err(io)?;
+        file.file_mut().set_len(offset).map_err(io)?;
         Ok(Self {
+            written: vec![vec![false; skeleton.texels()]; skeleton.channels.len()],
             file,
-            target: path.to_path_buf(),
             width: skeleton.width,
             height: skeleton.height,
             channels,
@@ -1066,14 +1037,24 @@ impl StreamWriter {
         values: &[f32],
     ) -> Result<(), DfmfError> {
         use std::io::{Seek, SeekFrom};
-        let (scalar, c, base, _) = self.channels[channel];
+        let (scalar, c, base) = self.channels[channel];
         assert_eq!(values.len() % c.max(1), 0, "whole texels");
         let n = values.len() / c.max(1);
         assert!(t0 + n <= self.width * self.height, "texels in range");
+        let target = self.file.target().display().to_string();
         let io = |source| DfmfError::Io {
-            path: self.target.display().to_string(),
+            path: target.clone(),
             source,
         };
+        // Each texel once: a range written twice must not hide one never written.
+        let written = &mut self.written[channel];
+        if let Some(tw) = (t0..t0 + n).find(|&t| written[t]) {
+            return Err(DfmfError::Inconsistent {
+                path: target.clone(),
+                message: format!("channel {channel}: texel {tw} written twice"),
+            });
+        }
+        written[t0..t0 + n].fill(true);
         let size = scalar.size() as u64;
         let mut t = t0;
         let mut buf = Vec::new();
@@ -1088,34 +1069,31 @@ impl StreamWriter {
                 .map(|&v| v as f64)
                 .collect();
             write_scalars(&mut buf, scalar, &vals).map_err(io)?;
-            let f = self.file.as_file_mut();
+            let f = self.file.file_mut();
             f.seek(SeekFrom::Start(base + file_texel * c as u64 * size))
                 .map_err(io)?;
             f.write_all(&buf).map_err(io)?;
             t += run;
         }
-        self.channels[channel].3 += n;
         Ok(())
     }
 
     /// Checks completeness, then moves the file into place.
     pub fn finish(self) -> Result<(), DfmfError> {
-        let p = self.target.display().to_string();
+        let p = self.file.target().display().to_string();
         let texels = self.width * self.height;
-        for (i, ch) in self.channels.iter().enumerate() {
-            if ch.3 != texels {
+        for (i, w) in self.written.iter().enumerate() {
+            if let Some(first) = w.iter().position(|&x| !x) {
+                let done = w.iter().filter(|&&x| x).count();
                 return Err(DfmfError::Inconsistent {
                     path: p,
-                    message: format!("channel {i}: {} of {texels} texels written", ch.3),
+                    message: format!(
+                        "channel {i}: {done} of {texels} texels written (texel {first} is missing)"
+                    ),
                 });
             }
         }
-        let io = |source| DfmfError::Io {
-            path: p.clone(),
-            source,
-        };
-        self.file.as_file().sync_all().map_err(io)?;
-        self.file.persist(&self.target).map_err(|e| io(e.error))?;
+        self.file.commit()?;
         Ok(())
     }
 }

@@ -25,9 +25,25 @@ pub enum ImageError {
         name: String,
         found: Vec<String>,
     },
+    /// A channel holds integer samples, which are not radiance values.
+    #[error("{path}: channel '{name}' holds 32-bit unsigned integers; captures need half or float samples")]
+    IntegerChannel { path: String, name: String },
+    /// A mask pixel is NaN.
+    #[error(
+        "{path}: mask pixel (x {x}, y {y}) is NaN; a mask holds 0 (invalid) or non-zero (valid)"
+    )]
+    MaskNan { path: String, x: usize, y: usize },
+    /// The output name has no supported extension.
+    #[error(
+        "{path}: an image output must end in .exr or .png (EXR: linear RGB, PNG: tone-mapped sRGB)"
+    )]
+    OutputKind { path: String },
     /// A mask must have exactly one channel.
     #[error("{path}: a mask needs exactly one channel, the file has {found:?}")]
     MaskChannels { path: String, found: Vec<String> },
+    /// The output path is refused, or writing it failed.
+    #[error(transparent)]
+    Output(#[from] crate::output::OutputError),
 }
 
 /// A decoded image: `channels` interleaved f32 values per pixel, row 0 at the top.
@@ -79,6 +95,12 @@ pub fn read_exr_channels(path: &Path, names: &[&str]) -> std::result::Result<Ima
                 name: name.to_string(),
                 found: found.clone(),
             })?;
+        if matches!(ch.sample_data, FlatSamples::U32(_)) {
+            return Err(ImageError::IntegerChannel {
+                path: p.clone(),
+                name: name.to_string(),
+            });
+        }
         planes.push(ch.sample_data.values_as_f32().collect::<Vec<f32>>());
     }
     Ok(interleave(width, height, &planes))
@@ -97,6 +119,14 @@ pub fn read_exr_mask(path: &Path) -> std::result::Result<Image, ImageError> {
         });
     }
     let plane: Vec<f32> = list[0].sample_data.values_as_f32().collect();
+    let w = layer.size.width().max(1);
+    if let Some(i) = plane.iter().position(|v| v.is_nan()) {
+        return Err(ImageError::MaskNan {
+            path: p,
+            x: i % w,
+            y: i / w,
+        });
+    }
     Ok(interleave(
         layer.size.width(),
         layer.size.height(),
@@ -120,14 +150,7 @@ fn interleave(width: usize, height: usize, planes: &[Vec<f32>]) -> Image {
     }
 }
 
-/// Sample precision of written EXR files.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ExrPrecision {
-    /// 16-bit half floats.
-    Half,
-    /// 32-bit floats.
-    Float,
-}
+pub use super::Scalar;
 
 /// Writes an EXR file atomically with the given channel names (interleaved data in
 /// `image`, one name per channel).
@@ -135,7 +158,7 @@ pub fn write_exr(
     path: &Path,
     image: &Image,
     names: &[&str],
-    precision: ExrPrecision,
+    precision: Scalar,
 ) -> std::result::Result<(), ImageError> {
     assert_eq!(names.len(), image.channels, "one name per channel");
     let p = path.display().to_string();
@@ -144,8 +167,8 @@ pub fn write_exr(
     for (c, name) in names.iter().enumerate() {
         let plane = (0..n).map(|i| image.data[i * image.channels + c]);
         let samples = match precision {
-            ExrPrecision::Half => FlatSamples::F16(plane.map(f16::from_f32).collect()),
-            ExrPrecision::Float => FlatSamples::F32(plane.collect()),
+            Scalar::F16 => FlatSamples::F16(plane.map(f16::from_f32).collect()),
+            Scalar::F32 | Scalar::F64 => FlatSamples::F32(plane.collect()),
         };
         chans.push(AnyChannel::new(*name, samples));
     }
@@ -160,12 +183,9 @@ pub fn write_exr(
         path: p.clone(),
         message,
     };
-    super::write_atomically(path, |w| {
-        img.write()
-            .to_buffered(w)
-            .map_err(|e| std::io::Error::other(e.to_string()))
+    crate::output::write_atomically(path, |w| {
+        img.write().to_buffered(w).map_err(|e| err(e.to_string()))
     })
-    .map_err(|e| err(e.to_string()))
 }
 
 /// sRGB transfer function of a linear value in `[0, 1]`.
@@ -192,12 +212,47 @@ pub fn write_png(path: &Path, image: &Image, exposure: f32) -> std::result::Resu
     let p = path.display().to_string();
     let buf = ::image::RgbImage::from_raw(image.width as u32, image.height as u32, bytes)
         .expect("buffer size matches");
-    super::write_atomically(path, |w| {
+    crate::output::write_atomically(path, |w| {
         buf.write_to(w, ::image::ImageFormat::Png)
-            .map_err(|e| std::io::Error::other(e.to_string()))
+            .map_err(|e| ImageError::Write {
+                path: p.clone(),
+                message: e.to_string(),
+            })
     })
-    .map_err(|e| ImageError::Write {
-        path: p,
-        message: e.to_string(),
-    })
+}
+
+/// The kind of an image output, from its extension.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OutputKind {
+    /// `.exr`: linear RGB, float.
+    Exr,
+    /// `.png`: tone-mapped 8-bit sRGB.
+    Png,
+}
+
+impl OutputKind {
+    /// From the path's extension (case-insensitive).
+    pub fn of(path: &Path) -> std::result::Result<Self, ImageError> {
+        match path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(str::to_ascii_lowercase)
+            .as_deref()
+        {
+            Some("exr") => Ok(OutputKind::Exr),
+            Some("png") => Ok(OutputKind::Png),
+            _ => Err(ImageError::OutputKind {
+                path: path.display().to_string(),
+            }),
+        }
+    }
+}
+
+/// Writes a linear RGB image as EXR (float) or PNG (sRGB, scaled by `exposure`), by the
+/// path's extension.
+pub fn write_rgb(path: &Path, image: &Image, exposure: f32) -> std::result::Result<(), ImageError> {
+    match OutputKind::of(path)? {
+        OutputKind::Exr => write_exr(path, image, &["R", "G", "B"], Scalar::F32),
+        OutputKind::Png => write_png(path, image, exposure),
+    }
 }

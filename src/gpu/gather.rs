@@ -27,9 +27,21 @@ pub const FLAG_Y: u32 = 1;
 /// Flag bit: some U/V sample of the texel is invalid.
 pub const FLAG_C: u32 = 2;
 
-/// The WGSL source with the workgroup size substituted.
+/// The WGSL source with the workgroup size, the color model's constants and the flag
+/// bits substituted from their Rust definitions.
 pub fn source() -> String {
-    include_str!("../../shaders/gather.wgsl").replace("{{WG}}", &WORKGROUP.to_string())
+    use crate::color::{EPS, KB_U, KG_U, KG_V, KR_V, Y_MIN};
+    let f = |x: f64| format!("{x:?}");
+    include_str!("../../shaders/gather.wgsl")
+        .replace("{{WG}}", &WORKGROUP.to_string())
+        .replace("{{EPS}}", &f(EPS))
+        .replace("{{Y_MIN}}", &f(Y_MIN))
+        .replace("{{KR_V}}", &f(KR_V))
+        .replace("{{KG_U}}", &f(KG_U))
+        .replace("{{KG_V}}", &f(KG_V))
+        .replace("{{KB_U}}", &f(KB_U))
+        .replace("{{FLAG_Y}}", &FLAG_Y.to_string())
+        .replace("{{FLAG_C}}", &FLAG_C.to_string())
 }
 
 /// The gather pipeline.

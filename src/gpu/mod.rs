@@ -27,6 +27,9 @@ pub enum GpuError {
     /// A problem too large for the device's limits.
     #[error("{0}")]
     Limits(String),
+    /// The problem itself (lambda, singular normal equations).
+    #[error(transparent)]
+    Solve(#[from] crate::solve::SolveError),
 }
 
 /// Which adapters may be used.

@@ -12,8 +12,7 @@ use super::matmul::{pack_a, MatmulKernel, MatmulParams, Tile, DEFAULT_TILE};
 use super::{output_buffer, read_buffer, storage_buffer, GpuError};
 use crate::basis::{Basis, CHANNEL_NAMES};
 use crate::solve::{
-    shared_inverse, solve_flagged, ChunkSink, Coefficients, FlaggedCounts, Lambda, Sampling,
-    SolveError, Stack,
+    shared_inverse, solve_flagged, ChunkSink, Coefficients, FlaggedCounts, Lambda, Sampling, Stack,
 };
 
 /// Settings of the GPU path.
@@ -100,7 +99,7 @@ impl<'a> Reconstructor<'a> {
         stack: &Stack,
         sampling: &Sampling,
         lambda: Lambda,
-    ) -> Result<Prepared, SolveError> {
+    ) -> Result<Prepared, GpuError> {
         lambda.check()?;
         let (samples_y, samples_c, planes) = super::gather::sample_tables(stack, sampling);
         let mut a = Vec::with_capacity(3);
@@ -172,7 +171,7 @@ impl<'a> Reconstructor<'a> {
         sampling: &Sampling,
         t0: usize,
         t1: usize,
-    ) -> Result<([wgpu::Buffer; 3], usize, Vec<u32>), SolveError> {
+    ) -> Result<([wgpu::Buffer; 3], usize, Vec<u32>), GpuError> {
         let n = t1 - t0;
         let stride = n.next_multiple_of(4);
         let mut planes = Vec::with_capacity(prep.planes * n);
@@ -279,21 +278,30 @@ impl<'a> Reconstructor<'a> {
         flagged: &[usize],
         coef: &mut Coefficients,
         t0: usize,
-    ) -> Result<FlaggedCounts, SolveError> {
+    ) -> Result<FlaggedCounts, GpuError> {
         let u = self.basis.channels[c].u.as_ref();
-        solve_flagged(u, stack, sampling, c, lambda.of(c), flagged, coef, t0)
+        Ok(solve_flagged(
+            u,
+            stack,
+            sampling,
+            c,
+            lambda.of(c),
+            flagged,
+            coef,
+            t0,
+        )?)
     }
 
     /// Reconstructs all texels chunk by chunk, handing each chunk's coefficients (k x n per
     /// channel, flagged texels already solved) to `sink`; `progress(texels_done)`.
-    pub fn reconstruct_chunks(
+    pub fn reconstruct_chunks<E: From<GpuError>>(
         &self,
         stack: &Stack,
         sampling: &Sampling,
         lambda: Lambda,
         progress: &mut dyn FnMut(usize),
-        sink: &mut ChunkSink<'_>,
-    ) -> Result<[FlaggedCounts; 3], SolveError> {
+        sink: &mut ChunkSink<'_, E>,
+    ) -> Result<[FlaggedCounts; 3], E> {
         let prep = self.prepare(stack, sampling, lambda)?;
         let texels = stack.texels;
         let chunk = self.chunk_texels(prep.planes, sampling)?;
@@ -328,9 +336,9 @@ impl<'a> Reconstructor<'a> {
         sampling: &Sampling,
         lambda: Lambda,
         progress: &mut dyn FnMut(usize),
-    ) -> Result<([Coefficients; 3], [FlaggedCounts; 3]), SolveError> {
+    ) -> Result<([Coefficients; 3], [FlaggedCounts; 3]), GpuError> {
         let ranks = [0, 1, 2].map(|c| self.basis.channels[c].rank());
-        crate::solve::assemble(ranks, stack.texels, |sink| {
+        crate::solve::assemble(ranks, stack.texels, |sink: &mut ChunkSink<'_, GpuError>| {
             self.reconstruct_chunks(stack, sampling, lambda, progress, sink)
         })
     }
@@ -343,15 +351,14 @@ impl<'a> Reconstructor<'a> {
         stack: &Stack,
         sampling: &Sampling,
         lambda: Lambda,
-    ) -> Result<GpuCoefficients, SolveError> {
+    ) -> Result<GpuCoefficients, GpuError> {
         let prep = self.prepare(stack, sampling, lambda)?;
         let texels = stack.texels;
         let chunk = self.chunk_texels(prep.planes, sampling)?;
         if texels > chunk {
             return Err(GpuError::Limits(format!(
                 "{texels} texels do not fit one chunk of {chunk} on this device; use reconstruct()"
-            ))
-            .into());
+            )));
         }
         let (bufs, stride, flags) = self.run_chunk(&prep, stack, sampling, 0, texels)?;
         let mut counts = [FlaggedCounts::default(); 3];

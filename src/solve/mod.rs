@@ -7,20 +7,15 @@
 //! - [`shared_inverse`]: `M = ((SU)^T SU + lambda^2 I)^-1 (SU)^T` (k x n_s), f64, Cholesky.
 //! - [`Stack`] and [`gather`]: the capture's images and the per-texel measurement matrix
 //!   `SB` (n_s x texels), color-transformed (log Y; U/Y, V/Y), with the texels whose
-//!   samples are not all valid (mask zero, non-finite, Y <= 0) flagged.
+//!   samples are not all valid (masked or non-finite) flagged; dark pixels follow the
+//!   color model's policy ([`crate::color`]).
 //! - [`solve_flagged`]: those texels solved exactly with their own normal equations over
 //!   their valid rows; texels sharing a validity pattern share one factorization.
 //! - [`reconstruct_cpu`]: the faer reference, `V = M SB` for all texels.
 //!
-//! The GPU path ([`crate::gpu`]) runs the gather and the multiply as WGSL kernels and is
-//! measured against this module.
-
-mod pipeline;
-
-pub use pipeline::{
-    reconstruct_capture, reconstruct_capture_to_file, Backend, Reconstruction,
-    StreamedReconstruction,
-};
+//! This module is the problem layer: it knows nothing of wgpu or of files. The GPU path
+//! ([`crate::gpu`]) runs the gather and the multiply as WGSL kernels and is measured
+//! against this module; [`crate::reconstruct`] picks a backend and streams the result.
 
 use std::collections::HashMap;
 
@@ -29,11 +24,9 @@ use thiserror::Error;
 
 use crate::basis::Basis;
 use crate::capture::{CaptureImage, Entry, Kind};
-use crate::color::{rgb_to_yuv, EPS};
 use crate::directions::{Direction, DirectionSet};
 
-/// Largest angle (degrees) between a capture direction and its nearest basis direction.
-pub const MAX_MAPPING_DEGREES: f64 = 10.0;
+pub use crate::directions::MAX_MAPPING_DEGREES;
 
 /// Errors of the reconstruction.
 #[derive(Debug, Error)]
@@ -65,15 +58,6 @@ pub enum SolveError {
         found: usize,
         expected: usize,
     },
-    /// A GPU failure.
-    #[error(transparent)]
-    Gpu(#[from] crate::gpu::GpuError),
-    /// The capture could not be read.
-    #[error(transparent)]
-    Capture(#[from] crate::capture::CaptureError),
-    /// The output could not be written.
-    #[error(transparent)]
-    Dfmf(#[from] crate::formats::dfmf::DfmfError),
 }
 
 /// Tikhonov weights `lambda` (R = lambda I): one for luminance, one for both color
@@ -84,6 +68,20 @@ pub struct Lambda {
     pub luminance: f64,
     /// Channels U and V.
     pub color: f64,
+}
+
+/// The paper's lambda for UBO2014-scale data (luminance 5000, color 100; paper section
+/// 4, `docs/method.md`). The useful range depends on the data's scale.
+pub const PAPER_LAMBDA: Lambda = Lambda {
+    luminance: 5000.0,
+    color: 100.0,
+};
+
+impl std::fmt::Display for Lambda {
+    /// `LY,LC`, the form `--lambda` takes.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{},{}", self.luminance, self.color)
+    }
 }
 
 impl Lambda {
@@ -255,26 +253,25 @@ impl Stack {
     }
 }
 
-/// The encoded measurement of image `img` at texel `t` for channel `c`, `None` when
-/// invalid (masked, non-finite, Y <= 0).
+/// The encoded measurement of image `img` at texel `t` for channel `c` (color model 11,
+/// with its dark-pixel policy: see [`crate::color`]), `None` when invalid (masked or
+/// non-finite).
 pub fn encoded(stack: &Stack, img: usize, c: usize, t: usize) -> Option<f64> {
     let (kind, planes) = &stack.images[img];
-    let yuv = match kind {
-        Kind::Mono => [planes[0][t] as f64, 0.0, 0.0],
-        Kind::Rgb => rgb_to_yuv([
-            planes[0][t] as f64,
-            planes[1][t] as f64,
-            planes[2][t] as f64,
-        ]),
-    };
-    if !yuv.iter().all(|x| x.is_finite()) || yuv[0] <= 0.0 {
-        return None;
+    match kind {
+        Kind::Mono => {
+            let y = crate::color::encode_luminance(planes[0][t] as f64)?;
+            (c == 0).then_some(y)
+        }
+        Kind::Rgb => {
+            let e = crate::color::encode([
+                planes[0][t] as f64,
+                planes[1][t] as f64,
+                planes[2][t] as f64,
+            ])?;
+            Some(e[c])
+        }
     }
-    Some(match c {
-        0 => (yuv[0] + EPS).ln(),
-        1 => (yuv[1] - EPS) / yuv[0],
-        _ => (yuv[2] - EPS) / yuv[0],
-    })
 }
 
 /// One sample's encoded measurements for texels `t0..t1` (invalid entries 0) and which
@@ -397,8 +394,8 @@ pub fn solve_flagged(
 }
 
 /// Receives the coefficients of texels `t0..t0 + n` (k x n per channel) as they are
-/// computed.
-pub type ChunkSink<'a> = dyn FnMut(usize, [Coefficients; 3]) -> Result<(), SolveError> + 'a;
+/// computed; its error type is the caller's (a file writer's, say).
+pub type ChunkSink<'a, E> = dyn FnMut(usize, [Coefficients; 3]) -> Result<(), E> + 'a;
 
 impl std::ops::AddAssign for FlaggedCounts {
     fn add_assign(&mut self, o: Self) {
@@ -409,14 +406,14 @@ impl std::ops::AddAssign for FlaggedCounts {
 
 /// The faer reference, chunk by chunk: `chunk` texels are gathered, multiplied and their
 /// flagged texels solved, then handed to `sink`.
-pub fn reconstruct_cpu_chunks(
+pub fn reconstruct_cpu_chunks<E: From<SolveError>>(
     basis: &Basis,
     stack: &Stack,
     sampling: &Sampling,
     lambda: Lambda,
     chunk: usize,
-    sink: &mut ChunkSink<'_>,
-) -> Result<[FlaggedCounts; 3], SolveError> {
+    sink: &mut ChunkSink<'_, E>,
+) -> Result<[FlaggedCounts; 3], E> {
     lambda.check()?;
     let texels = stack.texels;
     let mut inverses = Vec::with_capacity(3);
@@ -476,11 +473,11 @@ pub fn reconstruct_cpu_chunks(
 }
 
 /// Collects chunks into whole coefficient matrices (k x texels per channel).
-pub fn assemble(
+pub fn assemble<E>(
     ranks: [usize; 3],
     texels: usize,
-    run: impl FnOnce(&mut ChunkSink<'_>) -> Result<[FlaggedCounts; 3], SolveError>,
-) -> Result<([Coefficients; 3], [FlaggedCounts; 3]), SolveError> {
+    run: impl FnOnce(&mut ChunkSink<'_, E>) -> Result<[FlaggedCounts; 3], E>,
+) -> Result<([Coefficients; 3], [FlaggedCounts; 3]), E> {
     let mut full: [Coefficients; 3] = ranks.map(|k| Mat::<f32>::zeros(k, texels));
     let counts = run(&mut |t0, chunk: [Coefficients; 3]| {
         for (dst, src) in full.iter_mut().zip(&chunk) {
@@ -501,9 +498,13 @@ pub fn reconstruct_cpu(
     chunk: usize,
 ) -> Result<([Coefficients; 3], [FlaggedCounts; 3]), SolveError> {
     let ranks = [0, 1, 2].map(|c| basis.channels[c].rank());
-    assemble(ranks, stack.texels, |sink| {
-        reconstruct_cpu_chunks(basis, stack, sampling, lambda, chunk, sink)
-    })
+    assemble(
+        ranks,
+        stack.texels,
+        |sink: &mut ChunkSink<'_, SolveError>| {
+            reconstruct_cpu_chunks(basis, stack, sampling, lambda, chunk, sink)
+        },
+    )
 }
 
 /// The reconstructed BTF: the basis as the left factor and the coefficients as `SxV`,

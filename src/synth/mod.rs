@@ -7,6 +7,7 @@
 //! matrix (18 GB for 256 x 256 texels) is never held.
 
 pub mod material;
+pub mod simulate;
 
 pub use material::{Class, Material, MaterialSpec, Params};
 
@@ -130,4 +131,192 @@ pub fn synthesize(
         material.spec.seed
     ));
     Ok(btf)
+}
+
+/// Errors of writing a synthetic class.
+#[derive(Debug, thiserror::Error)]
+pub enum SynthError {
+    /// Bad settings (counts, sizes).
+    #[error("{0}")]
+    Settings(String),
+    /// The job is too large for this machine.
+    #[error(transparent)]
+    TooLarge(#[from] crate::TooLarge),
+    /// Compression failed.
+    #[error(transparent)]
+    Compress(#[from] CompressError),
+    /// A `.btf` could not be written.
+    #[error(transparent)]
+    Dfmf(#[from] crate::formats::dfmf::DfmfError),
+    /// The preview could not be written.
+    #[error(transparent)]
+    Image(#[from] crate::formats::image::ImageError),
+    /// The output folder is refused, or writing it failed.
+    #[error(transparent)]
+    Output(#[from] crate::output::OutputError),
+    /// A material JSON could not be read.
+    #[error("{path}: {message}")]
+    Material { path: String, message: String },
+}
+
+/// A synthetic class to write: `count` materials of `class`, material `i` drawn with seed
+/// `seed + i` and named `<class>-<i+1, two digits>`.
+#[derive(Clone, Debug)]
+pub struct ClassJob {
+    /// The class.
+    pub class: Class,
+    /// Number of materials.
+    pub count: usize,
+    /// Texels.
+    pub width: usize,
+    /// Texels.
+    pub height: usize,
+    /// Views and lights (the same set).
+    pub directions: DirectionSet,
+    /// Components per channel of the stored SVD (capped by the data's rank).
+    pub components: usize,
+    /// Seed of the first material.
+    pub seed: u64,
+    /// Stored scalar type.
+    pub scalar: crate::formats::dfmf::Scalar,
+    /// Also write a PNG grid of the materials (rows) under a few lights (columns),
+    /// rendered exactly from their parameters.
+    pub grid: Option<std::path::PathBuf>,
+}
+
+/// What [`write_class`] wrote.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct ClassSummary {
+    /// The folder.
+    pub folder: String,
+    /// Material names (`<name>.btf` and `<name>.json` in the folder).
+    pub materials: Vec<String>,
+    /// Components stored per channel.
+    pub components: usize,
+    /// Components asked for, when more than the data support.
+    pub components_requested: Option<usize>,
+    /// The preview grid, if written.
+    pub grid: Option<String>,
+    /// Seconds.
+    pub seconds: f64,
+}
+
+/// Lights of the preview grid: (zenith, azimuth) degrees, seen from above.
+pub const GRID_LIGHTS: [(f64, f64); 4] = [(0.0, 0.0), (60.0, 0.0), (60.0, 120.0), (75.0, 240.0)];
+
+/// Writes a class into `out` (which must not exist or be an empty folder): everything
+/// goes into a temporary folder renamed into place at the end, so an error or an
+/// interrupt leaves nothing. `progress(rows_done, rows_total)`.
+pub fn write_class(
+    job: &ClassJob,
+    out: &std::path::Path,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<ClassSummary, SynthError> {
+    use crate::directions::Direction;
+    if job.count == 0 || job.components == 0 {
+        return Err(SynthError::Settings(
+            "the count and the components must be at least 1".into(),
+        ));
+    }
+    let start = std::time::Instant::now();
+    let rows = job.directions.len() * job.directions.len();
+    let texels = job.width * job.height;
+    let (components, capped) = crate::compress::cap_components(job.components, rows, texels);
+    let params = CompressParams {
+        components,
+        scalar: job.scalar,
+        ..CompressParams::default()
+    };
+    let what = format!(
+        "synthesizing {} x {} texels at {} x {} directions with {components} components",
+        job.width,
+        job.height,
+        job.directions.len(),
+        job.directions.len()
+    );
+    // The material's own tables (height field, 32 horizon maps, parameters) and the
+    // compressor's working set.
+    let material_bytes = texels as u64 * (32 * 4 + 16 * 8);
+    let view_block = (texels * job.directions.len() * 3 * 8) as u64;
+    crate::check_memory(
+        &what,
+        material_bytes + view_block + crate::compress::estimate_memory(&params, rows, texels, 3),
+    )?;
+    let per_material = (texels + rows) as u64 * components as u64 * 3 * job.scalar.size() as u64;
+    crate::check_disk(&what, out, per_material * job.count as u64)?;
+    if let Some(g) = &job.grid {
+        crate::output::check_target(g)?;
+        crate::output::check_not_input(g, &[out])?;
+    }
+    let partial = crate::output::PartialDir::create(out)?;
+    let mut tiles = Vec::new();
+    let mut names = Vec::new();
+    for i in 0..job.count {
+        let name = format!("{}-{:02}", job.class.name(), i + 1);
+        let spec = MaterialSpec::draw(job.class, job.width, job.height, job.seed + i as u64);
+        let material = Material::new(spec.clone());
+        let btf = synthesize(
+            &material,
+            &job.directions,
+            &job.directions,
+            &params,
+            &mut |d| progress(i * rows + d, job.count * rows),
+        )?;
+        if job.grid.is_some() {
+            let vs = material.view_samples(glam::DVec3::Z);
+            for (zenith, azimuth) in GRID_LIGHTS {
+                let mut rgb = vec![[0.0; 3]; texels];
+                material.shade(
+                    &vs,
+                    Direction::from_degrees(zenith, azimuth).to_vec(),
+                    &mut rgb,
+                );
+                tiles.push(crate::formats::image::Image {
+                    width: material.width(),
+                    height: material.height(),
+                    channels: 3,
+                    data: rgb.iter().flat_map(|c| c.map(|x| x as f32)).collect(),
+                });
+            }
+        }
+        btf.write(&partial.path().join(format!("{name}.btf")))?;
+        let json = partial.path().join(format!("{name}.json"));
+        let text = serde_json::to_string_pretty(&spec).expect("a spec serialises");
+        crate::output::write_atomically(&json, |w| {
+            use std::io::Write;
+            w.write_all(text.as_bytes())
+                .map_err(|e| crate::output::OutputError::Io {
+                    path: json.display().to_string(),
+                    message: crate::output::io_message(&e),
+                })
+        })?;
+        names.push(name);
+    }
+    if let Some(g) = &job.grid {
+        crate::formats::image::write_png(g, &crate::render::grid(&tiles, 4, 2), 3.0)?;
+    }
+    let folder = partial.commit()?;
+    Ok(ClassSummary {
+        folder: folder.display().to_string(),
+        materials: names,
+        components,
+        components_requested: capped.then_some(job.components),
+        grid: job.grid.as_ref().map(|g| g.display().to_string()),
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+impl MaterialSpec {
+    /// Reads and checks a material JSON written by [`write_class`].
+    pub fn load(path: &std::path::Path) -> Result<Self, SynthError> {
+        let bad = |message: String| SynthError::Material {
+            path: path.display().to_string(),
+            message,
+        };
+        let bytes = std::fs::read(path).map_err(|e| bad(crate::output::io_message(&e)))?;
+        let spec: MaterialSpec = serde_json::from_slice(&bytes)
+            .map_err(|e| bad(format!("not a btfgpu material JSON: {e}")))?;
+        spec.validate().map_err(bad)?;
+        Ok(spec)
+    }
 }

@@ -5,9 +5,9 @@
 use faer::Mat;
 use rayon::prelude::*;
 
-use super::{Capture, CaptureError, DenseLayout, Kind};
+use super::RowSource;
+use crate::capture::{Capture, CaptureError, DenseLayout, Kind};
 use crate::color;
-use crate::compress::RowSource;
 
 /// A dense capture read block by block.
 pub struct DenseSource<'a> {
@@ -106,10 +106,10 @@ pub fn compress_dense(
 pub fn write_dense_from_btf(
     btf: &crate::formats::dfmf::FactorizedBtf,
     dir: &std::path::Path,
-    precision: crate::formats::image::ExrPrecision,
+    precision: crate::formats::image::Scalar,
     progress: &mut dyn FnMut(usize),
 ) -> Result<std::path::PathBuf, CaptureError> {
-    let mut w = super::CaptureWriter::new(dir, btf.width, btf.height, precision)?;
+    let mut w = crate::capture::CaptureWriter::new(dir, btf.width, btf.height, precision)?;
     let (views, lights) = (btf.view_set(), btf.light_set());
     let nl = lights.len();
     let rows = views.len() * nl;

@@ -18,6 +18,9 @@
 //!
 //! The result is stored the Bonn way: `U` = left singular vectors, `SxV = W diag(s)`.
 
+mod dense;
+pub use dense::{compress_dense, write_dense_from_btf, DenseSource};
+
 use faer::{Mat, MatRef, Par};
 use thiserror::Error;
 
@@ -92,6 +95,29 @@ impl Default for CompressParams {
             par: Par::rayon(0),
         }
     }
+}
+
+/// The component count a `rows` x `cols` matrix supports: its rank is at most
+/// `min(rows, cols)`, so more components than that store only zeros. Returns the capped
+/// count and whether it was capped.
+pub fn cap_components(components: usize, rows: usize, cols: usize) -> (usize, bool) {
+    let max = rows.min(cols).max(1);
+    (components.min(max), components > max)
+}
+
+/// Estimated peak host memory (bytes) of compressing `rows` x `cols` per channel with
+/// `channels` channels into `components` (+ oversampling): per channel the working right
+/// factor and its update (`cols x (k + b)` f64, twice), and one block of rows of every
+/// channel (`b x cols` f64).
+pub fn estimate_memory(params: &CompressParams, rows: usize, cols: usize, channels: usize) -> u64 {
+    let k = (params.components + params.oversample) as u64;
+    let b = match params.block_rows {
+        0 => auto_block_rows(k as usize),
+        b => b,
+    }
+    .min(rows) as u64;
+    let cols = cols as u64;
+    channels as u64 * (2 * cols * (k + b) * 8 + b * cols * 8)
 }
 
 /// Rows per step for working rank `k`: a step costs about `texels * (k + b)^2` flops for

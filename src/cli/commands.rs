@@ -1,0 +1,367 @@
+//! One function per command: checked settings -> one library call -> printed summary.
+//! No format, math or file policy lives here; that is the library's.
+
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{bail, Context, Result};
+
+use super::progress::{bar, report_resources};
+use super::*;
+use btfgpu::capture::{Capture, DenseLayout, Kind};
+use btfgpu::compress::{cap_components, CompressParams};
+use btfgpu::formats::dfmf::FactorizedBtf;
+use btfgpu::formats::image::{write_rgb, Image};
+use btfgpu::output::{check_not_input, check_target};
+use btfgpu::render;
+
+/// Runs a parsed command line.
+pub fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Info(a) => info(&a),
+        Command::Render(a) => render_cmd(&a),
+        Command::Compress(a) => compress_cmd(&a),
+        Command::Basis(a) => basis_cmd(&a),
+        Command::Reconstruct(a) => reconstruct_cmd(&a),
+        Command::Synth(a) => synth_cmd(&a),
+        Command::Eval(a) => eval_cmd(&a),
+        Command::Capture(a) => capture_cmd(&a),
+        Command::Bench(BenchCommand::Reconstruct {
+            size,
+            rank,
+            device,
+            work,
+            gemm_texels,
+        }) => btfgpu::bench::run_reconstruct(&btfgpu::bench::ReconstructBench {
+            size,
+            rank,
+            device,
+            work,
+            tiles: btfgpu::gpu::matmul::BENCH_TILES.to_vec(),
+            gemm_texels,
+        })
+        .map_err(|e| anyhow::anyhow!("{e}")),
+        Command::Example(a) => example_cmd(&a),
+    }
+}
+
+/// Prints a summary as text or as one JSON object.
+fn print_summary<T: serde::Serialize + std::fmt::Display>(s: &T, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(s)?);
+    } else {
+        println!("{s}");
+    }
+    Ok(())
+}
+
+/// Refuses an output that is an input or not a regular file, before any work.
+fn check_output(out: &Path, inputs: &[&Path]) -> Result<()> {
+    check_target(out)?;
+    check_not_input(out, inputs)?;
+    Ok(())
+}
+
+fn warn_cap(requested: Option<usize>, used: usize, what: &str) {
+    if let Some(r) = requested {
+        eprintln!(
+            "warning: {r} components requested, {what} support at most {used}; storing {used}"
+        );
+    }
+}
+
+fn info(a: &InfoArgs) -> Result<()> {
+    let s = btfgpu::info::describe(&a.file)?;
+    print_summary(&s, a.json)
+}
+
+fn basis_cmd(a: &BasisArgs) -> Result<()> {
+    let start = Instant::now();
+    let inputs: Vec<&Path> = a.files.iter().map(|p| p.as_path()).collect();
+    check_output(&a.out, &inputs)?;
+    let pb = bar(a.files.len() as u64, "basis");
+    let learned =
+        btfgpu::basis::learn_files(&a.files, &a.exclude, a.rank, &mut |name, done, _| {
+            pb.set_message(name.to_string());
+            pb.set_position(done as u64);
+        })?;
+    pb.finish_and_clear();
+    for c in &learned.caps {
+        eprintln!(
+            "warning: channel {}: rank {} requested, the data support {}; the basis has rank {}",
+            c.channel, c.requested, c.available, c.available
+        );
+    }
+    let basis = &learned.basis;
+    basis.save(&a.out)?;
+    let ranks: Vec<String> = basis
+        .channels
+        .iter()
+        .map(|c| c.rank().to_string())
+        .collect();
+    eprintln!(
+        "wrote {}: {} materials, {} rows, ranks Y,U,V = {}",
+        a.out.display(),
+        basis.materials.len(),
+        basis.rows(),
+        ranks.join(",")
+    );
+    if a.verbose.verbose {
+        report_resources(start);
+    }
+    Ok(())
+}
+
+fn eval_cmd(a: &EvalArgs) -> Result<()> {
+    let report = btfgpu::eval::evaluate(&a.reference, &a.test, a.basis.as_deref(), &a.training)?;
+    if a.json {
+        println!("{}", serde_json::to_string(&report)?);
+        return Ok(());
+    }
+    println!("{report}");
+    Ok(())
+}
+
+fn synth_cmd(a: &SynthArgs) -> Result<()> {
+    use btfgpu::synth::{write_class, Class, ClassJob};
+    let job = ClassJob {
+        class: match a.class {
+            ClassArg::Leather => Class::Leather,
+            ClassArg::Fabric => Class::Fabric,
+        },
+        count: a.count,
+        width: a.size.0,
+        height: a.size.1,
+        directions: btfgpu::directions::DirectionSet::by_name_or_file(&a.directions)?,
+        components: a.components,
+        seed: a.seed,
+        scalar: a.precision.scalar(),
+        grid: a.grid.clone(),
+    };
+    let pb = bar(0, "synth");
+    let s = write_class(&job, &a.out, &mut |done, total| {
+        pb.set_length(total as u64);
+        pb.set_position(done as u64);
+    })?;
+    pb.finish_and_clear();
+    warn_cap(
+        s.components_requested,
+        s.components,
+        "the data's rows and texels",
+    );
+    if let Some(g) = &s.grid {
+        eprintln!("wrote {g}");
+    }
+    eprintln!(
+        "wrote {} {} materials ({} x {} texels, {} x {} directions, {} components) to {} in {:.1} s",
+        s.materials.len(),
+        job.class.name(),
+        job.width,
+        job.height,
+        job.directions.len(),
+        job.directions.len(),
+        s.components,
+        s.folder,
+        s.seconds
+    );
+    Ok(())
+}
+
+fn capture_cmd(a: &CaptureArgs) -> Result<()> {
+    use btfgpu::synth::simulate::{configurations, simulate_file, Noise};
+    let configs = configurations(&a.device)?;
+    let noise = match a.noise {
+        NoiseArg::None => Noise::None,
+        NoiseArg::Shot => {
+            Noise::shot(a.photons, a.seed).map_err(|e| anyhow::anyhow!("--photons: {e}"))?
+        }
+    };
+    let pb = bar(configs.len() as u64, "capture");
+    let out = simulate_file(&a.material, &configs, noise, &a.out, &mut |d| {
+        pb.set_position(d as u64)
+    })?;
+    pb.finish_and_clear();
+    let mono = configs.iter().filter(|c| c.kind == Kind::Mono).count();
+    eprintln!(
+        "wrote {}: {} images ({} mono, {} rgb)",
+        out.display(),
+        configs.len(),
+        mono,
+        configs.len() - mono
+    );
+    Ok(())
+}
+
+fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
+    use btfgpu::reconstruct::{reconstruct_capture_to_file, Backend};
+    let start = Instant::now();
+    check_output(&a.out, &[&a.basis, &a.capture])?;
+    let basis = btfgpu::basis::Basis::load(&a.basis)?;
+    let cap = Capture::open(&a.capture)?;
+    let backend = match a.backend {
+        BackendArg::Auto => Backend::Auto,
+        BackendArg::Gpu => Backend::Gpu,
+        BackendArg::Cpu => Backend::Cpu,
+    };
+    let texels = cap.manifest.width * cap.manifest.height;
+    let pb = bar(texels as u64, "reconstruct");
+    let rec = reconstruct_capture_to_file(
+        &basis,
+        &cap,
+        a.lambda.lambda,
+        backend,
+        a.precision.scalar(),
+        &a.out,
+        &mut |d| pb.set_position(d as u64),
+    )
+    .with_context(|| {
+        format!(
+            "reconstructing {} with {}",
+            a.capture.display(),
+            a.basis.display()
+        )
+    })?;
+    pb.finish_and_clear();
+    if let Some(n) = &rec.notice {
+        eprintln!("notice: {n}");
+    }
+    for w in &rec.warnings {
+        eprintln!("warning: {w}");
+    }
+    let s = &rec.sampling;
+    eprintln!(
+        "{}: {} images ({} Y samples, {} color samples), mapped to the basis directions within {:.2} degrees; backend: {}",
+        a.capture.display(),
+        cap.len(),
+        s.len(0),
+        s.len(1),
+        s.max_distance_deg,
+        rec.backend
+    );
+    let f = &rec.flagged;
+    if f.iter().any(|c| c.partial + c.empty > 0) {
+        eprintln!(
+            "warning: texels with missing samples, solved on their own: Y {}, color {}; with no valid sample (zero coefficients): Y {}, color {}",
+            f[0].partial, f[1].partial, f[0].empty, f[1].empty
+        );
+    }
+    eprintln!(
+        "wrote {} in {:.2} s",
+        a.out.display(),
+        start.elapsed().as_secs_f64()
+    );
+    if a.verbose.verbose {
+        report_resources(start);
+    }
+    Ok(())
+}
+
+fn render_cmd(a: &RenderArgs) -> Result<()> {
+    btfgpu::formats::image::OutputKind::of(&a.out)?;
+    check_output(&a.out, &[&a.input])?;
+    if a.input.is_dir() {
+        let Some(i) = a.image else {
+            bail!("{} is a capture folder: give --image N", a.input.display());
+        };
+        let cap = Capture::open(&a.input)?;
+        let ci = cap.load(i)?;
+        let rgb = render::to_rgb(&ci.image);
+        write_rgb(&a.out, &rgb, a.exposure)?;
+        eprintln!(
+            "image {i} ({}, view {:.2},{:.2}, light {:.2},{:.2}) -> {}",
+            ci.entry.file,
+            ci.entry.view.theta,
+            ci.entry.view.phi,
+            ci.entry.light.theta,
+            ci.entry.light.phi,
+            a.out.display()
+        );
+        return Ok(());
+    }
+    let (Some(view), Some(light)) = (a.view, a.light) else {
+        bail!("rendering a .btf needs --view THETA,PHI and --light THETA,PHI");
+    };
+    let btf = FactorizedBtf::read(&a.input)?;
+    let (v, l) = render::nearest_pair(&btf, view, light);
+    let image: Image = render::decode_rgb(&btf, v, l)
+        .with_context(|| format!("decoding {}", a.input.display()))?;
+    write_rgb(&a.out, &image, a.exposure)?;
+    let deg = |x: [f32; 2]| (x[0].to_degrees(), x[1].to_degrees());
+    let (vt, vp) = deg(btf.views[v]);
+    let (lt, lp) = deg(btf.lights[l]);
+    eprintln!(
+        "view {v} ({vt:.2}, {vp:.2}), light {l} ({lt:.2}, {lp:.2}) -> {}",
+        a.out.display()
+    );
+    Ok(())
+}
+
+fn compress_cmd(a: &CompressArgs) -> Result<()> {
+    if a.components == 0 {
+        bail!("--components must be at least 1");
+    }
+    check_output(&a.out, &[&a.capture])?;
+    let cap = Capture::open(&a.capture)?;
+    let layout = DenseLayout::of(&cap)?;
+    let rows = layout.image_of_row.len();
+    let texels = cap.manifest.width * cap.manifest.height;
+    let (components, capped) = cap_components(a.components, rows, texels);
+    warn_cap(
+        capped.then_some(a.components),
+        components,
+        &format!("{rows} rows and {texels} texels"),
+    );
+    eprintln!(
+        "{}: {} views x {} lights, {} x {} texels -> {} components per channel",
+        a.capture.display(),
+        layout.views.len(),
+        layout.lights.len(),
+        cap.manifest.width,
+        cap.manifest.height,
+        components
+    );
+    let params = CompressParams {
+        components,
+        oversample: a.oversample,
+        block_rows: a.block_rows,
+        scalar: a.precision.scalar(),
+        ..CompressParams::default()
+    };
+    let pb = bar(rows as u64, "compress");
+    let start = Instant::now();
+    let mut btf = btfgpu::compress::compress_dense(&cap, &layout, &params, &mut |done| {
+        pb.set_position(done as u64)
+    })
+    .with_context(|| format!("compressing {}", a.capture.display()))?;
+    pb.finish_and_clear();
+    btf.header.cosine_flag = a.cosine_flag;
+    btf.write(&a.out)?;
+    eprintln!(
+        "wrote {} in {:.1} s",
+        a.out.display(),
+        start.elapsed().as_secs_f64()
+    );
+    if a.verbose.verbose {
+        report_resources(start);
+    }
+    Ok(())
+}
+
+fn example_cmd(a: &ExampleArgs) -> Result<()> {
+    let pb = bar(0, "example");
+    let s = btfgpu::example::run(&a.out, a.size, a.components, &mut |done, total| {
+        pb.set_length(total as u64);
+        pb.set_position(done as u64);
+    })?;
+    pb.finish_and_clear();
+    warn_cap(
+        s.components_requested,
+        s.components,
+        "the data's rows and texels",
+    );
+    eprintln!(
+        "example: {} x {} texels, {} x {} directions, {} components -> {} and {} in {:.1} s",
+        s.size, s.size, s.directions[0], s.directions[1], s.components, s.btf, s.png, s.seconds
+    );
+    Ok(())
+}

@@ -1,0 +1,458 @@
+//! The `btfgpu` command line: argument definitions and parsing only. Each command is one
+//! library call ([`commands`]); progress bars and resource reports are in [`progress`].
+//! Errors are `anyhow` here only, printed by `main` as `btfgpu: <chain>`.
+
+mod commands;
+mod progress;
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+use btfgpu::directions::Direction;
+use btfgpu::formats::Scalar;
+use btfgpu::solve::{Lambda, PAPER_LAMBDA};
+
+pub use commands::run;
+
+/// Sparse SVBRDF-scanner measurements to full BTFs.
+#[derive(Debug, Parser)]
+#[command(name = "btfgpu", version, about, long_about = None)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The commands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Print what a .btf file, a basis or a capture folder holds.
+    Info(InfoArgs),
+    /// Decode one image of a .btf (nearest stored view and light) or of a capture folder.
+    Render(RenderArgs),
+    /// Compress a dense capture folder into a DFMF .btf (color model 11, truncated SVD).
+    Compress(CompressArgs),
+    /// Learn a class basis from DFMF .btf files (per-material SVD, eigenspace merging).
+    Basis(BasisArgs),
+    /// Reconstruct a full BTF from a sparse capture and a class basis (Tikhonov, per texel).
+    Reconstruct(ReconstructArgs),
+    /// Synthesize a class of measured-like materials (height field, parallax, shadows,
+    /// inter-reflection), each as a DFMF .btf and its parameters as JSON.
+    Synth(SynthArgs),
+    /// Simulate a scanner: write the capture a device would deliver of a material.
+    Capture(CaptureArgs),
+    /// Compare a BTF with a reference: relative errors per channel of color model 11, with
+    /// the basis's best (projection) and the class mean as reference points.
+    Eval(EvalArgs),
+    /// Benchmarks (the same as `cargo bench`).
+    #[command(subcommand)]
+    Bench(BenchCommand),
+    /// Run the pipeline on the built-in example material: compress it, write the .btf and
+    /// a PNG grid of decoded images.
+    Example(ExampleArgs),
+}
+
+/// `--verbose`, shared by the long-running commands.
+#[derive(Debug, Args, Clone, Copy)]
+pub struct VerboseArg {
+    /// Print time and peak memory at the end.
+    #[arg(long, short = 'v')]
+    pub verbose: bool,
+}
+
+/// Scalar precision of written factors.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum PrecisionValue {
+    /// IEEE half.
+    F16,
+    /// f32.
+    F32,
+}
+
+/// `--precision`, shared by every command that writes factors.
+#[derive(Debug, Args, Clone, Copy)]
+pub struct PrecisionArg {
+    /// Scalar type of the stored factors.
+    #[arg(long, value_enum, default_value_t = PrecisionValue::F16)]
+    pub precision: PrecisionValue,
+}
+
+impl PrecisionArg {
+    /// The library's scalar type.
+    pub fn scalar(self) -> Scalar {
+        match self.precision {
+            PrecisionValue::F16 => Scalar::F16,
+            PrecisionValue::F32 => Scalar::F32,
+        }
+    }
+}
+
+/// `--lambda`, shared by the commands that solve.
+#[derive(Debug, Args, Clone, Copy)]
+pub struct LambdaArg {
+    /// Tikhonov weights "LY,LC" (R = lambda I): luminance, then both color channels; one
+    /// value sets both. The default is the paper's choice for UBO2014-scale data; the
+    /// useful range depends on the data's scale.
+    #[arg(long, value_parser = parse_lambda, default_value_t = PAPER_LAMBDA, allow_hyphen_values = true)]
+    pub lambda: Lambda,
+}
+
+/// Where the per-texel solve runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum BackendArg {
+    /// A hardware GPU if present, else the CPU.
+    Auto,
+    /// The WGSL kernels on any adapter (lavapipe included).
+    Gpu,
+    /// The faer CPU reference.
+    Cpu,
+}
+
+/// A material class.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ClassArg {
+    /// Cellular grain with creases.
+    Leather,
+    /// A plain weave of yarns.
+    Fabric,
+}
+
+#[derive(Debug, Args)]
+pub struct SynthArgs {
+    /// The class.
+    #[arg(long, value_enum)]
+    pub class: ClassArg,
+    /// Number of materials.
+    #[arg(long, default_value_t = 1)]
+    pub count: usize,
+    /// Texels "WxH".
+    #[arg(long, default_value = "256x256", value_parser = parse_size)]
+    pub size: (usize, usize),
+    /// Direction set: ubo2014, ubo2003, or a JSON file of [theta_deg, phi_deg] pairs.
+    #[arg(long, default_value = "ubo2014")]
+    pub directions: String,
+    /// Components per channel of the stored SVD (capped by the data's rank).
+    #[arg(long, default_value_t = 32)]
+    pub components: usize,
+    /// Also write a PNG grid of the materials (rows) under a few lights (columns), rendered
+    /// exactly from their parameters.
+    #[arg(long)]
+    pub grid: Option<PathBuf>,
+    /// Seed of the first material (material i uses seed + i).
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Output folder (must not exist, or be empty; appears only when complete).
+    #[arg(long)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub precision: PrecisionArg,
+}
+
+fn parse_size(s: &str) -> Result<(usize, usize), String> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("expected WxH, got {s:?}"))?;
+    let p = |x: &str| match x.trim().parse::<usize>() {
+        Ok(v) if v > 0 && v <= 1 << 14 => Ok(v),
+        _ => Err(format!("size {x:?} is not an integer in 1..=16384")),
+    };
+    Ok((p(w)?, p(h)?))
+}
+
+/// Noise of simulated photographs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum NoiseArg {
+    /// Exact values.
+    None,
+    /// Poisson shot noise at the given photon count.
+    Shot,
+}
+
+#[derive(Debug, Args)]
+pub struct CaptureArgs {
+    /// The material: a JSON written by `btfgpu synth` (rendered exactly), or a .btf (each
+    /// configuration's nearest stored view and light, within 10 degrees).
+    #[arg(long)]
+    pub material: PathBuf,
+    /// Device: tac7-45, tac7-30, a device JSON file, or dense:SET for every pair of a
+    /// direction set (ubo2014, ubo2003 or a file).
+    #[arg(long)]
+    pub device: String,
+    /// Output capture folder (must not exist, or be empty).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Photon noise.
+    #[arg(long, value_enum, default_value_t = NoiseArg::None)]
+    pub noise: NoiseArg,
+    /// Photon counts per unit of reflectance, for --noise shot.
+    #[arg(long, default_value_t = 2000.0)]
+    pub photons: f64,
+    /// Seed of the noise.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// The ground truth .btf.
+    #[arg(long)]
+    pub reference: PathBuf,
+    /// The .btf to score.
+    pub test: PathBuf,
+    /// A basis: also report the error of the reference's projection onto it.
+    #[arg(long)]
+    pub basis: Option<PathBuf>,
+    /// Training materials: also report the error of predicting their mean aBRDF.
+    #[arg(long, num_args = 1..)]
+    pub training: Vec<PathBuf>,
+    /// Print one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The benchmarks.
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Reconstruction at the paper's scale end to end, and the WGSL multiply against
+    /// faer's f32 GEMM on the same shapes.
+    Reconstruct {
+        /// Texels per side.
+        #[arg(long, default_value_t = 256)]
+        size: usize,
+        /// Basis rank per channel.
+        #[arg(long, default_value_t = 512)]
+        rank: usize,
+        /// Device preset or file.
+        #[arg(long, default_value = "tac7-30")]
+        device: String,
+        /// Folder for the generated data (reused).
+        #[arg(long, default_value = "btfgpu-bench")]
+        work: PathBuf,
+        /// Texels of the multiply comparison (0: the reconstruction's own chunk on the
+        /// adapter).
+        #[arg(long, default_value_t = 0)]
+        gemm_texels: usize,
+    },
+}
+
+#[derive(Debug, Args)]
+pub struct ReconstructArgs {
+    /// The class basis (from `btfgpu basis`).
+    #[arg(long)]
+    pub basis: PathBuf,
+    /// The capture folder.
+    #[arg(long)]
+    pub capture: PathBuf,
+    /// Output .btf file.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub lambda: LambdaArg,
+    /// Where the per-texel work runs.
+    #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
+    pub backend: BackendArg,
+    #[command(flatten)]
+    pub precision: PrecisionArg,
+    #[command(flatten)]
+    pub verbose: VerboseArg,
+}
+
+/// Largest lambda accepted: lambda^2 is added to the normal equations in f64, and beyond
+/// 1e150 it overflows to infinity.
+const LAMBDA_MAX: f64 = 1e150;
+
+fn parse_lambda(s: &str) -> Result<Lambda, String> {
+    let num = |x: &str| -> Result<f64, String> {
+        let v: f64 = x
+            .trim()
+            .parse()
+            .map_err(|_| format!("lambda {x:?} is not a number"))?;
+        if !v.is_finite() || v < 0.0 {
+            return Err(format!("lambda must be finite and >= 0, got {x}"));
+        }
+        if v > LAMBDA_MAX {
+            return Err(format!(
+                "lambda {x} is too large (at most {LAMBDA_MAX:e}: its square must stay finite)"
+            ));
+        }
+        Ok(v)
+    };
+    let parts: Vec<&str> = s.split(',').collect();
+    match parts[..] {
+        [l] => {
+            let l = num(l)?;
+            Ok(Lambda {
+                luminance: l,
+                color: l,
+            })
+        }
+        [ly, lc] => Ok(Lambda {
+            luminance: num(ly)?,
+            color: num(lc)?,
+        }),
+        _ => Err(format!("expected LY,LC, got {s:?}")),
+    }
+}
+
+#[derive(Debug, Args)]
+pub struct BasisArgs {
+    /// Output basis file (safetensors).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The class's materials: DFMF .btf files in color model 11, one direction set.
+    #[arg(required = true)]
+    pub files: Vec<PathBuf>,
+    /// Rank per channel: K for all three, or KY,KC for luminance and the two color channels.
+    #[arg(long, value_parser = parse_ranks, default_value = "512")]
+    pub rank: btfgpu::basis::Ranks,
+    /// Leave out the material with this file stem (leave-one-out studies).
+    #[arg(long)]
+    pub exclude: Vec<String>,
+    #[command(flatten)]
+    pub verbose: VerboseArg,
+}
+
+fn parse_ranks(s: &str) -> Result<btfgpu::basis::Ranks, String> {
+    let parse = |x: &str| -> Result<usize, String> {
+        match x.trim().parse::<usize>() {
+            Ok(0) | Err(_) => Err(format!("rank {x:?} is not a positive integer")),
+            Ok(k) => Ok(k),
+        }
+    };
+    let parts: Vec<&str> = s.split(',').collect();
+    match parts[..] {
+        [k] => Ok(btfgpu::basis::Ranks([parse(k)?; 3])),
+        [ky, kc] => {
+            let kc = parse(kc)?;
+            Ok(btfgpu::basis::Ranks([parse(ky)?, kc, kc]))
+        }
+        _ => Err(format!("expected K or KY,KC, got {s:?}")),
+    }
+}
+
+#[derive(Debug, Args)]
+pub struct InfoArgs {
+    /// A .btf file, a .basis file, or a capture folder.
+    pub file: PathBuf,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct RenderArgs {
+    /// A .btf file or a capture folder.
+    pub input: PathBuf,
+    /// View direction "THETA,PHI" in degrees (for a .btf).
+    #[arg(long, value_parser = parse_angles, allow_hyphen_values = true)]
+    pub view: Option<Direction>,
+    /// Light direction "THETA,PHI" in degrees (for a .btf).
+    #[arg(long, value_parser = parse_angles, allow_hyphen_values = true)]
+    pub light: Option<Direction>,
+    /// Image index (for a capture folder).
+    #[arg(long)]
+    pub image: Option<usize>,
+    /// Output image: .exr (linear RGB, float) or .png (tone-mapped sRGB).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Multiplier applied before tone mapping (PNG only): a positive finite number.
+    #[arg(long, default_value_t = 1.0, value_parser = parse_exposure, allow_hyphen_values = true)]
+    pub exposure: f32,
+}
+
+fn parse_exposure(s: &str) -> Result<f32, String> {
+    match s.trim().parse::<f32>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!(
+            "exposure must be a positive finite number, got {s:?}"
+        )),
+    }
+}
+
+#[derive(Debug, Args)]
+pub struct CompressArgs {
+    /// The dense capture folder (every view-light pair present).
+    pub capture: PathBuf,
+    /// Components kept per channel (capped by the data's rank).
+    #[arg(long, short = 'c')]
+    pub components: usize,
+    /// Output .btf file.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub precision: PrecisionArg,
+    /// Extra working rank while streaming (accuracy when the data's rank is higher).
+    #[arg(long, default_value_t = 16)]
+    pub oversample: usize,
+    /// Images folded into the factorization per step (0: automatic, from the rank).
+    #[arg(long, default_value_t = 0)]
+    pub block_rows: usize,
+    /// Mark the data as multiplied by the light's cosine (the header's cosine flag).
+    #[arg(long)]
+    pub cosine_flag: bool,
+    #[command(flatten)]
+    pub verbose: VerboseArg,
+}
+
+#[derive(Debug, Args)]
+pub struct ExampleArgs {
+    /// Output folder (created): example.btf and example.png.
+    #[arg(long, default_value = "btfgpu-example")]
+    pub out: PathBuf,
+    /// Texels per side.
+    #[arg(long, default_value_t = 64)]
+    pub size: usize,
+    /// Components per channel (capped by the data's rank).
+    #[arg(long, default_value_t = 24)]
+    pub components: usize,
+}
+
+fn parse_angles(s: &str) -> Result<Direction, String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    let [t, p] = parts[..] else {
+        return Err(format!("expected THETA,PHI in degrees, got {s:?}"));
+    };
+    let t: f64 = t
+        .parse()
+        .map_err(|_| format!("theta {t:?} is not a number"))?;
+    let p: f64 = p
+        .parse()
+        .map_err(|_| format!("phi {p:?} is not a number"))?;
+    if !(0.0..=90.0).contains(&t) || !p.is_finite() {
+        return Err(format!(
+            "direction ({t}, {p}) is not in the upper hemisphere (theta 0..=90)"
+        ));
+    }
+    Ok(Direction::from_degrees(t, p))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn cli_is_well_formed() {
+        Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn angles_parse_and_reject() {
+        let d = parse_angles("45,90").unwrap();
+        assert!((d.theta - 45f64.to_radians()).abs() < 1e-12);
+        assert!(parse_angles("45").is_err());
+        assert!(parse_angles("95,0").is_err());
+        assert!(parse_angles("a,b").is_err());
+    }
+
+    #[test]
+    fn lambda_and_exposure_reject_what_cannot_be_used() {
+        assert!(parse_lambda("1e308,1e308").is_err());
+        assert!(parse_lambda("-1").is_err());
+        assert_eq!(parse_lambda("30,2").unwrap().color, 2.0);
+        assert!(parse_exposure("nan").is_err());
+        assert!(parse_exposure("-1").is_err());
+        assert!(parse_exposure("0").is_err());
+        assert_eq!(parse_exposure("2").unwrap(), 2.0);
+    }
+}

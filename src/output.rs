@@ -1,0 +1,381 @@
+//! Where outputs go, and the rules that keep them from destroying anything.
+//!
+//! Every file and folder btfgpu writes goes through this module:
+//!
+//! - [`check_target`] refuses an output that exists and is not a regular file (a device
+//!   node, FIFO, symlink or folder is never replaced), and [`check_not_input`] refuses an
+//!   output that is one of the command's inputs or lies inside an input folder.
+//! - [`PartialFile`] and [`PartialDir`] are the temporary beside the target
+//!   (`.btfgpu-partial-*`), renamed into place only when complete. They are registered
+//!   while they live, so an interrupt handler can remove them ([`remove_partials`]); on an
+//!   error they are removed by their destructors.
+//! - A replaced file keeps its mode; a new one gets the mode the umask gives (the
+//!   temporary is created with `0o666` and the process umask applied).
+
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use thiserror::Error;
+
+/// The prefix of every temporary output.
+pub const PARTIAL_PREFIX: &str = ".btfgpu-partial-";
+
+/// Why an output cannot be written.
+#[derive(Debug, Error)]
+pub enum OutputError {
+    /// The target exists and is not a regular file.
+    #[error("{path}: exists and is {what}, not a regular file; refusing to replace it")]
+    NotRegular { path: String, what: &'static str },
+    /// The target is one of the inputs, or inside an input folder.
+    #[error("{path}: the output would overwrite the input {input}; choose another output path")]
+    IsInput { path: String, input: String },
+    /// A folder output exists and is not empty.
+    #[error("{path}: exists and is not an empty folder; refusing to write into it")]
+    NotEmpty { path: String },
+    /// Creating, writing or renaming failed.
+    #[error("{path}: {message}")]
+    Io { path: String, message: String },
+}
+
+impl OutputError {
+    fn io(path: &Path, e: &std::io::Error) -> Self {
+        OutputError::Io {
+            path: path.display().to_string(),
+            message: io_message(e),
+        }
+    }
+}
+
+/// An I/O error's text without the "(os error N)" suffix the path already makes
+/// redundant.
+pub fn io_message(e: &std::io::Error) -> String {
+    let s = e.to_string();
+    match s.find(" (os error") {
+        Some(i) => s[..i].to_string(),
+        None => s,
+    }
+}
+
+fn kind_of(meta: &std::fs::Metadata) -> &'static str {
+    let t = meta.file_type();
+    if t.is_symlink() {
+        return "a symbolic link";
+    }
+    if t.is_dir() {
+        return "a folder";
+    }
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt;
+        if t.is_fifo() {
+            return "a FIFO";
+        }
+        if t.is_char_device() || t.is_block_device() {
+            return "a device";
+        }
+        if t.is_socket() {
+            return "a socket";
+        }
+    }
+    "not a regular file"
+}
+
+/// Refuses a file output that exists and is not a regular file.
+pub fn check_target(path: &Path) -> Result<(), OutputError> {
+    match std::fs::symlink_metadata(path) {
+        Ok(meta) if !meta.file_type().is_file() => Err(OutputError::NotRegular {
+            path: path.display().to_string(),
+            what: kind_of(&meta),
+        }),
+        _ => Ok(()),
+    }
+}
+
+/// The absolute, symlink-free form of a path that may not exist yet: its parent is
+/// resolved and the file name appended.
+fn resolve(path: &Path) -> PathBuf {
+    if let Ok(p) = path.canonicalize() {
+        return p;
+    }
+    let parent = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    let base = parent
+        .canonicalize()
+        .unwrap_or_else(|_| parent.to_path_buf());
+    match path.file_name() {
+        Some(n) => base.join(n),
+        None => base,
+    }
+}
+
+/// Refuses an output that is one of `inputs` (files or folders) or lies inside an input
+/// folder.
+pub fn check_not_input(output: &Path, inputs: &[&Path]) -> Result<(), OutputError> {
+    let out = resolve(output);
+    for input in inputs {
+        let inp = resolve(input);
+        if out == inp || (inp.is_dir() && out.starts_with(&inp)) {
+            return Err(OutputError::IsInput {
+                path: output.display().to_string(),
+                input: input.display().to_string(),
+            });
+        }
+    }
+    Ok(())
+}
+
+static PARTIALS: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
+
+fn register(path: &Path) {
+    if let Ok(mut v) = PARTIALS.lock() {
+        v.push(path.to_path_buf());
+    }
+}
+
+fn unregister(path: &Path) {
+    if let Ok(mut v) = PARTIALS.lock() {
+        v.retain(|p| p != path);
+    }
+}
+
+/// Removes every temporary output still in progress (for an interrupt handler: the
+/// process is about to exit without running destructors). Returns how many were removed.
+pub fn remove_partials() -> usize {
+    let list = match PARTIALS.lock() {
+        Ok(mut v) => std::mem::take(&mut *v),
+        Err(_) => return 0,
+    };
+    let mut n = 0;
+    for p in list {
+        let ok = if p.is_dir() {
+            std::fs::remove_dir_all(&p).is_ok()
+        } else {
+            std::fs::remove_file(&p).is_ok()
+        };
+        n += ok as usize;
+    }
+    n
+}
+
+fn parent_of(path: &Path) -> &Path {
+    match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    }
+}
+
+/// A temporary file beside its target, renamed over the target by [`PartialFile::commit`]
+/// and removed when dropped uncommitted.
+pub struct PartialFile {
+    /// `None` once committed.
+    file: Option<tempfile::NamedTempFile>,
+    target: PathBuf,
+}
+
+impl PartialFile {
+    /// Creates the temporary for `target`, after [`check_target`].
+    pub fn create(target: &Path) -> Result<Self, OutputError> {
+        check_target(target)?;
+        let mut b = tempfile::Builder::new();
+        b.prefix(PARTIAL_PREFIX);
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            // 0o666 minus the umask, as a plain `File::create` would get.
+            b.permissions(std::fs::Permissions::from_mode(0o666));
+        }
+        let file = b
+            .tempfile_in(parent_of(target))
+            .map_err(|e| OutputError::io(target, &e))?;
+        register(file.path());
+        Ok(Self {
+            file: Some(file),
+            target: target.to_path_buf(),
+        })
+    }
+
+    /// The open temporary file.
+    pub fn file_mut(&mut self) -> &mut std::fs::File {
+        self.file
+            .as_mut()
+            .expect("live until committed")
+            .as_file_mut()
+    }
+
+    /// The target path.
+    pub fn target(&self) -> &Path {
+        &self.target
+    }
+
+    /// Syncs the temporary and renames it over the target, keeping the mode of a file it
+    /// replaces.
+    pub fn commit(mut self) -> Result<(), OutputError> {
+        let target = self.target.clone();
+        let err = |e: &std::io::Error| OutputError::io(&target, e);
+        check_target(&target)?;
+        let file = self.file.take().expect("live until committed");
+        let tmp = file.path().to_path_buf();
+        unregister(&tmp);
+        if let Ok(meta) = std::fs::metadata(&target) {
+            file.as_file()
+                .set_permissions(meta.permissions())
+                .map_err(|e| err(&e))?;
+        }
+        file.as_file().sync_all().map_err(|e| err(&e))?;
+        file.persist(&target).map_err(|e| err(&e.error))?;
+        Ok(())
+    }
+}
+
+impl Drop for PartialFile {
+    fn drop(&mut self) {
+        if let Some(f) = &self.file {
+            unregister(f.path());
+        }
+    }
+}
+
+/// Writes a file through `f` into a [`PartialFile`], then commits it. On error the
+/// temporary is removed and the target is untouched.
+pub fn write_atomically<E>(
+    path: &Path,
+    f: impl FnOnce(&mut BufWriter<&mut std::fs::File>) -> Result<(), E>,
+) -> Result<(), E>
+where
+    E: From<OutputError>,
+{
+    let mut partial = PartialFile::create(path)?;
+    {
+        let mut w = BufWriter::with_capacity(1 << 20, partial.file_mut());
+        f(&mut w)?;
+        w.flush().map_err(|e| OutputError::io(path, &e))?;
+    }
+    partial.commit()?;
+    Ok(())
+}
+
+/// A temporary folder beside its target folder, renamed into place by
+/// [`PartialDir::commit`] and removed when dropped uncommitted.
+pub struct PartialDir {
+    dir: Option<tempfile::TempDir>,
+    target: PathBuf,
+}
+
+impl PartialDir {
+    /// Creates the temporary for `target`, which must not exist or be an empty folder.
+    pub fn create(target: &Path) -> Result<Self, OutputError> {
+        match std::fs::symlink_metadata(target) {
+            Ok(meta) if meta.file_type().is_dir() => {
+                let empty = std::fs::read_dir(target)
+                    .map_err(|e| OutputError::io(target, &e))?
+                    .next()
+                    .is_none();
+                if !empty {
+                    return Err(OutputError::NotEmpty {
+                        path: target.display().to_string(),
+                    });
+                }
+            }
+            Ok(meta) => {
+                return Err(OutputError::NotRegular {
+                    path: target.display().to_string(),
+                    what: kind_of(&meta),
+                })
+            }
+            Err(_) => {}
+        }
+        let parent = parent_of(target);
+        std::fs::create_dir_all(parent).map_err(|e| OutputError::io(parent, &e))?;
+        let dir = tempfile::Builder::new()
+            .prefix(PARTIAL_PREFIX)
+            .tempdir_in(parent)
+            .map_err(|e| OutputError::io(target, &e))?;
+        register(dir.path());
+        Ok(Self {
+            dir: Some(dir),
+            target: target.to_path_buf(),
+        })
+    }
+
+    /// The temporary folder to write into.
+    pub fn path(&self) -> &Path {
+        self.dir.as_ref().expect("live until committed").path()
+    }
+
+    /// The target folder.
+    pub fn target(&self) -> &Path {
+        &self.target
+    }
+
+    /// Renames the temporary folder to the target (an empty target folder is replaced).
+    pub fn commit(mut self) -> Result<PathBuf, OutputError> {
+        let dir = self.dir.take().expect("live until committed");
+        let tmp = dir.keep();
+        unregister(&tmp);
+        if self.target.is_dir() {
+            // Only an empty folder gets here (checked at creation).
+            let _ = std::fs::remove_dir(&self.target);
+        }
+        if let Err(e) = std::fs::rename(&tmp, &self.target) {
+            let _ = std::fs::remove_dir_all(&tmp);
+            return Err(OutputError::io(&self.target, &e));
+        }
+        Ok(self.target.clone())
+    }
+}
+
+impl Drop for PartialDir {
+    fn drop(&mut self) {
+        if let Some(d) = &self.dir {
+            unregister(d.path());
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn io_message_drops_the_os_error_suffix() {
+        let e = std::io::Error::from_raw_os_error(2);
+        assert!(!io_message(&e).contains("os error"));
+    }
+
+    #[test]
+    fn output_inside_an_input_folder_is_refused() {
+        let d = tempfile::tempdir().unwrap();
+        let inner = d.path().join("manifest.json");
+        assert!(check_not_input(&inner, &[d.path()]).is_err());
+        let other = tempfile::tempdir().unwrap();
+        assert!(check_not_input(&other.path().join("x.btf"), &[d.path()]).is_ok());
+    }
+
+    #[test]
+    fn replaced_file_keeps_its_mode_and_a_failed_write_leaves_nothing() {
+        use std::os::unix::fs::PermissionsExt;
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("out.bin");
+        std::fs::write(&p, b"old").unwrap();
+        std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o640)).unwrap();
+        write_atomically::<OutputError>(&p, |w| {
+            w.write_all(b"new").unwrap();
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(std::fs::read(&p).unwrap(), b"new");
+        let mode = std::fs::metadata(&p).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o640);
+        let r = write_atomically::<OutputError>(&p, |_| {
+            Err(OutputError::NotEmpty {
+                path: "forced".into(),
+            })
+        });
+        assert!(r.is_err());
+        assert_eq!(std::fs::read(&p).unwrap(), b"new");
+        assert_eq!(std::fs::read_dir(d.path()).unwrap().count(), 1);
+    }
+}

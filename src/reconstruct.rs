@@ -1,0 +1,306 @@
+//! Reconstruction end to end, above both backends: a capture folder and a class basis to
+//! a reconstructed BTF, in memory or streamed into a `.btf` file.
+//!
+//! [`crate::solve`] states the problem (sampling, shared inverse, CPU reference, flagged
+//! texels) and [`crate::gpu`] runs it as WGSL kernels; this module picks the backend
+//! ([`Backend`]) and drives either through one interface, [`ChunkSolver`], which the faer
+//! path ([`CpuSolver`]) and [`crate::gpu::Reconstructor`] implement.
+
+use rayon::prelude::*;
+use thiserror::Error;
+
+use crate::basis::Basis;
+use crate::capture::Capture;
+use crate::formats::dfmf::{FactorizedBtf, Scalar, StreamWriter};
+use crate::gpu::{AdapterChoice, GpuContext, GpuError, Reconstructor};
+use crate::solve::{
+    reconstruct_cpu_chunks, to_btf, ChunkSink, Coefficients, FlaggedCounts, Lambda, Sampling,
+    SolveError, Stack,
+};
+
+/// Errors of a reconstruction run.
+#[derive(Debug, Error)]
+pub enum ReconstructError {
+    /// The problem (directions, lambda, singular normal equations, image sizes).
+    #[error(transparent)]
+    Solve(#[from] SolveError),
+    /// A GPU failure.
+    #[error(transparent)]
+    Gpu(#[from] GpuError),
+    /// The capture could not be read.
+    #[error(transparent)]
+    Capture(#[from] crate::capture::CaptureError),
+    /// The output could not be written.
+    #[error(transparent)]
+    Dfmf(#[from] crate::formats::dfmf::DfmfError),
+}
+
+/// Solves all texels of a problem chunk by chunk, handing each chunk's coefficients (k x n
+/// per channel, flagged texels solved) to a sink. The faer path and the GPU path implement
+/// it, so the streaming above them is written once.
+pub trait ChunkSolver {
+    /// What runs: "cpu (faer)" or the adapter's description.
+    fn describe(&self) -> String;
+
+    /// Solves every texel of `stack`; `progress(texels_done)`.
+    fn solve_chunks(
+        &self,
+        stack: &Stack,
+        sampling: &Sampling,
+        lambda: Lambda,
+        progress: &mut dyn FnMut(usize),
+        sink: &mut ChunkSink<'_, ReconstructError>,
+    ) -> Result<[FlaggedCounts; 3], ReconstructError>;
+}
+
+/// The faer reference as a [`ChunkSolver`].
+pub struct CpuSolver<'a> {
+    /// The class basis.
+    pub basis: &'a Basis,
+    /// Texels gathered at a time.
+    pub chunk_texels: usize,
+}
+
+impl ChunkSolver for CpuSolver<'_> {
+    fn describe(&self) -> String {
+        "cpu (faer)".to_string()
+    }
+
+    fn solve_chunks(
+        &self,
+        stack: &Stack,
+        sampling: &Sampling,
+        lambda: Lambda,
+        progress: &mut dyn FnMut(usize),
+        sink: &mut ChunkSink<'_, ReconstructError>,
+    ) -> Result<[FlaggedCounts; 3], ReconstructError> {
+        reconstruct_cpu_chunks(
+            self.basis,
+            stack,
+            sampling,
+            lambda,
+            self.chunk_texels,
+            &mut |t0, chunk: [Coefficients; 3]| {
+                let done = t0 + chunk[0].ncols();
+                sink(t0, chunk)?;
+                progress(done);
+                Ok(())
+            },
+        )
+    }
+}
+
+/// A GPU reconstructor with the description of the adapter it runs on.
+struct GpuSolver<'a> {
+    rec: Reconstructor<'a>,
+    adapter: String,
+}
+
+impl ChunkSolver for GpuSolver<'_> {
+    fn describe(&self) -> String {
+        self.adapter.clone()
+    }
+
+    fn solve_chunks(
+        &self,
+        stack: &Stack,
+        sampling: &Sampling,
+        lambda: Lambda,
+        progress: &mut dyn FnMut(usize),
+        sink: &mut ChunkSink<'_, ReconstructError>,
+    ) -> Result<[FlaggedCounts; 3], ReconstructError> {
+        self.rec
+            .reconstruct_chunks(stack, sampling, lambda, progress, sink)
+    }
+}
+
+/// Texels gathered at a time by the CPU path.
+pub const CPU_CHUNK_TEXELS: usize = 16384;
+
+/// Where the per-texel work runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Backend {
+    /// A hardware GPU when one is present, else the faer CPU path (a CPU Vulkan driver is
+    /// slower than faer, so it is not picked).
+    Auto,
+    /// The WGSL kernels on any adapter, lavapipe included.
+    Gpu,
+    /// The faer reference.
+    Cpu,
+}
+
+/// The result of [`reconstruct_capture`].
+pub struct Reconstruction {
+    /// The reconstructed BTF (basis as `U`, coefficients as `SxV`).
+    pub btf: FactorizedBtf,
+    /// Texels solved on their own (some sample invalid), per channel.
+    pub flagged: [FlaggedCounts; 3],
+    /// What ran: "cpu (faer)" or the adapter's description.
+    pub backend: String,
+    /// Why `Auto` fell back to the CPU, if it did.
+    pub notice: Option<String>,
+    /// The sample mapping.
+    pub sampling: Sampling,
+    /// What the user should know about the result (e.g. no color samples).
+    pub warnings: Vec<String>,
+}
+
+/// Loads every image of a capture (in parallel) into a [`Stack`].
+pub fn load_stack(capture: &Capture) -> Result<Stack, ReconstructError> {
+    let images = (0..capture.len())
+        .into_par_iter()
+        .map(|i| capture.load(i))
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(Stack::new(images)?)
+}
+
+/// What a streamed reconstruction reports.
+pub struct StreamedReconstruction {
+    /// Texels solved on their own (some sample invalid), per channel.
+    pub flagged: [FlaggedCounts; 3],
+    /// What ran: "cpu (faer)" or the adapter's description.
+    pub backend: String,
+    /// Why `Auto` fell back to the CPU, if it did.
+    pub notice: Option<String>,
+    /// The sample mapping.
+    pub sampling: Sampling,
+    /// What the user should know about the result (e.g. no color samples).
+    pub warnings: Vec<String>,
+}
+
+/// Warnings about a capture and its sampling: no rgb images (no color), and images listed
+/// twice (their samples count twice).
+pub fn warnings(capture: &Capture, sampling: &Sampling) -> Vec<String> {
+    let mut w = Vec::new();
+    for (a, b) in capture.manifest.duplicate_files() {
+        w.push(format!(
+            "{}: images {a} and {b} are the same file '{}': its samples count twice",
+            capture.dir.join(crate::capture::MANIFEST).display(),
+            capture.manifest.images[a].file
+        ));
+    }
+    if sampling.len(1) == 0 {
+        w.push(
+            "the capture has no rgb images: the color channels U and V have no samples and are reconstructed as zero (a gray BTF)"
+                .to_string(),
+        );
+    }
+    w
+}
+
+/// Runs the per-texel work on the chosen backend, chunk by chunk into `sink`.
+fn run(
+    basis: &Basis,
+    stack: &Stack,
+    sampling: &Sampling,
+    lambda: Lambda,
+    backend: Backend,
+    progress: &mut dyn FnMut(usize),
+    sink: &mut ChunkSink<'_, ReconstructError>,
+) -> Result<([FlaggedCounts; 3], String, Option<String>), ReconstructError> {
+    let (mut notice, mut ctx) = (None, None);
+    match backend {
+        Backend::Cpu => {}
+        Backend::Gpu => ctx = Some(GpuContext::new(AdapterChoice::Any)?),
+        Backend::Auto => match GpuContext::new(AdapterChoice::Hardware) {
+            Ok(c) => ctx = Some(c),
+            Err(e) => notice = Some(format!("{e}; using the CPU (faer) path")),
+        },
+    }
+    let solver: Box<dyn ChunkSolver + '_> = match &ctx {
+        Some(c) => Box::new(GpuSolver {
+            rec: Reconstructor::new(&c.device, &c.queue, basis),
+            adapter: c.describe(),
+        }),
+        None => Box::new(CpuSolver {
+            basis,
+            chunk_texels: CPU_CHUNK_TEXELS,
+        }),
+    };
+    let counts = solver.solve_chunks(stack, sampling, lambda, progress, sink)?;
+    Ok((counts, solver.describe(), notice))
+}
+
+/// Reconstructs a capture straight into a `.btf` file: coefficients stream to the DFMF
+/// writer chunk by chunk, so host memory holds the images and one chunk, not the result.
+/// The file appears only when complete.
+pub fn reconstruct_capture_to_file(
+    basis: &Basis,
+    capture: &Capture,
+    lambda: Lambda,
+    backend: Backend,
+    scalar: Scalar,
+    out: &std::path::Path,
+    progress: &mut dyn FnMut(usize),
+) -> Result<StreamedReconstruction, ReconstructError> {
+    lambda.check()?;
+    let sampling = Sampling::new(&capture.manifest.images, basis)?;
+    let stack = load_stack(capture)?;
+    let m = &capture.manifest;
+    let empty: [Coefficients; 3] =
+        [0, 1, 2].map(|c| faer::Mat::<f32>::zeros(basis.channels[c].rank(), 0));
+    let skeleton = to_btf(basis, m.width, m.height, &empty, scalar);
+    let mut writer = StreamWriter::create(out, &skeleton)?;
+    let (flagged, backend, notice) = run(
+        basis,
+        &stack,
+        &sampling,
+        lambda,
+        backend,
+        progress,
+        &mut |t0, chunk| {
+            for (c, coef) in chunk.iter().enumerate() {
+                let (k, n) = (coef.nrows(), coef.ncols());
+                let mut values = Vec::with_capacity(k * n);
+                for i in 0..n {
+                    values.extend(coef.col(i).iter().copied());
+                }
+                writer.write_texels(c, t0, &values)?;
+            }
+            Ok(())
+        },
+    )?;
+    writer.finish()?;
+    Ok(StreamedReconstruction {
+        flagged,
+        backend,
+        notice,
+        warnings: warnings(capture, &sampling),
+        sampling,
+    })
+}
+
+/// Reconstructs a capture with a basis: maps the images to the basis directions, loads
+/// them, solves every texel, and returns the BTF in memory.
+pub fn reconstruct_capture(
+    basis: &Basis,
+    capture: &Capture,
+    lambda: Lambda,
+    backend: Backend,
+    scalar: Scalar,
+    progress: &mut dyn FnMut(usize),
+) -> Result<Reconstruction, ReconstructError> {
+    lambda.check()?;
+    let sampling = Sampling::new(&capture.manifest.images, basis)?;
+    let stack = load_stack(capture)?;
+    let ranks = [0, 1, 2].map(|c| basis.channels[c].rank());
+    let mut name = String::new();
+    let mut notice = None;
+    let (coef, flagged) = crate::solve::assemble(ranks, stack.texels, |sink| {
+        let (counts, n, no) = run(basis, &stack, &sampling, lambda, backend, progress, sink)?;
+        name = n;
+        notice = no;
+        Ok(counts)
+    })?;
+    drop(stack);
+    let m = &capture.manifest;
+    let btf = to_btf(basis, m.width, m.height, &coef, scalar);
+    Ok(Reconstruction {
+        btf,
+        flagged,
+        backend: name,
+        notice,
+        warnings: warnings(capture, &sampling),
+        sampling,
+    })
+}
