@@ -158,7 +158,7 @@ pub fn wgsl_gflops(
     for _ in 0..reps + 1 {
         let s = Instant::now();
         let mut enc = dev.create_command_encoder(&Default::default());
-        kernel.encode(dev, &mut enc, params, &abuf, &bbuf, &out);
+        kernel.encode(dev, &mut enc, params, &abuf, &bbuf, &out)?;
         ctx.queue.submit([enc.finish()]);
         dev.poll(wgpu::PollType::wait_indefinitely())?;
         best = best.min(s.elapsed().as_secs_f64());

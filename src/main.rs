@@ -10,11 +10,7 @@ use clap::Parser;
 fn main() {
     // On Ctrl-C (or SIGTERM) the process exits without running destructors: remove the
     // temporary outputs in progress first, so nothing half-written is left.
-    let _ = ctrlc::set_handler(|| {
-        btfgpu::output::remove_partials();
-        eprintln!("btfgpu: interrupted; partial outputs removed");
-        std::process::exit(130);
-    });
+    let _ = ctrlc::set_handler(|| btfgpu::output::remove_partials_and_exit(130));
     let args = cli::Cli::parse();
     if let Err(e) = cli::run(args) {
         eprintln!("btfgpu: {e:#}");

@@ -141,23 +141,51 @@ fn unregister(path: &Path) {
     }
 }
 
-/// Removes every temporary output still in progress (for an interrupt handler: the
-/// process is about to exit without running destructors). Returns how many were removed.
+fn remove_all(list: &[PathBuf]) -> usize {
+    let mut n = 0;
+    for p in list {
+        // Another thread may still be writing into a folder: retry until it is gone.
+        let mut ok = false;
+        for _ in 0..20 {
+            let r = if p.is_dir() {
+                std::fs::remove_dir_all(p)
+            } else {
+                std::fs::remove_file(p)
+            };
+            match r {
+                Ok(()) => ok = true,
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(_) => {
+                    std::thread::sleep(std::time::Duration::from_millis(5));
+                    continue;
+                }
+            }
+            break;
+        }
+        n += ok as usize;
+    }
+    n
+}
+
+/// Removes every temporary output still in progress. Returns how many were removed.
 pub fn remove_partials() -> usize {
     let list = match PARTIALS.lock() {
         Ok(mut v) => std::mem::take(&mut *v),
         Err(_) => return 0,
     };
-    let mut n = 0;
-    for p in list {
-        let ok = if p.is_dir() {
-            std::fs::remove_dir_all(&p).is_ok()
-        } else {
-            std::fs::remove_file(&p).is_ok()
-        };
-        n += ok as usize;
+    remove_all(&list)
+}
+
+/// For an interrupt handler: removes every temporary output in progress and exits with
+/// `code`, holding the registry's lock throughout, so no thread can start a new temporary
+/// (it blocks registering it) between the cleanup and the exit.
+pub fn remove_partials_and_exit(code: i32) -> ! {
+    let guard = PARTIALS.lock();
+    if let Ok(list) = &guard {
+        remove_all(list);
     }
-    n
+    eprintln!("btfgpu: interrupted; partial outputs removed");
+    std::process::exit(code)
 }
 
 fn parent_of(path: &Path) -> &Path {

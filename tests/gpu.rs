@@ -77,7 +77,9 @@ fn matmul_case(ctx: &GpuContext, tile: Tile, k: usize, n: usize, texels: usize, 
         k4,
         t4: (stride / 4) as u32,
     };
-    kernel.encode(dev, &mut enc, params, &abuf, &bbuf, &out);
+    kernel
+        .encode(dev, &mut enc, params, &abuf, &bbuf, &out)
+        .unwrap();
     ctx.queue.submit([enc.finish()]);
     let got = read_buffer::<f32>(dev, &ctx.queue, &out, k * stride).unwrap();
     let want = &a * &b;

@@ -162,12 +162,26 @@ impl Basis {
                 .chunks_exact(4)
                 .map(|b| f32::from_le_bytes(b.try_into().expect("4 bytes")))
                 .collect();
+            if let Some(i) = vals.iter().position(|x| !x.is_finite()) {
+                return Err(bad(format!(
+                    "tensor '{cname}' row {} column {} is {}; basis vectors must be finite",
+                    i / k.max(1),
+                    i % k.max(1),
+                    vals[i]
+                )));
+            }
             let u = Mat::<f64>::from_fn(r, k, |i, j| vals[i * k + j] as f64);
-            let sigma = s
+            let sigma: Vec<f64> = s
                 .data()
                 .chunks_exact(8)
                 .map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes")))
                 .collect();
+            if let Some(i) = sigma.iter().position(|x| !x.is_finite() || *x < 0.0) {
+                return Err(bad(format!(
+                    "tensor 'sigma_{cname}' entry {i} is {}; singular values must be finite and >= 0",
+                    sigma[i]
+                )));
+            }
             channels.push(BasisChannel { u, sigma });
         }
         Ok(Basis {

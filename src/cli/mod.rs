@@ -185,7 +185,7 @@ pub struct CaptureArgs {
     #[arg(long, value_enum, default_value_t = NoiseArg::None)]
     pub noise: NoiseArg,
     /// Photon counts per unit of reflectance, for --noise shot.
-    #[arg(long, default_value_t = 2000.0)]
+    #[arg(long, default_value_t = 2000.0, allow_hyphen_values = true)]
     pub photons: f64,
     /// Seed of the noise.
     #[arg(long, default_value_t = 1)]

@@ -182,7 +182,12 @@ impl MatmulKernel {
         self.tile
     }
 
-    /// Records `dst = A b` into `encoder` (layouts in the module docs).
+    /// Records `dst = A b` into `encoder` (layouts in the module docs). The shader runs
+    /// without wgpu's injected bounds checks, so this checks first that `params` agree
+    /// with each other and that every buffer holds what they say it must, and that the
+    /// dispatch fits the device's limits: a mismatch is an error, never an access out of
+    /// bounds.
+    #[allow(clippy::too_many_arguments)] // device, encoder, shape and the three operands
     pub fn encode(
         &self,
         device: &wgpu::Device,
@@ -191,9 +196,45 @@ impl MatmulKernel {
         a_t: &wgpu::Buffer,
         b: &wgpu::Buffer,
         dst: &wgpu::Buffer,
-    ) {
+    ) -> Result<(), super::GpuError> {
         if params.k == 0 || params.t4 == 0 {
-            return;
+            return Ok(());
+        }
+        let bad = |m: String| Err(super::GpuError::Limits(format!("matmul: {m}")));
+        if params.k4 != params.k.div_ceil(4) {
+            return bad(format!(
+                "k4 = {} but k = {} needs {}",
+                params.k4,
+                params.k,
+                params.k.div_ceil(4)
+            ));
+        }
+        let vec4 = 16u64;
+        let (n, k, k4, t4) = (
+            params.n as u64,
+            params.k as u64,
+            params.k4 as u64,
+            params.t4 as u64,
+        );
+        for (what, buf, need) in [
+            ("a (n x k4 vec4)", a_t, n * k4 * vec4),
+            ("b (n x t4 vec4)", b, n * t4 * vec4),
+            ("dst (k x t4 vec4)", dst, k * t4 * vec4),
+        ] {
+            if buf.size() < need {
+                return bad(format!(
+                    "buffer {what} holds {} bytes, needs {need}",
+                    buf.size()
+                ));
+            }
+        }
+        let x = params.k.div_ceil(self.tile.rows);
+        let y = params.t4.div_ceil(self.tile.workgroup * self.tile.cols);
+        let max = device.limits().max_compute_workgroups_per_dimension;
+        if x > max || y > max {
+            return bad(format!(
+                "dispatch {x} x {y} workgroups exceeds the device's {max} per dimension"
+            ));
         }
         let uniform = super::uniform_buffer(device, "btfgpu matmul params", &params);
         let bg = super::bind_group(
@@ -208,9 +249,8 @@ impl MatmulKernel {
         });
         pass.set_pipeline(&self.pipeline);
         pass.set_bind_group(0, &bg, &[]);
-        let x = params.k.div_ceil(self.tile.rows);
-        let y = params.t4.div_ceil(self.tile.workgroup * self.tile.cols);
         pass.dispatch_workgroups(x, y, 1);
+        Ok(())
     }
 }
 

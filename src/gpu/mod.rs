@@ -205,8 +205,10 @@ pub fn read_buffer<T: bytemuck::Pod>(
 
 /// Creates a compute pipeline from WGSL source with its default layout. `checked: false`
 /// drops the bounds checks wgpu injects: only for kernels whose every index is in range
-/// by construction (clamped or guarded in the shader, tables built by the host).
-pub fn pipeline(
+/// by construction (clamped or guarded in the shader, tables built by the host) and whose
+/// launcher checks every buffer's size before dispatch. Crate-private for that reason: the
+/// public launchers are safe to call with any buffers.
+pub(crate) fn pipeline(
     device: &wgpu::Device,
     label: &str,
     source: &str,

@@ -146,6 +146,14 @@ impl<'a> Reconstructor<'a> {
             .max(1) as u64;
         let quantum = self.options.tile.texels_per_workgroup() as u64;
         let mut chunk = limit / (4 * widest);
+        // Every dispatch within the device's per-dimension workgroup limit: the gather
+        // runs one texel per invocation, the multiply `workgroup * cols` vec4 columns per
+        // workgroup.
+        let max_wg = self.device.limits().max_compute_workgroups_per_dimension as u64;
+        let t = self.options.tile;
+        chunk = chunk
+            .min(max_wg * super::gather::WORKGROUP as u64)
+            .min(max_wg * (t.workgroup * t.cols) as u64 * 4);
         if self.options.max_chunk_texels > 0 {
             chunk = chunk.min(self.options.max_chunk_texels as u64);
         }
@@ -249,10 +257,10 @@ impl<'a> Reconstructor<'a> {
                         (nc * stride * 4) as u64,
                     );
                     self.matmul
-                        .encode(dev, &mut enc, params, &prep.a[c], &v_rows, &out);
+                        .encode(dev, &mut enc, params, &prep.a[c], &v_rows, &out)?;
                 } else {
                     self.matmul
-                        .encode(dev, &mut enc, params, &prep.a[c], &b, &out);
+                        .encode(dev, &mut enc, params, &prep.a[c], &b, &out)?;
                 }
             }
             outs.push(out);
