@@ -45,7 +45,6 @@ pub fn prepare(b: &ReconstructBench) -> Result<(PathBuf, PathBuf), Box<dyn std::
     if !basis_path.is_file() {
         let set = DirectionSet::ubo2014();
         let rows = set.len() * set.len();
-        let dirs: Vec<[f64; 2]> = set.as_slice().iter().map(|d| [d.theta, d.phi]).collect();
         let channels = [0u64, 1, 2].map(|c| {
             let mut r = rand::rngs::StdRng::seed_from_u64(c);
             BasisChannel {
@@ -54,8 +53,8 @@ pub fn prepare(b: &ReconstructBench) -> Result<(PathBuf, PathBuf), Box<dyn std::
             }
         });
         Basis {
-            views: dirs.clone(),
-            lights: dirs,
+            views: set.clone(),
+            lights: set,
             channels,
             materials: vec!["random".into()],
         }

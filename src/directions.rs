@@ -87,6 +87,57 @@ impl Direction {
     }
 }
 
+/// Serde for a [`Direction`] as `{"theta": degrees, "phi": degrees}`, the form of capture
+/// manifests and device files (`#[serde(with = "crate::directions::degrees")]`).
+pub mod degrees {
+    use super::Direction;
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    /// The on-disk form.
+    #[derive(Serialize, Deserialize)]
+    struct Degrees {
+        theta: f64,
+        phi: f64,
+    }
+
+    /// Writes `d` in degrees.
+    pub fn serialize<S: Serializer>(d: &Direction, s: S) -> Result<S::Ok, S::Error> {
+        let (theta, phi) = d.to_degrees();
+        Degrees { theta, phi }.serialize(s)
+    }
+
+    /// Reads degrees into a direction.
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Direction, D::Error> {
+        let x = Degrees::deserialize(d)?;
+        Ok(Direction::from_degrees(x.theta, x.phi))
+    }
+
+    /// The same for a list of directions.
+    pub mod list {
+        use super::{Degrees, Direction};
+        use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+        /// Writes the list in degrees.
+        pub fn serialize<S: Serializer>(v: &[Direction], s: S) -> Result<S::Ok, S::Error> {
+            v.iter()
+                .map(|d| {
+                    let (theta, phi) = d.to_degrees();
+                    Degrees { theta, phi }
+                })
+                .collect::<Vec<_>>()
+                .serialize(s)
+        }
+
+        /// Reads a list in degrees.
+        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<Direction>, D::Error> {
+            Ok(Vec::<Degrees>::deserialize(d)?
+                .into_iter()
+                .map(|x| Direction::from_degrees(x.theta, x.phi))
+                .collect())
+        }
+    }
+}
+
 /// Errors reading or building a direction set.
 #[derive(Debug, Error)]
 pub enum DirectionsError {
@@ -147,6 +198,16 @@ pub const UBO2003_RINGS: [(f64, usize, f64); 6] = [
 ];
 
 impl DirectionSet {
+    /// `[theta, phi]` radian pairs (as basis files store them).
+    pub fn to_pairs(&self) -> Vec<[f64; 2]> {
+        self.dirs.iter().map(|d| [d.theta, d.phi]).collect()
+    }
+
+    /// A set from `[theta, phi]` radian pairs.
+    pub fn from_pairs(pairs: &[[f64; 2]]) -> Self {
+        Self::new(pairs.iter().map(|a| Direction::new(a[0], a[1])).collect())
+    }
+
     /// A set from directions in radians.
     pub fn new(dirs: Vec<Direction>) -> Self {
         let vecs = dirs.iter().map(|d| d.to_vec()).collect();

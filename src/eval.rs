@@ -169,20 +169,16 @@ fn check(a: &FactorizedBtf, b: &FactorizedBtf) -> Result<(), EvalError> {
             b.channel_names()
         )));
     }
-    // Directions stored as f32 radians: equal sets agree far below 1e-5.
+    // Directions stored as f32 radians: equal sets agree far below 1e-5 rad.
     for (what, x, y) in [
         ("view", &a.views, &b.views),
         ("light", &a.lights, &b.lights),
     ] {
-        if let Some(i) = (0..x.len())
-            .find(|&i| (x[i][0] - y[i][0]).abs() > 1e-5 || (x[i][1] - y[i][1]).abs() > 1e-5)
-        {
+        if let Some(i) = (0..x.len()).find(|&i| x.get(i).angle_to(y.get(i)) > 1e-5) {
+            let (xt, xp) = x.get(i).to_degrees();
+            let (yt, yp) = y.get(i).to_degrees();
             return Err(EvalError::Shape(format!(
-                "{what} directions differ: {what} {i} is ({:.3}, {:.3}) degrees vs ({:.3}, {:.3})",
-                x[i][0].to_degrees(),
-                x[i][1].to_degrees(),
-                y[i][0].to_degrees(),
-                y[i][1].to_degrees()
+                "{what} directions differ: {what} {i} is ({xt:.3}, {xp:.3}) degrees vs ({yt:.3}, {yp:.3})"
             )));
         }
     }

@@ -307,8 +307,8 @@ impl CaptureSummary {
             mono,
             rgb: m.images.len() - mono,
             masked: m.images.iter().filter(|e| e.mask.is_some()).count(),
-            view_theta: range(m.images.iter().map(|e| e.view.theta).collect()),
-            light_theta: range(m.images.iter().map(|e| e.light.theta).collect()),
+            view_theta: range(m.images.iter().map(|e| e.view.to_degrees().0).collect()),
+            light_theta: range(m.images.iter().map(|e| e.light.to_degrees().0).collect()),
             dense: DenseLayout::of(cap).ok().map(|d| DenseSummary {
                 views: d.views.len(),
                 lights: d.lights.len(),

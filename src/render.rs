@@ -64,8 +64,8 @@ pub fn decode_rgb(btf: &FactorizedBtf, view: usize, light: usize) -> Result<Imag
 
 /// Indices of the stored view and light nearest to the given directions.
 pub fn nearest_pair(btf: &FactorizedBtf, view: Direction, light: Direction) -> (usize, usize) {
-    let v = btf.view_set().nearest(view).map(|x| x.0).unwrap_or(0);
-    let l = btf.light_set().nearest(light).map(|x| x.0).unwrap_or(0);
+    let v = btf.views.clone().nearest(view).map(|x| x.0).unwrap_or(0);
+    let l = btf.lights.clone().nearest(light).map(|x| x.0).unwrap_or(0);
     (v, l)
 }
 

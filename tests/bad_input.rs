@@ -27,15 +27,9 @@ struct Fixture {
 
 fn basis_on(set: &DirectionSet, u: impl Fn(usize, usize) -> f64) -> Basis {
     let rows = set.len() * set.len();
-    let to = |s: &DirectionSet| {
-        s.as_slice()
-            .iter()
-            .map(|d| [d.theta, d.phi])
-            .collect::<Vec<_>>()
-    };
     Basis {
-        views: to(set),
-        lights: to(set),
+        views: set.clone(),
+        lights: set.clone(),
         channels: [4, 3, 3].map(|k| BasisChannel {
             u: Mat::from_fn(rows, k, &u),
             sigma: vec![1.0; k],

@@ -199,7 +199,9 @@ fn bad_inputs_write_no_basis() {
         &["otherdirs", "view directions differ", "6 vs 5"],
     );
     let mut shifted = mats[1].clone();
-    shifted.lights[2][1] += 1e-3;
+    let mut l = shifted.lights.as_slice().to_vec();
+    l[2].phi += 1e-3;
+    shifted.lights = btfgpu::directions::DirectionSet::new(l);
     let p = dir.join("shifted.btf");
     shifted.write(&p).unwrap();
     btfgpu_fails(

@@ -163,14 +163,14 @@ fn not_dense_and_outside_hemisphere() {
         &cap,
         &["not a dense capture", "1 of 4 view-light pairs are missing"],
     );
-    edit_manifest(&cap, |m| m.images[0].light.theta = 120.0);
+    edit_manifest(&cap, |m| m.images[0].light.theta = 120f64.to_radians());
     compress_fails(
         &root,
         &cap,
         &["manifest.json", "not in the sample hemisphere"],
     );
     edit_manifest(&cap, |m| {
-        m.images[0].light.theta = 10.0;
+        m.images[0].light.theta = 10f64.to_radians();
         let dup = m.images[0].clone();
         m.images.push(dup);
     });

@@ -7,7 +7,7 @@
 mod common;
 
 use btfgpu::basis::{Basis, BasisChannel};
-use btfgpu::capture::{Angles, Entry, Kind};
+use btfgpu::capture::{Entry, Kind};
 use btfgpu::gpu::gather::{GatherBuffers, GatherKernel, GatherParams, FLAG_C, FLAG_Y};
 use btfgpu::gpu::matmul::{pack_a, MatmulKernel, MatmulParams, Tile, DEFAULT_TILE};
 use btfgpu::gpu::{
@@ -150,12 +150,9 @@ fn problem(
         u: Mat::from_fn(rows, k, |_, _| r.random::<f64>() - 0.5),
         sigma: vec![1.0; k],
     });
-    let to = |s: &btfgpu::directions::DirectionSet| {
-        s.as_slice().iter().map(|d| [d.theta, d.phi]).collect()
-    };
     let basis = Basis {
-        views: to(&views),
-        lights: to(&lights),
+        views: views.clone(),
+        lights: lights.clone(),
         channels,
         materials: vec![],
     };
@@ -167,8 +164,8 @@ fn problem(
         entries.push(Entry {
             file: format!("img-{i}.exr"),
             kind,
-            view: Angles::from_direction(views.get(v)),
-            light: Angles::from_direction(lights.get(l)),
+            view: views.get(v),
+            light: lights.get(l),
             mask: None,
         });
         let nplanes = if kind == Kind::Rgb { 3 } else { 1 };

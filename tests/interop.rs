@@ -113,14 +113,8 @@ fn compare(py: &Path, file: &Path, pairs: &[(usize, usize)], work: &Path) -> f32
             .iter()
             .map(|x| x.as_f64().unwrap())
             .collect();
-        let (lt, lp) = (
-            btf.lights[l][0].to_degrees() as f64,
-            btf.lights[l][1].to_degrees() as f64,
-        );
-        let (vt, vp) = (
-            btf.views[v][0].to_degrees() as f64,
-            btf.views[v][1].to_degrees() as f64,
-        );
+        let (lt, lp) = btf.lights.get(l).to_degrees();
+        let (vt, vp) = btf.views.get(v).to_degrees();
         let dphi = |a: f64, b: f64| ((a - b + 180.0).rem_euclid(360.0) - 180.0).abs();
         assert!(
             (key[0] - lt).abs() < 0.11 && (key[2] - vt).abs() < 0.11,
@@ -227,7 +221,7 @@ fn safetensors_numpy_reads_a_basis() {
     assert_eq!(meta["version"], "1");
     assert_eq!(meta["color_model"], "11");
     let views_meta: Vec<[f64; 2]> = serde_json::from_str(meta["views"].as_str().unwrap()).unwrap();
-    assert_eq!(views_meta, basis.views);
+    assert_eq!(views_meta, basis.views.to_pairs());
     let materials: Vec<String> = serde_json::from_str(meta["materials"].as_str().unwrap()).unwrap();
     assert_eq!(materials, basis.materials);
     for (name, ch) in ["Y", "U", "V"].iter().zip(&basis.channels) {

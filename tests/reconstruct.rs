@@ -43,15 +43,9 @@ fn setup(dir: &Path, seed: u64) -> Setup {
         }),
         sigma: vec![1.0; k],
     });
-    let to = |s: &DirectionSet| {
-        s.as_slice()
-            .iter()
-            .map(|d| [d.theta, d.phi])
-            .collect::<Vec<_>>()
-    };
     let basis = Basis {
-        views: to(&set),
-        lights: to(&set),
+        views: set.clone(),
+        lights: set.clone(),
         channels,
         materials: vec!["synthetic".into()],
     };
@@ -200,8 +194,8 @@ fn bad_inputs() {
     // A basis whose directions cannot cover the capture: only the pole and the 11-degree
     // ring, while the capture reaches 23.5 degrees.
     let mut small = Basis::load(&su.basis_path).unwrap();
-    small.views.truncate(7);
-    small.lights.truncate(7);
+    small.views = DirectionSet::new(small.views.as_slice()[..7].to_vec());
+    small.lights = DirectionSet::new(small.lights.as_slice()[..7].to_vec());
     for ch in &mut small.channels {
         ch.u = ch.u.subrows(0, 49).to_owned();
     }

@@ -254,8 +254,8 @@ fn device_capture_round_trips_through_the_manifest() {
     assert_eq!((mono, cap.len() - mono), (480, 80));
     // Directions are the device's exact ones, turntable applied, not snapped.
     for (e, c) in cap.manifest.images.iter().zip(&configs) {
-        assert!(e.view.direction().angle_to(c.view) < 1e-9);
-        assert!(e.light.direction().angle_to(c.light) < 1e-9);
+        assert!(e.view.angle_to(c.view) < 1e-9);
+        assert!(e.light.angle_to(c.light) < 1e-9);
         assert_eq!(e.kind, c.kind);
     }
     // Image 0: camera at zenith 5, first LED, turntable 0 -> exact render (luminance).

@@ -11,6 +11,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
+use crate::directions::DirectionSet;
 use faer::Mat;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
@@ -46,8 +47,8 @@ impl Basis {
             ("format", BASIS_FORMAT.to_string()),
             ("version", BASIS_VERSION.to_string()),
             ("color_model", "11".to_string()),
-            ("views", dirs(&self.views)),
-            ("lights", dirs(&self.lights)),
+            ("views", dirs(&self.views.to_pairs())),
+            ("lights", dirs(&self.lights.to_pairs())),
             (
                 "materials",
                 serde_json::to_string(&self.materials).expect("names serialise"),
@@ -185,8 +186,8 @@ impl Basis {
             channels.push(BasisChannel { u, sigma });
         }
         Ok(Basis {
-            views,
-            lights,
+            views: DirectionSet::from_pairs(&views),
+            lights: DirectionSet::from_pairs(&lights),
             channels: channels.try_into().expect("three channels"),
             materials,
         })

@@ -21,7 +21,7 @@ use faer::{Mat, Par};
 use thiserror::Error;
 
 use crate::color::COLOR_MODEL_LOG_YUV;
-use crate::directions::Direction;
+use crate::directions::DirectionSet;
 use crate::formats::dfmf::FactorizedBtf;
 
 /// Channel names of color model 11, in order.
@@ -116,10 +116,10 @@ impl BasisChannel {
 /// A class basis.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Basis {
-    /// View directions (theta, phi), radians.
-    pub views: Vec<[f64; 2]>,
-    /// Light directions (theta, phi), radians.
-    pub lights: Vec<[f64; 2]>,
+    /// View directions.
+    pub views: DirectionSet,
+    /// Light directions.
+    pub lights: DirectionSet,
     /// Channels Y, U, V of color model 11.
     pub channels: [BasisChannel; 3],
     /// File stem names of the materials it was learned from.
@@ -157,8 +157,8 @@ pub struct RankCap {
 /// The first material's name and directions, which every later one must match.
 struct Reference {
     name: String,
-    views: Vec<[f32; 2]>,
-    lights: Vec<[f32; 2]>,
+    views: DirectionSet,
+    lights: DirectionSet,
 }
 
 /// Folds materials into a class basis one at a time.
@@ -170,14 +170,12 @@ pub struct BasisLearner {
     blocks: [Vec<Mat<f64>>; 3],
 }
 
-fn directions_match(a: &[[f32; 2]], b: &[[f32; 2]]) -> Result<(), String> {
+fn directions_match(a: &DirectionSet, b: &DirectionSet) -> Result<(), String> {
     if a.len() != b.len() {
         return Err(format!("{} vs {} directions", b.len(), a.len()));
     }
-    for (i, (x, y)) in a.iter().zip(b).enumerate() {
-        let dx = Direction::new(x[0] as f64, x[1] as f64);
-        let dy = Direction::new(y[0] as f64, y[1] as f64);
-        let angle = dx.angle_to(dy);
+    for (i, (dx, dy)) in a.as_slice().iter().zip(b.as_slice()).enumerate() {
+        let angle = dx.angle_to(*dy);
         if angle > DIRECTION_TOLERANCE {
             return Err(format!("direction {i} is {angle:.3e} rad apart"));
         }
@@ -307,12 +305,11 @@ impl BasisLearner {
                 sigma: (0..k).map(|j| s[j]).collect(),
             });
         }
-        let to_f64 = |v: &[[f32; 2]]| v.iter().map(|a| [a[0] as f64, a[1] as f64]).collect();
         let channels: [BasisChannel; 3] = channels.try_into().expect("three channels");
         Ok((
             Basis {
-                views: to_f64(&views),
-                lights: to_f64(&lights),
+                views,
+                lights,
                 channels,
                 materials: self.names,
             },

@@ -7,7 +7,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::{Angles, CaptureError, Kind};
+use super::{CaptureError, Kind};
 use crate::directions::Direction;
 
 /// The `format` value of device files.
@@ -36,8 +36,9 @@ pub struct Device {
     /// What the layout is.
     #[serde(default)]
     pub description: String,
-    /// Camera directions, degrees, device frame.
-    pub cameras: Vec<Angles>,
+    /// Camera directions, device frame (degrees in the file).
+    #[serde(with = "crate::directions::degrees::list")]
+    pub cameras: Vec<Direction>,
     /// LEDs.
     pub lights: Vec<Led>,
     /// Turntable angles, degrees.
@@ -91,17 +92,15 @@ impl Device {
             .cameras
             .iter()
             .copied()
-            .chain(d.lights.iter().map(|l| Angles {
-                theta: l.theta,
-                phi: l.phi,
-            }))
+            .map(|c| c.to_degrees())
+            .chain(d.lights.iter().map(|l| (l.theta, l.phi)))
         {
-            if !(0.0..=90.0).contains(&a.theta) || !a.phi.is_finite() {
+            if !(0.0..=90.0 + 1e-9).contains(&a.0) || !a.1.is_finite() {
                 return Err(CaptureError::Manifest {
                     path: p,
                     message: format!(
                         "direction ({}, {}) is not in the upper hemisphere",
-                        a.theta, a.phi
+                        a.0, a.1
                     ),
                 });
             }
@@ -134,7 +133,7 @@ impl Device {
             for cam in &self.cameras {
                 for led in &self.lights {
                     out.push(Configuration {
-                        view: cam.direction().rotated_by_turntable(r),
+                        view: cam.rotated_by_turntable(r),
                         light: Direction::from_degrees(led.theta, led.phi).rotated_by_turntable(r),
                         kind: led.kind,
                     });

@@ -108,28 +108,6 @@ impl Kind {
     }
 }
 
-/// A direction in degrees, as in the manifest.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Angles {
-    /// Zenith, degrees.
-    pub theta: f64,
-    /// Azimuth, degrees.
-    pub phi: f64,
-}
-
-impl Angles {
-    /// The direction in radians.
-    pub fn direction(self) -> Direction {
-        Direction::from_degrees(self.theta, self.phi)
-    }
-
-    /// From a direction in radians.
-    pub fn from_direction(d: Direction) -> Self {
-        let (theta, phi) = d.to_degrees();
-        Self { theta, phi }
-    }
-}
-
 /// One image of a capture.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Entry {
@@ -137,10 +115,12 @@ pub struct Entry {
     pub file: String,
     /// `mono` or `rgb`.
     pub kind: Kind,
-    /// View direction in the sample frame.
-    pub view: Angles,
-    /// Light direction in the sample frame.
-    pub light: Angles,
+    /// View direction in the sample frame (degrees in the file).
+    #[serde(with = "crate::directions::degrees")]
+    pub view: Direction,
+    /// Light direction in the sample frame (degrees in the file).
+    #[serde(with = "crate::directions::degrees")]
+    pub light: Direction,
     /// Optional one-channel mask file (non-zero = valid).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mask: Option<String>,
@@ -208,9 +188,10 @@ impl Manifest {
         for (i, e) in manifest.images.iter().enumerate() {
             for (what, a) in [("view", e.view), ("light", e.light)] {
                 if !in_hemisphere(a) {
+                    let (theta, phi) = a.to_degrees();
                     return Err(bad(format!(
-                        "image {i} ({}): {what} direction (theta {}, phi {}) is not in the sample hemisphere (theta in 0..=90 degrees)",
-                        e.file, a.theta, a.phi
+                        "image {i} ({}): {what} direction (theta {theta}, phi {phi}) is not in the sample hemisphere (theta in 0..=90 degrees)",
+                        e.file
                     )));
                 }
             }
@@ -239,8 +220,10 @@ pub struct Capture {
     pub manifest: Manifest,
 }
 
-fn in_hemisphere(a: Angles) -> bool {
-    a.theta.is_finite() && a.phi.is_finite() && (0.0..=90.0).contains(&a.theta)
+fn in_hemisphere(a: Direction) -> bool {
+    a.theta.is_finite()
+        && a.phi.is_finite()
+        && (0.0..=std::f64::consts::FRAC_PI_2 + 1e-12).contains(&a.theta)
 }
 
 impl Capture {
@@ -352,13 +335,14 @@ pub struct DenseLayout {
 /// Directions closer than this (degrees) are the same direction.
 const SAME_DIRECTION_DEG: f64 = 1e-6;
 
-fn key(a: Angles) -> (i64, i64) {
+fn key(a: Direction) -> (i64, i64) {
+    let (theta, phi) = a.to_degrees();
     let q = |x: f64| (x / SAME_DIRECTION_DEG).round() as i64;
     // The pole has one direction whatever its azimuth.
-    if a.theta.abs() < SAME_DIRECTION_DEG {
+    if theta.abs() < SAME_DIRECTION_DEG {
         return (0, 0);
     }
-    (q(a.theta), q(a.phi.rem_euclid(360.0)))
+    (q(theta), q(phi.rem_euclid(360.0)))
 }
 
 impl DenseLayout {
@@ -366,8 +350,8 @@ impl DenseLayout {
     /// once.
     pub fn of(capture: &Capture) -> Result<Self, CaptureError> {
         let p = capture.dir.join(MANIFEST).display().to_string();
-        let mut views: Vec<Angles> = Vec::new();
-        let mut lights: Vec<Angles> = Vec::new();
+        let mut views: Vec<Direction> = Vec::new();
+        let mut lights: Vec<Direction> = Vec::new();
         let mut view_index = HashMap::new();
         let mut light_index = HashMap::new();
         let mut pairs = Vec::with_capacity(capture.len());
@@ -400,23 +384,22 @@ impl DenseLayout {
         }
         if let Some(row) = image_of_row.iter().position(|&i| i == usize::MAX) {
             let missing = image_of_row.iter().filter(|&&i| i == usize::MAX).count();
-            let (v, l) = (views[row / nl], lights[row % nl]);
+            let (v, l) = (views[row / nl].to_degrees(), lights[row % nl].to_degrees());
             return Err(CaptureError::NotDense {
                 path: p,
                 message: format!(
                     "{missing} of {} view-light pairs are missing, e.g. view ({}, {}) with light ({}, {})",
                     image_of_row.len(),
-                    v.theta,
-                    v.phi,
-                    l.theta,
-                    l.phi
+                    v.0,
+                    v.1,
+                    l.0,
+                    l.1
                 ),
             });
         }
-        let set = |a: &[Angles]| DirectionSet::new(a.iter().map(|x| x.direction()).collect());
         Ok(Self {
-            views: set(&views),
-            lights: set(&lights),
+            views: DirectionSet::new(views),
+            lights: DirectionSet::new(lights),
             image_of_row,
         })
     }
@@ -498,8 +481,8 @@ impl CaptureWriter {
         self.manifest.images.push(Entry {
             file: file.to_string(),
             kind,
-            view: Angles::from_direction(view),
-            light: Angles::from_direction(light),
+            view,
+            light,
             mask: None,
         });
     }

@@ -267,13 +267,11 @@ fn render_cmd(a: &RenderArgs) -> Result<()> {
         let ci = cap.load(i)?;
         let rgb = render::to_rgb(&ci.image);
         write_rgb(&a.out, &rgb, a.exposure)?;
+        let (vt, vp) = ci.entry.view.to_degrees();
+        let (lt, lp) = ci.entry.light.to_degrees();
         eprintln!(
-            "image {i} ({}, view {:.2},{:.2}, light {:.2},{:.2}) -> {}",
+            "image {i} ({}, view {vt:.2},{vp:.2}, light {lt:.2},{lp:.2}) -> {}",
             ci.entry.file,
-            ci.entry.view.theta,
-            ci.entry.view.phi,
-            ci.entry.light.theta,
-            ci.entry.light.phi,
             a.out.display()
         );
         return Ok(());
@@ -286,9 +284,8 @@ fn render_cmd(a: &RenderArgs) -> Result<()> {
     let image: Image = render::decode_rgb(&btf, v, l)
         .with_context(|| format!("decoding {}", a.input.display()))?;
     write_rgb(&a.out, &image, a.exposure)?;
-    let deg = |x: [f32; 2]| (x[0].to_degrees(), x[1].to_degrees());
-    let (vt, vp) = deg(btf.views[v]);
-    let (lt, lp) = deg(btf.lights[l]);
+    let (vt, vp) = btf.views.get(v).to_degrees();
+    let (lt, lp) = btf.lights.get(l).to_degrees();
     eprintln!(
         "view {v} ({vt:.2}, {vp:.2}), light {l} ({lt:.2}, {lp:.2}) -> {}",
         a.out.display()

@@ -110,7 +110,7 @@ pub fn write_dense_from_btf(
     progress: &mut dyn FnMut(usize),
 ) -> Result<std::path::PathBuf, CaptureError> {
     let mut w = crate::capture::CaptureWriter::new(dir, btf.width, btf.height, precision)?;
-    let (views, lights) = (btf.view_set(), btf.light_set());
+    let (views, lights) = (btf.views.clone(), btf.lights.clone());
     let nl = lights.len();
     let rows = views.len() * nl;
     // Decode and write a view's worth of images in parallel, list them in row order.

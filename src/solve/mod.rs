@@ -24,7 +24,6 @@ use thiserror::Error;
 
 use crate::basis::Basis;
 use crate::capture::{CaptureImage, Entry, Kind};
-use crate::directions::{Direction, DirectionSet};
 
 pub use crate::directions::MAX_MAPPING_DEGREES;
 
@@ -121,10 +120,7 @@ pub struct Sampling {
 impl Sampling {
     /// Maps every capture image to the nearest basis view and light.
     pub fn new(entries: &[Entry], basis: &Basis) -> Result<Self, SolveError> {
-        let set = |v: &[[f64; 2]]| {
-            DirectionSet::new(v.iter().map(|a| Direction::new(a[0], a[1])).collect())
-        };
-        let (views, lights) = (set(&basis.views), set(&basis.lights));
+        let (views, lights) = (&basis.views, &basis.lights);
         let nl = lights.len();
         let mut s = Sampling {
             rows: [Vec::new(), Vec::new(), Vec::new()],
@@ -139,15 +135,15 @@ impl Sampling {
                     .into_iter()
                     .enumerate()
             {
-                let (j, dist) = dirs.nearest(angles.direction()).expect("non-empty basis");
+                let (j, dist) = dirs.nearest(angles).expect("non-empty basis");
                 let deg = dist.to_degrees();
                 if deg > MAX_MAPPING_DEGREES {
                     return Err(SolveError::Unmatched {
                         index: i,
                         file: e.file.clone(),
                         what,
-                        theta: angles.theta,
-                        phi: angles.phi,
+                        theta: angles.to_degrees().0,
+                        phi: angles.to_degrees().1,
                         distance: deg,
                     });
                 }
@@ -549,19 +545,11 @@ pub fn to_btf(
             }
         })
         .collect();
-    let views = DirectionSet::new(
-        basis
-            .views
-            .iter()
-            .map(|a| Direction::new(a[0], a[1]))
-            .collect(),
-    );
-    let lights = DirectionSet::new(
-        basis
-            .lights
-            .iter()
-            .map(|a| Direction::new(a[0], a[1]))
-            .collect(),
-    );
-    crate::formats::dfmf::FactorizedBtf::model11(&views, &lights, width, height, channels)
+    crate::formats::dfmf::FactorizedBtf::model11(
+        &basis.views,
+        &basis.lights,
+        width,
+        height,
+        channels,
+    )
 }

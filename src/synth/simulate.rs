@@ -146,10 +146,9 @@ pub fn simulate(
             Subject::Btf(b) => {
                 let (v, l) = crate::render::nearest_pair(b, c.view, c.light);
                 for (what, dir, stored) in [
-                    ("view", c.view, b.views[v]),
-                    ("light", c.light, b.lights[l]),
+                    ("view", c.view, b.views.get(v)),
+                    ("light", c.light, b.lights.get(l)),
                 ] {
-                    let stored = Direction::new(stored[0] as f64, stored[1] as f64);
                     let distance = dir.angle_to(stored).to_degrees();
                     if distance > crate::directions::MAX_MAPPING_DEGREES {
                         let (theta, phi) = dir.to_degrees();

@@ -256,10 +256,10 @@ pub struct FactorizedBtf {
     pub header: Header,
     /// Rotation matrices (`None`: signature without `R`; writers always write `R`).
     pub rotations: Option<Vec<[f32; 9]>>,
-    /// View directions, `(theta, phi)` radians as stored (f32).
-    pub views: Vec<[f32; 2]>,
+    /// View directions (stored as f32 radians: values are f32-exact).
+    pub views: DirectionSet,
     /// Light directions (the same list for every view).
-    pub lights: Vec<[f32; 2]>,
+    pub lights: DirectionSet,
     /// Texels per row.
     pub width: usize,
     /// Texel rows.
@@ -274,12 +274,15 @@ pub struct FactorizedBtf {
     pub channels: Vec<Channel>,
 }
 
-/// f32 angle pairs of a direction set, as DFMF stores them.
-pub fn angles_of(set: &DirectionSet) -> Vec<[f32; 2]> {
-    set.as_slice()
-        .iter()
-        .map(|d| [d.theta as f32, d.phi as f32])
-        .collect()
+/// A direction set rounded to what DFMF stores (f32 radians), so a BTF built in memory
+/// equals itself written and read back.
+pub fn stored(set: &DirectionSet) -> DirectionSet {
+    DirectionSet::new(
+        set.as_slice()
+            .iter()
+            .map(|d| Direction::new(d.theta as f32 as f64, d.phi as f32 as f64))
+            .collect(),
+    )
 }
 
 impl FactorizedBtf {
@@ -304,26 +307,6 @@ impl FactorizedBtf {
     /// Number of texels (matrix columns).
     pub fn texels(&self) -> usize {
         self.width * self.height
-    }
-
-    /// The view directions as a set.
-    pub fn view_set(&self) -> DirectionSet {
-        DirectionSet::new(
-            self.views
-                .iter()
-                .map(|a| Direction::new(a[0] as f64, a[1] as f64))
-                .collect(),
-        )
-    }
-
-    /// The light directions as a set.
-    pub fn light_set(&self) -> DirectionSet {
-        DirectionSet::new(
-            self.lights
-                .iter()
-                .map(|a| Direction::new(a[0] as f64, a[1] as f64))
-                .collect(),
-        )
     }
 
     /// The largest component count over the channels (the file's `components` field).
@@ -426,8 +409,8 @@ impl FactorizedBtf {
         Self {
             header: Header::default(),
             rotations: Some(Vec::new()),
-            views: angles_of(views),
-            lights: angles_of(lights),
+            views: stored(views),
+            lights: stored(lights),
             width,
             height,
             color_model: crate::color::COLOR_MODEL_LOG_YUV,

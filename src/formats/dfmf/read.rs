@@ -159,6 +159,14 @@ impl<R: Read> Cursor<'_, R> {
     }
 }
 
+fn to_set(list: &[[f32; 2]]) -> DirectionSet {
+    DirectionSet::new(
+        list.iter()
+            .map(|a| Direction::new(a[0] as f64, a[1] as f64))
+            .collect(),
+    )
+}
+
 fn read_from<R: Read>(r: R, len: u64, path: &str) -> Result<FactorizedBtf, DfmfError> {
     let mut cur = Cursor {
         r,
@@ -270,12 +278,12 @@ fn read_from<R: Read>(r: R, len: u64, path: &str) -> Result<FactorizedBtf, DfmfE
         return Err(cur.invalid("view count", at, "no views".into()));
     }
     cur.need("views", view_count * 12)?;
-    let mut views = Vec::with_capacity(view_count as usize);
     let mut lights: Vec<[f32; 2]> = Vec::new();
+    let mut views_f32: Vec<[f32; 2]> = Vec::with_capacity(view_count as usize);
     for vi in 0..view_count {
         let theta = cur.f32("view theta")?;
         let phi = cur.f32("view phi")?;
-        views.push([theta, phi]);
+        views_f32.push([theta, phi]);
         let at = cur.offset;
         let n = cur.u32("light count")? as u64;
         if n == 0 {
@@ -304,7 +312,7 @@ fn read_from<R: Read>(r: R, len: u64, path: &str) -> Result<FactorizedBtf, DfmfE
             }
         }
     }
-    for (what, list) in [("view direction", &views), ("light direction", &lights)] {
+    for (what, list) in [("view direction", &views_f32), ("light direction", &lights)] {
         if let Some(i) = list
             .iter()
             .position(|a| !a[0].is_finite() || !a[1].is_finite())
@@ -481,8 +489,8 @@ fn read_from<R: Read>(r: R, len: u64, path: &str) -> Result<FactorizedBtf, DfmfE
     Ok(FactorizedBtf {
         header,
         rotations,
-        views,
-        lights,
+        views: to_set(&views_f32),
+        lights: to_set(&lights),
         width: width as usize,
         height: height as usize,
         color_model,

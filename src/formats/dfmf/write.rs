@@ -70,13 +70,13 @@ impl FactorizedBtf {
             }
         }
         w.write_all(&(self.views.len() as u32).to_le_bytes())?;
-        for v in &self.views {
-            w.write_all(&v[0].to_le_bytes())?;
-            w.write_all(&v[1].to_le_bytes())?;
+        for v in self.views.as_slice() {
+            w.write_all(&(v.theta as f32).to_le_bytes())?;
+            w.write_all(&(v.phi as f32).to_le_bytes())?;
             w.write_all(&(self.lights.len() as u32).to_le_bytes())?;
-            for l in &self.lights {
-                w.write_all(&l[0].to_le_bytes())?;
-                w.write_all(&l[1].to_le_bytes())?;
+            for l in self.lights.as_slice() {
+                w.write_all(&(l.theta as f32).to_le_bytes())?;
+                w.write_all(&(l.phi as f32).to_le_bytes())?;
             }
         }
         w.write_all(&(self.width as u32).to_le_bytes())?;
