@@ -14,8 +14,8 @@ use crate::capture::Capture;
 use crate::formats::dfmf::{FactorizedBtf, Scalar, StreamWriter};
 use crate::gpu::{AdapterChoice, GpuContext, GpuError, Reconstructor};
 use crate::solve::{
-    reconstruct_cpu_chunks, to_btf, ChunkSink, Coefficients, FlaggedCounts, Lambda, Sampling,
-    SolveError, Stack,
+    choose_lambda, reconstruct_cpu_chunks, to_btf, ChunkSink, Coefficients, FlaggedCounts, Lambda,
+    LambdaChoice, LambdaSetting, Sampling, SolveError, Stack,
 };
 
 /// Errors of a reconstruction run.
@@ -33,6 +33,12 @@ pub enum ReconstructError {
     /// The output could not be written.
     #[error(transparent)]
     Dfmf(#[from] crate::formats::dfmf::DfmfError),
+    /// The basis could not be read.
+    #[error(transparent)]
+    Basis(#[from] crate::basis::BasisError),
+    /// An output path is refused, or writing it failed.
+    #[error(transparent)]
+    Output(#[from] crate::output::OutputError),
 }
 
 /// Solves all texels of a problem chunk by chunk, handing each chunk's coefficients (k x n
@@ -143,6 +149,10 @@ pub struct Reconstruction {
     pub sampling: Sampling,
     /// What the user should know about the result (e.g. no color samples).
     pub warnings: Vec<String>,
+    /// The weights used.
+    pub lambda: Lambda,
+    /// How they were chosen, when automatically.
+    pub lambda_choice: Option<LambdaChoice>,
 }
 
 /// Loads every image of a capture (in parallel) into a [`Stack`].
@@ -166,6 +176,10 @@ pub struct StreamedReconstruction {
     pub sampling: Sampling,
     /// What the user should know about the result (e.g. no color samples).
     pub warnings: Vec<String>,
+    /// The weights used.
+    pub lambda: Lambda,
+    /// How they were chosen, when automatically.
+    pub lambda_choice: Option<LambdaChoice>,
 }
 
 /// Warnings about a capture and its sampling: no rgb images (no color), and images listed
@@ -186,6 +200,26 @@ pub fn warnings(capture: &Capture, sampling: &Sampling) -> Vec<String> {
         );
     }
     w
+}
+
+/// The weights of a setting: given ones checked, automatic ones chosen from the whole
+/// capture.
+pub fn resolve_lambda(
+    setting: LambdaSetting,
+    basis: &Basis,
+    stack: &Stack,
+    sampling: &Sampling,
+) -> Result<(Lambda, Option<LambdaChoice>), ReconstructError> {
+    match setting {
+        LambdaSetting::Given(l) => {
+            l.check()?;
+            Ok((l, None))
+        }
+        LambdaSetting::Auto(opts) => {
+            let choice = choose_lambda(basis, stack, sampling, &opts)?;
+            Ok((choice.lambda, Some(choice)))
+        }
+    }
 }
 
 /// Runs the per-texel work on the chosen backend, chunk by chunk into `sink`.
@@ -227,15 +261,19 @@ fn run(
 pub fn reconstruct_capture_to_file(
     basis: &Basis,
     capture: &Capture,
-    lambda: Lambda,
+    lambda: impl Into<LambdaSetting>,
     backend: Backend,
     scalar: Scalar,
     out: &std::path::Path,
     progress: &mut dyn FnMut(usize),
 ) -> Result<StreamedReconstruction, ReconstructError> {
-    lambda.check()?;
+    let setting = lambda.into();
+    if let LambdaSetting::Given(l) = setting {
+        l.check()?;
+    }
     let sampling = Sampling::new(&capture.manifest.images, basis)?;
     let stack = load_stack(capture)?;
+    let (lambda, lambda_choice) = resolve_lambda(setting, basis, &stack, &sampling)?;
     let m = &capture.manifest;
     let empty: [Coefficients; 3] =
         [0, 1, 2].map(|c| faer::Mat::<f32>::zeros(basis.channels[c].rank(), 0));
@@ -267,6 +305,8 @@ pub fn reconstruct_capture_to_file(
         notice,
         warnings: warnings(capture, &sampling),
         sampling,
+        lambda,
+        lambda_choice,
     })
 }
 
@@ -275,14 +315,18 @@ pub fn reconstruct_capture_to_file(
 pub fn reconstruct_capture(
     basis: &Basis,
     capture: &Capture,
-    lambda: Lambda,
+    lambda: impl Into<LambdaSetting>,
     backend: Backend,
     scalar: Scalar,
     progress: &mut dyn FnMut(usize),
 ) -> Result<Reconstruction, ReconstructError> {
-    lambda.check()?;
+    let setting = lambda.into();
+    if let LambdaSetting::Given(l) = setting {
+        l.check()?;
+    }
     let sampling = Sampling::new(&capture.manifest.images, basis)?;
     let stack = load_stack(capture)?;
+    let (lambda, lambda_choice) = resolve_lambda(setting, basis, &stack, &sampling)?;
     let ranks = [0, 1, 2].map(|c| basis.channels[c].rank());
     let mut name = String::new();
     let mut notice = None;
@@ -302,5 +346,186 @@ pub fn reconstruct_capture(
         notice,
         warnings: warnings(capture, &sampling),
         sampling,
+        lambda,
+        lambda_choice,
     })
+}
+
+/// The provenance sidecar written beside a reconstruction (`OUT.btf.json`): everything
+/// the DFMF header's 80-byte text fields are too short for.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Provenance {
+    /// `btfgpu-provenance`.
+    pub format: &'static str,
+    /// Sidecar version.
+    pub version: u32,
+    /// The btfgpu version that wrote it.
+    pub btfgpu: &'static str,
+    /// The `.btf` it describes.
+    pub output: String,
+    /// The basis.
+    pub basis: BasisProvenance,
+    /// The capture.
+    pub capture: CaptureProvenance,
+    /// The weights.
+    pub lambda: LambdaProvenance,
+    /// The sample mapping.
+    pub sampling: SamplingProvenance,
+    /// What ran.
+    pub backend: String,
+    /// Stored scalar size in bytes.
+    pub scalar_size: u8,
+    /// Texels solved on their own (Y, U, V): partial and empty counts.
+    pub flagged: [[usize; 2]; 3],
+    /// Warnings printed.
+    pub warnings: Vec<String>,
+    /// Seconds, end to end.
+    pub seconds: f64,
+}
+
+/// The basis of a [`Provenance`].
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct BasisProvenance {
+    /// Path as given.
+    pub path: String,
+    /// SHA-256 of the file, hex.
+    pub sha256: String,
+    /// Training materials.
+    pub materials: Vec<String>,
+    /// Rank per channel.
+    pub ranks: [usize; 3],
+}
+
+/// The capture of a [`Provenance`].
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct CaptureProvenance {
+    /// Path as given.
+    pub path: String,
+    /// Images.
+    pub images: usize,
+    /// Texels.
+    pub width: usize,
+    /// Texels.
+    pub height: usize,
+}
+
+/// The weights of a [`Provenance`].
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct LambdaProvenance {
+    /// `given` or `auto`.
+    pub mode: &'static str,
+    /// LY.
+    pub luminance: f64,
+    /// LC.
+    pub color: f64,
+    /// The cross-validation curves, when chosen automatically.
+    pub choice: Option<LambdaChoice>,
+}
+
+/// The sampling of a [`Provenance`].
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct SamplingProvenance {
+    /// `nearest`: each image at its nearest basis view and light.
+    pub method: &'static str,
+    /// Y samples.
+    pub y_samples: usize,
+    /// U (and V) samples.
+    pub color_samples: usize,
+    /// Largest mapping distance, degrees.
+    pub max_mapping_degrees: f64,
+}
+
+/// The sidecar's path for an output: `OUT.btf` -> `OUT.btf.json`.
+pub fn sidecar_path(out: &std::path::Path) -> std::path::PathBuf {
+    let mut s = out.as_os_str().to_owned();
+    s.push(".json");
+    std::path::PathBuf::from(s)
+}
+
+/// Hex SHA-256 of a file.
+fn sha256_file(path: &std::path::Path) -> Result<String, ReconstructError> {
+    use sha2::Digest;
+    let bytes = std::fs::read(path).map_err(|e| crate::output::OutputError::Io {
+        path: path.display().to_string(),
+        message: crate::output::io_message(&e),
+    })?;
+    let d = sha2::Sha256::digest(&bytes);
+    Ok(d.iter().map(|b| format!("{b:02x}")).collect())
+}
+
+/// The whole `reconstruct` command: refuses unsafe outputs (the `.btf` and its sidecar),
+/// loads the basis and the capture, reconstructs into `out`, and writes the provenance
+/// sidecar `OUT.btf.json` beside it.
+#[allow(clippy::too_many_arguments)] // the files, the three settings, progress
+pub fn reconstruct_files(
+    basis_path: &std::path::Path,
+    capture_path: &std::path::Path,
+    out: &std::path::Path,
+    lambda: impl Into<LambdaSetting>,
+    backend: Backend,
+    scalar: Scalar,
+    progress: &mut dyn FnMut(usize),
+) -> Result<(StreamedReconstruction, Provenance), ReconstructError> {
+    use crate::output::{check_not_input, check_target};
+    let start = std::time::Instant::now();
+    let sidecar = sidecar_path(out);
+    for o in [out, sidecar.as_path()] {
+        check_target(o)?;
+        check_not_input(o, &[basis_path, capture_path])?;
+    }
+    let setting = lambda.into();
+    let basis = Basis::load(basis_path)?;
+    let sha256 = sha256_file(basis_path)?;
+    let capture = Capture::open(capture_path)?;
+    let rec =
+        reconstruct_capture_to_file(&basis, &capture, setting, backend, scalar, out, progress)?;
+    let m = &capture.manifest;
+    let prov = Provenance {
+        format: "btfgpu-provenance",
+        version: 1,
+        btfgpu: env!("CARGO_PKG_VERSION"),
+        output: out.display().to_string(),
+        basis: BasisProvenance {
+            path: basis_path.display().to_string(),
+            sha256,
+            materials: basis.materials.clone(),
+            ranks: [0, 1, 2].map(|c| basis.channels[c].rank()),
+        },
+        capture: CaptureProvenance {
+            path: capture_path.display().to_string(),
+            images: m.images.len(),
+            width: m.width,
+            height: m.height,
+        },
+        lambda: LambdaProvenance {
+            mode: match setting {
+                LambdaSetting::Given(_) => "given",
+                LambdaSetting::Auto(_) => "auto",
+            },
+            luminance: rec.lambda.luminance,
+            color: rec.lambda.color,
+            choice: rec.lambda_choice.clone(),
+        },
+        sampling: SamplingProvenance {
+            method: "nearest",
+            y_samples: rec.sampling.len(0),
+            color_samples: rec.sampling.len(1),
+            max_mapping_degrees: rec.sampling.max_distance_deg,
+        },
+        backend: rec.backend.clone(),
+        scalar_size: scalar.size(),
+        flagged: rec.flagged.map(|f| [f.partial, f.empty]),
+        warnings: rec.warnings.clone(),
+        seconds: start.elapsed().as_secs_f64(),
+    };
+    let text = serde_json::to_string_pretty(&prov).expect("provenance serialises");
+    crate::output::write_atomically(&sidecar, |w| {
+        use std::io::Write;
+        w.write_all(text.as_bytes())
+            .map_err(|e| crate::output::OutputError::Io {
+                path: sidecar.display().to_string(),
+                message: crate::output::io_message(&e),
+            })
+    })?;
+    Ok((rec, prov))
 }

@@ -193,25 +193,21 @@ fn capture_cmd(a: &CaptureArgs) -> Result<()> {
 }
 
 fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
-    use btfgpu::reconstruct::{reconstruct_capture_to_file, Backend};
+    use btfgpu::reconstruct::{reconstruct_files, sidecar_path, Backend};
     let start = Instant::now();
-    check_output(&a.out, &[&a.basis, &a.capture])?;
-    let basis = btfgpu::basis::Basis::load(&a.basis)?;
-    let cap = Capture::open(&a.capture)?;
     let backend = match a.backend {
         BackendArg::Auto => Backend::Auto,
         BackendArg::Gpu => Backend::Gpu,
         BackendArg::Cpu => Backend::Cpu,
     };
-    let texels = cap.manifest.width * cap.manifest.height;
-    let pb = bar(texels as u64, "reconstruct");
-    let rec = reconstruct_capture_to_file(
-        &basis,
-        &cap,
+    let pb = bar(prov_texels(&a.capture), "reconstruct");
+    let (rec, prov) = reconstruct_files(
+        &a.basis,
+        &a.capture,
+        &a.out,
         a.lambda.lambda,
         backend,
         a.precision.scalar(),
-        &a.out,
         &mut |d| pb.set_position(d as u64),
     )
     .with_context(|| {
@@ -228,11 +224,39 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
     for w in &rec.warnings {
         eprintln!("warning: {w}");
     }
+    match &rec.lambda_choice {
+        Some(choice) => {
+            eprintln!(
+                "lambda (auto, {}-fold cross-validation over view-light pairs, {} texels): luminance {:.4e}, color {:.4e}",
+                choice.folds, choice.texels, rec.lambda.luminance, rec.lambda.color
+            );
+            if a.verbose.verbose {
+                for c in &choice.curves {
+                    eprintln!(
+                        "  {} curve (lambda: held-out mean squared error):",
+                        c.weight
+                    );
+                    for p in &c.points {
+                        let mark = if p.lambda == c.chosen {
+                            "  <- chosen"
+                        } else {
+                            ""
+                        };
+                        eprintln!("    {:>12.4e}: {:.6e}{mark}", p.lambda, p.error);
+                    }
+                }
+            }
+        }
+        None => eprintln!(
+            "lambda (given): luminance {}, color {}",
+            rec.lambda.luminance, rec.lambda.color
+        ),
+    }
     let s = &rec.sampling;
     eprintln!(
         "{}: {} images ({} Y samples, {} color samples), mapped to the basis directions within {:.2} degrees; backend: {}",
         a.capture.display(),
-        cap.len(),
+        prov.capture.images,
         s.len(0),
         s.len(1),
         s.max_distance_deg,
@@ -246,14 +270,22 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
         );
     }
     eprintln!(
-        "wrote {} in {:.2} s",
+        "wrote {} and {} in {:.2} s",
         a.out.display(),
+        sidecar_path(&a.out).display(),
         start.elapsed().as_secs_f64()
     );
     if a.verbose.verbose {
         report_resources(start);
     }
     Ok(())
+}
+
+/// Texels of a capture for the progress bar (0 when unreadable: the run reports why).
+fn prov_texels(capture: &Path) -> u64 {
+    Capture::open(capture)
+        .map(|c| (c.manifest.width * c.manifest.height) as u64)
+        .unwrap_or(0)
 }
 
 fn render_cmd(a: &RenderArgs) -> Result<()> {

@@ -11,7 +11,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 
 use btfgpu::directions::Direction;
 use btfgpu::formats::Scalar;
-use btfgpu::solve::{Lambda, PAPER_LAMBDA};
+use btfgpu::solve::{AutoLambda, Lambda, LambdaSetting};
 
 pub use commands::run;
 
@@ -90,11 +90,19 @@ impl PrecisionArg {
 /// `--lambda`, shared by the commands that solve.
 #[derive(Debug, Args, Clone, Copy)]
 pub struct LambdaArg {
-    /// Tikhonov weights "LY,LC" (R = lambda I): luminance, then both color channels; one
-    /// value sets both. The default is the paper's choice for UBO2014-scale data; the
-    /// useful range depends on the data's scale.
-    #[arg(long, value_parser = parse_lambda, default_value_t = PAPER_LAMBDA, allow_hyphen_values = true)]
-    pub lambda: Lambda,
+    /// Tikhonov weights (R = lambda I): `auto` chooses them from the capture by
+    /// cross-validation over its view-light pairs; "LY,LC" gives luminance, then both color
+    /// channels; one value sets both. The paper's choice for UBO2014-scale data was
+    /// 5000,100; the useful range depends on the data's scale.
+    #[arg(long, value_parser = parse_lambda_setting, default_value = "auto", allow_hyphen_values = true)]
+    pub lambda: LambdaSetting,
+}
+
+fn parse_lambda_setting(s: &str) -> Result<LambdaSetting, String> {
+    if s.trim().eq_ignore_ascii_case("auto") {
+        return Ok(LambdaSetting::Auto(AutoLambda::default()));
+    }
+    parse_lambda(s).map(LambdaSetting::Given)
 }
 
 /// Where the per-texel solve runs.

@@ -12,10 +12,16 @@
 //! - [`solve_flagged`]: those texels solved exactly with their own normal equations over
 //!   their valid rows; texels sharing a validity pattern share one factorization.
 //! - [`reconstruct_cpu`]: the faer reference, `V = M SB` for all texels.
+//! - [`choose_lambda`]: the weights from the capture itself, by cross-validation over its
+//!   view-light pairs (no ground truth).
 //!
 //! This module is the problem layer: it knows nothing of wgpu or of files. The GPU path
 //! ([`crate::gpu`]) runs the gather and the multiply as WGSL kernels and is measured
 //! against this module; [`crate::reconstruct`] picks a backend and streams the result.
+
+mod lambda;
+
+pub use lambda::{choose_lambda, AutoLambda, Curve, CurvePoint, LambdaChoice, LambdaSetting};
 
 use std::collections::HashMap;
 
@@ -50,6 +56,12 @@ pub enum SolveError {
         samples: usize,
         rank: usize,
     },
+    /// An SVD did not converge (choosing lambda).
+    #[error("an SVD did not converge while choosing lambda")]
+    Svd,
+    /// No texel has all its samples valid (choosing lambda needs some).
+    #[error("no texel has all its samples valid: lambda cannot be chosen automatically; give --lambda LY,LC")]
+    NoValidTexels,
     /// Image sizes do not agree.
     #[error("image {index} is {found} texels, expected {expected}")]
     Size {

@@ -1,0 +1,361 @@
+//! Choosing the Tikhonov weights without ground truth: K-fold cross-validation over the
+//! capture's view-light pairs.
+//!
+//! The reconstruction's task is to predict directions nobody measured, so the weights are
+//! scored on exactly that: the capture's distinct basis rows (view-light pairs) are split
+//! into `folds` seeded groups; for each group, the coefficients are solved from the other
+//! rows and the group's measurements are predicted. The score of a lambda is the mean
+//! squared prediction error in the encoded domain of color model 11, summed over a seeded
+//! sample of the capture's texels (texels with an invalid sample are left out), per
+//! channel: luminance (Y) picks `LY`, the two color channels (U and V together) pick `LC`.
+//!
+//! One thin SVD per fold and channel makes every lambda cheap: with `A_train = P S Q^T`,
+//! the coefficients are `Q diag(s / (s^2 + lambda^2)) P^T b`, so the held-out prediction is
+//! `(A_test Q) diag(w) (P^T b_train)`, one small product per lambda on a log grid, refined
+//! by golden-section search around the grid's best. f64 throughout.
+//!
+//! Because the texel sample is drawn from the whole capture with a fixed seed, every
+//! texel tile of one capture picks the same values.
+
+use faer::{Mat, MatRef, Par};
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use serde::Serialize;
+
+use super::{encoded, Lambda, Sampling, SolveError, Stack};
+use crate::basis::Basis;
+
+/// Settings of the automatic choice.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AutoLambda {
+    /// Cross-validation folds over the capture's view-light pairs.
+    pub folds: usize,
+    /// Texels sampled from the capture (all texels if fewer).
+    pub texels: usize,
+    /// Seed of the fold split and the texel sample.
+    pub seed: u64,
+    /// Grid points per channel (log-spaced), before refinement.
+    pub grid: usize,
+}
+
+impl Default for AutoLambda {
+    fn default() -> Self {
+        Self {
+            folds: 5,
+            texels: 2048,
+            seed: 0x5eed,
+            grid: 25,
+        }
+    }
+}
+
+/// How the weights are set.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum LambdaSetting {
+    /// Given by the user.
+    Given(Lambda),
+    /// Chosen by cross-validation.
+    Auto(AutoLambda),
+}
+
+impl From<Lambda> for LambdaSetting {
+    fn from(l: Lambda) -> Self {
+        LambdaSetting::Given(l)
+    }
+}
+
+/// One point of a cross-validation curve.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct CurvePoint {
+    /// The weight.
+    pub lambda: f64,
+    /// Mean squared held-out prediction error (encoded domain), per sample.
+    pub error: f64,
+}
+
+/// The curve of one weight and its minimum.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct Curve {
+    /// `luminance` or `color`.
+    pub weight: String,
+    /// Grid and refinement points, sorted by lambda.
+    pub points: Vec<CurvePoint>,
+    /// The chosen lambda.
+    pub chosen: f64,
+    /// Its error.
+    pub error: f64,
+}
+
+/// The outcome of [`choose_lambda`].
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct LambdaChoice {
+    /// The chosen weights.
+    #[serde(serialize_with = "ser_lambda")]
+    pub lambda: Lambda,
+    /// Luminance, then color.
+    pub curves: Vec<Curve>,
+    /// Folds used.
+    pub folds: usize,
+    /// Texels scored.
+    pub texels: usize,
+    /// Seed.
+    pub seed: u64,
+}
+
+fn ser_lambda<S: serde::Serializer>(l: &Lambda, s: S) -> Result<S::Ok, S::Error> {
+    [l.luminance, l.color].serialize(s)
+}
+
+/// The encoded measurements of channel `c` at the sampled texels (samples x texels).
+fn measurements(stack: &Stack, sampling: &Sampling, c: usize, texels: &[usize]) -> Mat<f64> {
+    let imgs = &sampling.images[c];
+    Mat::from_fn(imgs.len(), texels.len(), |s, t| {
+        encoded(stack, imgs[s], c, texels[t]).unwrap_or(f64::NAN)
+    })
+}
+
+/// One fold of one channel, prepared for any lambda.
+struct Fold {
+    /// Singular values of `A_train`.
+    s: Vec<f64>,
+    /// `A_test Q` (n_test x r).
+    g: Mat<f64>,
+    /// `P^T b_train` (r x texels).
+    c: Mat<f64>,
+    /// `b_test` (n_test x texels).
+    b_test: Mat<f64>,
+}
+
+fn prepare_fold(
+    u: MatRef<'_, f64>,
+    rows: &[usize],
+    b: &Mat<f64>,
+    train: &[usize],
+    test: &[usize],
+) -> Result<Option<Fold>, SolveError> {
+    if train.is_empty() || test.is_empty() {
+        return Ok(None);
+    }
+    let k = u.ncols();
+    let a_train = Mat::<f64>::from_fn(train.len(), k, |i, j| u[(rows[train[i]], j)]);
+    let svd = a_train.thin_svd().map_err(|_| SolveError::Svd)?;
+    let (p, q) = (svd.U(), svd.V());
+    let s: Vec<f64> = (0..svd.S().column_vector().nrows())
+        .map(|i| svd.S().column_vector()[i])
+        .collect();
+    let a_test = Mat::<f64>::from_fn(test.len(), k, |i, j| u[(rows[test[i]], j)]);
+    let b_train = Mat::<f64>::from_fn(train.len(), b.ncols(), |i, t| b[(train[i], t)]);
+    let b_test = Mat::<f64>::from_fn(test.len(), b.ncols(), |i, t| b[(test[i], t)]);
+    let mut g = Mat::<f64>::zeros(test.len(), s.len());
+    faer::linalg::matmul::matmul(
+        g.as_mut(),
+        faer::Accum::Replace,
+        a_test.as_ref(),
+        q,
+        1.0,
+        Par::rayon(0),
+    );
+    let mut c = Mat::<f64>::zeros(s.len(), b.ncols());
+    faer::linalg::matmul::matmul(
+        c.as_mut(),
+        faer::Accum::Replace,
+        p.transpose(),
+        b_train.as_ref(),
+        1.0,
+        Par::rayon(0),
+    );
+    Ok(Some(Fold { s, g, c, b_test }))
+}
+
+/// Sum of squared held-out errors and the count of predicted values at `lambda`.
+fn fold_error(f: &Fold, lambda: f64) -> (f64, usize) {
+    let l2 = lambda * lambda;
+    let gw = Mat::<f64>::from_fn(f.g.nrows(), f.g.ncols(), |i, j| {
+        let s = f.s[j];
+        f.g[(i, j)] * s / (s * s + l2)
+    });
+    let mut pred = Mat::<f64>::zeros(f.g.nrows(), f.c.ncols());
+    faer::linalg::matmul::matmul(
+        pred.as_mut(),
+        faer::Accum::Replace,
+        gw.as_ref(),
+        f.c.as_ref(),
+        1.0,
+        Par::rayon(0),
+    );
+    let mut sum = 0.0;
+    for t in 0..pred.ncols() {
+        for i in 0..pred.nrows() {
+            let d = pred[(i, t)] - f.b_test[(i, t)];
+            sum += d * d;
+        }
+    }
+    (sum, pred.nrows() * pred.ncols())
+}
+
+/// Chooses `(LY, LC)` by cross-validation (module docs).
+pub fn choose_lambda(
+    basis: &Basis,
+    stack: &Stack,
+    sampling: &Sampling,
+    opts: &AutoLambda,
+) -> Result<LambdaChoice, SolveError> {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(opts.seed);
+    // Texels whose every sample of every channel is valid, a seeded sample of them.
+    let mut candidates: Vec<usize> = (0..stack.texels).collect();
+    candidates.shuffle(&mut rng);
+    let mut texels = Vec::with_capacity(opts.texels.min(stack.texels));
+    for t in candidates {
+        if texels.len() >= opts.texels.max(1) {
+            break;
+        }
+        let ok = (0..3).all(|c| {
+            sampling.images[c]
+                .iter()
+                .all(|&i| encoded(stack, i, c, t).is_some())
+        });
+        if ok {
+            texels.push(t);
+        }
+    }
+    if texels.is_empty() {
+        return Err(SolveError::NoValidTexels);
+    }
+    // Folds over distinct basis rows, so repeated measurements of one pair stay together.
+    let mut distinct: Vec<usize> = sampling.rows[0].clone();
+    distinct.sort_unstable();
+    distinct.dedup();
+    distinct.shuffle(&mut rng);
+    let folds = opts.folds.clamp(2, distinct.len().max(2));
+    let fold_of = |row: usize| distinct.iter().position(|&r| r == row).unwrap_or(0) % folds;
+
+    let mut channel_folds: Vec<Vec<Fold>> = Vec::with_capacity(3);
+    let mut smax = [0.0f64; 3];
+    for c in 0..3 {
+        let rows = &sampling.rows[c];
+        let u = basis.channels[c].u.as_ref();
+        let b = measurements(stack, sampling, c, &texels);
+        let mut fs = Vec::new();
+        for f in 0..folds {
+            let (test, train): (Vec<usize>, Vec<usize>) =
+                (0..rows.len()).partition(|&i| fold_of(rows[i]) == f);
+            if let Some(fold) = prepare_fold(u, rows, &b, &train, &test)? {
+                smax[c] = smax[c].max(fold.s.first().copied().unwrap_or(0.0));
+                fs.push(fold);
+            }
+        }
+        channel_folds.push(fs);
+    }
+    let score = |channels: &[usize], lambda: f64| -> f64 {
+        let (mut sum, mut n) = (0.0, 0usize);
+        for &c in channels {
+            for f in &channel_folds[c] {
+                let (s, k) = fold_error(f, lambda);
+                sum += s;
+                n += k;
+            }
+        }
+        if n == 0 {
+            f64::INFINITY
+        } else {
+            sum / n as f64
+        }
+    };
+    let mut curves = Vec::with_capacity(2);
+    let mut chosen = [0.0f64; 2];
+    for (w, (name, channels)) in [("luminance", vec![0usize]), ("color", vec![1, 2])]
+        .into_iter()
+        .enumerate()
+    {
+        let top = channels.iter().map(|&c| smax[c]).fold(0.0, f64::max);
+        if top == 0.0 || channels.iter().all(|&c| channel_folds[c].is_empty()) {
+            // No samples (a mono-only capture has no color): nothing to choose from.
+            curves.push(Curve {
+                weight: name.into(),
+                points: Vec::new(),
+                chosen: 1.0,
+                error: f64::NAN,
+            });
+            chosen[w] = 1.0;
+            continue;
+        }
+        let (lo, hi) = ((top * 1e-5).ln(), (top * 3.0).ln());
+        let n = opts.grid.max(3);
+        let mut points: Vec<CurvePoint> = (0..n)
+            .map(|i| {
+                let lambda = (lo + (hi - lo) * i as f64 / (n - 1) as f64).exp();
+                CurvePoint {
+                    lambda,
+                    error: score(&channels, lambda),
+                }
+            })
+            .collect();
+        let best = (0..n)
+            .min_by(|&a, &b| points[a].error.total_cmp(&points[b].error))
+            .expect("grid");
+        // Golden-section search in log lambda between the best's neighbours.
+        let (mut a, mut b) = (
+            points[best.saturating_sub(1)].lambda.ln(),
+            points[(best + 1).min(n - 1)].lambda.ln(),
+        );
+        let phi = (5f64.sqrt() - 1.0) / 2.0;
+        let mut x1 = b - phi * (b - a);
+        let mut x2 = a + phi * (b - a);
+        let mut f1 = score(&channels, x1.exp());
+        let mut f2 = score(&channels, x2.exp());
+        points.push(CurvePoint {
+            lambda: x1.exp(),
+            error: f1,
+        });
+        points.push(CurvePoint {
+            lambda: x2.exp(),
+            error: f2,
+        });
+        for _ in 0..12 {
+            if f1 < f2 {
+                b = x2;
+                x2 = x1;
+                f2 = f1;
+                x1 = b - phi * (b - a);
+                f1 = score(&channels, x1.exp());
+                points.push(CurvePoint {
+                    lambda: x1.exp(),
+                    error: f1,
+                });
+            } else {
+                a = x1;
+                x1 = x2;
+                f1 = f2;
+                x2 = a + phi * (b - a);
+                f2 = score(&channels, x2.exp());
+                points.push(CurvePoint {
+                    lambda: x2.exp(),
+                    error: f2,
+                });
+            }
+        }
+        points.sort_by(|p, q| p.lambda.total_cmp(&q.lambda));
+        let min = points
+            .iter()
+            .copied()
+            .min_by(|p, q| p.error.total_cmp(&q.error))
+            .expect("points");
+        chosen[w] = min.lambda;
+        curves.push(Curve {
+            weight: name.into(),
+            points,
+            chosen: min.lambda,
+            error: min.error,
+        });
+    }
+    Ok(LambdaChoice {
+        lambda: Lambda {
+            luminance: chosen[0],
+            color: chosen[1],
+        },
+        curves,
+        folds,
+        texels: texels.len(),
+        seed: opts.seed,
+    })
+}
