@@ -227,7 +227,7 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
     match &rec.lambda_choice {
         Some(choice) => {
             eprintln!(
-                "lambda (auto, {}-fold cross-validation over view-light pairs, {} texels): luminance {:.4e}, color {:.4e}",
+                "lambda (auto: cross-validation over {} view-zenith rings, one-standard-error rule, {} texels): luminance {:.4e}, color {:.4e}",
                 choice.folds, choice.texels, rec.lambda.luminance, rec.lambda.color
             );
             if a.verbose.verbose {

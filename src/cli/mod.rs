@@ -91,7 +91,7 @@ impl PrecisionArg {
 #[derive(Debug, Args, Clone, Copy)]
 pub struct LambdaArg {
     /// Tikhonov weights (R = lambda I): `auto` chooses them from the capture by
-    /// cross-validation over its view-light pairs; "LY,LC" gives luminance, then both color
+    /// cross-validation over its view zeniths; "LY,LC" gives luminance, then both color
     /// channels; one value sets both. The paper's choice for UBO2014-scale data was
     /// 5000,100; the useful range depends on the data's scale.
     #[arg(long, value_parser = parse_lambda_setting, default_value = "auto", allow_hyphen_values = true)]

@@ -6,6 +6,10 @@
 //! do (the BTF's orthogonal projection onto the basis) and of projecting nothing (the class
 //! mean aBRDF at every texel).
 
+pub mod image;
+
+pub use image::{compare_images, Appearance, ImageMetrics, Pairs};
+
 use faer::{Mat, MatRef, Par};
 use thiserror::Error;
 
@@ -245,6 +249,57 @@ pub fn projection_errors(basis: &Basis, reference: &FactorizedBtf) -> Result<Vec
             (bb - pp).max(0.0).sqrt()
         })
         .collect())
+}
+
+/// The reference's orthogonal projection onto the basis, per channel of color model 11
+/// (`Q Q^T A` with `Q` the basis's orthonormal columns), as a BTF: the best any
+/// reconstruction with this basis can do (the oracle of image-space evaluation).
+pub fn projection(basis: &Basis, reference: &FactorizedBtf) -> Result<FactorizedBtf, EvalError> {
+    if basis.rows() != reference.rows() || reference.channels.len() != 3 {
+        return Err(EvalError::Shape(format!(
+            "the basis has {} rows, the BTF {} rows and {} channels",
+            basis.rows(),
+            reference.rows(),
+            reference.channels.len()
+        )));
+    }
+    let (rows, texels) = (reference.rows(), reference.texels());
+    let channels = basis
+        .channels
+        .iter()
+        .zip(&reference.channels)
+        .map(|(bc, cb)| {
+            let q = bc.u.qr().compute_thin_Q();
+            let k = q.ncols();
+            let (ub, vb) = factors(cb, rows, texels);
+            let qtu = gram(q.as_ref(), ub.as_ref()); // k x C
+            let mut sxv = Mat::<f64>::zeros(texels, k);
+            faer::linalg::matmul::matmul(
+                sxv.as_mut(),
+                faer::Accum::Replace,
+                vb.as_ref(),
+                qtu.transpose(),
+                1.0,
+                Par::rayon(0),
+            );
+            Channel {
+                scalar: crate::formats::Scalar::F64,
+                components: k,
+                sigma: vec![1.0; k],
+                u: (0..rows * k).map(|i| q[(i / k, i % k)]).collect(),
+                sxv: (0..texels * k).map(|i| sxv[(i / k, i % k)]).collect(),
+            }
+        })
+        .collect();
+    let mut out = FactorizedBtf::model11(
+        &reference.views,
+        &reference.lights,
+        reference.width,
+        reference.height,
+        channels,
+    );
+    out.header.cosine_flag = reference.header.cosine_flag;
+    Ok(out)
 }
 
 /// Per channel: the error of predicting every texel of `reference` by the mean aBRDF of

@@ -1,0 +1,311 @@
+//! Image-space evaluation: a candidate against a reference, rendered to linear RGB at
+//! view-light pairs, the way a user looks at a material.
+//!
+//! Anything that renders is an [`Appearance`]: a factorized BTF (the stored pair nearest
+//! to the asked one), a synthetic material's exact model, an SVBRDF fit. Metrics, over all
+//! pixels of all pairs asked:
+//!
+//! - RMSE in linear RGB and the relative RMSE (`RMSE / RMS(reference)`),
+//! - PSNR in dB of the tone-mapped images (8-bit sRGB encoding of `[0, 1]`, exposure 1;
+//!   `None`, infinite, when the images are identical),
+//! - SSIM (mean structural similarity, `image-compare`'s MSSIM on the tone-mapped sRGB
+//!   luminance) on a fixed, spread subset of the pairs,
+//! - the relative RMSE by view zenith x light zenith (rings of 15 degrees), where
+//!   highlights and grazing angles show how the methods differ.
+
+use serde::Serialize;
+
+use super::EvalError;
+use crate::directions::{Direction, DirectionSet};
+use crate::formats::dfmf::FactorizedBtf;
+use crate::formats::image::srgb_encode;
+
+/// Something that renders linear RGB images at any view and light.
+pub trait Appearance: Sync {
+    /// Texels (width, height).
+    fn size(&self) -> (usize, usize);
+    /// Linear RGB of every texel (row 0 at the top) under each of `lights`, seen from
+    /// `view`. Batched per view because some models prepare per view (ray marching).
+    fn render_view(
+        &self,
+        view: Direction,
+        lights: &[Direction],
+    ) -> Result<Vec<Vec<[f32; 3]>>, EvalError>;
+    /// The stored view and light sets, for models that have them.
+    fn directions(&self) -> Option<(&DirectionSet, &DirectionSet)> {
+        None
+    }
+}
+
+impl Appearance for FactorizedBtf {
+    fn size(&self) -> (usize, usize) {
+        (self.width, self.height)
+    }
+
+    fn render_view(
+        &self,
+        view: Direction,
+        lights: &[Direction],
+    ) -> Result<Vec<Vec<[f32; 3]>>, EvalError> {
+        lights
+            .iter()
+            .map(|&l| {
+                let (v, li) = crate::render::nearest_pair(self, view, l);
+                let img = crate::render::decode_rgb(self, v, li)
+                    .map_err(|e| EvalError::Shape(e.to_string()))?;
+                Ok(img
+                    .data
+                    .chunks_exact(3)
+                    .map(|p| [p[0], p[1], p[2]])
+                    .collect())
+            })
+            .collect()
+    }
+
+    fn directions(&self) -> Option<(&DirectionSet, &DirectionSet)> {
+        Some((&self.views, &self.lights))
+    }
+}
+
+impl Appearance for crate::synth::Material {
+    fn size(&self) -> (usize, usize) {
+        (self.width(), self.height())
+    }
+
+    fn render_view(
+        &self,
+        view: Direction,
+        lights: &[Direction],
+    ) -> Result<Vec<Vec<[f32; 3]>>, EvalError> {
+        let vs = self.view_samples(view.to_vec());
+        let mut rgb = vec![[0.0f64; 3]; self.width() * self.height()];
+        Ok(lights
+            .iter()
+            .map(|l| {
+                self.shade(&vs, l.to_vec(), &mut rgb);
+                rgb.iter().map(|p| p.map(|x| x as f32)).collect()
+            })
+            .collect())
+    }
+}
+
+/// Which view-light pairs to evaluate.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pairs {
+    /// Every pair of the direction sets.
+    All,
+    /// This many seeded random pairs of them.
+    Random { count: usize, seed: u64 },
+}
+
+/// One cell of the zenith table.
+#[derive(Clone, Debug, Serialize)]
+pub struct ZenithCell {
+    /// View zenith range, degrees.
+    pub view_zenith: [f64; 2],
+    /// Light zenith range, degrees.
+    pub light_zenith: [f64; 2],
+    /// Pairs in the cell.
+    pub pairs: usize,
+    /// Relative RMSE of the cell.
+    pub rel_rmse: f64,
+}
+
+/// Image-space metrics of a candidate against a reference.
+#[derive(Clone, Debug, Serialize)]
+pub struct ImageMetrics {
+    /// View-light pairs evaluated.
+    pub pairs: usize,
+    /// RMSE in linear RGB.
+    pub rmse: f64,
+    /// `rmse / RMS(reference)`.
+    pub rel_rmse: f64,
+    /// PSNR of tone-mapped sRGB, dB; `None` (infinite) when identical.
+    pub psnr_db: Option<f64>,
+    /// Mean SSIM over the fixed pairs.
+    pub ssim: f64,
+    /// Pairs SSIM was computed on.
+    pub ssim_pairs: usize,
+    /// By view zenith x light zenith.
+    pub by_zenith: Vec<ZenithCell>,
+}
+
+/// Width of the zenith rings of the table, degrees.
+pub const ZENITH_RING: f64 = 15.0;
+/// Pairs SSIM is computed on.
+pub const SSIM_PAIRS: usize = 8;
+
+/// The pairs of `views` x `lights` asked for, grouped by view (view, light indices).
+pub fn select_pairs(
+    views: &DirectionSet,
+    lights: &DirectionSet,
+    pairs: Pairs,
+) -> Vec<(usize, usize)> {
+    let all: Vec<(usize, usize)> = (0..views.len())
+        .flat_map(|v| (0..lights.len()).map(move |l| (v, l)))
+        .collect();
+    match pairs {
+        Pairs::All => all,
+        Pairs::Random { count, seed } => {
+            use rand::seq::SliceRandom;
+            use rand::SeedableRng;
+            let mut r = rand::rngs::StdRng::seed_from_u64(seed);
+            let mut v = all;
+            v.shuffle(&mut r);
+            v.truncate(count.max(1));
+            v.sort_unstable();
+            v
+        }
+    }
+}
+
+fn tone(x: f32) -> f32 {
+    srgb_encode(if x.is_finite() { x } else { 0.0 })
+}
+
+fn gray(img: &[[f32; 3]], w: usize, h: usize) -> image::GrayImage {
+    image::GrayImage::from_fn(w as u32, h as u32, |x, y| {
+        let p = img[y as usize * w + x as usize];
+        let yv = 0.2126 * tone(p[0]) + 0.7152 * tone(p[1]) + 0.0722 * tone(p[2]);
+        image::Luma([(yv * 255.0 + 0.5).clamp(0.0, 255.0) as u8])
+    })
+}
+
+/// Compares `candidate` with `reference` at the pairs of `views` x `lights` asked for.
+pub fn compare_images(
+    reference: &dyn Appearance,
+    candidate: &dyn Appearance,
+    views: &DirectionSet,
+    lights: &DirectionSet,
+    pairs: Pairs,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<ImageMetrics, EvalError> {
+    use rayon::prelude::*;
+    let (w, h) = reference.size();
+    if candidate.size() != (w, h) {
+        let (cw, ch) = candidate.size();
+        return Err(EvalError::Shape(format!(
+            "texel sizes differ: {w} x {h} (reference) vs {cw} x {ch} (candidate)"
+        )));
+    }
+    let list = select_pairs(views, lights, pairs);
+    if list.is_empty() {
+        return Err(EvalError::Shape("no view-light pairs to evaluate".into()));
+    }
+    // SSIM on a fixed spread of the pairs (the last one the most grazing in the order).
+    let ssim_at: Vec<usize> = (0..SSIM_PAIRS.min(list.len()))
+        .map(|i| i * (list.len() - 1) / (SSIM_PAIRS.min(list.len()) - 1).max(1))
+        .collect();
+    let rings = (90.0 / ZENITH_RING).ceil() as usize;
+    let ring = |d: Direction| ((d.theta.to_degrees() / ZENITH_RING) as usize).min(rings - 1);
+    // Per view: its light indices and positions in `list`.
+    let mut by_view: Vec<(usize, Vec<(usize, usize)>)> = Vec::new();
+    for (i, &(v, l)) in list.iter().enumerate() {
+        match by_view.last_mut() {
+            Some((vv, ls)) if *vv == v => ls.push((l, i)),
+            _ => by_view.push((v, vec![(l, i)])),
+        }
+    }
+    #[derive(Default, Clone)]
+    struct Acc {
+        err: f64,
+        refsq: f64,
+        tone_err: f64,
+        n: usize,
+        cells: Vec<(f64, f64, usize)>,
+        ssim: Vec<f64>,
+    }
+    let mut done = 0;
+    let total = list.len();
+    let mut acc = Acc {
+        cells: vec![(0.0, 0.0, 0); rings * rings],
+        ..Acc::default()
+    };
+    // Views in parallel batches, so progress can be reported between them.
+    for batch in by_view.chunks(rayon::current_num_threads().max(1) * 2) {
+        let parts: Vec<Result<Acc, EvalError>> = batch
+            .par_iter()
+            .map(|(v, ls)| {
+                let view = views.get(*v);
+                let ldirs: Vec<Direction> = ls.iter().map(|&(l, _)| lights.get(l)).collect();
+                let r = reference.render_view(view, &ldirs)?;
+                let c = candidate.render_view(view, &ldirs)?;
+                let mut a = Acc {
+                    cells: vec![(0.0, 0.0, 0); rings * rings],
+                    ..Acc::default()
+                };
+                for (k, &(l, pos)) in ls.iter().enumerate() {
+                    let (mut e, mut rs) = (0.0, 0.0);
+                    for (p, q) in r[k].iter().zip(&c[k]) {
+                        for ch in 0..3 {
+                            let d = (q[ch] - p[ch]) as f64;
+                            e += d * d;
+                            rs += (p[ch] as f64) * (p[ch] as f64);
+                            let td = (tone(q[ch]) - tone(p[ch])) as f64;
+                            a.tone_err += td * td;
+                        }
+                    }
+                    a.err += e;
+                    a.refsq += rs;
+                    a.n += w * h * 3;
+                    let cell = &mut a.cells[ring(view) * rings + ring(lights.get(l))];
+                    cell.0 += e;
+                    cell.1 += rs;
+                    cell.2 += 1;
+                    if ssim_at.contains(&pos) {
+                        let s = image_compare::gray_similarity_structure(
+                            &image_compare::Algorithm::MSSIMSimple,
+                            &gray(&r[k], w, h),
+                            &gray(&c[k], w, h),
+                        )
+                        .map_err(|e| EvalError::Shape(format!("SSIM: {e}")))?;
+                        a.ssim.push(s.score);
+                    }
+                }
+                Ok(a)
+            })
+            .collect();
+        for p in parts {
+            let p = p?;
+            acc.err += p.err;
+            acc.refsq += p.refsq;
+            acc.tone_err += p.tone_err;
+            acc.n += p.n;
+            acc.ssim.extend(p.ssim);
+            for (x, y) in acc.cells.iter_mut().zip(&p.cells) {
+                x.0 += y.0;
+                x.1 += y.1;
+                x.2 += y.2;
+            }
+        }
+        done += batch.iter().map(|(_, ls)| ls.len()).sum::<usize>();
+        progress(done, total);
+    }
+    let n = acc.n.max(1) as f64;
+    let rmse = (acc.err / n).sqrt();
+    let rms_ref = (acc.refsq / n).sqrt();
+    let tone_mse = acc.tone_err / n;
+    let by_zenith = (0..rings * rings)
+        .filter(|&i| acc.cells[i].2 > 0)
+        .map(|i| {
+            let (e, r, k) = acc.cells[i];
+            let (vr, lr) = (i / rings, i % rings);
+            let range = |x: usize| [x as f64 * ZENITH_RING, (x + 1) as f64 * ZENITH_RING];
+            ZenithCell {
+                view_zenith: range(vr),
+                light_zenith: range(lr),
+                pairs: k,
+                rel_rmse: (e / r.max(1e-300)).sqrt(),
+            }
+        })
+        .collect();
+    Ok(ImageMetrics {
+        pairs: list.len(),
+        rmse,
+        rel_rmse: rmse / rms_ref.max(1e-300),
+        psnr_db: (tone_mse > 0.0).then(|| 10.0 * (1.0 / tone_mse).log10()),
+        ssim: acc.ssim.iter().sum::<f64>() / acc.ssim.len().max(1) as f64,
+        ssim_pairs: acc.ssim.len(),
+        by_zenith,
+    })
+}
