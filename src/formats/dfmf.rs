@@ -421,6 +421,10 @@ impl FactorizedBtf {
             self.write_channel_head(w, ch)?;
             // Bottom-up texel rows in the file.
             let c = ch.components;
+            if self.width * c == 0 {
+                // No texels: a height read from a file may be up to u32::MAX.
+                continue;
+            }
             for y in (0..self.height).rev() {
                 let start = y * self.width * c;
                 write_scalars(w, ch.scalar, &ch.sxv[start..start + self.width * c])?;
@@ -928,7 +932,9 @@ fn read_from<R: Read>(r: R, len: u64, path: &str) -> Result<FactorizedBtf, DfmfE
         let mut sxv_file = cur.scalars("SxV", scalar, texels * c)?;
         // Flip bottom-up file rows into image order, in place.
         let row_len = (width * c) as usize;
-        let h = height as usize;
+        // A zero-width file may declare any height (texels = 0): nothing to flip, and
+        // looping over u32::MAX / 2 empty rows would take a minute.
+        let h = if row_len == 0 { 0 } else { height as usize };
         for y in 0..h / 2 {
             let (top, bottom) = sxv_file.split_at_mut((h - 1 - y) * row_len);
             top[y * row_len..(y + 1) * row_len].swap_with_slice(&mut bottom[..row_len]);
