@@ -142,6 +142,27 @@ pub struct Manifest {
 }
 
 impl Manifest {
+    /// Equal up to the rounding of directions through degrees on disk (an ulp or so):
+    /// what a manifest written and read back must be.
+    pub fn same_as(&self, other: &Manifest) -> bool {
+        let close = |a: Direction, b: Direction| {
+            (a.theta - b.theta).abs() <= 1e-12 * a.theta.abs().max(1.0)
+                && (a.phi - b.phi).abs() <= 1e-12 * a.phi.abs().max(1.0)
+        };
+        self.format == other.format
+            && self.version == other.version
+            && self.width == other.width
+            && self.height == other.height
+            && self.images.len() == other.images.len()
+            && self.images.iter().zip(&other.images).all(|(a, b)| {
+                a.file == b.file
+                    && a.kind == b.kind
+                    && a.mask == b.mask
+                    && close(a.view, b.view)
+                    && close(a.light, b.light)
+            })
+    }
+
     /// Pairs of entries that name the same image file (each pair once, by first index).
     pub fn duplicate_files(&self) -> Vec<(usize, usize)> {
         let mut first = std::collections::HashMap::new();

@@ -27,6 +27,10 @@ impl FactorizedBtf {
             self.write_channel_head(w, ch)?;
             // Bottom-up texel rows in the file.
             let c = ch.components;
+            if self.width * c == 0 {
+                // No texels: a height read from a file may be up to u32::MAX.
+                continue;
+            }
             for y in (0..self.height).rev() {
                 let start = y * self.width * c;
                 write_scalars(w, ch.scalar, &ch.sxv[start..start + self.width * c])?;
