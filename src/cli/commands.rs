@@ -113,7 +113,29 @@ fn basis_cmd(a: &BasisArgs) -> Result<()> {
 }
 
 fn eval_cmd(a: &EvalArgs) -> Result<()> {
-    let report = btfgpu::eval::evaluate(&a.reference, &a.test, a.basis.as_deref(), &a.training)?;
+    use btfgpu::eval::{evaluate, EvalOptions, Pairs};
+    let candidate = a
+        .candidate
+        .as_ref()
+        .or(a.test.as_ref())
+        .expect("clap requires a candidate");
+    let opts = EvalOptions {
+        pairs: match a.pairs {
+            PairsArg::All => Pairs::All,
+            PairsArg::Count(count) => Pairs::Random {
+                count,
+                seed: a.seed,
+            },
+        },
+        basis: a.basis.clone(),
+        training: a.training.clone(),
+    };
+    let pb = bar(0, "eval");
+    let report = evaluate(&a.reference, candidate, &opts, &mut |done, total| {
+        pb.set_length(total as u64);
+        pb.set_position(done as u64);
+    })?;
+    pb.finish_and_clear();
     if a.json {
         println!("{}", serde_json::to_string(&report)?);
         return Ok(());

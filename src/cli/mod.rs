@@ -201,12 +201,22 @@ pub struct CaptureArgs {
 }
 
 #[derive(Debug, Args)]
+#[command(group = clap::ArgGroup::new("cand").required(true).args(["candidate", "test"]))]
 pub struct EvalArgs {
-    /// The ground truth .btf.
+    /// The ground truth: a .btf, or a synthetic material JSON (rendered exactly).
     #[arg(long)]
     pub reference: PathBuf,
-    /// The .btf to score.
-    pub test: PathBuf,
+    /// The one to score: a .btf (or, positionally, the same).
+    #[arg(long)]
+    pub candidate: Option<PathBuf>,
+    /// The candidate, positionally (synonym of --candidate).
+    pub test: Option<PathBuf>,
+    /// View-light pairs: `all` of the reference's direction sets, or N seeded ones.
+    #[arg(long, default_value = "all", value_parser = parse_pairs)]
+    pub pairs: PairsArg,
+    /// Seed of `--pairs N`.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
     /// A basis: also report the error of the reference's projection onto it.
     #[arg(long)]
     pub basis: Option<PathBuf>,
@@ -216,6 +226,25 @@ pub struct EvalArgs {
     /// Print one JSON object.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `--pairs`: all, or a count.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PairsArg {
+    /// Every pair.
+    All,
+    /// This many seeded pairs.
+    Count(usize),
+}
+
+fn parse_pairs(s: &str) -> Result<PairsArg, String> {
+    if s.trim().eq_ignore_ascii_case("all") {
+        return Ok(PairsArg::All);
+    }
+    match s.trim().parse::<usize>() {
+        Ok(n) if n > 0 => Ok(PairsArg::Count(n)),
+        _ => Err(format!("expected `all` or a positive count, got {s:?}")),
+    }
 }
 
 /// The benchmarks.

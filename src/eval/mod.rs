@@ -14,6 +14,7 @@ use faer::{Mat, MatRef, Par};
 use thiserror::Error;
 
 use crate::basis::Basis;
+use crate::directions::DirectionSet;
 use crate::formats::dfmf::{Channel, FactorizedBtf};
 
 /// Errors of the measures.
@@ -31,13 +32,9 @@ pub enum EvalError {
 }
 
 /// Relative Frobenius errors per channel of color model 11 (Y, U, V), with the two
-/// reference points when asked for.
+/// reference points when asked for (both inputs `.btf` files on one direction set).
 #[derive(Clone, Debug, serde::Serialize)]
-pub struct EvalReport {
-    /// The ground truth.
-    pub reference: String,
-    /// The BTF scored.
-    pub candidate: String,
+pub struct FactorReport {
     /// Channel names.
     pub channels: Vec<String>,
     /// `||test - ref|| / ||ref||` per channel.
@@ -48,71 +45,230 @@ pub struct EvalReport {
     pub class_mean: Option<Vec<f64>>,
 }
 
+/// What `eval` reports: image-space metrics, the oracle's with a basis, and the
+/// factor-space measures when both inputs are `.btf` files.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct EvalReport {
+    /// The ground truth.
+    pub reference: String,
+    /// What the reference is (`btf`, `material`, `ward`).
+    pub reference_kind: &'static str,
+    /// The candidate scored.
+    pub candidate: String,
+    /// What the candidate is.
+    pub candidate_kind: &'static str,
+    /// Image-space metrics of the candidate.
+    pub image: ImageMetrics,
+    /// Image-space metrics of the reference's projection onto the basis (`--basis`).
+    pub oracle: Option<ImageMetrics>,
+    /// Factor-space measures (both `.btf`).
+    pub factor: Option<FactorReport>,
+}
+
+fn show(v: &[f64]) -> String {
+    v.iter()
+        .map(|x| format!("{x:.4}"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+fn show_image(f: &mut std::fmt::Formatter<'_>, name: &str, m: &ImageMetrics) -> std::fmt::Result {
+    let psnr = m
+        .psnr_db
+        .map_or_else(|| "inf".to_string(), |p| format!("{p:.2}"));
+    write!(
+        f,
+        "\n  {name:<24} rel RMSE {:.4}  RMSE {:.4e}  PSNR {psnr} dB  SSIM {:.4} ({} pairs)",
+        m.rel_rmse, m.rmse, m.ssim, m.pairs
+    )
+}
+
 impl std::fmt::Display for EvalReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let show = |v: &[f64]| {
-            v.iter()
-                .map(|x| format!("{x:.4}"))
-                .collect::<Vec<_>>()
-                .join(", ")
-        };
         write!(
             f,
-            "relative Frobenius error per channel ({}) against {}",
-            self.channels.join(", "),
-            self.reference
+            "image space (linear RGB; PSNR and SSIM of tone-mapped sRGB) against {} ({})",
+            self.reference, self.reference_kind
         )?;
-        write!(f, "\n  {:<24} {}", self.candidate, show(&self.test))?;
-        if let Some(p) = &self.projection {
-            write!(f, "\n  {:<24} {}", "projection onto basis", show(p))?;
+        show_image(f, &self.candidate, &self.image)?;
+        if let Some(o) = &self.oracle {
+            show_image(f, "projection onto basis", o)?;
         }
-        if let Some(m) = &self.class_mean {
-            write!(f, "\n  {:<24} {}", "class mean", show(m))?;
+        write!(
+            f,
+            "\n  relative RMSE by view zenith (rows) x light zenith (columns):"
+        )?;
+        for c in &self.image.by_zenith {
+            write!(
+                f,
+                "\n    view {:>4.1}-{:<4.1} light {:>4.1}-{:<4.1}: {:.4} ({} pairs)",
+                c.view_zenith[0],
+                c.view_zenith[1],
+                c.light_zenith[0],
+                c.light_zenith[1],
+                c.rel_rmse,
+                c.pairs
+            )?;
+        }
+        if let Some(fr) = &self.factor {
+            write!(
+                f,
+                "\nrelative Frobenius error per channel ({}) of the factors",
+                fr.channels.join(", ")
+            )?;
+            write!(f, "\n  {:<24} {}", self.candidate, show(&fr.test))?;
+            if let Some(p) = &fr.projection {
+                write!(f, "\n  {:<24} {}", "projection onto basis", show(p))?;
+            }
+            if let Some(m) = &fr.class_mean {
+                write!(f, "\n  {:<24} {}", "class mean", show(m))?;
+            }
         }
         Ok(())
     }
 }
 
-/// Scores `candidate` against `reference` (both `.btf` files), optionally with the
-/// projection onto a basis and the class mean of training materials as reference points.
+/// A file that renders: a `.btf`, a synthetic material JSON or an SVBRDF fit.
+pub enum Subject {
+    /// A factorized BTF.
+    Btf(FactorizedBtf),
+    /// A synthetic material, rendered exactly.
+    Material(crate::synth::Material),
+}
+
+impl Subject {
+    /// Reads `path`, telling the kinds apart by content.
+    pub fn load(path: &std::path::Path) -> Result<Self, EvalError> {
+        use crate::formats::{sniff, FileKind};
+        match sniff(path).map_err(|e| EvalError::Shape(e.to_string()))? {
+            FileKind::Dfmf => Ok(Subject::Btf(FactorizedBtf::read(path)?)),
+            FileKind::Json => Ok(Subject::Material(crate::synth::Material::new(
+                crate::synth::MaterialSpec::load(path)
+                    .map_err(|e| EvalError::Shape(e.to_string()))?,
+            ))),
+            _ => Err(EvalError::Shape(format!(
+                "{}: not a DFMF .btf or a btfgpu material JSON",
+                path.display()
+            ))),
+        }
+    }
+
+    /// What it is.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Subject::Btf(_) => "btf",
+            Subject::Material(_) => "material",
+        }
+    }
+
+    /// As something that renders.
+    pub fn appearance(&self) -> &dyn Appearance {
+        match self {
+            Subject::Btf(b) => b,
+            Subject::Material(m) => m,
+        }
+    }
+}
+
+/// Settings of [`evaluate`].
+#[derive(Clone, Debug)]
+pub struct EvalOptions {
+    /// The view-light pairs.
+    pub pairs: Pairs,
+    /// A basis: also the oracle (the reference projected onto it).
+    pub basis: Option<std::path::PathBuf>,
+    /// Training materials: also the class mean (factor space).
+    pub training: Vec<std::path::PathBuf>,
+}
+
+/// Scores `candidate` against `reference`: image-space metrics over the pairs of the
+/// reference's direction sets (a material reference: the candidate's; neither has any:
+/// UBO2014), the oracle with a basis, and the factor-space measures when both are `.btf`.
 pub fn evaluate(
     reference: &std::path::Path,
     candidate: &std::path::Path,
-    basis: Option<&std::path::Path>,
-    training: &[std::path::PathBuf],
+    opts: &EvalOptions,
+    progress: &mut dyn FnMut(usize, usize),
 ) -> Result<EvalReport, EvalError> {
-    let r = FactorizedBtf::read(reference)?;
-    let t = FactorizedBtf::read(candidate)?;
-    check(&t, &r).map_err(|e| {
-        EvalError::Shape(format!(
-            "{} and {} cannot be compared: {e}",
+    let r = Subject::load(reference)?;
+    let t = Subject::load(candidate)?;
+    let named = |e: EvalError| match e {
+        EvalError::Shape(m) => EvalError::Shape(format!(
+            "{} and {} cannot be compared: {m}",
             candidate.display(),
             reference.display()
-        ))
-    })?;
-    let errs = channel_errors(&t, &r)?;
-    let norms: Vec<f64> = errs.iter().map(|e| e.1.max(1e-300)).collect();
-    let rel = |v: &[f64]| -> Vec<f64> { v.iter().zip(&norms).map(|(e, n)| e / n).collect() };
-    let projection = match basis {
-        Some(b) => Some(rel(&projection_errors(&Basis::load(b)?, &r)?)),
-        None => None,
+        )),
+        e => e,
     };
-    let class_mean = if training.is_empty() {
-        None
-    } else {
-        let mats = training
-            .iter()
-            .map(|p| FactorizedBtf::read(p))
-            .collect::<Result<Vec<_>, _>>()?;
-        Some(rel(&class_mean_errors(&mats, &r)?))
+    let mut factor = None;
+    if let (Subject::Btf(rb), Subject::Btf(tb)) = (&r, &t) {
+        check(tb, rb).map_err(named)?;
+        let errs = channel_errors(tb, rb)?;
+        let norms: Vec<f64> = errs.iter().map(|e| e.1.max(1e-300)).collect();
+        let rel = |v: &[f64]| -> Vec<f64> { v.iter().zip(&norms).map(|(e, n)| e / n).collect() };
+        let projection = match &opts.basis {
+            Some(b) => Some(rel(&projection_errors(&Basis::load(b)?, rb)?)),
+            None => None,
+        };
+        let class_mean = if opts.training.is_empty() {
+            None
+        } else {
+            let mats = opts
+                .training
+                .iter()
+                .map(|p| FactorizedBtf::read(p))
+                .collect::<Result<Vec<_>, _>>()?;
+            Some(rel(&class_mean_errors(&mats, rb)?))
+        };
+        factor = Some(FactorReport {
+            channels: rb.channel_names(),
+            test: rel(&errs.iter().map(|e| e.0).collect::<Vec<_>>()),
+            projection,
+            class_mean,
+        });
+    }
+    let sets = r
+        .appearance()
+        .directions()
+        .or_else(|| t.appearance().directions())
+        .map(|(v, l)| (v.clone(), l.clone()))
+        .unwrap_or_else(|| (DirectionSet::ubo2014(), DirectionSet::ubo2014()));
+    let image = compare_images(
+        r.appearance(),
+        t.appearance(),
+        &sets.0,
+        &sets.1,
+        opts.pairs,
+        progress,
+    )
+    .map_err(named)?;
+    let oracle = match (&opts.basis, &r) {
+        (Some(b), Subject::Btf(rb)) => {
+            let p = projection(&Basis::load(b)?, rb)?;
+            Some(compare_images(
+                rb,
+                &p,
+                &sets.0,
+                &sets.1,
+                opts.pairs,
+                &mut |_, _| {},
+            )?)
+        }
+        (Some(_), _) => {
+            return Err(EvalError::Shape(
+                "--basis needs a .btf reference (the oracle projects its factors)".into(),
+            ))
+        }
+        _ => None,
     };
     Ok(EvalReport {
         reference: reference.display().to_string(),
+        reference_kind: r.kind(),
         candidate: candidate.display().to_string(),
-        channels: r.channel_names(),
-        test: rel(&errs.iter().map(|e| e.0).collect::<Vec<_>>()),
-        projection,
-        class_mean,
+        candidate_kind: t.kind(),
+        image,
+        oracle,
+        factor,
     })
 }
 
