@@ -131,7 +131,7 @@ impl std::fmt::Display for EvalReport {
 /// A file that renders: a `.btf`, a synthetic material JSON or an SVBRDF fit.
 pub enum Subject {
     /// A factorized BTF.
-    Btf(FactorizedBtf),
+    Btf(Box<FactorizedBtf>),
     /// A synthetic material, rendered exactly.
     Material(crate::synth::Material),
 }
@@ -141,7 +141,7 @@ impl Subject {
     pub fn load(path: &std::path::Path) -> Result<Self, EvalError> {
         use crate::formats::{sniff, FileKind};
         match sniff(path).map_err(|e| EvalError::Shape(e.to_string()))? {
-            FileKind::Dfmf => Ok(Subject::Btf(FactorizedBtf::read(path)?)),
+            FileKind::Dfmf => Ok(Subject::Btf(Box::new(FactorizedBtf::read(path)?))),
             FileKind::Json => Ok(Subject::Material(crate::synth::Material::new(
                 crate::synth::MaterialSpec::load(path)
                     .map_err(|e| EvalError::Shape(e.to_string()))?,
@@ -164,7 +164,7 @@ impl Subject {
     /// As something that renders.
     pub fn appearance(&self) -> &dyn Appearance {
         match self {
-            Subject::Btf(b) => b,
+            Subject::Btf(b) => b.as_ref(),
             Subject::Material(m) => m,
         }
     }
