@@ -246,7 +246,7 @@ pub fn evaluate(
         (Some(b), Subject::Btf(rb)) => {
             let p = projection(&Basis::load(b)?, rb)?;
             Some(compare_images(
-                rb,
+                rb.as_ref(),
                 &p,
                 &sets.0,
                 &sets.1,
