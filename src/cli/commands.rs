@@ -42,6 +42,7 @@ pub fn run(cli: Cli) -> Result<()> {
         })
         .map_err(|e| anyhow::anyhow!("{e}")),
         Command::Example(a) => example_cmd(&a),
+        Command::Demo(a) => demo_cmd(&a),
     }
 }
 
@@ -413,6 +414,59 @@ fn example_cmd(a: &ExampleArgs) -> Result<()> {
     eprintln!(
         "example: {} x {} texels, {} x {} directions, {} components -> {} and {} in {:.1} s",
         s.size, s.size, s.directions[0], s.directions[1], s.components, s.btf, s.png, s.seconds
+    );
+    Ok(())
+}
+
+fn backend_of(b: BackendArg) -> btfgpu::reconstruct::Backend {
+    use btfgpu::reconstruct::Backend;
+    match b {
+        BackendArg::Auto => Backend::Auto,
+        BackendArg::Gpu => Backend::Gpu,
+        BackendArg::Cpu => Backend::Cpu,
+    }
+}
+
+fn demo_cmd(a: &DemoArgs) -> Result<()> {
+    use btfgpu::demo::{run, DemoSettings};
+    let start = Instant::now();
+    let settings = DemoSettings {
+        materials: a.materials,
+        size: a.size,
+        pairs: a.pairs,
+        seed: a.seed,
+        backend: backend_of(a.backend),
+        ..DemoSettings::default()
+    };
+    let mut current = String::new();
+    let mut pb = bar(0, "demo");
+    let report = run(&a.out, &settings, &mut |stage, done, total| {
+        if stage != current {
+            pb.finish_and_clear();
+            pb = bar(total as u64, stage);
+            current = stage.to_string();
+        }
+        pb.set_length(total as u64);
+        pb.set_position(done as u64);
+    })?;
+    pb.finish_and_clear();
+    for (k, v) in &report.seconds {
+        eprintln!("  {k:<12} {v:>6.1} s");
+    }
+    eprintln!(
+        "held-out {}: relative RMSE (linear RGB) BTF {:.4}{}, oracle {:.4}; lambda {:.3e},{:.3e}; {} in {:.1} s",
+        report.held_out,
+        report.btf.rel_rmse,
+        report
+            .ward
+            .as_ref()
+            .map(|w| format!(", Ward {:.4}", w.rel_rmse))
+            .unwrap_or_default(),
+        report.oracle.rel_rmse,
+        report.lambda.chosen[0],
+        report.lambda.chosen[1],
+        a.out.display(),
+        start.elapsed().as_secs_f64()
     );
     Ok(())
 }

@@ -50,6 +50,32 @@ pub enum Command {
     /// Run the pipeline on the built-in example material: compress it, write the .btf and
     /// a PNG grid of decoded images.
     Example(ExampleArgs),
+    /// The paper's method end to end on a synthetic leather class: leave one out, learn
+    /// the basis, simulate a tac7-30 capture, reconstruct (auto lambda), score against the
+    /// exact model; writes report.md and report.json.
+    Demo(DemoArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// Output folder (must not exist, or be empty).
+    #[arg(long, default_value = "btfgpu-demo")]
+    pub out: PathBuf,
+    /// Materials in the class (one held out).
+    #[arg(long, default_value_t = 12)]
+    pub materials: usize,
+    /// Texels per side of each material.
+    #[arg(long, default_value_t = 32)]
+    pub size: usize,
+    /// View-light pairs scored (seeded).
+    #[arg(long, default_value_t = 4000)]
+    pub pairs: usize,
+    /// Where the per-texel work runs.
+    #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
+    pub backend: BackendArg,
+    /// Seed.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
 }
 
 /// `--verbose`, shared by the long-running commands.
