@@ -4,7 +4,8 @@
 //! `f = rho_d / pi + rho_s * lobe`, `lobe = (h.h) / (pi alpha^2 h_n^4) * exp(-tan^2(theta_h) / alpha^2)`
 //!
 //! with `h = l + v` unnormalised, `h_n = h.n` and `tan^2(theta_h) = (h.h - h_n^2) / h_n^2`.
-//! Written once here for the example material, the synthetic classes and the fits.
+//! Written once here for the example material, the synthetic classes and the fits
+//! ([`crate::fit`], which also takes the lobe's derivatives, [`lobe_and_gradient`]).
 
 use glam::DVec3;
 
@@ -20,6 +21,26 @@ pub fn lobe(l: DVec3, v: DVec3, n: DVec3, alpha: f64) -> f64 {
     let tan2 = (hh - hn * hn).max(0.0) / (hn * hn);
     let a2 = alpha * alpha;
     hh / (std::f64::consts::PI * a2 * hn.powi(4)) * (-tan2 / a2).exp()
+}
+
+/// The lobe and its derivatives: `(lobe, d lobe / d n, d lobe / d alpha)`, where `n`
+/// is taken as a free vector (the lobe depends on it through `h.n` only, and `n` is
+/// expected to be unit length when it is evaluated). All zero when either direction is
+/// below the surface, as in [`lobe`].
+pub fn lobe_and_gradient(l: DVec3, v: DVec3, n: DVec3, alpha: f64) -> (f64, DVec3, f64) {
+    if l.dot(n) <= 0.0 || v.dot(n) <= 0.0 {
+        return (0.0, DVec3::ZERO, 0.0);
+    }
+    let h = l + v;
+    let hn = h.dot(n);
+    let hh = h.length_squared();
+    let tan2 = (hh - hn * hn).max(0.0) / (hn * hn);
+    let a2 = alpha * alpha;
+    let f = hh / (std::f64::consts::PI * a2 * hn.powi(4)) * (-tan2 / a2).exp();
+    // ln f = ln(h.h) - ln(pi) - 2 ln(alpha) - 4 ln(h_n) + 1/alpha^2 - h.h / (h_n^2 alpha^2)
+    let dln_dhn = -4.0 / hn + 2.0 * hh / (hn * hn * hn * a2);
+    let dln_dalpha = -2.0 / alpha + 2.0 * tan2 / (a2 * alpha);
+    (f, h * (f * dln_dhn), f * dln_dalpha)
 }
 
 #[cfg(test)]
@@ -41,5 +62,32 @@ mod tests {
             "{got} vs {expect}"
         );
         assert_eq!(lobe(-l, v, DVec3::Z, alpha), 0.0);
+    }
+
+    #[test]
+    fn lobe_gradient_matches_the_lobe_and_central_differences() {
+        let l = DVec3::new(0.3, 0.1, 0.9).normalize();
+        let v = DVec3::new(-0.25, -0.05, 0.8).normalize();
+        let n = DVec3::new(0.05, 0.02, 1.0).normalize();
+        let alpha = 0.15;
+        let (f, dn, da) = lobe_and_gradient(l, v, n, alpha);
+        assert_eq!(f, lobe(l, v, n, alpha));
+        let e = 1e-6;
+        let fd_a = (lobe(l, v, n, alpha + e) - lobe(l, v, n, alpha - e)) / (2.0 * e);
+        assert!(
+            (fd_a - da).abs() <= 1e-5 * da.abs().max(1.0),
+            "{fd_a} vs {da}"
+        );
+        for k in 0..3 {
+            let mut d = DVec3::ZERO;
+            d[k] = e;
+            let fd = (lobe(l, v, n + d, alpha) - lobe(l, v, n - d, alpha)) / (2.0 * e);
+            assert!(
+                (fd - dn[k]).abs() <= 1e-5 * dn[k].abs().max(1.0),
+                "{k}: {fd} vs {}",
+                dn[k]
+            );
+        }
+        assert_eq!(lobe_and_gradient(-l, v, n, alpha), (0.0, DVec3::ZERO, 0.0));
     }
 }
