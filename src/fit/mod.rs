@@ -46,8 +46,8 @@
 //! - **Start**: the diffuse from a closed-form Lambertian least-squares fit with `n = z`;
 //!   for each roughness start (0.05, 0.15, 0.4) the specular strength from the residual
 //!   (least squares against the lobe's shape) and the diffuse again without it; each start
-//!   runs 3 iterations and the best continues (100 at most, until the cost falls by less
-//!   than a relative 1e-6 per step). The normal starts at `z`.
+//!   takes one iteration and the best continues (100 at most, until the cost falls by
+//!   less than a relative 1e-5 per step). The normal starts at `z`.
 //! - **Jacobian**: analytic ([`crate::ward::lobe_and_gradient`]).
 //!
 //! The per-texel residual [`WardFit::rms`] is the relative RMS error of the linear values,
@@ -59,9 +59,10 @@
 //! them can be fitted by a lobe much narrower than the spacing, which matches the
 //! samples and spikes at directions between them: on a synthetic leather captured with
 //! `tac7-30`, about 3% of the texels reach alpha 0.01, and against a `tac7-45` capture of
-//! the same material (half its turntable angles are new) the relative RMS error is 9.5
-//! instead of 0.23, from those texels alone (the median texel's error is the same).
-//! [`FitOptions::alpha_min`] 0.05 removes that (0.234 on both).
+//! the same material (half its turntable angles are new) the relative RMS error is 6.5
+//! instead of 0.23, from those texels alone (the median texel's error is 0.18 on both).
+//! [`FitOptions::alpha_min`] 0.05 removes that (0.233 on its own samples, 0.234 on the
+//! other capture's).
 
 pub mod file;
 pub mod lm;

@@ -35,9 +35,9 @@ pub const TILT_MAX: f64 = 1.732_050_807_568_877_2;
 /// The roughness starts; each runs [`START_ITERATIONS`], the best continues.
 pub const ALPHA_STARTS: [f64; 3] = [0.05, 0.15, 0.4];
 /// Iterations each start gets before the best is kept.
-pub const START_ITERATIONS: usize = 3;
+pub const START_ITERATIONS: usize = 1;
 /// The relative cost decrease below which a run stops.
-pub const COST_TOLERANCE: f64 = 1e-6;
+pub const COST_TOLERANCE: f64 = 1e-5;
 /// Iterations of the final run.
 pub const MAX_ITERATIONS: usize = 100;
 /// The log-domain offset, as a fraction of the texel's mean measured value.
