@@ -2,7 +2,8 @@
 //!
 //! Synthesize a leather class, leave one material out, learn the basis from the others,
 //! simulate a `tac7-30` capture of the held-out one with shot noise, reconstruct it (auto
-//! backend, automatic lambda), fit the scanner vendor's Ward SVBRDF to the same capture,
+//! backend, automatic lambda), fit the scanner vendor's Ward SVBRDF to the same capture
+//! (and, for scale, the Ward fit without normals and a Lambertian fit),
 //! and score both against the held-out material's exact model in image space, with the
 //! basis's oracle (the held-out BTF projected onto the basis) as the floor. Writes
 //! `report.json`, `report.md` and the intermediate files into one folder.
@@ -127,8 +128,12 @@ pub struct DemoReport {
     pub held_out: String,
     /// The BTF reconstruction.
     pub btf: Scored,
-    /// The Ward SVBRDF fit of the same capture.
+    /// The Ward SVBRDF fit (with per-texel normals) of the same capture.
     pub ward: Option<Scored>,
+    /// The Ward fit with the normal fixed to z.
+    pub ward_no_normal: Option<Scored>,
+    /// A Lambertian fit (diffuse only).
+    pub lambert: Option<Scored>,
     /// The held-out BTF projected onto the basis: the best the basis can do.
     pub oracle: Scored,
     /// The weights.
@@ -242,8 +247,7 @@ pub fn run(
     rec.btf
         .write(&dir.join("reconstruction.btf"))
         .map_err(stage("reconstruct"))?;
-    lap("reconstruct", &mut t);
-    // 5. Scores against the exact model.
+    // 6. Scores against the exact model.
     let pairs = Pairs::Random {
         count: settings.pairs,
         seed: settings.seed,
@@ -261,14 +265,33 @@ pub fn run(
             metrics,
         })
     };
+    lap("reconstruct", &mut t);
+    // 5. The vendor's SVBRDF route on the same capture, and two simpler baselines.
+    let mut fits = Vec::new();
+    for (name, model) in [
+        ("fit ward", crate::fit::FitModel::Ward),
+        ("fit ward-no-normal", crate::fit::FitModel::WardNoNormal),
+        ("fit lambert", crate::fit::FitModel::Lambert),
+    ] {
+        let fit = crate::fit::fit_capture(&capture, model, &mut |d, n| progress(name, d, n))
+            .map_err(stage("fit-ward"))?;
+        fits.push(fit);
+    }
+    fits[0].save(&dir.join("ward")).map_err(stage("fit-ward"))?;
+    lap("fit-ward", &mut t);
     let btf = score("eval btf", &rec.btf, progress)?;
+    let ward = score("eval ward", &fits[0], progress)?;
+    let ward_no_normal = score("eval ward-no-normal", &fits[1], progress)?;
+    let lambert = score("eval lambert", &fits[2], progress)?;
     let oracle_btf = projection(&basis, &held_btf).map_err(stage("eval"))?;
     let oracle = score("eval oracle", &oracle_btf, progress)?;
     lap("eval", &mut t);
     let report = DemoReport {
         held_out: format!("leather-{:02}", held + 1),
         btf,
-        ward: None,
+        ward: Some(ward),
+        ward_no_normal: Some(ward_no_normal),
+        lambert: Some(lambert),
         oracle,
         lambda: LambdaReport {
             chosen: [rec.lambda.luminance, rec.lambda.color],
@@ -321,7 +344,13 @@ pub fn markdown(r: &DemoReport) -> String {
     };
     s.push_str(&row("BTF reconstruction", &r.btf.metrics));
     if let Some(w) = &r.ward {
-        s.push_str(&row("Ward SVBRDF fit", &w.metrics));
+        s.push_str(&row("Ward SVBRDF fit (with normals)", &w.metrics));
+    }
+    if let Some(w) = &r.ward_no_normal {
+        s.push_str(&row("Ward fit without normals", &w.metrics));
+    }
+    if let Some(w) = &r.lambert {
+        s.push_str(&row("Lambertian fit", &w.metrics));
     }
     s.push_str(&row(
         "oracle (projection onto the basis)",

@@ -127,6 +127,9 @@ fn mismatched_inputs_are_clear_errors() {
     std::fs::write(&junk, "hello").unwrap();
     btfgpu_fails(
         &["eval", "--reference", s(&junk), "--candidate", s(&a)],
-        &["junk.txt", "not a DFMF .btf or a btfgpu material JSON"],
+        &[
+            "junk.txt",
+            "not a DFMF .btf, a btfgpu material JSON or a Ward fit folder",
+        ],
     );
 }

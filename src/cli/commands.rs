@@ -26,6 +26,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Synth(a) => synth_cmd(&a),
         Command::Eval(a) => eval_cmd(&a),
         Command::Capture(a) => capture_cmd(&a),
+        Command::FitWard(a) => super::fit_ward::fit_ward_cmd(&a),
         Command::Bench(BenchCommand::Reconstruct {
             size,
             rank,

@@ -89,6 +89,30 @@ impl Appearance for crate::synth::Material {
     }
 }
 
+impl Appearance for crate::fit::WardFit {
+    fn size(&self) -> (usize, usize) {
+        (self.width, self.height)
+    }
+
+    fn render_view(
+        &self,
+        view: Direction,
+        lights: &[Direction],
+    ) -> Result<Vec<Vec<[f32; 3]>>, EvalError> {
+        let v = view.to_vec();
+        Ok(lights
+            .iter()
+            .map(|l| {
+                let l = l.to_vec();
+                self.texels
+                    .iter()
+                    .map(|p| p.eval(v, l).map(|x| x as f32))
+                    .collect()
+            })
+            .collect())
+    }
+}
+
 /// Which view-light pairs to evaluate.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Pairs {

@@ -134,6 +134,8 @@ pub enum Subject {
     Btf(Box<FactorizedBtf>),
     /// A synthetic material, rendered exactly.
     Material(crate::synth::Material),
+    /// An SVBRDF fit (`btfgpu fit-ward`'s folder).
+    Ward(crate::fit::WardFit),
 }
 
 impl Subject {
@@ -146,8 +148,11 @@ impl Subject {
                 crate::synth::MaterialSpec::load(path)
                     .map_err(|e| EvalError::Shape(e.to_string()))?,
             ))),
+            FileKind::Folder => Ok(Subject::Ward(
+                crate::fit::WardFit::load(path).map_err(|e| EvalError::Shape(e.to_string()))?,
+            )),
             _ => Err(EvalError::Shape(format!(
-                "{}: not a DFMF .btf or a btfgpu material JSON",
+                "{}: not a DFMF .btf, a btfgpu material JSON or a Ward fit folder",
                 path.display()
             ))),
         }
@@ -158,6 +163,7 @@ impl Subject {
         match self {
             Subject::Btf(_) => "btf",
             Subject::Material(_) => "material",
+            Subject::Ward(_) => "ward",
         }
     }
 
@@ -166,6 +172,7 @@ impl Subject {
         match self {
             Subject::Btf(b) => b.as_ref(),
             Subject::Material(m) => m,
+            Subject::Ward(w) => w,
         }
     }
 }
