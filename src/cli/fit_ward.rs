@@ -8,7 +8,7 @@ use anyhow::{Context, Result};
 use clap::ValueEnum;
 
 use btfgpu::capture::Capture;
-use btfgpu::fit::{fit_capture_with, FitModel, FitOptions, WardFit, ALPHA_MIN};
+use btfgpu::fit::{fit_capture_with, FitModel, FitOptions, WardFit, ALPHA_MIN, DEFAULT_ALPHA_MIN};
 
 use super::progress::{bar, report_resources};
 
@@ -47,7 +47,7 @@ pub struct FitWardArgs {
     pub model: FitModelArg,
     /// Smallest roughness fitted (0.01 to 1). The scanner's directions are tens of
     /// degrees apart; 0.05 keeps texels from fitting lobes that spike between them.
-    #[arg(long, default_value_t = ALPHA_MIN, value_name = "ALPHA")]
+    #[arg(long, default_value_t = DEFAULT_ALPHA_MIN, value_name = "ALPHA")]
     pub alpha_min: f64,
     /// Print time and peak memory at the end.
     #[arg(long, short = 'v')]

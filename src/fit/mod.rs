@@ -81,7 +81,8 @@ use crate::output::OutputError;
 use crate::solve::{SolveError, Stack};
 
 pub use texel::{
-    ALPHA_MAX, ALPHA_MIN, ALPHA_STARTS, HUBER_DELTA, LOG_EPS_FRACTION, SPECULAR_MAX, TILT_MAX,
+    ALPHA_MAX, ALPHA_MIN, ALPHA_STARTS, DEFAULT_ALPHA_MIN, HUBER_DELTA, LOG_EPS_FRACTION,
+    SPECULAR_MAX, TILT_MAX,
 };
 
 /// Errors of fitting, saving or loading a Ward fit.
@@ -298,17 +299,17 @@ fn to_params(p: &[f64; texel::N], model: FitModel) -> WardParams {
 /// Settings of a fit beyond the model.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FitOptions {
-    /// Smallest roughness fitted, in `[ALPHA_MIN, ALPHA_MAX]` (default [`ALPHA_MIN`],
-    /// 0.01). The sparse directions of a TAC7-style scanner cannot tell lobes much
-    /// narrower than their spacing apart; 0.05 keeps a few texels from fitting spikes
-    /// between the sampled directions (see the module documentation).
+    /// Smallest roughness fitted, in `[ALPHA_MIN, ALPHA_MAX]` (default
+    /// [`DEFAULT_ALPHA_MIN`], 0.05). The sparse directions of a TAC7-style scanner cannot
+    /// tell lobes much narrower than their spacing apart; 0.05 keeps a few texels from
+    /// fitting spikes between the sampled directions (see the module documentation).
     pub alpha_min: f64,
 }
 
 impl Default for FitOptions {
     fn default() -> Self {
         Self {
-            alpha_min: ALPHA_MIN,
+            alpha_min: DEFAULT_ALPHA_MIN,
         }
     }
 }
