@@ -483,16 +483,13 @@ fn case_06_synth_writes_its_class_atomically() {
 #[test]
 fn case_07_an_interrupt_removes_partial_outputs() {
     let root = scratch("bad-07");
-    let mat = small_btf(&root, "m.btf", 7);
-    let set_file = root.join("set.json");
-    let set = ubo_subset(10);
-    let pairs: Vec<[f64; 2]> = set
-        .as_slice()
-        .iter()
-        .map(|d| [d.theta.to_degrees(), d.phi.to_degrees()])
-        .collect();
-    std::fs::write(&set_file, serde_json::to_string(&pairs).unwrap()).unwrap();
-    let device = format!("dense:{}", s(&set_file));
+    // A capture of every UBO2003 pair (6,561 images): long enough to interrupt.
+    let set = DirectionSet::ubo2003();
+    let mat = root.join("m.btf");
+    random_btf(&set, &set, 8, 8, [2, 2, 2], Scalar::F32, 7)
+        .write(&mat)
+        .unwrap();
+    let device = "dense:ubo2003".to_string();
     let cap = root.join("cap");
     let st = interrupt_when_partial(
         &[

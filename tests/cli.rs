@@ -259,6 +259,8 @@ fn every_command_has_help() {
         "eval",
         "bench",
         "example",
+        "fit-ward",
+        "demo",
     ] {
         let out = btfgpu_ok(&[cmd, "--help"]);
         assert!(out.contains("Usage"), "{cmd}: {out}");
