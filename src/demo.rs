@@ -294,10 +294,10 @@ pub fn run(
         lambert: Some(lambert),
         oracle,
         lambda: LambdaReport {
-            chosen: [rec.lambda.luminance, rec.lambda.color],
-            choice: rec.lambda_choice.clone(),
+            chosen: [rec.report.lambda.luminance, rec.report.lambda.color],
+            choice: rec.report.lambda_choice.clone(),
         },
-        backend: rec.backend.clone(),
+        backend: rec.report.backend.clone(),
         sizes: Sizes {
             materials: n,
             texels: settings.size,

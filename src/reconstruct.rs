@@ -135,24 +135,13 @@ pub enum Backend {
     Cpu,
 }
 
-/// The result of [`reconstruct_capture`].
+/// The result of [`reconstruct_capture`]: the BTF in memory and the same report a
+/// streamed reconstruction gives.
 pub struct Reconstruction {
     /// The reconstructed BTF (basis as `U`, coefficients as `SxV`).
     pub btf: FactorizedBtf,
-    /// Texels solved on their own (some sample invalid), per channel.
-    pub flagged: [FlaggedCounts; 3],
-    /// What ran: "cpu (faer)" or the adapter's description.
-    pub backend: String,
-    /// Why `Auto` fell back to the CPU, if it did.
-    pub notice: Option<String>,
-    /// The sample mapping.
-    pub sampling: Sampling,
-    /// What the user should know about the result (e.g. no color samples).
-    pub warnings: Vec<String>,
-    /// The weights used.
-    pub lambda: Lambda,
-    /// How they were chosen, when automatically.
-    pub lambda_choice: Option<LambdaChoice>,
+    /// What ran and how (flagged texels, backend, sampling, lambda, warnings).
+    pub report: StreamedReconstruction,
 }
 
 /// Loads every image of a capture (in parallel) into a [`Stack`].
@@ -164,7 +153,8 @@ pub fn load_stack(capture: &Capture) -> Result<Stack, ReconstructError> {
     Ok(Stack::new(images)?)
 }
 
-/// What a streamed reconstruction reports.
+/// What a reconstruction reports (streamed into a file, or in memory through
+/// [`Reconstruction::report`]).
 pub struct StreamedReconstruction {
     /// Texels solved on their own (some sample invalid), per channel.
     pub flagged: [FlaggedCounts; 3],
@@ -255,6 +245,54 @@ fn run(
     Ok((counts, solver.describe(), notice))
 }
 
+/// A problem ready to solve: the sampling, the loaded images and the resolved weights.
+struct Prepared {
+    sampling: Sampling,
+    stack: Stack,
+    lambda: Lambda,
+    lambda_choice: Option<LambdaChoice>,
+}
+
+/// Maps and loads the capture and resolves the weights; given weights are checked before
+/// the images are loaded.
+fn prepare(
+    basis: &Basis,
+    capture: &Capture,
+    setting: LambdaSetting,
+) -> Result<Prepared, ReconstructError> {
+    if let LambdaSetting::Given(l) = setting {
+        l.check()?;
+    }
+    let sampling = Sampling::new(&capture.manifest.images, basis)?;
+    let stack = load_stack(capture)?;
+    let (lambda, lambda_choice) = resolve_lambda(setting, basis, &stack, &sampling)?;
+    Ok(Prepared {
+        sampling,
+        stack,
+        lambda,
+        lambda_choice,
+    })
+}
+
+impl Prepared {
+    /// The report of the solved problem.
+    fn report(
+        self,
+        capture: &Capture,
+        (flagged, backend, notice): ([FlaggedCounts; 3], String, Option<String>),
+    ) -> StreamedReconstruction {
+        StreamedReconstruction {
+            flagged,
+            backend,
+            notice,
+            warnings: warnings(capture, &self.sampling),
+            sampling: self.sampling,
+            lambda: self.lambda,
+            lambda_choice: self.lambda_choice,
+        }
+    }
+}
+
 /// Reconstructs a capture straight into a `.btf` file: coefficients stream to the DFMF
 /// writer chunk by chunk, so host memory holds the images and one chunk, not the result.
 /// The file appears only when complete.
@@ -267,23 +305,17 @@ pub fn reconstruct_capture_to_file(
     out: &std::path::Path,
     progress: &mut dyn FnMut(usize),
 ) -> Result<StreamedReconstruction, ReconstructError> {
-    let setting = lambda.into();
-    if let LambdaSetting::Given(l) = setting {
-        l.check()?;
-    }
-    let sampling = Sampling::new(&capture.manifest.images, basis)?;
-    let stack = load_stack(capture)?;
-    let (lambda, lambda_choice) = resolve_lambda(setting, basis, &stack, &sampling)?;
+    let p = prepare(basis, capture, lambda.into())?;
     let m = &capture.manifest;
     let empty: [Coefficients; 3] =
         [0, 1, 2].map(|c| faer::Mat::<f32>::zeros(basis.channels[c].rank(), 0));
     let skeleton = to_btf(basis, m.width, m.height, &empty, scalar);
     let mut writer = StreamWriter::create(out, &skeleton)?;
-    let (flagged, backend, notice) = run(
+    let ran = run(
         basis,
-        &stack,
-        &sampling,
-        lambda,
+        &p.stack,
+        &p.sampling,
+        p.lambda,
         backend,
         progress,
         &mut |t0, chunk| {
@@ -299,15 +331,7 @@ pub fn reconstruct_capture_to_file(
         },
     )?;
     writer.finish()?;
-    Ok(StreamedReconstruction {
-        flagged,
-        backend,
-        notice,
-        warnings: warnings(capture, &sampling),
-        sampling,
-        lambda,
-        lambda_choice,
-    })
+    Ok(p.report(capture, ran))
 }
 
 /// Reconstructs a capture with a basis: maps the images to the basis directions, loads
@@ -320,34 +344,31 @@ pub fn reconstruct_capture(
     scalar: Scalar,
     progress: &mut dyn FnMut(usize),
 ) -> Result<Reconstruction, ReconstructError> {
-    let setting = lambda.into();
-    if let LambdaSetting::Given(l) = setting {
-        l.check()?;
-    }
-    let sampling = Sampling::new(&capture.manifest.images, basis)?;
-    let stack = load_stack(capture)?;
-    let (lambda, lambda_choice) = resolve_lambda(setting, basis, &stack, &sampling)?;
+    let mut p = prepare(basis, capture, lambda.into())?;
     let ranks = [0, 1, 2].map(|c| basis.channels[c].rank());
-    let mut name = String::new();
-    let mut notice = None;
-    let (coef, flagged) = crate::solve::assemble(ranks, stack.texels, |sink| {
-        let (counts, n, no) = run(basis, &stack, &sampling, lambda, backend, progress, sink)?;
-        name = n;
-        notice = no;
+    let mut ran = None;
+    let (coef, flagged) = crate::solve::assemble(ranks, p.stack.texels, |sink| {
+        let r = run(
+            basis,
+            &p.stack,
+            &p.sampling,
+            p.lambda,
+            backend,
+            progress,
+            sink,
+        )?;
+        let counts = r.0;
+        ran = Some(r);
         Ok(counts)
     })?;
-    drop(stack);
+    // The images are not needed any more; the BTF is built from the coefficients.
+    p.stack.images = Vec::new();
     let m = &capture.manifest;
     let btf = to_btf(basis, m.width, m.height, &coef, scalar);
+    let (_, name, notice) = ran.expect("run returned");
     Ok(Reconstruction {
         btf,
-        flagged,
-        backend: name,
-        notice,
-        warnings: warnings(capture, &sampling),
-        sampling,
-        lambda,
-        lambda_choice,
+        report: p.report(capture, (flagged, name, notice)),
     })
 }
 
@@ -442,15 +463,13 @@ pub fn sidecar_path(out: &std::path::Path) -> std::path::PathBuf {
     std::path::PathBuf::from(s)
 }
 
-/// Hex SHA-256 of a file.
-fn sha256_file(path: &std::path::Path) -> Result<String, ReconstructError> {
+/// Hex SHA-256 of bytes.
+fn sha256_hex(bytes: &[u8]) -> String {
     use sha2::Digest;
-    let bytes = std::fs::read(path).map_err(|e| crate::output::OutputError::Io {
-        path: path.display().to_string(),
-        message: crate::output::io_message(&e),
-    })?;
-    let d = sha2::Sha256::digest(&bytes);
-    Ok(d.iter().map(|b| format!("{b:02x}")).collect())
+    sha2::Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }
 
 /// The whole `reconstruct` command: refuses unsafe outputs (the `.btf` and its sidecar),
@@ -474,8 +493,13 @@ pub fn reconstruct_files(
         check_not_input(o, &[basis_path, capture_path])?;
     }
     let setting = lambda.into();
-    let basis = Basis::load(basis_path)?;
-    let sha256 = sha256_file(basis_path)?;
+    // The basis is read once: hashed and parsed from the same bytes.
+    let bytes = std::fs::read(basis_path).map_err(|source| crate::basis::BasisError::Io {
+        path: basis_path.display().to_string(),
+        source,
+    })?;
+    let sha256 = sha256_hex(&bytes);
+    let basis = Basis::from_bytes(&bytes, &basis_path.display().to_string())?;
     let capture = Capture::open(capture_path)?;
     let rec =
         reconstruct_capture_to_file(&basis, &capture, setting, backend, scalar, out, progress)?;

@@ -59,7 +59,7 @@ fn check_class(class: Class, held_out_seed: u64) {
         )
         .unwrap();
         let m = compare_images(&truth, &rec.btf, &set, &set, pairs, &mut |_, _| {}).unwrap();
-        (m.rel_rmse, rec.lambda)
+        (m.rel_rmse, rec.report.lambda)
     };
     let (auto_err, auto) = error(LambdaSetting::Auto(AutoLambda::default()));
     // The grid: 7 x 7 log-spaced weights over five decades around the basis's scale.
