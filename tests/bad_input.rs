@@ -86,6 +86,24 @@ fn fixture(root: &Path, with_rgb: bool) -> Fixture {
     }
 }
 
+/// A dense rgb capture of 2 views x 2 lights in `root/dense`.
+fn dense_capture(root: &Path) -> PathBuf {
+    let dense = root.join("dense");
+    let mut w = CaptureWriter::new(&dense, W, H, Scalar::F16).unwrap();
+    for v in [0.0, 30.0] {
+        for l in [10.0, 50.0] {
+            w.add(
+                Kind::Rgb,
+                Direction::from_degrees(v, 0.0),
+                Direction::from_degrees(l, 90.0),
+                &rgb(0.3),
+            )
+            .unwrap();
+        }
+    }
+    w.finish().unwrap()
+}
+
 fn reconstruct_args<'a>(f: &'a Fixture, out: &'a Path) -> Vec<&'a str> {
     vec![
         "reconstruct",
@@ -207,20 +225,7 @@ fn case_02_an_output_equal_to_or_inside_an_input_is_refused() {
         &["a.btf", "would overwrite the input"],
     );
     // A dense capture for compress.
-    let dense = root.join("dense");
-    let mut w = CaptureWriter::new(&dense, W, H, Scalar::F16).unwrap();
-    for v in [0.0, 30.0] {
-        for l in [10.0, 50.0] {
-            w.add(
-                Kind::Rgb,
-                Direction::from_degrees(v, 0.0),
-                Direction::from_degrees(l, 90.0),
-                &rgb(0.3),
-            )
-            .unwrap();
-        }
-    }
-    w.finish().unwrap();
+    let dense = dense_capture(&root);
     let dense_manifest = std::fs::read(dense.join(MANIFEST)).unwrap();
     btfgpu_fails(
         &[
@@ -276,20 +281,7 @@ fn case_03_component_counts_are_capped_by_the_data_rank() {
         .len();
     assert!(size < 2_000_000, "{size} bytes");
     // compress -c 1000 of a 4-row dense capture stores 4.
-    let dense = root.join("dense");
-    let mut w = CaptureWriter::new(&dense, W, H, Scalar::F16).unwrap();
-    for v in [0.0, 30.0] {
-        for l in [10.0, 50.0] {
-            w.add(
-                Kind::Rgb,
-                Direction::from_degrees(v, 0.0),
-                Direction::from_degrees(l, 90.0),
-                &rgb(0.3),
-            )
-            .unwrap();
-        }
-    }
-    w.finish().unwrap();
+    let dense = dense_capture(&root);
     let c = root.join("c.btf");
     let out = btfgpu(&["compress", s(&dense), "-c", "1000", "--out", s(&c)]);
     let err = String::from_utf8_lossy(&out.stderr);

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 
-use super::progress::{bar, report_resources};
+use super::progress::{bar, follow, report_resources};
 use super::*;
 use btfgpu::capture::{Capture, DenseLayout, Kind};
 use btfgpu::compress::{cap_components, CompressParams};
@@ -133,10 +133,7 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
         training: a.training.clone(),
     };
     let pb = bar(0, "eval");
-    let report = evaluate(&a.reference, candidate, &opts, &mut |done, total| {
-        pb.set_length(total as u64);
-        pb.set_position(done as u64);
-    })?;
+    let report = evaluate(&a.reference, candidate, &opts, &mut follow(&pb))?;
     pb.finish_and_clear();
     if a.json {
         println!("{}", serde_json::to_string(&report)?);
@@ -163,10 +160,7 @@ fn synth_cmd(a: &SynthArgs) -> Result<()> {
         grid: a.grid.clone(),
     };
     let pb = bar(0, "synth");
-    let s = write_class(&job, &a.out, &mut |done, total| {
-        pb.set_length(total as u64);
-        pb.set_position(done as u64);
-    })?;
+    let s = write_class(&job, &a.out, &mut follow(&pb))?;
     pb.finish_and_clear();
     warn_cap(
         s.components_requested,
@@ -217,13 +211,9 @@ fn capture_cmd(a: &CaptureArgs) -> Result<()> {
 }
 
 fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
-    use btfgpu::reconstruct::{reconstruct_files, sidecar_path, Backend};
+    use btfgpu::reconstruct::{reconstruct_files, sidecar_path};
     let start = Instant::now();
-    let backend = match a.backend {
-        BackendArg::Auto => Backend::Auto,
-        BackendArg::Gpu => Backend::Gpu,
-        BackendArg::Cpu => Backend::Cpu,
-    };
+    let backend = backend_of(a.backend);
     let pb = bar(prov_texels(&a.capture), "reconstruct");
     let (rec, prov) = reconstruct_files(
         &a.basis,
@@ -402,10 +392,7 @@ fn compress_cmd(a: &CompressArgs) -> Result<()> {
 
 fn example_cmd(a: &ExampleArgs) -> Result<()> {
     let pb = bar(0, "example");
-    let s = btfgpu::example::run(&a.out, a.size, a.components, &mut |done, total| {
-        pb.set_length(total as u64);
-        pb.set_position(done as u64);
-    })?;
+    let s = btfgpu::example::run(&a.out, a.size, a.components, &mut follow(&pb))?;
     pb.finish_and_clear();
     warn_cap(
         s.components_requested,

@@ -15,6 +15,14 @@ pub fn bar(len: u64, what: &str) -> ProgressBar {
     pb
 }
 
+/// A `progress(done, total)` callback that drives `pb` (its length follows `total`).
+pub fn follow(pb: &ProgressBar) -> impl FnMut(usize, usize) + '_ {
+    move |done, total| {
+        pb.set_length(total as u64);
+        pb.set_position(done as u64);
+    }
+}
+
 /// Prints elapsed time and peak memory (`--verbose`).
 pub fn report_resources(start: std::time::Instant) {
     let peak = btfgpu::peak_memory_bytes()
