@@ -97,9 +97,13 @@ pub fn end_to_end(
     let t = Instant::now();
     let basis = Basis::load(basis)?;
     let cap = Capture::open(capture)?;
-    let lambda = crate::solve::PAPER_LAMBDA;
-    let rec =
-        reconstruct_capture_to_file(&basis, &cap, lambda, backend, Scalar::F16, out, &mut |_| {})?;
+    let options = crate::reconstruct::Options {
+        lambda: crate::solve::PAPER_LAMBDA.into(),
+        backend,
+        scalar: Scalar::F16,
+        ..Default::default()
+    };
+    let rec = reconstruct_capture_to_file(&basis, &cap, &options, out, &mut |_| {})?;
     Ok((t.elapsed().as_secs_f64(), rec.backend))
 }
 

@@ -18,10 +18,10 @@ use crate::basis::{BasisLearner, Ranks};
 use crate::capture::device::Device;
 use crate::capture::Capture;
 use crate::compress::CompressParams;
-use crate::directions::DirectionSet;
+use crate::directions::{DirectionSet, Interpolation};
 use crate::eval::{compare_images, projection, ImageMetrics, Pairs};
 use crate::formats::Scalar;
-use crate::reconstruct::{reconstruct_capture, Backend};
+use crate::reconstruct::{reconstruct_capture, Backend, Options};
 use crate::solve::{AutoLambda, LambdaChoice, LambdaSetting};
 use crate::synth::simulate::{simulate, Noise, Subject};
 use crate::synth::{synthesize, Class, Material, MaterialSpec};
@@ -45,6 +45,8 @@ pub struct DemoSettings {
     pub seed: u64,
     /// Where the per-texel solve runs.
     pub backend: Backend,
+    /// How the capture's directions map onto the basis directions.
+    pub sampling: Interpolation,
 }
 
 impl Default for DemoSettings {
@@ -58,6 +60,7 @@ impl Default for DemoSettings {
             pairs: 4000,
             seed: 1,
             backend: Backend::Auto,
+            sampling: Interpolation::default(),
         }
     }
 }
@@ -238,9 +241,12 @@ pub fn run(
     let rec = reconstruct_capture(
         &basis,
         &capture,
-        LambdaSetting::Auto(AutoLambda::default()),
-        settings.backend,
-        Scalar::F16,
+        &Options {
+            lambda: LambdaSetting::Auto(AutoLambda::default()),
+            sampling: settings.sampling,
+            backend: settings.backend,
+            scalar: Scalar::F16,
+        },
         &mut |d| progress("reconstruct", d, texels),
     )
     .map_err(stage("reconstruct"))?;

@@ -5,7 +5,11 @@
 //! [`DirectionSet`] is plain data: the built-in UBO2014 (151) and UBO2003 (81) sets, or a
 //! set read from a JSON file (a list of `[theta_deg, phi_deg]` pairs). This module also
 //! owns the turntable rotation of device directions and nearest-direction lookup by angular
-//! distance.
+//! distance. [`interpolate`] owns the weights that blend neighbouring directions.
+
+pub mod interpolate;
+
+pub use interpolate::{Interpolation, Interpolator, Weights};
 
 use std::path::Path;
 

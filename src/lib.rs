@@ -36,12 +36,12 @@
 //! Reconstructing a capture with a class basis:
 //!
 //! ```no_run
-//! use btfgpu::{basis::Basis, capture::Capture, formats::dfmf::Scalar};
-//! use btfgpu::reconstruct::{reconstruct_capture, Backend};
+//! use btfgpu::{basis::Basis, capture::Capture};
+//! use btfgpu::reconstruct::{reconstruct_capture, Options};
 //! let basis = Basis::load("leather.basis".as_ref())?;
 //! let capture = Capture::open("scan".as_ref())?;
-//! let lambda = btfgpu::solve::PAPER_LAMBDA;
-//! let rec = reconstruct_capture(&basis, &capture, lambda, Backend::Auto, Scalar::F16, &mut |_| {})?;
+//! // Automatic lambda, interpolated sampling, a GPU when there is one, f16 factors.
+//! let rec = reconstruct_capture(&basis, &capture, &Options::default(), &mut |_| {})?;
 //! rec.btf.write("scan.btf".as_ref())?;
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```

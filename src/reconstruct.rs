@@ -11,6 +11,7 @@ use thiserror::Error;
 
 use crate::basis::Basis;
 use crate::capture::Capture;
+use crate::directions::Interpolation;
 use crate::formats::dfmf::{FactorizedBtf, Scalar, StreamWriter};
 use crate::gpu::{AdapterChoice, GpuContext, GpuError, Reconstructor};
 use crate::solve::{
@@ -133,6 +134,32 @@ pub enum Backend {
     Gpu,
     /// The faer reference.
     Cpu,
+}
+
+/// How a capture is reconstructed: the weights, the sampling, where the work runs and
+/// the precision of the written factors.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Options {
+    /// Given weights or the automatic choice (the default).
+    pub lambda: LambdaSetting,
+    /// How capture directions map onto the basis directions (default: barycentric
+    /// interpolation, `docs/method.md#interpolated-sampling`).
+    pub sampling: Interpolation,
+    /// Where the per-texel work runs.
+    pub backend: Backend,
+    /// Scalar type of the written factors.
+    pub scalar: Scalar,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Self {
+            lambda: LambdaSetting::Auto(crate::solve::AutoLambda::default()),
+            sampling: Interpolation::default(),
+            backend: Backend::Auto,
+            scalar: Scalar::F16,
+        }
+    }
 }
 
 /// The result of [`reconstruct_capture`]: the BTF in memory and the same report a
@@ -259,11 +286,12 @@ fn prepare(
     basis: &Basis,
     capture: &Capture,
     setting: LambdaSetting,
+    rule: Interpolation,
 ) -> Result<Prepared, ReconstructError> {
     if let LambdaSetting::Given(l) = setting {
         l.check()?;
     }
-    let sampling = Sampling::new(&capture.manifest.images, basis)?;
+    let sampling = Sampling::with_rule(&capture.manifest.images, basis, rule)?;
     let stack = load_stack(capture)?;
     let (lambda, lambda_choice) = resolve_lambda(setting, basis, &stack, &sampling)?;
     Ok(Prepared {
@@ -299,13 +327,12 @@ impl Prepared {
 pub fn reconstruct_capture_to_file(
     basis: &Basis,
     capture: &Capture,
-    lambda: impl Into<LambdaSetting>,
-    backend: Backend,
-    scalar: Scalar,
+    options: &Options,
     out: &std::path::Path,
     progress: &mut dyn FnMut(usize),
 ) -> Result<StreamedReconstruction, ReconstructError> {
-    let p = prepare(basis, capture, lambda.into())?;
+    let (backend, scalar) = (options.backend, options.scalar);
+    let p = prepare(basis, capture, options.lambda, options.sampling)?;
     let m = &capture.manifest;
     let empty: [Coefficients; 3] =
         [0, 1, 2].map(|c| faer::Mat::<f32>::zeros(basis.channels[c].rank(), 0));
@@ -339,12 +366,11 @@ pub fn reconstruct_capture_to_file(
 pub fn reconstruct_capture(
     basis: &Basis,
     capture: &Capture,
-    lambda: impl Into<LambdaSetting>,
-    backend: Backend,
-    scalar: Scalar,
+    options: &Options,
     progress: &mut dyn FnMut(usize),
 ) -> Result<Reconstruction, ReconstructError> {
-    let mut p = prepare(basis, capture, lambda.into())?;
+    let (backend, scalar) = (options.backend, options.scalar);
+    let mut p = prepare(basis, capture, options.lambda, options.sampling)?;
     let ranks = [0, 1, 2].map(|c| basis.channels[c].rank());
     let mut ran = None;
     let (coef, flagged) = crate::solve::assemble(ranks, p.stack.texels, |sink| {
@@ -446,8 +472,9 @@ pub struct LambdaProvenance {
 /// The sampling of a [`Provenance`].
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct SamplingProvenance {
-    /// `nearest`: each image at its nearest basis view and light.
-    pub method: &'static str,
+    /// `nearest` (each image at its nearest basis view and light), `barycentric` or
+    /// `idw-K` (a weighted combination of neighbouring basis rows).
+    pub method: String,
     /// Y samples.
     pub y_samples: usize,
     /// U (and V) samples.
@@ -475,14 +502,11 @@ fn sha256_hex(bytes: &[u8]) -> String {
 /// The whole `reconstruct` command: refuses unsafe outputs (the `.btf` and its sidecar),
 /// loads the basis and the capture, reconstructs into `out`, and writes the provenance
 /// sidecar `OUT.btf.json` beside it.
-#[allow(clippy::too_many_arguments)] // the files, the three settings, progress
 pub fn reconstruct_files(
     basis_path: &std::path::Path,
     capture_path: &std::path::Path,
     out: &std::path::Path,
-    lambda: impl Into<LambdaSetting>,
-    backend: Backend,
-    scalar: Scalar,
+    options: &Options,
     progress: &mut dyn FnMut(usize),
 ) -> Result<(StreamedReconstruction, Provenance), ReconstructError> {
     use crate::output::{check_not_input, check_target};
@@ -492,7 +516,7 @@ pub fn reconstruct_files(
         check_target(o)?;
         check_not_input(o, &[basis_path, capture_path])?;
     }
-    let setting = lambda.into();
+    let setting = options.lambda;
     // The basis is read once: hashed and parsed from the same bytes.
     let bytes = std::fs::read(basis_path).map_err(|source| crate::basis::BasisError::Io {
         path: basis_path.display().to_string(),
@@ -501,8 +525,7 @@ pub fn reconstruct_files(
     let sha256 = sha256_hex(&bytes);
     let basis = Basis::from_bytes(&bytes, &basis_path.display().to_string())?;
     let capture = Capture::open(capture_path)?;
-    let rec =
-        reconstruct_capture_to_file(&basis, &capture, setting, backend, scalar, out, progress)?;
+    let rec = reconstruct_capture_to_file(&basis, &capture, options, out, progress)?;
     let m = &capture.manifest;
     let prov = Provenance {
         format: "btfgpu-provenance",
@@ -531,13 +554,13 @@ pub fn reconstruct_files(
             choice: rec.lambda_choice.clone(),
         },
         sampling: SamplingProvenance {
-            method: "nearest",
+            method: rec.sampling.rule.name(),
             y_samples: rec.sampling.len(0),
             color_samples: rec.sampling.len(1),
             max_mapping_degrees: rec.sampling.max_distance_deg,
         },
         backend: rec.backend.clone(),
-        scalar_size: scalar.size(),
+        scalar_size: options.scalar.size(),
         flagged: rec.flagged.map(|f| [f.partial, f.empty]),
         warnings: rec.warnings.clone(),
         seconds: start.elapsed().as_secs_f64(),

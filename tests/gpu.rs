@@ -8,6 +8,7 @@ mod common;
 
 use btfgpu::basis::{Basis, BasisChannel};
 use btfgpu::capture::{Entry, Kind};
+use btfgpu::directions::{Direction, Interpolation};
 use btfgpu::gpu::gather::{GatherBuffers, GatherKernel, GatherParams, FLAG_C, FLAG_Y};
 use btfgpu::gpu::matmul::{pack_a, MatmulKernel, MatmulParams, Tile, DEFAULT_TILE};
 use btfgpu::gpu::{
@@ -348,46 +349,67 @@ fn masked_and_empty_texels_match_per_texel_solve() {
             pl[7] = f32::NAN;
         }
     }
-    let sampling = Sampling::new(&p.entries, &p.basis).unwrap();
-    let opts = ReconstructorOptions {
-        poison_outputs: true,
-        ..Default::default()
-    };
-    let rec = Reconstructor::with_options(&ctx.device, &ctx.queue, &p.basis, opts);
-    let (gpu, counts) = rec
-        .reconstruct(&p.stack, &sampling, lambda, &mut |_| {})
-        .unwrap();
-    assert!(counts[0].partial > 50, "{counts:?}");
-    assert_eq!(counts[0].empty, 1);
-    assert_eq!(counts[1].empty, 1);
-    for c in 0..3 {
-        for j in 0..gpu[c].nrows() {
-            assert_eq!(gpu[c][(j, 7)], 0.0, "empty texel gets zero coefficients");
-        }
+    // Images a few degrees off the basis directions, so that interpolated sampling
+    // blends several basis rows per sample.
+    for e in &mut p.entries {
+        e.view = Direction::new(e.view.theta + 2f64.to_radians(), e.view.phi + 0.05);
+        e.light = Direction::new(e.light.theta + 1f64.to_radians(), e.light.phi - 0.04);
     }
-    // Each texel against its own normal equations, written out plainly.
-    for t in [0usize, 3, 150, 299] {
+    for rule in [Interpolation::Nearest, Interpolation::Barycentric] {
+        let sampling = Sampling::with_rule(&p.entries, &p.basis, rule).unwrap();
+        if rule == Interpolation::Barycentric {
+            assert!(sampling.taps.iter().any(|t| t.len() > 1), "{rule:?}");
+        }
+        let opts = ReconstructorOptions {
+            poison_outputs: true,
+            ..Default::default()
+        };
+        let rec = Reconstructor::with_options(&ctx.device, &ctx.queue, &p.basis, opts);
+        let (gpu, counts) = rec
+            .reconstruct(&p.stack, &sampling, lambda, &mut |_| {})
+            .unwrap();
+        assert!(counts[0].partial > 50, "{counts:?}");
+        assert_eq!(counts[0].empty, 1);
+        assert_eq!(counts[1].empty, 1);
         for c in 0..3 {
-            let bu = &p.basis.channels[c].u;
-            let valid: Vec<(usize, f64)> = sampling.images[c]
-                .iter()
-                .zip(&sampling.rows[c])
-                .filter_map(|(&img, &row)| {
-                    btfgpu::solve::encoded(&p.stack, img, c, t).map(|v| (row, v))
-                })
-                .collect();
-            let k = bu.ncols();
-            let a = Mat::<f64>::from_fn(valid.len(), k, |i, j| bu[(valid[i].0, j)]);
-            let b = Mat::<f64>::from_fn(valid.len(), 1, |i, _| valid[i].1);
-            let l = lambda.of(c);
-            let g = a.transpose() * &a
-                + Mat::<f64>::from_fn(k, k, |i, j| if i == j { l * l } else { 0.0 });
-            let rhs = a.transpose() * &b;
-            let x = g.partial_piv_lu().solve(&rhs);
-            let got: Vec<f32> = (0..k).map(|j| gpu[c][(j, t)]).collect();
-            let want: Vec<f64> = (0..k).map(|j| x[(j, 0)]).collect();
-            let e = rel_err(&got, &want);
-            assert!(e <= 1e-4, "texel {t} channel {c}: {e:e}");
+            for j in 0..gpu[c].nrows() {
+                assert_eq!(gpu[c][(j, 7)], 0.0, "empty texel gets zero coefficients");
+            }
+        }
+        // Each texel against its own normal equations, written out plainly: the row of a
+        // sample is the weighted sum of the basis rows of its image's taps.
+        for t in [0usize, 3, 150, 299] {
+            for c in 0..3 {
+                let bu = &p.basis.channels[c].u;
+                let k = bu.ncols();
+                let valid: Vec<(Vec<f64>, f64)> = sampling.images[c]
+                    .iter()
+                    .filter_map(|&img| {
+                        btfgpu::solve::encoded(&p.stack, img, c, t).map(|v| {
+                            let row = (0..k)
+                                .map(|j| {
+                                    sampling.taps[img]
+                                        .iter()
+                                        .map(|&(r, w)| w * bu[(r, j)])
+                                        .sum()
+                                })
+                                .collect();
+                            (row, v)
+                        })
+                    })
+                    .collect();
+                let a = Mat::<f64>::from_fn(valid.len(), k, |i, j| valid[i].0[j]);
+                let b = Mat::<f64>::from_fn(valid.len(), 1, |i, _| valid[i].1);
+                let l = lambda.of(c);
+                let g = a.transpose() * &a
+                    + Mat::<f64>::from_fn(k, k, |i, j| if i == j { l * l } else { 0.0 });
+                let rhs = a.transpose() * &b;
+                let x = g.partial_piv_lu().solve(&rhs);
+                let got: Vec<f32> = (0..k).map(|j| gpu[c][(j, t)]).collect();
+                let want: Vec<f64> = (0..k).map(|j| x[(j, 0)]).collect();
+                let e = rel_err(&got, &want);
+                assert!(e <= 1e-4, "{rule:?} texel {t} channel {c}: {e:e}");
+            }
         }
     }
 }

@@ -1,7 +1,8 @@
 //! `--lambda auto` against ground truth: on held-out synthetic materials of two classes
 //! (leave-one-out, a `tac7-30` capture with shot noise), the automatically chosen weights
 //! give an image-space error (linear RGB relative RMSE, as `eval` reports it) within 5% of
-//! the best weights of a 2-D log grid over LY x LC found with the ground truth.
+//! the best weights of a 2-D log grid over LY x LC found with the ground truth; and at
+//! each one's best grid weights, interpolated sampling beats the nearest mapping.
 
 mod common;
 
@@ -9,10 +10,10 @@ use btfgpu::basis::{BasisLearner, Ranks};
 use btfgpu::capture::device::Device;
 use btfgpu::capture::Capture;
 use btfgpu::compress::CompressParams;
-use btfgpu::directions::DirectionSet;
+use btfgpu::directions::{DirectionSet, Interpolation};
 use btfgpu::eval::{compare_images, Pairs};
 use btfgpu::formats::dfmf::Scalar;
-use btfgpu::reconstruct::{reconstruct_capture, Backend};
+use btfgpu::reconstruct::{reconstruct_capture, Backend, Options};
 use btfgpu::solve::{AutoLambda, Lambda, LambdaSetting};
 use btfgpu::synth::simulate::{simulate, Noise, Subject};
 use btfgpu::synth::{synthesize, Class, Material, MaterialSpec};
@@ -48,41 +49,64 @@ fn check_class(class: Class, held_out_seed: u64) {
         count: 1500,
         seed: 3,
     };
-    let error = |setting: LambdaSetting| -> (f64, Lambda) {
-        let rec = reconstruct_capture(
-            &basis,
-            &capture,
-            setting,
-            Backend::Cpu,
-            Scalar::F32,
-            &mut |_| {},
-        )
-        .unwrap();
+    let error_with = |setting: LambdaSetting, sampling: Interpolation| -> (f64, Lambda) {
+        let options = Options {
+            lambda: setting,
+            sampling,
+            backend: Backend::Cpu,
+            scalar: Scalar::F32,
+        };
+        let rec = reconstruct_capture(&basis, &capture, &options, &mut |_| {}).unwrap();
         let m = compare_images(&truth, &rec.btf, &set, &set, pairs, &mut |_, _| {}).unwrap();
         (m.rel_rmse, rec.report.lambda)
     };
+    // The default sampling (interpolated) is the one auto is held to.
+    let error = |setting: LambdaSetting| error_with(setting, Options::default().sampling);
     let (auto_err, auto) = error(LambdaSetting::Auto(AutoLambda::default()));
     // The grid: 7 x 7 log-spaced weights over five decades around the basis's scale.
     let top = basis.channels[0].sigma[0];
     let grid: Vec<f64> = (0..7)
         .map(|i| top * 10f64.powf(-4.5 + 0.75 * i as f64))
         .collect();
-    let mut best = (f64::INFINITY, 0.0, 0.0);
-    for &ly in &grid {
-        for &lc in &grid {
-            let (e, _) = error(LambdaSetting::Given(Lambda {
-                luminance: ly,
-                color: lc,
-            }));
-            eprintln!(
-                "{} grid LY {ly:.3e} LC {lc:.3e}: rel RMSE {e:.4}",
-                class.name()
-            );
-            if e < best.0 {
-                best = (e, ly, lc);
+    let best_of = |sampling: Interpolation| {
+        let mut best = (f64::INFINITY, 0.0, 0.0);
+        for &ly in &grid {
+            for &lc in &grid {
+                let given = LambdaSetting::Given(Lambda {
+                    luminance: ly,
+                    color: lc,
+                });
+                let (e, _) = error_with(given, sampling);
+                eprintln!(
+                    "{} {} grid LY {ly:.3e} LC {lc:.3e}: rel RMSE {e:.4}",
+                    class.name(),
+                    sampling.name()
+                );
+                if e < best.0 {
+                    best = (e, ly, lc);
+                }
             }
         }
-    }
+        best
+    };
+    let best = best_of(Options::default().sampling);
+    // Interpolated sampling against the paper's nearest mapping, each at its own best
+    // weights.
+    let nearest = best_of(Interpolation::Nearest);
+    eprintln!(
+        "{}: best rel RMSE interpolated {:.4}, nearest {:.4}",
+        class.name(),
+        best.0,
+        nearest.0
+    );
+    assert_eq!(Options::default().sampling, Interpolation::Barycentric);
+    assert!(
+        best.0 < nearest.0,
+        "{}: interpolated sampling's best error {} is not below nearest's {}",
+        class.name(),
+        best.0,
+        nearest.0
+    );
     eprintln!(
         "{}: auto LY {:.3e} LC {:.3e} rel RMSE {auto_err:.4}; grid best LY {:.3e} LC {:.3e} rel RMSE {:.4} (ratio {:.3})",
         class.name(),

@@ -11,7 +11,7 @@ use btfgpu::compress::CompressParams;
 use btfgpu::directions::DirectionSet;
 use btfgpu::eval::{channel_errors, class_mean_errors, projection_errors};
 use btfgpu::formats::dfmf::Scalar;
-use btfgpu::reconstruct::{reconstruct_capture, Backend};
+use btfgpu::reconstruct::{reconstruct_capture, Backend, Options};
 use btfgpu::solve::Lambda;
 use btfgpu::synth::simulate::{simulate, Noise, Subject};
 use btfgpu::synth::{synthesize, Class, Material, MaterialSpec};
@@ -58,8 +58,13 @@ fn held_out_leather_is_reconstructed_between_projection_and_class_mean() {
     let proj = projection_errors(&basis, held_out).unwrap();
     let mean = class_mean_errors(training, held_out).unwrap();
     for backend in [Backend::Cpu, Backend::Gpu] {
-        let rec = reconstruct_capture(&basis, &capture, lambda, backend, Scalar::F32, &mut |_| {})
-            .unwrap();
+        let options = Options {
+            lambda: lambda.into(),
+            backend,
+            scalar: Scalar::F32,
+            ..Options::default()
+        };
+        let rec = reconstruct_capture(&basis, &capture, &options, &mut |_| {}).unwrap();
         let errs = channel_errors(&rec.btf, held_out).unwrap();
         for c in 0..3 {
             let (e, norm) = errs[c];

@@ -139,6 +139,40 @@ fn span_member_is_recovered_on_both_backends() {
             assert!(rel <= 1e-4, "{backend} channel {c}: relative error {rel:e}");
         }
     }
+    // The sidecar records the sampling: interpolated by default, nearest when asked; at
+    // the basis's own directions both give the same factors.
+    let sampling_of = |out: &Path| -> String {
+        let text = std::fs::read_to_string(btfgpu::reconstruct::sidecar_path(out)).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        v["sampling"]["method"].as_str().unwrap().to_string()
+    };
+    assert_eq!(sampling_of(&dir.join("cpu.btf")), "barycentric");
+    let nearest = dir.join("nearest.btf");
+    btfgpu_ok(&[
+        "reconstruct",
+        "--basis",
+        s(&su.basis_path),
+        "--capture",
+        s(&su.capture),
+        "--out",
+        s(&nearest),
+        "--lambda",
+        "1e-6,1e-6",
+        "--backend",
+        "cpu",
+        "--precision",
+        "f32",
+        "--sampling",
+        "nearest",
+    ]);
+    assert_eq!(sampling_of(&nearest), "nearest");
+    let (a, b) = (
+        FactorizedBtf::read(&dir.join("cpu.btf")).unwrap(),
+        FactorizedBtf::read(&nearest).unwrap(),
+    );
+    for c in 0..3 {
+        assert_eq!(a.channels[c].sxv, b.channels[c].sxv, "channel {c}");
+    }
 }
 
 #[test]

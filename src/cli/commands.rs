@@ -219,9 +219,12 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
         &a.basis,
         &a.capture,
         &a.out,
-        a.lambda.lambda,
-        backend,
-        a.precision.scalar(),
+        &btfgpu::reconstruct::Options {
+            lambda: a.lambda.lambda,
+            sampling: a.sampling.rule(),
+            backend,
+            scalar: a.precision.scalar(),
+        },
         &mut |d| pb.set_position(d as u64),
     )
     .with_context(|| {
@@ -424,6 +427,7 @@ fn demo_cmd(a: &DemoArgs) -> Result<()> {
         pairs: a.pairs,
         seed: a.seed,
         backend: backend_of(a.backend),
+        sampling: a.sampling.rule(),
         ..DemoSettings::default()
     };
     let mut current = String::new();

@@ -10,7 +10,7 @@ use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
-use btfgpu::directions::Direction;
+use btfgpu::directions::{Direction, Interpolation};
 use btfgpu::formats::Scalar;
 use btfgpu::solve::{AutoLambda, Lambda, LambdaSetting};
 
@@ -78,6 +78,8 @@ pub struct DemoArgs {
     /// Where the per-texel work runs.
     #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
     pub backend: BackendArg,
+    #[command(flatten)]
+    pub sampling: SamplingArg,
     /// Seed.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -134,6 +136,38 @@ fn parse_lambda_setting(s: &str) -> Result<LambdaSetting, String> {
         return Ok(LambdaSetting::Auto(AutoLambda::default()));
     }
     parse_lambda(s).map(LambdaSetting::Given)
+}
+
+/// How capture directions map onto the basis directions.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum SamplingValue {
+    /// Each image at its nearest basis view and light (the paper's mapping).
+    Nearest,
+    /// Barycentric weights over the triangulated view and light hemispheres.
+    #[value(alias = "barycentric")]
+    Interpolated,
+    /// Inverse squared angular distance over the 3 nearest views and lights.
+    Idw,
+}
+
+/// `--sampling`, shared by the commands that reconstruct.
+#[derive(Debug, Args, Clone, Copy)]
+pub struct SamplingArg {
+    /// How capture directions map onto the basis directions: `interpolated` blends the
+    /// neighbouring basis rows, `nearest` takes the nearest one as the paper does.
+    #[arg(long, value_enum, default_value_t = SamplingValue::Interpolated)]
+    pub sampling: SamplingValue,
+}
+
+impl SamplingArg {
+    /// The library's rule.
+    pub fn rule(self) -> Interpolation {
+        match self.sampling {
+            SamplingValue::Nearest => Interpolation::Nearest,
+            SamplingValue::Interpolated => Interpolation::Barycentric,
+            SamplingValue::Idw => Interpolation::InverseDistance { k: 3 },
+        }
+    }
 }
 
 /// Where the per-texel solve runs.
@@ -316,6 +350,8 @@ pub struct ReconstructArgs {
     pub out: PathBuf,
     #[command(flatten)]
     pub lambda: LambdaArg,
+    #[command(flatten)]
+    pub sampling: SamplingArg,
     /// Where the per-texel work runs.
     #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
     pub backend: BackendArg,

@@ -106,8 +106,9 @@ impl<'a> Reconstructor<'a> {
         let mut k4 = [0u32; 3];
         for c in 0..3 {
             let m = shared_inverse(
-                self.basis.channels[c].u.as_ref(),
-                &sampling.rows[c],
+                sampling
+                    .design_all(self.basis.channels[c].u.as_ref(), c)
+                    .as_ref(),
                 lambda.of(c),
                 CHANNEL_NAMES[c],
             )?;

@@ -137,8 +137,7 @@ struct Fold {
 }
 
 fn prepare_fold(
-    u: MatRef<'_, f64>,
-    rows: &[usize],
+    su: MatRef<'_, f64>,
     b: &Mat<f64>,
     y: Option<&Mat<f64>>,
     train: &[usize],
@@ -147,14 +146,14 @@ fn prepare_fold(
     if train.is_empty() || test.is_empty() {
         return Ok(None);
     }
-    let k = u.ncols();
-    let a_train = Mat::<f64>::from_fn(train.len(), k, |i, j| u[(rows[train[i]], j)]);
+    let k = su.ncols();
+    let a_train = Mat::<f64>::from_fn(train.len(), k, |i, j| su[(train[i], j)]);
     let svd = a_train.thin_svd().map_err(|_| SolveError::Svd)?;
     let (p, q) = (svd.U(), svd.V());
     let s: Vec<f64> = (0..svd.S().column_vector().nrows())
         .map(|i| svd.S().column_vector()[i])
         .collect();
-    let a_test = Mat::<f64>::from_fn(test.len(), k, |i, j| u[(rows[test[i]], j)]);
+    let a_test = Mat::<f64>::from_fn(test.len(), k, |i, j| su[(test[i], j)]);
     let b_train = Mat::<f64>::from_fn(train.len(), b.ncols(), |i, t| b[(train[i], t)]);
     let b_test = Mat::<f64>::from_fn(test.len(), b.ncols(), |i, t| b[(test[i], t)]);
     let mut g = Mat::<f64>::zeros(test.len(), s.len());
@@ -258,7 +257,7 @@ pub fn choose_lambda(
     let mut smax = [0.0f64; 3];
     for (c, top) in smax.iter_mut().enumerate() {
         let rows = &sampling.rows[c];
-        let u = basis.channels[c].u.as_ref();
+        let su = sampling.design_all(basis.channels[c].u.as_ref(), c);
         let b = measurements(stack, sampling, c, &texels);
         // The linear luminance of each color sample's image, to score chroma linearly.
         let y = (c > 0).then(|| {
@@ -271,7 +270,7 @@ pub fn choose_lambda(
         for f in 0..folds {
             let (test, train): (Vec<usize>, Vec<usize>) =
                 (0..rows.len()).partition(|&i| fold_of(rows[i]) == f);
-            if let Some(fold) = prepare_fold(u, rows, &b, y.as_ref(), &train, &test)? {
+            if let Some(fold) = prepare_fold(su.as_ref(), &b, y.as_ref(), &train, &test)? {
                 *top = top.max(fold.s.first().copied().unwrap_or(0.0));
                 fs.push(fold);
             }

@@ -32,6 +32,7 @@ use crate::basis::Basis;
 use crate::capture::{CaptureImage, Entry, Kind};
 
 pub use crate::directions::MAX_MAPPING_DEGREES;
+use crate::directions::{Interpolation, Interpolator, Weights};
 
 /// Errors of the reconstruction.
 #[derive(Debug, Error)]
@@ -116,28 +117,55 @@ impl Lambda {
     }
 }
 
-/// Which basis row and which capture image each sample of each channel uses.
+/// Which basis rows and which capture image each sample of each channel uses.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Sampling {
-    /// Per channel (Y, U, V): the basis row of each sample.
+    /// Per channel (Y, U, V): the basis row nearest to each sample's directions.
     pub rows: [Vec<usize>; 3],
     /// Per channel: the capture image of each sample.
     pub images: [Vec<usize>; 3],
-    /// Per image: (basis view, basis light).
+    /// Per image: (nearest basis view, nearest basis light).
     pub pairs: Vec<(usize, usize)>,
-    /// Largest mapping distance over all images, degrees.
+    /// Per image: the basis rows it samples and their weights (one row of weight 1 under
+    /// nearest sampling; the product of the view and light weights otherwise), so its row
+    /// of `SU` is `sum_j w_j U[row_j]`.
+    pub taps: Vec<Weights>,
+    /// How capture directions were mapped onto the basis directions.
+    pub rule: Interpolation,
+    /// Largest distance from a capture direction to its nearest basis direction over all
+    /// images, degrees.
     pub max_distance_deg: f64,
 }
 
 impl Sampling {
-    /// Maps every capture image to the nearest basis view and light.
+    /// Maps every capture image to the nearest basis view and light (the paper's
+    /// sampling).
     pub fn new(entries: &[Entry], basis: &Basis) -> Result<Self, SolveError> {
+        Self::with_rule(entries, basis, Interpolation::Nearest)
+    }
+
+    /// Maps every capture image onto the basis directions with `rule`: the view and the
+    /// light each get interpolation weights over the basis's views and lights
+    /// ([`crate::directions::interpolate`]), and the image samples the product rows. An
+    /// image farther than [`MAX_MAPPING_DEGREES`] from every basis view or light is an
+    /// error under every rule.
+    pub fn with_rule(
+        entries: &[Entry],
+        basis: &Basis,
+        rule: Interpolation,
+    ) -> Result<Self, SolveError> {
         let (views, lights) = (&basis.views, &basis.lights);
         let nl = lights.len();
+        let (view_ip, light_ip) = (
+            Interpolator::new(views, rule),
+            Interpolator::new(lights, rule),
+        );
         let mut s = Sampling {
             rows: [Vec::new(), Vec::new(), Vec::new()],
             images: [Vec::new(), Vec::new(), Vec::new()],
             pairs: Vec::with_capacity(entries.len()),
+            taps: Vec::with_capacity(entries.len()),
+            rule,
             max_distance_deg: 0.0,
         };
         for (i, e) in entries.iter().enumerate() {
@@ -163,6 +191,13 @@ impl Sampling {
                 idx[slot] = j;
             }
             let row = idx[0] * nl + idx[1];
+            let mut taps = Vec::new();
+            for (v, wv) in view_ip.weights(e.view) {
+                for &(l, wl) in &light_ip.weights(e.light) {
+                    taps.push((v * nl + l, wv * wl));
+                }
+            }
+            s.taps.push(taps);
             s.pairs.push((idx[0], idx[1]));
             s.rows[0].push(row);
             s.images[0].push(i);
@@ -180,24 +215,44 @@ impl Sampling {
     pub fn len(&self, c: usize) -> usize {
         self.rows[c].len()
     }
+
+    /// `SU` of channel `c` restricted to its samples `samples` (indices into the
+    /// channel's samples): row `i` is `sum_j w_j U[row_j]` over the taps of sample
+    /// `samples[i]`'s image.
+    pub fn design(&self, basis_u: MatRef<'_, f64>, c: usize, samples: &[usize]) -> Mat<f64> {
+        let k = basis_u.ncols();
+        let mut su = Mat::<f64>::zeros(samples.len(), k);
+        for (i, &s) in samples.iter().enumerate() {
+            for &(row, w) in &self.taps[self.images[c][s]] {
+                for j in 0..k {
+                    su[(i, j)] += w * basis_u[(row, j)];
+                }
+            }
+        }
+        su
+    }
+
+    /// `SU` of channel `c` over all its samples.
+    pub fn design_all(&self, basis_u: MatRef<'_, f64>, c: usize) -> Mat<f64> {
+        let all: Vec<usize> = (0..self.len(c)).collect();
+        self.design(basis_u, c, &all)
+    }
 }
 
-/// `M = ((SU)^T SU + lambda^2 I)^-1 (SU)^T` (k x n) for the basis rows `rows`, f64.
+/// `M = ((SU)^T SU + lambda^2 I)^-1 (SU)^T` (k x n) for the design matrix `su` (n x k,
+/// [`Sampling::design`]), f64.
 pub fn shared_inverse(
-    basis_u: MatRef<'_, f64>,
-    rows: &[usize],
+    su: MatRef<'_, f64>,
     lambda: f64,
     channel: &'static str,
 ) -> Result<Mat<f64>, SolveError> {
-    let k = basis_u.ncols();
-    let n = rows.len();
-    let su = Mat::<f64>::from_fn(n, k, |i, j| basis_u[(rows[i], j)]);
+    let (n, k) = (su.nrows(), su.ncols());
     let mut g = Mat::<f64>::zeros(k, k);
     faer::linalg::matmul::matmul(
         g.as_mut(),
         faer::Accum::Replace,
         su.transpose(),
-        su.as_ref(),
+        su,
         1.0,
         Par::rayon(0),
     );
@@ -363,7 +418,6 @@ pub fn solve_flagged(
     t0: usize,
 ) -> Result<FlaggedCounts, SolveError> {
     let imgs = &sampling.images[c];
-    let rows = &sampling.rows[c];
     let mut groups: HashMap<Vec<bool>, Vec<usize>> = HashMap::new();
     for &t in flagged {
         let pattern: Vec<bool> = imgs
@@ -386,8 +440,8 @@ pub fn solve_flagged(
             continue;
         }
         counts.partial += texels.len();
-        let vrows: Vec<usize> = valid.iter().map(|&s| rows[s]).collect();
-        let m = shared_inverse(basis_u, &vrows, lambda, crate::basis::CHANNEL_NAMES[c])?;
+        let su = sampling.design(basis_u, c, &valid);
+        let m = shared_inverse(su.as_ref(), lambda, crate::basis::CHANNEL_NAMES[c])?;
         let b = Mat::<f64>::from_fn(valid.len(), texels.len(), |s, i| {
             encoded(stack, imgs[valid[s]], c, texels[i]).expect("valid sample")
         });
@@ -427,8 +481,9 @@ pub fn reconstruct_cpu_chunks<E: From<SolveError>>(
     let mut inverses = Vec::with_capacity(3);
     for c in 0..3 {
         let m = shared_inverse(
-            basis.channels[c].u.as_ref(),
-            &sampling.rows[c],
+            sampling
+                .design_all(basis.channels[c].u.as_ref(), c)
+                .as_ref(),
             lambda.of(c),
             crate::basis::CHANNEL_NAMES[c],
         )?;
