@@ -145,6 +145,9 @@ pub struct DemoReport {
     pub backend: String,
     /// Sizes.
     pub sizes: Sizes,
+    /// Spearman's rank correlation, per channel (Y, U, V), between the confidence map's
+    /// predicted error of every view-light row and the reconstruction's measured error there.
+    pub confidence_spearman: Vec<Option<f64>>,
     /// Seconds per stage.
     pub seconds: Vec<(String, f64)>,
 }
@@ -246,6 +249,7 @@ pub fn run(
             sampling: settings.sampling,
             backend: settings.backend,
             scalar: Scalar::F16,
+            confidence: true,
         },
         &mut |d| progress("reconstruct", d, texels),
     )
@@ -290,6 +294,25 @@ pub fn run(
     let ward_no_normal = score("eval ward-no-normal", &fits[1], progress)?;
     let lambert = score("eval lambert", &fits[2], progress)?;
     let oracle_btf = projection(&basis, &held_btf).map_err(stage("eval"))?;
+    // The confidence map against the measured error of every row (against the held-out
+    // BTF, in the color model's encoded units).
+    let conf = rec.report.confidence.clone().expect("asked for");
+    let measured = crate::eval::row_errors(&rec.btf, &held_btf).map_err(stage("eval"))?;
+    let spearman: Vec<Option<f64>> = conf
+        .channels
+        .iter()
+        .zip(&measured)
+        .map(|(c, m)| {
+            let predicted = if c.sd.is_empty() {
+                &c.prior_fraction
+            } else {
+                &c.sd
+            };
+            crate::solve::confidence::spearman(predicted, m)
+        })
+        .collect();
+    let text = serde_json::to_string_pretty(&conf).expect("confidence serialises");
+    std::fs::write(dir.join("confidence.json"), text).map_err(stage("report"))?;
     let oracle = score("eval oracle", &oracle_btf, progress)?;
     lap("eval", &mut t);
     let report = DemoReport {
@@ -312,6 +335,7 @@ pub fn run(
             images: capture.len(),
             pairs: settings.pairs.min(rows),
         },
+        confidence_spearman: spearman,
         seconds,
     };
     let json = serde_json::to_string_pretty(&report).expect("the report serialises");
@@ -365,6 +389,15 @@ pub fn markdown(r: &DemoReport) -> String {
     s.push_str(&format!(
         "\nLambda (automatic): luminance {:.4e}, color {:.4e}. Backend: {}.\n\n",
         r.lambda.chosen[0], r.lambda.chosen[1], r.backend
+    ));
+    let rho: Vec<String> = r
+        .confidence_spearman
+        .iter()
+        .map(|x| x.map_or_else(|| "-".into(), |v| format!("{v:.3}")))
+        .collect();
+    s.push_str(&format!(
+        "Confidence map (`confidence.json`): Spearman's rho between the predicted and the measured error per view-light row: Y {}, U {}, V {}.\n\n",
+        rho[0], rho[1], rho[2]
     ));
     s.push_str("| stage | seconds |\n|---|---|\n");
     for (k, v) in &r.seconds {

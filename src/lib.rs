@@ -61,6 +61,7 @@ pub mod capture;
 pub mod color;
 pub mod compress;
 pub mod demo;
+pub mod design;
 pub mod directions;
 pub mod eval;
 pub mod example;

@@ -149,6 +149,8 @@ pub struct Options {
     pub backend: Backend,
     /// Scalar type of the written factors.
     pub scalar: Scalar,
+    /// Also compute the confidence map ([`crate::solve::confidence`]) into the report.
+    pub confidence: bool,
 }
 
 impl Default for Options {
@@ -158,6 +160,7 @@ impl Default for Options {
             sampling: Interpolation::default(),
             backend: Backend::Auto,
             scalar: Scalar::F16,
+            confidence: false,
         }
     }
 }
@@ -197,6 +200,8 @@ pub struct StreamedReconstruction {
     pub lambda: Lambda,
     /// How they were chosen, when automatically.
     pub lambda_choice: Option<LambdaChoice>,
+    /// The confidence map, when [`Options::confidence`] asked for it.
+    pub confidence: Option<crate::solve::Confidence>,
 }
 
 /// Warnings about a capture and its sampling: no rgb images (no color), and images listed
@@ -278,6 +283,7 @@ struct Prepared {
     stack: Stack,
     lambda: Lambda,
     lambda_choice: Option<LambdaChoice>,
+    confidence: Option<crate::solve::Confidence>,
 }
 
 /// Maps and loads the capture and resolves the weights; given weights are checked before
@@ -285,20 +291,24 @@ struct Prepared {
 fn prepare(
     basis: &Basis,
     capture: &Capture,
-    setting: LambdaSetting,
-    rule: Interpolation,
+    options: &Options,
 ) -> Result<Prepared, ReconstructError> {
-    if let LambdaSetting::Given(l) = setting {
+    if let LambdaSetting::Given(l) = options.lambda {
         l.check()?;
     }
-    let sampling = Sampling::with_rule(&capture.manifest.images, basis, rule)?;
+    let sampling = Sampling::with_rule(&capture.manifest.images, basis, options.sampling)?;
     let stack = load_stack(capture)?;
-    let (lambda, lambda_choice) = resolve_lambda(setting, basis, &stack, &sampling)?;
+    let (lambda, lambda_choice) = resolve_lambda(options.lambda, basis, &stack, &sampling)?;
+    let confidence = match options.confidence {
+        true => Some(crate::solve::confidence(basis, &stack, &sampling, lambda)?),
+        false => None,
+    };
     Ok(Prepared {
         sampling,
         stack,
         lambda,
         lambda_choice,
+        confidence,
     })
 }
 
@@ -317,6 +327,7 @@ impl Prepared {
             sampling: self.sampling,
             lambda: self.lambda,
             lambda_choice: self.lambda_choice,
+            confidence: self.confidence,
         }
     }
 }
@@ -332,7 +343,7 @@ pub fn reconstruct_capture_to_file(
     progress: &mut dyn FnMut(usize),
 ) -> Result<StreamedReconstruction, ReconstructError> {
     let (backend, scalar) = (options.backend, options.scalar);
-    let p = prepare(basis, capture, options.lambda, options.sampling)?;
+    let p = prepare(basis, capture, options)?;
     let m = &capture.manifest;
     let empty: [Coefficients; 3] =
         [0, 1, 2].map(|c| faer::Mat::<f32>::zeros(basis.channels[c].rank(), 0));
@@ -370,7 +381,7 @@ pub fn reconstruct_capture(
     progress: &mut dyn FnMut(usize),
 ) -> Result<Reconstruction, ReconstructError> {
     let (backend, scalar) = (options.backend, options.scalar);
-    let mut p = prepare(basis, capture, options.lambda, options.sampling)?;
+    let mut p = prepare(basis, capture, options)?;
     let ranks = [0, 1, 2].map(|c| basis.channels[c].rank());
     let mut ran = None;
     let (coef, flagged) = crate::solve::assemble(ranks, p.stack.texels, |sink| {

@@ -55,6 +55,7 @@ fn check_class(class: Class, held_out_seed: u64) {
             sampling,
             backend: Backend::Cpu,
             scalar: Scalar::F32,
+            confidence: false,
         };
         let rec = reconstruct_capture(&basis, &capture, &options, &mut |_| {}).unwrap();
         let m = compare_images(&truth, &rec.btf, &set, &set, pairs, &mut |_, _| {}).unwrap();

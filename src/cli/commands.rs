@@ -44,6 +44,7 @@ pub fn run(cli: Cli) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("{e}")),
         Command::Example(a) => example_cmd(&a),
         Command::Demo(a) => demo_cmd(&a),
+        Command::Design(a) => design_cmd(&a),
     }
 }
 
@@ -187,7 +188,14 @@ fn synth_cmd(a: &SynthArgs) -> Result<()> {
 
 fn capture_cmd(a: &CaptureArgs) -> Result<()> {
     use btfgpu::synth::simulate::{configurations, simulate_file, Noise};
-    let configs = configurations(&a.device)?;
+    let configs = match (&a.plan, &a.device) {
+        (Some(plan), _) => {
+            check_not_input(&a.out, &[plan.as_path()])?;
+            btfgpu::design::Design::load(plan)?.configurations()
+        }
+        (None, Some(device)) => configurations(device)?,
+        (None, None) => bail!("give --device or --plan"),
+    };
     let noise = match a.noise {
         NoiseArg::None => Noise::None,
         NoiseArg::Shot => {
@@ -210,10 +218,96 @@ fn capture_cmd(a: &CaptureArgs) -> Result<()> {
     Ok(())
 }
 
+fn design_cmd(a: &DesignArgs) -> Result<()> {
+    use btfgpu::capture::device::Device;
+    use btfgpu::design::{design, DesignOptions};
+    let device_path = Path::new(&a.device);
+    let mut inputs = vec![a.basis.as_path()];
+    if Device::preset(&a.device).is_none() {
+        inputs.push(device_path);
+    }
+    check_output(&a.out, &inputs)?;
+    let device = Device::by_name_or_file(&a.device)?;
+    let basis = btfgpu::basis::Basis::load(&a.basis)?;
+    let opts = DesignOptions {
+        budget: a.budget,
+        lambda: a.lambda,
+        sampling: a.sampling.rule(),
+        turntable_step_deg: a.turntable_step,
+        rgb_cost: a.rgb_cost,
+    };
+    let pb = bar(a.budget.max(0.0) as u64, "design");
+    let d = design(&basis, &device, &opts, &mut |done, total| {
+        pb.set_length(total as u64);
+        pb.set_position(done as u64);
+    })?;
+    pb.finish_and_clear();
+    d.save(&a.out)?;
+    let rgb = d.images.iter().filter(|i| i.kind == Kind::Rgb).count();
+    if a.json {
+        let summary = serde_json::json!({
+            "out": a.out.display().to_string(),
+            "candidates": d.candidates,
+            "images": d.images.len(),
+            "rgb": rgb,
+            "expected": d.expected,
+            "baselines": d.baselines,
+        });
+        println!("{summary}");
+    }
+    let b = &d.baselines;
+    eprintln!(
+        "wrote {}: {} of {} candidates ({} rgb, {} mono); expected error (root mean predicted variance per row, units of the noise): {:.4e} (Y {:.3e}, U {:.3e}, V {:.3e})",
+        a.out.display(),
+        d.images.len(),
+        d.candidates,
+        rgb,
+        d.images.len() - rgb,
+        d.expected.total,
+        d.expected.channels[0],
+        d.expected.channels[1],
+        d.expected.channels[2]
+    );
+    if let (Some(t), Some(r)) = (&b.preset_thinned, &b.preset_random_median) {
+        eprintln!(
+            "  {} of the device's own {} configurations: evenly thinned {:.4e}, at random (median of {} seeds) {:.4e}; all {}: {:.4e}",
+            d.images.len(),
+            b.preset_count,
+            t.total,
+            btfgpu::design::RANDOM_SEEDS.len(),
+            r.total,
+            b.preset_count,
+            b.preset_all.total
+        );
+    } else {
+        eprintln!(
+            "  all {} of the device's own configurations: {:.4e}",
+            b.preset_count, b.preset_all.total
+        );
+    }
+    Ok(())
+}
+
+/// The confidence map's format, from its extension.
+fn confidence_format(path: &Path) -> Result<&'static str> {
+    match path.extension().and_then(|e| e.to_str()) {
+        Some(e) if e.eq_ignore_ascii_case("json") => Ok("json"),
+        Some(e) if e.eq_ignore_ascii_case("png") => Ok("png"),
+        _ => bail!(
+            "--confidence {}: the file name must end in .json or .png",
+            path.display()
+        ),
+    }
+}
+
 fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
     use btfgpu::reconstruct::{reconstruct_files, sidecar_path};
     let start = Instant::now();
     let backend = backend_of(a.backend);
+    if let Some(c) = &a.confidence {
+        confidence_format(c)?;
+        check_output(c, &[&a.basis, &a.capture, &a.out, &sidecar_path(&a.out)])?;
+    }
     let pb = bar(prov_texels(&a.capture), "reconstruct");
     let (rec, prov) = reconstruct_files(
         &a.basis,
@@ -224,6 +318,7 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
             sampling: a.sampling.rule(),
             backend,
             scalar: a.precision.scalar(),
+            confidence: a.confidence.is_some(),
         },
         &mut |d| pb.set_position(d as u64),
     )
@@ -271,11 +366,12 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
     }
     let s = &rec.sampling;
     eprintln!(
-        "{}: {} images ({} Y samples, {} color samples), mapped to the basis directions within {:.2} degrees; backend: {}",
+        "{}: {} images ({} Y samples, {} color samples), {} sampling, every direction within {:.2} degrees of a basis direction; backend: {}",
         a.capture.display(),
         prov.capture.images,
         s.len(0),
         s.len(1),
+        s.rule.name(),
         s.max_distance_deg,
         rec.backend
     );
@@ -285,6 +381,13 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
             "warning: texels with missing samples, solved on their own: Y {}, color {}; with no valid sample (zero coefficients): Y {}, color {}",
             f[0].partial, f[1].partial, f[0].empty, f[1].empty
         );
+    }
+    if let (Some(path), Some(conf)) = (&a.confidence, &rec.confidence) {
+        match confidence_format(path)? {
+            "png" => bail!("TEMP"),
+            _ => conf.write_json(path)?,
+        }
+        eprintln!("wrote the confidence map {}", path.display());
     }
     eprintln!(
         "wrote {} and {} in {:.2} s",

@@ -59,6 +59,43 @@ pub enum Command {
     /// the basis, simulate a tac7-30 capture, reconstruct (auto lambda), score against the
     /// exact model; writes report.md and report.json.
     Demo(DemoArgs),
+    /// Sampling design: choose the configurations a device should take for a class (greedy
+    /// A-optimal on the class model's posterior), written as a capture plan that `capture
+    /// --plan` simulates.
+    Design(DesignArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct DesignArgs {
+    /// The class basis.
+    #[arg(long)]
+    pub basis: PathBuf,
+    /// The device whose configurations are the candidates: tac7-45, tac7-30 or a device
+    /// JSON file.
+    #[arg(long)]
+    pub device: String,
+    /// Images to choose (cost units when --rgb-cost is not 1).
+    #[arg(long)]
+    pub budget: f64,
+    /// Output capture plan (JSON).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Tikhonov weights "LY,LC" the reconstruction will use (e.g. what `--lambda auto`
+    /// chose on a capture of the class; the default is typical of the synthetic classes).
+    #[arg(long, value_parser = parse_lambda, default_value = "100,10")]
+    pub lambda: Lambda,
+    #[command(flatten)]
+    pub sampling: SamplingArg,
+    /// Finer turntable step (degrees) over the device's range, besides its own angles; 0
+    /// keeps only its own.
+    #[arg(long, default_value_t = 5.0)]
+    pub turntable_step: f64,
+    /// Cost of an rgb image relative to a mono one.
+    #[arg(long, default_value_t = 1.0)]
+    pub rgb_cost: f64,
+    /// Print the summary as one JSON object on stdout.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]
@@ -249,8 +286,11 @@ pub struct CaptureArgs {
     pub material: PathBuf,
     /// Device: tac7-45, tac7-30, a device JSON file, or dense:SET for every pair of a
     /// direction set (ubo2014, ubo2003 or a file).
+    #[arg(long, required_unless_present = "plan", conflicts_with = "plan")]
+    pub device: Option<String>,
+    /// A capture plan from `btfgpu design`: take its configurations instead of a device's.
     #[arg(long)]
-    pub device: String,
+    pub plan: Option<PathBuf>,
     /// Output capture folder (must not exist, or be empty).
     #[arg(long)]
     pub out: PathBuf,
@@ -352,6 +392,10 @@ pub struct ReconstructArgs {
     pub lambda: LambdaArg,
     #[command(flatten)]
     pub sampling: SamplingArg,
+    /// Also write the confidence map: the predicted error of every view-light row, from
+    /// the Tikhonov posterior, as JSON (`.json`) or a view x light heat map (`.png`).
+    #[arg(long, value_name = "OUT.png|OUT.json")]
+    pub confidence: Option<PathBuf>,
     /// Where the per-texel work runs.
     #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
     pub backend: BackendArg,

@@ -383,6 +383,50 @@ pub fn channel_errors(
         .collect())
 }
 
+/// Per channel, per row (view-light pair): the RMS over texels of `A - B` in the color
+/// model's encoded units (log Y, U/Y, V/Y), B the reference; exact from the factors
+/// (`|a_r|^2 = u_r^T (V^T V) u_r` per row, no decoding).
+pub fn row_errors(
+    test: &FactorizedBtf,
+    reference: &FactorizedBtf,
+) -> Result<Vec<Vec<f64>>, EvalError> {
+    check(test, reference)?;
+    let (rows, texels) = (reference.rows(), reference.texels());
+    Ok(test
+        .channels
+        .iter()
+        .zip(&reference.channels)
+        .map(|(ca, cb)| {
+            let (ua, va) = factors(ca, rows, texels);
+            let (ub, vb) = factors(cb, rows, texels);
+            let (gaa, gbb, gab) = (
+                gram(va.as_ref(), va.as_ref()),
+                gram(vb.as_ref(), vb.as_ref()),
+                gram(va.as_ref(), vb.as_ref()),
+            );
+            let quad = |x: MatRef<'_, f64>, g: &Mat<f64>, y: MatRef<'_, f64>, r: usize| {
+                let mut s = 0.0;
+                for i in 0..g.nrows() {
+                    let mut t = 0.0;
+                    for j in 0..g.ncols() {
+                        t += g[(i, j)] * y[(r, j)];
+                    }
+                    s += x[(r, i)] * t;
+                }
+                s
+            };
+            (0..rows)
+                .map(|r| {
+                    let e = quad(ua.as_ref(), &gaa, ua.as_ref(), r)
+                        + quad(ub.as_ref(), &gbb, ub.as_ref(), r)
+                        - 2.0 * quad(ua.as_ref(), &gab, ub.as_ref(), r);
+                    (e.max(0.0) / texels.max(1) as f64).sqrt()
+                })
+                .collect()
+        })
+        .collect())
+}
+
 /// Per channel: ||B - P B||_F, P the orthogonal projector onto the basis's column space.
 pub fn projection_errors(basis: &Basis, reference: &FactorizedBtf) -> Result<Vec<f64>, EvalError> {
     if basis.rows() != reference.rows() {

@@ -113,7 +113,41 @@ fn ser_lambda<S: serde::Serializer>(l: &Lambda, s: S) -> Result<S::Ok, S::Error>
 }
 
 /// The encoded measurements of channel `c` at the sampled texels (samples x texels).
-fn measurements(stack: &Stack, sampling: &Sampling, c: usize, texels: &[usize]) -> Mat<f64> {
+/// A seeded sample of up to `count` texels (at least one) whose every sample of every
+/// channel is valid, drawn from the whole capture.
+pub(crate) fn sample_texels(
+    stack: &Stack,
+    sampling: &Sampling,
+    count: usize,
+    seed: u64,
+) -> Vec<usize> {
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+    let mut candidates: Vec<usize> = (0..stack.texels).collect();
+    candidates.shuffle(&mut rng);
+    let mut texels = Vec::with_capacity(count.min(stack.texels));
+    for t in candidates {
+        if texels.len() >= count.max(1) {
+            break;
+        }
+        let ok = (0..3).all(|c| {
+            sampling.images[c]
+                .iter()
+                .all(|&i| encoded(stack, i, c, t).is_some())
+        });
+        if ok {
+            texels.push(t);
+        }
+    }
+    texels
+}
+
+/// The encoded samples of channel `c` at `texels` (samples x texels; NaN where invalid).
+pub(crate) fn measurements(
+    stack: &Stack,
+    sampling: &Sampling,
+    c: usize,
+    texels: &[usize],
+) -> Mat<f64> {
     let imgs = &sampling.images[c];
     Mat::from_fn(imgs.len(), texels.len(), |s, t| {
         encoded(stack, imgs[s], c, texels[t]).unwrap_or(f64::NAN)
@@ -221,24 +255,7 @@ pub fn choose_lambda(
     sampling: &Sampling,
     opts: &AutoLambda,
 ) -> Result<LambdaChoice, SolveError> {
-    let mut rng = rand::rngs::StdRng::seed_from_u64(opts.seed);
-    // Texels whose every sample of every channel is valid, a seeded sample of them.
-    let mut candidates: Vec<usize> = (0..stack.texels).collect();
-    candidates.shuffle(&mut rng);
-    let mut texels = Vec::with_capacity(opts.texels.min(stack.texels));
-    for t in candidates {
-        if texels.len() >= opts.texels.max(1) {
-            break;
-        }
-        let ok = (0..3).all(|c| {
-            sampling.images[c]
-                .iter()
-                .all(|&i| encoded(stack, i, c, t).is_some())
-        });
-        if ok {
-            texels.push(t);
-        }
-    }
+    let texels = sample_texels(stack, sampling, opts.texels, opts.seed);
     if texels.is_empty() {
         return Err(SolveError::NoValidTexels);
     }

@@ -21,6 +21,9 @@
 
 mod lambda;
 
+pub mod confidence;
+
+pub use confidence::{confidence, ChannelConfidence, Confidence};
 pub use lambda::{choose_lambda, AutoLambda, Curve, CurvePoint, LambdaChoice, LambdaSetting};
 
 use std::collections::HashMap;
