@@ -20,6 +20,8 @@
 //! - [`synth`]: synthetic material classes with mesoscale effects, and the scanner
 //!   simulator.
 //! - [`eval`]: error measures between BTFs, from their factors.
+//! - [`figure`]: figures drawn with plotters: the comparison figure (reference |
+//!   candidates, false-color errors, metrics, lambda curves) and the lambda-curve plot.
 //! - [`info`]: what a `.btf`, a basis or a capture folder holds, as printable summaries.
 //! - [`output`]: safe outputs: refused targets, temporary files, atomic renames.
 //! - [`example`]: the built-in example material.
@@ -64,6 +66,7 @@ pub mod demo;
 pub mod directions;
 pub mod eval;
 pub mod example;
+pub mod figure;
 pub mod fit;
 pub mod formats;
 pub mod gpu;

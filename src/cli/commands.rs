@@ -25,6 +25,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Reconstruct(a) => reconstruct_cmd(&a),
         Command::Synth(a) => synth_cmd(&a),
         Command::Eval(a) => eval_cmd(&a),
+        Command::Compare(a) => compare_cmd(&a),
         Command::Capture(a) => capture_cmd(&a),
         Command::FitWard(a) => super::fit_ward::fit_ward_cmd(&a),
         Command::Bench(BenchCommand::Reconstruct {
@@ -211,17 +212,23 @@ fn capture_cmd(a: &CaptureArgs) -> Result<()> {
 }
 
 fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
-    use btfgpu::reconstruct::{reconstruct_files, sidecar_path};
+    use btfgpu::figure::reconstruct_files_with_curves;
+    use btfgpu::reconstruct::sidecar_path;
     let start = Instant::now();
     let backend = backend_of(a.backend);
     let pb = bar(prov_texels(&a.capture), "reconstruct");
-    let (rec, prov) = reconstruct_files(
+    let curves = btfgpu::figure::CurveOutputs {
+        json: a.lambda_curve.clone(),
+        plot: a.lambda_plot.clone(),
+    };
+    let (rec, prov, curve_files) = reconstruct_files_with_curves(
         &a.basis,
         &a.capture,
         &a.out,
         a.lambda.lambda,
         backend,
         a.precision.scalar(),
+        &curves,
         &mut |d| pb.set_position(d as u64),
     )
     .with_context(|| {
@@ -289,8 +296,48 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
         sidecar_path(&a.out).display(),
         start.elapsed().as_secs_f64()
     );
+    for f in &curve_files {
+        eprintln!("wrote {}", f.display());
+    }
     if a.verbose.verbose {
         report_resources(start);
+    }
+    Ok(())
+}
+
+fn compare_cmd(a: &CompareArgs) -> Result<()> {
+    use btfgpu::eval::Pairs;
+    use btfgpu::figure::{compare_files, CompareOptions};
+    let options = CompareOptions {
+        pairs: a.pairs.clone(),
+        overall: match a.overall {
+            PairsArg::All => Pairs::All,
+            PairsArg::Count(count) => Pairs::Random {
+                count,
+                seed: a.seed,
+            },
+        },
+        cell: a.cell,
+        exposure: a.exposure,
+        error_scale: a.error_scale,
+        ..CompareOptions::default()
+    };
+    let pb = bar(0, "compare");
+    let report = compare_files(
+        &a.reference,
+        &a.candidates,
+        &options,
+        &a.out,
+        &mut follow(&pb),
+    )?;
+    pb.finish_and_clear();
+    for n in &report.notes {
+        eprintln!("note: {n}");
+    }
+    if a.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!("{report}");
     }
     Ok(())
 }

@@ -49,6 +49,11 @@ pub enum Command {
     /// Compare a BTF with a reference: relative errors per channel of color model 11, with
     /// the basis's best (projection) and the class mean as reference points.
     Eval(EvalArgs),
+    /// Draw the paper's Figure 4 layout as a PNG: the reference, each candidate (a .btf
+    /// reconstruction or a Ward fit) and its false-color error image at a few view-light
+    /// pairs, with metrics, and the automatic lambda's curve of a candidate .btf whose
+    /// provenance sidecar records one.
+    Compare(CompareArgs),
     /// Benchmarks (the same as `cargo bench`).
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -259,6 +264,56 @@ pub struct EvalArgs {
     pub json: bool,
 }
 
+#[derive(Debug, Args)]
+pub struct CompareArgs {
+    /// The ground truth: a .btf, or a synthetic material JSON (rendered exactly).
+    #[arg(long)]
+    pub reference: PathBuf,
+    /// The candidates: .btf files or Ward fit folders (from `btfgpu fit-ward`), one image
+    /// column and one error column each.
+    #[arg(required = true)]
+    pub candidates: Vec<PathBuf>,
+    /// Output PNG.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// A row's view and light "VT,VP,LT,LP" in degrees (repeatable; replaces the default
+    /// rows: near-normal view with a specular light, 45 degree view lit from the side,
+    /// grazing view with a specular light). Snapped to the nearest stored directions.
+    #[arg(long = "pair", value_parser = parse_pair, allow_hyphen_values = true)]
+    pub pairs: Vec<(Direction, Direction)>,
+    /// Seeded view-light pairs of each candidate's overall metrics (below the images), or
+    /// `all`.
+    #[arg(long = "pairs", default_value = "500", value_parser = parse_pairs)]
+    pub overall: PairsArg,
+    /// Seed of `--pairs N`.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Pixels of each image's longer side (texels repeated).
+    #[arg(long, default_value_t = 160)]
+    pub cell: u32,
+    /// Exposure of every row (default: per row, from the reference's 99th percentile).
+    #[arg(long, value_parser = parse_exposure)]
+    pub exposure: Option<f32>,
+    /// Error at the top of the colormap (default: the 99th percentile of the figure's
+    /// error texels, rounded up).
+    #[arg(long, value_parser = parse_exposure)]
+    pub error_scale: Option<f32>,
+    /// Print the report (layout, metrics) as one JSON object.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn parse_pair(s: &str) -> Result<(Direction, Direction), String> {
+    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
+    let [vt, vp, lt, lp] = parts[..] else {
+        return Err(format!("expected VT,VP,LT,LP in degrees, got {s:?}"));
+    };
+    Ok((
+        parse_angles(&format!("{vt},{vp}"))?,
+        parse_angles(&format!("{lt},{lp}"))?,
+    ))
+}
+
 /// `--pairs`: all, or a count.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum PairsArg {
@@ -321,6 +376,14 @@ pub struct ReconstructArgs {
     pub backend: BackendArg,
     #[command(flatten)]
     pub precision: PrecisionArg,
+    /// Also write the automatic lambda's cross-validation curve as JSON (needs `--lambda
+    /// auto`).
+    #[arg(long)]
+    pub lambda_curve: Option<PathBuf>,
+    /// Also plot the automatic lambda's curve as a PNG: error against lambda per weight,
+    /// log axes, the chosen value marked (needs `--lambda auto`).
+    #[arg(long)]
+    pub lambda_plot: Option<PathBuf>,
     #[command(flatten)]
     pub verbose: VerboseArg,
 }
@@ -511,6 +574,10 @@ mod tests {
         assert!(parse_angles("45").is_err());
         assert!(parse_angles("95,0").is_err());
         assert!(parse_angles("a,b").is_err());
+        let (v, l) = parse_pair("0,0,45,180").unwrap();
+        assert!(v.theta.abs() < 1e-12 && (l.theta - 45f64.to_radians()).abs() < 1e-12);
+        assert!(parse_pair("0,0,45").is_err());
+        assert!(parse_pair("0,0,95,0").is_err());
     }
 
     #[test]

@@ -336,11 +336,23 @@ fn check(a: &FactorizedBtf, b: &FactorizedBtf) -> Result<(), EvalError> {
             b.channel_names()
         )));
     }
-    // Directions stored as f32 radians: equal sets agree far below 1e-5 rad.
-    for (what, x, y) in [
-        ("view", &a.views, &b.views),
-        ("light", &a.lights, &b.lights),
-    ] {
+    same_directions((&a.views, &a.lights), (&b.views, &b.lights))
+}
+
+/// Refuses two (views, lights) direction sets that differ in length or in any entry
+/// (directions stored as f32 radians: equal sets agree far below 1e-5 rad).
+pub fn same_directions(
+    a: (&DirectionSet, &DirectionSet),
+    b: (&DirectionSet, &DirectionSet),
+) -> Result<(), EvalError> {
+    for (what, x, y) in [("view", a.0, b.0), ("light", a.1, b.1)] {
+        if x.len() != y.len() {
+            return Err(EvalError::Shape(format!(
+                "{what} direction counts differ: {} vs {}",
+                x.len(),
+                y.len()
+            )));
+        }
         if let Some(i) = (0..x.len()).find(|&i| x.get(i).angle_to(y.get(i)) > 1e-5) {
             let (xt, xp) = x.get(i).to_degrees();
             let (yt, yp) = y.get(i).to_degrees();
