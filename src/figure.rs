@@ -1020,15 +1020,6 @@ pub fn compare_files(
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<CompareReport, FigureError> {
     use crate::eval::Subject;
-    if !out
-        .extension()
-        .is_some_and(|e| e.eq_ignore_ascii_case("png"))
-    {
-        return Err(FigureError::Settings(format!(
-            "{}: the figure is a PNG; name it .png",
-            out.display()
-        )));
-    }
     let sidecars: Vec<PathBuf> = candidates
         .iter()
         .map(|c| crate::reconstruct::sidecar_path(c))
@@ -1038,6 +1029,15 @@ pub fn compare_files(
     inputs.extend(sidecars.iter().map(|p| p.as_path()));
     crate::output::check_target(out)?;
     crate::output::check_not_input(out, &inputs)?;
+    if !out
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"))
+    {
+        return Err(FigureError::Settings(format!(
+            "{}: the figure is a PNG; name it .png",
+            out.display()
+        )));
+    }
     let r = Subject::load(reference)?;
     if matches!(r, Subject::Ward(_)) {
         return Err(FigureError::Settings(format!(

@@ -257,6 +257,7 @@ fn every_command_has_help() {
         "synth",
         "capture",
         "eval",
+        "compare",
         "bench",
         "example",
         "fit-ward",
