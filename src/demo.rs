@@ -6,7 +6,10 @@
 //! (and, for scale, the Ward fit without normals and a Lambertian fit),
 //! and score both against the held-out material's exact model in image space, with the
 //! basis's oracle (the held-out BTF projected onto the basis) as the floor. Writes
-//! `report.json`, `report.md` and the intermediate files into one folder.
+//! `report.json`, `report.md`, `figure.png` (the exact model | BTF | Ward at three
+//! view-light pairs with error images and the lambda curve, [`crate::figure::compare`]),
+//! `lambda.png` ([`crate::figure::lambda_curve`]) and the intermediate files into one
+//! folder.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -286,8 +289,36 @@ pub fn run(
     let oracle_btf = projection(&basis, &held_btf).map_err(stage("eval"))?;
     let oracle = score("eval oracle", &oracle_btf, progress)?;
     lap("eval", &mut t);
+    // 7. The figure (reference | BTF | Ward, errors, lambda curve) and the lambda plot.
+    let held_name = format!("leather-{:02}", held + 1);
+    let curves: Vec<(&str, &LambdaChoice)> = rec
+        .report
+        .lambda_choice
+        .iter()
+        .map(|c| ("BTF reconstruction", c))
+        .collect();
+    crate::figure::compare(
+        &truth,
+        &[
+            ("BTF reconstruction", &rec.btf),
+            ("Ward SVBRDF fit", &fits[0]),
+        ],
+        &crate::figure::CompareOptions {
+            overall: pairs,
+            reference_name: format!("{held_name} (exact model)"),
+            ..crate::figure::CompareOptions::default()
+        },
+        &curves,
+        &dir.join("figure.png"),
+        &mut |d, n| progress("figure", d, n),
+    )
+    .map_err(stage("figure"))?;
+    if let Some(choice) = &rec.report.lambda_choice {
+        crate::figure::lambda_curve(choice, &dir.join("lambda.png")).map_err(stage("figure"))?;
+    }
+    lap("figure", &mut t);
     let report = DemoReport {
-        held_out: format!("leather-{:02}", held + 1),
+        held_out: held_name,
         btf,
         ward: Some(ward),
         ward_no_normal: Some(ward_no_normal),
@@ -360,6 +391,12 @@ pub fn markdown(r: &DemoReport) -> String {
         "\nLambda (automatic): luminance {:.4e}, color {:.4e}. Backend: {}.\n\n",
         r.lambda.chosen[0], r.lambda.chosen[1], r.backend
     ));
+    s.push_str(
+        "![The held-out material's exact model, the BTF reconstruction and the Ward fit at three view-light pairs, with false-color luminance errors and the lambda curve](figure.png)\n\n",
+    );
+    if r.lambda.choice.is_some() {
+        s.push_str("The automatic lambda's cross-validation curve: [lambda.png](lambda.png).\n\n");
+    }
     s.push_str("| stage | seconds |\n|---|---|\n");
     for (k, v) in &r.seconds {
         s.push_str(&format!("| {k} | {v:.1} |\n"));

@@ -343,22 +343,24 @@ fn bitmap(
     area.draw(&el).map_err(draw_err)
 }
 
-/// Cuts `s` to about `px` pixels of 13 px text.
-fn fit(s: &str, px: u32) -> String {
-    let max = (px / 7).max(4) as usize;
-    if s.chars().count() <= max {
-        s.to_string()
-    } else {
-        let tail: String = s
-            .chars()
-            .rev()
-            .take(max - 1)
-            .collect::<Vec<_>>()
-            .into_iter()
-            .rev()
-            .collect();
-        format!("…{tail}")
+/// `s`, cut at the end (with an ellipsis) to fit `px` pixels in text of `size`.
+fn fit(area: &Area<'_>, s: &str, px: u32, size: u32) -> String {
+    let style: TextStyle = (FAMILY, size).into_font().color(&BLACK);
+    let fits = |t: &str| {
+        area.estimate_text_size(t, &style)
+            .map_or(true, |(w, _)| w <= px)
+    };
+    if fits(s) {
+        return s.to_string();
     }
+    let chars: Vec<char> = s.chars().collect();
+    for n in (1..chars.len()).rev() {
+        let t: String = chars[..n].iter().chain(std::iter::once(&'…')).collect();
+        if fits(&t) {
+            return t;
+        }
+    }
+    "…".into()
 }
 
 /// Draws one weight's cross-validation curve into `area`.
@@ -397,7 +399,7 @@ fn draw_curve(area: &Area<'_>, c: &Curve, title: &str) -> Result<(), String> {
     chart
         .configure_mesh()
         .x_desc("lambda (log)")
-        .y_desc("CV error (log)")
+        .y_desc("held-out mean squared error (log)")
         .x_label_formatter(&|x| format!("{x:.0e}"))
         .y_label_formatter(&|y| format!("{y:.1e}"))
         .label_style((FAMILY, 11))
@@ -407,9 +409,7 @@ fn draw_curve(area: &Area<'_>, c: &Curve, title: &str) -> Result<(), String> {
     let line = RGBColor(31, 90, 180);
     chart
         .draw_series(LineSeries::new(pts.clone(), line.stroke_width(2)))
-        .map_err(draw_err)?
-        .label("held-out error")
-        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], line.stroke_width(2)));
+        .map_err(draw_err)?;
     chart
         .draw_series(pts.iter().map(|&p| Circle::new(p, 2, line.filled())))
         .map_err(draw_err)?;
@@ -430,17 +430,8 @@ fn draw_curve(area: &Area<'_>, c: &Curve, title: &str) -> Result<(), String> {
         .map_err(draw_err)?;
     chart
         .draw_series(std::iter::once(Circle::new(at, 5, chosen.filled())))
-        .map_err(draw_err)?
-        .label(format!("chosen {:.3e}", c.chosen))
-        .legend(move |(x, y)| Circle::new((x + 8, y), 4, chosen.filled()));
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .label_font((FAMILY, 11))
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .draw()
-        .map_err(draw_err)
+        .map_err(draw_err)?;
+    Ok(())
 }
 
 /// The panel of one [`LambdaChoice`]: its curves side by side.
@@ -450,9 +441,9 @@ fn draw_choice(area: &Area<'_>, name: &str, choice: &LambdaChoice) -> Result<(),
     for (part, c) in parts.iter().zip(&choice.curves) {
         let symbol = if c.weight == "luminance" { "LY" } else { "LC" };
         let title = if name.is_empty() {
-            format!("{} weight {symbol} ({} folds)", c.weight, choice.folds)
+            format!("{} weight {symbol}: chosen {:.3e}", c.weight, c.chosen)
         } else {
-            format!("{name}: {} weight {symbol}", c.weight)
+            format!("{name}: {symbol} chosen {:.3e}", c.chosen)
         };
         draw_curve(part, c, &title)?;
     }
@@ -752,6 +743,7 @@ pub fn compare(
             text(
                 &root,
                 &fit(
+                    &root,
                     &format!(
                         "{} vs {} ({} x {} texels)",
                         options.reference_name,
@@ -760,6 +752,7 @@ pub fn compare(
                         h
                     ),
                     width - 20,
+                    15,
                 ),
                 (10, 10),
                 15,
@@ -768,18 +761,23 @@ pub fn compare(
             let hy = (title_h + 2) as i32;
             text(
                 &root,
-                &fit(&options.reference_name, tw),
+                &fit(&root, &options.reference_name, tw, 12),
                 (col_x(0) as i32, hy),
-                13,
+                12,
             )?;
             for (i, name) in names.iter().enumerate() {
                 let i = i as u32;
-                text(&root, &fit(name, tw), (col_x(1 + 2 * i) as i32, hy), 13)?;
                 text(
                     &root,
-                    &fit(&format!("error: {name}"), tw),
+                    &fit(&root, name, tw, 12),
+                    (col_x(1 + 2 * i) as i32, hy),
+                    12,
+                )?;
+                text(
+                    &root,
+                    &fit(&root, &format!("error: {name}"), tw, 12),
                     (col_x(2 + 2 * i) as i32, hy),
-                    13,
+                    12,
                 )?;
             }
             for (p, row) in rows.iter().enumerate() {
@@ -840,7 +838,12 @@ pub fn compare(
             for (i, (name, m)) in names.iter().zip(&overall).enumerate() {
                 text(
                     &root,
-                    &fit(&format!("{name}: {}", overall_text(m)), width - 20),
+                    &fit(
+                        &root,
+                        &format!("{name}: {}", overall_text(m)),
+                        width - 20,
+                        13,
+                    ),
                     (10, (my + 20 * i as u32) as i32),
                     13,
                 )?;

@@ -62,7 +62,7 @@ pub enum Command {
     Example(ExampleArgs),
     /// The paper's method end to end on a synthetic leather class: leave one out, learn
     /// the basis, simulate a tac7-30 capture, reconstruct (auto lambda), score against the
-    /// exact model; writes report.md and report.json.
+    /// exact model; writes report.md, report.json, figure.png and lambda.png.
     Demo(DemoArgs),
 }
 
