@@ -963,8 +963,8 @@ pub fn choice_from_json(v: &serde_json::Value) -> Result<LambdaChoice, String> {
 }
 
 /// The automatic lambda's curve recorded in a reconstruction's provenance sidecar
-/// (`OUT.btf.json`): `Ok(None)` with the reason when there is none (no sidecar, a given
-/// lambda).
+/// (`OUT.btf.json`): `Ok(Ok(choice))`, or `Ok(Err(reason))` when there is none (no
+/// sidecar, a given lambda); an unreadable or malformed sidecar is an error.
 pub fn sidecar_curve(btf: &Path) -> Result<Result<LambdaChoice, String>, FigureError> {
     let side = crate::reconstruct::sidecar_path(btf);
     let text = match std::fs::read_to_string(&side) {

@@ -12,7 +12,6 @@ use std::sync::OnceLock;
 use common::*;
 
 struct Fixture {
-    root: PathBuf,
     /// The third material's exact model.
     json: PathBuf,
     /// Its compressed BTF.
@@ -86,7 +85,6 @@ fn fixture() -> &'static Fixture {
             json: class.join("leather-03.json"),
             btf: class.join("leather-03.btf"),
             other: class.join("leather-01.btf"),
-            root,
             basis,
             capture,
             rec,
@@ -473,5 +471,4 @@ fn lambda_curve_outputs_are_refused_with_a_given_lambda_or_an_input_path() {
     // Checked before the work: nothing was written.
     assert!(!out.exists() && !curve.exists() && !plot.exists());
     assert!(files_in(&dir).is_empty(), "{:?}", files_in(&dir));
-    let _ = &f.root;
 }
