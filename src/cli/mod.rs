@@ -279,11 +279,11 @@ pub struct CompareArgs {
     /// A row's view and light "VT,VP,LT,LP" in degrees (repeatable; replaces the default
     /// rows: near-normal view with a specular light, 45 degree view lit from the side,
     /// grazing view with a specular light). Snapped to the nearest stored directions.
-    #[arg(long = "pair", value_parser = parse_pair, allow_hyphen_values = true)]
+    #[arg(long = "pair", value_name = "VT,VP,LT,LP", value_parser = parse_pair, allow_hyphen_values = true)]
     pub pairs: Vec<(Direction, Direction)>,
     /// Seeded view-light pairs of each candidate's overall metrics (below the images), or
     /// `all`.
-    #[arg(long = "pairs", default_value = "500", value_parser = parse_pairs)]
+    #[arg(long = "pairs", value_name = "N", default_value = "500", value_parser = parse_pairs)]
     pub overall: PairsArg,
     /// Seed of `--pairs N`.
     #[arg(long, default_value_t = 1)]
@@ -294,13 +294,23 @@ pub struct CompareArgs {
     /// Exposure of every row (default: per row, from the reference's 99th percentile).
     #[arg(long, value_parser = parse_exposure)]
     pub exposure: Option<f32>,
-    /// Error at the top of the colormap (default: the 99th percentile of the figure's
-    /// error texels, rounded up).
-    #[arg(long, value_parser = parse_exposure)]
+    /// Error at the top of the viridis colormap of the error images, which show
+    /// |Y_cand - Y_ref| / mean(Y_ref) per texel (default: the 99th percentile of the
+    /// figure's error texels, rounded up to 1, 2 or 5 x 10^k).
+    #[arg(long, value_parser = parse_error_scale)]
     pub error_scale: Option<f32>,
     /// Print the report (layout, metrics) as one JSON object.
     #[arg(long)]
     pub json: bool,
+}
+
+fn parse_error_scale(s: &str) -> Result<f32, String> {
+    match s.trim().parse::<f32>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!(
+            "the error scale must be a positive finite number, got {s:?}"
+        )),
+    }
 }
 
 fn parse_pair(s: &str) -> Result<(Direction, Direction), String> {
