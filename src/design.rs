@@ -353,14 +353,10 @@ impl Channel {
         }
         let s = self.apply(a);
         let denom = 1.0 + a.iter().zip(&s).map(|(x, y)| x * y).sum::<f64>();
-        let k = s.len();
         let mut num = 0.0;
-        for i in 0..k {
-            let mut t = 0.0;
-            for j in 0..k {
-                t += self.w[(i, j)] * s[j];
-            }
-            num += s[i] * t;
+        for (i, si) in s.iter().enumerate() {
+            let t: f64 = s.iter().enumerate().map(|(j, sj)| self.w[(i, j)] * sj).sum();
+            num += si * t;
         }
         num / denom
     }

@@ -309,3 +309,67 @@ fn bad_inputs() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("lambda must be finite and >= 0"));
     assert!(!out.exists());
 }
+
+#[test]
+fn confidence_map_as_json_and_png() {
+    let dir = scratch("reconstruct-confidence");
+    let su = setup(&dir, 5);
+    let run = |out: &Path, conf: &Path| {
+        btfgpu(&[
+            "reconstruct",
+            "--basis",
+            s(&su.basis_path),
+            "--capture",
+            s(&su.capture),
+            "--out",
+            s(out),
+            "--lambda",
+            "0.1,0.1",
+            "--backend",
+            "cpu",
+            "--confidence",
+            s(conf),
+        ])
+    };
+    let json = dir.join("conf.json");
+    let o = run(&dir.join("a.btf"), &json);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(v["format"], "btfgpu-confidence");
+    assert_eq!(
+        (v["views"].as_u64(), v["lights"].as_u64()),
+        (Some(10), Some(10))
+    );
+    let chans = v["channels"].as_array().unwrap();
+    assert_eq!(chans.len(), 3);
+    for c in chans {
+        let sd = c["sd"].as_array().unwrap();
+        assert_eq!(sd.len(), 100);
+        assert!(sd.iter().all(|x| x.as_f64().is_some_and(|x| x >= 0.0)));
+        let pf = c["prior_fraction"].as_array().unwrap();
+        // Rows the capture sampled are constrained, others are not: the fractions differ.
+        let (lo, hi) = pf
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .fold((1.0f64, 0.0f64), |(a, b), x| (a.min(x), b.max(x)));
+        assert!(lo < hi, "{lo} {hi}");
+    }
+    let png = dir.join("conf.png");
+    let o = run(&dir.join("b.btf"), &png);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let img = image::open(&png).unwrap().to_rgb8();
+    let first = *img.get_pixel(0, 0);
+    assert!(img.pixels().any(|p| *p != first), "blank confidence map");
+    // A name that is neither .json nor .png: refused before any work, nothing written.
+    let bad = dir.join("conf.txt");
+    let out = dir.join("c.btf");
+    let o = run(&out, &bad);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("conf.txt") && err.contains(".json or .png"),
+        "{err}"
+    );
+    assert!(!out.exists() && !bad.exists());
+}

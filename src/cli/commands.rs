@@ -25,6 +25,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Reconstruct(a) => reconstruct_cmd(&a),
         Command::Synth(a) => synth_cmd(&a),
         Command::Eval(a) => eval_cmd(&a),
+        Command::Compare(a) => compare_cmd(&a),
         Command::Capture(a) => capture_cmd(&a),
         Command::FitWard(a) => super::fit_ward::fit_ward_cmd(&a),
         Command::Bench(BenchCommand::Reconstruct {
@@ -301,7 +302,8 @@ fn confidence_format(path: &Path) -> Result<&'static str> {
 }
 
 fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
-    use btfgpu::reconstruct::{reconstruct_files, sidecar_path};
+    use btfgpu::figure::reconstruct_files_with_curves;
+    use btfgpu::reconstruct::sidecar_path;
     let start = Instant::now();
     let backend = backend_of(a.backend);
     if let Some(c) = &a.confidence {
@@ -309,7 +311,11 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
         check_output(c, &[&a.basis, &a.capture, &a.out, &sidecar_path(&a.out)])?;
     }
     let pb = bar(prov_texels(&a.capture), "reconstruct");
-    let (rec, prov) = reconstruct_files(
+    let curves = btfgpu::figure::CurveOutputs {
+        json: a.lambda_curve.clone(),
+        plot: a.lambda_plot.clone(),
+    };
+    let (rec, prov, curve_files) = reconstruct_files_with_curves(
         &a.basis,
         &a.capture,
         &a.out,
@@ -320,6 +326,7 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
             scalar: a.precision.scalar(),
             confidence: a.confidence.is_some(),
         },
+        &curves,
         &mut |d| pb.set_position(d as u64),
     )
     .with_context(|| {
@@ -384,7 +391,7 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
     }
     if let (Some(path), Some(conf)) = (&a.confidence, &rec.confidence) {
         match confidence_format(path)? {
-            "png" => bail!("TEMP"),
+            "png" => btfgpu::figure::confidence_map(conf, path)?,
             _ => conf.write_json(path)?,
         }
         eprintln!("wrote the confidence map {}", path.display());
@@ -395,8 +402,48 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
         sidecar_path(&a.out).display(),
         start.elapsed().as_secs_f64()
     );
+    for f in &curve_files {
+        eprintln!("wrote {}", f.display());
+    }
     if a.verbose.verbose {
         report_resources(start);
+    }
+    Ok(())
+}
+
+fn compare_cmd(a: &CompareArgs) -> Result<()> {
+    use btfgpu::eval::Pairs;
+    use btfgpu::figure::{compare_files, CompareOptions};
+    let options = CompareOptions {
+        pairs: a.pairs.clone(),
+        overall: match a.overall {
+            PairsArg::All => Pairs::All,
+            PairsArg::Count(count) => Pairs::Random {
+                count,
+                seed: a.seed,
+            },
+        },
+        cell: a.cell,
+        exposure: a.exposure,
+        error_scale: a.error_scale,
+        ..CompareOptions::default()
+    };
+    let pb = bar(0, "compare");
+    let report = compare_files(
+        &a.reference,
+        &a.candidates,
+        &options,
+        &a.out,
+        &mut follow(&pb),
+    )?;
+    pb.finish_and_clear();
+    for n in &report.notes {
+        eprintln!("note: {n}");
+    }
+    if a.json {
+        println!("{}", serde_json::to_string(&report)?);
+    } else {
+        println!("{report}");
     }
     Ok(())
 }

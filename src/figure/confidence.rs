@@ -92,7 +92,8 @@ fn panel(
         c.channel, c.lambda, c.samples, sigma
     );
     let (views, lights) = (conf.views, conf.lights);
-    let (plot, bar) = area.split_horizontally(PANEL + 20);
+    let (top, bottom) = area.split_vertically(PANEL + 86);
+    let (plot, bar) = top.split_horizontally(PANEL + 20);
     let mut chart = ChartBuilder::on(&plot)
         .caption(caption, (FAMILY, 13))
         .margin(4)
@@ -120,13 +121,13 @@ fn panel(
     let mut cb = ChartBuilder::on(&bar)
         .margin_top(30)
         .margin_bottom(34)
-        .y_label_area_size(44)
+        .y_label_area_size(52)
         .build_cartesian_2d(0..1, llo..lhi)
         .map_err(draw_err)?;
     cb.configure_mesh()
         .disable_mesh()
         .disable_x_axis()
-        .y_label_formatter(&|y| format!("{:.0e}", 10f64.powf(*y)))
+        .y_label_formatter(&|y| format!("{:.1e}", 10f64.powf(*y)))
         .label_style((FAMILY, 10))
         .draw()
         .map_err(draw_err)?;
@@ -138,6 +139,6 @@ fn panel(
         Rectangle::new([(0, a), (1, b)], ViridisRGB.get_color(t).filled())
     }))
     .map_err(draw_err)?;
-    text(area, what, (4, (PANEL + 92) as i32), 11)?;
+    text(&bottom, &format!("color: {what}, log scale"), (40, 4), 12)?;
     Ok(())
 }

@@ -69,7 +69,7 @@ pub fn confidence(
     lambda: Lambda,
 ) -> Result<Confidence, SolveError> {
     lambda.check()?;
-    let texels = sample_texels(stack, sampling, NOISE_TEXELS, 0xc0ff_ee);
+    let texels = sample_texels(stack, sampling, NOISE_TEXELS, 0x00c0_ffee);
     let mut channels = Vec::with_capacity(3);
     for (c, &name) in CHANNEL_NAMES.iter().enumerate() {
         let u = basis.channels[c].u.as_ref();
@@ -98,7 +98,7 @@ pub fn confidence(
             })?
             .inverse();
         // diag(U G^-1 U^T), row by row.
-        let ug = &u * &ginv;
+        let ug = u * &ginv;
         let quad: Vec<f64> = (0..rows)
             .map(|r| (0..k).map(|j| ug[(r, j)] * u[(r, j)]).sum::<f64>().max(0.0))
             .collect();
@@ -151,7 +151,7 @@ fn noise_level(
     }
     let trace_h = k as f64 - lambda * lambda * (0..k).map(|j| ginv[(j, j)]).sum::<f64>();
     let dof = n as f64 - trace_h;
-    if !(dof > 0.5) {
+    if dof.is_nan() || dof <= 0.5 {
         return None;
     }
     let b = measurements(stack, sampling, c, texels);
