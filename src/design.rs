@@ -355,7 +355,11 @@ impl Channel {
         let denom = 1.0 + a.iter().zip(&s).map(|(x, y)| x * y).sum::<f64>();
         let mut num = 0.0;
         for (i, si) in s.iter().enumerate() {
-            let t: f64 = s.iter().enumerate().map(|(j, sj)| self.w[(i, j)] * sj).sum();
+            let t: f64 = s
+                .iter()
+                .enumerate()
+                .map(|(j, sj)| self.w[(i, j)] * sj)
+                .sum();
             num += si * t;
         }
         num / denom

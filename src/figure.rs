@@ -417,6 +417,17 @@ fn draw_curve(area: &Area<'_>, c: &Curve, title: &str) -> Result<(), String> {
     chart
         .draw_series(pts.iter().map(|&p| Circle::new(p, 2, line.filled())))
         .map_err(draw_err)?;
+    if c.bound.is_finite() && c.bound > y0 && c.bound < y1 {
+        // The one-standard-error bound the choice was made with.
+        chart
+            .draw_series(DashedLineSeries::new(
+                vec![(x0, c.bound), (x1, c.bound)],
+                6,
+                4,
+                RGBColor(90, 90, 90).stroke_width(1),
+            ))
+            .map_err(draw_err)?;
+    }
     let chosen = RGBColor(200, 30, 30);
     let at = (
         c.chosen,
@@ -473,8 +484,8 @@ fn encode_png(out: &Path, (w, h): (u32, u32), buf: Vec<u8>) -> Result<(), Figure
 const CURVE_PANEL: (u32, u32) = (760, 300);
 
 /// Writes the plot of a cross-validation curve (held-out error against lambda per weight,
-/// log axes, the chosen value marked) as a PNG, atomically. `LambdaChoice` records no
-/// standard error, so the one-standard-error bound is not drawn.
+/// log axes, the chosen value marked, the one-standard-error bound dashed) as a PNG,
+/// atomically.
 pub fn lambda_curve(choice: &LambdaChoice, out: &Path) -> Result<(), FigureError> {
     register_font();
     let (w, h) = (CURVE_PANEL.0 + 20, CURVE_PANEL.1 + 50);
@@ -951,6 +962,7 @@ pub fn choice_from_json(v: &serde_json::Value) -> Result<LambdaChoice, String> {
                     .collect(),
                 chosen: json_f64(&c["chosen"]),
                 error: json_f64(&c["error"]),
+                bound: json_f64(&c["bound"]),
             })
         })
         .collect::<Result<Vec<_>, String>>()?;
@@ -1260,12 +1272,14 @@ mod tests {
                     ],
                     chosen: 2.0,
                     error: 0.25,
+                    bound: 0.3,
                 },
                 Curve {
                     weight: "color".into(),
                     points: vec![],
                     chosen: 1.0,
                     error: f64::NAN,
+                    bound: f64::NAN,
                 },
             ],
             folds: 4,

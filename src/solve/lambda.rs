@@ -90,6 +90,9 @@ pub struct Curve {
     pub chosen: f64,
     /// Its error.
     pub error: f64,
+    /// The one-standard-error bound: the minimum's error plus one standard error over the
+    /// folds (the chosen lambda is the largest within it); NaN without a curve.
+    pub bound: f64,
 }
 
 /// The outcome of [`choose_lambda`].
@@ -344,6 +347,7 @@ pub fn choose_lambda(
                 points: Vec::new(),
                 chosen: 1.0,
                 error: f64::NAN,
+                bound: f64::NAN,
             });
             chosen[w] = 1.0;
             continue;
@@ -409,6 +413,7 @@ pub fn choose_lambda(
             .copied()
             .min_by(|p, q| p.error.total_cmp(&q.error))
             .expect("points");
+        let bound;
         {
             // The one-standard-error rule: the largest lambda whose score is within one
             // standard error (over folds) of the minimum. Held-out folds are measured
@@ -418,6 +423,7 @@ pub fn choose_lambda(
             let mean = f.iter().sum::<f64>() / k;
             let var = f.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (k - 1.0);
             let se = (var / k).sqrt();
+            bound = min.error + se;
             if let Some(p) = points
                 .iter()
                 .rev()
@@ -432,6 +438,7 @@ pub fn choose_lambda(
             points,
             chosen: min.lambda,
             error: min.error,
+            bound,
         });
     }
     Ok(LambdaChoice {
