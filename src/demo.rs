@@ -253,6 +253,7 @@ pub fn run(
             backend: settings.backend,
             scalar: Scalar::F16,
             confidence: true,
+            tile: None,
         },
         &mut |d| progress("reconstruct", d, texels),
     )

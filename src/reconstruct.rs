@@ -12,12 +12,16 @@ use thiserror::Error;
 use crate::basis::Basis;
 use crate::capture::Capture;
 use crate::directions::Interpolation;
+
+pub mod tile;
+
 use crate::formats::dfmf::{FactorizedBtf, Scalar, StreamWriter};
 use crate::gpu::{AdapterChoice, GpuContext, GpuError, Reconstructor};
 use crate::solve::{
     choose_lambda, reconstruct_cpu_chunks, to_btf, ChunkSink, Coefficients, FlaggedCounts, Lambda,
     LambdaChoice, LambdaSetting, Sampling, SolveError, Stack,
 };
+pub use tile::{merge_tiles, MergeReport, Tile, TileProvenance};
 
 /// Errors of a reconstruction run.
 #[derive(Debug, Error)]
@@ -40,6 +44,9 @@ pub enum ReconstructError {
     /// An output path is refused, or writing it failed.
     #[error(transparent)]
     Output(#[from] crate::output::OutputError),
+    /// A tile that cannot be made or merged.
+    #[error("{path}: {message}")]
+    Tile { path: String, message: String },
 }
 
 /// Solves all texels of a problem chunk by chunk, handing each chunk's coefficients (k x n
@@ -151,6 +158,9 @@ pub struct Options {
     pub scalar: Scalar,
     /// Also compute the confidence map ([`crate::solve::confidence`]) into the report.
     pub confidence: bool,
+    /// Reconstruct only this texel tile (a block of whole rows); the weights and the
+    /// confidence map still come from the whole capture.
+    pub tile: Option<Tile>,
 }
 
 impl Default for Options {
@@ -161,6 +171,7 @@ impl Default for Options {
             backend: Backend::Auto,
             scalar: Scalar::F16,
             confidence: false,
+            tile: None,
         }
     }
 }
@@ -202,6 +213,8 @@ pub struct StreamedReconstruction {
     pub lambda_choice: Option<LambdaChoice>,
     /// The confidence map, when [`Options::confidence`] asked for it.
     pub confidence: Option<crate::solve::Confidence>,
+    /// The tile reconstructed, when [`Options::tile`] asked for one.
+    pub tile: Option<TileProvenance>,
 }
 
 /// Warnings about a capture and its sampling: no rgb images (no color), and images listed
@@ -279,6 +292,10 @@ fn run(
 
 /// A problem ready to solve: the sampling, the loaded images and the resolved weights.
 struct Prepared {
+    /// Width and height of the output (a tile's rows only).
+    size: (usize, usize),
+    /// The tile and its rows `[y0, y1)`.
+    tile: Option<(Tile, usize, usize)>,
     sampling: Sampling,
     stack: Stack,
     lambda: Lambda,
@@ -303,7 +320,32 @@ fn prepare(
         true => Some(crate::solve::confidence(basis, &stack, &sampling, lambda)?),
         false => None,
     };
+    let (w, h) = (capture.manifest.width, capture.manifest.height);
+    let (mut size, mut tile) = ((w, h), None);
+    let mut stack = stack;
+    if let Some(t) = options.tile {
+        let (y0, y1) = t.rows(h);
+        if y1 <= y0 {
+            return Err(ReconstructError::Tile {
+                path: capture.dir.display().to_string(),
+                message: format!(
+                    "tile {}/{} of a capture {h} texel rows high has no rows: use at most {h} tiles",
+                    t.index, t.count
+                ),
+            });
+        }
+        for (_, planes) in &mut stack.images {
+            for p in planes.iter_mut() {
+                *p = p[y0 * w..y1 * w].to_vec();
+            }
+        }
+        stack.texels = (y1 - y0) * w;
+        size = (w, y1 - y0);
+        tile = Some((t, y0, y1));
+    }
     Ok(Prepared {
+        size,
+        tile,
         sampling,
         stack,
         lambda,
@@ -328,6 +370,12 @@ impl Prepared {
             lambda: self.lambda,
             lambda_choice: self.lambda_choice,
             confidence: self.confidence,
+            tile: self.tile.map(|(t, y0, y1)| TileProvenance {
+                index: t.index,
+                count: t.count,
+                rows: [y0, y1],
+                height: capture.manifest.height,
+            }),
         }
     }
 }
@@ -344,10 +392,9 @@ pub fn reconstruct_capture_to_file(
 ) -> Result<StreamedReconstruction, ReconstructError> {
     let (backend, scalar) = (options.backend, options.scalar);
     let p = prepare(basis, capture, options)?;
-    let m = &capture.manifest;
     let empty: [Coefficients; 3] =
         [0, 1, 2].map(|c| faer::Mat::<f32>::zeros(basis.channels[c].rank(), 0));
-    let skeleton = to_btf(basis, m.width, m.height, &empty, scalar);
+    let skeleton = to_btf(basis, p.size.0, p.size.1, &empty, scalar);
     let mut writer = StreamWriter::create(out, &skeleton)?;
     let ran = run(
         basis,
@@ -400,8 +447,7 @@ pub fn reconstruct_capture(
     })?;
     // The images are not needed any more; the BTF is built from the coefficients.
     p.stack.images = Vec::new();
-    let m = &capture.manifest;
-    let btf = to_btf(basis, m.width, m.height, &coef, scalar);
+    let btf = to_btf(basis, p.size.0, p.size.1, &coef, scalar);
     let (_, name, notice) = ran.expect("run returned");
     Ok(Reconstruction {
         btf,
@@ -435,6 +481,8 @@ pub struct Provenance {
     pub scalar_size: u8,
     /// Texels solved on their own (Y, U, V): partial and empty counts.
     pub flagged: [[usize; 2]; 3],
+    /// The tile this file holds (`reconstruct --tile`), `null` for a whole capture.
+    pub tile: Option<TileProvenance>,
     /// Warnings printed.
     pub warnings: Vec<String>,
     /// Seconds, end to end.
@@ -573,6 +621,7 @@ pub fn reconstruct_files(
         backend: rec.backend.clone(),
         scalar_size: options.scalar.size(),
         flagged: rec.flagged.map(|f| [f.partial, f.empty]),
+        tile: rec.tile.clone(),
         warnings: rec.warnings.clone(),
         seconds: start.elapsed().as_secs_f64(),
     };

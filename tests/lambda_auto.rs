@@ -56,6 +56,7 @@ fn check_class(class: Class, held_out_seed: u64) {
             backend: Backend::Cpu,
             scalar: Scalar::F32,
             confidence: false,
+            tile: None,
         };
         let rec = reconstruct_capture(&basis, &capture, &options, &mut |_| {}).unwrap();
         let m = compare_images(&truth, &rec.btf, &set, &set, pairs, &mut |_, _| {}).unwrap();

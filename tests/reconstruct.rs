@@ -373,3 +373,108 @@ fn confidence_map_as_json_and_png() {
     );
     assert!(!out.exists() && !bad.exists());
 }
+
+#[test]
+fn tiles_merge_into_the_one_shot_file_bitwise() {
+    let dir = scratch("reconstruct-tiles");
+    let su = setup(&dir, 6);
+    let rec = |out: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "reconstruct",
+            "--basis",
+            s(&su.basis_path),
+            "--capture",
+            s(&su.capture),
+            "--out",
+            s(out),
+        ];
+        args.extend_from_slice(extra);
+        btfgpu_ok(&args);
+    };
+    for backend in ["cpu", "gpu"] {
+        let full = dir.join(format!("{backend}-full.btf"));
+        rec(&full, &["--backend", backend]);
+        // Three tiles of 7 rows (2, 2 and 3 rows), each its own process.
+        let tiles: Vec<std::path::PathBuf> = (0..3)
+            .map(|i| dir.join(format!("{backend}-tile{i}.btf")))
+            .collect();
+        for (i, t) in tiles.iter().enumerate() {
+            rec(t, &["--backend", backend, "--tile", &format!("{i}/3")]);
+            let side: serde_json::Value = serde_json::from_str(
+                &std::fs::read_to_string(btfgpu::reconstruct::sidecar_path(t)).unwrap(),
+            )
+            .unwrap();
+            assert_eq!(side["tile"]["index"], i);
+            assert_eq!(FactorizedBtf::read(t).unwrap().height, [2, 2, 3][i]);
+        }
+        let merged = dir.join(format!("{backend}-merged.btf"));
+        // Any order.
+        btfgpu_ok(&[
+            "merge",
+            "--out",
+            s(&merged),
+            s(&tiles[2]),
+            s(&tiles[0]),
+            s(&tiles[1]),
+        ]);
+        assert_eq!(
+            std::fs::read(&full).unwrap(),
+            std::fs::read(&merged).unwrap(),
+            "{backend}: merged tiles differ from the one-shot file"
+        );
+        // Refusals: a missing tile, a tile given twice, a whole reconstruction.
+        let out = dir.join(format!("{backend}-bad.btf"));
+        btfgpu_fails(
+            &["merge", "--out", s(&out), s(&tiles[0]), s(&tiles[2])],
+            &["missing [1/3]"],
+        );
+        btfgpu_fails(
+            &[
+                "merge",
+                "--out",
+                s(&out),
+                s(&tiles[0]),
+                s(&tiles[0]),
+                s(&tiles[2]),
+            ],
+            &["given twice [0/3]"],
+        );
+        btfgpu_fails(
+            &["merge", "--out", s(&out), s(&full)],
+            &["full.btf", "not a tile"],
+        );
+        assert!(!out.exists());
+    }
+    // Tiles made with different weights are refused.
+    let a = dir.join("l1-tile0.btf");
+    let b = dir.join("l2-tile1.btf");
+    rec(
+        &a,
+        &["--backend", "cpu", "--lambda", "0.1", "--tile", "0/2"],
+    );
+    rec(
+        &b,
+        &["--backend", "cpu", "--lambda", "0.2", "--tile", "1/2"],
+    );
+    let out = dir.join("mixed.btf");
+    btfgpu_fails(
+        &["merge", "--out", s(&out), s(&a), s(&b)],
+        &["l2-tile1.btf", "lambda differs"],
+    );
+    assert!(!out.exists());
+    // More tiles than rows.
+    btfgpu_fails(
+        &[
+            "reconstruct",
+            "--basis",
+            s(&su.basis_path),
+            "--capture",
+            s(&su.capture),
+            "--out",
+            s(&dir.join("x.btf")),
+            "--tile",
+            "0/8",
+        ],
+        &["has no rows", "at most 7 tiles"],
+    );
+}

@@ -46,6 +46,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Example(a) => example_cmd(&a),
         Command::Demo(a) => demo_cmd(&a),
         Command::Design(a) => design_cmd(&a),
+        Command::Merge(a) => merge_cmd(&a),
     }
 }
 
@@ -219,6 +220,18 @@ fn capture_cmd(a: &CaptureArgs) -> Result<()> {
     Ok(())
 }
 
+fn merge_cmd(a: &MergeArgs) -> Result<()> {
+    let r = btfgpu::reconstruct::merge_tiles(&a.out, &a.tiles)?;
+    eprintln!(
+        "wrote {} ({} x {} texels) from {} tiles, and its sidecar",
+        r.out,
+        r.width,
+        r.height,
+        r.tiles.len()
+    );
+    Ok(())
+}
+
 fn design_cmd(a: &DesignArgs) -> Result<()> {
     use btfgpu::capture::device::Device;
     use btfgpu::design::{design, DesignOptions};
@@ -325,6 +338,7 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
             backend,
             scalar: a.precision.scalar(),
             confidence: a.confidence.is_some(),
+            tile: a.tile,
         },
         &curves,
         &mut |d| pb.set_position(d as u64),
@@ -382,6 +396,12 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
         s.max_distance_deg,
         rec.backend
     );
+    if let Some(t) = &rec.tile {
+        eprintln!(
+            "tile {}/{}: texel rows {}..{} of {}",
+            t.index, t.count, t.rows[0], t.rows[1], t.height
+        );
+    }
     let f = &rec.flagged;
     if f.iter().any(|c| c.partial + c.empty > 0) {
         eprintln!(

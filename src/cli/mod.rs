@@ -68,6 +68,18 @@ pub enum Command {
     /// A-optimal on the class model's posterior), written as a capture plan that `capture
     /// --plan` simulates.
     Design(DesignArgs),
+    /// Join the tiles of one reconstruction (`reconstruct --tile I/N`) into one .btf.
+    Merge(MergeArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct MergeArgs {
+    /// Output .btf (its sidecar OUT.btf.json is written beside it).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The tiles, each with its sidecar, in any order.
+    #[arg(required = true)]
+    pub tiles: Vec<PathBuf>,
 }
 
 #[derive(Debug, Args)]
@@ -457,6 +469,11 @@ pub struct ReconstructArgs {
     pub lambda: LambdaArg,
     #[command(flatten)]
     pub sampling: SamplingArg,
+    /// Reconstruct only texel tile I of N (0-based; blocks of whole texel rows). Tiles of
+    /// one capture get the same lambda (given, or chosen from the whole capture); `btfgpu
+    /// merge` joins them.
+    #[arg(long, value_name = "I/N", value_parser = btfgpu::reconstruct::Tile::parse)]
+    pub tile: Option<btfgpu::reconstruct::Tile>,
     /// Also write the confidence map: the predicted error of every view-light row, from
     /// the Tikhonov posterior, as JSON (`.json`) or a view x light heat map (`.png`).
     #[arg(long, value_name = "OUT.png|OUT.json")]
