@@ -262,6 +262,8 @@ fn every_command_has_help() {
         "example",
         "fit-ward",
         "demo",
+        "design",
+        "merge",
     ] {
         let out = btfgpu_ok(&[cmd, "--help"]);
         assert!(out.contains("Usage"), "{cmd}: {out}");
