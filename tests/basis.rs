@@ -271,3 +271,98 @@ fn factor_error_measures_equal_dense_computation() {
         assert!(((&pred - &db).norm_l2() - mean[c]).abs() < 1e-9 * db.norm_l2());
     }
 }
+
+#[test]
+fn partials_merged_equal_the_one_shot_basis() {
+    let dir = scratch("basis-partial");
+    let mats = materials(4, (5, 4), [4, 3, 3], 41);
+    let mut paths = Vec::new();
+    for (i, m) in mats.iter().enumerate() {
+        let p = dir.join(format!("m{}.btf", i + 1));
+        m.write(&p).unwrap();
+        paths.push(p);
+    }
+    let one = dir.join("one.basis");
+    btfgpu_ok(&[
+        "basis",
+        "--out",
+        s(&one),
+        s(&paths[0]),
+        s(&paths[1]),
+        s(&paths[2]),
+        s(&paths[3]),
+        "--rank",
+        "6,4",
+    ]);
+    // One partial of one material, one of two, one of one: separate processes.
+    let parts = [dir.join("a.part"), dir.join("b.part"), dir.join("c.part")];
+    btfgpu_ok(&["basis", "--partial", "--out", s(&parts[0]), s(&paths[0])]);
+    btfgpu_ok(&[
+        "basis",
+        "--partial",
+        "--out",
+        s(&parts[1]),
+        s(&paths[1]),
+        s(&paths[2]),
+    ]);
+    btfgpu_ok(&["basis", "--partial", "--out", s(&parts[2]), s(&paths[3])]);
+    let merged = dir.join("merged.basis");
+    btfgpu_ok(&[
+        "basis",
+        "--out",
+        s(&merged),
+        "--merge",
+        s(&parts[0]),
+        s(&parts[1]),
+        s(&parts[2]),
+        "--rank",
+        "6,4",
+    ]);
+    let (a, b) = (Basis::load(&one).unwrap(), Basis::load(&merged).unwrap());
+    assert_eq!(a, b, "merged partials differ from the one-shot basis");
+    // Principal angles between the spaces, for the record: the merge is exact.
+    for c in 0..3 {
+        let (ua, ub) = (&a.channels[c].u, &b.channels[c].u);
+        let qa = ua.qr().compute_thin_Q();
+        let qb = ub.qr().compute_thin_Q();
+        // sin of the largest principal angle: |(I - Qa Qa^T) Qb|_2 (acos of the cosines
+        // would lose half the digits near 0).
+        let r = &qb - &qa * (qa.transpose() * &qb);
+        let s = r.singular_values().unwrap();
+        let sin = s.iter().copied().fold(0.0, f64::max);
+        assert!(
+            sin < 1e-8,
+            "channel {c}: sin of the largest principal angle {sin:e}"
+        );
+    }
+    // Refusals: a full basis is not a partial, a partial twice, --exclude with --merge.
+    let out = dir.join("bad.basis");
+    btfgpu_fails(
+        &["basis", "--out", s(&out), "--merge", s(&one)],
+        &["one.basis", "not a partial basis"],
+    );
+    btfgpu_fails(
+        &[
+            "basis",
+            "--out",
+            s(&out),
+            "--merge",
+            s(&parts[0]),
+            s(&parts[0]),
+        ],
+        &["a.part", "already in the basis"],
+    );
+    btfgpu_fails(
+        &[
+            "basis",
+            "--out",
+            s(&out),
+            "--merge",
+            s(&parts[0]),
+            "--exclude",
+            "m1",
+        ],
+        &["--exclude"],
+    );
+    assert!(!out.exists());
+}

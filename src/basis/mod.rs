@@ -14,8 +14,10 @@
 //! `view * light_count + light` order.
 
 mod file;
+mod partial;
 
 pub use file::{BASIS_FORMAT, BASIS_VERSION};
+pub use partial::PARTIAL_FORMAT;
 
 use faer::{Mat, Par};
 use thiserror::Error;
@@ -209,30 +211,13 @@ impl BasisLearner {
                 channels: btf.channels.len(),
             });
         }
-        match &self.first {
-            None => {
-                self.first = Some(Reference {
-                    name: name.to_string(),
-                    views: btf.views.clone(),
-                    lights: btf.lights.clone(),
-                })
-            }
-            Some(Reference {
-                name: first,
-                views,
-                lights,
-            }) => {
-                for (what, ours, theirs) in
-                    [("view", views, &btf.views), ("light", lights, &btf.lights)]
-                {
-                    directions_match(ours, theirs).map_err(|detail| BasisError::Directions {
-                        name: name.to_string(),
-                        first: first.clone(),
-                        what,
-                        detail,
-                    })?;
-                }
-            }
+        self.check_directions(name, &btf.views, &btf.lights)?;
+        if self.first.is_none() {
+            self.first = Some(Reference {
+                name: name.to_string(),
+                views: btf.views.clone(),
+                lights: btf.lights.clone(),
+            });
         }
         let rows = btf.rows();
         let texels = btf.texels();
@@ -254,6 +239,31 @@ impl BasisLearner {
             self.blocks[ci].push(x);
         }
         self.names.push(name.to_string());
+        Ok(())
+    }
+
+    /// Checks directions against the first material's (any directions for the first).
+    fn check_directions(
+        &self,
+        name: &str,
+        views: &DirectionSet,
+        lights: &DirectionSet,
+    ) -> Result<(), BasisError> {
+        if let Some(Reference {
+            name: first,
+            views: v0,
+            lights: l0,
+        }) = &self.first
+        {
+            for (what, ours, theirs) in [("view", v0, views), ("light", l0, lights)] {
+                directions_match(ours, theirs).map_err(|detail| BasisError::Directions {
+                    name: name.to_string(),
+                    first: first.clone(),
+                    what,
+                    detail,
+                })?;
+            }
+        }
         Ok(())
     }
 
@@ -335,6 +345,47 @@ pub fn learn_files(
     ranks: Ranks,
     progress: &mut dyn FnMut(&str, usize, usize),
 ) -> Result<Learned, BasisError> {
+    let learner = fold_files(files, exclude, progress)?;
+    let (basis, caps) = learner.finish(ranks)?;
+    Ok(Learned { basis, caps })
+}
+
+/// Writes the partial basis of `.btf` files (`basis --partial`): their blocks, for a later
+/// [`merge_partials`]; the same checks as [`learn_files`].
+pub fn partial_files(
+    files: &[std::path::PathBuf],
+    exclude: &[String],
+    out: &std::path::Path,
+    progress: &mut dyn FnMut(&str, usize, usize),
+) -> Result<Vec<String>, BasisError> {
+    let learner = fold_files(files, exclude, progress)?;
+    learner.save_partial(out)?;
+    Ok(learner.names)
+}
+
+/// Merges partial bases (`basis --merge`), in the order given, into the class basis: the
+/// same basis [`learn_files`] gives for all their materials in that order.
+pub fn merge_partials(
+    parts: &[std::path::PathBuf],
+    ranks: Ranks,
+    progress: &mut dyn FnMut(&str, usize, usize),
+) -> Result<Learned, BasisError> {
+    let mut learner = BasisLearner::new(Par::rayon(0));
+    for (i, p) in parts.iter().enumerate() {
+        progress(&p.display().to_string(), i, parts.len());
+        learner.add_partial(p)?;
+    }
+    progress("", parts.len(), parts.len());
+    let (basis, caps) = learner.finish(ranks)?;
+    Ok(Learned { basis, caps })
+}
+
+/// Reads and folds the chosen files into a learner (each file once).
+fn fold_files(
+    files: &[std::path::PathBuf],
+    exclude: &[String],
+    progress: &mut dyn FnMut(&str, usize, usize),
+) -> Result<BasisLearner, BasisError> {
     let stem = |p: &std::path::Path| {
         p.file_stem()
             .map(|s| s.to_string_lossy().into_owned())
@@ -380,6 +431,5 @@ pub fn learn_files(
         }
     }
     progress("", chosen.len(), chosen.len());
-    let (basis, caps) = learner.finish(ranks)?;
-    Ok(Learned { basis, caps })
+    Ok(learner)
 }

@@ -82,14 +82,39 @@ fn info(a: &InfoArgs) -> Result<()> {
 
 fn basis_cmd(a: &BasisArgs) -> Result<()> {
     let start = Instant::now();
-    let inputs: Vec<&Path> = a.files.iter().map(|p| p.as_path()).collect();
+    let inputs: Vec<&Path> = a
+        .files
+        .iter()
+        .chain(&a.merge)
+        .map(|p| p.as_path())
+        .collect();
     check_output(&a.out, &inputs)?;
-    let pb = bar(a.files.len() as u64, "basis");
-    let learned =
-        btfgpu::basis::learn_files(&a.files, &a.exclude, a.rank, &mut |name, done, _| {
-            pb.set_message(name.to_string());
-            pb.set_position(done as u64);
-        })?;
+    let pb = bar(inputs.len() as u64, "basis");
+    let mut follow = |name: &str, done: usize, _: usize| {
+        pb.set_message(name.to_string());
+        pb.set_position(done as u64);
+    };
+    if a.partial {
+        let names = btfgpu::basis::partial_files(&a.files, &a.exclude, &a.out, &mut follow)?;
+        pb.finish_and_clear();
+        eprintln!(
+            "wrote the partial basis {}: {} materials ({}); merge partials with `btfgpu basis --out CLASS.basis --merge P.part...`",
+            a.out.display(),
+            names.len(),
+            names.join(", ")
+        );
+        return Ok(());
+    }
+    let learned = if a.merge.is_empty() {
+        btfgpu::basis::learn_files(&a.files, &a.exclude, a.rank, &mut follow)?
+    } else {
+        if !a.exclude.is_empty() {
+            bail!(
+                "--exclude applies to .btf files, not to --merge (leave the partial out instead)"
+            );
+        }
+        btfgpu::basis::merge_partials(&a.merge, a.rank, &mut follow)?
+    };
     pb.finish_and_clear();
     for c in &learned.caps {
         eprintln!(

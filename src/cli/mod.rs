@@ -538,8 +538,15 @@ pub struct BasisArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// The class's materials: DFMF .btf files in color model 11, one direction set.
-    #[arg(required = true)]
+    #[arg(required_unless_present = "merge")]
     pub files: Vec<PathBuf>,
+    /// Write a partial basis of FILES instead (their per-material blocks), for a later
+    /// `basis --merge` on another machine; exact: merged partials equal the one-shot basis.
+    #[arg(long, conflicts_with = "merge")]
+    pub partial: bool,
+    /// Merge partial bases (from `basis --partial`) into the class basis, in this order.
+    #[arg(long, num_args = 1.., value_name = "P.part", conflicts_with = "files")]
+    pub merge: Vec<PathBuf>,
     /// Rank per channel: K for all three, or KY,KC for luminance and the two color channels.
     #[arg(long, value_parser = parse_ranks, default_value = "512")]
     pub rank: btfgpu::basis::Ranks,

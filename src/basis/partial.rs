@@ -1,0 +1,178 @@
+//! Partial bases, for learning one class basis on many machines: a partial holds the
+//! per-material blocks `X_i = U_m R^T` ([`super`]) of one or more materials, and merging
+//! partials folds those very blocks into a learner, so the merged basis is the one-shot
+//! basis exactly (same blocks, same order, same SVD).
+//!
+//! File (safetensors, like the basis): per channel `Y`, `U`, `V` and material `i`, an f64
+//! tensor `Y.i` of shape (rows, C_i); metadata `format = "btfgpu-basis-partial"`,
+//! `version = "1"`, `views`, `lights` (JSON `[theta, phi]` radians) and `materials` (the
+//! names, in block order).
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use faer::Mat;
+use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+
+use super::{BasisError, BasisLearner, Reference, CHANNEL_NAMES};
+use crate::directions::DirectionSet;
+
+/// The `format` metadata of a partial.
+pub const PARTIAL_FORMAT: &str = "btfgpu-basis-partial";
+
+impl BasisLearner {
+    /// The materials added so far as a partial basis (safetensors bytes).
+    pub fn to_partial_bytes(&self) -> Result<Vec<u8>, BasisError> {
+        let Some(first) = &self.first else {
+            return Err(BasisError::Empty);
+        };
+        let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+        for (name, blocks) in CHANNEL_NAMES.iter().zip(&self.blocks) {
+            for (i, b) in blocks.iter().enumerate() {
+                let mut data = Vec::with_capacity(b.nrows() * b.ncols() * 8);
+                for r in 0..b.nrows() {
+                    for c in 0..b.ncols() {
+                        data.extend_from_slice(&b[(r, c)].to_le_bytes());
+                    }
+                }
+                owned.push((format!("{name}.{i}"), vec![b.nrows(), b.ncols()], data));
+            }
+        }
+        let views: Vec<TensorView<'_>> = owned
+            .iter()
+            .map(|(_, s, d)| TensorView::new(Dtype::F64, s.clone(), d).expect("consistent"))
+            .collect();
+        let dirs = |d: &DirectionSet| serde_json::to_string(&d.to_pairs()).expect("serialise");
+        let meta: HashMap<String, String> = [
+            ("format", PARTIAL_FORMAT.to_string()),
+            ("version", "1".to_string()),
+            ("views", dirs(&first.views)),
+            ("lights", dirs(&first.lights)),
+            (
+                "materials",
+                serde_json::to_string(&self.names).expect("serialise"),
+            ),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
+        Ok(safetensors::tensor::serialize(
+            owned.iter().map(|(n, ..)| n.clone()).zip(views),
+            Some(meta),
+        )
+        .expect("tensors serialise"))
+    }
+
+    /// Writes the materials added so far as a partial basis, atomically.
+    pub fn save_partial(&self, path: &Path) -> Result<(), BasisError> {
+        let bytes = self.to_partial_bytes()?;
+        crate::output::write_atomically(path, |w| {
+            use std::io::Write;
+            w.write_all(&bytes).map_err(|source| BasisError::Io {
+                path: path.display().to_string(),
+                source,
+            })
+        })
+    }
+
+    /// Folds in a partial basis file: its materials' blocks, after the same checks as
+    /// [`BasisLearner::add`] (directions), and no material twice.
+    pub fn add_partial(&mut self, path: &Path) -> Result<(), BasisError> {
+        let p = path.display().to_string();
+        let bytes = std::fs::read(path).map_err(|source| BasisError::Io {
+            path: p.clone(),
+            source,
+        })?;
+        self.add_partial_bytes(&bytes, &p)
+    }
+
+    /// [`BasisLearner::add_partial`] from bytes; `name` is used in errors.
+    pub fn add_partial_bytes(&mut self, bytes: &[u8], name: &str) -> Result<(), BasisError> {
+        let bad = |message: String| BasisError::Format {
+            path: name.to_string(),
+            message,
+        };
+        let (_, md) =
+            SafeTensors::read_metadata(bytes).map_err(|e| bad(format!("safetensors: {e}")))?;
+        let st = SafeTensors::deserialize(bytes).map_err(|e| bad(format!("safetensors: {e}")))?;
+        let meta = md
+            .metadata()
+            .clone()
+            .ok_or_else(|| bad("no metadata".into()))?;
+        let get = |k: &str| {
+            meta.get(k)
+                .cloned()
+                .ok_or_else(|| bad(format!("metadata '{k}' is missing")))
+        };
+        if get("format")? != PARTIAL_FORMAT {
+            return Err(bad(format!(
+                "not a partial basis (metadata format is not {PARTIAL_FORMAT:?}; a full basis cannot be merged, its materials' blocks are gone)"
+            )));
+        }
+        if get("version")? != "1" {
+            return Err(bad("version is not 1".into()));
+        }
+        let dirs = |k: &str| -> Result<DirectionSet, BasisError> {
+            let v: Vec<[f64; 2]> =
+                serde_json::from_str(&get(k)?).map_err(|e| bad(format!("metadata '{k}': {e}")))?;
+            if v.is_empty() || v.iter().any(|d| !d[0].is_finite() || !d[1].is_finite()) {
+                return Err(bad(format!("metadata '{k}' is empty or not finite")));
+            }
+            Ok(DirectionSet::from_pairs(&v))
+        };
+        let (views, lights) = (dirs("views")?, dirs("lights")?);
+        let materials: Vec<String> = serde_json::from_str(&get("materials")?)
+            .map_err(|e| bad(format!("metadata 'materials': {e}")))?;
+        if materials.is_empty() {
+            return Err(bad("no materials".into()));
+        }
+        let rows = views.len() * lights.len();
+        let mut blocks: [Vec<Mat<f64>>; 3] = [vec![], vec![], vec![]];
+        for (ci, cname) in CHANNEL_NAMES.iter().enumerate() {
+            for i in 0..materials.len() {
+                let key = format!("{cname}.{i}");
+                let t = st
+                    .tensor(&key)
+                    .map_err(|_| bad(format!("tensor '{key}' is missing")))?;
+                let shape = t.shape();
+                if t.dtype() != Dtype::F64 || shape.len() != 2 || shape[0] != rows {
+                    return Err(bad(format!(
+                        "tensor '{key}' is {:?} {:?}, expected f64 ({rows}, C)",
+                        t.dtype(),
+                        shape
+                    )));
+                }
+                let cols = shape[1];
+                let data = t.data();
+                let m = Mat::<f64>::from_fn(rows, cols, |r, c| {
+                    let at = (r * cols + c) * 8;
+                    f64::from_le_bytes(data[at..at + 8].try_into().expect("8 bytes"))
+                });
+                if m.col_iter().any(|c| c.iter().any(|x| !x.is_finite())) {
+                    return Err(bad(format!("tensor '{key}' holds a non-finite value")));
+                }
+                blocks[ci].push(m);
+            }
+        }
+        for m in &materials {
+            if self.names.contains(m) {
+                return Err(bad(format!(
+                    "material '{m}' is already in the basis (from another partial or file): each material must be merged once"
+                )));
+            }
+        }
+        self.check_directions(name, &views, &lights)?;
+        if self.first.is_none() {
+            self.first = Some(Reference {
+                name: name.to_string(),
+                views,
+                lights,
+            });
+        }
+        for (ci, b) in blocks.into_iter().enumerate() {
+            self.blocks[ci].extend(b);
+        }
+        self.names.extend(materials);
+        Ok(())
+    }
+}
