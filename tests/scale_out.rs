@@ -1,7 +1,8 @@
 //! The scale-out files in `docs/scale-out/` run exactly the commands they name: the Slurm
-//! array script and the Kubernetes Indexed Job's container script are run here, one
-//! process per tile with the environment the scheduler would give, then their merge step;
-//! the merged `.btf` is bitwise the one-run reconstruction.
+//! array scripts and the Kubernetes Indexed Job's container script are run here, one
+//! process per task with the environment the scheduler would give, then their merge step;
+//! the merged `.btf` is bitwise the one-run reconstruction, and the merged partial bases
+//! are the one-run basis.
 
 mod common;
 
@@ -16,18 +17,25 @@ fn docs(name: &str) -> PathBuf {
         .join(name)
 }
 
-/// The shell script between the `btfgpu-command` markers of a manifest, unindented.
+/// The shell script between the `nth` pair of `btfgpu-command` markers of a manifest,
+/// unindented.
 fn container_script(yaml: &Path) -> String {
+    container_script_n(yaml, 0)
+}
+
+fn container_script_n(yaml: &Path, nth: usize) -> String {
     let text = std::fs::read_to_string(yaml).unwrap();
     let lines: Vec<&str> = text.lines().collect();
-    let begin = lines
-        .iter()
-        .position(|l| l.trim() == "# btfgpu-command-begin")
-        .expect("begin marker");
-    let end = lines
-        .iter()
-        .position(|l| l.trim() == "# btfgpu-command-end")
-        .expect("end marker");
+    let at = |marker: &str| -> usize {
+        lines
+            .iter()
+            .enumerate()
+            .filter(|(_, l)| l.trim() == marker)
+            .nth(nth)
+            .expect("marker")
+            .0
+    };
+    let (begin, end) = (at("# btfgpu-command-begin"), at("# btfgpu-command-end"));
     let indent = lines[begin].len() - lines[begin].trim_start().len();
     lines[begin + 1..end]
         .iter()
@@ -77,6 +85,69 @@ fn slurm_and_kubernetes_tiles_merge_into_the_one_run_file() {
         "--rank",
         "12,8",
     ]);
+    // The basis by Slurm: one partial per material, then the merge.
+    let list = dir.join("materials.txt");
+    std::fs::write(
+        &list,
+        format!(
+            "{}\n{}\n",
+            class.join("leather-01.btf").display(),
+            class.join("leather-02.btf").display()
+        ),
+    )
+    .unwrap();
+    let merged_basis = dir.join("merged.basis");
+    let basis_env = |c: &mut Command| {
+        c.env("MATERIALS", &list)
+            .env("PARTS", dir.join("parts"))
+            .env("BASIS", &merged_basis)
+            .env("RANK", "12,8")
+            .env("BTFGPU", env!("CARGO_BIN_EXE_btfgpu"));
+    };
+    for i in 0..2 {
+        let mut c = Command::new("bash");
+        c.arg(docs("slurm-basis.sh"))
+            .env("SLURM_ARRAY_TASK_ID", i.to_string());
+        basis_env(&mut c);
+        run(&mut c, &format!("slurm basis task {i}"));
+    }
+    let mut c = Command::new("bash");
+    c.arg(docs("slurm-basis-merge.sh"));
+    basis_env(&mut c);
+    run(&mut c, "slurm basis merge");
+    assert_eq!(
+        btfgpu::basis::Basis::load(&basis).unwrap(),
+        btfgpu::basis::Basis::load(&merged_basis).unwrap(),
+        "merged partial bases differ from one run"
+    );
+    // The basis by Kubernetes: the partial Job's script per index, then the merge Job's.
+    let k8s_basis = dir.join("k8s.basis");
+    let yaml = docs("k8s-basis-job.yaml");
+    let (partial, merge) = (container_script_n(&yaml, 0), container_script_n(&yaml, 1));
+    let k8s_env = |c: &mut Command| {
+        c.env("MATERIALS", &list)
+            .env("PARTS", dir.join("k8s-parts"))
+            .env("BASIS", &k8s_basis)
+            .env("RANK", "12,8")
+            .env("BTFGPU", env!("CARGO_BIN_EXE_btfgpu"));
+    };
+    for i in 0..2 {
+        let mut c = Command::new("sh");
+        c.arg("-c")
+            .arg(&partial)
+            .env("JOB_COMPLETION_INDEX", i.to_string());
+        k8s_env(&mut c);
+        run(&mut c, &format!("k8s basis index {i}"));
+    }
+    let mut c = Command::new("sh");
+    c.arg("-c").arg(&merge);
+    k8s_env(&mut c);
+    run(&mut c, "k8s basis merge");
+    assert_eq!(
+        btfgpu::basis::Basis::load(&basis).unwrap(),
+        btfgpu::basis::Basis::load(&k8s_basis).unwrap(),
+        "Kubernetes partial bases merged differ from one run"
+    );
     let capture = dir.join("capture");
     btfgpu_ok(&[
         "capture",
