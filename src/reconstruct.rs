@@ -215,6 +215,9 @@ pub struct StreamedReconstruction {
     pub confidence: Option<crate::solve::Confidence>,
     /// The tile reconstructed, when [`Options::tile`] asked for one.
     pub tile: Option<TileProvenance>,
+    /// Where the time went: sampling, load, lambda, confidence (when asked), device setup,
+    /// solve (shared inverse, gather, multiply, flagged texels) and write (seconds).
+    pub seconds: Vec<(String, f64)>,
 }
 
 /// Warnings about a capture and its sampling: no rgb images (no color), and images listed
@@ -266,7 +269,8 @@ fn run(
     backend: Backend,
     progress: &mut dyn FnMut(usize),
     sink: &mut ChunkSink<'_, ReconstructError>,
-) -> Result<([FlaggedCounts; 3], String, Option<String>), ReconstructError> {
+) -> Result<Ran, ReconstructError> {
+    let start = std::time::Instant::now();
     let (mut notice, mut ctx) = (None, None);
     match backend {
         Backend::Cpu => {}
@@ -286,8 +290,38 @@ fn run(
             chunk_texels: CPU_CHUNK_TEXELS,
         }),
     };
-    let counts = solver.solve_chunks(stack, sampling, lambda, progress, sink)?;
-    Ok((counts, solver.describe(), notice))
+    let device_s = start.elapsed().as_secs_f64();
+    // The sink's own time (writing or collecting the coefficients), apart from the solve.
+    let mut sink_s = 0.0;
+    let mut timed = |t0: usize, chunk: [Coefficients; 3]| {
+        let t = std::time::Instant::now();
+        let r = sink(t0, chunk);
+        sink_s += t.elapsed().as_secs_f64();
+        r
+    };
+    let t = std::time::Instant::now();
+    let counts = solver.solve_chunks(stack, sampling, lambda, progress, &mut timed)?;
+    let solve_s = t.elapsed().as_secs_f64() - sink_s;
+    Ok(Ran {
+        counts,
+        backend: solver.describe(),
+        notice,
+        seconds: vec![
+            ("device".into(), device_s),
+            ("solve".into(), solve_s),
+            ("write".into(), sink_s),
+        ],
+    })
+}
+
+/// What [`run`] did.
+struct Ran {
+    counts: [FlaggedCounts; 3],
+    backend: String,
+    notice: Option<String>,
+    /// Seconds: device setup, the solve (inverse, gather, multiply, flagged texels), and the
+    /// sink (writing the coefficients).
+    seconds: Vec<(String, f64)>,
 }
 
 /// A problem ready to solve: the sampling, the loaded images and the resolved weights.
@@ -301,6 +335,8 @@ struct Prepared {
     lambda: Lambda,
     lambda_choice: Option<LambdaChoice>,
     confidence: Option<crate::solve::Confidence>,
+    /// Seconds per preparation stage.
+    seconds: Vec<(String, f64)>,
 }
 
 /// Maps and loads the capture and resolves the weights; given weights are checked before
@@ -313,13 +349,25 @@ fn prepare(
     if let LambdaSetting::Given(l) = options.lambda {
         l.check()?;
     }
+    let mut seconds = Vec::new();
+    let mut t = std::time::Instant::now();
+    let mut lap = |name: &str, t: &mut std::time::Instant| {
+        seconds.push((name.to_string(), t.elapsed().as_secs_f64()));
+        *t = std::time::Instant::now();
+    };
     let sampling = Sampling::with_rule(&capture.manifest.images, basis, options.sampling)?;
+    lap("sampling", &mut t);
     let stack = load_stack(capture)?;
+    lap("load", &mut t);
     let (lambda, lambda_choice) = resolve_lambda(options.lambda, basis, &stack, &sampling)?;
+    lap("lambda", &mut t);
     let confidence = match options.confidence {
         true => Some(crate::solve::confidence(basis, &stack, &sampling, lambda)?),
         false => None,
     };
+    if confidence.is_some() {
+        lap("confidence", &mut t);
+    }
     let (w, h) = (capture.manifest.width, capture.manifest.height);
     let (mut size, mut tile) = ((w, h), None);
     let mut stack = stack;
@@ -344,6 +392,7 @@ fn prepare(
         tile = Some((t, y0, y1));
     }
     Ok(Prepared {
+        seconds,
         size,
         tile,
         sampling,
@@ -356,15 +405,14 @@ fn prepare(
 
 impl Prepared {
     /// The report of the solved problem.
-    fn report(
-        self,
-        capture: &Capture,
-        (flagged, backend, notice): ([FlaggedCounts; 3], String, Option<String>),
-    ) -> StreamedReconstruction {
+    fn report(self, capture: &Capture, ran: Ran) -> StreamedReconstruction {
+        let mut seconds = self.seconds;
+        seconds.extend(ran.seconds);
         StreamedReconstruction {
-            flagged,
-            backend,
-            notice,
+            flagged: ran.counts,
+            backend: ran.backend,
+            notice: ran.notice,
+            seconds,
             warnings: warnings(capture, &self.sampling),
             sampling: self.sampling,
             lambda: self.lambda,
@@ -415,7 +463,12 @@ pub fn reconstruct_capture_to_file(
             Ok(())
         },
     )?;
+    let t = std::time::Instant::now();
     writer.finish()?;
+    let mut ran = ran;
+    if let Some(w) = ran.seconds.iter_mut().find(|(k, _)| k == "write") {
+        w.1 += t.elapsed().as_secs_f64();
+    }
     Ok(p.report(capture, ran))
 }
 
@@ -441,17 +494,18 @@ pub fn reconstruct_capture(
             progress,
             sink,
         )?;
-        let counts = r.0;
+        let counts = r.counts;
         ran = Some(r);
         Ok(counts)
     })?;
     // The images are not needed any more; the BTF is built from the coefficients.
     p.stack.images = Vec::new();
     let btf = to_btf(basis, p.size.0, p.size.1, &coef, scalar);
-    let (_, name, notice) = ran.expect("run returned");
+    let mut ran = ran.expect("run returned");
+    ran.counts = flagged;
     Ok(Reconstruction {
         btf,
-        report: p.report(capture, (flagged, name, notice)),
+        report: p.report(capture, ran),
     })
 }
 
@@ -483,6 +537,8 @@ pub struct Provenance {
     pub flagged: [[usize; 2]; 3],
     /// The tile this file holds (`reconstruct --tile`), `null` for a whole capture.
     pub tile: Option<TileProvenance>,
+    /// Seconds per stage (as `reconstruct -v` prints them).
+    pub stages: Vec<(String, f64)>,
     /// Warnings printed.
     pub warnings: Vec<String>,
     /// Seconds, end to end.
@@ -622,6 +678,7 @@ pub fn reconstruct_files(
         scalar_size: options.scalar.size(),
         flagged: rec.flagged.map(|f| [f.partial, f.empty]),
         tile: rec.tile.clone(),
+        stages: rec.seconds.clone(),
         warnings: rec.warnings.clone(),
         seconds: start.elapsed().as_secs_f64(),
     };

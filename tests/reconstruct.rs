@@ -405,6 +405,16 @@ fn tiles_merge_into_the_one_shot_file_bitwise() {
             )
             .unwrap();
             assert_eq!(side["tile"]["index"], i);
+            // Where the time went, stage by stage.
+            let stages: Vec<&str> = side["stages"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|p| p[0].as_str().unwrap())
+                .collect();
+            for stage in ["load", "lambda", "solve", "write"] {
+                assert!(stages.contains(&stage), "{stages:?}");
+            }
             assert_eq!(FactorizedBtf::read(t).unwrap().height, [2, 2, 3][i]);
         }
         let merged = dir.join(format!("{backend}-merged.btf"));

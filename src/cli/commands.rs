@@ -451,6 +451,12 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
         eprintln!("wrote {}", f.display());
     }
     if a.verbose.verbose {
+        let stages: Vec<String> = rec
+            .seconds
+            .iter()
+            .map(|(k, v)| format!("{k} {v:.2} s"))
+            .collect();
+        eprintln!("where the time went: {}", stages.join(", "));
         report_resources(start);
     }
     Ok(())
