@@ -4,7 +4,7 @@
 use thiserror::Error;
 
 use crate::color;
-use crate::directions::Direction;
+use crate::directions::{Direction, Interpolation, Interpolator};
 use crate::formats::dfmf::FactorizedBtf;
 use crate::formats::image::Image;
 
@@ -24,6 +24,50 @@ pub enum RenderError {
         index: usize,
         count: usize,
     },
+    /// The GPU decode failed.
+    #[error(transparent)]
+    Gpu(#[from] crate::gpu::GpuError),
+}
+
+/// Decodes the image at (view, light) with `rule` on `backend`: `Auto` takes a hardware
+/// GPU when there is one and the CPU otherwise, `Gpu` any adapter (lavapipe included),
+/// `Cpu` [`decode_rgb_at`]. Returns the image and what decoded it.
+pub fn decode_rgb_on(
+    btf: &FactorizedBtf,
+    view: Direction,
+    light: Direction,
+    rule: Interpolation,
+    backend: crate::reconstruct::Backend,
+) -> Result<(Image, String), RenderError> {
+    use crate::gpu::{AdapterChoice, GpuContext};
+    use crate::reconstruct::Backend;
+    let ctx = match backend {
+        Backend::Cpu => None,
+        Backend::Gpu => Some(GpuContext::new(AdapterChoice::Any)?),
+        Backend::Auto => GpuContext::new(AdapterChoice::Hardware).ok(),
+    };
+    let Some(ctx) = ctx else {
+        return Ok((decode_rgb_at(btf, view, light, rule)?, "cpu".into()));
+    };
+    if btf.channels.len() != 3 {
+        return Err(RenderError::Channels(btf.channels.len()));
+    }
+    if btf.color_model != 0 && btf.color_model != color::COLOR_MODEL_LOG_YUV {
+        return Err(RenderError::ColorModel(btf.color_model));
+    }
+    let factors = crate::gpu::decode::DecodeFactors::upload(&ctx.device, btf)?;
+    let kernel = crate::gpu::decode::DecodeKernel::new(&ctx.device);
+    let rows = interpolated_rows(btf, view, light, rule);
+    let data = kernel.decode(&ctx.device, &ctx.queue, &factors, &rows, false)?;
+    Ok((
+        Image {
+            width: btf.width,
+            height: btf.height,
+            channels: 3,
+            data,
+        },
+        ctx.describe(),
+    ))
 }
 
 /// Decodes the image at (view, light) to linear RGB, row 0 at the top, as the public
@@ -51,6 +95,82 @@ pub fn decode_rgb(btf: &FactorizedBtf, view: usize, light: usize) -> Result<Imag
             [v[0] as f32, v[1] as f32, v[2] as f32]
         } else {
             color::decode_f32([v[0] as f32, v[1] as f32, v[2] as f32])
+        };
+        data.extend_from_slice(&rgb);
+    }
+    Ok(Image {
+        width: btf.width,
+        height: btf.height,
+        channels: 3,
+        data,
+    })
+}
+
+/// Per channel, the basis row of the image at (view, light): the stored rows around the
+/// pair blended with the interpolation weights of the view and of the light
+/// ([`crate::directions::interpolate`]; `Interpolation::Nearest` gives the nearest
+/// stored row itself). A pair at stored directions gets its own row exactly.
+pub fn interpolated_rows(
+    btf: &FactorizedBtf,
+    view: Direction,
+    light: Direction,
+    rule: Interpolation,
+) -> Vec<Vec<f64>> {
+    let wv = Interpolator::new(&btf.views, rule).weights(view);
+    let wl = Interpolator::new(&btf.lights, rule).weights(light);
+    let nl = btf.lights.len();
+    btf.channels
+        .iter()
+        .map(|ch| {
+            let k = ch.components;
+            let mut row = vec![0.0; k];
+            for &(v, a) in &wv {
+                for &(l, b) in &wl {
+                    let r = v * nl + l;
+                    let w = a * b;
+                    for (j, x) in row.iter_mut().enumerate() {
+                        *x += w * ch.u[r * k + j];
+                    }
+                }
+            }
+            row
+        })
+        .collect()
+}
+
+/// Decodes the image at any (view, light) to linear RGB (the CPU reference of the GPU
+/// decode): [`interpolated_rows`], then per texel the dot products with the factors (f64)
+/// and the inverse color model (f32, as [`decode_rgb`]). At stored directions it equals
+/// [`decode_rgb`] there.
+pub fn decode_rgb_at(
+    btf: &FactorizedBtf,
+    view: Direction,
+    light: Direction,
+    rule: Interpolation,
+) -> Result<Image, RenderError> {
+    if btf.channels.len() != 3 {
+        return Err(RenderError::Channels(btf.channels.len()));
+    }
+    let model = btf.color_model;
+    if model != 0 && model != color::COLOR_MODEL_LOG_YUV {
+        return Err(RenderError::ColorModel(model));
+    }
+    let rows = interpolated_rows(btf, view, light, rule);
+    let mut data = Vec::with_capacity(btf.texels() * 3);
+    for t in 0..btf.texels() {
+        let mut v = [0.0f64; 3];
+        for (c, ch) in btf.channels.iter().enumerate() {
+            let k = ch.components;
+            v[c] = rows[c]
+                .iter()
+                .zip(&ch.sxv[t * k..(t + 1) * k])
+                .map(|(a, b)| a * b)
+                .sum();
+        }
+        let rgb = if model == 0 {
+            v.map(|x| x as f32)
+        } else {
+            color::decode_f32(v.map(|x| x as f32))
         };
         data.extend_from_slice(&rgb);
     }

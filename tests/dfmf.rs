@@ -324,3 +324,51 @@ fn stream_writer_in_pieces_equals_whole_file() {
         files_in(&dir)
     );
 }
+
+#[test]
+fn render_interpolates_on_cpu_and_gpu_alike() {
+    use btfgpu::formats::image::read_exr_channels;
+    let dir = scratch("render-interpolate");
+    let set = btfgpu::directions::DirectionSet::ubo2014();
+    let btf = random_btf(&set, &set, 13, 7, [4, 3, 3], Scalar::F32, 5);
+    let path = dir.join("m.btf");
+    btf.write(&path).unwrap();
+    let render = |name: &str, view: &str, light: &str, extra: &[&str]| {
+        let out = dir.join(name);
+        let mut args = vec![
+            "render",
+            s(&path),
+            "--view",
+            view,
+            "--light",
+            light,
+            "--out",
+            s(&out),
+        ];
+        args.extend_from_slice(extra);
+        btfgpu_ok(&args);
+        read_exr_channels(&out, &["R", "G", "B"]).unwrap().data
+    };
+    // Between stored directions: CPU and GPU interpolate alike, and not as nearest does.
+    let (v, l) = ("33,41", "52,200");
+    let cpu = render("cpu.exr", v, l, &["--interpolate", "--backend", "cpu"]);
+    let gpu = render("gpu.exr", v, l, &["--interpolate", "--backend", "gpu"]);
+    let nearest = render("near.exr", v, l, &["--backend", "cpu"]);
+    let num: f64 = cpu
+        .iter()
+        .zip(&gpu)
+        .map(|(a, b)| ((a - b) as f64).powi(2))
+        .sum();
+    let den: f64 = cpu.iter().map(|a| (*a as f64).powi(2)).sum();
+    assert!(
+        (num / den).sqrt() <= 1e-5,
+        "cpu vs gpu {}",
+        (num / den).sqrt()
+    );
+    assert_ne!(cpu, nearest);
+    // At a stored pair, interpolation gives the stored image.
+    let (vs, ls) = ("45,0", "30,15");
+    let a = render("a.exr", vs, ls, &["--interpolate", "--backend", "cpu"]);
+    let b = render("b.exr", vs, ls, &["--backend", "cpu"]);
+    assert_eq!(a, b);
+}

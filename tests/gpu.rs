@@ -8,7 +8,8 @@ mod common;
 
 use btfgpu::basis::{Basis, BasisChannel};
 use btfgpu::capture::{Entry, Kind};
-use btfgpu::directions::{Direction, Interpolation};
+use btfgpu::directions::{Direction, DirectionSet, Interpolation};
+use btfgpu::formats::Scalar;
 use btfgpu::gpu::gather::{GatherBuffers, GatherKernel, GatherParams, FLAG_C, FLAG_Y};
 use btfgpu::gpu::matmul::{pack_a, MatmulKernel, MatmulParams, Tile, DEFAULT_TILE};
 use btfgpu::gpu::{
@@ -447,7 +448,10 @@ fn coefficients_left_on_the_device() {
 
 #[test]
 fn every_shader_validates_with_naga() {
-    let mut sources = vec![("gather", btfgpu::gpu::gather::source())];
+    let mut sources = vec![
+        ("gather", btfgpu::gpu::gather::source()),
+        ("decode", btfgpu::gpu::decode::source()),
+    ];
     for tile in [
         DEFAULT_TILE,
         Tile {
@@ -478,4 +482,126 @@ fn every_shader_validates_with_naga() {
         .validate(&module)
         .unwrap_or_else(|e| panic!("{name}: {e:?}"));
     }
+}
+
+/// Relative RMS of `a` against `b` over the whole image.
+fn rel_rms32(a: &[f32], b: &[f32]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    assert!(
+        a.iter().all(|x| x.is_finite()),
+        "non-finite output (unwritten texel?)"
+    );
+    let num: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (*x as f64 - *y as f64).powi(2))
+        .sum();
+    let den: f64 = b.iter().map(|y| (*y as f64).powi(2)).sum();
+    (num / den.max(1e-300)).sqrt()
+}
+
+#[test]
+fn decode_matches_cpu_nearest_and_interpolated() {
+    use btfgpu::gpu::decode::{DecodeFactors, DecodeKernel};
+    use btfgpu::render::{decode_rgb, decode_rgb_at, interpolated_rows};
+    let ctx = context();
+    let kernel = DecodeKernel::new(&ctx.device);
+    let set = DirectionSet::ubo2014();
+    let mut r = rng(77);
+    // Odd sizes: texel counts that are not multiples of the workgroup.
+    for (w, h, k, seed) in [
+        (37, 23, [5, 3, 2], 1u64),
+        (1, 1, [1, 1, 1], 2),
+        (64, 9, [7, 4, 6], 3),
+    ] {
+        let btf = random_btf(&set, &set, w, h, k, Scalar::F32, seed);
+        let factors = DecodeFactors::upload(&ctx.device, &btf).unwrap();
+        for i in 0..6 {
+            let (view, light) = if i < 2 {
+                // Stored directions.
+                (
+                    set.get(r.random_range(0..set.len())),
+                    set.get(r.random_range(0..set.len())),
+                )
+            } else {
+                (
+                    Direction::from_degrees(r.random::<f64>() * 80.0, r.random::<f64>() * 360.0),
+                    Direction::from_degrees(r.random::<f64>() * 80.0, r.random::<f64>() * 360.0),
+                )
+            };
+            for rule in [Interpolation::Nearest, Interpolation::Barycentric] {
+                let cpu = decode_rgb_at(&btf, view, light, rule).unwrap();
+                let rows = interpolated_rows(&btf, view, light, rule);
+                let gpu = kernel
+                    .decode(&ctx.device, &ctx.queue, &factors, &rows, true)
+                    .unwrap();
+                let e = rel_rms32(&gpu, &cpu.data);
+                assert!(e <= 1e-5, "{w}x{h} {rule:?} {view:?} {light:?}: {e:e}");
+            }
+            if i < 2 {
+                // At a stored pair the interpolated image is the stored image.
+                let (vi, li) = (set.nearest(view).unwrap().0, set.nearest(light).unwrap().0);
+                let stored = decode_rgb(&btf, vi, li).unwrap();
+                let at = decode_rgb_at(&btf, view, light, Interpolation::Barycentric).unwrap();
+                assert_eq!(stored.data, at.data, "interpolated at a stored pair");
+            }
+        }
+        // Between stored directions the rules differ (interpolation is not nearest); with
+        // one component per channel every stored row is the same (random_btf's first
+        // column is constant), so only there they agree.
+        if k[0] == 1 {
+            continue;
+        }
+        let view = Direction::from_degrees(33.0, 41.0);
+        let light = Direction::from_degrees(52.0, 200.0);
+        let a = decode_rgb_at(&btf, view, light, Interpolation::Nearest).unwrap();
+        let b = decode_rgb_at(&btf, view, light, Interpolation::Barycentric).unwrap();
+        assert_ne!(a.data, b.data);
+    }
+}
+
+#[test]
+fn decode_respects_a_small_dispatch_limit() {
+    use btfgpu::gpu::decode::{DecodeFactors, DecodeKernel};
+    use btfgpu::render::{decode_rgb_at, interpolated_rows};
+    // A device whose per-dimension workgroup limit is 4: 1000 texels need 16 workgroups,
+    // so the dispatch goes 2-D.
+    let instance =
+        wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+    let adapter = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()))
+        .into_iter()
+        .next()
+        .expect("a GPU adapter (CI installs Mesa lavapipe)");
+    let limits = wgpu::Limits {
+        max_compute_workgroups_per_dimension: 4,
+        ..wgpu::Limits::default()
+    };
+    let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+        label: Some("small limits"),
+        required_limits: limits,
+        ..Default::default()
+    }))
+    .expect("a device with small limits");
+    let set = DirectionSet::ubo2014();
+    let btf = random_btf(&set, &set, 40, 25, [3, 2, 2], Scalar::F32, 9);
+    let factors = DecodeFactors::upload(&device, &btf).unwrap();
+    let kernel = DecodeKernel::new(&device);
+    let (view, light) = (
+        Direction::from_degrees(20.0, 10.0),
+        Direction::from_degrees(40.0, 100.0),
+    );
+    let rows = interpolated_rows(&btf, view, light, Interpolation::Barycentric);
+    let gpu = kernel
+        .decode(&device, &queue, &factors, &rows, true)
+        .unwrap();
+    let cpu = decode_rgb_at(&btf, view, light, Interpolation::Barycentric).unwrap();
+    assert!(rel_rms32(&gpu, &cpu.data) <= 1e-5);
+    // Beyond 4 x 4 workgroups: a clear error, no panic.
+    let big = random_btf(&set, &set, 40, 30, [1, 1, 1], Scalar::F32, 10);
+    let f = DecodeFactors::upload(&device, &big).unwrap();
+    let rows = interpolated_rows(&big, view, light, Interpolation::Nearest);
+    let err = kernel
+        .decode(&device, &queue, &f, &rows, false)
+        .unwrap_err();
+    assert!(err.to_string().contains("workgroups"), "{err}");
 }

@@ -530,16 +530,31 @@ fn render_cmd(a: &RenderArgs) -> Result<()> {
         bail!("rendering a .btf needs --view THETA,PHI and --light THETA,PHI");
     };
     let btf = FactorizedBtf::read(&a.input)?;
-    let (v, l) = render::nearest_pair(&btf, view, light);
-    let image: Image = render::decode_rgb(&btf, v, l)
-        .with_context(|| format!("decoding {}", a.input.display()))?;
+    let rule = if a.interpolate {
+        btfgpu::directions::Interpolation::Barycentric
+    } else {
+        btfgpu::directions::Interpolation::Nearest
+    };
+    let (image, on): (Image, String) =
+        render::decode_rgb_on(&btf, view, light, rule, backend_of(a.backend))
+            .with_context(|| format!("decoding {}", a.input.display()))?;
     write_rgb(&a.out, &image, a.exposure)?;
-    let (vt, vp) = btf.views.get(v).to_degrees();
-    let (lt, lp) = btf.lights.get(l).to_degrees();
-    eprintln!(
-        "view {v} ({vt:.2}, {vp:.2}), light {l} ({lt:.2}, {lp:.2}) -> {}",
-        a.out.display()
-    );
+    if a.interpolate {
+        let (vt, vp) = view.to_degrees();
+        let (lt, lp) = light.to_degrees();
+        eprintln!(
+            "view ({vt:.2}, {vp:.2}), light ({lt:.2}, {lp:.2}), interpolated between the stored directions, decoded on {on} -> {}",
+            a.out.display()
+        );
+    } else {
+        let (v, l) = render::nearest_pair(&btf, view, light);
+        let (vt, vp) = btf.views.get(v).to_degrees();
+        let (lt, lp) = btf.lights.get(l).to_degrees();
+        eprintln!(
+            "view {v} ({vt:.2}, {vp:.2}), light {l} ({lt:.2}, {lp:.2}), decoded on {on} -> {}",
+            a.out.display()
+        );
+    }
     Ok(())
 }
 

@@ -603,6 +603,14 @@ pub struct RenderArgs {
     /// Multiplier applied before tone mapping (PNG only): a positive finite number.
     #[arg(long, default_value_t = 1.0, value_parser = parse_exposure, allow_hyphen_values = true)]
     pub exposure: f32,
+    /// Interpolate between the stored directions (barycentric weights on the view and
+    /// light hemispheres) instead of taking the nearest stored view and light.
+    #[arg(long)]
+    pub interpolate: bool,
+    /// Where a .btf is decoded: a hardware GPU when present (auto), any adapter (gpu), or
+    /// the CPU reference.
+    #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
+    pub backend: BackendArg,
 }
 
 fn parse_exposure(s: &str) -> Result<f32, String> {

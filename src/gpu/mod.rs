@@ -3,6 +3,7 @@
 //! [`Reconstructor`] runs them on a device the caller owns (a viewer's, say) or on one
 //! made by [`GpuContext::new`].
 
+pub mod decode;
 pub mod gather;
 pub mod matmul;
 mod reconstructor;
@@ -27,6 +28,9 @@ pub enum GpuError {
     /// A problem too large for the device's limits.
     #[error("{0}")]
     Limits(String),
+    /// Decode inputs that do not fit together (channels, color model, row lengths).
+    #[error("{0}")]
+    Decode(String),
     /// The problem itself (lambda, singular normal equations).
     #[error(transparent)]
     Solve(#[from] crate::solve::SolveError),
