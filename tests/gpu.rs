@@ -566,22 +566,10 @@ fn decode_respects_a_small_dispatch_limit() {
     use btfgpu::render::{decode_rgb_at, interpolated_rows};
     // A device whose per-dimension workgroup limit is 4: 1000 texels need 16 workgroups,
     // so the dispatch goes 2-D.
-    let instance =
-        wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
-    let adapter = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()))
-        .into_iter()
-        .next()
-        .expect("a GPU adapter (CI installs Mesa lavapipe)");
-    let limits = wgpu::Limits {
+    let (device, queue) = device_with(wgpu::Limits {
         max_compute_workgroups_per_dimension: 4,
         ..wgpu::Limits::default()
-    };
-    let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-        label: Some("small limits"),
-        required_limits: limits,
-        ..Default::default()
-    }))
-    .expect("a device with small limits");
+    });
     let set = DirectionSet::ubo2014();
     let btf = random_btf(&set, &set, 40, 25, [3, 2, 2], Scalar::F32, 9);
     let factors = DecodeFactors::upload(&device, &btf).unwrap();
@@ -604,4 +592,54 @@ fn decode_respects_a_small_dispatch_limit() {
         .decode(&device, &queue, &f, &rows, false)
         .unwrap_err();
     assert!(err.to_string().contains("workgroups"), "{err}");
+}
+
+/// A device on the first adapter with `limits` (the WebGPU defaults a viewer can count on,
+/// or smaller).
+fn device_with(limits: wgpu::Limits) -> (wgpu::Device, wgpu::Queue) {
+    let instance =
+        wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+    let adapter = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()))
+        .into_iter()
+        .next()
+        .expect("a GPU adapter (CI installs Mesa lavapipe)");
+    pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+        label: Some("limited"),
+        required_limits: limits,
+        ..Default::default()
+    }))
+    .expect("a device with the requested limits")
+}
+
+#[test]
+fn reconstructor_runs_under_webgpu_default_and_small_dispatch_limits() {
+    let lambda = Lambda {
+        luminance: 0.3,
+        color: 0.2,
+    };
+    for (name, limits) in [
+        ("WebGPU defaults", wgpu::Limits::default()),
+        (
+            "at most 3 workgroups per dimension",
+            wgpu::Limits {
+                max_compute_workgroups_per_dimension: 3,
+                ..wgpu::Limits::default()
+            },
+        ),
+    ] {
+        let (device, queue) = device_with(limits);
+        let p = problem(1001, [9, 5, 6], 40, 31, 0.02);
+        let sampling = Sampling::new(&p.entries, &p.basis).unwrap();
+        let opts = ReconstructorOptions {
+            poison_outputs: true,
+            ..Default::default()
+        };
+        let rec = Reconstructor::with_options(&device, &queue, &p.basis, opts);
+        let (gpu, gc) = rec
+            .reconstruct(&p.stack, &sampling, lambda, &mut |_| {})
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let (cpu, cc) = reconstruct_cpu(&p.basis, &p.stack, &sampling, lambda, 777).unwrap();
+        assert_eq!(gc, cc, "{name}");
+        compare_coefficients(&gpu, &cpu, name);
+    }
 }
