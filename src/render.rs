@@ -39,6 +39,17 @@ pub fn decode_rgb_on(
     rule: Interpolation,
     backend: crate::reconstruct::Backend,
 ) -> Result<(Image, String), RenderError> {
+    let (mut images, on) = decode_many(btf, &[(view, light)], rule, backend)?;
+    Ok((images.remove(0), on))
+}
+
+/// [`decode_rgb_on`] for many pairs: on a GPU the factors are uploaded once.
+pub fn decode_many(
+    btf: &FactorizedBtf,
+    pairs: &[(Direction, Direction)],
+    rule: Interpolation,
+    backend: crate::reconstruct::Backend,
+) -> Result<(Vec<Image>, String), RenderError> {
     use crate::gpu::{AdapterChoice, GpuContext};
     use crate::reconstruct::Backend;
     let ctx = match backend {
@@ -47,7 +58,11 @@ pub fn decode_rgb_on(
         Backend::Auto => GpuContext::new(AdapterChoice::Hardware).ok(),
     };
     let Some(ctx) = ctx else {
-        return Ok((decode_rgb_at(btf, view, light, rule)?, "cpu".into()));
+        let images = pairs
+            .iter()
+            .map(|&(v, l)| decode_rgb_at(btf, v, l, rule))
+            .collect::<Result<Vec<_>, _>>()?;
+        return Ok((images, "cpu".into()));
     };
     if btf.channels.len() != 3 {
         return Err(RenderError::Channels(btf.channels.len()));
@@ -57,17 +72,44 @@ pub fn decode_rgb_on(
     }
     let factors = crate::gpu::decode::DecodeFactors::upload(&ctx.device, btf)?;
     let kernel = crate::gpu::decode::DecodeKernel::new(&ctx.device);
-    let rows = interpolated_rows(btf, view, light, rule);
-    let data = kernel.decode(&ctx.device, &ctx.queue, &factors, &rows, false)?;
-    Ok((
-        Image {
+    let mut images = Vec::with_capacity(pairs.len());
+    for &(v, l) in pairs {
+        let rows = interpolated_rows(btf, v, l, rule);
+        let data = kernel.decode(&ctx.device, &ctx.queue, &factors, &rows, false)?;
+        images.push(Image {
             width: btf.width,
             height: btf.height,
             channels: 3,
             data,
-        },
-        ctx.describe(),
-    ))
+        });
+    }
+    Ok((images, ctx.describe()))
+}
+
+/// The pairs of a `views x lights` contact sheet: row `i` views from zenith
+/// `75 i / (views - 1)` degrees (0 for one row) at azimuth `view_phi`, column `j` lights
+/// at zenith `light_theta` from azimuth `360 j / lights` degrees; row-major.
+pub fn sheet_pairs(
+    views: usize,
+    lights: usize,
+    view_phi_deg: f64,
+    light_theta_deg: f64,
+) -> Vec<(Direction, Direction)> {
+    let mut out = Vec::with_capacity(views * lights);
+    for i in 0..views {
+        let vt = if views > 1 {
+            75.0 * i as f64 / (views - 1) as f64
+        } else {
+            0.0
+        };
+        for j in 0..lights {
+            out.push((
+                Direction::from_degrees(vt, view_phi_deg),
+                Direction::from_degrees(light_theta_deg, 360.0 * j as f64 / lights as f64),
+            ));
+        }
+    }
+    out
 }
 
 /// Decodes the image at (view, light) to linear RGB, row 0 at the top, as the public

@@ -371,4 +371,54 @@ fn render_interpolates_on_cpu_and_gpu_alike() {
     let a = render("a.exr", vs, ls, &["--interpolate", "--backend", "cpu"]);
     let b = render("b.exr", vs, ls, &["--backend", "cpu"]);
     assert_eq!(a, b);
+    // A 2 x 3 contact sheet: 3 images across, 2 down, 1-texel gaps (13 x 7 texels each);
+    // its second image is the one at view 0 and light azimuth 120 at zenith 45.
+    let sheet = dir.join("sheet.exr");
+    btfgpu_ok(&[
+        "render",
+        s(&path),
+        "--sheet",
+        "2x3",
+        "--interpolate",
+        "--backend",
+        "gpu",
+        "--out",
+        s(&sheet),
+    ]);
+    let img = read_exr_channels(&sheet, &["R", "G", "B"]).unwrap();
+    assert_eq!((img.width, img.height), (3 * 13 + 4, 2 * 7 + 3));
+    let one = render(
+        "one.exr",
+        "0,0",
+        "45,120",
+        &["--interpolate", "--backend", "cpu"],
+    );
+    let (ox, oy) = (1 + 13 + 1, 1);
+    for y in 0..7 {
+        for x in 0..13 {
+            for c in 0..3 {
+                let got = img.data[((oy + y) * img.width + ox + x) * 3 + c];
+                let want = one[(y * 13 + x) * 3 + c];
+                assert!(
+                    (got - want).abs() <= 1e-5 * want.abs().max(1e-3),
+                    "{x},{y},{c}"
+                );
+            }
+        }
+    }
+    for bad in ["3", "0x2", "2x65", "axb"] {
+        let o = btfgpu(&[
+            "render",
+            s(&path),
+            "--sheet",
+            bad,
+            "--out",
+            s(&dir.join("x.png")),
+        ]);
+        assert!(!o.status.success(), "{bad}");
+        assert!(
+            String::from_utf8_lossy(&o.stderr).contains("sheet"),
+            "{bad}"
+        );
+    }
 }

@@ -526,15 +526,32 @@ fn render_cmd(a: &RenderArgs) -> Result<()> {
         );
         return Ok(());
     }
-    let (Some(view), Some(light)) = (a.view, a.light) else {
-        bail!("rendering a .btf needs --view THETA,PHI and --light THETA,PHI");
-    };
-    let btf = FactorizedBtf::read(&a.input)?;
     let rule = if a.interpolate {
         btfgpu::directions::Interpolation::Barycentric
     } else {
         btfgpu::directions::Interpolation::Nearest
     };
+    if let Some((nv, nl)) = a.sheet {
+        let btf = FactorizedBtf::read(&a.input)?;
+        let view_phi = a.view.map_or(0.0, |d| d.to_degrees().1);
+        let light_theta = a.light.map_or(45.0, |d| d.to_degrees().0);
+        let pairs = render::sheet_pairs(nv, nl, view_phi, light_theta);
+        let (images, on) = render::decode_many(&btf, &pairs, rule, backend_of(a.backend))
+            .with_context(|| format!("decoding {}", a.input.display()))?;
+        let gap = (btf.width.max(btf.height) / 16).max(1);
+        write_rgb(&a.out, &render::grid(&images, nl, gap), a.exposure)?;
+        eprintln!(
+            "{nv} x {nl} sheet: rows view zenith 0 to 75 degrees at azimuth {view_phi:.1}, columns light azimuth 0 to {:.1} at zenith {light_theta:.1}, {}, decoded on {on} -> {}",
+            360.0 * (nl - 1) as f64 / nl as f64,
+            if a.interpolate { "interpolated" } else { "nearest stored directions" },
+            a.out.display()
+        );
+        return Ok(());
+    }
+    let (Some(view), Some(light)) = (a.view, a.light) else {
+        bail!("rendering a .btf needs --view THETA,PHI and --light THETA,PHI (or --sheet VIEWSxLIGHTS)");
+    };
+    let btf = FactorizedBtf::read(&a.input)?;
     let (image, on): (Image, String) =
         render::decode_rgb_on(&btf, view, light, rule, backend_of(a.backend))
             .with_context(|| format!("decoding {}", a.input.display()))?;

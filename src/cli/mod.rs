@@ -607,10 +607,26 @@ pub struct RenderArgs {
     /// light hemispheres) instead of taking the nearest stored view and light.
     #[arg(long)]
     pub interpolate: bool,
+    /// A contact sheet of VIEWS x LIGHTS images in one file: rows view zeniths 0 to 75
+    /// degrees (at --view's azimuth, default 0), columns light azimuths around the circle
+    /// (at --light's zenith, default 45).
+    #[arg(long, value_name = "VIEWSxLIGHTS", value_parser = parse_sheet)]
+    pub sheet: Option<(usize, usize)>,
     /// Where a .btf is decoded: a hardware GPU when present (auto), any adapter (gpu), or
     /// the CPU reference.
     #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
     pub backend: BackendArg,
+}
+
+fn parse_sheet(s: &str) -> Result<(usize, usize), String> {
+    let (a, b) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("sheet {s:?} is not VIEWSxLIGHTS (e.g. 4x6)"))?;
+    let n = |x: &str| match x.trim().parse::<usize>() {
+        Ok(v) if (1..=64).contains(&v) => Ok(v),
+        _ => Err(format!("sheet {s:?}: {x:?} is not a count in 1..=64")),
+    };
+    Ok((n(a)?, n(b)?))
 }
 
 fn parse_exposure(s: &str) -> Result<f32, String> {
