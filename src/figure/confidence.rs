@@ -29,7 +29,7 @@ fn values(c: &crate::solve::ChannelConfidence) -> (&[f64], &'static str) {
 pub fn confidence_map(conf: &Confidence, out: &Path) -> Result<(), FigureError> {
     register_font();
     let n = conf.channels.len() as u32;
-    let (w, h) = (n * (PANEL + 110) + 20, PANEL + 150);
+    let (w, h) = (n * (PANEL + 130) + 20, PANEL + 150);
     let mut buf = vec![255u8; (w * h * 3) as usize];
     {
         let mut draw = || -> Result<(), String> {
@@ -42,10 +42,10 @@ pub fn confidence_map(conf: &Confidence, out: &Path) -> Result<(), FigureError> 
                 15,
             )?;
             for (i, c) in conf.channels.iter().enumerate() {
-                let x0 = 10 + i as i32 * (PANEL + 110) as i32;
+                let x0 = 10 + i as i32 * (PANEL + 130) as i32;
                 let area = root
                     .clone()
-                    .shrink((x0 as u32, 34), (PANEL + 100, PANEL + 110));
+                    .shrink((x0 as u32, 34), (PANEL + 120, PANEL + 110));
                 panel(&area, conf, c)?;
             }
             root.present().map_err(draw_err)
@@ -56,6 +56,15 @@ pub fn confidence_map(conf: &Confidence, out: &Path) -> Result<(), FigureError> 
         })?;
     }
     encode_png(out, (w, h), buf)
+}
+
+/// A value with two significant digits, in plain decimals (0.40, 0.032, 12).
+fn two_digits(v: f64) -> String {
+    if !(v.is_finite() && v > 0.0) {
+        return "-".into();
+    }
+    let decimals = (1.0 - v.log10().floor()).max(0.0) as usize;
+    format!("{v:.decimals$}")
 }
 
 fn panel(
@@ -127,7 +136,7 @@ fn panel(
     cb.configure_mesh()
         .disable_mesh()
         .disable_x_axis()
-        .y_label_formatter(&|y| format!("{:.1e}", 10f64.powf(*y)))
+        .y_label_formatter(&|y| two_digits(10f64.powf(*y)))
         .label_style((FAMILY, 10))
         .draw()
         .map_err(draw_err)?;
