@@ -48,6 +48,29 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 //!
+//! Inside a wgpu application, on its own device, with the image planes already in a
+//! GPU buffer and the results left in GPU buffers (recorded into the caller's encoder,
+//! nothing submitted or waited for):
+//!
+//! ```no_run
+//! # fn f(device: &wgpu::Device, queue: &wgpu::Queue, planes: &wgpu::Buffer,
+//! #      basis: btfgpu::basis::Basis, capture: &btfgpu::capture::Capture)
+//! #      -> Result<(), Box<dyn std::error::Error>> {
+//! use std::sync::Arc;
+//! use btfgpu::gpu::Reconstructor;
+//! use btfgpu::solve::{Lambda, Sampling};
+//! let basis = Arc::new(basis);
+//! let sampling = Sampling::new(&capture.manifest.images, &basis)?;
+//! let kinds: Vec<_> = capture.manifest.images.iter().map(|e| e.kind).collect();
+//! let rec: Reconstructor = Reconstructor::new(device, queue, basis); // owns its handles
+//! let problem = rec.prepare(&kinds, &sampling, Lambda { luminance: 150.0, color: 8.0 })?;
+//! let out = rec.outputs(&problem, capture.manifest.width * capture.manifest.height)?;
+//! let mut encoder = device.create_command_encoder(&Default::default());
+//! rec.encode(&mut encoder, &problem, planes, &out)?;
+//! queue.submit([encoder.finish()]); // out.coefficients: k x stride f32 per channel
+//! # Ok(()) }
+//! ```
+//!
 //! Decoding one image of a `.btf`:
 //!
 //! ```no_run

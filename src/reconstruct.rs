@@ -106,7 +106,7 @@ impl ChunkSolver for CpuSolver<'_> {
 
 /// A GPU reconstructor with the description of the adapter it runs on.
 struct GpuSolver<'a> {
-    rec: Reconstructor<'a>,
+    rec: Reconstructor<&'a Basis>,
     adapter: String,
 }
 

@@ -643,3 +643,132 @@ fn reconstructor_runs_under_webgpu_default_and_small_dispatch_limits() {
         compare_coefficients(&gpu, &cpu, name);
     }
 }
+
+/// The planes of a CPU stack as the GPU path's input layout: plane-major, `texels` apart.
+fn planes_of(stack: &Stack) -> Vec<f32> {
+    stack
+        .images
+        .iter()
+        .flat_map(|(_, ps)| ps.iter().flat_map(|p| p.iter().copied()))
+        .collect()
+}
+
+#[test]
+fn owned_reconstructor_records_into_the_callers_encoder_from_gpu_planes() {
+    let ctx = context();
+    let lambda = Lambda {
+        luminance: 0.4,
+        color: 0.3,
+    };
+    let texels = 1031; // not a multiple of any tile
+    let p = problem(texels, [7, 5, 6], 30, 41, 0.02);
+    let sampling = Sampling::new(&p.entries, &p.basis).unwrap();
+    let (cpu, counts) = reconstruct_cpu(&p.basis, &p.stack, &sampling, lambda, 256).unwrap();
+    assert!(
+        counts[0].partial > 0,
+        "the test must exercise flagged texels"
+    );
+    let opts = ReconstructorOptions {
+        poison_outputs: true,
+        ..Default::default()
+    };
+    // Owned: the device and queue handles are cloned, the basis is an Arc, so the
+    // reconstructor is 'static and Send and can live in another thread (a render loop).
+    let rec: Reconstructor = Reconstructor::with_options(
+        &ctx.device,
+        &ctx.queue,
+        std::sync::Arc::new(p.basis.clone()),
+        opts,
+    );
+    let handle = std::thread::spawn(move || rec);
+    let rec = handle.join().unwrap();
+
+    let problem = rec.prepare_stack(&p.stack, &sampling, lambda).unwrap();
+    assert_eq!(
+        problem.planes(),
+        p.stack.images.iter().map(|(_, ps)| ps.len()).sum::<usize>()
+    );
+    let out = rec.outputs(&problem, texels).unwrap();
+    let planes = storage_buffer(&ctx.device, "caller planes", &planes_of(&p.stack));
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    rec.encode(&mut enc, &problem, &planes, &out).unwrap();
+    ctx.queue.submit([enc.finish()]);
+
+    // Before the flagged solves: the flags mark exactly the texels with an invalid
+    // sample, and every other texel equals the CPU reference.
+    let flags = read_buffer::<u32>(&ctx.device, &ctx.queue, &out.flags, texels).unwrap();
+    let read = |c: usize| {
+        let k = out.ranks[c];
+        read_buffer::<f32>(
+            &ctx.device,
+            &ctx.queue,
+            &out.coefficients[c],
+            k * out.stride,
+        )
+        .unwrap()
+    };
+    for c in 0..3 {
+        let bit = if c == 0 { FLAG_Y } else { FLAG_C };
+        let data = read(c);
+        let k = out.ranks[c];
+        let mut nflag = 0;
+        for t in 0..texels {
+            let invalid = sampling.images[c]
+                .iter()
+                .any(|&i| btfgpu::solve::encoded(&p.stack, i, c, t).is_none());
+            assert_eq!(flags[t] & bit != 0, invalid, "texel {t} channel {c}");
+            if invalid {
+                nflag += 1;
+                continue;
+            }
+            let got: Vec<f32> = (0..k).map(|j| data[j * out.stride + t]).collect();
+            let want: Vec<f64> = (0..k).map(|j| cpu[c][(j, t)] as f64).collect();
+            assert!(rel_err(&got, &want) <= 1e-4, "texel {t} channel {c}");
+        }
+        assert!(nflag > 0 && nflag < texels, "channel {c}: {nflag} flagged");
+    }
+    // After the one readback and the exact solves: every texel.
+    let fixed = rec
+        .solve_flagged(&p.stack, &sampling, lambda, &out, 0)
+        .unwrap();
+    assert_eq!(fixed, counts);
+    let gpu: [Mat<f32>; 3] = [0, 1, 2].map(|c| {
+        let data = read(c);
+        Mat::<f32>::from_fn(out.ranks[c], texels, |j, t| data[j * out.stride + t])
+    });
+    compare_coefficients(&gpu, &cpu, "recorded path");
+
+    // Mismatches are errors, not device faults.
+    let small = storage_buffer(&ctx.device, "short planes", &vec![0f32; 100]);
+    let mut enc = ctx.device.create_command_encoder(&Default::default());
+    let e = rec.encode(&mut enc, &problem, &small, &out).unwrap_err();
+    assert!(e.to_string().contains("planes buffer"), "{e}");
+    let e = rec
+        .outputs(&problem, problem.max_texels() + 1)
+        .err()
+        .expect("over the launch limit");
+    assert!(e.to_string().contains("do not fit one launch"), "{e}");
+}
+
+#[test]
+fn device_errors_are_returned_not_panicked() {
+    let ctx = context();
+    let max = ctx.device.limits().max_buffer_size;
+    let e = btfgpu::gpu::scoped(&ctx.device, "allocating a huge buffer", || {
+        Ok(ctx.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("too large"),
+            size: max.saturating_add(1 << 20) & !3,
+            usage: wgpu::BufferUsages::STORAGE,
+            mapped_at_creation: false,
+        }))
+    })
+    .expect_err("a buffer over max_buffer_size is a device error");
+    assert!(matches!(e, btfgpu::gpu::GpuError::Wgpu { .. }), "{e:?}");
+    assert!(e.to_string().contains("allocating a huge buffer"), "{e}");
+    // And the device still works after the caught error.
+    let b = storage_buffer(&ctx.device, "fine", &[1f32, 2.0, 3.0, 4.0]);
+    assert_eq!(
+        read_buffer::<f32>(&ctx.device, &ctx.queue, &b, 4).unwrap(),
+        vec![1.0, 2.0, 3.0, 4.0]
+    );
+}

@@ -113,27 +113,44 @@ pub fn sample_tables(
     stack: &crate::solve::Stack,
     sampling: &crate::solve::Sampling,
 ) -> (Vec<u32>, Vec<u32>, usize) {
+    let kinds: Vec<_> = stack.images.iter().map(|(k, _)| *k).collect();
+    sample_tables_for(&kinds, sampling).expect("the sampling was made for this stack")
+}
+
+/// [`sample_tables`] for a capture whose images have `kinds` (in order); an error when
+/// the sampling uses an image the list does not have, or an rgb sample of a mono image.
+pub fn sample_tables_for(
+    kinds: &[crate::capture::Kind],
+    sampling: &crate::solve::Sampling,
+) -> Result<(Vec<u32>, Vec<u32>, usize), super::GpuError> {
     use crate::capture::Kind;
-    let mut plane_of_image = Vec::with_capacity(stack.images.len());
+    let mut plane_of_image = Vec::with_capacity(kinds.len());
     let mut planes = 0;
-    for (kind, _) in &stack.images {
+    for kind in kinds {
         plane_of_image.push(planes);
         planes += if *kind == Kind::Rgb { 3 } else { 1 };
     }
-    let rgb_bit = |i: usize| {
-        if stack.images[i].0 == Kind::Rgb {
-            1 << 31
-        } else {
-            0
+    let bad = |m: String| super::GpuError::Limits(format!("sample tables: {m}"));
+    let mut y = Vec::with_capacity(sampling.images[0].len());
+    for &i in &sampling.images[0] {
+        let kind = kinds
+            .get(i)
+            .ok_or_else(|| bad(format!("the sampling uses image {i} of {}", kinds.len())))?;
+        let bit = if *kind == Kind::Rgb { 1u32 << 31 } else { 0 };
+        y.push(plane_of_image[i] as u32 | bit);
+    }
+    let mut c = Vec::with_capacity(sampling.images[1].len());
+    for &i in &sampling.images[1] {
+        match kinds.get(i) {
+            Some(Kind::Rgb) => c.push(plane_of_image[i] as u32),
+            Some(_) => return Err(bad(format!("a color sample of mono image {i}"))),
+            None => {
+                return Err(bad(format!(
+                    "the sampling uses image {i} of {}",
+                    kinds.len()
+                )))
+            }
         }
-    };
-    let y = sampling.images[0]
-        .iter()
-        .map(|&i| plane_of_image[i] as u32 | rgb_bit(i))
-        .collect();
-    let c = sampling.images[1]
-        .iter()
-        .map(|&i| plane_of_image[i] as u32)
-        .collect();
-    (y, c, planes)
+    }
+    Ok((y, c, planes))
 }

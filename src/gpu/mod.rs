@@ -8,7 +8,9 @@ pub mod gather;
 pub mod matmul;
 mod reconstructor;
 
-pub use reconstructor::{GpuCoefficients, Reconstructor, ReconstructorOptions};
+pub use reconstructor::{
+    scoped, GpuCoefficients, GpuOutputs, GpuProblem, Reconstructor, ReconstructorOptions,
+};
 
 use thiserror::Error;
 use wgpu::util::DeviceExt;
@@ -22,6 +24,9 @@ pub enum GpuError {
     /// The device could not be created.
     #[error("cannot create a device on '{adapter}': {message}")]
     Device { adapter: String, message: String },
+    /// The device reported an error (out of memory, validation) while btfgpu worked on it.
+    #[error("GPU error while {what}: {message}")]
+    Wgpu { what: String, message: String },
     /// Mapping a buffer for readback failed.
     #[error("GPU readback failed: {0}")]
     Readback(String),

@@ -1,9 +1,32 @@
-//! The GPU reconstruction driver: per chunk of texels, upload the image stack slice, run
-//! the gather kernel, then the batched multiply for each channel, read the coefficients
-//! back (or leave them on the device), and solve flagged texels exactly on the CPU.
+//! The GPU reconstruction driver: per chunk of texels, the gather kernel, then the batched
+//! multiply for each channel, and exact CPU solves of the flagged texels.
 //!
-//! Chunks are sized from the device's storage binding limit (lavapipe: 128 MiB), so any
-//! texel count runs in bounded device memory.
+//! A [`Reconstructor`] owns clones of the caller's `wgpu::Device` and `Queue` (both are
+//! reference-counted handles) and holds the class basis as anything that borrows one
+//! (`Arc<Basis>` by default, so a render loop can keep it; `&Basis` for a scoped run).
+//! Two ways to use it:
+//!
+//! - **Blocking, CPU results**: [`Reconstructor::reconstruct`] and
+//!   [`Reconstructor::reconstruct_chunks`] stream a CPU image stack through the device
+//!   chunk by chunk and hand back coefficients with flagged texels solved exactly.
+//! - **Recorded, GPU results**: [`Reconstructor::prepare`] uploads a problem once (the
+//!   shared inverses and sample tables), [`Reconstructor::outputs`] allocates result
+//!   buffers (or the caller keeps their own [`GpuOutputs`] between frames), and
+//!   [`Reconstructor::encode`] records the kernels into the caller's command encoder,
+//!   reading image planes from a buffer already on the device. Nothing is submitted and
+//!   nothing waits. Flagged texels (an invalid, non-finite sample) keep the kernels'
+//!   result, which counts their invalid samples as 0, and are marked in
+//!   [`GpuOutputs::flags`]; [`Reconstructor::solve_flagged`] fixes them with one readback
+//!   of the flags and exact CPU solves when the caller has the planes on the CPU too.
+//!
+//! Chunks are sized from the device's storage binding limit (lavapipe and the WebGPU
+//! defaults: 128 MiB) and every dispatch from `max_compute_workgroups_per_dimension`, so
+//! any texel count runs in bounded device memory on any adapter. Device errors (out of
+//! memory, validation) inside the blocking calls are caught with error scopes and
+//! returned as [`GpuError::Wgpu`], never left to wgpu's default handler, which panics.
+
+use std::borrow::Borrow;
+use std::sync::Arc;
 
 use faer::Mat;
 
@@ -11,6 +34,7 @@ use super::gather::{GatherBuffers, GatherKernel, GatherParams, FLAG_C, FLAG_Y};
 use super::matmul::{pack_a, MatmulKernel, MatmulParams, Tile, DEFAULT_TILE};
 use super::{output_buffer, read_buffer, storage_buffer, GpuError};
 use crate::basis::{Basis, CHANNEL_NAMES};
+use crate::capture::Kind;
 use crate::solve::{
     shared_inverse, solve_flagged, ChunkSink, Coefficients, FlaggedCounts, Lambda, Sampling, Stack,
 };
@@ -52,94 +76,354 @@ pub struct GpuCoefficients {
     pub flagged: [FlaggedCounts; 3],
 }
 
-/// Runs the reconstruction on a caller's device and queue.
-pub struct Reconstructor<'a> {
-    device: &'a wgpu::Device,
-    queue: &'a wgpu::Queue,
-    basis: &'a Basis,
-    gather: GatherKernel,
-    matmul: MatmulKernel,
-    options: ReconstructorOptions,
-}
-
-/// Per-channel device data of one problem.
-struct Prepared {
+/// A problem on the device: one capture layout's sampling and lambda as the three shared
+/// inverses and the gather's sample tables. Prepared once, used for any number of
+/// [`Reconstructor::encode`] calls (every frame of a viewer, every chunk of a capture).
+pub struct GpuProblem {
     a: [wgpu::Buffer; 3],
     k4: [u32; 3],
     samples_y: wgpu::Buffer,
     samples_c: wgpu::Buffer,
     planes: usize,
+    samples: [usize; 2],
+    ranks: [usize; 3],
+    chunk: usize,
 }
 
-impl<'a> Reconstructor<'a> {
-    /// Compiles the kernels on `device`.
-    pub fn new(device: &'a wgpu::Device, queue: &'a wgpu::Queue, basis: &'a Basis) -> Self {
+impl GpuProblem {
+    /// Image planes the input buffer holds per texel: one per mono image and three (R, G,
+    /// B) per rgb image, in the capture's image order.
+    pub fn planes(&self) -> usize {
+        self.planes
+    }
+
+    /// The most texels one [`Reconstructor::encode`] may cover on this device (every
+    /// binding and dispatch within its limits).
+    pub fn max_texels(&self) -> usize {
+        self.chunk
+    }
+
+    /// Rank per channel (Y, U, V).
+    pub fn ranks(&self) -> [usize; 3] {
+        self.ranks
+    }
+}
+
+/// Result buffers of one [`Reconstructor::encode`] over `texels` texels, plus the
+/// kernels' scratch. Allocate once with [`Reconstructor::outputs`] and reuse.
+pub struct GpuOutputs {
+    /// Per channel (Y, U, V): `k x stride` f32, coefficient j of texel t at
+    /// `j * stride + t` (the layout [`crate::gpu::decode`] and a viewer's shaders read).
+    pub coefficients: [wgpu::Buffer; 3],
+    /// Per texel: `FLAG_Y` (1) if a Y sample was invalid, `FLAG_C` (2) if a U/V sample was.
+    pub flags: wgpu::Buffer,
+    /// Texels.
+    pub texels: usize,
+    /// Row stride in f32 (texels rounded up to a multiple of 4).
+    pub stride: usize,
+    /// Rank per channel.
+    pub ranks: [usize; 3],
+    sb_y: wgpu::Buffer,
+    sb_c: wgpu::Buffer,
+    sb_v: wgpu::Buffer,
+}
+
+/// Runs `f` inside out-of-memory and validation error scopes of `device` and returns the
+/// first error they caught as [`GpuError::Wgpu`] (instead of wgpu's default handler, which
+/// panics). Errors of work submitted inside `f` are caught too: native wgpu reports them
+/// when the call that causes them returns.
+pub fn scoped<T>(
+    device: &wgpu::Device,
+    what: &str,
+    f: impl FnOnce() -> Result<T, GpuError>,
+) -> Result<T, GpuError> {
+    let oom = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+    let validation = device.push_error_scope(wgpu::ErrorFilter::Validation);
+    let out = f();
+    // Scopes pop in reverse order of their pushes.
+    let v = pollster::block_on(validation.pop());
+    let o = pollster::block_on(oom.pop());
+    match o.or(v) {
+        Some(e) => Err(GpuError::Wgpu {
+            what: what.to_string(),
+            message: e.to_string(),
+        }),
+        None => out,
+    }
+}
+
+/// Runs the reconstruction on a caller's device and queue.
+pub struct Reconstructor<B: Borrow<Basis> = Arc<Basis>> {
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    basis: B,
+    gather: GatherKernel,
+    matmul: MatmulKernel,
+    options: ReconstructorOptions,
+}
+
+impl<B: Borrow<Basis>> Reconstructor<B> {
+    /// Compiles the kernels on `device`; keeps clones of the device and queue handles and
+    /// the basis (`Arc<Basis>` to own it, `&Basis` to borrow).
+    pub fn new(device: &wgpu::Device, queue: &wgpu::Queue, basis: B) -> Self {
         Self::with_options(device, queue, basis, ReconstructorOptions::default())
     }
 
     /// [`Reconstructor::new`] with settings.
     pub fn with_options(
-        device: &'a wgpu::Device,
-        queue: &'a wgpu::Queue,
-        basis: &'a Basis,
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        basis: B,
         options: ReconstructorOptions,
     ) -> Self {
         Self {
-            device,
-            queue,
-            basis,
             gather: GatherKernel::new(device),
             matmul: MatmulKernel::new(device, options.tile),
+            device: device.clone(),
+            queue: queue.clone(),
+            basis,
             options,
         }
     }
 
-    fn prepare(
+    /// The class basis.
+    pub fn basis(&self) -> &Basis {
+        self.basis.borrow()
+    }
+
+    /// The device the kernels run on.
+    pub fn device(&self) -> &wgpu::Device {
+        &self.device
+    }
+
+    /// The queue work is submitted to.
+    pub fn queue(&self) -> &wgpu::Queue {
+        &self.queue
+    }
+
+    fn rank(&self, c: usize) -> usize {
+        self.basis().channels[c].rank()
+    }
+
+    /// Uploads a problem: the shared inverses of `sampling` at `lambda` (computed on the
+    /// CPU in f64) and the sample tables for a capture whose images have `kinds`, in
+    /// order (the planes' layout, see [`GpuProblem::planes`]).
+    pub fn prepare(
+        &self,
+        kinds: &[Kind],
+        sampling: &Sampling,
+        lambda: Lambda,
+    ) -> Result<GpuProblem, GpuError> {
+        lambda.check()?;
+        let (samples_y, samples_c, planes) = super::gather::sample_tables_for(kinds, sampling)?;
+        let mut ms = Vec::with_capacity(3);
+        for (c, name) in CHANNEL_NAMES.iter().enumerate() {
+            let u = self.basis().channels[c].u.as_ref();
+            ms.push(shared_inverse(
+                sampling.design_all(u, c).as_ref(),
+                lambda.of(c),
+                name,
+            )?);
+        }
+        let chunk = self.chunk_texels(planes, sampling)?;
+        scoped(&self.device, "uploading the shared inverses", || {
+            let mut a = Vec::with_capacity(3);
+            let mut k4 = [0u32; 3];
+            for (c, m) in ms.iter().enumerate() {
+                let (packed, g) = pack_a(m.as_ref());
+                k4[c] = g;
+                a.push(storage_buffer(
+                    &self.device,
+                    "btfgpu shared inverse",
+                    &packed,
+                ));
+            }
+            Ok(GpuProblem {
+                a: a.try_into().map_err(|_| ()).expect("three channels"),
+                k4,
+                samples_y: storage_buffer(&self.device, "btfgpu samples y", &samples_y),
+                samples_c: storage_buffer(&self.device, "btfgpu samples c", &samples_c),
+                planes,
+                samples: [sampling.len(0), sampling.len(1)],
+                ranks: [0, 1, 2].map(|c| self.rank(c)),
+                chunk,
+            })
+        })
+    }
+
+    /// [`Reconstructor::prepare`] for a CPU image stack's layout.
+    pub fn prepare_stack(
         &self,
         stack: &Stack,
         sampling: &Sampling,
         lambda: Lambda,
-    ) -> Result<Prepared, GpuError> {
-        lambda.check()?;
-        let (samples_y, samples_c, planes) = super::gather::sample_tables(stack, sampling);
-        let mut a = Vec::with_capacity(3);
-        let mut k4 = [0u32; 3];
-        for c in 0..3 {
-            let m = shared_inverse(
-                sampling
-                    .design_all(self.basis.channels[c].u.as_ref(), c)
-                    .as_ref(),
-                lambda.of(c),
-                CHANNEL_NAMES[c],
-            )?;
-            let (packed, g) = pack_a(m.as_ref());
-            k4[c] = g;
-            a.push(storage_buffer(
-                self.device,
-                "btfgpu shared inverse",
-                &packed,
-            ));
+    ) -> Result<GpuProblem, GpuError> {
+        let kinds: Vec<Kind> = stack.images.iter().map(|(k, _)| *k).collect();
+        self.prepare(&kinds, sampling, lambda)
+    }
+
+    /// Result and scratch buffers for `texels` texels of `problem` (at most
+    /// [`GpuProblem::max_texels`]).
+    pub fn outputs(&self, problem: &GpuProblem, texels: usize) -> Result<GpuOutputs, GpuError> {
+        if texels > problem.chunk {
+            return Err(GpuError::Limits(format!(
+                "{texels} texels do not fit one launch of at most {} on this device; split them (GpuProblem::max_texels)",
+                problem.chunk
+            )));
         }
-        Ok(Prepared {
-            a: a.try_into().map_err(|_| ()).expect("three channels"),
-            k4,
-            samples_y: storage_buffer(self.device, "btfgpu samples y", &samples_y),
-            samples_c: storage_buffer(self.device, "btfgpu samples c", &samples_c),
-            planes,
+        let stride = texels.next_multiple_of(4);
+        let [ny, nc] = problem.samples;
+        let dev = &self.device;
+        scoped(dev, "allocating the result buffers", || {
+            Ok(GpuOutputs {
+                coefficients: problem
+                    .ranks
+                    .map(|k| output_buffer(dev, "btfgpu coefficients", (k * stride * 4) as u64)),
+                flags: output_buffer(dev, "btfgpu flags", (texels * 4) as u64),
+                texels,
+                stride,
+                ranks: problem.ranks,
+                sb_y: output_buffer(dev, "btfgpu sb y", (ny * stride * 4) as u64),
+                sb_c: output_buffer(dev, "btfgpu sb c", (2 * nc * stride * 4) as u64),
+                sb_v: output_buffer(dev, "btfgpu sb v", (nc * stride * 4) as u64),
+            })
         })
     }
 
-    /// Texels per chunk for this problem: every binding within the device's limit, a
-    /// multiple of the multiply's workgroup width.
+    /// Records the reconstruction of `out.texels` texels into `encoder`: the gather from
+    /// `planes` (a storage buffer of `problem.planes() x out.texels` f32, plane-major:
+    /// plane p of texel t at `p * out.texels + t`; values as in the capture's images,
+    /// linear RGB or luminance) and the three channels' multiplies into
+    /// `out.coefficients`. Submits nothing and waits for nothing; the caller submits the
+    /// encoder. Shapes and sizes are checked here, so a mismatch is an error, not a
+    /// device fault.
+    pub fn encode(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        problem: &GpuProblem,
+        planes: &wgpu::Buffer,
+        out: &GpuOutputs,
+    ) -> Result<(), GpuError> {
+        let n = out.texels;
+        if out.ranks != problem.ranks || n > problem.chunk {
+            return Err(GpuError::Limits(format!(
+                "outputs for {n} texels of ranks {:?} do not belong to this problem (ranks {:?}, at most {} texels)",
+                out.ranks, problem.ranks, problem.chunk
+            )));
+        }
+        let need = (problem.planes * n * 4) as u64;
+        if planes.size() < need {
+            return Err(GpuError::Limits(format!(
+                "the planes buffer holds {} bytes, but {} planes of {n} texels need {need}",
+                planes.size(),
+                problem.planes
+            )));
+        }
+        if n == 0 {
+            return Ok(());
+        }
+        let dev = &self.device;
+        if self.options.poison_outputs {
+            let mut bufs: Vec<&wgpu::Buffer> = out.coefficients.iter().collect();
+            bufs.extend([&out.flags, &out.sb_y, &out.sb_c, &out.sb_v]);
+            for b in bufs {
+                let nan = vec![0xFFFF_FFFFu32; (b.size() / 4) as usize];
+                self.queue.write_buffer(b, 0, bytemuck::cast_slice(&nan));
+            }
+        }
+        let [ny, nc] = problem.samples;
+        let stride = out.stride;
+        self.gather.encode(
+            dev,
+            encoder,
+            GatherParams {
+                texels: n as u32,
+                stride: stride as u32,
+                n_y: ny as u32,
+                n_c: nc as u32,
+            },
+            &GatherBuffers {
+                stack: planes,
+                samples_y: &problem.samples_y,
+                samples_c: &problem.samples_c,
+                sb_y: &out.sb_y,
+                sb_c: &out.sb_c,
+                flags: &out.flags,
+            },
+        );
+        let t4 = (stride / 4) as u32;
+        for c in 0..3 {
+            let k = problem.ranks[c];
+            let dst = &out.coefficients[c];
+            let ns = problem.samples[if c == 0 { 0 } else { 1 }];
+            if ns == 0 {
+                // No samples: the shared inverse is k x 0 and the coefficients are 0.
+                encoder.clear_buffer(dst, 0, None);
+                continue;
+            }
+            let params = MatmulParams {
+                n: ns as u32,
+                k: k as u32,
+                k4: problem.k4[c],
+                t4,
+            };
+            // U and V rows share sb_c; V's rows start after the n_c U rows.
+            let b = match c {
+                0 => &out.sb_y,
+                1 => &out.sb_c,
+                _ => {
+                    let bytes = (nc * stride * 4) as u64;
+                    encoder.copy_buffer_to_buffer(&out.sb_c, bytes, &out.sb_v, 0, bytes);
+                    &out.sb_v
+                }
+            };
+            self.matmul
+                .encode(dev, encoder, params, &problem.a[c], b, dst)?;
+        }
+        Ok(())
+    }
+
+    /// Reads `out.flags` back (the one readback of the GPU path) and replaces the flagged
+    /// texels' coefficients in `out.coefficients` by exact solves over their valid
+    /// samples, from the CPU `stack` (texels `t0..t0 + out.texels` of it) the planes came
+    /// from. Returns the flagged counts per channel.
+    pub fn solve_flagged(
+        &self,
+        stack: &Stack,
+        sampling: &Sampling,
+        lambda: Lambda,
+        out: &GpuOutputs,
+        t0: usize,
+    ) -> Result<[FlaggedCounts; 3], GpuError> {
+        let flags = read_buffer::<u32>(&self.device, &self.queue, &out.flags, out.texels)?;
+        let mut counts = [FlaggedCounts::default(); 3];
+        for (c, count) in counts.iter_mut().enumerate() {
+            let list = flagged_texels(&flags, c, t0);
+            if list.is_empty() {
+                continue;
+            }
+            let (k, stride, n) = (out.ranks[c], out.stride, out.texels);
+            let buf = &out.coefficients[c];
+            let mut data = read_buffer::<f32>(&self.device, &self.queue, buf, k * stride)?;
+            let mut coef = Mat::<f32>::from_fn(k, n, |j, t| data[j * stride + t]);
+            *count =
+                self.solve_flagged_channel(stack, sampling, lambda, c, &list, &mut coef, t0)?;
+            for &t in &list {
+                for j in 0..k {
+                    data[j * stride + t - t0] = coef[(j, t - t0)];
+                }
+            }
+            self.queue.write_buffer(buf, 0, bytemuck::cast_slice(&data));
+        }
+        Ok(counts)
+    }
+
+    /// Texels per chunk for this problem: every binding within the device's limit, every
+    /// dispatch within its per-dimension workgroup limit, a multiple of the multiply's
+    /// workgroup width.
     pub fn chunk_texels(&self, planes: usize, sampling: &Sampling) -> Result<usize, GpuError> {
-        let limit = super::binding_limit(self.device);
-        let kmax = self
-            .basis
-            .channels
-            .iter()
-            .map(|c| c.rank())
-            .max()
-            .unwrap_or(1);
+        let limit = super::binding_limit(&self.device);
+        let kmax = (0..3).map(|c| self.rank(c)).max().unwrap_or(1);
         let widest = planes
             .max(sampling.len(0))
             .max(2 * sampling.len(1))
@@ -147,9 +431,8 @@ impl<'a> Reconstructor<'a> {
             .max(1) as u64;
         let quantum = self.options.tile.texels_per_workgroup() as u64;
         let mut chunk = limit / (4 * widest);
-        // Every dispatch within the device's per-dimension workgroup limit: the gather
-        // runs one texel per invocation, the multiply `workgroup * cols` vec4 columns per
-        // workgroup.
+        // The gather runs one texel per invocation, the multiply `workgroup * cols` vec4
+        // columns per workgroup.
         let max_wg = self.device.limits().max_compute_workgroups_per_dimension as u64;
         let t = self.options.tile;
         chunk = chunk
@@ -171,108 +454,35 @@ impl<'a> Reconstructor<'a> {
         Ok(chunk as usize)
     }
 
-    /// Runs the kernels on texels `t0..t1`; returns the coefficient buffers (k x stride
-    /// each) and the per-texel flags.
+    /// Uploads texels `t0..t0 + out.texels` of a CPU stack, runs the kernels into `out`
+    /// and returns the per-texel flags (the submission and the readback inside error
+    /// scopes).
     fn run_chunk(
         &self,
-        prep: &Prepared,
+        problem: &GpuProblem,
         stack: &Stack,
-        sampling: &Sampling,
+        out: &GpuOutputs,
         t0: usize,
-        t1: usize,
-    ) -> Result<([wgpu::Buffer; 3], usize, Vec<u32>), GpuError> {
-        let n = t1 - t0;
-        let stride = n.next_multiple_of(4);
-        let mut planes = Vec::with_capacity(prep.planes * n);
-        for (_, ps) in &stack.images {
-            for p in ps {
-                planes.extend_from_slice(&p[t0..t1]);
-            }
-        }
-        let dev = self.device;
-        let stack_buf = storage_buffer(dev, "btfgpu stack", &planes);
-        drop(planes);
-        let (ny, nc) = (sampling.len(0), sampling.len(1));
-        let sb_y = output_buffer(dev, "btfgpu sb y", (ny * stride * 4) as u64);
-        let sb_c = output_buffer(dev, "btfgpu sb c", (2 * nc * stride * 4) as u64);
-        let flags = output_buffer(dev, "btfgpu flags", (n * 4) as u64);
-        let poison = |b: &wgpu::Buffer| {
-            if self.options.poison_outputs {
-                let nan = vec![0xFFFF_FFFFu32; (b.size() / 4) as usize];
-                self.queue.write_buffer(b, 0, bytemuck::cast_slice(&nan));
-            }
-        };
-        poison(&sb_y);
-        poison(&sb_c);
-        poison(&flags);
-        let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor {
-            label: Some("btfgpu reconstruct"),
-        });
-        self.gather.encode(
-            dev,
-            &mut enc,
-            GatherParams {
-                texels: n as u32,
-                stride: stride as u32,
-                n_y: ny as u32,
-                n_c: nc as u32,
-            },
-            &GatherBuffers {
-                stack: &stack_buf,
-                samples_y: &prep.samples_y,
-                samples_c: &prep.samples_c,
-                sb_y: &sb_y,
-                sb_c: &sb_c,
-                flags: &flags,
-            },
-        );
-        let t4 = (stride / 4) as u32;
-        let mut outs = Vec::with_capacity(3);
-        for c in 0..3 {
-            let k = self.basis.channels[c].rank();
-            let out = output_buffer(dev, "btfgpu coefficients", (k * stride * 4) as u64);
-            poison(&out);
-            let ns = sampling.len(c);
-            if ns == 0 {
-                // No samples: the shared inverse is k x 0 and the coefficients are 0.
-                enc.clear_buffer(&out, 0, None);
-            } else {
-                // U and V rows share one buffer; V starts after the n_c U rows.
-                let b = match c {
-                    0 => sb_y.clone(),
-                    _ => sb_c.clone(),
-                };
-                let params = MatmulParams {
-                    n: ns as u32,
-                    k: k as u32,
-                    k4: prep.k4[c],
-                    t4,
-                };
-                if c == 2 {
-                    let v_rows = output_buffer(dev, "btfgpu sb v", (nc * stride * 4) as u64);
-                    enc.copy_buffer_to_buffer(
-                        &sb_c,
-                        (nc * stride * 4) as u64,
-                        &v_rows,
-                        0,
-                        (nc * stride * 4) as u64,
-                    );
-                    self.matmul
-                        .encode(dev, &mut enc, params, &prep.a[c], &v_rows, &out)?;
-                } else {
-                    self.matmul
-                        .encode(dev, &mut enc, params, &prep.a[c], &b, &out)?;
+    ) -> Result<Vec<u32>, GpuError> {
+        let t1 = t0 + out.texels;
+        scoped(&self.device, "reconstructing a chunk", || {
+            let mut planes = Vec::with_capacity(problem.planes * out.texels);
+            for (_, ps) in &stack.images {
+                for p in ps {
+                    planes.extend_from_slice(&p[t0..t1]);
                 }
             }
-            outs.push(out);
-        }
-        self.queue.submit([enc.finish()]);
-        let flags = read_buffer::<u32>(dev, self.queue, &flags, n)?;
-        Ok((
-            outs.try_into().map_err(|_| ()).expect("three channels"),
-            stride,
-            flags,
-        ))
+            let stack_buf = storage_buffer(&self.device, "btfgpu stack", &planes);
+            drop(planes);
+            let mut enc = self
+                .device
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                    label: Some("btfgpu reconstruct"),
+                });
+            self.encode(&mut enc, problem, &stack_buf, out)?;
+            self.queue.submit([enc.finish()]);
+            read_buffer::<u32>(&self.device, &self.queue, &out.flags, out.texels)
+        })
     }
 
     /// Exact solves of a chunk's flagged texels of channel `c` into `coef` (column 0 =
@@ -288,7 +498,7 @@ impl<'a> Reconstructor<'a> {
         coef: &mut Coefficients,
         t0: usize,
     ) -> Result<FlaggedCounts, GpuError> {
-        let u = self.basis.channels[c].u.as_ref();
+        let u = self.basis().channels[c].u.as_ref();
         Ok(solve_flagged(
             u,
             stack,
@@ -302,7 +512,8 @@ impl<'a> Reconstructor<'a> {
     }
 
     /// Reconstructs all texels chunk by chunk, handing each chunk's coefficients (k x n per
-    /// channel, flagged texels already solved) to `sink`; `progress(texels_done)`.
+    /// channel, flagged texels already solved) to `sink`; `progress(texels_done)`. Blocks
+    /// on each chunk's readback.
     pub fn reconstruct_chunks<E: From<GpuError>>(
         &self,
         stack: &Stack,
@@ -311,26 +522,45 @@ impl<'a> Reconstructor<'a> {
         progress: &mut dyn FnMut(usize),
         sink: &mut ChunkSink<'_, E>,
     ) -> Result<[FlaggedCounts; 3], E> {
-        let prep = self.prepare(stack, sampling, lambda)?;
+        let problem = self.prepare_stack(stack, sampling, lambda)?;
         let texels = stack.texels;
-        let chunk = self.chunk_texels(prep.planes, sampling)?;
+        let chunk = problem.chunk;
         let mut counts = [FlaggedCounts::default(); 3];
+        // One set of buffers for the full chunks, another for the last, shorter one.
+        let mut full: Option<GpuOutputs> = None;
         let mut t0 = 0;
         while t0 < texels {
             let t1 = (t0 + chunk).min(texels);
             let n = t1 - t0;
-            let (bufs, stride, flags) = self.run_chunk(&prep, stack, sampling, t0, t1)?;
-            let mut out = Vec::with_capacity(3);
+            let last;
+            let out = match &full {
+                Some(o) if o.texels == n => o,
+                _ if n == chunk => full.insert(self.outputs(&problem, n)?),
+                _ => {
+                    last = self.outputs(&problem, n)?;
+                    &last
+                }
+            };
+            let flags = self.run_chunk(&problem, stack, out, t0)?;
+            let mut coefs = Vec::with_capacity(3);
             for (c, count) in counts.iter_mut().enumerate() {
-                let k = self.basis.channels[c].rank();
-                let data = read_buffer::<f32>(self.device, self.queue, &bufs[c], k * stride)?;
+                let (k, stride) = (out.ranks[c], out.stride);
+                let data = read_buffer::<f32>(
+                    &self.device,
+                    &self.queue,
+                    &out.coefficients[c],
+                    k * stride,
+                )?;
                 let mut coef = Mat::<f32>::from_fn(k, n, |j, i| data[j * stride + i]);
                 let flagged = flagged_texels(&flags, c, t0);
                 *count += self
                     .solve_flagged_channel(stack, sampling, lambda, c, &flagged, &mut coef, t0)?;
-                out.push(coef);
+                coefs.push(coef);
             }
-            sink(t0, out.try_into().map_err(|_| ()).expect("three channels"))?;
+            sink(
+                t0,
+                coefs.try_into().map_err(|_| ()).expect("three channels"),
+            )?;
             t0 = t1;
             progress(t1);
         }
@@ -346,55 +576,31 @@ impl<'a> Reconstructor<'a> {
         lambda: Lambda,
         progress: &mut dyn FnMut(usize),
     ) -> Result<([Coefficients; 3], [FlaggedCounts; 3]), GpuError> {
-        let ranks = [0, 1, 2].map(|c| self.basis.channels[c].rank());
+        let ranks = [0, 1, 2].map(|c| self.rank(c));
         crate::solve::assemble(ranks, stack.texels, |sink: &mut ChunkSink<'_, GpuError>| {
             self.reconstruct_chunks(stack, sampling, lambda, progress, sink)
         })
     }
 
-    /// Reconstructs a capture that fits one chunk and leaves the coefficients in device
-    /// buffers for the caller's shaders (flagged texels are solved on the CPU and written
-    /// back into the buffers).
+    /// Reconstructs a CPU stack that fits one launch and leaves the coefficients in device
+    /// buffers for the caller's shaders (flagged texels solved exactly on the CPU and
+    /// written back into the buffers). Blocks until done.
     pub fn reconstruct_to_buffers(
         &self,
         stack: &Stack,
         sampling: &Sampling,
         lambda: Lambda,
     ) -> Result<GpuCoefficients, GpuError> {
-        let prep = self.prepare(stack, sampling, lambda)?;
-        let texels = stack.texels;
-        let chunk = self.chunk_texels(prep.planes, sampling)?;
-        if texels > chunk {
-            return Err(GpuError::Limits(format!(
-                "{texels} texels do not fit one chunk of {chunk} on this device; use reconstruct()"
-            )));
-        }
-        let (bufs, stride, flags) = self.run_chunk(&prep, stack, sampling, 0, texels)?;
-        let mut counts = [FlaggedCounts::default(); 3];
-        for c in 0..3 {
-            let list = flagged_texels(&flags, c, 0);
-            if list.is_empty() {
-                continue;
-            }
-            let k = self.basis.channels[c].rank();
-            let mut data = read_buffer::<f32>(self.device, self.queue, &bufs[c], k * stride)?;
-            let mut coef = Mat::<f32>::from_fn(k, texels, |j, t| data[j * stride + t]);
-            counts[c] =
-                self.solve_flagged_channel(stack, sampling, lambda, c, &list, &mut coef, 0)?;
-            for &t in &list {
-                for j in 0..k {
-                    data[j * stride + t] = coef[(j, t)];
-                }
-            }
-            self.queue
-                .write_buffer(&bufs[c], 0, bytemuck::cast_slice(&data));
-        }
+        let problem = self.prepare_stack(stack, sampling, lambda)?;
+        let out = self.outputs(&problem, stack.texels)?;
+        self.run_chunk(&problem, stack, &out, 0)?;
+        let flagged = self.solve_flagged(stack, sampling, lambda, &out, 0)?;
         Ok(GpuCoefficients {
-            ranks: [0, 1, 2].map(|c| self.basis.channels[c].rank()),
-            buffers: bufs,
-            texels,
-            stride,
-            flagged: counts,
+            ranks: out.ranks,
+            texels: out.texels,
+            stride: out.stride,
+            buffers: out.coefficients,
+            flagged,
         })
     }
 }
