@@ -254,6 +254,7 @@ pub fn run(
             scalar: Scalar::F16,
             confidence: true,
             tile: None,
+            kernel: None,
         },
         &mut |d| progress("reconstruct", d, texels),
     )

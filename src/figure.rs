@@ -31,6 +31,8 @@
 //!   weight, as [`lambda_curve`] draws it.
 
 mod confidence;
+mod scaling;
+pub use scaling::scaling_plot;
 
 pub use confidence::confidence_map;
 

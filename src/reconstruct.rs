@@ -161,6 +161,9 @@ pub struct Options {
     /// Reconstruct only this texel tile (a block of whole rows); the weights and the
     /// confidence map still come from the whole capture.
     pub tile: Option<Tile>,
+    /// Pin the GPU multiply kernel (`None`: the adapter's choice, tuned once and cached,
+    /// [`crate::gpu::tune`]). Recorded in the sidecar's backend.
+    pub kernel: Option<crate::gpu::matmul::Kernel>,
 }
 
 impl Default for Options {
@@ -172,6 +175,7 @@ impl Default for Options {
             scalar: Scalar::F16,
             confidence: false,
             tile: None,
+            kernel: None,
         }
     }
 }
@@ -261,12 +265,14 @@ pub fn resolve_lambda(
 }
 
 /// Runs the per-texel work on the chosen backend, chunk by chunk into `sink`.
+#[allow(clippy::too_many_arguments)] // the problem, the backend and its kernel, the outputs
 fn run(
     basis: &Basis,
     stack: &Stack,
     sampling: &Sampling,
     lambda: Lambda,
     backend: Backend,
+    kernel: Option<crate::gpu::matmul::Kernel>,
     progress: &mut dyn FnMut(usize),
     sink: &mut ChunkSink<'_, ReconstructError>,
 ) -> Result<Ran, ReconstructError> {
@@ -281,10 +287,25 @@ fn run(
         },
     }
     let solver: Box<dyn ChunkSolver + '_> = match &ctx {
-        Some(c) => Box::new(GpuSolver {
-            rec: Reconstructor::new(&c.device, &c.queue, basis),
-            adapter: c.describe(),
-        }),
+        Some(c) => {
+            let rec = Reconstructor::try_with_options(
+                &c.device,
+                &c.queue,
+                basis,
+                crate::gpu::ReconstructorOptions {
+                    kernel,
+                    ..Default::default()
+                },
+            )?;
+            let choice = rec.kernel_choice();
+            let adapter = format!(
+                "{}, kernel {} ({:?})",
+                c.describe(),
+                choice.kernel,
+                choice.source
+            );
+            Box::new(GpuSolver { rec, adapter })
+        }
         None => Box::new(CpuSolver {
             basis,
             chunk_texels: CPU_CHUNK_TEXELS,
@@ -450,6 +471,7 @@ pub fn reconstruct_capture_to_file(
         &p.sampling,
         p.lambda,
         backend,
+        options.kernel,
         progress,
         &mut |t0, chunk| {
             for (c, coef) in chunk.iter().enumerate() {
@@ -491,6 +513,7 @@ pub fn reconstruct_capture(
             &p.sampling,
             p.lambda,
             backend,
+            options.kernel,
             progress,
             sink,
         )?;

@@ -11,7 +11,7 @@ use btfgpu::capture::{Entry, Kind};
 use btfgpu::directions::{Direction, DirectionSet, Interpolation};
 use btfgpu::formats::Scalar;
 use btfgpu::gpu::gather::{GatherBuffers, GatherKernel, GatherParams, FLAG_C, FLAG_Y};
-use btfgpu::gpu::matmul::{pack_a, MatmulKernel, MatmulParams, Tile, DEFAULT_TILE};
+use btfgpu::gpu::matmul::{pack_a, Kernel, MatmulKernel, MatmulParams, Tile, WgTile, DEFAULT_TILE};
 use btfgpu::gpu::{
     output_buffer, read_buffer, storage_buffer, AdapterChoice, GpuContext, Reconstructor,
     ReconstructorOptions,
@@ -48,7 +48,7 @@ fn rel_err(a: &[f32], b: &[f64]) -> f64 {
     (num / den.max(1e-300)).sqrt()
 }
 
-fn matmul_case(ctx: &GpuContext, tile: Tile, k: usize, n: usize, texels: usize, seed: u64) {
+fn matmul_case(ctx: &GpuContext, tile: Kernel, k: usize, n: usize, texels: usize, seed: u64) {
     let mut r = rng(seed);
     let a = Mat::<f64>::from_fn(k, n, |_, _| r.random::<f64>() - 0.5);
     let stride = texels.next_multiple_of(4);
@@ -71,7 +71,7 @@ fn matmul_case(ctx: &GpuContext, tile: Tile, k: usize, n: usize, texels: usize, 
     );
     let out = output_buffer(dev, "c", (k * stride * 4) as u64);
     poison(ctx, &out);
-    let kernel = MatmulKernel::new(dev, tile);
+    let kernel = MatmulKernel::with_kernel(dev, tile);
     let mut enc = dev.create_command_encoder(&Default::default());
     let params = MatmulParams {
         n: n as u32,
@@ -95,14 +95,14 @@ fn matmul_case(ctx: &GpuContext, tile: Tile, k: usize, n: usize, texels: usize, 
     let e = rel_err(&g, &w);
     assert!(
         e <= 1e-5,
-        "tile {tile:?} k {k} n {n} texels {texels}: relative error {e:e}"
+        "kernel {tile} k {k} n {n} texels {texels}: relative error {e:e}"
     );
 }
 
 #[test]
 fn matmul_matches_cpu_for_uneven_shapes_and_tiles() {
     let ctx = context();
-    let tiles = [
+    let mut kernels: Vec<Kernel> = [
         DEFAULT_TILE,
         Tile {
             workgroup: 64,
@@ -122,12 +122,118 @@ fn matmul_matches_cpu_for_uneven_shapes_and_tiles() {
             cols: 3,
             unroll: 3,
         },
-    ];
-    for (i, tile) in tiles.into_iter().enumerate() {
-        for (k, n, texels) in [(1, 1, 1), (13, 7, 63), (9, 40, 4097), (33, 3, 130)] {
-            matmul_case(&ctx, tile, k, n, texels, 100 + i as u64);
+    ]
+    .map(Kernel::Register)
+    .to_vec();
+    // The workgroup-memory kernels real GPUs get (every candidate of a discrete GPU under
+    // the WebGPU default limits), and an odd one: 3 x 5 invocations, 8 rows x 3 vec4
+    // columns each, 5 samples per step, so no shape below is a multiple of its block.
+    kernels.extend(btfgpu::gpu::tune::candidates(
+        wgpu::DeviceType::DiscreteGpu,
+        &wgpu::Limits::default(),
+    ));
+    kernels.push(Kernel::Workgroup(WgTile {
+        wx: 3,
+        wy: 5,
+        tm4: 2,
+        tn: 3,
+        bk: 5,
+    }));
+    for (i, kernel) in kernels.into_iter().enumerate() {
+        for (k, n, texels) in [
+            (1, 1, 1),
+            (13, 7, 63),
+            (9, 40, 4097),
+            (33, 3, 130),
+            (130, 37, 517),
+        ] {
+            matmul_case(&ctx, kernel, k, n, texels, 100 + i as u64);
         }
     }
+}
+
+#[test]
+fn reconstructor_with_a_pinned_tiled_kernel_matches_cpu() {
+    let ctx = context();
+    let lambda = Lambda {
+        luminance: 0.3,
+        color: 0.2,
+    };
+    let p = problem(2049, [9, 5, 6], 40, 51, 0.01);
+    let sampling = Sampling::new(&p.entries, &p.basis).unwrap();
+    let (cpu, cc) = reconstruct_cpu(&p.basis, &p.stack, &sampling, lambda, 300).unwrap();
+    for kernel in btfgpu::gpu::tune::candidates(wgpu::DeviceType::DiscreteGpu, &ctx.device.limits())
+    {
+        let opts = ReconstructorOptions {
+            kernel: Some(kernel),
+            max_chunk_texels: 700,
+            poison_outputs: true,
+        };
+        let rec = Reconstructor::try_with_options(&ctx.device, &ctx.queue, &p.basis, opts).unwrap();
+        assert_eq!(rec.kernel_choice().kernel, kernel);
+        assert_eq!(
+            rec.kernel_choice().source,
+            btfgpu::gpu::tune::Source::Pinned
+        );
+        let (gpu, gc) = rec
+            .reconstruct(&p.stack, &sampling, lambda, &mut |_| {})
+            .unwrap();
+        assert_eq!(gc, cc);
+        compare_coefficients(&gpu, &cpu, &format!("kernel {kernel}"));
+    }
+    // A pinned kernel over the device's limits is an error, not a device fault.
+    let huge = Kernel::Workgroup(WgTile {
+        wx: 64,
+        wy: 64,
+        tm4: 1,
+        tn: 1,
+        bk: 1,
+    });
+    let opts = ReconstructorOptions {
+        kernel: Some(huge),
+        ..Default::default()
+    };
+    let e = Reconstructor::try_with_options(&ctx.device, &ctx.queue, &p.basis, opts)
+        .err()
+        .expect("4096 invocations do not fit");
+    assert!(e.to_string().contains("wg-64x64"), "{e}");
+}
+
+#[test]
+fn tuner_times_candidates_and_caches_the_winner() {
+    let ctx = context();
+    let dir = tempfile::tempdir().unwrap();
+    // Only this test reads or writes the cache: the others run on a CPU adapter, whose
+    // single candidate needs no cache.
+    std::env::set_var("BTFGPU_CACHE_DIR", dir.path());
+    let kernels = [
+        Kernel::DEFAULT,
+        Kernel::Workgroup(btfgpu::gpu::matmul::TILED_DEFAULT),
+    ];
+    let info = ctx.device.adapter_info();
+    // A small shape: lavapipe runs the tiled kernel slowly.
+    let shape = btfgpu::gpu::tune::TuneShape {
+        k: 24,
+        n: 50,
+        texels: 1000,
+    };
+    let choice = btfgpu::gpu::tune::tune(&ctx.device, &ctx.queue, &info, &kernels, shape).unwrap();
+    assert_eq!(choice.source, btfgpu::gpu::tune::Source::Tuned);
+    assert_eq!(choice.measured.len(), 2);
+    assert!(choice.measured.iter().all(|(_, g)| *g > 0.0));
+    let best = choice
+        .measured
+        .iter()
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+        .unwrap();
+    assert_eq!(best.0, choice.kernel.name());
+    let cache = btfgpu::gpu::tune::read_cache();
+    let entry = cache
+        .get(&btfgpu::gpu::tune::adapter_key(&info))
+        .expect("cached under the adapter's key");
+    assert_eq!(entry.kernel, choice.kernel.name());
+    assert!(dir.path().join("kernels.json").is_file());
+    std::env::remove_var("BTFGPU_CACHE_DIR");
 }
 
 /// A random problem: basis on 12 x 12 directions, images at exact directions, a sixth
@@ -462,6 +568,12 @@ fn every_shader_validates_with_naga() {
         },
     ] {
         sources.push(("matmul", btfgpu::gpu::matmul::source(tile)));
+    }
+    for k in btfgpu::gpu::tune::candidates(wgpu::DeviceType::DiscreteGpu, &wgpu::Limits::default())
+    {
+        if let Kernel::Workgroup(w) = k {
+            sources.push(("matmul_tiled", btfgpu::gpu::matmul::tiled_source(w)));
+        }
     }
     // Every file in shaders/ must be covered above.
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("shaders");

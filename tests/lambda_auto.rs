@@ -57,6 +57,7 @@ fn check_class(class: Class, held_out_seed: u64) {
             scalar: Scalar::F32,
             confidence: false,
             tile: None,
+            kernel: None,
         };
         let rec = reconstruct_capture(&basis, &capture, &options, &mut |_| {}).unwrap();
         let m = compare_images(&truth, &rec.btf, &set, &set, pairs, &mut |_, _| {}).unwrap();

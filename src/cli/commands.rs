@@ -28,21 +28,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Compare(a) => compare_cmd(&a),
         Command::Capture(a) => capture_cmd(&a),
         Command::FitWard(a) => super::fit_ward::fit_ward_cmd(&a),
-        Command::Bench(BenchCommand::Reconstruct {
-            size,
-            rank,
-            device,
-            work,
-            gemm_texels,
-        }) => btfgpu::bench::run_reconstruct(&btfgpu::bench::ReconstructBench {
-            size,
-            rank,
-            device,
-            work,
-            tiles: btfgpu::gpu::matmul::BENCH_TILES.to_vec(),
-            gemm_texels,
-        })
-        .map_err(|e| anyhow::anyhow!("{e}")),
+        Command::Bench(a) => bench_cmd(&a),
         Command::Example(a) => example_cmd(&a),
         Command::Demo(a) => demo_cmd(&a),
         Command::Design(a) => design_cmd(&a),
@@ -364,6 +350,7 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
             scalar: a.precision.scalar(),
             confidence: a.confidence.is_some(),
             tile: a.tile,
+            kernel: a.kernel,
         },
         &curves,
         &mut |d| pb.set_position(d as u64),
@@ -693,5 +680,122 @@ fn demo_cmd(a: &DemoArgs) -> Result<()> {
         a.out.display(),
         start.elapsed().as_secs_f64()
     );
+    Ok(())
+}
+
+fn bench_cmd(a: &BenchArgs) -> Result<()> {
+    let mut progress = |m: &str| eprintln!("bench: {m}");
+    if a.stage == BenchStage::Scaling {
+        let d = btfgpu::bench::scaling::Sweep::default();
+        let sweep = btfgpu::bench::scaling::Sweep {
+            sides: a.texels.clone().unwrap_or(d.sides),
+            ranks: a.ranks.clone().unwrap_or(d.ranks),
+            rank: a.rank.unwrap_or(d.rank),
+            device: a.device.clone(),
+            runs: a.runs.min(d.runs).max(1),
+            cpu_only: a.cpu_only,
+            ..d
+        };
+        if sweep.sides.contains(&0) || sweep.ranks.contains(&0) || sweep.rank == 0 {
+            anyhow::bail!("bench scaling: --texels, --ranks and --rank must be positive");
+        }
+        let s = btfgpu::bench::scaling::run(&sweep, &mut progress)?;
+        btfgpu::bench::scaling::write(&s, &a.work)?;
+        if a.json {
+            println!("{}", serde_json::to_string_pretty(&s)?);
+        } else {
+            println!(
+                "{:<7} {:<6} {:<5} {:>10} {:>9}",
+                "texels", "rank", "path", "seconds", "GFLOP/s"
+            );
+            for p in s.by_texels.iter().chain(&s.by_rank) {
+                println!(
+                    "{:<7} {:<6} {:<5} {:>10.3} {:>9.1}",
+                    format!("{0}^2", p.side),
+                    p.rank,
+                    p.path,
+                    p.seconds,
+                    p.gflops
+                );
+            }
+            println!(
+                "wrote {} and {}",
+                a.work.join("scaling.json").display(),
+                a.work.join("scaling.png").display()
+            );
+        }
+        return Ok(());
+    }
+    if a.stage == BenchStage::Tune {
+        let d = btfgpu::gpu::tune::TuneShape::default();
+        let shape = btfgpu::gpu::tune::TuneShape {
+            k: a.rank.unwrap_or(d.k),
+            texels: a
+                .texels
+                .as_ref()
+                .and_then(|t| t.first())
+                .map_or(d.texels, |s| s * s),
+            ..d
+        };
+        progress(&format!(
+            "tune: timing the multiply kernels at k {} x n {} x {} texels",
+            shape.k, shape.n, shape.texels
+        ));
+        let (choice, adapter) = btfgpu::bench::tune(shape, true)?;
+        if a.json {
+            println!(
+                "{}",
+                serde_json::json!({
+                    "adapter": adapter,
+                    "kernel": choice.kernel.name(),
+                    "measured": choice.measured,
+                    "cache": btfgpu::gpu::tune::cache_dir().map(|d| d.join("kernels.json")),
+                })
+            );
+        } else {
+            println!("multiply kernels on {adapter}:");
+            for (k, g) in &choice.measured {
+                let mark = if *k == choice.kernel.name() {
+                    "  <- fastest"
+                } else {
+                    ""
+                };
+                println!("  {k:<20} {g:8.1} GFLOP/s{mark}");
+            }
+            match btfgpu::gpu::tune::cache_dir() {
+                Some(d) => println!("cached in {}", d.join("kernels.json").display()),
+                None => println!("not cached: no cache folder (set BTFGPU_CACHE_DIR)"),
+            }
+        }
+        return Ok(());
+    }
+    use btfgpu::bench::Stage;
+    let stages = match a.stage {
+        BenchStage::All => Stage::ALL.to_vec(),
+        BenchStage::Basis => vec![Stage::Basis],
+        BenchStage::Gather => vec![Stage::Gather],
+        BenchStage::Matmul => vec![Stage::Matmul],
+        BenchStage::Reconstruct => vec![Stage::Reconstruct],
+        BenchStage::Decode => vec![Stage::Decode],
+        BenchStage::Synth => vec![Stage::Synth],
+        BenchStage::Scaling | BenchStage::Tune => unreachable!("handled above"),
+    };
+    let cfg = btfgpu::bench::Config {
+        stages,
+        texels: a.texels.clone(),
+        rank: a.rank,
+        device: a.device.clone(),
+        runs: a.runs,
+        materials: a.materials,
+        components: a.components,
+        work: a.work.clone(),
+        cpu_only: a.cpu_only,
+    };
+    let report = btfgpu::bench::run(&cfg, &mut progress)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print!("{report}");
+    }
     Ok(())
 }

@@ -54,9 +54,10 @@ pub enum Command {
     /// pairs, with metrics, and the automatic lambda's curve of a candidate .btf whose
     /// provenance sidecar records one.
     Compare(CompareArgs),
-    /// Benchmarks (the same as `cargo bench`).
-    #[command(subcommand)]
-    Bench(BenchCommand),
+    /// Benchmarks: every stage (or one) on seeded inputs, timed over several runs (median
+    /// and spread), beside the faer CPU path and the machine's roofline; `bench scaling`
+    /// draws reconstruction time against texels and rank.
+    Bench(BenchArgs),
     /// Run the pipeline on the built-in example material: compress it, write the .btf and
     /// a PNG grid of decoded images.
     Example(ExampleArgs),
@@ -429,29 +430,69 @@ fn parse_pairs(s: &str) -> Result<PairsArg, String> {
     }
 }
 
-/// The benchmarks.
-#[derive(Debug, Subcommand)]
-pub enum BenchCommand {
-    /// Reconstruction at the paper's scale end to end, and the WGSL multiply against
-    /// faer's f32 GEMM on the same shapes.
-    Reconstruct {
-        /// Texels per side.
-        #[arg(long, default_value_t = 256)]
-        size: usize,
-        /// Basis rank per channel.
-        #[arg(long, default_value_t = 512)]
-        rank: usize,
-        /// Device preset or file.
-        #[arg(long, default_value = "tac7-30")]
-        device: String,
-        /// Folder for the generated data (reused).
-        #[arg(long, default_value = "btfgpu-bench")]
-        work: PathBuf,
-        /// Texels of the multiply comparison (0: the reconstruction's own chunk on the
-        /// adapter).
-        #[arg(long, default_value_t = 0)]
-        gemm_texels: usize,
-    },
+/// What `bench` measures.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum BenchStage {
+    /// Every stage below (not `scaling`).
+    All,
+    /// Learning a class basis from random materials (CPU).
+    Basis,
+    /// The gather of a capture's samples (GPU kernel and CPU).
+    Gather,
+    /// The batched multiply (WGSL and faer f32 GEMM).
+    Matmul,
+    /// A capture to a .btf end to end, files included, lambda given (CPU and GPU).
+    Reconstruct,
+    /// One image decoded from factors (GPU kernel and CPU).
+    Decode,
+    /// A synthetic leather rendered and compressed (CPU).
+    Synth,
+    /// Reconstruction time against texels and rank: JSON and a PNG plot.
+    Scaling,
+    /// Time every multiply kernel that fits the adapter and cache the fastest (the choice
+    /// the reconstruction then uses on this adapter and driver).
+    Tune,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// The stage to measure.
+    #[arg(value_enum, default_value = "all")]
+    pub stage: BenchStage,
+    /// Texels per side, one or more (comma-separated); default: each stage's own size,
+    /// chosen so `bench all` takes a few minutes on 2 cores (the paper's reconstruction
+    /// is `reconstruct --texels 256 --rank 512`). `scaling`: the texel sweep.
+    #[arg(long, value_delimiter = ',', alias = "size", value_name = "N,...")]
+    pub texels: Option<Vec<usize>>,
+    /// Basis rank per channel (default: 512 for matmul and reconstruct, 128 for decode,
+    /// 256 for basis; `scaling`: the rank of the texel sweep, 128).
+    #[arg(long)]
+    pub rank: Option<usize>,
+    /// `scaling`: the rank sweep (default 64,128,256,512).
+    #[arg(long, value_delimiter = ',', value_name = "K,...")]
+    pub ranks: Option<Vec<usize>>,
+    /// Device preset or file: its configurations give the sample counts.
+    #[arg(long, default_value = "tac7-30")]
+    pub device: String,
+    /// Timed runs per measurement (after a warm-up run for the GPU and GEMM stages).
+    #[arg(long, default_value_t = 3)]
+    pub runs: usize,
+    /// Materials of the basis stage.
+    #[arg(long, default_value_t = 11)]
+    pub materials: usize,
+    /// Components per material (basis and synth stages).
+    #[arg(long, default_value_t = 32)]
+    pub components: usize,
+    /// Folder for generated data (the reconstruct stage's basis and capture, reused) and
+    /// the scaling outputs.
+    #[arg(long, default_value = "btfgpu-bench")]
+    pub work: PathBuf,
+    /// Measure the CPU paths only.
+    #[arg(long)]
+    pub cpu_only: bool,
+    /// Print one JSON object on stdout instead of the table.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]
@@ -474,6 +515,11 @@ pub struct ReconstructArgs {
     /// merge` joins them.
     #[arg(long, value_name = "I/N", value_parser = btfgpu::reconstruct::Tile::parse)]
     pub tile: Option<btfgpu::reconstruct::Tile>,
+    /// Pin the GPU multiply kernel by name (e.g. `reg-8x32x4`, `wg-16x16-4x4-k8`;
+    /// default: the adapter's choice, tuned on first use and cached, see `btfgpu bench
+    /// tune`). Tiles of one job on different machines should pin the same kernel.
+    #[arg(long, value_name = "NAME", value_parser = btfgpu::gpu::matmul::Kernel::parse)]
+    pub kernel: Option<btfgpu::gpu::matmul::Kernel>,
     /// Also write the confidence map: the predicted error of every view-light row, from
     /// the Tikhonov posterior, as JSON (`.json`) or a view x light heat map (`.png`).
     #[arg(long, value_name = "OUT.png|OUT.json")]

@@ -1,6 +1,10 @@
-//! Launcher of `shaders/matmul.wgsl`: the batched multiply `C = A B` (A: k x n, the shared
-//! inverse; B: n x texels, the measurements; C: k x texels, the coefficients), register
-//! blocked with vec4 accumulators.
+//! Launchers of the batched multiply `C = A B` (A: k x n, the shared inverse; B: n x
+//! texels, the measurements; C: k x texels, the coefficients), in two kernels:
+//! `shaders/matmul.wgsl`, register blocked with vec4 accumulators and no workgroup memory
+//! (fast on CPU drivers such as lavapipe, whose barriers are slow), and
+//! `shaders/matmul_tiled.wgsl`, workgroup-memory tiles of 256 invocations with 4 x 2 to
+//! 8 x 4 vec4 outputs each (the layout real GPUs want). [`Kernel`] names either; the choice
+//! per adapter (and the tuner that measures the candidates) is in [`super::tune`].
 //!
 //! Buffer layouts: `a` is A transposed, n x k4 vec4 (k4 = ceil(k / 4), zero padded); `b`
 //! is n x t4 vec4; `dst` is k x t4 vec4. Uniform layout (`Params`, 16 bytes):
@@ -10,7 +14,7 @@ use bytemuck::{Pod, Zeroable};
 
 /// The register tile of one invocation: `rows` rows of A (a multiple of 4) by `cols` vec4
 /// columns of B, `workgroup` invocations per workgroup.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct Tile {
     /// Invocations per workgroup.
     pub workgroup: u32,
@@ -66,6 +70,264 @@ impl Tile {
     /// Texels covered by one workgroup along x.
     pub fn texels_per_workgroup(&self) -> u32 {
         self.workgroup * self.cols * 4
+    }
+}
+
+/// The workgroup-memory tile of `shaders/matmul_tiled.wgsl`: `wx x wy` invocations, each
+/// computing `4 * tm4` rows by `tn` vec4 columns; `bk` samples staged per step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct WgTile {
+    /// Invocations along the columns.
+    pub wx: u32,
+    /// Invocations along the rows.
+    pub wy: u32,
+    /// vec4 row groups per invocation (rows = 4 * tm4).
+    pub tm4: u32,
+    /// vec4 columns per invocation.
+    pub tn: u32,
+    /// Samples per staged step.
+    pub bk: u32,
+}
+
+impl WgTile {
+    /// Invocations per workgroup.
+    pub fn invocations(&self) -> u32 {
+        self.wx * self.wy
+    }
+
+    /// Workgroup memory in bytes (both staged tiles).
+    pub fn workgroup_bytes(&self) -> u32 {
+        16 * self.bk * (self.wy * self.tm4 + self.wx * self.tn)
+    }
+}
+
+/// A multiply kernel: which shader and which tile.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Kernel {
+    /// `shaders/matmul.wgsl` with a register tile.
+    Register(Tile),
+    /// `shaders/matmul_tiled.wgsl` with a workgroup-memory tile.
+    Workgroup(WgTile),
+}
+
+impl Kernel {
+    /// The default register kernel.
+    pub const DEFAULT: Kernel = Kernel::Register(DEFAULT_TILE);
+
+    /// Output rows one workgroup covers (a multiple of 4).
+    pub fn rows_per_workgroup(&self) -> u32 {
+        match self {
+            Kernel::Register(t) => t.rows,
+            Kernel::Workgroup(w) => 4 * w.wy * w.tm4,
+        }
+    }
+
+    /// vec4 columns (4 texels each) one workgroup covers.
+    pub fn vec4_cols_per_workgroup(&self) -> u32 {
+        match self {
+            Kernel::Register(t) => t.workgroup * t.cols,
+            Kernel::Workgroup(w) => w.wx * w.tn,
+        }
+    }
+
+    /// Texels one workgroup covers.
+    pub fn texels_per_workgroup(&self) -> u32 {
+        4 * self.vec4_cols_per_workgroup()
+    }
+
+    /// Invocations per workgroup.
+    pub fn invocations(&self) -> u32 {
+        match self {
+            Kernel::Register(t) => t.workgroup,
+            Kernel::Workgroup(w) => w.invocations(),
+        }
+    }
+
+    /// Workgroup memory in bytes.
+    pub fn workgroup_bytes(&self) -> u32 {
+        match self {
+            Kernel::Register(_) => 0,
+            Kernel::Workgroup(w) => w.workgroup_bytes(),
+        }
+    }
+
+    /// Whether the kernel fits a device's limits (invocations, workgroup size, workgroup
+    /// memory).
+    pub fn fits(&self, l: &wgpu::Limits) -> bool {
+        let x = self.invocations();
+        x <= l.max_compute_invocations_per_workgroup
+            && x <= l.max_compute_workgroup_size_x
+            && self.workgroup_bytes() <= l.max_compute_workgroup_storage_size
+    }
+
+    /// A stable name: `reg-WGxRxC` (`-uU` when unrolled) or `wg-WXxWY-RxC-kBK` (R rows and C
+    /// vec4 columns per invocation).
+    pub fn name(&self) -> String {
+        match self {
+            Kernel::Register(t) => {
+                let u = if t.unroll > 1 {
+                    format!("-u{}", t.unroll)
+                } else {
+                    String::new()
+                };
+                format!("reg-{}x{}x{}{u}", t.workgroup, t.rows, t.cols)
+            }
+            Kernel::Workgroup(w) => {
+                format!("wg-{}x{}-{}x{}-k{}", w.wx, w.wy, 4 * w.tm4, w.tn, w.bk)
+            }
+        }
+    }
+
+    /// Parses [`Kernel::name`]'s form.
+    pub fn parse(s: &str) -> Result<Kernel, String> {
+        let bad = || {
+            format!(
+                "not a kernel name: {s:?} (expected e.g. {} or {})",
+                Kernel::DEFAULT.name(),
+                Kernel::Workgroup(TILED_DEFAULT).name()
+            )
+        };
+        let nums = |p: &str| -> Result<Vec<u32>, String> {
+            p.split('x')
+                .map(|x| x.parse::<u32>().map_err(|_| bad()))
+                .collect()
+        };
+        let k = if let Some(rest) = s.strip_prefix("reg-") {
+            let (dims, unroll) = match rest.split_once("-u") {
+                Some((d, u)) => (d, u.parse::<u32>().map_err(|_| bad())?),
+                None => (rest, 1),
+            };
+            match nums(dims)?[..] {
+                [workgroup, rows, cols] => Kernel::Register(Tile {
+                    workgroup,
+                    rows,
+                    cols,
+                    unroll,
+                }),
+                _ => return Err(bad()),
+            }
+        } else if let Some(rest) = s.strip_prefix("wg-") {
+            let parts: Vec<&str> = rest.split('-').collect();
+            let [w, t, k] = parts[..] else {
+                return Err(bad());
+            };
+            let bk = k
+                .strip_prefix('k')
+                .and_then(|x| x.parse::<u32>().ok())
+                .ok_or_else(bad)?;
+            match (&nums(w)?[..], &nums(t)?[..]) {
+                (&[wx, wy], &[rows, tn]) if rows % 4 == 0 => Kernel::Workgroup(WgTile {
+                    wx,
+                    wy,
+                    tm4: rows / 4,
+                    tn,
+                    bk,
+                }),
+                _ => return Err(bad()),
+            }
+        } else {
+            return Err(bad());
+        };
+        let ok = match k {
+            Kernel::Register(t) => {
+                t.workgroup > 0 && t.rows > 0 && t.rows % 4 == 0 && t.cols > 0 && t.unroll > 0
+            }
+            Kernel::Workgroup(w) => w.wx > 0 && w.wy > 0 && w.tm4 > 0 && w.tn > 0 && w.bk > 0,
+        };
+        if ok {
+            Ok(k)
+        } else {
+            Err(bad())
+        }
+    }
+}
+
+impl std::fmt::Display for Kernel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.name())
+    }
+}
+
+/// The tiled kernel's default: 16 x 16 invocations of 4 rows x 4 vec4 columns each (a
+/// block of 64 rows x 256 texels), 8 samples per step (10 KiB of workgroup memory, within
+/// the WebGPU default of 16 KiB).
+pub const TILED_DEFAULT: WgTile = WgTile {
+    wx: 16,
+    wy: 16,
+    tm4: 1,
+    tn: 4,
+    bk: 8,
+};
+
+/// The WGSL source of the tiled kernel: constants substituted, the accumulators and the
+/// inner step generated as named variables.
+pub fn tiled_source(t: WgTile) -> String {
+    assert!(t.wx > 0 && t.wy > 0 && t.tm4 > 0 && t.tn > 0 && t.bk > 0);
+    let mut decls = String::new();
+    for q in 0..t.tm4 {
+        for e in 0..4 {
+            for c in 0..t.tn {
+                decls += &format!("    var acc_{}_{c} = vec4<f32>(0.0);\n", 4 * q + e);
+            }
+        }
+    }
+    let mut inner = String::new();
+    for c in 0..t.tn {
+        inner += &format!(
+            "            let b_{c} = b_tile[s * BN4 + tx + {}u];\n",
+            c * t.wx
+        );
+    }
+    for q in 0..t.tm4 {
+        inner += &format!(
+            "            let a_{q} = a_tile[s * BM4 + ty + {}u];\n",
+            q * t.wy
+        );
+        for (e, comp) in ["x", "y", "z", "w"].iter().enumerate() {
+            let r = 4 * q + e as u32;
+            for c in 0..t.tn {
+                inner += &format!(
+                    "            acc_{r}_{c} = fma(vec4<f32>(a_{q}.{comp}), b_{c}, acc_{r}_{c});\n"
+                );
+            }
+        }
+    }
+    let mut stores = String::new();
+    for q in 0..t.tm4 {
+        for e in 0..4 {
+            let r = 4 * q + e;
+            stores += &format!(
+                "    {{\n        let row = (g0 + ty + {}u) * 4u + {e}u;\n        if (row < params.k) {{\n",
+                q * t.wy
+            );
+            for c in 0..t.tn {
+                stores += &format!(
+                    "            if (c0 + tx + {0}u < params.t4) {{ dst[row * params.t4 + c0 + tx + {0}u] = acc_{r}_{c}; }}\n",
+                    c * t.wx
+                );
+            }
+            stores += "        }\n    }\n";
+        }
+    }
+    include_str!("../../shaders/matmul_tiled.wgsl")
+        .replace("{{DECLS}}", decls.trim_end())
+        .replace("{{INNER}}", inner.trim_end())
+        .replace("{{STORES}}", stores.trim_end())
+        .replace("{{WX}}", &t.wx.to_string())
+        .replace("{{WY}}", &t.wy.to_string())
+        .replace("{{TM4}}", &t.tm4.to_string())
+        .replace("{{TN}}", &t.tn.to_string())
+        .replace("{{BK}}", &t.bk.to_string())
+        .replace("{{A_TILE}}", &(t.bk * t.wy * t.tm4).to_string())
+        .replace("{{B_TILE}}", &(t.bk * t.wx * t.tn).to_string())
+        .replace("{{INVOCATIONS}}", &t.invocations().to_string())
+}
+
+/// The WGSL source of a kernel.
+pub fn kernel_source(k: Kernel) -> String {
+    match k {
+        Kernel::Register(t) => source(t),
+        Kernel::Workgroup(w) => tiled_source(w),
     }
 }
 
@@ -162,24 +424,30 @@ pub fn source(tile: Tile) -> String {
 /// clamped (`min`) or guarded before use, so they are redundant.
 const CHECKED: bool = false;
 
-/// The matmul pipeline for one tile.
+/// The matmul pipeline for one kernel.
 pub struct MatmulKernel {
     pipeline: wgpu::ComputePipeline,
-    tile: Tile,
+    kernel: Kernel,
 }
 
 impl MatmulKernel {
-    /// Compiles the kernel for a tile.
+    /// Compiles the register kernel for a tile.
     pub fn new(device: &wgpu::Device, tile: Tile) -> Self {
+        Self::with_kernel(device, Kernel::Register(tile))
+    }
+
+    /// Compiles any kernel (the caller checks [`Kernel::fits`] first; the tuner's
+    /// candidates all do).
+    pub fn with_kernel(device: &wgpu::Device, kernel: Kernel) -> Self {
         Self {
-            pipeline: super::pipeline(device, "btfgpu matmul", &source(tile), CHECKED),
-            tile,
+            pipeline: super::pipeline(device, "btfgpu matmul", &kernel_source(kernel), CHECKED),
+            kernel,
         }
     }
 
-    /// The tile.
-    pub fn tile(&self) -> Tile {
-        self.tile
+    /// The kernel.
+    pub fn kernel(&self) -> Kernel {
+        self.kernel
     }
 
     /// Records `dst = A b` into `encoder` (layouts in the module docs). The shader runs
@@ -228,8 +496,8 @@ impl MatmulKernel {
                 ));
             }
         }
-        let x = params.k.div_ceil(self.tile.rows);
-        let y = params.t4.div_ceil(self.tile.workgroup * self.tile.cols);
+        let x = params.k.div_ceil(self.kernel.rows_per_workgroup());
+        let y = params.t4.div_ceil(self.kernel.vec4_cols_per_workgroup());
         let max = device.limits().max_compute_workgroups_per_dimension;
         if x > max || y > max {
             return bad(format!(

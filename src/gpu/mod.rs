@@ -7,6 +7,7 @@ pub mod decode;
 pub mod gather;
 pub mod matmul;
 mod reconstructor;
+pub mod tune;
 
 pub use reconstructor::{
     scoped, GpuCoefficients, GpuOutputs, GpuProblem, Reconstructor, ReconstructorOptions,
@@ -64,6 +65,13 @@ impl GpuContext {
     /// Picks an adapter (hardware first) and creates a device with the adapter's own
     /// limits, so large bindings are allowed where the adapter allows them.
     pub fn new(choice: AdapterChoice) -> Result<Self, GpuError> {
+        Self::with_features(choice, wgpu::Features::empty())
+    }
+
+    /// [`GpuContext::new`], also enabling those of `wanted` the adapter has (the
+    /// benchmarks ask for timestamp queries this way; `device.features()` says which
+    /// were granted).
+    pub fn with_features(choice: AdapterChoice, wanted: wgpu::Features) -> Result<Self, GpuError> {
         let instance =
             wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
         let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
@@ -86,6 +94,7 @@ impl GpuContext {
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("btfgpu"),
             required_limits: adapter.limits(),
+            required_features: adapter.features() & wanted,
             ..Default::default()
         }))
         .map_err(|e| GpuError::Device {

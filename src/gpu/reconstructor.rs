@@ -31,7 +31,7 @@ use std::sync::Arc;
 use faer::Mat;
 
 use super::gather::{GatherBuffers, GatherKernel, GatherParams, FLAG_C, FLAG_Y};
-use super::matmul::{pack_a, MatmulKernel, MatmulParams, Tile, DEFAULT_TILE};
+use super::matmul::{pack_a, Kernel, MatmulKernel, MatmulParams};
 use super::{output_buffer, read_buffer, storage_buffer, GpuError};
 use crate::basis::{Basis, CHANNEL_NAMES};
 use crate::capture::Kind;
@@ -40,25 +40,16 @@ use crate::solve::{
 };
 
 /// Settings of the GPU path.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, Default)]
 pub struct ReconstructorOptions {
-    /// The multiply's register tile.
-    pub tile: Tile,
+    /// Pin the multiply kernel (`None`: the adapter's choice, [`super::tune::choose`]:
+    /// the only candidate, the cached winner, or tuned now and cached).
+    pub kernel: Option<Kernel>,
     /// Upper bound on texels per chunk (0: from the device limits only).
     pub max_chunk_texels: usize,
     /// Fill every output buffer with NaN before the kernels run, so that an element a
     /// kernel fails to write shows (a testing aid; costs an upload per buffer).
     pub poison_outputs: bool,
-}
-
-impl Default for ReconstructorOptions {
-    fn default() -> Self {
-        Self {
-            tile: DEFAULT_TILE,
-            max_chunk_texels: 0,
-            poison_outputs: false,
-        }
-    }
 }
 
 /// Coefficients left on the device: per channel a buffer of k x t4 vec4 (row j, texel t
@@ -160,6 +151,7 @@ pub struct Reconstructor<B: Borrow<Basis> = Arc<Basis>> {
     gather: GatherKernel,
     matmul: MatmulKernel,
     options: ReconstructorOptions,
+    choice: super::tune::Choice,
 }
 
 impl<B: Borrow<Basis>> Reconstructor<B> {
@@ -169,21 +161,61 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
         Self::with_options(device, queue, basis, ReconstructorOptions::default())
     }
 
-    /// [`Reconstructor::new`] with settings.
+    /// [`Reconstructor::new`] with settings. A pinned kernel that does not fit the
+    /// device's limits, or a tuner that fails, falls back to the adapter's default kernel
+    /// (use [`Reconstructor::try_with_options`] to get the error instead).
     pub fn with_options(
         device: &wgpu::Device,
         queue: &wgpu::Queue,
         basis: B,
         options: ReconstructorOptions,
     ) -> Self {
+        let info = device.adapter_info();
+        let choice =
+            super::tune::choose(device, queue, &info, options.kernel).unwrap_or_else(|_| {
+                super::tune::Choice {
+                    kernel: super::tune::default_kernel(info.device_type, &device.limits()),
+                    source: super::tune::Source::Default,
+                    measured: Vec::new(),
+                }
+            });
+        Self::build(device, queue, basis, options, choice)
+    }
+
+    /// [`Reconstructor::with_options`] that returns the kernel choice's error (a pinned
+    /// kernel over the device's limits, a failed tuning run).
+    pub fn try_with_options(
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        basis: B,
+        options: ReconstructorOptions,
+    ) -> Result<Self, GpuError> {
+        let info = device.adapter_info();
+        let choice = super::tune::choose(device, queue, &info, options.kernel)?;
+        Ok(Self::build(device, queue, basis, options, choice))
+    }
+
+    fn build(
+        device: &wgpu::Device,
+        queue: &wgpu::Queue,
+        basis: B,
+        options: ReconstructorOptions,
+        choice: super::tune::Choice,
+    ) -> Self {
         Self {
             gather: GatherKernel::new(device),
-            matmul: MatmulKernel::new(device, options.tile),
+            matmul: MatmulKernel::with_kernel(device, choice.kernel),
             device: device.clone(),
             queue: queue.clone(),
             basis,
             options,
+            choice,
         }
+    }
+
+    /// The multiply kernel in use and how it was chosen.
+    pub fn kernel_choice(&self) -> &super::tune::Choice {
+        &self.choice
     }
 
     /// The class basis.
@@ -429,15 +461,15 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
             .max(2 * sampling.len(1))
             .max(kmax)
             .max(1) as u64;
-        let quantum = self.options.tile.texels_per_workgroup() as u64;
+        let kernel = self.choice.kernel;
+        let quantum = kernel.texels_per_workgroup() as u64;
         let mut chunk = limit / (4 * widest);
-        // The gather runs one texel per invocation, the multiply `workgroup * cols` vec4
-        // columns per workgroup.
+        // The gather runs one texel per invocation, the multiply a kernel-dependent number
+        // of vec4 columns per workgroup.
         let max_wg = self.device.limits().max_compute_workgroups_per_dimension as u64;
-        let t = self.options.tile;
         chunk = chunk
             .min(max_wg * super::gather::WORKGROUP as u64)
-            .min(max_wg * (t.workgroup * t.cols) as u64 * 4);
+            .min(max_wg * kernel.texels_per_workgroup() as u64);
         if self.options.max_chunk_texels > 0 {
             chunk = chunk.min(self.options.max_chunk_texels as u64);
         }

@@ -1,6 +1,6 @@
-//! Benchmarks shared by `btfgpu bench` and `cargo bench`: the reconstruction at the
-//! paper's scale end to end, and the WGSL batched multiply against faer's f32 GEMM on the
-//! same shapes in the same run.
+//! The reconstruct stage's data: a random basis and a random capture written once to the
+//! work folder and reused, one end-to-end run over them, and quick GFLOP/s probes of
+//! faer's f32 GEMM and the WGSL multiply.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -16,7 +16,7 @@ use crate::directions::DirectionSet;
 use crate::formats::dfmf::Scalar;
 use crate::formats::image::Image;
 use crate::gpu::matmul::{pack_a, MatmulKernel, MatmulParams, Tile};
-use crate::gpu::{output_buffer, read_buffer, storage_buffer, AdapterChoice, GpuContext};
+use crate::gpu::{output_buffer, read_buffer, storage_buffer, GpuContext};
 use crate::reconstruct::{reconstruct_capture_to_file, Backend};
 
 /// Settings of the reconstruction benchmark.
@@ -169,83 +169,4 @@ pub fn wgsl_gflops(
     // One readback so the work cannot be elided.
     let _ = read_buffer::<f32>(dev, &ctx.queue, &out, 4)?;
     Ok(2.0 * (k * n * t) as f64 / best / 1e9)
-}
-
-/// Runs the whole reconstruction benchmark and prints a report.
-pub fn run_reconstruct(b: &ReconstructBench) -> Result<(), Box<dyn std::error::Error>> {
-    let t = Instant::now();
-    let (basis, cap) = prepare(b)?;
-    println!(
-        "data ready in {:.1} s ({} and {})",
-        t.elapsed().as_secs_f64(),
-        basis.display(),
-        cap.display()
-    );
-    let out = b.work.join("reconstructed.btf");
-    let (secs, backend) = end_to_end(&basis, &cap, &out, Backend::Auto)?;
-    println!(
-        "end to end, --backend auto ({backend}): {secs:.2} s for {0} x {0} texels, rank {1}, {2}",
-        b.size, b.rank, b.device
-    );
-    let capture = Capture::open(&cap)?;
-    let ny = capture.len();
-    let nc = capture
-        .manifest
-        .images
-        .iter()
-        .filter(|e| e.kind == crate::capture::Kind::Rgb)
-        .count();
-    let ctx = GpuContext::new(AdapterChoice::Any)?;
-    let gemm_texels = if b.gemm_texels > 0 {
-        b.gemm_texels
-    } else {
-        let basis = Basis::load(&basis)?;
-        let sampling = crate::solve::Sampling::new(&capture.manifest.images, &basis)?;
-        // Mono images are one plane, rgb images three; Y samples are all images.
-        let planes = ny + 2 * nc;
-        crate::gpu::Reconstructor::new(&ctx.device, &ctx.queue, &basis)
-            .chunk_texels(planes, &sampling)?
-            .min(b.size * b.size)
-    };
-    println!(
-        "WGSL batched multiply on {} vs faer f32 GEMM, k = {}, {gemm_texels} texels{}:",
-        ctx.describe(),
-        b.rank,
-        if b.gemm_texels == 0 {
-            " (the reconstruction's chunk on this adapter)"
-        } else {
-            ""
-        }
-    );
-    // Time of the three channels' multiplies (Y, U, V) per unit of texels, default tile.
-    let (mut t_wgsl, mut t_faer, mut flops) = (0.0, 0.0, 0.0);
-    for (what, n) in [("Y", ny), ("U/V", nc)] {
-        let f = faer_gflops(b.rank, n, gemm_texels, 5);
-        for &tile in &b.tiles {
-            let g = wgsl_gflops(&ctx, tile, b.rank, n, gemm_texels, 4)?;
-            if tile == crate::gpu::matmul::DEFAULT_TILE {
-                let times = if what == "Y" { 1.0 } else { 2.0 };
-                let fl = times * 2.0 * (b.rank * n * gemm_texels) as f64 / 1e9;
-                flops += fl;
-                t_wgsl += fl / g;
-                t_faer += fl / f;
-            }
-            println!(
-                "  {what:<3} n = {n:<4} tile {}x{} vec4, wg {:<3}: WGSL {g:6.1} GFLOP/s, faer {f:6.1} GFLOP/s, ratio {:.3}",
-                tile.rows,
-                tile.cols,
-                tile.workgroup,
-                g / f
-            );
-        }
-    }
-    if flops > 0.0 {
-        println!(
-            "  all three channels, default tile: WGSL {:.1} GFLOP/s, faer {:.1} GFLOP/s, ratio {:.3}",
-            flops / t_wgsl,
-            flops / t_faer,
-            t_faer / t_wgsl
-        );
-    }
-    Ok(())
 }

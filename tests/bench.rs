@@ -1,0 +1,174 @@
+//! `btfgpu bench`: the table's rows and counts, the JSON object, the scaling outputs and
+//! bad settings. Tiny shapes (timings here are not asserted, only their presence and
+//! consistency).
+
+use std::process::Command;
+
+use btfgpu::bench::counts;
+
+fn bin() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_btfgpu"));
+    c.env(
+        "XDG_RUNTIME_DIR",
+        std::env::var("XDG_RUNTIME_DIR").unwrap_or_else(|_| "/tmp".into()),
+    );
+    c
+}
+
+fn json(args: &[&str]) -> serde_json::Value {
+    let out = bin().args(args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("one JSON object on stdout")
+}
+
+#[test]
+fn matmul_and_gather_rows_carry_counts_from_their_shapes() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = dir.path().to_str().unwrap();
+    let r = json(&[
+        "bench", "matmul", "--texels", "13", "--rank", "9", "--runs", "2", "--json", "--work", w,
+    ]);
+    let adapter = &r["adapter"];
+    assert!(
+        adapter["name"].is_string(),
+        "an adapter heads the report: {r}"
+    );
+    assert!(r["roofline"]["gemm_gflops"].as_f64().unwrap() > 0.0);
+    assert!(r["roofline"]["copy_gbps"].as_f64().unwrap() > 0.0);
+    let rows = r["rows"].as_array().unwrap();
+    // tac7-30: 784 Y samples, 112 U/V samples; faer and WGSL for each.
+    assert_eq!(rows.len(), 4, "{rows:?}");
+    for row in rows {
+        let n = if row["shape"].as_str().unwrap().starts_with("Y") {
+            784
+        } else {
+            112
+        };
+        let want = counts::matmul(9, n, 169);
+        assert_eq!(row["work"]["flops"].as_f64(), want.flops);
+        assert_eq!(row["work"]["bytes"].as_f64(), Some(want.bytes));
+        let t = &row["timing"];
+        assert_eq!(t["runs_s"].as_array().unwrap().len(), 2);
+        let (lo, med, hi) = (
+            t["min_s"].as_f64().unwrap(),
+            t["median_s"].as_f64().unwrap(),
+            t["max_s"].as_f64().unwrap(),
+        );
+        assert!(0.0 < lo && lo <= med && med <= hi, "{t}");
+        let g = row["gflops"].as_f64().unwrap();
+        assert!((g - want.flops.unwrap() / med / 1e9).abs() <= 1e-9 * g.max(1.0));
+        assert!(row["of_limit"].as_f64().unwrap() > 0.0);
+        if row["path"] == "wgsl" {
+            assert!(row["vs_cpu"].as_f64().unwrap() > 0.0, "{row}");
+            let clock = t["clock"].as_str().unwrap();
+            assert_eq!(clock == "timestamp", adapter["timestamps"] == true);
+        }
+    }
+    let r = json(&[
+        "bench", "gather", "--texels", "7", "--runs", "1", "--json", "--work", w,
+    ]);
+    let rows = r["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    // 672 mono + 112 rgb images: 1008 planes, 784 Y and 112 U/V rows.
+    let want = counts::gather(49, 1008, 784, 112);
+    for row in rows {
+        assert_eq!(row["work"]["bytes"].as_f64(), Some(want.bytes));
+        assert!(row["work"]["flops"].is_null());
+    }
+}
+
+#[test]
+fn table_and_cpu_only() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = bin()
+        .args([
+            "bench",
+            "decode",
+            "--texels",
+            "5",
+            "--rank",
+            "3",
+            "--runs",
+            "1",
+            "--cpu-only",
+        ])
+        .args(["--work", dir.path().to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(text.contains("roofline"), "{text}");
+    assert!(text.contains("adapter: none (--cpu-only)"), "{text}");
+    let rows: Vec<&str> = text.lines().filter(|l| l.starts_with("decode")).collect();
+    assert_eq!(rows.len(), 1, "{text}");
+    assert!(rows[0].contains("5 x 5 texels, k 3 x 3"), "{text}");
+}
+
+#[test]
+fn scaling_writes_json_and_plot() {
+    let dir = tempfile::tempdir().unwrap();
+    let w = dir.path().join("s");
+    let r = json(&[
+        "bench",
+        "scaling",
+        "--texels",
+        "6,9",
+        "--ranks",
+        "4,5",
+        "--rank",
+        "3",
+        "--runs",
+        "1",
+        "--json",
+        "--work",
+        w.to_str().unwrap(),
+    ]);
+    let paths = if r["adapter"].is_null() { 1 } else { 2 };
+    assert_eq!(r["by_texels"].as_array().unwrap().len(), 2 * paths, "{r}");
+    assert_eq!(r["by_rank"].as_array().unwrap().len(), 2 * paths, "{r}");
+    for p in r["by_texels"].as_array().unwrap() {
+        assert_eq!(p["rank"], 3);
+        assert!(p["seconds"].as_f64().unwrap() > 0.0);
+    }
+    let saved: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(w.join("scaling.json")).unwrap()).unwrap();
+    assert_eq!(saved["by_rank"], r["by_rank"]);
+    let png = image::open(w.join("scaling.png")).unwrap();
+    assert!(png.width() > 500 && png.height() > 200);
+}
+
+#[test]
+fn bad_settings_are_clear_errors() {
+    for (args, msg) in [
+        (
+            &["bench", "matmul", "--runs", "0"][..],
+            "--runs must be at least 1",
+        ),
+        (
+            &["bench", "matmul", "--texels", "0"][..],
+            "positive texels per side",
+        ),
+        (
+            &["bench", "decode", "--rank", "0"][..],
+            "--rank must be positive",
+        ),
+        (
+            &["bench", "matmul", "--device", "no-such-device"][..],
+            "no-such-device",
+        ),
+    ] {
+        let out = bin().args(args).args(["--cpu-only"]).output().unwrap();
+        assert!(!out.status.success(), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(msg), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}
