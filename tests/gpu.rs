@@ -451,6 +451,14 @@ fn every_shader_validates_with_naga() {
     let mut sources = vec![
         ("gather", btfgpu::gpu::gather::source()),
         ("decode", btfgpu::gpu::decode::source()),
+        // The surface library alone, its probe, and the viewer example's shader (which
+        // the example compiles after the library at group 1, as here).
+        ("surface", btfgpu::gpu::surface::library(0, "btf")),
+        ("surface_probe", btfgpu::gpu::surface::probe_source()),
+        (
+            "viewer",
+            btfgpu::gpu::surface::library(1, "btf") + include_str!("../shaders/viewer.wgsl"),
+        ),
     ];
     for tile in [
         DEFAULT_TILE,
@@ -641,5 +649,87 @@ fn reconstructor_runs_under_webgpu_default_and_small_dispatch_limits() {
         let (cpu, cc) = reconstruct_cpu(&p.basis, &p.stack, &sampling, lambda, 777).unwrap();
         assert_eq!(gc, cc, "{name}");
         compare_coefficients(&gpu, &cpu, name);
+    }
+}
+
+#[test]
+fn surface_matches_cpu_decode_at_random_texels_views_and_lights() {
+    use btfgpu::gpu::surface::{SurfaceMaterial, SurfaceProbe, SurfaceQuery};
+    use btfgpu::render::decode_rgb_at;
+    // The limits every WebGPU device has: the material's 7 storage bindings plus the
+    // probe's one are within the default 8 per stage.
+    let (device, queue) = device_with(wgpu::Limits::default());
+    let layout = SurfaceMaterial::layout(&device);
+    let probe = SurfaceProbe::new(&device, &layout);
+    let mut r = rng(4242);
+    let one = DirectionSet::new(vec![Direction::from_degrees(10.0, 30.0)]);
+    let two = DirectionSet::new(vec![
+        Direction::from_degrees(0.0, 0.0),
+        Direction::from_degrees(50.0, 90.0),
+    ]);
+    // Odd sizes and component counts; views and lights from different sets (the light
+    // count is the row stride), and degenerate sets: one direction, two (no triangle).
+    for (views, lights, w, h, k, seed) in [
+        (
+            DirectionSet::ubo2014(),
+            DirectionSet::ubo2003(),
+            37,
+            23,
+            [5, 3, 2],
+            1u64,
+        ),
+        (
+            DirectionSet::ubo2003(),
+            DirectionSet::ubo2014(),
+            1,
+            1,
+            [1, 2, 1],
+            2,
+        ),
+        (one.clone(), two.clone(), 9, 4, [3, 1, 2], 3),
+        (two, DirectionSet::ubo2003(), 5, 7, [2, 2, 3], 4),
+    ] {
+        let btf = random_btf(&views, &lights, w, h, k, Scalar::F32, seed);
+        let material = SurfaceMaterial::upload(&device, &layout, &btf).unwrap();
+        let mut cases = Vec::new();
+        for i in 0..60 {
+            let pick = |r: &mut rand::rngs::StdRng, set: &DirectionSet| {
+                if i % 5 == 0 {
+                    // A stored direction.
+                    set.get(r.random_range(0..set.len()))
+                } else {
+                    // Anywhere up to 89 degrees: inside and beyond the outermost ring.
+                    Direction::from_degrees(r.random::<f64>() * 89.0, r.random::<f64>() * 360.0)
+                }
+            };
+            let (view, light) = (pick(&mut r, &btf.views), pick(&mut r, &btf.lights));
+            let (x, y) = (r.random_range(0..w), r.random_range(0..h));
+            cases.push((view, light, y * w + x));
+        }
+        let queries: Vec<SurfaceQuery> = cases
+            .iter()
+            .map(|&(view, light, t)| SurfaceQuery {
+                uv: [
+                    ((t % w) as f32 + 0.5) / w as f32,
+                    ((t / w) as f32 + 0.5) / h as f32,
+                ],
+                view: view.to_vec().as_vec3().to_array(),
+                light: light.to_vec().as_vec3().to_array(),
+            })
+            .collect();
+        let gpu = probe
+            .evaluate(&device, &queue, &material, &queries, true)
+            .unwrap();
+        for (q, ((view, light, t), got)) in cases.iter().zip(&gpu).enumerate() {
+            let cpu = decode_rgb_at(&btf, *view, *light, Interpolation::Barycentric).unwrap();
+            let want = &cpu.data[3 * t..3 * t + 3];
+            for c in 0..3 {
+                let (g, e) = (got[c] as f64, want[c] as f64);
+                assert!(
+                    g.is_finite() && (g - e).abs() <= 2e-4 * (1.0 + e.abs()),
+                    "{w}x{h} query {q} ({view:?}, {light:?}, texel {t}) channel {c}: GPU {g}, CPU {e}"
+                );
+            }
+        }
     }
 }

@@ -69,7 +69,9 @@ pub struct Interpolator {
     hull: Vec<usize>,
 }
 
-fn project(d: Direction) -> DVec2 {
+/// The azimuthal equidistant projection `(theta cos phi, theta sin phi)` that the
+/// barycentric rule triangulates in.
+pub fn project(d: Direction) -> DVec2 {
     DVec2::new(d.theta * d.phi.cos(), d.theta * d.phi.sin())
 }
 
@@ -105,6 +107,24 @@ impl Interpolator {
     /// The rule.
     pub fn rule(&self) -> Interpolation {
         self.rule
+    }
+
+    /// The set's directions in the projection ([`project`]), in set order.
+    pub fn points(&self) -> &[DVec2] {
+        &self.points
+    }
+
+    /// The Delaunay triangles of the projected directions (indices into the set), in the
+    /// order [`Interpolator::weights`] searches them; empty unless the rule is barycentric
+    /// and the set has a triangulation.
+    pub fn triangles(&self) -> &[[usize; 3]] {
+        &self.triangles
+    }
+
+    /// The triangulation's convex hull, counter-clockwise (indices into the set); a
+    /// direction outside it gets the weights of the nearest point on one of its edges.
+    pub fn hull(&self) -> &[usize] {
+        &self.hull
     }
 
     /// The weights of direction `d`. Empty only for an empty set.

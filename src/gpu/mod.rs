@@ -1,12 +1,14 @@
 //! The GPU path through wgpu: device selection, buffers and readback, and the two
 //! reconstruction kernels ([`gather`], [`matmul`]), each beside its shader in `shaders/`.
 //! [`Reconstructor`] runs them on a device the caller owns (a viewer's, say) or on one
-//! made by [`GpuContext::new`].
+//! made by [`GpuContext::new`]. [`decode`] decodes whole images at one view and light;
+//! [`surface`] makes a BTF a material that a caller's own shaders evaluate per pixel.
 
 pub mod decode;
 pub mod gather;
 pub mod matmul;
 mod reconstructor;
+pub mod surface;
 
 pub use reconstructor::{GpuCoefficients, Reconstructor, ReconstructorOptions};
 
