@@ -3,6 +3,7 @@
 # it too). It first makes sure what the tests need is present:
 #   - a Vulkan driver for the GPU tests (Mesa lavapipe, Debian `mesa-vulkan-drivers`),
 #   - python3 with venv and a C++ compiler for the btf-extractor interop test,
+#   - xvfb (xvfb-run) for the viewer example's test (tests/viewer.rs),
 # installing them through apt when it can (as root, or with password-less sudo) and saying
 # exactly what to install when it cannot. Then it checks that the library builds without
 # the CLI's crates, and runs `cargo test`. Extra arguments go to `cargo test`.
@@ -25,6 +26,7 @@ have_vulkan_icd() {
 have_vulkan_icd || need+=(mesa-vulkan-drivers)
 python3 -c 'import venv, ensurepip' >/dev/null 2>&1 || need+=(python3-venv)
 command -v g++ >/dev/null 2>&1 || need+=(g++)
+command -v xvfb-run >/dev/null 2>&1 || need+=(xvfb)
 
 if [ ${#need[@]} -gt 0 ]; then
     if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
@@ -35,7 +37,8 @@ if [ ${#need[@]} -gt 0 ]; then
         echo "scripts/test.sh: the tests need: ${need[*]}" >&2
         echo "  on Debian/Ubuntu: sudo apt-get install -y ${need[*]}" >&2
         echo "  (mesa-vulkan-drivers gives a CPU Vulkan driver, lavapipe, for the GPU tests;" >&2
-        echo "   python3-venv and g++ build btf-extractor for the interop test)" >&2
+        echo "   python3-venv and g++ build btf-extractor for the interop test;" >&2
+        echo "   xvfb gives the viewer test a display)" >&2
         exit 1
     fi
     echo "scripts/test.sh: installing ${need[*]}" >&2
