@@ -26,7 +26,8 @@
 // Tables (array<u32>), per direction set s (0 views, 1 lights), header words at 8 s:
 //   0 mode (0 triangulated, 1 a single direction, 2 the nearest two by angle, 1 / a^2)
 //   1 directions, 2 grid cells per side n, 3 cell starts (n * n + 1), 4 cell lists,
-//   5 primitives (4 words: a, b, c or NONE for an edge a-b, pad), 6 projected points
+//   5 primitives (12 words: a, b, c or NONE for an edge a-b, a pad, then the projected
+//   points of a, b, c as f32 bits, 2 pads: one cell's work reads one run), 6 projected points
 //   (2 f32 bits each), 7 f32 bits of the grid's half extent (it covers [-r, r]^2).
 
 struct {{P}}_Params {
@@ -158,12 +159,12 @@ fn {{P}}_weights(s: u32, d: vec3<f32>) -> {{P}}_Weights {
     var edge_idx = vec3<u32>(0u, 0u, 0u);
     var edge_w = vec3<f32>(1.0, 0.0, 0.0);
     for (var e = first; e < last; e = e + 1u) {
-        let q = prims + 4u * {{P}}_tables[lists + e];
+        let q = prims + 12u * {{P}}_tables[lists + e];
         let ia = {{P}}_tables[q];
         let ib = {{P}}_tables[q + 1u];
         let ic = {{P}}_tables[q + 2u];
-        let a = {{P}}_point(s, ia);
-        let b = {{P}}_point(s, ib);
+        let a = vec2<f32>(bitcast<f32>({{P}}_tables[q + 4u]), bitcast<f32>({{P}}_tables[q + 5u]));
+        let b = vec2<f32>(bitcast<f32>({{P}}_tables[q + 6u]), bitcast<f32>({{P}}_tables[q + 7u]));
         if (ic == {{P}}_NONE) {
             let ab = b - a;
             let l2 = dot(ab, ab);
@@ -179,7 +180,7 @@ fn {{P}}_weights(s: u32, d: vec3<f32>) -> {{P}}_Weights {
                 edge_w = vec3<f32>(1.0 - t, t, 0.0);
             }
         } else {
-            let cc = {{P}}_point(s, ic);
+            let cc = vec2<f32>(bitcast<f32>({{P}}_tables[q + 8u]), bitcast<f32>({{P}}_tables[q + 9u]));
             let ba = b - a;
             let ca = cc - a;
             let det = ba.x * ca.y - ba.y * ca.x;

@@ -11,7 +11,7 @@
 //! cargo run --release --example viewer -- REF.btf [MORE.btf ...]
 //!     [--capture CAPDIR --basis CLASS.basis [--lambda auto|LY,LC]]
 //!     [--shape plane|sphere] [--view T,P] [--light T,P] [--fov DEG] [--exposure E]
-//!     [--channel rgb|y|u|v|error] [--size WxH] [--screenshot OUT.png [--frames N]]
+//!     [--channel rgb|y|u|v|error] [--file N] [--size WxH] [--screenshot OUT.png [--frames N]]
 //! ```
 //!
 //! Mouse: drag moves the light, right-drag (or shift-drag) orbits the camera. Keys: 1-9
@@ -43,7 +43,8 @@ use render::{Renderer, View, CHANNELS};
 
 const USAGE: &str = "usage: viewer FILE.btf [FILE.btf ...] [--capture CAPDIR --basis CLASS.basis [--lambda auto|LY,LC]]
               [--shape plane|sphere] [--view T,P] [--light T,P] [--fov DEG] [--exposure E]
-              [--channel rgb|y|u|v|error] [--size WxH] [--screenshot OUT.png [--frames N]]
+              [--channel rgb|y|u|v|error] [--file N] [--size WxH] [--screenshot OUT.png [--frames N]]
+  --file N       the file shown first (1-based; a reconstruction comes after the .btf files)
   --view T,P     camera direction from the object (zenith, azimuth in degrees; default 45,270)
   --light T,P    direction towards the light (default 45,200)
   --screenshot   render --frames frames (default 10) without interaction, write the last as
@@ -179,6 +180,7 @@ fn parse_args(argv: Vec<String>) -> Result<Args, Failure> {
                 }
                 a.size = (w, h);
             }
+            "--file" => a.view.file = parse_number(&arg, &value, 1.0, 1e6)? as usize - 1,
             "--screenshot" => a.screenshot = Some(value.into()),
             "--frames" => a.frames = parse_number(&arg, &value, 1.0, 100000.0)? as usize,
             _ => return Err(Failure::Usage(format!("unknown option {arg}"))),
@@ -193,6 +195,13 @@ fn parse_args(argv: Vec<String>) -> Result<Args, Failure> {
         return Err(Failure::Usage(
             "nothing to show: give .btf files, or --capture and --basis".into(),
         ));
+    }
+    let count = a.files.len() + usize::from(a.capture.is_some());
+    if a.view.file >= count {
+        return Err(Failure::Usage(format!(
+            "--file {} is beyond the {count} given",
+            a.view.file + 1
+        )));
     }
     Ok(a)
 }

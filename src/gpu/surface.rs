@@ -228,7 +228,16 @@ pub fn direction_tables(views: &DirectionSet, lights: &DirectionSet) -> Vec<u32>
         out[h + 4] = out.len() as u32;
         out.extend_from_slice(&t.lists);
         out[h + 5] = out.len() as u32;
-        out.extend(t.prims.iter().flatten());
+        for p in &t.prims {
+            let at = |i: u32| match t.points.get(i as usize) {
+                Some(q) => [q[0].to_bits(), q[1].to_bits()],
+                None => [0, 0],
+            };
+            let (a, b, c) = (at(p[0]), at(p[1]), at(p[2]));
+            out.extend_from_slice(&[
+                p[0], p[1], p[2], 0, a[0], a[1], b[0], b[1], c[0], c[1], 0, 0,
+            ]);
+        }
         out[h + 6] = out.len() as u32;
         out.extend(t.points.iter().flatten().map(|x| x.to_bits()));
     }
