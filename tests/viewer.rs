@@ -327,3 +327,92 @@ fn viewer_refuses_bad_input_with_a_message() {
         assert!(err.contains("--view") && !err.contains("panicked"), "{err}");
     }
 }
+
+#[test]
+fn viewer_reconstructs_a_capture_on_its_own_device() {
+    if let Some(why) = missing() {
+        eprintln!("SKIPPED: {why}");
+        return;
+    }
+    let bin = viewer_binary();
+    let dir = scratch("viewer-capture");
+    let d = |p: &str| dir.join(p).to_str().unwrap().to_string();
+    btfgpu_ok(&[
+        "synth",
+        "--class",
+        "leather",
+        "--count",
+        "2",
+        "--size",
+        "8x8",
+        "--directions",
+        "ubo2003",
+        "--components",
+        "6",
+        "--seed",
+        "5",
+        "--out",
+        &d("class"),
+    ]);
+    btfgpu_ok(&[
+        "basis",
+        "--out",
+        &d("class.basis"),
+        &d("class/leather-01.btf"),
+    ]);
+    btfgpu_ok(&[
+        "capture",
+        "--material",
+        &d("class/leather-02.json"),
+        "--device",
+        "tac7-30",
+        "--out",
+        &d("capture"),
+    ]);
+    // The truth first, the reconstruction second, shown as its error against the truth.
+    let shot = d("rec.png");
+    let size = format!("{W}x{H}");
+    let o = run_viewer(
+        &bin,
+        &[
+            &d("class/leather-02.btf"),
+            "--capture",
+            &d("capture"),
+            "--basis",
+            &d("class.basis"),
+            "--lambda",
+            "10,1",
+            "--file",
+            "2",
+            "--channel",
+            "error",
+            "--size",
+            &size,
+            "--screenshot",
+            &shot,
+            "--frames",
+            "1",
+        ],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("reconstructed") && err.contains("viewer's device"),
+        "{err}"
+    );
+    let img = read_png(Path::new(&shot));
+    // The reconstruction is not the truth: the error view is not all the colormap's
+    // bottom over the plane.
+    let viridis0 = [68u8, 1, 84];
+    let off = (H as usize / 2 - 40..H as usize / 2 + 60)
+        .flat_map(|y| (W as usize / 2 - 60..W as usize / 2 + 60).map(move |x| (x, y)))
+        .filter(|&(x, y)| {
+            let p = img.at(x, y);
+            (0..3).any(|i| p[i].abs_diff(viridis0[i]) > 6)
+        })
+        .count();
+    assert!(
+        off > 100,
+        "the reconstruction's error view is flat ({off} pixels off)"
+    );
+}
