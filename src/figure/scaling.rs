@@ -76,6 +76,8 @@ fn panel(
         .configure_mesh()
         .x_desc(xlabel)
         .y_desc("seconds")
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_label_formatter(&|y| format!("{y}"))
         .label_style((FAMILY, 11))
         .draw()
         .map_err(draw_err)?;
