@@ -22,7 +22,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 pub use counts::Work;
-pub use data::{end_to_end, faer_gflops, prepare, wgsl_gflops, ReconstructBench};
+pub use data::{end_to_end, prepare, ReconstructBench};
 pub use stages::tune;
 
 /// A benchmarked stage.
@@ -323,7 +323,7 @@ pub fn run(cfg: &Config, progress: &mut dyn FnMut(&str)) -> Result<Report, Bench
     }
     let start = Instant::now();
     progress("roofline: faer f32 GEMM peak and memory copy bandwidth");
-    let mut roofline = stages::roofline();
+    let mut roofline = stages::roofline()?;
     let (gpu, no_adapter) = if cfg.cpu_only {
         (None, Some("--cpu-only".to_string()))
     } else {

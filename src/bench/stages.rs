@@ -15,7 +15,7 @@ use crate::directions::{Direction, DirectionSet, Interpolation};
 use crate::formats::dfmf::{Channel, FactorizedBtf, Scalar};
 use crate::gpu::decode::{DecodeFactors, DecodeKernel};
 use crate::gpu::gather::{sample_tables, GatherBuffers, GatherKernel, GatherParams};
-use crate::gpu::matmul::{pack_a, MatmulKernel, MatmulParams, DEFAULT_TILE};
+use crate::gpu::matmul::{MatmulKernel, Operands};
 use crate::gpu::{output_buffer, read_buffer, storage_buffer, AdapterChoice, GpuContext};
 use crate::reconstruct::Backend;
 use crate::solve::{Sampling, Stack};
@@ -38,9 +38,9 @@ fn random_values(n: usize, seed: u64) -> Vec<f64> {
 
 /// The machine's faer f32 GEMM peak (best of 5 at 2048^3) and memory copy bandwidth
 /// (best of 5 copies of 256 MiB, counting the bytes read and written).
-pub(super) fn roofline() -> Roofline {
+pub(super) fn roofline() -> Result<Roofline, BenchError> {
     let n = 2048;
-    let gemm = super::faer_gflops(n, n, n, 5);
+    let gemm = 2.0 * (n * n * n) as f64 / faer_gemm(0, 5, n, n, n)?.min_s / 1e9;
     let bytes = 256usize << 20;
     let src = vec![1u8; bytes];
     let mut dst = vec![0u8; bytes];
@@ -54,14 +54,14 @@ pub(super) fn roofline() -> Roofline {
         best = best.min(t.elapsed().as_secs_f64());
         std::hint::black_box(&dst);
     }
-    Roofline {
+    Ok(Roofline {
         gemm_gflops: gemm,
         gemm_shape: format!("{n} x {n} x {n}"),
         copy_gbps: 2.0 * bytes as f64 / best / 1e9,
         copy_bytes: bytes,
         threads: rayon::current_num_threads(),
         gpu_copy_gbps: None,
-    }
+    })
 }
 
 /// A device for the GPU rows, with timestamp queries when the adapter has them.
@@ -276,7 +276,7 @@ pub(super) fn run_stage(
                         "faer",
                         shape.clone(),
                         work,
-                        faer_gemm(cfg, k, n, t)?,
+                        faer_gemm(1, cfg.runs, k, n, t)?,
                     ));
                     if let Some(g) = gpu {
                         // Every candidate of the adapter, the chosen kernel first.
@@ -395,8 +395,6 @@ pub(super) fn run_stage(
                     rank: k,
                     device: cfg.device.clone(),
                     work: cfg.work.clone(),
-                    tiles: vec![DEFAULT_TILE],
-                    gemm_texels: 0,
                 };
                 let (basis, cap) = super::prepare(&b)?;
                 let out = cfg.work.join("reconstructed.btf");
@@ -510,11 +508,18 @@ pub(super) fn run_stage(
     Ok(rows)
 }
 
-fn faer_gemm(cfg: &Config, k: usize, n: usize, t: usize) -> Result<Timing, BenchError> {
+/// faer's f32 GEMM `k x n` times `n x t`, `warmup` untimed runs, then `runs` timed.
+fn faer_gemm(
+    warmup: usize,
+    runs: usize,
+    k: usize,
+    n: usize,
+    t: usize,
+) -> Result<Timing, BenchError> {
     let a = Mat::<f32>::from_fn(k, n, |i, j| ((i * 31 + j * 17) % 97) as f32 / 97.0 - 0.5);
     let b = Mat::<f32>::from_fn(n, t, |i, j| ((i * 13 + j * 7) % 89) as f32 / 89.0 - 0.5);
     let mut c = Mat::<f32>::zeros(k, t);
-    measure(1, cfg.runs, "wall", || {
+    measure(warmup, runs, "wall", || {
         wall(|| {
             faer::linalg::matmul::matmul(
                 c.as_mut(),
@@ -538,8 +543,6 @@ fn wgsl_gemm(
     t: usize,
 ) -> Result<Timing, BenchError> {
     let dev = &g.ctx.device;
-    let a = Mat::<f64>::from_fn(k, n, |i, j| ((i * 31 + j * 17) % 97) as f64 / 97.0 - 0.5);
-    let (packed, k4) = pack_a(a.as_ref());
     let t4 = t.div_ceil(4);
     let limit = crate::gpu::binding_limit(dev);
     let need = (n.max(k) * t4 * 16) as u64;
@@ -548,23 +551,10 @@ fn wgsl_gemm(
             "matmul with {t} texels needs a {need}-byte binding, over the adapter's {limit}; use fewer --texels"
         )));
     }
-    let b: Vec<f32> = (0..n * t4 * 4)
-        .map(|i| (i % 89) as f32 / 89.0 - 0.5)
-        .collect();
-    let (abuf, bbuf) = (
-        storage_buffer(dev, "bench a", &packed),
-        storage_buffer(dev, "bench b", &b),
-    );
-    let out = output_buffer(dev, "bench c", (k * t4 * 16) as u64);
+    let ops = Operands::synthetic(dev, k, n, t4);
     let kernel = MatmulKernel::with_kernel(dev, kernel);
-    let params = MatmulParams {
-        n: n as u32,
-        k: k as u32,
-        k4,
-        t4: t4 as u32,
-    };
     measure(1, cfg.runs, g.clock(), || {
-        g.time(|enc| kernel.encode(dev, enc, params, &abuf, &bbuf, &out))
+        g.time(|enc| kernel.encode(dev, enc, ops.params, &ops.a, &ops.b, &ops.dst))
     })
 }
 

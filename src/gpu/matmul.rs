@@ -37,35 +37,6 @@ pub const DEFAULT_TILE: Tile = Tile {
     unroll: 1,
 };
 
-/// Tiles measured by the benchmarks.
-pub const BENCH_TILES: [Tile; 5] = [
-    DEFAULT_TILE,
-    Tile {
-        workgroup: 8,
-        rows: 16,
-        cols: 4,
-        unroll: 1,
-    },
-    Tile {
-        workgroup: 8,
-        rows: 64,
-        cols: 4,
-        unroll: 1,
-    },
-    Tile {
-        workgroup: 8,
-        rows: 8,
-        cols: 2,
-        unroll: 1,
-    },
-    Tile {
-        workgroup: 64,
-        rows: 8,
-        cols: 2,
-        unroll: 1,
-    },
-];
-
 impl Tile {
     /// Texels covered by one workgroup along x.
     pub fn texels_per_workgroup(&self) -> u32 {
@@ -519,6 +490,42 @@ impl MatmulKernel {
         pass.set_bind_group(0, &bg, &[]);
         pass.dispatch_workgroups(x, y, 1);
         Ok(())
+    }
+}
+
+/// Deterministic operands of a `k x n` times `n x 4 t4` multiply on a device (the
+/// benchmarks' and the tuner's input; the values only keep the arithmetic finite).
+pub struct Operands {
+    /// A^T, packed ([`pack_a`]).
+    pub a: wgpu::Buffer,
+    /// B, n x t4 vec4.
+    pub b: wgpu::Buffer,
+    /// C, k x t4 vec4 (uninitialised).
+    pub dst: wgpu::Buffer,
+    /// The shape.
+    pub params: MatmulParams,
+}
+
+impl Operands {
+    /// Uploads the operands of `k x n` times `n x 4 t4`.
+    pub fn synthetic(device: &wgpu::Device, k: usize, n: usize, t4: usize) -> Self {
+        let a =
+            faer::Mat::<f64>::from_fn(k, n, |i, j| ((i * 31 + j * 17) % 97) as f64 / 97.0 - 0.5);
+        let (packed, k4) = pack_a(a.as_ref());
+        let b: Vec<f32> = (0..n * t4 * 4)
+            .map(|i| (i % 89) as f32 / 89.0 - 0.5)
+            .collect();
+        Self {
+            a: super::storage_buffer(device, "btfgpu synthetic a", &packed),
+            b: super::storage_buffer(device, "btfgpu synthetic b", &b),
+            dst: super::output_buffer(device, "btfgpu synthetic c", (k * t4 * 16) as u64),
+            params: MatmulParams {
+                n: n as u32,
+                k: k as u32,
+                k4,
+                t4: t4 as u32,
+            },
+        }
     }
 }
 

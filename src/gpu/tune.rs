@@ -21,8 +21,8 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use super::matmul::{pack_a, Kernel, MatmulKernel, MatmulParams, Tile, WgTile, DEFAULT_TILE};
-use super::{output_buffer, storage_buffer, GpuError};
+use super::matmul::{Kernel, MatmulKernel, Operands, Tile, WgTile, DEFAULT_TILE};
+use super::GpuError;
 
 /// The multiply kernels worth trying on an adapter of `device_type` with `limits`, best
 /// guess first; only kernels that fit the limits.
@@ -225,29 +225,16 @@ pub fn time_kernels(
     let (k, n) = (shape.k.max(1), shape.n.max(1));
     let limit = super::binding_limit(device);
     let t4 = ((limit / (16 * n.max(k) as u64)) as usize).clamp(1, shape.texels.div_ceil(4).max(1));
-    let a = faer::Mat::<f64>::from_fn(k, n, |i, j| ((i * 31 + j * 17) % 97) as f64 / 97.0 - 0.5);
-    let (packed, k4) = pack_a(a.as_ref());
-    let b: Vec<f32> = (0..n * t4 * 4)
-        .map(|i| (i % 89) as f32 / 89.0 - 0.5)
-        .collect();
     let shape = format!("k {k} x n {n} x {} texels", 4 * t4);
     super::scoped(device, "timing the multiply kernels", || {
-        let abuf = storage_buffer(device, "tune a", &packed);
-        let bbuf = storage_buffer(device, "tune b", &b);
-        let out = output_buffer(device, "tune c", (k * t4 * 16) as u64);
-        let params = MatmulParams {
-            n: n as u32,
-            k: k as u32,
-            k4,
-            t4: t4 as u32,
-        };
+        let ops = Operands::synthetic(device, k, n, t4);
         let mut res = Vec::with_capacity(kernels.len());
         for &kernel in kernels {
             let mk = MatmulKernel::with_kernel(device, kernel);
             let mut best = f64::INFINITY;
             for run in 0..4 {
                 let mut enc = device.create_command_encoder(&Default::default());
-                mk.encode(device, &mut enc, params, &abuf, &bbuf, &out)?;
+                mk.encode(device, &mut enc, ops.params, &ops.a, &ops.b, &ops.dst)?;
                 let t = Instant::now();
                 queue.submit([enc.finish()]);
                 device
