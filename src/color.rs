@@ -77,6 +77,48 @@ pub fn encode_luminance(y: f64) -> Option<f64> {
     Some((y.max(Y_MIN) + EPS).ln())
 }
 
+/// Luminance of linear RGB in f32, as the GPU gather computes it (`shaders/gather.wgsl`):
+/// the first row of [`rgb_to_yuv`].
+#[inline(always)]
+pub fn luminance_f32(r: f32, g: f32, b: f32) -> f32 {
+    let a = (KG_U / KB_U) as f32;
+    let c = (KG_V / KR_V) as f32;
+    (g + a * b + c * r) / (1.0 + a + c)
+}
+
+/// The natural logarithm in f32 for positive, finite, normal `x` (anything else gives an
+/// unspecified value), without a call into libm and without branches, so a loop over a
+/// slice vectorizes: `x = m 2^e` with `m` in `[sqrt(1/2), sqrt(2))`, and `ln m` from the
+/// Cephes `logf` polynomial in `m - 1` (S. L. Moshier, Cephes Math Library, `logf.c`).
+/// Within 2.5e-7 of the exact value (relative, or absolute below 1; `tests` below).
+#[inline(always)]
+pub fn ln_f32(x: f32) -> f32 {
+    let bits = x.to_bits();
+    let mut e = ((bits >> 23) & 0xff) as i32 - 126;
+    // The mantissa scaled into [0.5, 1).
+    let m = f32::from_bits((bits & 0x807f_ffff) | 0x3f00_0000);
+    let small = m < std::f32::consts::FRAC_1_SQRT_2;
+    e -= small as i32;
+    let m = if small { m + m } else { m } - 1.0;
+    let z = m * m;
+    let mut y = 7.037_683_6e-2_f32;
+    for c in [
+        -1.151_461e-1,
+        1.167_699_9e-1,
+        -1.242_014_1e-1,
+        1.424_932_3e-1,
+        -1.666_805_8e-1,
+        2.000_071_4e-1,
+        -2.499_999_4e-1,
+        3.333_333e-1,
+    ] {
+        y = y * m + c;
+    }
+    let ef = e as f32;
+    let y = y * m * z - 2.121_944_4e-4 * ef - 0.5 * z;
+    m + y + 0.693_359_4 * ef
+}
+
 /// Decodes the three channels of color model 11 into linear RGB, exactly as the readers
 /// do (before their clamp to `[0, 1]`).
 pub fn decode([c0, c1, c2]: [f64; 3]) -> [f64; 3] {
@@ -102,6 +144,37 @@ pub fn decode_f32([c0, c1, c2]: [f32; 3]) -> [f32; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn ln_f32_is_within_its_bound_of_the_exact_logarithm() {
+        let mut s = 7u64;
+        let mut worst = 0f64;
+        // Every binade the encoding meets (Y_MIN + EPS up to 1e6), and the extremes.
+        let mut xs = vec![f32::MIN_POSITIVE, 1.0, 2.0, 0.5, f32::MAX, 1.1e-5];
+        for _ in 0..200_000 {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let u = (s >> 11) as f64 / (1u64 << 53) as f64;
+            xs.push(10f64.powf(-6.0 + 12.0 * u) as f32);
+        }
+        for x in xs {
+            let exact = (x as f64).ln();
+            let err = (ln_f32(x) as f64 - exact).abs() / exact.abs().max(1.0);
+            worst = worst.max(err);
+            assert!(err <= 2.5e-7, "ln_f32({x}) = {} vs {exact}", ln_f32(x));
+        }
+        assert!(worst > 0.0);
+    }
+
+    #[test]
+    fn f32_luminance_is_the_yuv_matrix_row() {
+        for rgb in [[0.2f32, 0.5, 0.9], [1.0, 1.0, 1.0], [3.0, 0.01, 0.4]] {
+            let y = rgb_to_yuv(rgb.map(|x| x as f64))[0];
+            let y32 = luminance_f32(rgb[0], rgb[1], rgb[2]) as f64;
+            assert!((y32 - y).abs() <= 1e-6 * y, "{y32} vs {y}");
+        }
+    }
 
     #[test]
     fn yuv_matrix_round_trip() {

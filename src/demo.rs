@@ -255,6 +255,7 @@ pub fn run(
             confidence: true,
             tile: None,
             kernel: None,
+            ..Default::default()
         },
         &mut |d| progress("reconstruct", d, texels),
     )

@@ -95,6 +95,7 @@ pub mod fit;
 pub mod formats;
 pub mod gpu;
 pub mod info;
+pub mod layout;
 pub mod output;
 pub mod reconstruct;
 pub mod render;

@@ -18,8 +18,8 @@ pub mod tile;
 use crate::formats::dfmf::{FactorizedBtf, Scalar, StreamWriter};
 use crate::gpu::{AdapterChoice, GpuContext, GpuError, Reconstructor};
 use crate::solve::{
-    choose_lambda, reconstruct_cpu_chunks, to_btf, ChunkSink, Coefficients, FlaggedCounts, Lambda,
-    LambdaChoice, LambdaSetting, Sampling, SolveError, Stack,
+    choose_lambda, to_btf, ChunkSink, Coefficients, FlaggedCounts, Lambda, LambdaChoice,
+    LambdaSetting, Sampling, SolveError, Stack,
 };
 pub use tile::{merge_tiles, MergeReport, Tile, TileProvenance};
 
@@ -49,22 +49,40 @@ pub enum ReconstructError {
     Tile { path: String, message: String },
 }
 
-/// Solves all texels of a problem chunk by chunk, handing each chunk's coefficients (k x n
-/// per channel, flagged texels solved) to a sink. The faer path and the GPU path implement
-/// it, so the streaming above them is written once.
+/// One row block of a capture, loaded: the output texel of its first texel and its
+/// images' planes (the block's texels only).
+pub struct Block {
+    /// Index, in the reconstructed output, of the block's first texel.
+    pub t0: usize,
+    /// The block's images.
+    pub stack: Stack,
+}
+
+/// Solves the texels of a capture block by block and chunk by chunk, handing each chunk's
+/// coefficients (k x n per channel, flagged texels solved, texel indices of the output) to
+/// a sink. The shared part of the problem (the inverses) is made once for all blocks. The
+/// faer path and the GPU path implement it, so the streaming above them is written once.
 pub trait ChunkSolver {
     /// What runs: "cpu (faer)" or the adapter's description.
     fn describe(&self) -> String;
 
-    /// Solves every texel of `stack`; `progress(texels_done)`.
-    fn solve_chunks(
+    /// Solves every texel of every block `blocks` yields (stopping at the first error);
+    /// `progress(texels_done)`.
+    fn solve_blocks(
         &self,
-        stack: &Stack,
         sampling: &Sampling,
         lambda: Lambda,
+        blocks: &mut dyn Iterator<Item = Result<Block, ReconstructError>>,
         progress: &mut dyn FnMut(usize),
         sink: &mut ChunkSink<'_, ReconstructError>,
     ) -> Result<[FlaggedCounts; 3], ReconstructError>;
+}
+
+/// Adds a block's counts to a total.
+fn add_counts(total: &mut [FlaggedCounts; 3], block: [FlaggedCounts; 3]) {
+    for (t, b) in total.iter_mut().zip(block) {
+        *t += b;
+    }
 }
 
 /// The faer reference as a [`ChunkSolver`].
@@ -80,27 +98,32 @@ impl ChunkSolver for CpuSolver<'_> {
         "cpu (faer)".to_string()
     }
 
-    fn solve_chunks(
+    fn solve_blocks(
         &self,
-        stack: &Stack,
         sampling: &Sampling,
         lambda: Lambda,
+        blocks: &mut dyn Iterator<Item = Result<Block, ReconstructError>>,
         progress: &mut dyn FnMut(usize),
         sink: &mut ChunkSink<'_, ReconstructError>,
     ) -> Result<[FlaggedCounts; 3], ReconstructError> {
-        reconstruct_cpu_chunks(
-            self.basis,
-            stack,
-            sampling,
-            lambda,
-            self.chunk_texels,
-            &mut |t0, chunk: [Coefficients; 3]| {
-                let done = t0 + chunk[0].ncols();
-                sink(t0, chunk)?;
-                progress(done);
-                Ok(())
-            },
-        )
+        let problem = crate::solve::CpuProblem::new(self.basis, sampling, lambda)?;
+        let (mut counts, mut done) = ([FlaggedCounts::default(); 3], 0);
+        for block in blocks {
+            let block = block?;
+            let c = problem.solve_chunks::<ReconstructError>(
+                &block.stack,
+                self.chunk_texels,
+                &mut |t, chunk: [Coefficients; 3]| {
+                    let n = chunk[0].ncols();
+                    sink(block.t0 + t, chunk)?;
+                    done += n;
+                    progress(done);
+                    Ok(())
+                },
+            )?;
+            add_counts(&mut counts, c);
+        }
+        Ok(counts)
     }
 }
 
@@ -115,16 +138,34 @@ impl ChunkSolver for GpuSolver<'_> {
         self.adapter.clone()
     }
 
-    fn solve_chunks(
+    fn solve_blocks(
         &self,
-        stack: &Stack,
         sampling: &Sampling,
         lambda: Lambda,
+        blocks: &mut dyn Iterator<Item = Result<Block, ReconstructError>>,
         progress: &mut dyn FnMut(usize),
         sink: &mut ChunkSink<'_, ReconstructError>,
     ) -> Result<[FlaggedCounts; 3], ReconstructError> {
-        self.rec
-            .reconstruct_chunks(stack, sampling, lambda, progress, sink)
+        let (mut counts, mut done) = ([FlaggedCounts::default(); 3], 0);
+        let mut problem = None;
+        for block in blocks {
+            let block = block?;
+            let problem = match &problem {
+                Some(p) => p,
+                None => problem.insert(self.rec.prepare_stack(&block.stack, sampling, lambda)?),
+            };
+            let c = self.rec.reconstruct_prepared(
+                problem,
+                &block.stack,
+                sampling,
+                lambda,
+                &mut |t| progress(done + t),
+                &mut |t, chunk: [Coefficients; 3]| sink(block.t0 + t, chunk),
+            )?;
+            done += block.stack.texels;
+            add_counts(&mut counts, c);
+        }
+        Ok(counts)
     }
 }
 
@@ -164,6 +205,9 @@ pub struct Options {
     /// Pin the GPU multiply kernel (`None`: the adapter's choice, tuned once and cached,
     /// [`crate::gpu::tune`]). Recorded in the sidecar's backend.
     pub kernel: Option<crate::gpu::matmul::Kernel>,
+    /// Bytes of image planes read and solved at a time ([`BLOCK_BYTES`] by default): the
+    /// peak host memory is about two blocks, whatever the capture's size.
+    pub block_bytes: usize,
 }
 
 impl Default for Options {
@@ -176,6 +220,7 @@ impl Default for Options {
             confidence: false,
             tile: None,
             kernel: None,
+            block_bytes: BLOCK_BYTES,
         }
     }
 }
@@ -191,11 +236,46 @@ pub struct Reconstruction {
 
 /// Loads every image of a capture (in parallel) into a [`Stack`].
 pub fn load_stack(capture: &Capture) -> Result<Stack, ReconstructError> {
+    let rows: Vec<usize> = (0..capture.manifest.height).collect();
+    load_rows(capture, &rows)
+}
+
+/// Loads the listed texel rows (strictly increasing) of every image, in parallel, into a
+/// [`Stack`] of `width * rows.len()` texels; only the file blocks holding those rows are
+/// read.
+pub fn load_rows(capture: &Capture, rows: &[usize]) -> Result<Stack, ReconstructError> {
     let images = (0..capture.len())
         .into_par_iter()
-        .map(|i| capture.load(i))
+        .map(|i| capture.load_rows(i, rows))
         .collect::<Result<Vec<_>, _>>()?;
-    Ok(Stack::new(images)?)
+    Ok(Stack {
+        texels: capture.manifest.width * rows.len(),
+        images,
+    })
+}
+
+/// Bytes of image planes one row block holds at most, by default: the images are read,
+/// solved and written a block at a time, so host memory is bounded by a few blocks
+/// whatever the capture's size.
+pub const BLOCK_BYTES: usize = 256 << 20;
+
+/// Texel rows per block so that one block's image planes (f32) take at most `bytes`
+/// (at least one row).
+pub fn block_rows(capture: &Capture, bytes: usize) -> usize {
+    let m = &capture.manifest;
+    let planes: usize = m.images.iter().map(|e| e.kind.channel_names().len()).sum();
+    let per_row = (m.width * planes * std::mem::size_of::<f32>()).max(1);
+    (bytes / per_row).clamp(1, m.height.max(1))
+}
+
+/// The texel rows the automatic weights and the confidence map are computed from: rows
+/// spread evenly over the capture, enough for 8 candidates per texel of the larger of the
+/// two samples. The same rows for every tile of a capture, so tiles share the weights, and
+/// the only rows read before the solve, so a capture larger than memory is never held.
+pub fn sample_rows(width: usize, height: usize, texels: usize) -> Vec<usize> {
+    let want = 8 * texels.max(1);
+    let n = want.div_ceil(width.max(1)).clamp(1, height.max(1));
+    (0..n).map(|i| ((2 * i + 1) * height) / (2 * n)).collect()
 }
 
 /// What a reconstruction reports (streamed into a file, or in memory through
@@ -203,6 +283,8 @@ pub fn load_stack(capture: &Capture) -> Result<Stack, ReconstructError> {
 pub struct StreamedReconstruction {
     /// Texels solved on their own (some sample invalid), per channel.
     pub flagged: [FlaggedCounts; 3],
+    /// Row blocks the capture was read in ([`Options::block_bytes`]).
+    pub blocks: usize,
     /// What ran: "cpu (faer)" or the adapter's description.
     pub backend: String,
     /// Why `Auto` fell back to the CPU, if it did.
@@ -264,29 +346,14 @@ pub fn resolve_lambda(
     }
 }
 
-/// Runs the per-texel work on the chosen backend, chunk by chunk into `sink`.
-#[allow(clippy::too_many_arguments)] // the problem, the backend and its kernel, the outputs
-fn run(
-    basis: &Basis,
-    stack: &Stack,
-    sampling: &Sampling,
-    lambda: Lambda,
-    backend: Backend,
+/// Makes the solver of a backend: the GPU reconstructor (its kernel tuned or pinned) or
+/// the faer path; `Auto` falls back to the CPU with a notice.
+fn make_solver<'a>(
+    basis: &'a Basis,
+    ctx: &'a Option<GpuContext>,
     kernel: Option<crate::gpu::matmul::Kernel>,
-    progress: &mut dyn FnMut(usize),
-    sink: &mut ChunkSink<'_, ReconstructError>,
-) -> Result<Ran, ReconstructError> {
-    let start = std::time::Instant::now();
-    let (mut notice, mut ctx) = (None, None);
-    match backend {
-        Backend::Cpu => {}
-        Backend::Gpu => ctx = Some(GpuContext::new(AdapterChoice::Any)?),
-        Backend::Auto => match GpuContext::new(AdapterChoice::Hardware) {
-            Ok(c) => ctx = Some(c),
-            Err(e) => notice = Some(format!("{e}; using the CPU (faer) path")),
-        },
-    }
-    let solver: Box<dyn ChunkSolver + '_> = match &ctx {
+) -> Result<Box<dyn ChunkSolver + 'a>, ReconstructError> {
+    Ok(match ctx {
         Some(c) => {
             let rec = Reconstructor::try_with_options(
                 &c.device,
@@ -310,10 +377,44 @@ fn run(
             basis,
             chunk_texels: CPU_CHUNK_TEXELS,
         }),
-    };
+    })
+}
+
+/// Reads rows `rows` of the capture a block at a time on a loader thread, while the chosen
+/// backend solves the block before and `sink` takes its chunks: at most two blocks of
+/// images are held. Output texel indices count from the first of `rows`.
+#[allow(clippy::too_many_arguments)] // the problem, the rows, the backend, the outputs
+fn run(
+    basis: &Basis,
+    capture: &Capture,
+    sampling: &Sampling,
+    lambda: Lambda,
+    rows: std::ops::Range<usize>,
+    options: &Options,
+    progress: &mut dyn FnMut(usize),
+    sink: &mut ChunkSink<'_, ReconstructError>,
+) -> Result<Ran, ReconstructError> {
+    let start = std::time::Instant::now();
+    let (mut notice, mut ctx) = (None, None);
+    match options.backend {
+        Backend::Cpu => {}
+        Backend::Gpu => ctx = Some(GpuContext::new(AdapterChoice::Any)?),
+        Backend::Auto => match GpuContext::new(AdapterChoice::Hardware) {
+            Ok(c) => ctx = Some(c),
+            Err(e) => notice = Some(format!("{e}; using the CPU (faer) path")),
+        },
+    }
+    let solver = make_solver(basis, &ctx, options.kernel)?;
     let device_s = start.elapsed().as_secs_f64();
+    let width = capture.manifest.width;
+    let per = block_rows(capture, options.block_bytes);
+    let (first, end) = (rows.start, rows.end);
+    let blocks: Vec<Vec<usize>> = rows
+        .step_by(per)
+        .map(|y| (y..(y + per).min(end)).collect())
+        .collect();
     // The sink's own time (writing or collecting the coefficients), apart from the solve.
-    let mut sink_s = 0.0;
+    let (mut sink_s, mut wait_s) = (0.0, 0.0);
     let mut timed = |t0: usize, chunk: [Coefficients; 3]| {
         let t = std::time::Instant::now();
         let r = sink(t0, chunk);
@@ -321,14 +422,51 @@ fn run(
         r
     };
     let t = std::time::Instant::now();
-    let counts = solver.solve_chunks(stack, sampling, lambda, progress, &mut timed)?;
-    let solve_s = t.elapsed().as_secs_f64() - sink_s;
+    let block_count = blocks.len();
+    let (counts, load_s) = std::thread::scope(|scope| {
+        // A rendezvous channel: the loader reads block i + 1 while block i is solved.
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Result<Block, ReconstructError>>(0);
+        let loader = scope.spawn(move || {
+            let mut busy = 0.0;
+            for rows in blocks {
+                let t = std::time::Instant::now();
+                let block = load_rows(capture, &rows).map(|stack| Block {
+                    t0: (rows[0] - first) * width,
+                    stack,
+                });
+                busy += t.elapsed().as_secs_f64();
+                let failed = block.is_err();
+                if tx.send(block).is_err() || failed {
+                    break;
+                }
+            }
+            busy
+        });
+        let mut iter = std::iter::from_fn(|| {
+            let t = std::time::Instant::now();
+            let block = rx.recv().ok();
+            wait_s += t.elapsed().as_secs_f64();
+            block
+        });
+        let counts = solver.solve_blocks(sampling, lambda, &mut iter, progress, &mut timed);
+        // Dropping the receiver stops a loader still reading after an error.
+        drop(rx);
+        let load_s = loader
+            .join()
+            .unwrap_or_else(|p| std::panic::resume_unwind(p));
+        (counts, load_s)
+    });
+    let counts = counts?;
+    let solve_s = t.elapsed().as_secs_f64() - sink_s - wait_s;
     Ok(Ran {
         counts,
+        blocks: block_count,
         backend: solver.describe(),
         notice,
         seconds: vec![
             ("device".into(), device_s),
+            ("load".into(), load_s),
+            ("load wait".into(), wait_s),
             ("solve".into(), solve_s),
             ("write".into(), sink_s),
         ],
@@ -338,21 +476,25 @@ fn run(
 /// What [`run`] did.
 struct Ran {
     counts: [FlaggedCounts; 3],
+    /// Row blocks read.
+    blocks: usize,
     backend: String,
     notice: Option<String>,
-    /// Seconds: device setup, the solve (inverse, gather, multiply, flagged texels), and the
-    /// sink (writing the coefficients).
+    /// Seconds: device setup, loading the blocks (overlapped with the solve) and the time
+    /// the solve waited for them, the solve (inverse, gather, multiply, flagged texels),
+    /// and the sink (writing the coefficients).
     seconds: Vec<(String, f64)>,
 }
 
-/// A problem ready to solve: the sampling, the loaded images and the resolved weights.
+/// A problem ready to solve: the sampling, the rows and the resolved weights.
 struct Prepared {
     /// Width and height of the output (a tile's rows only).
     size: (usize, usize),
-    /// The tile and its rows `[y0, y1)`.
-    tile: Option<(Tile, usize, usize)>,
+    /// The rows reconstructed.
+    rows: std::ops::Range<usize>,
+    /// The tile, when one was asked for.
+    tile: Option<Tile>,
     sampling: Sampling,
-    stack: Stack,
     lambda: Lambda,
     lambda_choice: Option<LambdaChoice>,
     confidence: Option<crate::solve::Confidence>,
@@ -360,8 +502,9 @@ struct Prepared {
     seconds: Vec<(String, f64)>,
 }
 
-/// Maps and loads the capture and resolves the weights; given weights are checked before
-/// the images are loaded.
+/// Maps the capture, checks the tile and resolves the weights (and the confidence map)
+/// from the sample rows ([`sample_rows`]); given weights are checked before any image is
+/// read.
 fn prepare(
     basis: &Basis,
     capture: &Capture,
@@ -378,20 +521,8 @@ fn prepare(
     };
     let sampling = Sampling::with_rule(&capture.manifest.images, basis, options.sampling)?;
     lap("sampling", &mut t);
-    let stack = load_stack(capture)?;
-    lap("load", &mut t);
-    let (lambda, lambda_choice) = resolve_lambda(options.lambda, basis, &stack, &sampling)?;
-    lap("lambda", &mut t);
-    let confidence = match options.confidence {
-        true => Some(crate::solve::confidence(basis, &stack, &sampling, lambda)?),
-        false => None,
-    };
-    if confidence.is_some() {
-        lap("confidence", &mut t);
-    }
     let (w, h) = (capture.manifest.width, capture.manifest.height);
-    let (mut size, mut tile) = ((w, h), None);
-    let mut stack = stack;
+    let (mut rows, mut tile) = (0..h, None);
     if let Some(t) = options.tile {
         let (y0, y1) = t.rows(h);
         if y1 <= y0 {
@@ -403,21 +534,38 @@ fn prepare(
                 ),
             });
         }
-        for (_, planes) in &mut stack.images {
-            for p in planes.iter_mut() {
-                *p = p[y0 * w..y1 * w].to_vec();
-            }
-        }
-        stack.texels = (y1 - y0) * w;
-        size = (w, y1 - y0);
-        tile = Some((t, y0, y1));
+        rows = y0..y1;
+        tile = Some(t);
     }
+    let (mut lambda, mut lambda_choice, mut confidence) = (None, None, None);
+    if let LambdaSetting::Given(l) = options.lambda {
+        lambda = Some(l);
+    }
+    if lambda.is_none() || options.confidence {
+        let want = match options.lambda {
+            LambdaSetting::Auto(o) => o.texels,
+            LambdaSetting::Given(_) => 0,
+        }
+        .max(crate::solve::confidence::NOISE_TEXELS);
+        let sample = load_rows(capture, &sample_rows(w, h, want))?;
+        lap("sample rows", &mut t);
+        let (l, choice) = resolve_lambda(options.lambda, basis, &sample, &sampling)?;
+        if choice.is_some() {
+            lap("lambda", &mut t);
+        }
+        (lambda, lambda_choice) = (Some(l), choice);
+        if options.confidence {
+            confidence = Some(crate::solve::confidence(basis, &sample, &sampling, l)?);
+            lap("confidence", &mut t);
+        }
+    }
+    let lambda = lambda.expect("given or chosen");
     Ok(Prepared {
         seconds,
-        size,
+        size: (w, rows.len()),
+        rows,
         tile,
         sampling,
-        stack,
         lambda,
         lambda_choice,
         confidence,
@@ -429,8 +577,10 @@ impl Prepared {
     fn report(self, capture: &Capture, ran: Ran) -> StreamedReconstruction {
         let mut seconds = self.seconds;
         seconds.extend(ran.seconds);
+        let rows = self.rows.clone();
         StreamedReconstruction {
             flagged: ran.counts,
+            blocks: ran.blocks,
             backend: ran.backend,
             notice: ran.notice,
             seconds,
@@ -439,19 +589,20 @@ impl Prepared {
             lambda: self.lambda,
             lambda_choice: self.lambda_choice,
             confidence: self.confidence,
-            tile: self.tile.map(|(t, y0, y1)| TileProvenance {
+            tile: self.tile.map(|t| TileProvenance {
                 index: t.index,
                 count: t.count,
-                rows: [y0, y1],
+                rows: [rows.start, rows.end],
                 height: capture.manifest.height,
             }),
         }
     }
 }
 
-/// Reconstructs a capture straight into a `.btf` file: coefficients stream to the DFMF
-/// writer chunk by chunk, so host memory holds the images and one chunk, not the result.
-/// The file appears only when complete.
+/// Reconstructs a capture straight into a `.btf` file: the images are read a row block at
+/// a time and the coefficients stream to the DFMF writer chunk by chunk, so host memory
+/// holds two blocks of images and one chunk, whatever the capture's size. The file appears
+/// only when complete.
 pub fn reconstruct_capture_to_file(
     basis: &Basis,
     capture: &Capture,
@@ -459,19 +610,18 @@ pub fn reconstruct_capture_to_file(
     out: &std::path::Path,
     progress: &mut dyn FnMut(usize),
 ) -> Result<StreamedReconstruction, ReconstructError> {
-    let (backend, scalar) = (options.backend, options.scalar);
     let p = prepare(basis, capture, options)?;
     let empty: [Coefficients; 3] =
         [0, 1, 2].map(|c| faer::Mat::<f32>::zeros(basis.channels[c].rank(), 0));
-    let skeleton = to_btf(basis, p.size.0, p.size.1, &empty, scalar);
+    let skeleton = to_btf(basis, p.size.0, p.size.1, &empty, options.scalar);
     let mut writer = StreamWriter::create(out, &skeleton)?;
     let ran = run(
         basis,
-        &p.stack,
+        capture,
         &p.sampling,
         p.lambda,
-        backend,
-        options.kernel,
+        p.rows.clone(),
+        options,
         progress,
         &mut |t0, chunk| {
             for (c, coef) in chunk.iter().enumerate() {
@@ -494,26 +644,25 @@ pub fn reconstruct_capture_to_file(
     Ok(p.report(capture, ran))
 }
 
-/// Reconstructs a capture with a basis: maps the images to the basis directions, loads
-/// them, solves every texel, and returns the BTF in memory.
+/// Reconstructs a capture with a basis: maps the images to the basis directions, reads
+/// them a row block at a time, solves every texel, and returns the BTF in memory.
 pub fn reconstruct_capture(
     basis: &Basis,
     capture: &Capture,
     options: &Options,
     progress: &mut dyn FnMut(usize),
 ) -> Result<Reconstruction, ReconstructError> {
-    let (backend, scalar) = (options.backend, options.scalar);
-    let mut p = prepare(basis, capture, options)?;
+    let p = prepare(basis, capture, options)?;
     let ranks = [0, 1, 2].map(|c| basis.channels[c].rank());
     let mut ran = None;
-    let (coef, flagged) = crate::solve::assemble(ranks, p.stack.texels, |sink| {
+    let (coef, flagged) = crate::solve::assemble(ranks, p.size.0 * p.size.1, |sink| {
         let r = run(
             basis,
-            &p.stack,
+            capture,
             &p.sampling,
             p.lambda,
-            backend,
-            options.kernel,
+            p.rows.clone(),
+            options,
             progress,
             sink,
         )?;
@@ -521,9 +670,7 @@ pub fn reconstruct_capture(
         ran = Some(r);
         Ok(counts)
     })?;
-    // The images are not needed any more; the BTF is built from the coefficients.
-    p.stack.images = Vec::new();
-    let btf = to_btf(basis, p.size.0, p.size.1, &coef, scalar);
+    let btf = to_btf(basis, p.size.0, p.size.1, &coef, options.scalar);
     let mut ran = ran.expect("run returned");
     ran.counts = flagged;
     Ok(Reconstruction {
@@ -660,10 +807,19 @@ pub fn reconstruct_files(
         path: basis_path.display().to_string(),
         source,
     })?;
-    let sha256 = sha256_hex(&bytes);
-    let basis = Basis::from_bytes(&bytes, &basis_path.display().to_string())?;
-    let capture = Capture::open(capture_path)?;
-    let rec = reconstruct_capture_to_file(&basis, &capture, options, out, progress)?;
+    // The hash (software SHA-256, ~0.5 GB/s) runs beside the parse and the solve.
+    let (sha256, basis, capture, rec) = std::thread::scope(|scope| {
+        let hash = scope.spawn(|| sha256_hex(&bytes));
+        let mut run = || -> Result<_, ReconstructError> {
+            let basis = Basis::from_bytes(&bytes, &basis_path.display().to_string())?;
+            let capture = Capture::open(capture_path)?;
+            let rec = reconstruct_capture_to_file(&basis, &capture, options, out, progress)?;
+            Ok((basis, capture, rec))
+        };
+        let done = run();
+        let sha256 = hash.join().unwrap_or_else(|p| std::panic::resume_unwind(p));
+        done.map(|(b, c, r)| (sha256, b, c, r))
+    })?;
     let m = &capture.manifest;
     let prov = Provenance {
         format: "btfgpu-provenance",

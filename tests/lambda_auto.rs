@@ -58,6 +58,7 @@ fn check_class(class: Class, held_out_seed: u64) {
             confidence: false,
             tile: None,
             kernel: None,
+            ..Default::default()
         };
         let rec = reconstruct_capture(&basis, &capture, &options, &mut |_| {}).unwrap();
         let m = compare_images(&truth, &rec.btf, &set, &set, pairs, &mut |_, _| {}).unwrap();

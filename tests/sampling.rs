@@ -74,6 +74,7 @@ fn capture_at_basis_directions_is_the_same_under_every_rule() {
                 confidence: false,
                 tile: None,
                 kernel: None,
+                ..Default::default()
             };
             let rec = reconstruct_capture(&basis, &capture, &options, &mut |_| {}).unwrap();
             assert_eq!(rec.report.sampling.rule, sampling);

@@ -6,7 +6,7 @@
 #   sbatch --dependency=afterok:<array job id> --export=ALL,OUT=scan.btf,TILES=8 \
 #       docs/scale-out/slurm-merge.sh
 #
-# Every tile chooses the same lambda (given, or `auto` from the whole capture with a fixed
+# Every tile chooses the same lambda (given, or `auto` from rows spread over the whole capture with a fixed
 # seed), so the merged file is bitwise the one `btfgpu reconstruct` writes in one run
 # (tests/scale_out.rs runs this script and slurm-merge.sh as separate processes).
 #SBATCH --job-name=btfgpu-reconstruct

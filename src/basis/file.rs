@@ -12,7 +12,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use crate::directions::DirectionSet;
-use faer::Mat;
+
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
 use super::{Basis, BasisChannel, BasisError, CHANNEL_NAMES};
@@ -171,7 +171,7 @@ impl Basis {
                     vals[i]
                 )));
             }
-            let u = Mat::<f64>::from_fn(r, k, |i, j| vals[i * k + j] as f64);
+            let u = crate::layout::mat_from_row_major(r, k, &vals, |x| x as f64);
             let sigma: Vec<f64> = s
                 .data()
                 .chunks_exact(8)

@@ -223,8 +223,8 @@ impl BasisLearner {
         let texels = btf.texels();
         for (ci, ch) in btf.channels.iter().enumerate() {
             let c = ch.components;
-            let sxv = Mat::<f64>::from_fn(texels, c, |t, k| ch.sxv[t * c + k]);
-            let u = Mat::<f64>::from_fn(rows, c, |i, k| ch.u[i * c + k]);
+            let sxv = crate::layout::mat_from_row_major(texels, c, &ch.sxv, |x| x);
+            let u = crate::layout::mat_from_row_major(rows, c, &ch.u, |x| x);
             // R of the thin QR of SxV (c x c, or texels x c when there are fewer texels).
             let r = sxv.qr().thin_R().to_owned();
             let mut x = Mat::<f64>::zeros(rows, r.nrows());

@@ -290,15 +290,7 @@ impl Capture {
     /// Loads image `i`, checking its channels, size and that every pixel is finite
     /// (masked-out pixels may be anything).
     pub fn load(&self, i: usize) -> Result<CaptureImage, CaptureError> {
-        let Some(entry) = self.manifest.images.get(i).cloned() else {
-            return Err(CaptureError::Manifest {
-                path: self.dir.join(MANIFEST).display().to_string(),
-                message: format!(
-                    "image {i} does not exist (the capture has {})",
-                    self.manifest.images.len()
-                ),
-            });
-        };
+        let entry = self.entry(i)?.clone();
         let path = self.dir.join(&entry.file);
         let image = image::read_exr_channels(&path, entry.kind.channel_names())?;
         self.check_size(&path, &image)?;
@@ -327,15 +319,112 @@ impl Capture {
         Ok(CaptureImage { entry, image, mask })
     }
 
+    fn entry(&self, i: usize) -> Result<&Entry, CaptureError> {
+        self.manifest
+            .images
+            .get(i)
+            .ok_or_else(|| CaptureError::Manifest {
+                path: self.dir.join(MANIFEST).display().to_string(),
+                message: format!(
+                    "image {i} does not exist (the capture has {})",
+                    self.manifest.images.len()
+                ),
+            })
+    }
+
+    /// The listed texel rows (strictly increasing) of image `i` as planes (1 for mono: Y;
+    /// 3 for rgb: R, G, B), `width * rows.len()` values each, row `rows[j]` of the image as
+    /// row `j`, NaN where the mask marks a pixel invalid. Checks
+    /// the image's and the mask's size against the manifest, and that every valid pixel of
+    /// these rows is finite. Reads only the file blocks holding these rows, so a capture
+    /// larger than memory is read a row block at a time.
+    pub fn load_rows(
+        &self,
+        i: usize,
+        rows: &[usize],
+    ) -> Result<(Kind, Vec<Vec<f32>>), CaptureError> {
+        let entry = self.entry(i)?;
+        let path = self.dir.join(&entry.file);
+        let file = image::ExrRows::open(&path)?;
+        self.check_dims(&path, file.width, file.height)?;
+        let mut planes = file.read(entry.kind.channel_names(), rows)?;
+        let w = self.manifest.width;
+        if let Some(m) = &entry.mask {
+            let mpath = self.dir.join(m);
+            let mfile = image::ExrRows::open(&mpath)?;
+            self.check_dims(&mpath, mfile.width, mfile.height)?;
+            let names = mfile.channel_names();
+            if names.len() != 1 {
+                return Err(ImageError::MaskChannels {
+                    path: mpath.display().to_string(),
+                    found: names,
+                }
+                .into());
+            }
+            let mask = mfile.read(&[names[0].as_str()], rows)?.remove(0);
+            if let Some(t) = mask.iter().position(|v| v.is_nan()) {
+                return Err(ImageError::MaskNan {
+                    path: mpath.display().to_string(),
+                    x: t % w.max(1),
+                    y: rows[t / w.max(1)],
+                }
+                .into());
+            }
+            for plane in &mut planes {
+                for (v, &m) in plane.iter_mut().zip(&mask) {
+                    if m == 0.0 {
+                        *v = f32::NAN;
+                    }
+                }
+            }
+            // Masked pixels are NaN now; any other non-finite value is an error.
+            for (channel, plane) in planes.iter().enumerate() {
+                if let Some(t) = (0..plane.len()).find(|&t| mask[t] != 0.0 && !plane[t].is_finite())
+                {
+                    return Err(self.non_finite(&path, t, rows, channel, plane[t]));
+                }
+            }
+        } else {
+            for (channel, plane) in planes.iter().enumerate() {
+                if let Some(t) = plane.iter().position(|v| !v.is_finite()) {
+                    return Err(self.non_finite(&path, t, rows, channel, plane[t]));
+                }
+            }
+        }
+        Ok((entry.kind, planes))
+    }
+
+    fn non_finite(
+        &self,
+        path: &Path,
+        t: usize,
+        rows: &[usize],
+        channel: usize,
+        value: f32,
+    ) -> CaptureError {
+        let w = self.manifest.width.max(1);
+        CaptureError::NonFinite {
+            path: path.display().to_string(),
+            x: t % w,
+            y: rows[t / w],
+            channel,
+            value,
+        }
+    }
+
     fn check_size(&self, path: &Path, img: &Image) -> Result<(), CaptureError> {
+        self.check_dims(path, img.width, img.height)
+    }
+
+    fn check_dims(&self, path: &Path, width: usize, height: usize) -> Result<(), CaptureError> {
         let m = &self.manifest;
-        if img.width != m.width || img.height != m.height {
+        if width != m.width || height != m.height {
             return Err(CaptureError::Size {
                 path: path.display().to_string(),
                 width: m.width,
                 height: m.height,
-                found_w: img.width,
-                found_h: img.height,
+                found_w: width,
+                found_h: height,
             });
         }
         Ok(())

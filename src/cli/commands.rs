@@ -351,6 +351,7 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
             confidence: a.confidence.is_some(),
             tile: a.tile,
             kernel: a.kernel,
+            block_bytes: (a.block_mib as usize) << 20,
         },
         &curves,
         &mut |d| pb.set_position(d as u64),
@@ -443,7 +444,11 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
             .iter()
             .map(|(k, v)| format!("{k} {v:.2} s"))
             .collect();
-        eprintln!("where the time went: {}", stages.join(", "));
+        eprintln!(
+            "where the time went ({} row blocks; loading overlaps the solve): {}",
+            rec.blocks,
+            stages.join(", ")
+        );
         report_resources(start);
     }
     Ok(())

@@ -511,8 +511,8 @@ pub struct ReconstructArgs {
     #[command(flatten)]
     pub sampling: SamplingArg,
     /// Reconstruct only texel tile I of N (0-based; blocks of whole texel rows). Tiles of
-    /// one capture get the same lambda (given, or chosen from the whole capture); `btfgpu
-    /// merge` joins them.
+    /// one capture get the same lambda (given, or chosen from rows spread over the whole
+    /// capture); `btfgpu merge` joins them.
     #[arg(long, value_name = "I/N", value_parser = btfgpu::reconstruct::Tile::parse)]
     pub tile: Option<btfgpu::reconstruct::Tile>,
     /// Pin the GPU multiply kernel by name (e.g. `reg-8x32x4`, `wg-16x16-4x4-k8`;
@@ -520,6 +520,10 @@ pub struct ReconstructArgs {
     /// tune`). Tiles of one job on different machines should pin the same kernel.
     #[arg(long, value_name = "NAME", value_parser = btfgpu::gpu::matmul::Kernel::parse)]
     pub kernel: Option<btfgpu::gpu::matmul::Kernel>,
+    /// MiB of images read and solved at a time: the capture is streamed in blocks of
+    /// texel rows, so peak memory is about two blocks whatever the capture's size.
+    #[arg(long, value_name = "MIB", default_value_t = 256, value_parser = clap::value_parser!(u64).range(1..=1 << 20))]
+    pub block_mib: u64,
     /// Also write the confidence map: the predicted error of every view-light row, from
     /// the Tikhonov posterior, as JSON (`.json`) or a view x light heat map (`.png`).
     #[arg(long, value_name = "OUT.png|OUT.json")]

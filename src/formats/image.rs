@@ -256,3 +256,154 @@ pub fn write_rgb(path: &Path, image: &Image, exposure: f32) -> std::result::Resu
         OutputKind::Png => write_png(path, image, exposure),
     }
 }
+
+/// An EXR file opened for reading chosen rows: its header is read, its pixels are not.
+///
+/// [`ExrRows::read`] decodes only the blocks (line blocks or tiles) that hold the asked
+/// rows, so a capture far larger than memory can be read a row block at a time.
+pub struct ExrRows {
+    path: std::path::PathBuf,
+    reader: exr::block::reader::Reader<std::io::BufReader<std::fs::File>>,
+    /// Pixels per row (of the first layer's data window).
+    pub width: usize,
+    /// Rows.
+    pub height: usize,
+}
+
+impl ExrRows {
+    /// Opens `path` and reads its header (the first layer, as [`read_exr_channels`] does).
+    pub fn open(path: &Path) -> std::result::Result<Self, ImageError> {
+        let p = path.display().to_string();
+        let err = |message: String| ImageError::Read {
+            path: p.clone(),
+            message,
+        };
+        let file = std::fs::File::open(path).map_err(|e| err(e.to_string()))?;
+        let reader = exr::block::read(std::io::BufReader::new(file), false)
+            .map_err(|e| err(e.to_string()))?;
+        let header = reader
+            .headers()
+            .first()
+            .ok_or_else(|| err("the file has no layer".into()))?;
+        if header.deep {
+            return Err(err("deep data is not supported".into()));
+        }
+        let size = header.layer_size;
+        Ok(Self {
+            path: path.to_path_buf(),
+            width: size.width(),
+            height: size.height(),
+            reader,
+        })
+    }
+
+    /// The channel names of the first layer.
+    pub fn channel_names(&self) -> Vec<String> {
+        self.reader.headers()[0]
+            .channels
+            .list
+            .iter()
+            .map(|c| c.name.to_string())
+            .collect()
+    }
+
+    /// The listed rows (strictly increasing) of the named channels as planes, one per name
+    /// in the order given, `width * rows.len()` values each: row `rows[i]` of the file is
+    /// row `i` of the planes (half and float samples as f32). A row the file does not hold
+    /// stays NaN.
+    pub fn read(
+        self,
+        names: &[&str],
+        rows: &[usize],
+    ) -> std::result::Result<Vec<Vec<f32>>, ImageError> {
+        use exr::block::reader::ChunksReader;
+        let p = self.path.display().to_string();
+        let err = |message: String| ImageError::Read {
+            path: p.clone(),
+            message,
+        };
+        if rows.windows(2).any(|p| p[0] >= p[1]) {
+            return Err(err("the rows asked for are not strictly increasing".into()));
+        }
+        if let Some(&last) = rows.last().filter(|&&r| r >= self.height) {
+            return Err(err(format!(
+                "row {last} asked for, the image has {} rows",
+                self.height
+            )));
+        }
+        let header = &self.reader.headers()[0];
+        let list = &header.channels.list;
+        // The plane each file channel goes to, if asked for.
+        let mut target: Vec<Option<usize>> = vec![None; list.len()];
+        for (plane, name) in names.iter().enumerate() {
+            let Some(i) = list.iter().position(|c| c.name.to_string() == *name) else {
+                return Err(ImageError::MissingChannel {
+                    path: p.clone(),
+                    name: name.to_string(),
+                    found: self.channel_names(),
+                });
+            };
+            let ch = &list[i];
+            if ch.sample_type == SampleType::U32 {
+                return Err(ImageError::IntegerChannel {
+                    path: p.clone(),
+                    name: name.to_string(),
+                });
+            }
+            if ch.sampling != Vec2(1, 1) {
+                return Err(err(format!(
+                    "channel '{name}' is subsampled ({} x {}); captures need full-resolution channels",
+                    ch.sampling.x(),
+                    ch.sampling.y()
+                )));
+            }
+            target[i] = Some(plane);
+        }
+        let types: Vec<SampleType> = list.iter().map(|c| c.sample_type).collect();
+        let channels = header.channels.clone();
+        let w = self.width;
+        let mut planes = vec![vec![f32::NAN; w * rows.len()]; names.len()];
+        if rows.is_empty() {
+            return Ok(planes);
+        }
+        let chunks = self
+            .reader
+            .filter_chunks(false, |_, tile, block| {
+                let (top, h) = (block.pixel_position.y(), block.pixel_size.height());
+                // The first listed row at or below the block's top is inside the block.
+                let first = rows.partition_point(|&r| r < top);
+                block.layer == 0
+                    && tile.is_largest_resolution_level()
+                    && rows.get(first).is_some_and(|&r| r < top + h)
+            })
+            .map_err(|e| err(e.to_string()))?;
+        let blocks = chunks.sequential_decompressor(false);
+        for block in blocks {
+            let block = block.map_err(|e| err(e.to_string()))?;
+            for line in block.lines(&channels) {
+                let loc = line.location;
+                let (x, y, n) = (loc.position.x(), loc.position.y(), loc.sample_count);
+                let Some(plane) = target[loc.channel] else {
+                    continue;
+                };
+                let (Ok(row), true) = (rows.binary_search(&y), x + n <= w) else {
+                    continue;
+                };
+                let out = &mut planes[plane][row * w + x..row * w + x + n];
+                let read = match types[loc.channel] {
+                    SampleType::F32 => line.read_samples_into_slice(out),
+                    _ => {
+                        let mut half = vec![f16::ZERO; n];
+                        let r = line.read_samples_into_slice(&mut half);
+                        for (o, h) in out.iter_mut().zip(&half) {
+                            *o = h.to_f32();
+                        }
+                        r
+                    }
+                };
+                read.map_err(|e| err(e.to_string()))?;
+            }
+        }
+        Ok(planes)
+    }
+}

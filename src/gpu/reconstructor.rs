@@ -555,6 +555,21 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
         sink: &mut ChunkSink<'_, E>,
     ) -> Result<[FlaggedCounts; 3], E> {
         let problem = self.prepare_stack(stack, sampling, lambda)?;
+        self.reconstruct_prepared(&problem, stack, sampling, lambda, progress, sink)
+    }
+
+    /// [`Reconstructor::reconstruct_chunks`] for a problem already prepared (its shared
+    /// inverses uploaded): the stacks of one capture's row blocks share one problem.
+    /// `sampling` and `lambda` must be the ones `problem` was prepared with.
+    pub fn reconstruct_prepared<E: From<GpuError>>(
+        &self,
+        problem: &GpuProblem,
+        stack: &Stack,
+        sampling: &Sampling,
+        lambda: Lambda,
+        progress: &mut dyn FnMut(usize),
+        sink: &mut ChunkSink<'_, E>,
+    ) -> Result<[FlaggedCounts; 3], E> {
         let texels = stack.texels;
         let chunk = problem.chunk;
         let mut counts = [FlaggedCounts::default(); 3];
@@ -567,13 +582,13 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
             let last;
             let out = match &full {
                 Some(o) if o.texels == n => o,
-                _ if n == chunk => full.insert(self.outputs(&problem, n)?),
+                _ if n == chunk => full.insert(self.outputs(problem, n)?),
                 _ => {
-                    last = self.outputs(&problem, n)?;
+                    last = self.outputs(problem, n)?;
                     &last
                 }
             };
-            let flags = self.run_chunk(&problem, stack, out, t0)?;
+            let flags = self.run_chunk(problem, stack, out, t0)?;
             let mut coefs = Vec::with_capacity(3);
             for (c, count) in counts.iter_mut().enumerate() {
                 let (k, stride) = (out.ranks[c], out.stride);

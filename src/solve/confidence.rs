@@ -61,7 +61,7 @@ pub struct Confidence {
 
 /// The confidence map of reconstructing `stack` (sampled by `sampling`) with `basis` and
 /// `lambda`. The noise level comes from a seeded sample of [`NOISE_TEXELS`] fully valid
-/// texels of the whole capture.
+/// texels of `stack` (`reconstruct` passes rows spread over the whole capture).
 pub fn confidence(
     basis: &Basis,
     stack: &Stack,

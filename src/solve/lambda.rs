@@ -23,8 +23,10 @@
 //! `(A_test Q) diag(w) (P^T b_train)`, one small product per lambda on a log grid, refined
 //! by golden-section search around the grid's best. f64 throughout.
 //!
-//! Because the texel sample is drawn from the whole capture with a fixed seed, every
-//! texel tile of one capture picks the same values.
+//! The texel sample is drawn with a fixed seed from the stack it is given;
+//! `reconstruct` gives it rows spread evenly over the whole capture
+//! (`crate::reconstruct::sample_rows`), so every texel tile of one capture picks the same
+//! values.
 
 use faer::{Mat, MatRef, Par};
 use rand::seq::SliceRandom;
@@ -117,7 +119,7 @@ fn ser_lambda<S: serde::Serializer>(l: &Lambda, s: S) -> Result<S::Ok, S::Error>
 
 /// The encoded measurements of channel `c` at the sampled texels (samples x texels).
 /// A seeded sample of up to `count` texels (at least one) whose every sample of every
-/// channel is valid, drawn from the whole capture.
+/// channel is valid, drawn from the whole stack.
 pub(crate) fn sample_texels(
     stack: &Stack,
     sampling: &Sampling,

@@ -273,7 +273,7 @@ pub fn shared_inverse(
 
 /// A capture's images, masks applied (masked pixels are NaN), one plane per color
 /// channel, texels in image order.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Default)]
 pub struct Stack {
     /// Texels per image.
     pub texels: usize,
@@ -380,6 +380,81 @@ fn encode_rows(
     (vals, flagged)
 }
 
+/// The measurements of channel `c` for texels `t0..t1` in f32, transposed: a column-major
+/// `(t1 - t0) x n_s` buffer (each sample's texels contiguous; invalid entries 0), and which
+/// texels have an invalid sample. The encoding of [`encoded`] in f32 arithmetic, as the GPU
+/// gather computes it (`shaders/gather.wgsl`); samples are encoded in parallel, each in
+/// one branch-free pass over its plane.
+pub fn gather_transposed(
+    stack: &Stack,
+    sampling: &Sampling,
+    c: usize,
+    t0: usize,
+    t1: usize,
+) -> (Vec<f32>, Vec<bool>) {
+    use rayon::prelude::*;
+    let n = t1 - t0;
+    let imgs = &sampling.images[c];
+    let mut out = vec![0f32; n * imgs.len()];
+    let bad: Vec<bool> = out
+        .par_chunks_mut(n.max(1))
+        .zip(imgs.par_iter())
+        .map(|(col, &img)| encode_column(stack, img, c, t0, col))
+        .collect();
+    let mut flagged = vec![false; n];
+    for (&img, _) in imgs.iter().zip(&bad).filter(|(_, &b)| b) {
+        for (t, f) in flagged.iter_mut().enumerate() {
+            *f |= encoded(stack, img, c, t0 + t).is_none();
+        }
+    }
+    (out, flagged)
+}
+
+/// Encodes channel `c` of image `img` for texels `t0..t0 + col.len()` into `col` in f32
+/// (invalid entries 0); true if some entry is invalid.
+fn encode_column(stack: &Stack, img: usize, c: usize, t0: usize, col: &mut [f32]) -> bool {
+    use crate::color::{ln_f32, luminance_f32, EPS, KB_U, KR_V, Y_MIN};
+    let (eps, y_min) = (EPS as f32, Y_MIN as f32);
+    let (kind, planes) = &stack.images[img];
+    let range = t0..t0 + col.len();
+    let mut bad = false;
+    match kind {
+        Kind::Mono => {
+            if c != 0 {
+                col.fill(0.0);
+                return true;
+            }
+            for (o, &y) in col.iter_mut().zip(&planes[0][range]) {
+                let ok = y.is_finite();
+                bad |= !ok;
+                let v = ln_f32(y.max(y_min) + eps);
+                *o = if ok { v } else { 0.0 };
+            }
+        }
+        Kind::Rgb => {
+            let (r, g, b) = (
+                &planes[0][range.clone()],
+                &planes[1][range.clone()],
+                &planes[2][range],
+            );
+            for (t, o) in col.iter_mut().enumerate() {
+                let (r, g, b) = (r[t], g[t], b[t]);
+                let ok = r.is_finite() && g.is_finite() && b.is_finite();
+                bad |= !ok;
+                let y = luminance_f32(r, g, b);
+                let v = match c {
+                    0 => ln_f32(y.max(y_min) + eps),
+                    1 => ((b - y) / KB_U as f32 - eps) / y,
+                    _ => ((r - y) / KR_V as f32 - eps) / y,
+                };
+                let dark = c != 0 && y <= y_min;
+                *o = if ok && !dark { v } else { 0.0 };
+            }
+        }
+    }
+    bad
+}
+
 /// The measurement matrix of channel `c` for texels `t0..t1` (n_s x (t1 - t0); invalid
 /// entries 0) and which texels have an invalid sample.
 pub fn gather(
@@ -479,63 +554,100 @@ pub fn reconstruct_cpu_chunks<E: From<SolveError>>(
     chunk: usize,
     sink: &mut ChunkSink<'_, E>,
 ) -> Result<[FlaggedCounts; 3], E> {
-    lambda.check()?;
-    let texels = stack.texels;
-    let mut inverses = Vec::with_capacity(3);
-    for c in 0..3 {
-        let m = shared_inverse(
-            sampling
-                .design_all(basis.channels[c].u.as_ref(), c)
-                .as_ref(),
-            lambda.of(c),
-            crate::basis::CHANNEL_NAMES[c],
-        )?;
-        inverses.push(Mat::<f32>::from_fn(m.nrows(), m.ncols(), |i, j| {
-            m[(i, j)] as f32
-        }));
-    }
-    let mut counts = [FlaggedCounts::default(); 3];
-    let mut t0 = 0;
-    while t0 < texels {
-        let t1 = (t0 + chunk.max(1)).min(texels);
-        let mut out = Vec::with_capacity(3);
-        for (c, count) in counts.iter_mut().enumerate() {
-            let bu = basis.channels[c].u.as_ref();
-            let mut coef = Mat::<f32>::zeros(bu.ncols(), t1 - t0);
-            let (rows, flags) = encode_rows(stack, sampling, c, t0, t1);
-            // SB transposed, column-major: each sample's texels are contiguous.
-            let sbt = Mat::<f32>::from_fn(t1 - t0, rows.len(), |t, s| rows[s][t] as f32);
-            drop(rows);
-            faer::linalg::matmul::matmul(
-                coef.as_mut(),
-                faer::Accum::Replace,
-                inverses[c].as_ref(),
-                sbt.transpose(),
-                1.0,
-                Par::rayon(0),
-            );
-            let flagged: Vec<usize> = flags
-                .iter()
-                .enumerate()
-                .filter(|(_, &f)| f)
-                .map(|(i, _)| t0 + i)
-                .collect();
-            *count += solve_flagged(
-                bu,
-                stack,
-                sampling,
-                c,
+    CpuProblem::new(basis, sampling, lambda)?.solve_chunks(stack, chunk, sink)
+}
+
+/// The part of the CPU solve shared by every texel: the three shared inverses
+/// `((SU)^T SU + lambda^2 I)^-1 (SU)^T` (f64, stored f32). Made once per capture, then
+/// applied to any number of stacks (row blocks of one capture, say).
+pub struct CpuProblem<'a> {
+    basis: &'a Basis,
+    sampling: &'a Sampling,
+    lambda: Lambda,
+    inverses: Vec<Mat<f32>>,
+}
+
+impl<'a> CpuProblem<'a> {
+    /// Checks the weights and computes the shared inverses.
+    pub fn new(
+        basis: &'a Basis,
+        sampling: &'a Sampling,
+        lambda: Lambda,
+    ) -> Result<Self, SolveError> {
+        lambda.check()?;
+        let mut inverses = Vec::with_capacity(3);
+        for c in 0..3 {
+            let m = shared_inverse(
+                sampling
+                    .design_all(basis.channels[c].u.as_ref(), c)
+                    .as_ref(),
                 lambda.of(c),
-                &flagged,
-                &mut coef,
-                t0,
+                crate::basis::CHANNEL_NAMES[c],
             )?;
-            out.push(coef);
+            inverses.push(Mat::<f32>::from_fn(m.nrows(), m.ncols(), |i, j| {
+                m[(i, j)] as f32
+            }));
         }
-        sink(t0, out.try_into().expect("three channels"))?;
-        t0 = t1;
+        Ok(Self {
+            basis,
+            sampling,
+            lambda,
+            inverses,
+        })
     }
-    Ok(counts)
+
+    /// Solves every texel of `stack`, `chunk` texels at a time, into `sink` (texel indices
+    /// are the stack's own).
+    pub fn solve_chunks<E: From<SolveError>>(
+        &self,
+        stack: &Stack,
+        chunk: usize,
+        sink: &mut ChunkSink<'_, E>,
+    ) -> Result<[FlaggedCounts; 3], E> {
+        let (basis, sampling, lambda) = (self.basis, self.sampling, self.lambda);
+        let texels = stack.texels;
+        let mut counts = [FlaggedCounts::default(); 3];
+        let mut t0 = 0;
+        while t0 < texels {
+            let t1 = (t0 + chunk.max(1)).min(texels);
+            let mut out = Vec::with_capacity(3);
+            for (c, count) in counts.iter_mut().enumerate() {
+                let bu = basis.channels[c].u.as_ref();
+                let mut coef = Mat::<f32>::zeros(bu.ncols(), t1 - t0);
+                // SB transposed, column-major: each sample's texels are contiguous.
+                let (sbt, flags) = gather_transposed(stack, sampling, c, t0, t1);
+                let sbt = MatRef::from_column_major_slice(&sbt, t1 - t0, sampling.len(c));
+                faer::linalg::matmul::matmul(
+                    coef.as_mut(),
+                    faer::Accum::Replace,
+                    self.inverses[c].as_ref(),
+                    sbt.transpose(),
+                    1.0,
+                    Par::rayon(0),
+                );
+                let flagged: Vec<usize> = flags
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, &f)| f)
+                    .map(|(i, _)| t0 + i)
+                    .collect();
+                *count += solve_flagged(
+                    bu,
+                    stack,
+                    sampling,
+                    c,
+                    lambda.of(c),
+                    &flagged,
+                    &mut coef,
+                    t0,
+                )?;
+                out.push(coef);
+            }
+            sink(t0, out.try_into().expect("three channels"))?;
+            t0 = t1;
+        }
+        Ok(counts)
+    }
 }
 
 /// Collects chunks into whole coefficient matrices (k x texels per channel).
@@ -587,16 +699,10 @@ pub fn to_btf(
         .into_par_iter()
         .map(|c| {
             let bc = &basis.channels[c];
-            let (rows, k) = (bc.u.nrows(), bc.u.ncols());
+            let k = bc.u.ncols();
             let co = &coef[c];
             let texels = co.ncols();
-            let mut u = vec![0.0; rows * k];
-            for j in 0..k {
-                let col = bc.u.col(j);
-                for i in 0..rows {
-                    u[i * k + j] = col[i];
-                }
-            }
+            let u = crate::layout::row_major_of(bc.u.as_ref(), |x| x);
             let mut sxv = vec![0.0; texels * k];
             sxv.par_chunks_mut(k.max(1))
                 .enumerate()
