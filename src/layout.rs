@@ -8,7 +8,7 @@
 use faer::{Mat, MatRef};
 
 /// Side of the square tiles the conversions work in.
-const TILE: usize = 32;
+const TILE: usize = 8;
 
 /// The `rows x cols` matrix of a row-major buffer (`data[i * cols + j]` is entry `(i, j)`),
 /// each entry through `f`.

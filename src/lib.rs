@@ -82,6 +82,7 @@
 
 pub mod basis;
 pub mod bench;
+pub mod cache;
 pub mod capture;
 pub mod color;
 pub mod compress;

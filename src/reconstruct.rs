@@ -75,7 +75,16 @@ pub trait ChunkSolver {
         blocks: &mut dyn Iterator<Item = Result<Block, ReconstructError>>,
         progress: &mut dyn FnMut(usize),
         sink: &mut ChunkSink<'_, ReconstructError>,
-    ) -> Result<[FlaggedCounts; 3], ReconstructError>;
+    ) -> Result<Solved, ReconstructError>;
+}
+
+/// What [`ChunkSolver::solve_blocks`] did.
+pub struct Solved {
+    /// Texels solved on their own, per channel.
+    pub counts: [FlaggedCounts; 3],
+    /// Where the solve's time went, where the solver measures it (the CPU path: inverse,
+    /// gather, multiply, flagged), seconds.
+    pub seconds: Vec<(String, f64)>,
 }
 
 /// Adds a block's counts to a total.
@@ -105,7 +114,7 @@ impl ChunkSolver for CpuSolver<'_> {
         blocks: &mut dyn Iterator<Item = Result<Block, ReconstructError>>,
         progress: &mut dyn FnMut(usize),
         sink: &mut ChunkSink<'_, ReconstructError>,
-    ) -> Result<[FlaggedCounts; 3], ReconstructError> {
+    ) -> Result<Solved, ReconstructError> {
         let problem = crate::solve::CpuProblem::new(self.basis, sampling, lambda)?;
         let (mut counts, mut done) = ([FlaggedCounts::default(); 3], 0);
         for block in blocks {
@@ -123,7 +132,10 @@ impl ChunkSolver for CpuSolver<'_> {
             )?;
             add_counts(&mut counts, c);
         }
-        Ok(counts)
+        Ok(Solved {
+            counts,
+            seconds: problem.seconds(),
+        })
     }
 }
 
@@ -145,7 +157,7 @@ impl ChunkSolver for GpuSolver<'_> {
         blocks: &mut dyn Iterator<Item = Result<Block, ReconstructError>>,
         progress: &mut dyn FnMut(usize),
         sink: &mut ChunkSink<'_, ReconstructError>,
-    ) -> Result<[FlaggedCounts; 3], ReconstructError> {
+    ) -> Result<Solved, ReconstructError> {
         let (mut counts, mut done) = ([FlaggedCounts::default(); 3], 0);
         let mut problem = None;
         for block in blocks {
@@ -165,12 +177,15 @@ impl ChunkSolver for GpuSolver<'_> {
             done += block.stack.texels;
             add_counts(&mut counts, c);
         }
-        Ok(counts)
+        Ok(Solved {
+            counts,
+            seconds: Vec::new(),
+        })
     }
 }
 
 /// Texels gathered at a time by the CPU path.
-pub const CPU_CHUNK_TEXELS: usize = 16384;
+pub const CPU_CHUNK_TEXELS: usize = 4096;
 
 /// Where the per-texel work runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -456,20 +471,27 @@ fn run(
             .unwrap_or_else(|p| std::panic::resume_unwind(p));
         (counts, load_s)
     });
-    let counts = counts?;
+    let solved = counts?;
     let solve_s = t.elapsed().as_secs_f64() - sink_s - wait_s;
+    let mut seconds = vec![
+        ("device".into(), device_s),
+        ("load".into(), load_s),
+        ("load wait".into(), wait_s),
+        ("solve".into(), solve_s),
+    ];
+    seconds.extend(
+        solved
+            .seconds
+            .into_iter()
+            .map(|(k, v)| (format!("solve: {k}"), v)),
+    );
+    seconds.push(("write".into(), sink_s));
     Ok(Ran {
-        counts,
+        counts: solved.counts,
         blocks: block_count,
         backend: solver.describe(),
         notice,
-        seconds: vec![
-            ("device".into(), device_s),
-            ("load".into(), load_s),
-            ("load wait".into(), wait_s),
-            ("solve".into(), solve_s),
-            ("write".into(), sink_s),
-        ],
+        seconds,
     })
 }
 
@@ -600,9 +622,10 @@ impl Prepared {
 }
 
 /// Reconstructs a capture straight into a `.btf` file: the images are read a row block at
-/// a time and the coefficients stream to the DFMF writer chunk by chunk, so host memory
-/// holds two blocks of images and one chunk, whatever the capture's size. The file appears
-/// only when complete.
+/// a time on one thread, solved on the chosen backend, and the coefficients written on a
+/// third, so host memory holds two blocks of images and a few chunks, whatever the
+/// capture's size, and reading, solving and writing overlap. The file appears only when
+/// complete.
 pub fn reconstruct_capture_to_file(
     basis: &Basis,
     capture: &Capture,
@@ -611,36 +634,64 @@ pub fn reconstruct_capture_to_file(
     progress: &mut dyn FnMut(usize),
 ) -> Result<StreamedReconstruction, ReconstructError> {
     let p = prepare(basis, capture, options)?;
-    let empty: [Coefficients; 3] =
-        [0, 1, 2].map(|c| faer::Mat::<f32>::zeros(basis.channels[c].rank(), 0));
-    let skeleton = to_btf(basis, p.size.0, p.size.1, &empty, options.scalar);
-    let mut writer = StreamWriter::create(out, &skeleton)?;
-    let ran = run(
-        basis,
-        capture,
-        &p.sampling,
-        p.lambda,
-        p.rows.clone(),
-        options,
-        progress,
-        &mut |t0, chunk| {
-            for (c, coef) in chunk.iter().enumerate() {
-                let (k, n) = (coef.nrows(), coef.ncols());
-                let mut values = Vec::with_capacity(k * n);
-                for i in 0..n {
-                    values.extend(coef.col(i).iter().copied());
+    let (ran, written) = std::thread::scope(|scope| {
+        // One chunk waits while the writer writes the one before (or creates the file,
+        // header and basis, while the first chunk is solved).
+        let (tx, rx) = std::sync::mpsc::sync_channel::<(usize, [Coefficients; 3])>(1);
+        let size = p.size;
+        let handle = scope.spawn(move || -> Result<(StreamWriter, f64), ReconstructError> {
+            let t = std::time::Instant::now();
+            let skeleton = crate::solve::btf_skeleton(basis, size.0, size.1, options.scalar);
+            let u = [0, 1, 2].map(|c| basis.channels[c].u.as_ref());
+            let writer = StreamWriter::create_with_u(out, &skeleton, &u)?;
+            let (mut writer, mut busy, mut values) =
+                (writer, t.elapsed().as_secs_f64(), Vec::new());
+            for (t0, chunk) in rx {
+                let t = std::time::Instant::now();
+                for (c, coef) in chunk.iter().enumerate() {
+                    values.clear();
+                    for i in 0..coef.ncols() {
+                        values.extend(coef.col(i).iter().copied());
+                    }
+                    writer.write_texels(c, t0, &values)?;
                 }
-                writer.write_texels(c, t0, &values)?;
+                busy += t.elapsed().as_secs_f64();
             }
-            Ok(())
-        },
-    )?;
+            Ok((writer, busy))
+        });
+        let ran = run(
+            basis,
+            capture,
+            &p.sampling,
+            p.lambda,
+            p.rows.clone(),
+            options,
+            progress,
+            // A send fails only when the writer stopped on an error, reported below.
+            &mut |t0, chunk| {
+                tx.send((t0, chunk)).map_err(|_| ReconstructError::Tile {
+                    path: out.display().to_string(),
+                    message: "the writer stopped".into(),
+                })
+            },
+        );
+        drop(tx);
+        let written = handle
+            .join()
+            .unwrap_or_else(|p| std::panic::resume_unwind(p));
+        (ran, written)
+    });
+    // The writer's error is the cause when both failed.
+    let (writer, write_s) = written?;
+    let mut ran = ran?;
     let t = std::time::Instant::now();
     writer.finish()?;
-    let mut ran = ran;
+    // The solve's time handing chunks over is the wait for the writer.
     if let Some(w) = ran.seconds.iter_mut().find(|(k, _)| k == "write") {
-        w.1 += t.elapsed().as_secs_f64();
+        w.0 = "write wait".into();
     }
+    ran.seconds
+        .push(("write".into(), write_s + t.elapsed().as_secs_f64()));
     Ok(p.report(capture, ran))
 }
 
@@ -775,15 +826,6 @@ pub fn sidecar_path(out: &std::path::Path) -> std::path::PathBuf {
     std::path::PathBuf::from(s)
 }
 
-/// Hex SHA-256 of bytes.
-fn sha256_hex(bytes: &[u8]) -> String {
-    use sha2::Digest;
-    sha2::Sha256::digest(bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
-}
-
 /// The whole `reconstruct` command: refuses unsafe outputs (the `.btf` and its sidecar),
 /// loads the basis and the capture, reconstructs into `out`, and writes the provenance
 /// sidecar `OUT.btf.json` beside it.
@@ -802,18 +844,25 @@ pub fn reconstruct_files(
         check_not_input(o, &[basis_path, capture_path])?;
     }
     let setting = options.lambda;
+    let t = std::time::Instant::now();
     // The basis is read once: hashed and parsed from the same bytes.
+    let digest = crate::cache::FileDigest::before_read(basis_path);
     let bytes = std::fs::read(basis_path).map_err(|source| crate::basis::BasisError::Io {
         path: basis_path.display().to_string(),
         source,
     })?;
-    // The hash (software SHA-256, ~0.5 GB/s) runs beside the parse and the solve.
+    let read_s = t.elapsed().as_secs_f64();
+    // The hash (software SHA-256, ~0.5 GB/s, or the digest cache's) runs beside the
+    // parse and the solve.
     let (sha256, basis, capture, rec) = std::thread::scope(|scope| {
-        let hash = scope.spawn(|| sha256_hex(&bytes));
+        let hash = scope.spawn(|| digest.sha256(basis_path, &bytes));
         let mut run = || -> Result<_, ReconstructError> {
+            let t = std::time::Instant::now();
             let basis = Basis::from_bytes(&bytes, &basis_path.display().to_string())?;
             let capture = Capture::open(capture_path)?;
-            let rec = reconstruct_capture_to_file(&basis, &capture, options, out, progress)?;
+            let open_s = t.elapsed().as_secs_f64();
+            let mut rec = reconstruct_capture_to_file(&basis, &capture, options, out, progress)?;
+            rec.seconds.insert(0, ("open".into(), read_s + open_s));
             Ok((basis, capture, rec))
         };
         let done = run();

@@ -294,6 +294,35 @@ fn stream_writer_in_pieces_equals_whole_file() {
             std::fs::read(&path).unwrap(),
             std::fs::read(&whole).unwrap()
         );
+        // U handed in as matrices (written in row blocks) gives the same bytes.
+        let u: Vec<faer::Mat<f64>> = btf
+            .channels
+            .iter()
+            .map(|ch| {
+                let rows = ch.u.len() / ch.components;
+                faer::Mat::from_fn(rows, ch.components, |i, j| ch.u[i * ch.components + j])
+            })
+            .collect();
+        let mut bare = skeleton.clone();
+        for ch in &mut bare.channels {
+            ch.u.clear();
+        }
+        let refs: Vec<_> = u.iter().map(|m| m.as_ref()).collect();
+        let path_u = dir.join(format!("stream-u-{}.btf", scalar.size()));
+        assert!(
+            StreamWriter::create_with_u(&path_u, &skeleton, &refs).is_err(),
+            "U given twice was accepted"
+        );
+        let mut sw = StreamWriter::create_with_u(&path_u, &bare, &refs).unwrap();
+        for c in 0..3 {
+            let vals: Vec<f32> = btf.channels[c].sxv.iter().map(|&x| x as f32).collect();
+            sw.write_texels(c, 0, &vals).unwrap();
+        }
+        sw.finish().unwrap();
+        assert_eq!(
+            std::fs::read(&path_u).unwrap(),
+            std::fs::read(&whole).unwrap()
+        );
     }
     // An incomplete stream is refused and leaves nothing.
     let btf = random_btf(

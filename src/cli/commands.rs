@@ -445,7 +445,7 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
             .map(|(k, v)| format!("{k} {v:.2} s"))
             .collect();
         eprintln!(
-            "where the time went ({} row blocks; loading overlaps the solve): {}",
+            "where the time went ({} row blocks; load and write overlap the solve): {}",
             rec.blocks,
             stages.join(", ")
         );

@@ -114,23 +114,7 @@ pub fn adapter_key(info: &wgpu::AdapterInfo) -> String {
     )
 }
 
-/// The cache folder (see the module docs), if one can be named.
-pub fn cache_dir() -> Option<PathBuf> {
-    let var = |k: &str| {
-        std::env::var_os(k)
-            .filter(|v| !v.is_empty())
-            .map(PathBuf::from)
-    };
-    if let Some(d) = var("BTFGPU_CACHE_DIR") {
-        return Some(d);
-    }
-    if cfg!(windows) {
-        return var("LOCALAPPDATA").map(|d| d.join("btfgpu"));
-    }
-    var("XDG_CACHE_HOME")
-        .map(|d| d.join("btfgpu"))
-        .or_else(|| var("HOME").map(|h| h.join(".cache").join("btfgpu")))
-}
+pub use crate::cache::cache_dir;
 
 /// One adapter's entry in the cache.
 #[derive(Clone, Debug, Serialize, Deserialize)]

@@ -392,10 +392,25 @@ pub fn gather_transposed(
     t0: usize,
     t1: usize,
 ) -> (Vec<f32>, Vec<bool>) {
+    let mut out = Vec::new();
+    let flagged = gather_transposed_into(stack, sampling, c, t0, t1, &mut out);
+    (out, flagged)
+}
+
+/// [`gather_transposed`] into a buffer kept by the caller (resized to fit; every entry is
+/// written), so a chunk loop allocates it once.
+pub fn gather_transposed_into(
+    stack: &Stack,
+    sampling: &Sampling,
+    c: usize,
+    t0: usize,
+    t1: usize,
+    out: &mut Vec<f32>,
+) -> Vec<bool> {
     use rayon::prelude::*;
     let n = t1 - t0;
     let imgs = &sampling.images[c];
-    let mut out = vec![0f32; n * imgs.len()];
+    out.resize(n * imgs.len(), 0.0);
     let bad: Vec<bool> = out
         .par_chunks_mut(n.max(1))
         .zip(imgs.par_iter())
@@ -407,7 +422,7 @@ pub fn gather_transposed(
             *f |= encoded(stack, img, c, t0 + t).is_none();
         }
     }
-    (out, flagged)
+    flagged
 }
 
 /// Encodes channel `c` of image `img` for texels `t0..t0 + col.len()` into `col` in f32
@@ -565,6 +580,9 @@ pub struct CpuProblem<'a> {
     sampling: &'a Sampling,
     lambda: Lambda,
     inverses: Vec<Mat<f32>>,
+    /// Seconds: making the inverses, then gather, multiply and flagged texels summed over
+    /// every chunk solved so far.
+    seconds: std::cell::Cell<[f64; 4]>,
 }
 
 impl<'a> CpuProblem<'a> {
@@ -574,6 +592,7 @@ impl<'a> CpuProblem<'a> {
         sampling: &'a Sampling,
         lambda: Lambda,
     ) -> Result<Self, SolveError> {
+        let start = std::time::Instant::now();
         lambda.check()?;
         let mut inverses = Vec::with_capacity(3);
         for c in 0..3 {
@@ -593,7 +612,26 @@ impl<'a> CpuProblem<'a> {
             sampling,
             lambda,
             inverses,
+            seconds: std::cell::Cell::new([start.elapsed().as_secs_f64(), 0.0, 0.0, 0.0]),
         })
+    }
+
+    /// Where the time went so far: the shared inverses, then the gather, the multiply and
+    /// the flagged texels' own solves over every chunk.
+    pub fn seconds(&self) -> Vec<(String, f64)> {
+        let s = self.seconds.get();
+        ["inverse", "gather", "multiply", "flagged"]
+            .iter()
+            .zip(s)
+            .map(|(k, v)| (k.to_string(), v))
+            .collect()
+    }
+
+    fn lap(&self, stage: usize, since: &mut std::time::Instant) {
+        let mut s = self.seconds.get();
+        s[stage] += since.elapsed().as_secs_f64();
+        self.seconds.set(s);
+        *since = std::time::Instant::now();
     }
 
     /// Solves every texel of `stack`, `chunk` texels at a time, into `sink` (texel indices
@@ -607,16 +645,19 @@ impl<'a> CpuProblem<'a> {
         let (basis, sampling, lambda) = (self.basis, self.sampling, self.lambda);
         let texels = stack.texels;
         let mut counts = [FlaggedCounts::default(); 3];
+        let mut sbt = Vec::new();
         let mut t0 = 0;
         while t0 < texels {
             let t1 = (t0 + chunk.max(1)).min(texels);
             let mut out = Vec::with_capacity(3);
             for (c, count) in counts.iter_mut().enumerate() {
                 let bu = basis.channels[c].u.as_ref();
+                let mut t = std::time::Instant::now();
                 let mut coef = Mat::<f32>::zeros(bu.ncols(), t1 - t0);
                 // SB transposed, column-major: each sample's texels are contiguous.
-                let (sbt, flags) = gather_transposed(stack, sampling, c, t0, t1);
+                let flags = gather_transposed_into(stack, sampling, c, t0, t1, &mut sbt);
                 let sbt = MatRef::from_column_major_slice(&sbt, t1 - t0, sampling.len(c));
+                self.lap(1, &mut t);
                 faer::linalg::matmul::matmul(
                     coef.as_mut(),
                     faer::Accum::Replace,
@@ -625,6 +666,7 @@ impl<'a> CpuProblem<'a> {
                     1.0,
                     Par::rayon(0),
                 );
+                self.lap(2, &mut t);
                 let flagged: Vec<usize> = flags
                     .iter()
                     .enumerate()
@@ -641,6 +683,7 @@ impl<'a> CpuProblem<'a> {
                     &mut coef,
                     t0,
                 )?;
+                self.lap(3, &mut t);
                 out.push(coef);
             }
             sink(t0, out.try_into().expect("three channels"))?;
@@ -694,13 +737,42 @@ pub fn to_btf(
     coef: &[Coefficients; 3],
     scalar: crate::formats::dfmf::Scalar,
 ) -> crate::formats::dfmf::FactorizedBtf {
+    btf_of(basis, width, height, Some(coef), scalar)
+}
+
+/// The reconstructed BTF's layout without its factors (empty `U` and `SxV`), for
+/// [`crate::formats::dfmf::StreamWriter::create_with_u`] with the basis's `U`.
+pub fn btf_skeleton(
+    basis: &Basis,
+    width: usize,
+    height: usize,
+    scalar: crate::formats::dfmf::Scalar,
+) -> crate::formats::dfmf::FactorizedBtf {
+    btf_of(basis, width, height, None, scalar)
+}
+
+fn btf_of(
+    basis: &Basis,
+    width: usize,
+    height: usize,
+    coef: Option<&[Coefficients; 3]>,
+    scalar: crate::formats::dfmf::Scalar,
+) -> crate::formats::dfmf::FactorizedBtf {
     use rayon::prelude::*;
     let channels = (0..3)
         .into_par_iter()
         .map(|c| {
             let bc = &basis.channels[c];
             let k = bc.u.ncols();
-            let co = &coef[c];
+            let Some(co) = coef.map(|co| &co[c]) else {
+                return crate::formats::dfmf::Channel {
+                    scalar,
+                    components: k,
+                    sigma: bc.sigma.clone(),
+                    u: Vec::new(),
+                    sxv: Vec::new(),
+                };
+            };
             let texels = co.ncols();
             let u = crate::layout::row_major_of(bc.u.as_ref(), |x| x);
             let mut sxv = vec![0.0; texels * k];

@@ -320,10 +320,15 @@ impl FactorizedBtf {
 
     /// Checks that sizes agree with each other before writing.
     pub fn validate(&self, name: &str) -> Result<(), DfmfError> {
-        self.validate_sizes(name, true)
+        self.validate_sizes(name, true, true)
     }
 
-    pub(super) fn validate_sizes(&self, name: &str, with_sxv: bool) -> Result<(), DfmfError> {
+    pub(super) fn validate_sizes(
+        &self,
+        name: &str,
+        with_sxv: bool,
+        with_u: bool,
+    ) -> Result<(), DfmfError> {
         let bad = |message: String| DfmfError::Inconsistent {
             path: name.to_string(),
             message,
@@ -352,7 +357,7 @@ impl FactorizedBtf {
         for (i, ch) in self.channels.iter().enumerate() {
             let c = ch.components;
             if ch.sigma.len() != c
-                || ch.u.len() != self.rows() * c
+                || (with_u && ch.u.len() != self.rows() * c)
                 || (with_sxv && ch.sxv.len() != self.texels() * c)
             {
                 return Err(bad(format!(

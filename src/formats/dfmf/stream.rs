@@ -3,7 +3,7 @@
 use std::io::Write;
 use std::path::Path;
 
-use super::write::write_scalars;
+use super::write::write_scalars_f32;
 use super::*;
 
 /// Writes a DFMF file whose `SxV` factors arrive in pieces (ranges of texels, any order),
@@ -25,9 +25,47 @@ impl StreamWriter {
     /// Lays out the file of `skeleton`, whose channels' `sxv` may be empty (they are
     /// ignored): everything but the `SxV` factors is written now.
     pub fn create(path: &Path, skeleton: &FactorizedBtf) -> Result<Self, DfmfError> {
+        Self::create_inner(path, skeleton, None)
+    }
+
+    /// [`StreamWriter::create`] with each channel's `U` (rows x C) given as a matrix, the
+    /// skeleton's `u` empty: `U` is converted and written a block of rows at a time, so
+    /// the basis is never copied whole into the file's row-major layout. The same bytes
+    /// as a skeleton holding `U`.
+    pub fn create_with_u(
+        path: &Path,
+        skeleton: &FactorizedBtf,
+        u: &[faer::MatRef<'_, f64>],
+    ) -> Result<Self, DfmfError> {
+        let p = path.display().to_string();
+        let rows = skeleton.rows();
+        if u.len() != skeleton.channels.len()
+            || skeleton
+                .channels
+                .iter()
+                .zip(u)
+                .any(|(ch, m)| !ch.u.is_empty() || m.nrows() != rows || m.ncols() != ch.components)
+        {
+            return Err(DfmfError::Inconsistent {
+                path: p,
+                message: format!(
+                    "{} U matrices for {} channels of {rows} rows (the skeleton's U must be empty)",
+                    u.len(),
+                    skeleton.channels.len()
+                ),
+            });
+        }
+        Self::create_inner(path, skeleton, Some(u))
+    }
+
+    fn create_inner(
+        path: &Path,
+        skeleton: &FactorizedBtf,
+        u: Option<&[faer::MatRef<'_, f64>]>,
+    ) -> Result<Self, DfmfError> {
         use std::io::{Seek, SeekFrom};
         let p = path.display().to_string();
-        skeleton.validate_sizes(&p, false)?;
+        skeleton.validate_sizes(&p, false, u.is_none())?;
         let io = |source| DfmfError::Io {
             path: p.clone(),
             source,
@@ -41,12 +79,16 @@ impl StreamWriter {
             skeleton.write_prefix(&mut head).map_err(io)?;
             w.write_all(&head).map_err(io)?;
             offset = head.len() as u64;
-            for ch in &skeleton.channels {
+            for (i, ch) in skeleton.channels.iter().enumerate() {
                 let mut head = Vec::new();
                 skeleton.write_channel_head(&mut head, ch).map_err(io)?;
                 w.seek(SeekFrom::Start(offset)).map_err(io)?;
                 w.write_all(&head).map_err(io)?;
                 offset += head.len() as u64;
+                if let Some(u) = u {
+                    let written = write_u_rows(&mut w, ch.scalar, u[i]).map_err(io)?;
+                    offset += written;
+                }
                 channels.push((ch.scalar, ch.components, offset));
                 offset += (skeleton.texels() * ch.components * ch.scalar.size() as usize) as u64;
             }
@@ -98,11 +140,8 @@ impl StreamWriter {
             let run = (self.width - x).min(t0 + n - t);
             let file_texel = ((self.height - 1 - y) * self.width + x) as u64;
             buf.clear();
-            let vals: Vec<f64> = values[(t - t0) * c..(t - t0 + run) * c]
-                .iter()
-                .map(|&v| v as f64)
-                .collect();
-            write_scalars(&mut buf, scalar, &vals).map_err(io)?;
+            write_scalars_f32(&mut buf, scalar, &values[(t - t0) * c..(t - t0 + run) * c])
+                .map_err(io)?;
             let f = self.file.file_mut();
             f.seek(SeekFrom::Start(base + file_texel * c as u64 * size))
                 .map_err(io)?;
@@ -130,4 +169,28 @@ impl StreamWriter {
         self.file.commit()?;
         Ok(())
     }
+}
+
+/// Writes `u` row-major (row 0 first) as `scalar`s, a block of rows at a time through
+/// [`super::write::write_scalars`] (the bytes a row-major copy would give); returns the
+/// bytes written.
+fn write_u_rows(
+    w: &mut impl Write,
+    scalar: Scalar,
+    u: faer::MatRef<'_, f64>,
+) -> std::io::Result<u64> {
+    const BLOCK: usize = 64;
+    let (rows, k) = (u.nrows(), u.ncols());
+    let mut buf = vec![0.0; BLOCK * k];
+    for r0 in (0..rows).step_by(BLOCK) {
+        let n = BLOCK.min(rows - r0);
+        for j in 0..k {
+            let col = u.col(j);
+            for i in 0..n {
+                buf[i * k + j] = col[r0 + i];
+            }
+        }
+        super::write::write_scalars(w, scalar, &buf[..n * k])?;
+    }
+    Ok((rows * k * scalar.size() as usize) as u64)
 }

@@ -116,6 +116,33 @@ impl FactorizedBtf {
     }
 }
 
+/// [`write_scalars`] of f32 values: the same bytes (f32 -> f64 is exact, so rounding to
+/// f16 gives the same value either way), converted a slice at a time (F16C where the CPU
+/// has it).
+pub(super) fn write_scalars_f32(
+    w: &mut impl Write,
+    scalar: Scalar,
+    xs: &[f32],
+) -> std::io::Result<()> {
+    use half::slice::HalfFloatSliceExt;
+    match scalar {
+        Scalar::F16 if cfg!(target_endian = "little") => {
+            let mut half = vec![f16::ZERO; xs.len().min(1 << 16)];
+            for chunk in xs.chunks(1 << 16) {
+                let h = &mut half[..chunk.len()];
+                h.convert_from_f32_slice(chunk);
+                w.write_all(bytemuck::cast_slice(h))?;
+            }
+            Ok(())
+        }
+        Scalar::F32 if cfg!(target_endian = "little") => w.write_all(bytemuck::cast_slice(xs)),
+        _ => {
+            let wide: Vec<f64> = xs.iter().map(|&x| x as f64).collect();
+            write_scalars(w, scalar, &wide)
+        }
+    }
+}
+
 pub(super) fn write_scalars(w: &mut impl Write, scalar: Scalar, xs: &[f64]) -> std::io::Result<()> {
     let mut buf = Vec::with_capacity(xs.len().min(1 << 16) * scalar.size() as usize);
     for chunk in xs.chunks(1 << 16) {
