@@ -40,8 +40,16 @@ fn matmul_and_gather_rows_carry_counts_from_their_shapes() {
     assert!(r["roofline"]["gemm_gflops"].as_f64().unwrap() > 0.0);
     assert!(r["roofline"]["copy_gbps"].as_f64().unwrap() > 0.0);
     let rows = r["rows"].as_array().unwrap();
-    // tac7-30: 784 Y samples, 112 U/V samples; faer and WGSL for each.
-    assert_eq!(rows.len(), 4, "{rows:?}");
+    // tac7-30: 784 Y samples, 112 U/V samples; faer and each kernel the adapter has
+    // (at least the chosen one, named) for each.
+    let path = |p: &str| rows.iter().filter(|r| r["path"] == p).count();
+    assert_eq!(path("faer"), 2, "{rows:?}");
+    assert!(path("wgsl") >= 2 && path("wgsl") % 2 == 0, "{rows:?}");
+    assert_eq!(path("faer") + path("wgsl"), rows.len());
+    assert!(rows
+        .iter()
+        .filter(|r| r["path"] == "wgsl")
+        .all(|r| r["kernel"].is_string()));
     for row in rows {
         let n = if row["shape"].as_str().unwrap().starts_with("Y") {
             784

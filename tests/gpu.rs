@@ -139,6 +139,35 @@ fn matmul_matches_cpu_for_uneven_shapes_and_tiles() {
         tn: 3,
         bk: 5,
     }));
+    // The texture kernels a CPU driver gets, and odd ones: a workgroup of 4 inside a
+    // subgroup of 8, rows that need two fetches of A (8 x 44 rows = 11 vec4 groups over
+    // 8 invocations), an unrolled one.
+    let target = btfgpu::gpu::matmul::Target::of(&ctx.device);
+    kernels.extend(btfgpu::gpu::tune::cpu_kernels(&target));
+    for (workgroup, rows, cols, unroll, subgroup) in [
+        (4, 8, 3, 1, true),
+        (8, 44, 1, 1, true),
+        (8, 12, 2, 3, false),
+    ] {
+        let k = Kernel::Texture {
+            tile: Tile {
+                workgroup,
+                rows,
+                cols,
+                unroll,
+            },
+            subgroup,
+        };
+        if k.usable(&target) {
+            kernels.push(k);
+        } else {
+            eprintln!("skipping {k}: {}", k.unusable_because(&target).unwrap());
+        }
+    }
+    assert!(
+        kernels.iter().any(|k| matches!(k, Kernel::Texture { .. })),
+        "no texture kernel runs on this adapter"
+    );
     for (i, kernel) in kernels.into_iter().enumerate() {
         for (k, n, texels) in [
             (1, 1, 1),
@@ -146,6 +175,9 @@ fn matmul_matches_cpu_for_uneven_shapes_and_tiles() {
             (9, 40, 4097),
             (33, 3, 130),
             (130, 37, 517),
+            // B spans rows of the texture kernel's textures with a partial last row
+            // (70 x 1200 vec4 = 20.5 rows of 4096).
+            (5, 70, 4797),
         ] {
             matmul_case(&ctx, kernel, k, n, texels, 100 + i as u64);
         }
@@ -162,7 +194,10 @@ fn reconstructor_with_a_pinned_tiled_kernel_matches_cpu() {
     let p = problem(2049, [9, 5, 6], 40, 51, 0.01);
     let sampling = Sampling::new(&p.entries, &p.basis).unwrap();
     let (cpu, cc) = reconstruct_cpu(&p.basis, &p.stack, &sampling, lambda, 300).unwrap();
+    let target = btfgpu::gpu::matmul::Target::of(&ctx.device);
     for kernel in btfgpu::gpu::tune::candidates(wgpu::DeviceType::DiscreteGpu, &ctx.device.limits())
+        .into_iter()
+        .chain(btfgpu::gpu::tune::cpu_kernels(&target))
     {
         let opts = ReconstructorOptions {
             kernel: Some(kernel),
@@ -581,6 +616,17 @@ fn every_shader_validates_with_naga() {
     {
         if let Kernel::Workgroup(w) = k {
             sources.push(("matmul_tiled", btfgpu::gpu::matmul::tiled_source(w)));
+        }
+    }
+    for k in [
+        btfgpu::gpu::matmul::TEXTURE_DEFAULT,
+        btfgpu::gpu::matmul::TEXTURE_SUBGROUP_DEFAULT,
+    ] {
+        if let Kernel::Texture { tile, subgroup } = k {
+            sources.push((
+                "matmul_texture",
+                btfgpu::gpu::matmul::texture_source(tile, subgroup),
+            ));
         }
     }
     // Every file in shaders/ must be covered above.

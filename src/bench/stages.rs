@@ -181,7 +181,8 @@ pub fn tune(
     all: bool,
 ) -> Result<(crate::gpu::tune::Choice, String), BenchError> {
     let ctx = GpuContext::new(AdapterChoice::Any)?;
-    let mut kernels = crate::gpu::tune::candidates(ctx.info.device_type, &ctx.device.limits());
+    let mut kernels =
+        crate::gpu::tune::kernels_to_time(&crate::gpu::matmul::Target::of(&ctx.device));
     if all {
         let t = crate::gpu::matmul::Kernel::Workgroup(crate::gpu::matmul::TILED_DEFAULT);
         if !kernels.contains(&t) {
@@ -281,8 +282,8 @@ pub(super) fn run_stage(
                     if let Some(g) = gpu {
                         // Every candidate of the adapter, the chosen kernel first.
                         let mut kernels = vec![g.choice.kernel];
-                        let limits = g.ctx.device.limits();
-                        for c in crate::gpu::tune::candidates(g.ctx.info.device_type, &limits) {
+                        let target = crate::gpu::matmul::Target::of(&g.ctx.device);
+                        for c in crate::gpu::tune::kernels_to_time(&target) {
                             if !kernels.contains(&c) {
                                 kernels.push(c);
                             }

@@ -1,10 +1,12 @@
 //! Launchers of the batched multiply `C = A B` (A: k x n, the shared inverse; B: n x
-//! texels, the measurements; C: k x texels, the coefficients), in two kernels:
-//! `shaders/matmul.wgsl`, register blocked with vec4 accumulators and no workgroup memory
-//! (fast on CPU drivers such as lavapipe, whose barriers are slow), and
-//! `shaders/matmul_tiled.wgsl`, workgroup-memory tiles of 256 invocations with 4 x 2 to
-//! 8 x 4 vec4 outputs each (the layout real GPUs want). [`Kernel`] names either; the choice
-//! per adapter (and the tuner that measures the candidates) is in [`super::tune`].
+//! texels, the measurements; C: k x texels, the coefficients), in three kernels:
+//! `shaders/matmul.wgsl`, register blocked with vec4 accumulators and no workgroup memory;
+//! `shaders/matmul_texture.wgsl`, the same blocks reading both operands from read-only
+//! storage textures, with A optionally spread over the subgroup (the fast one on CPU
+//! drivers such as lavapipe, see [`Kernel::Texture`]); and `shaders/matmul_tiled.wgsl`,
+//! workgroup-memory tiles of 256 invocations with 4 x 2 to 8 x 4 vec4 outputs each (the
+//! layout real GPUs want). [`Kernel`] names any of them; the choice per adapter (and the
+//! tuner that measures the candidates) is in [`super::tune`].
 //!
 //! Buffer layouts: `a` is A transposed, n x k4 vec4 (k4 = ceil(k / 4), zero padded); `b`
 //! is n x t4 vec4; `dst` is k x t4 vec4. Uniform layout (`Params`, 16 bytes):
@@ -79,6 +81,86 @@ pub enum Kernel {
     Register(Tile),
     /// `shaders/matmul_tiled.wgsl` with a workgroup-memory tile.
     Workgroup(WgTile),
+    /// `shaders/matmul_texture.wgsl`: a register tile whose operands the launcher copies
+    /// into read-only `rgba32float` storage textures ([`TEXTURE_WIDTH`] texels a row,
+    /// row-major), so every load is a texel fetch. On llvmpipe a storage-buffer load at
+    /// an address that differs between invocations compiles to a loop over the SIMD
+    /// lanes, each lane stored to the stack and the vector reloaded, while an image load
+    /// is one vectorised fetch: 4 to 7 times faster on the same tile
+    /// (docs/lavapipe.md#matmul-measurements). With `subgroup`, each invocation fetches a
+    /// different vec4 of A's rows and `subgroupBroadcast` hands them round, one fetch of
+    /// A per sample for up to `4 x workgroup` rows; it needs subgroups at least as wide as
+    /// the workgroup ([`Kernel::usable`]).
+    Texture {
+        /// The register tile (its `unroll` as in [`Kernel::Register`]).
+        tile: Tile,
+        /// A's rows shared through subgroup broadcasts.
+        subgroup: bool,
+    },
+}
+
+/// Texels per row of the textures of [`Kernel::Texture`] (a multiple of 16, so a row is
+/// a multiple of the 256-byte copy alignment; within WebGPU's default 8192).
+pub const TEXTURE_WIDTH: u32 = 4096;
+
+/// The texture kernel with subgroups: the fastest measured on lavapipe (8 invocations,
+/// one 256-bit SIMD batch and one subgroup there; 32 rows x 2 vec4 columns each, A's 32
+/// rows one fetch per sample).
+pub const TEXTURE_SUBGROUP_DEFAULT: Kernel = Kernel::Texture {
+    tile: Tile {
+        workgroup: 8,
+        rows: 32,
+        cols: 2,
+        unroll: 1,
+    },
+    subgroup: true,
+};
+
+/// The texture kernel without subgroups, the fastest measured on lavapipe.
+pub const TEXTURE_DEFAULT: Kernel = Kernel::Texture {
+    tile: Tile {
+        workgroup: 8,
+        rows: 16,
+        cols: 4,
+        unroll: 1,
+    },
+    subgroup: false,
+};
+
+/// What the kernel choice needs to know of a device: its type, limits and, where the
+/// device has subgroups enabled, the smallest subgroup size its adapter reports.
+#[derive(Clone, Debug)]
+pub struct Target {
+    /// The adapter's type.
+    pub device_type: wgpu::DeviceType,
+    /// The device's limits.
+    pub limits: wgpu::Limits,
+    /// The smallest subgroup size, `None` when the device lacks [`wgpu::Features::SUBGROUP`].
+    pub subgroup_min: Option<u32>,
+}
+
+impl Target {
+    /// A device's target.
+    pub fn of(device: &wgpu::Device) -> Self {
+        let info = device.adapter_info();
+        Self {
+            device_type: info.device_type,
+            limits: device.limits(),
+            subgroup_min: device
+                .features()
+                .contains(wgpu::Features::SUBGROUP)
+                .then_some(info.subgroup_min_size),
+        }
+    }
+
+    /// A target without subgroups.
+    pub fn without_subgroups(device_type: wgpu::DeviceType, limits: &wgpu::Limits) -> Self {
+        Self {
+            device_type,
+            limits: limits.clone(),
+            subgroup_min: None,
+        }
+    }
 }
 
 impl Kernel {
@@ -88,7 +170,7 @@ impl Kernel {
     /// Output rows one workgroup covers (a multiple of 4).
     pub fn rows_per_workgroup(&self) -> u32 {
         match self {
-            Kernel::Register(t) => t.rows,
+            Kernel::Register(t) | Kernel::Texture { tile: t, .. } => t.rows,
             Kernel::Workgroup(w) => 4 * w.wy * w.tm4,
         }
     }
@@ -96,7 +178,7 @@ impl Kernel {
     /// vec4 columns (4 texels each) one workgroup covers.
     pub fn vec4_cols_per_workgroup(&self) -> u32 {
         match self {
-            Kernel::Register(t) => t.workgroup * t.cols,
+            Kernel::Register(t) | Kernel::Texture { tile: t, .. } => t.workgroup * t.cols,
             Kernel::Workgroup(w) => w.wx * w.tn,
         }
     }
@@ -109,7 +191,7 @@ impl Kernel {
     /// Invocations per workgroup.
     pub fn invocations(&self) -> u32 {
         match self {
-            Kernel::Register(t) => t.workgroup,
+            Kernel::Register(t) | Kernel::Texture { tile: t, .. } => t.workgroup,
             Kernel::Workgroup(w) => w.invocations(),
         }
     }
@@ -117,22 +199,89 @@ impl Kernel {
     /// Workgroup memory in bytes.
     pub fn workgroup_bytes(&self) -> u32 {
         match self {
-            Kernel::Register(_) => 0,
+            Kernel::Register(_) | Kernel::Texture { .. } => 0,
             Kernel::Workgroup(w) => w.workgroup_bytes(),
         }
     }
 
     /// Whether the kernel fits a device's limits (invocations, workgroup size, workgroup
-    /// memory).
+    /// memory; for the texture kernel two storage textures of [`TEXTURE_WIDTH`] texels a
+    /// row).
     pub fn fits(&self, l: &wgpu::Limits) -> bool {
         let x = self.invocations();
+        let textures = !matches!(self, Kernel::Texture { .. })
+            || (l.max_storage_textures_per_shader_stage >= 2
+                && l.max_texture_dimension_2d >= TEXTURE_WIDTH);
         x <= l.max_compute_invocations_per_workgroup
             && x <= l.max_compute_workgroup_size_x
             && self.workgroup_bytes() <= l.max_compute_workgroup_storage_size
+            && textures
     }
 
-    /// A stable name: `reg-WGxRxC` (`-uU` when unrolled) or `wg-WXxWY-RxC-kBK` (R rows and C
-    /// vec4 columns per invocation).
+    /// Whether the kernel fits the target: [`Kernel::fits`] its limits and, for a
+    /// subgroup kernel, subgroups enabled and at least as wide as the workgroup (so the
+    /// whole workgroup is one subgroup).
+    pub fn usable(&self, t: &Target) -> bool {
+        let subgroups = match self {
+            Kernel::Texture {
+                subgroup: true,
+                tile,
+            } => t.subgroup_min.is_some_and(|m| m >= tile.workgroup),
+            _ => true,
+        };
+        self.fits(&t.limits) && subgroups
+    }
+
+    /// Why the kernel is not [`Kernel::usable`] on the target, in words (`None`: usable).
+    pub fn unusable_because(&self, t: &Target) -> Option<String> {
+        if self.usable(t) {
+            return None;
+        }
+        let l = &t.limits;
+        Some(match self {
+            Kernel::Texture {
+                subgroup: true,
+                tile,
+            } if self.fits(l) => match t.subgroup_min {
+                None => format!("kernel {self} needs subgroups, which this device lacks"),
+                Some(m) => format!(
+                    "kernel {self} needs subgroups of at least {} invocations; this device's can be {m}",
+                    tile.workgroup
+                ),
+            },
+            Kernel::Texture { .. }
+                if self.invocations() <= l.max_compute_invocations_per_workgroup =>
+            {
+                format!(
+                    "kernel {self} needs 2 storage textures per stage {TEXTURE_WIDTH} texels wide; this device allows {} up to {}",
+                    l.max_storage_textures_per_shader_stage, l.max_texture_dimension_2d
+                )
+            }
+            _ => format!(
+                "kernel {self} needs {} invocations and {} bytes of workgroup memory, over this device's {} and {}",
+                self.invocations(),
+                self.workgroup_bytes(),
+                l.max_compute_invocations_per_workgroup,
+                l.max_compute_workgroup_storage_size
+            ),
+        })
+    }
+
+    /// The most vec4 elements one operand of the kernel may hold (`None`: only the
+    /// binding limit): the texture kernel's operands are textures of [`TEXTURE_WIDTH`]
+    /// texels a row and at most `max_texture_dimension_2d` rows.
+    pub fn max_operand_vec4(&self, l: &wgpu::Limits) -> Option<u64> {
+        match self {
+            Kernel::Texture { .. } => {
+                Some(TEXTURE_WIDTH as u64 * l.max_texture_dimension_2d as u64)
+            }
+            _ => None,
+        }
+    }
+
+    /// A stable name: `reg-WGxRxC` (`-uU` when unrolled), `tex-WGxRxC` (the same, then
+    /// `-sg` with subgroups) or `wg-WXxWY-RxC-kBK` (R rows and C vec4 columns per
+    /// invocation).
     pub fn name(&self) -> String {
         match self {
             Kernel::Register(t) => {
@@ -146,6 +295,11 @@ impl Kernel {
             Kernel::Workgroup(w) => {
                 format!("wg-{}x{}-{}x{}-k{}", w.wx, w.wy, 4 * w.tm4, w.tn, w.bk)
             }
+            Kernel::Texture { tile, subgroup } => {
+                let reg = Kernel::Register(*tile).name();
+                let sg = if *subgroup { "-sg" } else { "" };
+                format!("tex-{}{sg}", &reg["reg-".len()..])
+            }
         }
     }
 
@@ -153,8 +307,9 @@ impl Kernel {
     pub fn parse(s: &str) -> Result<Kernel, String> {
         let bad = || {
             format!(
-                "not a kernel name: {s:?} (expected e.g. {} or {})",
+                "not a kernel name: {s:?} (expected e.g. {}, {} or {})",
                 Kernel::DEFAULT.name(),
+                TEXTURE_SUBGROUP_DEFAULT.name(),
                 Kernel::Workgroup(TILED_DEFAULT).name()
             )
         };
@@ -163,7 +318,16 @@ impl Kernel {
                 .map(|x| x.parse::<u32>().map_err(|_| bad()))
                 .collect()
         };
-        let k = if let Some(rest) = s.strip_prefix("reg-") {
+        let k = if let Some(rest) = s.strip_prefix("tex-") {
+            let (rest, subgroup) = match rest.strip_suffix("-sg") {
+                Some(r) => (r, true),
+                None => (rest, false),
+            };
+            match Kernel::parse(&format!("reg-{rest}")).map_err(|_| bad())? {
+                Kernel::Register(tile) => Kernel::Texture { tile, subgroup },
+                _ => return Err(bad()),
+            }
+        } else if let Some(rest) = s.strip_prefix("reg-") {
             let (dims, unroll) = match rest.split_once("-u") {
                 Some((d, u)) => (d, u.parse::<u32>().map_err(|_| bad())?),
                 None => (rest, 1),
@@ -200,7 +364,7 @@ impl Kernel {
             return Err(bad());
         };
         let ok = match k {
-            Kernel::Register(t) => {
+            Kernel::Register(t) | Kernel::Texture { tile: t, .. } => {
                 t.workgroup > 0 && t.rows > 0 && t.rows % 4 == 0 && t.cols > 0 && t.unroll > 0
             }
             Kernel::Workgroup(w) => w.wx > 0 && w.wy > 0 && w.tm4 > 0 && w.tn > 0 && w.bk > 0,
@@ -299,6 +463,7 @@ pub fn kernel_source(k: Kernel) -> String {
     match k {
         Kernel::Register(t) => source(t),
         Kernel::Workgroup(w) => tiled_source(w),
+        Kernel::Texture { tile, subgroup } => texture_source(tile, subgroup),
     }
 }
 
@@ -319,6 +484,76 @@ pub struct MatmulParams {
 /// The WGSL source for a tile: constants substituted and the R x C block unrolled into
 /// named accumulators (WGSL has no register arrays; a private array would live in memory).
 pub fn source(tile: Tile) -> String {
+    register_blocks(
+        include_str!("../../shaders/matmul.wgsl"),
+        tile,
+        &|o, ci| format!("b[bb + {o}u * params.t4 + col_{ci}]"),
+        &|o, q| RowLoad::Own(format!("a[ab + {o}u * params.k4 + min(g0 + {q}u, last_g)]")),
+    )
+}
+
+/// The WGSL source of the texture kernel for a tile, A shared through the subgroup or not.
+pub fn texture_source(tile: Tile, subgroup: bool) -> String {
+    let wg = tile.workgroup;
+    let fetch_a = move |o: u32, q: u32| {
+        if subgroup {
+            // Invocation i fetches row group g0 + h * WG + i; group q is then broadcast
+            // from invocation q % WG of fetch h = q / WG.
+            RowLoad::Shared {
+                fetch: (q % wg == 0).then(|| {
+                    format!(
+                        "fetch_a(ab + {o}u * params.k4 + min(g0 + {}u + sid, last_g))",
+                        q
+                    )
+                }),
+                name: format!("aw_{}_{o}", q / wg),
+                lane: q % wg,
+            }
+        } else {
+            RowLoad::Own(format!(
+                "fetch_a(ab + {o}u * params.k4 + min(g0 + {q}u, last_g))"
+            ))
+        }
+    };
+    register_blocks(
+        include_str!("../../shaders/matmul_texture.wgsl"),
+        tile,
+        &|o, ci| format!("fetch_b(bb + {o}u * params.t4 + col_{ci})"),
+        &fetch_a,
+    )
+    .replace("{{TEXTURE_WIDTH}}", &TEXTURE_WIDTH.to_string())
+    .replace(
+        "{{SUBGROUP_ID}}",
+        if subgroup {
+            ",\n    @builtin(subgroup_invocation_id) sid: u32"
+        } else {
+            ""
+        },
+    )
+}
+
+/// How one vec4 of A's rows (row group `q`) reaches an invocation.
+enum RowLoad {
+    /// Each invocation loads it itself (the expression).
+    Own(String),
+    /// One invocation of the subgroup holds it in `name` (fetched by `fetch`, given at
+    /// the first group of each fetch) and broadcasts it from `lane`.
+    Shared {
+        fetch: Option<String>,
+        name: String,
+        lane: u32,
+    },
+}
+
+/// A register-blocked kernel from `template` (`{{DECLS}}`, `{{BODY}}`, `{{STORES}}`,
+/// `{{WG}}`, `{{R}}`, `{{C}}` substituted): `load_b(o, ci)` loads vec4 column `ci` of B at
+/// sample offset `o`, `load_a(o, q)` row group `q` of A.
+fn register_blocks(
+    template: &str,
+    tile: Tile,
+    load_b: &dyn Fn(u32, u32) -> String,
+    load_a: &dyn Fn(u32, u32) -> RowLoad,
+) -> String {
     assert!(tile.rows % 4 == 0 && tile.rows > 0 && tile.cols > 0 && tile.workgroup > 0);
     let (r, c, wg) = (tile.rows, tile.cols, tile.workgroup);
     let mut decls = String::new();
@@ -333,19 +568,25 @@ pub fn source(tile: Tile) -> String {
     // One step of the inner loop for sample offset `o` (0 for the plain loop).
     let step = |o: u32| {
         let mut body = String::new();
-        let sfx = format!("{o}");
         for ci in 0..c {
-            body += &format!("        let b_{ci}_{sfx} = b[bb + {o}u * params.t4 + col_{ci}];\n");
+            body += &format!("        let b_{ci}_{o} = {};\n", load_b(o, ci));
         }
         for q in 0..r / 4 {
-            body += &format!(
-                "        let a_{q}_{sfx} = a[ab + {o}u * params.k4 + min(g0 + {q}u, last_g)];\n"
-            );
+            match load_a(o, q) {
+                RowLoad::Own(e) => body += &format!("        let a_{q}_{o} = {e};\n"),
+                RowLoad::Shared { fetch, name, lane } => {
+                    if let Some(f) = fetch {
+                        body += &format!("        let {name} = {f};\n");
+                    }
+                    body +=
+                        &format!("        let a_{q}_{o} = subgroupBroadcast({name}, {lane}u);\n");
+                }
+            }
             for (e, comp) in ["x", "y", "z", "w"].iter().enumerate() {
                 let ri = 4 * q + e as u32;
                 for ci in 0..c {
                     body += &format!(
-                        "        acc_{ri}_{ci} = fma(vec4<f32>(a_{q}_{sfx}.{comp}), b_{ci}_{sfx}, acc_{ri}_{ci});\n"
+                        "        acc_{ri}_{ci} = fma(vec4<f32>(a_{q}_{o}.{comp}), b_{ci}_{o}, acc_{ri}_{ci});\n"
                     );
                 }
             }
@@ -382,7 +623,7 @@ pub fn source(tile: Tile) -> String {
         }
         stores += "    }\n";
     }
-    include_str!("../../shaders/matmul.wgsl")
+    template
         .replace("{{DECLS}}", decls.trim_end())
         .replace("{{BODY}}", body.trim_end())
         .replace("{{STORES}}", stores.trim_end())
@@ -425,7 +666,8 @@ impl MatmulKernel {
     /// without wgpu's injected bounds checks, so this checks first that `params` agree
     /// with each other and that every buffer holds what they say it must, and that the
     /// dispatch fits the device's limits: a mismatch is an error, never an access out of
-    /// bounds.
+    /// bounds. The texture kernel copies `a_t` and `b` into textures first (in `encoder`),
+    /// so they need [`wgpu::BufferUsages::COPY_SRC`].
     #[allow(clippy::too_many_arguments)] // device, encoder, shape and the three operands
     pub fn encode(
         &self,
@@ -476,12 +718,59 @@ impl MatmulKernel {
             ));
         }
         let uniform = super::uniform_buffer(device, "btfgpu matmul params", &params);
-        let bg = super::bind_group(
-            device,
-            &self.pipeline,
-            "btfgpu matmul",
-            &[&uniform, a_t, b, dst],
-        );
+        let bg = if let Kernel::Texture { .. } = self.kernel {
+            let l = device.limits();
+            let max = self.kernel.max_operand_vec4(&l).unwrap_or(u64::MAX);
+            if n * k4 > max || n * t4 > max {
+                return bad(format!(
+                    "operands of {} and {} vec4 exceed the texture kernel's {max} (textures of {TEXTURE_WIDTH} x {})",
+                    n * k4,
+                    n * t4,
+                    l.max_texture_dimension_2d
+                ));
+            }
+            if !(a_t.usage() & b.usage()).contains(wgpu::BufferUsages::COPY_SRC) {
+                return bad(format!(
+                    "kernel {} copies a and b into textures: both buffers need COPY_SRC usage",
+                    self.kernel
+                ));
+            }
+            let ta = linear_texture(device, encoder, a_t, n * k4, "btfgpu matmul a");
+            let tb = linear_texture(device, encoder, b, n * t4, "btfgpu matmul b");
+            let (va, vb) = (
+                ta.create_view(&Default::default()),
+                tb.create_view(&Default::default()),
+            );
+            device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some("btfgpu matmul"),
+                layout: &self.pipeline.get_bind_group_layout(0),
+                entries: &[
+                    wgpu::BindGroupEntry {
+                        binding: 0,
+                        resource: uniform.as_entire_binding(),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 1,
+                        resource: wgpu::BindingResource::TextureView(&va),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 2,
+                        resource: wgpu::BindingResource::TextureView(&vb),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 3,
+                        resource: dst.as_entire_binding(),
+                    },
+                ],
+            })
+        } else {
+            super::bind_group(
+                device,
+                &self.pipeline,
+                "btfgpu matmul",
+                &[&uniform, a_t, b, dst],
+            )
+        };
         let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
             label: Some("btfgpu matmul"),
             timestamp_writes: None,
@@ -491,6 +780,66 @@ impl MatmulKernel {
         pass.dispatch_workgroups(x, y, 1);
         Ok(())
     }
+}
+
+/// A read-only storage texture holding the first `len` vec4 of `buf` as a linear array,
+/// [`TEXTURE_WIDTH`] texels a row (the last row partly filled), copied in `encoder`. The
+/// caller checked that `buf` holds `len` vec4 and that the rows fit the device.
+fn linear_texture(
+    device: &wgpu::Device,
+    encoder: &mut wgpu::CommandEncoder,
+    buf: &wgpu::Buffer,
+    len: u64,
+    label: &str,
+) -> wgpu::Texture {
+    let w = TEXTURE_WIDTH as u64;
+    let (full, rest) = (len / w, len % w);
+    let rows = (full + (rest > 0) as u64).max(1) as u32;
+    let texture = device.create_texture(&wgpu::TextureDescriptor {
+        label: Some(label),
+        size: wgpu::Extent3d {
+            width: TEXTURE_WIDTH,
+            height: rows,
+            depth_or_array_layers: 1,
+        },
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format: wgpu::TextureFormat::Rgba32Float,
+        usage: wgpu::TextureUsages::STORAGE_BINDING | wgpu::TextureUsages::COPY_DST,
+        view_formats: &[],
+    });
+    let row_bytes = (w * 16) as u32;
+    let mut copy = |offset: u64, y: u32, width: u32, height: u32| {
+        encoder.copy_buffer_to_texture(
+            wgpu::TexelCopyBufferInfo {
+                buffer: buf,
+                layout: wgpu::TexelCopyBufferLayout {
+                    offset,
+                    bytes_per_row: Some(row_bytes),
+                    rows_per_image: Some(height),
+                },
+            },
+            wgpu::TexelCopyTextureInfo {
+                texture: &texture,
+                mip_level: 0,
+                origin: wgpu::Origin3d { x: 0, y, z: 0 },
+                aspect: wgpu::TextureAspect::All,
+            },
+            wgpu::Extent3d {
+                width,
+                height,
+                depth_or_array_layers: 1,
+            },
+        );
+    };
+    if full > 0 {
+        copy(0, 0, TEXTURE_WIDTH, full as u32);
+    }
+    if rest > 0 {
+        copy(full * w * 16, full as u32, rest as u32, 1);
+    }
+    texture
 }
 
 /// Deterministic operands of a `k x n` times `n x 4 t4` multiply on a device (the

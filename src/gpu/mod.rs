@@ -65,7 +65,8 @@ pub struct GpuContext {
 
 impl GpuContext {
     /// Picks an adapter (hardware first) and creates a device with the adapter's own
-    /// limits, so large bindings are allowed where the adapter allows them.
+    /// limits, so large bindings are allowed where the adapter allows them, and with
+    /// subgroups where the adapter has them.
     pub fn new(choice: AdapterChoice) -> Result<Self, GpuError> {
         Self::with_features(choice, wgpu::Features::empty())
     }
@@ -96,7 +97,9 @@ impl GpuContext {
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("btfgpu"),
             required_limits: adapter.limits(),
-            required_features: adapter.features() & wanted,
+            // Subgroups where the adapter has them: the multiply's fastest kernel on CPU
+            // drivers uses them (gpu::matmul::Kernel::Texture).
+            required_features: adapter.features() & (wanted | wgpu::Features::SUBGROUP),
             ..Default::default()
         }))
         .map_err(|e| GpuError::Device {

@@ -174,7 +174,7 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
         let choice =
             super::tune::choose(device, queue, &info, options.kernel).unwrap_or_else(|_| {
                 super::tune::Choice {
-                    kernel: super::tune::default_kernel(info.device_type, &device.limits()),
+                    kernel: super::tune::default_kernel_for(&super::matmul::Target::of(device)),
                     source: super::tune::Source::Default,
                     measured: Vec::new(),
                 }
@@ -470,6 +470,11 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
         chunk = chunk
             .min(max_wg * super::gather::WORKGROUP as u64)
             .min(max_wg * kernel.texels_per_workgroup() as u64);
+        // The texture kernel's operands (samples x texels / 4 vec4) must fit its textures.
+        if let Some(max) = kernel.max_operand_vec4(&self.device.limits()) {
+            let n = sampling.len(0).max(sampling.len(1)).max(1) as u64;
+            chunk = chunk.min(max / n * 4);
+        }
         if self.options.max_chunk_texels > 0 {
             chunk = chunk.min(self.options.max_chunk_texels as u64);
         }

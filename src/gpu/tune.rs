@@ -2,8 +2,10 @@
 //! default per device type, and a tuner that times the candidates once per adapter and
 //! driver and caches the winner in the user's cache folder.
 //!
-//! CPU drivers (lavapipe) get the register-blocked kernel alone: their workgroup barriers
-//! are slow (docs/lavapipe.md), so there is nothing to tune. Every other adapter gets the
+//! CPU drivers (lavapipe) get one kernel, the register-blocked texture kernel (with
+//! subgroups where the device has them; the plain register kernel where it has no
+//! storage textures): their workgroup barriers are slow (docs/lavapipe.md), so there is
+//! nothing to tune. Every other adapter gets the
 //! workgroup-memory tiled kernels that fit its limits plus the register kernel, and the
 //! first reconstruction on it times them (a few hundred milliseconds on a real GPU) unless
 //! the cache already has the answer. A run can pin a kernel instead (`--kernel NAME`,
@@ -21,53 +23,91 @@ use std::time::Instant;
 
 use serde::{Deserialize, Serialize};
 
-use super::matmul::{Kernel, MatmulKernel, Operands, Tile, WgTile, DEFAULT_TILE};
+use super::matmul::{
+    Kernel, MatmulKernel, Operands, Target, Tile, WgTile, DEFAULT_TILE, TEXTURE_DEFAULT,
+    TEXTURE_SUBGROUP_DEFAULT,
+};
 use super::GpuError;
 
-/// The multiply kernels worth trying on an adapter of `device_type` with `limits`, best
-/// guess first; only kernels that fit the limits.
+/// The multiply kernels worth trying on an adapter of `device_type` with `limits` and no
+/// subgroups, best guess first; only kernels that fit the limits ([`candidates_for`]).
 pub fn candidates(device_type: wgpu::DeviceType, limits: &wgpu::Limits) -> Vec<Kernel> {
-    let list: Vec<Kernel> = if device_type == wgpu::DeviceType::Cpu {
-        vec![Kernel::DEFAULT]
-    } else {
-        let wg = |wx, wy, tm4, tn, bk| {
-            Kernel::Workgroup(WgTile {
-                wx,
-                wy,
-                tm4,
-                tn,
-                bk,
-            })
-        };
-        // All within the WebGPU default of 16 KiB of workgroup memory. Outputs per
-        // invocation: rows x vec4 columns (4 texels each).
-        vec![
-            // 64 rows x 256 texels per block, 4 x 4 vec4 per invocation.
-            wg(16, 16, 1, 4, 8),
-            // 128 x 256, 8 x 4 vec4 (32 vec4 accumulators).
-            wg(16, 16, 2, 4, 8),
-            // 64 x 128, 4 x 2 vec4, 16 samples per step (fewer registers).
-            wg(16, 16, 1, 2, 16),
-            // 128 x 128, 8 x 2 vec4, 16 samples per step (exactly 16 KiB).
-            wg(16, 16, 2, 2, 16),
-            // 64 invocations (for adapters limited to small workgroups), 32 x 256.
-            wg(16, 4, 2, 4, 8),
-            Kernel::Register(Tile {
-                workgroup: 64,
-                rows: 8,
-                cols: 2,
-                unroll: 1,
-            }),
-            Kernel::Register(DEFAULT_TILE),
-        ]
+    candidates_for(&Target::without_subgroups(device_type, limits))
+}
+
+/// The multiply kernels worth trying on a target, best guess first; only kernels
+/// [`Kernel::usable`] there. A CPU driver gets one: the first usable of [`cpu_kernels`]
+/// (a tuning run on a CPU costs more than it could find).
+pub fn candidates_for(target: &Target) -> Vec<Kernel> {
+    if target.device_type == wgpu::DeviceType::Cpu {
+        return cpu_kernels(target).into_iter().take(1).collect();
+    }
+    let wg = |wx, wy, tm4, tn, bk| {
+        Kernel::Workgroup(WgTile {
+            wx,
+            wy,
+            tm4,
+            tn,
+            bk,
+        })
     };
-    list.into_iter().filter(|k| k.fits(limits)).collect()
+    // All within the WebGPU default of 16 KiB of workgroup memory. Outputs per
+    // invocation: rows x vec4 columns (4 texels each).
+    let list = vec![
+        // 64 rows x 256 texels per block, 4 x 4 vec4 per invocation.
+        wg(16, 16, 1, 4, 8),
+        // 128 x 256, 8 x 4 vec4 (32 vec4 accumulators).
+        wg(16, 16, 2, 4, 8),
+        // 64 x 128, 4 x 2 vec4, 16 samples per step (fewer registers).
+        wg(16, 16, 1, 2, 16),
+        // 128 x 128, 8 x 2 vec4, 16 samples per step (exactly 16 KiB).
+        wg(16, 16, 2, 2, 16),
+        // 64 invocations (for adapters limited to small workgroups), 32 x 256.
+        wg(16, 4, 2, 4, 8),
+        Kernel::Register(Tile {
+            workgroup: 64,
+            rows: 8,
+            cols: 2,
+            unroll: 1,
+        }),
+        Kernel::Register(DEFAULT_TILE),
+    ];
+    list.into_iter().filter(|k| k.usable(target)).collect()
+}
+
+/// The kernels for a CPU driver, fastest first as measured on lavapipe
+/// (docs/lavapipe.md#matmul-measurements), those usable on the target: the texture kernel
+/// with subgroups, without, then the plain register kernel (which fits any device).
+pub fn cpu_kernels(target: &Target) -> Vec<Kernel> {
+    [TEXTURE_SUBGROUP_DEFAULT, TEXTURE_DEFAULT, Kernel::DEFAULT]
+        .into_iter()
+        .filter(|k| k.usable(target))
+        .collect()
+}
+
+/// Every kernel `bench` and `bench tune` time on a target: its candidates, and on a CPU
+/// driver all of [`cpu_kernels`].
+pub fn kernels_to_time(target: &Target) -> Vec<Kernel> {
+    let mut list = candidates_for(target);
+    if target.device_type == wgpu::DeviceType::Cpu {
+        for k in cpu_kernels(target) {
+            if !list.contains(&k) {
+                list.push(k);
+            }
+        }
+    }
+    list
 }
 
 /// The kernel used without tuning: the first candidate (the register kernel when none
 /// fits, which needs 8 invocations and no workgroup memory).
 pub fn default_kernel(device_type: wgpu::DeviceType, limits: &wgpu::Limits) -> Kernel {
-    candidates(device_type, limits)
+    default_kernel_for(&Target::without_subgroups(device_type, limits))
+}
+
+/// [`default_kernel`] for a target.
+pub fn default_kernel_for(target: &Target) -> Kernel {
+    candidates_for(target)
         .first()
         .copied()
         .unwrap_or(Kernel::DEFAULT)
@@ -242,16 +282,10 @@ pub fn choose(
     info: &wgpu::AdapterInfo,
     pin: Option<Kernel>,
 ) -> Result<Choice, GpuError> {
-    let limits = device.limits();
+    let target = Target::of(device);
     if let Some(k) = pin {
-        if !k.fits(&limits) {
-            return Err(GpuError::Limits(format!(
-                "kernel {k} needs {} invocations and {} bytes of workgroup memory, over this device's {} and {}",
-                k.invocations(),
-                k.workgroup_bytes(),
-                limits.max_compute_invocations_per_workgroup,
-                limits.max_compute_workgroup_storage_size
-            )));
+        if let Some(why) = k.unusable_because(&target) {
+            return Err(GpuError::Limits(why));
         }
         return Ok(Choice {
             kernel: k,
@@ -259,7 +293,7 @@ pub fn choose(
             measured: Vec::new(),
         });
     }
-    let cands = candidates(info.device_type, &limits);
+    let cands = candidates_for(&target);
     if cands.len() <= 1 {
         return Ok(Choice {
             kernel: cands.first().copied().unwrap_or(Kernel::DEFAULT),
@@ -315,11 +349,11 @@ pub fn tune(
     kernels: &[Kernel],
     shape: TuneShape,
 ) -> Result<Choice, GpuError> {
-    let limits = device.limits();
+    let target = Target::of(device);
     let fitting: Vec<Kernel> = kernels
         .iter()
         .copied()
-        .filter(|k| k.fits(&limits))
+        .filter(|k| k.usable(&target))
         .collect();
     if fitting.is_empty() {
         return Err(GpuError::Limits(
@@ -335,10 +369,51 @@ mod tests {
     use super::*;
 
     #[test]
-    fn cpu_drivers_get_the_register_kernel_alone() {
+    fn cpu_drivers_get_one_kernel_the_texture_kernel_where_it_fits() {
         let l = wgpu::Limits::default();
-        assert_eq!(candidates(wgpu::DeviceType::Cpu, &l), vec![Kernel::DEFAULT]);
-        assert_eq!(default_kernel(wgpu::DeviceType::Cpu, &l), Kernel::DEFAULT);
+        let cpu = |subgroup_min, limits: &wgpu::Limits| Target {
+            device_type: wgpu::DeviceType::Cpu,
+            limits: limits.clone(),
+            subgroup_min,
+        };
+        assert_eq!(candidates(wgpu::DeviceType::Cpu, &l), vec![TEXTURE_DEFAULT]);
+        assert_eq!(default_kernel(wgpu::DeviceType::Cpu, &l), TEXTURE_DEFAULT);
+        // Subgroups of 8 (lavapipe's): the subgroup kernel; narrower ones cannot hold
+        // its workgroup of 8.
+        assert_eq!(
+            candidates_for(&cpu(Some(8), &l)),
+            vec![TEXTURE_SUBGROUP_DEFAULT]
+        );
+        assert_eq!(candidates_for(&cpu(Some(4), &l)), vec![TEXTURE_DEFAULT]);
+        assert!(!TEXTURE_SUBGROUP_DEFAULT.usable(&cpu(Some(4), &l)));
+        assert!(TEXTURE_SUBGROUP_DEFAULT
+            .unusable_because(&cpu(None, &l))
+            .unwrap()
+            .contains("needs subgroups"));
+        // No storage textures (a downlevel device): the plain register kernel.
+        let no_tex = wgpu::Limits {
+            max_storage_textures_per_shader_stage: 0,
+            ..l.clone()
+        };
+        assert_eq!(
+            candidates_for(&cpu(Some(8), &no_tex)),
+            vec![Kernel::DEFAULT]
+        );
+        assert!(TEXTURE_DEFAULT
+            .unusable_because(&cpu(None, &no_tex))
+            .unwrap()
+            .contains("storage textures"));
+        // bench times all three on a CPU driver.
+        assert_eq!(
+            kernels_to_time(&cpu(Some(8), &l)),
+            vec![TEXTURE_SUBGROUP_DEFAULT, TEXTURE_DEFAULT, Kernel::DEFAULT]
+        );
+        // A texture operand is bounded by the texture size.
+        assert_eq!(
+            TEXTURE_DEFAULT.max_operand_vec4(&l),
+            Some(super::super::matmul::TEXTURE_WIDTH as u64 * 8192)
+        );
+        assert_eq!(Kernel::DEFAULT.max_operand_vec4(&l), None);
     }
 
     #[test]
@@ -391,16 +466,31 @@ mod tests {
         let l = wgpu::Limits::default();
         for k in candidates(wgpu::DeviceType::DiscreteGpu, &l)
             .into_iter()
-            .chain([Kernel::Register(Tile {
-                workgroup: 8,
-                rows: 16,
-                cols: 4,
-                unroll: 2,
-            })])
+            .chain([
+                Kernel::Register(Tile {
+                    workgroup: 8,
+                    rows: 16,
+                    cols: 4,
+                    unroll: 2,
+                }),
+                TEXTURE_DEFAULT,
+                TEXTURE_SUBGROUP_DEFAULT,
+                Kernel::Texture {
+                    tile: Tile {
+                        workgroup: 4,
+                        rows: 8,
+                        cols: 3,
+                        unroll: 3,
+                    },
+                    subgroup: true,
+                },
+            ])
         {
             assert_eq!(Kernel::parse(&k.name()), Ok(k), "{k}");
         }
         assert_eq!(Kernel::DEFAULT.name(), "reg-8x32x4");
+        assert_eq!(TEXTURE_SUBGROUP_DEFAULT.name(), "tex-8x32x2-sg");
+        assert_eq!(TEXTURE_DEFAULT.name(), "tex-8x16x4");
         assert_eq!(
             Kernel::Workgroup(super::super::matmul::TILED_DEFAULT).name(),
             "wg-16x16-4x4-k8"
@@ -412,6 +502,9 @@ mod tests {
             "wg-16x16-4x4",
             "wg-16x16-6x4-k16",
             "wg-0x16-4x4-k16",
+            "tex-8x30x2",
+            "tex-wg-16x16-4x4-k8",
+            "tex-8x32x2-sgx",
             "gemm",
         ] {
             assert!(Kernel::parse(bad).is_err(), "{bad:?}");
