@@ -34,10 +34,16 @@ fn materials(n: usize, texels: (usize, usize), comps: [usize; 3], seed: u64) -> 
 
 #[test]
 fn merged_basis_equals_svd_of_the_dense_class_matrix() {
-    // 3 materials of ranks 4/3/3 over 20 rows: the class has rank 12 (Y) and 9 (U, V).
-    let mats = materials(3, (6, 5), [4, 3, 3], 10);
+    // 3 materials of ranks 4/3/3 over 20 rows: the class has rank 12 (Y) and 9 (U, V);
+    // then materials of 2 texels, fewer than their components (rank 2 each, class rank 6).
+    for (texels, seed) in [((6, 5), 10), ((2, 1), 20)] {
+        merged_basis_case(&materials(3, texels, [4, 3, 3], seed));
+    }
+}
+
+fn merged_basis_case(mats: &[FactorizedBtf]) {
     let ranks = Ranks([5, 4, 4]);
-    let basis = Basis::learn(&mats, ranks).unwrap();
+    let basis = Basis::learn(mats, ranks).unwrap();
     for ch in 0..3 {
         let blocks: Vec<Mat<f64>> = mats.iter().map(|m| dense(m, ch)).collect();
         let rows = blocks[0].nrows();

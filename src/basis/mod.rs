@@ -1,9 +1,11 @@
 //! The class basis: per-material SVDs from stored factors, merged into one truncated SVD
 //! of the whole (uncentred) class matrix (paper section 3.3, "Basis Computation").
 //!
-//! A material stored as `A = U_m SxV^T` (rows x texels, per channel) has the thin QR
-//! `SxV = Q R`, so `A = (U_m R^T) Q^T` and its left singular space and singular values are
-//! those of the small `X = U_m R^T` (rows x C): `X = P S W^T` (`docs/method.md#svd-from-factors`). The class matrix
+//! A material stored as `A = U_m SxV^T` (rows x texels, per channel) has
+//! `A A^T = U_m (SxV^T SxV) U_m^T = X X^T` for `X = U_m F` with any `F F^T = SxV^T SxV`
+//! (the thin QR's `R^T`, or the factor of the small Gram matrix's eigendecomposition that
+//! [`BasisLearner`] uses), so its left singular space and singular values are those of the
+//! small `X` (rows x C) (`docs/method.md#svd-from-factors`). The class matrix
 //! `D = [A_1, ..., A_m]` then has `D D^T = sum_i X_i X_i^T`, the Gram matrix of
 //! `[X_1, ..., X_m]`, so the thin SVD of that concatenation (rows x sum C_i) gives the
 //! class's left singular vectors `Ubar` and values `Sigmabar` exactly, without forming `D`.
@@ -168,7 +170,7 @@ pub struct BasisLearner {
     par: Par,
     first: Option<Reference>,
     names: Vec<String>,
-    /// Per channel, the `X_i = U_m R^T` blocks.
+    /// Per channel, the `X_i = U_m F_i` blocks.
     blocks: [Vec<Mat<f64>>; 3],
 }
 
@@ -183,6 +185,36 @@ fn directions_match(a: &DirectionSet, b: &DirectionSet) -> Result<(), String> {
         }
     }
     Ok(())
+}
+
+/// A `C x C` factor `F` with `F F^T = SxV^T SxV` (`docs/method.md#svd-from-factors`):
+/// from the eigendecomposition `SxV^T SxV = V L V^T` of the small Gram matrix, `F = V
+/// L^1/2` (eigenvalues below zero by rounding taken as zero, so a rank-deficient `SxV`,
+/// fewer texels than components say, gives zero columns). One `texels x C^2` product and
+/// a `C x C` eigendecomposition, where the thin QR's `R^T` (which also has `R^T R = SxV^T
+/// SxV`) costs twice the flops at a fraction of the GEMM speed. The Gram matrix resolves
+/// singular values down to about `1e-8` of the largest, far below the `1e-3` relative
+/// precision of factors stored in f16.
+fn gram_factor(
+    sxv: faer::MatRef<'_, f64>,
+    par: Par,
+) -> Result<Mat<f64>, faer::linalg::evd::EvdError> {
+    let c = sxv.ncols();
+    let mut g = Mat::<f64>::zeros(c, c);
+    faer::linalg::matmul::triangular::matmul(
+        g.as_mut(),
+        faer::linalg::matmul::triangular::BlockStructure::TriangularLower,
+        faer::Accum::Replace,
+        sxv.transpose(),
+        faer::linalg::matmul::triangular::BlockStructure::Rectangular,
+        sxv,
+        faer::linalg::matmul::triangular::BlockStructure::Rectangular,
+        1.0,
+        par,
+    );
+    let evd = g.self_adjoint_eigen(faer::Side::Lower)?;
+    let (v, l) = (evd.U(), evd.S().column_vector());
+    Ok(Mat::from_fn(c, c, |i, j| v[(i, j)] * l[j].max(0.0).sqrt()))
 }
 
 impl BasisLearner {
@@ -201,8 +233,8 @@ impl BasisLearner {
         &self.names
     }
 
-    /// Adds a material: checks its color model and directions, then keeps `U_m R^T` per
-    /// channel.
+    /// Adds a material: checks its color model and directions, then keeps `U_m F` per
+    /// channel ([`gram_factor`]).
     pub fn add(&mut self, name: &str, btf: &FactorizedBtf) -> Result<(), BasisError> {
         if btf.color_model != COLOR_MODEL_LOG_YUV || btf.channels.len() != 3 {
             return Err(BasisError::ColorModel {
@@ -225,14 +257,15 @@ impl BasisLearner {
             let c = ch.components;
             let sxv = crate::layout::mat_from_row_major(texels, c, &ch.sxv, |x| x);
             let u = crate::layout::mat_from_row_major(rows, c, &ch.u, |x| x);
-            // R of the thin QR of SxV (c x c, or texels x c when there are fewer texels).
-            let r = sxv.qr().thin_R().to_owned();
-            let mut x = Mat::<f64>::zeros(rows, r.nrows());
+            let f = gram_factor(sxv.as_ref(), self.par).map_err(|_| BasisError::Svd {
+                channel: CHANNEL_NAMES[ci],
+            })?;
+            let mut x = Mat::<f64>::zeros(rows, c);
             faer::linalg::matmul::matmul(
                 x.as_mut(),
                 faer::Accum::Replace,
                 u.as_ref(),
-                r.transpose(),
+                f.as_ref(),
                 1.0,
                 self.par,
             );

@@ -1,5 +1,5 @@
 //! Partial bases, for learning one class basis on many machines: a partial holds the
-//! per-material blocks `X_i = U_m R^T` ([`super`]) of one or more materials, and merging
+//! per-material blocks `X_i = U_m F_i` ([`super`]) of one or more materials, and merging
 //! partials folds those very blocks into a learner, so the merged basis is the one-shot
 //! basis exactly (same blocks, same order, same SVD).
 //!

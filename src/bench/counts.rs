@@ -61,13 +61,14 @@ pub fn reconstruct(t: usize, planes: usize, n_y: usize, n_c: usize, ks: [usize; 
 }
 
 /// The class basis from `m` materials of `rows` rows, `t` texels and `c` components per
-/// channel to rank `k`, leading terms per channel: the thin QR of each material's `t x c`
-/// factor (`2 t c^2 - 2/3 c^3`), the product `U R^T` (`2 rows c^2`), and the thin SVD of the
+/// channel to rank `k`, leading terms per channel: the Gram matrix of each material's
+/// `t x c` factor (lower triangle, `t c^2`), its symmetric eigendecomposition with vectors
+/// (`9 c^3`, Golub and Van Loan), the product `U F` (`2 rows c^2`), and the thin SVD of the
 /// `rows x mc` merge (`4 rows (mc)^2 + 8 (mc)^3`, Golub and Van Loan's R-SVD with U).
 /// Bytes: the half-float factors read, the f64 basis written.
 pub fn basis(m: usize, rows: usize, t: usize, c: usize, k: usize) -> Work {
     let (m, rows, t, c, k) = (m as f64, rows as f64, t as f64, c as f64, k as f64);
-    let per_material = 2.0 * t * c * c - 2.0 / 3.0 * c * c * c + 2.0 * rows * c * c;
+    let per_material = t * c * c + 9.0 * c * c * c + 2.0 * rows * c * c;
     let mc = m * c;
     let merge = 4.0 * rows * mc * mc + 8.0 * mc * mc * mc;
     Work {
@@ -127,9 +128,10 @@ mod tests {
             }
         );
         // One material, 4 rows, 6 texels, 1 component, rank 1, per channel:
-        // QR 2*6 - 2/3, U R^T 2*4, merge 4*4 + 8 -> 43.333..; bytes 2*(4+6) + 8*4 = 52.
+        // Gram 6, eigendecomposition 9, U F 2*4, merge 4*4 + 8 -> 47; bytes 2*(4+6) +
+        // 8*4 = 52.
         let b = basis(1, 4, 6, 1, 1);
-        assert!((b.flops.unwrap() - 3.0 * (12.0 - 2.0 / 3.0 + 8.0 + 24.0)).abs() < 1e-9);
+        assert!((b.flops.unwrap() - 3.0 * (6.0 + 9.0 + 8.0 + 24.0)).abs() < 1e-9);
         assert_eq!(b.bytes, 3.0 * 52.0);
         assert_eq!(synth(10, 6, 2).bytes, 192.0);
         // Bound: 60 flops at 1 GFLOP/s (60 ns) vs 124 bytes at 1 GB/s (124 ns).
