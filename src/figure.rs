@@ -32,6 +32,16 @@
 
 mod confidence;
 mod scaling;
+
+/// An axis label of a positive value: two decimals at the value's magnitude (0.043, 0.5,
+/// 12), "-" for anything not positive and finite.
+pub(crate) fn two_digits(v: f64) -> String {
+    if !(v.is_finite() && v > 0.0) {
+        return "-".into();
+    }
+    let decimals = (1.0 - v.log10().floor()).max(0.0) as usize;
+    format!("{v:.decimals$}")
+}
 pub use scaling::scaling_plot;
 
 pub use confidence::confidence_map;

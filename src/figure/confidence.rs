@@ -9,7 +9,7 @@ use std::path::Path;
 
 use plotters::prelude::*;
 
-use super::{draw_err, encode_png, register_font, text, FigureError, FAMILY};
+use super::{draw_err, encode_png, register_font, text, two_digits, FigureError, FAMILY};
 use crate::solve::Confidence;
 
 /// Side of one panel's plotting area, pixels.
@@ -59,14 +59,6 @@ pub fn confidence_map(conf: &Confidence, out: &Path) -> Result<(), FigureError> 
 }
 
 /// A value with two significant digits, in plain decimals (0.40, 0.032, 12).
-fn two_digits(v: f64) -> String {
-    if !(v.is_finite() && v > 0.0) {
-        return "-".into();
-    }
-    let decimals = (1.0 - v.log10().floor()).max(0.0) as usize;
-    format!("{v:.decimals$}")
-}
-
 fn panel(
     area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
     conf: &Confidence,

@@ -77,7 +77,8 @@ fn panel(
         .x_desc(xlabel)
         .y_desc("seconds")
         .x_label_formatter(&|x| format!("{x:.0}"))
-        .y_label_formatter(&|y| format!("{y}"))
+        .y_label_formatter(&|y| super::two_digits(*y))
+        .max_light_lines(1)
         .label_style((FAMILY, 11))
         .draw()
         .map_err(draw_err)?;
