@@ -455,6 +455,26 @@ fn tiles_merge_into_the_one_shot_file_bitwise() {
         );
         assert!(!out.exists());
     }
+    // Tiles from different backends merge, with a warning, and the sidecar says so.
+    let mixed = dir.join("mixed-backends.btf");
+    let tiles: Vec<String> = ["cpu", "gpu", "cpu"]
+        .iter()
+        .enumerate()
+        .map(|(i, b)| dir.join(format!("{b}-tile{i}.btf")).display().to_string())
+        .collect();
+    let out = common::btfgpu(&["merge", "--out", s(&mixed), &tiles[0], &tiles[1], &tiles[2]]);
+    assert!(out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("different backends"), "{err}");
+    let side: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(btfgpu::reconstruct::sidecar_path(&mixed)).unwrap(),
+    )
+    .unwrap();
+    assert!(
+        side["backend"].as_str().unwrap().starts_with("mixed: "),
+        "{side}"
+    );
+    assert_eq!(side["tile_backends"].as_array().unwrap().len(), 3);
     // Tiles made with different weights are refused.
     let a = dir.join("l1-tile0.btf");
     let b = dir.join("l2-tile1.btf");

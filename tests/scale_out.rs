@@ -182,8 +182,10 @@ fn slurm_and_kubernetes_tiles_merge_into_the_one_run_file() {
     let slurm_out = dir.join("slurm.btf");
     for i in 0..tiles {
         let mut c = Command::new("bash");
+        // The one run took the CPU (no hardware GPU here); the tiles pin it.
         c.arg(docs("slurm-reconstruct.sh"))
-            .env("SLURM_ARRAY_TASK_ID", i.to_string());
+            .env("SLURM_ARRAY_TASK_ID", i.to_string())
+            .env("BACKEND", "cpu");
         env(&mut c, &slurm_out);
         run(&mut c, &format!("slurm task {i}"));
     }

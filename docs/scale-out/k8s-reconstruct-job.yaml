@@ -33,6 +33,10 @@ spec:
               value: "8"
             - name: LAMBDA
               value: auto
+            # One backend and kernel for every tile (bitwise merge): auto, gpu or cpu, and
+            # optionally KERNEL (a GPU multiply kernel name).
+            - name: BACKEND
+              value: auto
             - name: BTFGPU
               value: btfgpu
           command: ["/bin/sh", "-c"]
@@ -42,6 +46,7 @@ spec:
               set -eu
               mkdir -p "$(dirname "$OUT")"
               "$BTFGPU" reconstruct --basis "$BASIS" --capture "$CAPTURE" --lambda "$LAMBDA" \
+                  --backend "${BACKEND:-auto}" ${KERNEL:+--kernel "$KERNEL"} \
                   --tile "$JOB_COMPLETION_INDEX/$TILES" --out "$OUT.tile-$JOB_COMPLETION_INDEX-of-$TILES.btf"
               # btfgpu-command-end
           resources:

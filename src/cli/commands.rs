@@ -233,6 +233,12 @@ fn capture_cmd(a: &CaptureArgs) -> Result<()> {
 
 fn merge_cmd(a: &MergeArgs) -> Result<()> {
     let r = btfgpu::reconstruct::merge_tiles(&a.out, &a.tiles)?;
+    if r.backends.len() > 1 {
+        eprintln!(
+            "btfgpu: warning: the tiles ran on different backends or kernels ({}): the merged file agrees with a one-run reconstruction only to f32 rounding, not bitwise; give every tile of a job the same --backend and --kernel",
+            r.backends.join("; ")
+        );
+    }
     eprintln!(
         "wrote {} ({} x {} texels) from {} tiles, and its sidecar",
         r.out,

@@ -74,6 +74,10 @@ pub struct MergeReport {
     pub height: usize,
     /// The tiles, in order.
     pub tiles: Vec<String>,
+    /// The backends (and GPU kernels) the tiles ran on, each once, in tile order. More
+    /// than one means the merged coefficients agree with a one-run file only to f32
+    /// rounding, not bitwise: pin `--backend` and `--kernel` on every tile of a job.
+    pub backends: Vec<String>,
 }
 
 fn tile_err(path: &Path, message: impl Into<String>) -> ReconstructError {
@@ -293,8 +297,25 @@ pub fn merge_tiles(out: &Path, tiles: &[PathBuf]) -> Result<MergeReport, Reconst
             .flat_map(|b| b.channels[c].sxv.iter().copied())
             .collect();
     }
+    let mut backends: Vec<String> = Vec::new();
+    for f in &files {
+        let b = f.sidecar["backend"]
+            .as_str()
+            .unwrap_or("unknown")
+            .to_string();
+        if !backends.contains(&b) {
+            backends.push(b);
+        }
+    }
     merged.write(out)?;
     let mut side = first.sidecar.clone();
+    if backends.len() > 1 {
+        side["backend"] = serde_json::json!(format!("mixed: {}", backends.join("; ")));
+    }
+    side["tile_backends"] = serde_json::json!(files
+        .iter()
+        .map(|f| f.sidecar["backend"].clone())
+        .collect::<Vec<_>>());
     side["output"] = serde_json::json!(out.display().to_string());
     side["tile"] = serde_json::Value::Null;
     side["merged_from"] = serde_json::json!(files
@@ -319,6 +340,7 @@ pub fn merge_tiles(out: &Path, tiles: &[PathBuf]) -> Result<MergeReport, Reconst
         width: merged.width,
         height: merged.height,
         tiles: files.iter().map(|f| f.path.display().to_string()).collect(),
+        backends,
     })
 }
 
