@@ -169,10 +169,15 @@ fn slurm_and_kubernetes_tiles_merge_into_the_one_run_file() {
         s(&capture),
         "--out",
         s(&one),
+        "--backend",
+        "cpu",
     ]);
     let tiles = 3;
+    // The tiles pin the one run's backend (through the scripts' BACKEND), so the test
+    // holds on a machine with a GPU too.
     let env = |c: &mut Command, out: &Path| {
-        c.env("BASIS", &basis)
+        c.env("BACKEND", "cpu")
+            .env("BASIS", &basis)
             .env("CAPTURE", &capture)
             .env("OUT", out)
             .env("TILES", tiles.to_string())
@@ -182,10 +187,8 @@ fn slurm_and_kubernetes_tiles_merge_into_the_one_run_file() {
     let slurm_out = dir.join("slurm.btf");
     for i in 0..tiles {
         let mut c = Command::new("bash");
-        // The one run took the CPU (no hardware GPU here); the tiles pin it.
         c.arg(docs("slurm-reconstruct.sh"))
-            .env("SLURM_ARRAY_TASK_ID", i.to_string())
-            .env("BACKEND", "cpu");
+            .env("SLURM_ARRAY_TASK_ID", i.to_string());
         env(&mut c, &slurm_out);
         run(&mut c, &format!("slurm task {i}"));
     }
