@@ -225,6 +225,32 @@ fn bad_inputs() {
         btfgpu_fails(&args, needles);
         assert!(!out.exists());
     };
+    // A pinned kernel no device runs (a workgroup of 256 as one subgroup; subgroups are 8
+    // wide on lavapipe, at most 128 on GPUs), and a bad name.
+    let gpu_args = |kernel: &'static str| {
+        vec![
+            "reconstruct",
+            "--basis",
+            s(&su.basis_path),
+            "--capture",
+            s(&su.capture),
+            "--out",
+            s(&out),
+            "--backend",
+            "gpu",
+            "--kernel",
+            kernel,
+        ]
+    };
+    btfgpu_fails(
+        &gpu_args("tex-256x32x2-sg"),
+        &["tex-256x32x2-sg", "subgroups"],
+    );
+    // A bad name is a usage error (clap's exit status 2).
+    let bad = common::btfgpu(&gpu_args("tex-8x30x2"));
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("not a kernel name"));
+    assert!(!out.exists());
     // A basis whose directions cannot cover the capture: only the pole and the 11-degree
     // ring, while the capture reaches 23.5 degrees.
     let mut small = Basis::load(&su.basis_path).unwrap();

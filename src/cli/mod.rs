@@ -515,7 +515,7 @@ pub struct ReconstructArgs {
     /// capture); `btfgpu merge` joins them.
     #[arg(long, value_name = "I/N", value_parser = btfgpu::reconstruct::Tile::parse)]
     pub tile: Option<btfgpu::reconstruct::Tile>,
-    /// Pin the GPU multiply kernel by name (e.g. `reg-8x32x4`, `wg-16x16-4x4-k8`;
+    /// Pin the GPU multiply kernel by name (e.g. `tex-8x32x2-sg`, `reg-8x32x4`, `wg-16x16-4x4-k8`;
     /// default: the adapter's choice, tuned on first use and cached, see `btfgpu bench
     /// tune`). Tiles of one job on different machines should pin the same kernel.
     #[arg(long, value_name = "NAME", value_parser = btfgpu::gpu::matmul::Kernel::parse)]
