@@ -82,8 +82,9 @@ pub trait ChunkSolver {
 pub struct Solved {
     /// Texels solved on their own, per channel.
     pub counts: [FlaggedCounts; 3],
-    /// Where the solve's time went, where the solver measures it (the CPU path: inverse,
-    /// gather, multiply, flagged), seconds.
+    /// Where the solve's time went, seconds: the CPU path's inverse, gather, multiply and
+    /// flagged solves; the GPU path's inverse, kernels, readback and flagged solves
+    /// ([`crate::gpu::GpuTimes`]).
     pub seconds: Vec<(String, f64)>,
 }
 
@@ -160,6 +161,7 @@ impl ChunkSolver for GpuSolver<'_> {
     ) -> Result<Solved, ReconstructError> {
         let (mut counts, mut done) = ([FlaggedCounts::default(); 3], 0);
         let mut problem = None;
+        self.rec.take_times();
         for block in blocks {
             let block = block?;
             let problem = match &problem {
@@ -179,7 +181,7 @@ impl ChunkSolver for GpuSolver<'_> {
         }
         Ok(Solved {
             counts,
-            seconds: Vec::new(),
+            seconds: self.rec.take_times().stages(),
         })
     }
 }

@@ -438,8 +438,24 @@ fn tiles_merge_into_the_one_shot_file_bitwise() {
                 .iter()
                 .map(|p| p[0].as_str().unwrap())
                 .collect();
-            for stage in ["load", "lambda", "solve", "write"] {
-                assert!(stages.contains(&stage), "{stages:?}");
+            // The solve's own phases, per backend.
+            let phases: &[&str] = if backend == "cpu" {
+                &[
+                    "solve: inverse",
+                    "solve: gather",
+                    "solve: multiply",
+                    "solve: flagged",
+                ]
+            } else {
+                &[
+                    "solve: inverse",
+                    "solve: kernels",
+                    "solve: readback",
+                    "solve: flagged",
+                ]
+            };
+            for stage in ["load", "lambda", "solve", "write"].iter().chain(phases) {
+                assert!(stages.contains(stage), "{stages:?}");
             }
             assert_eq!(FactorizedBtf::read(t).unwrap().height, [2, 2, 3][i]);
         }

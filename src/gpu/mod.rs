@@ -12,7 +12,7 @@ pub mod surface;
 pub mod tune;
 
 pub use reconstructor::{
-    scoped, GpuCoefficients, GpuOutputs, GpuProblem, Reconstructor, ReconstructorOptions,
+    scoped, GpuCoefficients, GpuOutputs, GpuProblem, GpuTimes, Reconstructor, ReconstructorOptions,
 };
 
 use thiserror::Error;

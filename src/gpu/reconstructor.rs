@@ -143,6 +143,36 @@ pub fn scoped<T>(
     }
 }
 
+/// Host wall time of the GPU path's phases, seconds, summed since the last
+/// [`Reconstructor::take_times`].
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct GpuTimes {
+    /// The shared inverses (CPU, f64) and their upload ([`Reconstructor::prepare`]).
+    pub inverse: f64,
+    /// Each chunk's planes uploaded, the gather and the multiplies run and the flags read
+    /// back: submission to completion.
+    pub kernels: f64,
+    /// The coefficients read back.
+    pub readback: f64,
+    /// The exact solves of flagged texels (CPU).
+    pub flagged: f64,
+}
+
+impl GpuTimes {
+    /// The phases as `(name, seconds)` (`reconstruct -v` prints them as `solve: NAME`).
+    pub fn stages(&self) -> Vec<(String, f64)> {
+        [
+            ("inverse", self.inverse),
+            ("kernels", self.kernels),
+            ("readback", self.readback),
+            ("flagged", self.flagged),
+        ]
+        .into_iter()
+        .map(|(n, t)| (n.to_string(), t))
+        .collect()
+    }
+}
+
 /// Runs the reconstruction on a caller's device and queue.
 pub struct Reconstructor<B: Borrow<Basis> = Arc<Basis>> {
     device: wgpu::Device,
@@ -152,6 +182,7 @@ pub struct Reconstructor<B: Borrow<Basis> = Arc<Basis>> {
     matmul: MatmulKernel,
     options: ReconstructorOptions,
     choice: super::tune::Choice,
+    times: std::sync::Mutex<GpuTimes>,
 }
 
 impl<B: Borrow<Basis>> Reconstructor<B> {
@@ -210,7 +241,23 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
             basis,
             options,
             choice,
+            times: Default::default(),
         }
+    }
+
+    /// Where the time went since the last call (or since the reconstructor was made),
+    /// and a fresh start.
+    pub fn take_times(&self) -> GpuTimes {
+        std::mem::take(&mut *self.lock_times())
+    }
+
+    fn lock_times(&self) -> std::sync::MutexGuard<'_, GpuTimes> {
+        // The times are plain sums: a panic elsewhere cannot leave them inconsistent.
+        self.times.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn add_time(&self, field: fn(&mut GpuTimes) -> &mut f64, since: std::time::Instant) {
+        *field(&mut self.lock_times()) += since.elapsed().as_secs_f64();
     }
 
     /// The multiply kernel in use and how it was chosen.
@@ -247,6 +294,7 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
         lambda: Lambda,
     ) -> Result<GpuProblem, GpuError> {
         lambda.check()?;
+        let start = std::time::Instant::now();
         let (samples_y, samples_c, planes) = super::gather::sample_tables_for(kinds, sampling)?;
         let mut ms = Vec::with_capacity(3);
         for (c, name) in CHANNEL_NAMES.iter().enumerate() {
@@ -258,7 +306,7 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
             )?);
         }
         let chunk = self.chunk_texels(planes, sampling)?;
-        scoped(&self.device, "uploading the shared inverses", || {
+        let problem = scoped(&self.device, "uploading the shared inverses", || {
             let mut a = Vec::with_capacity(3);
             let mut k4 = [0u32; 3];
             for (c, m) in ms.iter().enumerate() {
@@ -280,7 +328,9 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
                 ranks: [0, 1, 2].map(|c| self.rank(c)),
                 chunk,
             })
-        })
+        });
+        self.add_time(|t| &mut t.inverse, start);
+        problem
     }
 
     /// [`Reconstructor::prepare`] for a CPU image stack's layout.
@@ -593,10 +643,13 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
                     &last
                 }
             };
+            let start = std::time::Instant::now();
             let flags = self.run_chunk(problem, stack, out, t0)?;
+            self.add_time(|t| &mut t.kernels, start);
             let mut coefs = Vec::with_capacity(3);
             for (c, count) in counts.iter_mut().enumerate() {
                 let (k, stride) = (out.ranks[c], out.stride);
+                let start = std::time::Instant::now();
                 let data = read_buffer::<f32>(
                     &self.device,
                     &self.queue,
@@ -604,9 +657,12 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
                     k * stride,
                 )?;
                 let mut coef = Mat::<f32>::from_fn(k, n, |j, i| data[j * stride + i]);
+                self.add_time(|t| &mut t.readback, start);
+                let start = std::time::Instant::now();
                 let flagged = flagged_texels(&flags, c, t0);
                 *count += self
                     .solve_flagged_channel(stack, sampling, lambda, c, &flagged, &mut coef, t0)?;
+                self.add_time(|t| &mut t.flagged, start);
                 coefs.push(coef);
             }
             sink(
