@@ -15,6 +15,8 @@
 //! smallest singular values of what it has seen. The working rank is the requested
 //! component count plus an oversampling margin, and only the leading `components` are
 //! written. Memory: `O((rows + texels) * k + texels * b)` per channel, f64 throughout.
+//! The source fills the next block while the current one is folded in, the channels side
+//! by side.
 //!
 //! The result is stored the Bonn way: `U` = left singular vectors, `SxV = W diag(s)`.
 
@@ -107,8 +109,8 @@ pub fn cap_components(components: usize, rows: usize, cols: usize) -> (usize, bo
 
 /// Estimated peak host memory (bytes) of compressing `rows` x `cols` per channel with
 /// `channels` channels into `components` (+ oversampling): per channel the working right
-/// factor and its update (`cols x (k + b)` f64, twice), and one block of rows of every
-/// channel (`b x cols` f64).
+/// factor and its update (`cols x (k + b)` f64, twice), and two blocks of rows of every
+/// channel (`b x cols` f64: the one being folded in and the next, filled meanwhile).
 pub fn estimate_memory(params: &CompressParams, rows: usize, cols: usize, channels: usize) -> u64 {
     let k = (params.components + params.oversample) as u64;
     let b = match params.block_rows {
@@ -117,7 +119,7 @@ pub fn estimate_memory(params: &CompressParams, rows: usize, cols: usize, channe
     }
     .min(rows) as u64;
     let cols = cols as u64;
-    channels as u64 * (2 * cols * (k + b) * 8 + b * cols * 8)
+    channels as u64 * (2 * cols * (k + b) * 8 + 2 * b * cols * 8)
 }
 
 /// Rows per step for working rank `k`: a step costs about `texels * (k + b)^2` flops for
@@ -336,19 +338,49 @@ pub fn compress(
     };
     let mut svds: Vec<IncrementalSvd> =
         (0..nch).map(|_| IncrementalSvd::new(cols, k_max)).collect();
+    // Folds a filled block into every channel, the channels side by side (each push's
+    // products are too thin to keep two cores busy on their own).
+    let push = |svds: &mut Vec<IncrementalSvd>,
+                (start, end, blocks): (usize, usize, Vec<Mat<f64>>)| {
+        use rayon::prelude::*;
+        svds.par_iter_mut()
+            .zip(blocks.par_iter())
+            .try_for_each(|(svd, block)| svd.push(block.as_ref(), params.par))
+            .map_err(|_| CompressError::Svd { start, end })?;
+        Ok::<usize, CompressError>(end)
+    };
+    // The source fills block i + 1 (on this thread: sources need not be Send) while block
+    // i is folded in on another.
+    let mut pending: Option<(usize, usize, Vec<Mat<f64>>)> = None;
     let mut start = 0;
-    while start < rows {
-        let end = (start + block_rows).min(rows);
-        let mut blocks: Vec<Mat<f64>> = (0..nch).map(|_| Mat::zeros(end - start, cols)).collect();
-        source
-            .fill(start, end, &mut blocks)
-            .map_err(CompressError::Source)?;
-        for (svd, block) in svds.iter_mut().zip(&blocks) {
-            svd.push(block.as_ref(), params.par)
-                .map_err(|_| CompressError::Svd { start, end })?;
+    loop {
+        let next = (start < rows).then(|| (start, (start + block_rows).min(rows)));
+        if next.is_none() && pending.is_none() {
+            break;
         }
-        start = end;
-        progress(end);
+        let (filled, pushed) = std::thread::scope(|scope| {
+            let pusher = pending.take().map(|p| {
+                let svds = &mut svds;
+                scope.spawn(move || push(svds, p))
+            });
+            let filled = next.map(|(a, b)| {
+                let mut blocks: Vec<Mat<f64>> = (0..nch).map(|_| Mat::zeros(b - a, cols)).collect();
+                source
+                    .fill(a, b, &mut blocks)
+                    .map(|()| (a, b, blocks))
+                    .map_err(CompressError::Source)
+            });
+            let pushed = pusher.map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
+            (filled, pushed)
+        });
+        if let Some(done) = pushed {
+            progress(done?);
+        }
+        if let Some(f) = filled {
+            let f = f?;
+            start = f.1;
+            pending = Some(f);
+        }
     }
     Ok(svds
         .iter()
