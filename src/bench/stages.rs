@@ -315,7 +315,10 @@ pub(super) fn run_stage(
                 let timing = measure(1, cfg.runs, "wall", || {
                     wall(|| {
                         for c in 0..3 {
-                            std::hint::black_box(crate::solve::gather(&stack, &sampling, c, 0, t));
+                            // The CPU reconstruction's own gather (f32, transposed).
+                            std::hint::black_box(crate::solve::gather_transposed(
+                                &stack, &sampling, c, 0, t,
+                            ));
                         }
                         Ok(())
                     })
