@@ -348,28 +348,11 @@ impl Capture {
         let file = image::ExrRows::open(&path)?;
         self.check_dims(&path, file.width, file.height)?;
         let mut planes = file.read(entry.kind.channel_names(), rows)?;
-        let w = self.manifest.width;
         if let Some(m) = &entry.mask {
             let mpath = self.dir.join(m);
             let mfile = image::ExrRows::open(&mpath)?;
             self.check_dims(&mpath, mfile.width, mfile.height)?;
-            let names = mfile.channel_names();
-            if names.len() != 1 {
-                return Err(ImageError::MaskChannels {
-                    path: mpath.display().to_string(),
-                    found: names,
-                }
-                .into());
-            }
-            let mask = mfile.read(&[names[0].as_str()], rows)?.remove(0);
-            if let Some(t) = mask.iter().position(|v| v.is_nan()) {
-                return Err(ImageError::MaskNan {
-                    path: mpath.display().to_string(),
-                    x: t % w.max(1),
-                    y: rows[t / w.max(1)],
-                }
-                .into());
-            }
+            let mask = mfile.read_mask(rows)?;
             for plane in &mut planes {
                 for (v, &m) in plane.iter_mut().zip(&mask) {
                     if m == 0.0 {

@@ -108,30 +108,11 @@ pub fn read_exr_channels(path: &Path, names: &[&str]) -> std::result::Result<Ima
 
 /// Reads a one-channel EXR mask (any channel name).
 pub fn read_exr_mask(path: &Path) -> std::result::Result<Image, ImageError> {
-    let p = path.display().to_string();
-    let image = read_first_layer(path)?;
-    let layer = &image.layer_data;
-    let list = &layer.channel_data.list;
-    if list.len() != 1 {
-        return Err(ImageError::MaskChannels {
-            path: p,
-            found: list.iter().map(|c| c.name.to_string()).collect(),
-        });
-    }
-    let plane: Vec<f32> = list[0].sample_data.values_as_f32().collect();
-    let w = layer.size.width().max(1);
-    if let Some(i) = plane.iter().position(|v| v.is_nan()) {
-        return Err(ImageError::MaskNan {
-            path: p,
-            x: i % w,
-            y: i / w,
-        });
-    }
-    Ok(interleave(
-        layer.size.width(),
-        layer.size.height(),
-        &[plane],
-    ))
+    let file = ExrRows::open(path)?;
+    let (w, h) = (file.width, file.height);
+    let rows: Vec<usize> = (0..h).collect();
+    let plane = file.read_mask(&rows)?;
+    Ok(interleave(w, h, &[plane]))
 }
 
 fn interleave(width: usize, height: usize, planes: &[Vec<f32>]) -> Image {
@@ -305,6 +286,28 @@ impl ExrRows {
             .iter()
             .map(|c| c.name.to_string())
             .collect()
+    }
+
+    /// The listed rows (strictly increasing) of a validity mask, checked as
+    /// [`read_exr_mask`] checks a whole one: exactly one channel (any name) and no NaN.
+    pub fn read_mask(self, rows: &[usize]) -> std::result::Result<Vec<f32>, ImageError> {
+        let names = self.channel_names();
+        let (p, w) = (self.path.display().to_string(), self.width.max(1));
+        if names.len() != 1 {
+            return Err(ImageError::MaskChannels {
+                path: p,
+                found: names,
+            });
+        }
+        let mask = self.read(&[names[0].as_str()], rows)?.remove(0);
+        if let Some(t) = mask.iter().position(|v| v.is_nan()) {
+            return Err(ImageError::MaskNan {
+                path: p,
+                x: t % w,
+                y: rows[t / w],
+            });
+        }
+        Ok(mask)
     }
 
     /// The listed rows (strictly increasing) of the named channels as planes, one per name
