@@ -181,16 +181,9 @@ fn write_u_rows(
 ) -> std::io::Result<u64> {
     const BLOCK: usize = 64;
     let (rows, k) = (u.nrows(), u.ncols());
-    let mut buf = vec![0.0; BLOCK * k];
     for r0 in (0..rows).step_by(BLOCK) {
-        let n = BLOCK.min(rows - r0);
-        for j in 0..k {
-            let col = u.col(j);
-            for i in 0..n {
-                buf[i * k + j] = col[r0 + i];
-            }
-        }
-        super::write::write_scalars(w, scalar, &buf[..n * k])?;
+        let block = crate::layout::row_major_of(u.subrows(r0, BLOCK.min(rows - r0)), |x| x);
+        super::write::write_scalars(w, scalar, &block)?;
     }
     Ok((rows * k * scalar.size() as usize) as u64)
 }
