@@ -671,9 +671,12 @@ pub fn reconstruct_capture_to_file(
             progress,
             // A send fails only when the writer stopped on an error, reported below.
             &mut |t0, chunk| {
-                tx.send((t0, chunk)).map_err(|_| ReconstructError::Tile {
-                    path: out.display().to_string(),
-                    message: "the writer stopped".into(),
+                tx.send((t0, chunk)).map_err(|_| {
+                    crate::output::OutputError::Io {
+                        path: out.display().to_string(),
+                        message: "the writer stopped".into(),
+                    }
+                    .into()
                 })
             },
         );
