@@ -3,8 +3,6 @@
 //! compressor. It lets `btfgpu example` run the whole pipeline (dense BTF -> color model
 //! 11 -> truncated SVD -> DFMF -> decoded images) on a machine with no data.
 
-use faer::Mat;
-
 use crate::color;
 use crate::compress::RowSource;
 use crate::directions::{Direction, DirectionSet};
@@ -130,7 +128,7 @@ impl RowSource for ExampleMaterial {
         &mut self,
         start: usize,
         end: usize,
-        out: &mut [Mat<f64>],
+        out: &mut [faer::MatMut<'_, f64>],
     ) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
         use rayon::prelude::*;
         let nl = self.lights.len();

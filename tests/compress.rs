@@ -16,7 +16,8 @@ fn dense_channels(cap: &Capture) -> Vec<Mat<f64>> {
     let mut src = DenseSource::new(cap, &layout);
     let mut out: Vec<Mat<f64>> = (0..3).map(|_| Mat::zeros(src.rows(), src.cols())).collect();
     let rows = src.rows();
-    src.fill(0, rows, &mut out).unwrap();
+    let mut views: Vec<_> = out.iter_mut().map(|m| m.as_mut()).collect();
+    src.fill(0, rows, &mut views).unwrap();
     out
 }
 

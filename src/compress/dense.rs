@@ -2,7 +2,6 @@
 //! `view * lights + light` order, images loaded in parallel block by block and encoded
 //! into color model 11 on the way.
 
-use faer::Mat;
 use rayon::prelude::*;
 
 use super::RowSource;
@@ -70,7 +69,7 @@ impl RowSource for DenseSource<'_> {
         &mut self,
         start: usize,
         end: usize,
-        out: &mut [Mat<f64>],
+        out: &mut [faer::MatMut<'_, f64>],
     ) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
         let rows: Vec<Vec<[f64; 3]>> = (start..end)
             .into_par_iter()

@@ -15,6 +15,9 @@
 //! smallest singular values of what it has seen. The working rank is the requested
 //! component count plus an oversampling margin, and only the leading `components` are
 //! written. Memory: `O((rows + texels) * k + texels * b)` per channel, f64 throughout.
+//! The right factor is kept beside the next block (transposed) in one working buffer, so a
+//! step is two large products: the Gram matrix of the buffer and the buffer times the
+//! small rotation.
 //! The source fills the next block while the current one is folded in, the channels side
 //! by side.
 //!
@@ -23,7 +26,7 @@
 mod dense;
 pub use dense::{compress_dense, write_dense_from_btf, DenseSource};
 
-use faer::{Mat, MatRef, Par};
+use faer::{Mat, MatMut, MatRef, Par};
 use thiserror::Error;
 
 use crate::formats::dfmf::{Channel, Scalar};
@@ -50,21 +53,23 @@ pub trait RowSource {
     fn cols(&self) -> usize;
     /// Number of channels.
     fn channels(&self) -> usize;
-    /// Fills `out[c]` (`end - start` x cols) with rows `start..end` of channel `c`.
+    /// Fills `out[c]` (`end - start` x cols) with rows `start..end` of channel `c`; every
+    /// entry must be written. The views are the compressor's own working buffers, stored
+    /// row by row (column stride 1), so a row's texels are contiguous.
     fn fill(
         &mut self,
         start: usize,
         end: usize,
-        out: &mut [Mat<f64>],
+        out: &mut [MatMut<'_, f64>],
     ) -> Result<(), Box<dyn std::error::Error + Send + Sync>>;
 }
 
 /// Writes encoded rows (one `[c0, c1, c2]` per texel) into the three channel blocks of
 /// [`RowSource::fill`]: row `i` of the slice becomes row `i` of each block.
-pub fn scatter_rows(rows: &[Vec<[f64; 3]>], out: &mut [Mat<f64>]) {
+pub fn scatter_rows(rows: &[Vec<[f64; 3]>], out: &mut [MatMut<'_, f64>]) {
     for (i, r) in rows.iter().enumerate() {
-        for (t, c) in r.iter().enumerate() {
-            for (k, m) in out.iter_mut().enumerate() {
+        for (k, m) in out.iter_mut().enumerate() {
+            for (t, c) in r.iter().enumerate() {
                 m[(i, t)] = c[k];
             }
         }
@@ -108,9 +113,10 @@ pub fn cap_components(components: usize, rows: usize, cols: usize) -> (usize, bo
 }
 
 /// Estimated peak host memory (bytes) of compressing `rows` x `cols` per channel with
-/// `channels` channels into `components` (+ oversampling): per channel the working right
-/// factor and its update (`cols x (k + b)` f64, twice), and two blocks of rows of every
-/// channel (`b x cols` f64: the one being folded in and the next, filled meanwhile).
+/// `channels` channels into `components` (+ oversampling): per channel two working
+/// buffers of `cols x (k + b)` f64 (the right factor beside a block of rows, one read by
+/// the step and one written by it and by the source), and the left factor and its update
+/// (`rows x k` f64, twice).
 pub fn estimate_memory(params: &CompressParams, rows: usize, cols: usize, channels: usize) -> u64 {
     let k = (params.components + params.oversample) as u64;
     let b = match params.block_rows {
@@ -118,8 +124,8 @@ pub fn estimate_memory(params: &CompressParams, rows: usize, cols: usize, channe
         b => b,
     }
     .min(rows) as u64;
-    let cols = cols as u64;
-    channels as u64 * (2 * cols * (k + b) * 8 + 2 * b * cols * 8)
+    let (rows, cols) = (rows as u64, cols as u64);
+    channels as u64 * (2 * cols * (k + b) * 8 + 2 * rows * k * 8)
 }
 
 /// Rows per step for working rank `k`: a step costs about `texels * (k + b)^2` flops for
@@ -133,21 +139,51 @@ pub fn auto_block_rows(k: usize) -> usize {
 pub const BLOCK_ROWS_MIN: usize = 96;
 
 /// A rank-k factorization of the rows seen so far.
+///
+/// The right factor lives in a working buffer of `texels x (k_max + b_max)` beside the
+/// next block of rows (stored transposed), so one step's products are two large ones:
+/// the Gram matrix of the whole buffer and the buffer times the small rotation. Two such
+/// buffers alternate: a step reads one and writes the new right factor into the other,
+/// whose block columns the source fills meanwhile.
 pub struct IncrementalSvd {
     k_max: usize,
+    b_max: usize,
     u: Mat<f64>,
     s: Vec<f64>,
-    w: Mat<f64>,
+    bufs: [Mat<f64>; 2],
+    /// The buffer holding the right factor (columns `0..k`) and the next block
+    /// (columns `k_max..k_max + b`).
+    cur: usize,
+}
+
+/// One step's view of an [`IncrementalSvd`]: its factors, the buffer it reads and the
+/// right-factor columns of the buffer it writes.
+struct Step<'a> {
+    u: &'a mut Mat<f64>,
+    s: &'a mut Vec<f64>,
+    k_max: usize,
+    m: MatMut<'a, f64>,
+    w_out: MatMut<'a, f64>,
 }
 
 impl IncrementalSvd {
     /// An empty factorization of matrices with `cols` columns, keeping rank `k_max`.
     pub fn new(cols: usize, k_max: usize) -> Self {
+        Self::with_block_rows(cols, k_max, 0)
+    }
+
+    /// As [`IncrementalSvd::new`], with room for blocks of up to `b_max` rows.
+    fn with_block_rows(cols: usize, k_max: usize, b_max: usize) -> Self {
         Self {
             k_max,
+            b_max,
             u: Mat::zeros(0, 0),
             s: Vec::new(),
-            w: Mat::zeros(cols, 0),
+            bufs: [
+                Mat::zeros(cols, k_max + b_max),
+                Mat::zeros(cols, k_max + b_max),
+            ],
+            cur: 0,
         }
     }
 
@@ -156,130 +192,62 @@ impl IncrementalSvd {
         self.u.nrows()
     }
 
+    /// The current right factor `W` (texels x k, orthonormal columns).
+    fn w(&self) -> MatRef<'_, f64> {
+        self.bufs[self.cur].as_ref().subcols(0, self.s.len())
+    }
+
+    /// The next block's place (`b` x texels, stored row by row) in the current buffer.
+    fn block_mut(&mut self, b: usize) -> MatMut<'_, f64> {
+        let k_max = self.k_max;
+        self.bufs[self.cur]
+            .as_mut()
+            .subcols_mut(k_max, b)
+            .transpose_mut()
+    }
+
+    /// Splits into the step that folds the current buffer's block in, and the block place
+    /// of the other buffer (for the next block, `b` rows), which the step does not touch.
+    fn split(&mut self, b: usize) -> (Step<'_>, MatMut<'_, f64>) {
+        let k_max = self.k_max;
+        let [b0, b1] = &mut self.bufs;
+        let (cur, next) = if self.cur == 0 { (b0, b1) } else { (b1, b0) };
+        let (w_out, block) = next.as_mut().split_at_col_mut(k_max);
+        let step = Step {
+            u: &mut self.u,
+            s: &mut self.s,
+            k_max,
+            m: cur.as_mut(),
+            w_out,
+        };
+        (step, block.subcols_mut(0, b).transpose_mut())
+    }
+
     /// Folds in a block of rows (`b` x cols).
-    ///
-    /// `M = [W diag(s) | B^T]` has the same singular values as the stacked rows, and its
-    /// small Gram matrix `G = M^T M = Z Lambda Z^T` gives them without a QR of the tall
-    /// `M`: the new right factor is `M Z Lambda^-1/2` and the new left factor
-    /// `[[U, 0], [0, I]] Z`. `G` is formed from the actual `W`, so any loss of
-    /// orthogonality in `W` does not accumulate from block to block.
     pub fn push(
         &mut self,
         block: MatRef<'_, f64>,
         par: Par,
     ) -> Result<(), faer::linalg::evd::EvdError> {
-        use faer::linalg::matmul::matmul;
-        use faer::Accum;
-        let k = self.s.len();
         let b = block.nrows();
-        let cols = self.w.nrows();
-        assert_eq!(block.ncols(), cols, "block width");
+        assert_eq!(block.ncols(), self.bufs[0].nrows(), "block width");
         if b == 0 {
             return Ok(());
         }
-        let n = k + b;
-        // G = M^T M in blocks, without forming M = [W S | B^T]:
-        // [[S W^T W S, S W^T B^T], [B W S, B B^T]].
-        let bt = block.transpose();
-        let mut g = Mat::<f64>::zeros(n, n);
-        let mut wtw = Mat::<f64>::zeros(k, k);
-        matmul(
-            wtw.as_mut(),
-            Accum::Replace,
-            self.w.transpose(),
-            self.w.as_ref(),
-            1.0,
-            par,
-        );
-        let mut wtb = Mat::<f64>::zeros(k, b);
-        matmul(
-            wtb.as_mut(),
-            Accum::Replace,
-            self.w.transpose(),
-            bt,
-            1.0,
-            par,
-        );
-        let mut bbt = Mat::<f64>::zeros(b, b);
-        faer::linalg::matmul::triangular::matmul(
-            bbt.as_mut(),
-            faer::linalg::matmul::triangular::BlockStructure::TriangularLower,
-            Accum::Replace,
-            block,
-            faer::linalg::matmul::triangular::BlockStructure::Rectangular,
-            bt,
-            faer::linalg::matmul::triangular::BlockStructure::Rectangular,
-            1.0,
-            par,
-        );
-        let s = &self.s;
-        for i in 0..k {
-            for j in 0..k {
-                g[(i, j)] = s[i] * wtw[(i, j)] * s[j];
-            }
-            for j in 0..b {
-                g[(i, k + j)] = s[i] * wtb[(i, j)];
-                g[(k + j, i)] = s[i] * wtb[(i, j)];
-            }
+        if b > self.b_max {
+            // Grow the buffers, keeping the right factor.
+            let mut grown = Self::with_block_rows(self.bufs[0].nrows(), self.k_max, b);
+            grown.bufs[0]
+                .as_mut()
+                .subcols_mut(0, self.s.len())
+                .copy_from(self.w());
+            grown.u = std::mem::replace(&mut self.u, Mat::zeros(0, 0));
+            grown.s = std::mem::take(&mut self.s);
+            *self = grown;
         }
-        for i in 0..b {
-            for j in 0..=i {
-                g[(k + i, k + j)] = bbt[(i, j)];
-                g[(k + j, k + i)] = bbt[(i, j)];
-            }
-        }
-        let evd = g.self_adjoint_eigen(faer::Side::Lower)?;
-        let (z, lambda) = (evd.U(), evd.S().column_vector());
-        // Eigenvalues come in nondecreasing order; take the largest first.
-        let lmax = lambda[n - 1].max(0.0);
-        let mut k_new = n.min(self.k_max);
-        // Directions at rounding level of the Gram matrix carry no data.
-        while k_new > 0 && lambda[n - k_new] <= lmax * 1e-24 {
-            k_new -= 1;
-        }
-        let order: Vec<usize> = (0..k_new).map(|i| n - 1 - i).collect();
-        let sigma: Vec<f64> = order.iter().map(|&i| lambda[i].sqrt()).collect();
-        let zk = Mat::<f64>::from_fn(n, k_new, |r, c| z[(r, order[c])]);
-        // W' = M Z_k Sigma^-1 = W (S Z_top Sigma^-1) + B^T (Z_bot Sigma^-1).
-        let top = Mat::<f64>::from_fn(k, k_new, |r, c| s[r] * zk[(r, c)] / sigma[c]);
-        let bottom = Mat::<f64>::from_fn(b, k_new, |r, c| zk[(k + r, c)] / sigma[c]);
-        let mut w = Mat::<f64>::zeros(cols, k_new);
-        if k > 0 {
-            matmul(
-                w.as_mut(),
-                Accum::Replace,
-                self.w.as_ref(),
-                top.as_ref(),
-                1.0,
-                par,
-            );
-        }
-        matmul(
-            w.as_mut(),
-            if k > 0 { Accum::Add } else { Accum::Replace },
-            bt,
-            bottom.as_ref(),
-            1.0,
-            par,
-        );
-        let rows_old = self.u.nrows();
-        let mut u = Mat::<f64>::zeros(rows_old + b, k_new);
-        if k > 0 {
-            matmul(
-                u.as_mut().subrows_mut(0, rows_old),
-                Accum::Replace,
-                self.u.as_ref(),
-                zk.as_ref().subrows(0, k),
-                1.0,
-                par,
-            );
-        }
-        u.as_mut()
-            .subrows_mut(rows_old, b)
-            .copy_from(zk.as_ref().subrows(k, b));
-        self.u = u;
-        self.w = w;
-        self.s = sigma;
+        self.block_mut(b).copy_from(block);
+        self.split(0).0.fold(b, par)?;
+        self.cur = 1 - self.cur;
         Ok(())
     }
 
@@ -287,7 +255,8 @@ impl IncrementalSvd {
     /// zero components when the data had lower rank.
     pub fn to_channel(&self, c: usize, scalar: Scalar) -> Channel {
         let rows = self.u.nrows();
-        let cols = self.w.nrows();
+        let w = self.w();
+        let cols = w.nrows();
         let k = self.s.len().min(c);
         let mut u = vec![0.0; rows * c];
         let mut sxv = vec![0.0; cols * c];
@@ -296,9 +265,9 @@ impl IncrementalSvd {
                 u[i * c + j] = self.u[(i, j)];
             }
         }
-        for i in 0..cols {
-            for j in 0..k {
-                sxv[i * c + j] = self.w[(i, j)] * self.s[j];
+        for j in 0..k {
+            for (i, x) in w.col(j).iter().enumerate() {
+                sxv[i * c + j] = x * self.s[j];
             }
         }
         let mut sigma = self.s[..k].to_vec();
@@ -315,6 +284,102 @@ impl IncrementalSvd {
     /// Singular values kept so far.
     pub fn singular_values(&self) -> &[f64] {
         &self.s
+    }
+}
+
+impl Step<'_> {
+    /// Folds in the `b` rows stored (transposed) in the read buffer's columns
+    /// `k_max..k_max + b`.
+    ///
+    /// `M = [W diag(s) | B^T]` has the same singular values as the stacked rows, and its
+    /// small Gram matrix `G = M^T M = Z Lambda Z^T` gives them without a QR of the tall
+    /// `M`: the new right factor is `M Z Lambda^-1/2` and the new left factor
+    /// `[[U, 0], [0, I]] Z`. `G` is formed from the actual `W`, so any loss of
+    /// orthogonality in `W` does not accumulate from block to block.
+    fn fold(self, b: usize, par: Par) -> Result<(), faer::linalg::evd::EvdError> {
+        use faer::linalg::matmul::matmul;
+        use faer::linalg::matmul::triangular::{self, BlockStructure};
+        use faer::Accum;
+        let Step {
+            u: u_old,
+            s,
+            k_max,
+            mut m,
+            mut w_out,
+        } = self;
+        let k = s.len();
+        let n = k + b;
+        // The live columns, contiguous: [W | B^T]. A right factor narrower than k_max
+        // (low-rank data) has the block moved next to it.
+        let off = if k == 0 { k_max } else { 0 };
+        if k > 0 && k < k_max {
+            for j in 0..b {
+                let (left, right) = m.as_mut().split_at_col_mut(k_max + j);
+                left.col_mut(k + j).copy_from(right.col(0));
+            }
+        }
+        let f = m.as_ref().subcols(off, n);
+        // G = diag(s, 1) F^T F diag(s, 1), from its lower triangle.
+        let mut g = Mat::<f64>::zeros(n, n);
+        triangular::matmul(
+            g.as_mut(),
+            BlockStructure::TriangularLower,
+            Accum::Replace,
+            f.transpose(),
+            BlockStructure::Rectangular,
+            f,
+            BlockStructure::Rectangular,
+            1.0,
+            par,
+        );
+        let scale = |i: usize| if i < k { s[i] } else { 1.0 };
+        for j in 0..n {
+            for i in j..n {
+                let x = g[(i, j)] * scale(i) * scale(j);
+                g[(i, j)] = x;
+                g[(j, i)] = x;
+            }
+        }
+        let evd = g.self_adjoint_eigen(faer::Side::Lower)?;
+        let (z, lambda) = (evd.U(), evd.S().column_vector());
+        // Eigenvalues come in nondecreasing order; take the largest first.
+        let lmax = lambda[n - 1].max(0.0);
+        let mut k_new = n.min(k_max);
+        // Directions at rounding level of the Gram matrix carry no data.
+        while k_new > 0 && lambda[n - k_new] <= lmax * 1e-24 {
+            k_new -= 1;
+        }
+        let order: Vec<usize> = (0..k_new).map(|i| n - 1 - i).collect();
+        let sigma: Vec<f64> = order.iter().map(|&i| lambda[i].sqrt()).collect();
+        let zk = Mat::<f64>::from_fn(n, k_new, |r, c| z[(r, order[c])]);
+        // W' = M Z_k Sigma^-1 = F (diag(s, 1) Z_k Sigma^-1).
+        let rot = Mat::<f64>::from_fn(n, k_new, |r, c| scale(r) * zk[(r, c)] / sigma[c]);
+        matmul(
+            w_out.as_mut().subcols_mut(0, k_new),
+            Accum::Replace,
+            f,
+            rot.as_ref(),
+            1.0,
+            par,
+        );
+        let rows_old = u_old.nrows();
+        let mut u = Mat::<f64>::zeros(rows_old + b, k_new);
+        if k > 0 {
+            matmul(
+                u.as_mut().subrows_mut(0, rows_old),
+                Accum::Replace,
+                u_old.as_ref(),
+                zk.as_ref().subrows(0, k),
+                1.0,
+                par,
+            );
+        }
+        u.as_mut()
+            .subrows_mut(rows_old, b)
+            .copy_from(zk.as_ref().subrows(k, b));
+        *u_old = u;
+        *s = sigma;
+        Ok(())
     }
 }
 
@@ -335,51 +400,62 @@ pub fn compress(
     let block_rows = match params.block_rows {
         0 => auto_block_rows(k_max),
         b => b,
-    };
-    let mut svds: Vec<IncrementalSvd> =
-        (0..nch).map(|_| IncrementalSvd::new(cols, k_max)).collect();
-    // Folds a filled block into every channel, the channels side by side (each push's
-    // products are too thin to keep two cores busy on their own).
-    let push = |svds: &mut Vec<IncrementalSvd>,
-                (start, end, blocks): (usize, usize, Vec<Mat<f64>>)| {
-        use rayon::prelude::*;
-        svds.par_iter_mut()
-            .zip(blocks.par_iter())
-            .try_for_each(|(svd, block)| svd.push(block.as_ref(), params.par))
-            .map_err(|_| CompressError::Svd { start, end })?;
-        Ok::<usize, CompressError>(end)
-    };
-    // The source fills block i + 1 (on this thread: sources need not be Send) while block
-    // i is folded in on another.
-    let mut pending: Option<(usize, usize, Vec<Mat<f64>>)> = None;
-    let mut start = 0;
+    }
+    .min(rows.max(1));
+    let mut svds: Vec<IncrementalSvd> = (0..nch)
+        .map(|_| IncrementalSvd::with_block_rows(cols, k_max, block_rows))
+        .collect();
+    let block_end = |start: usize| (start + block_rows).min(rows);
+    if rows == 0 {
+        return Ok(svds
+            .iter()
+            .map(|s| s.to_channel(params.components, params.scalar))
+            .collect());
+    }
+    // Block 0 into the current buffers.
+    let first = block_end(0);
+    {
+        let mut views: Vec<MatMut<'_, f64>> = svds.iter_mut().map(|s| s.block_mut(first)).collect();
+        source
+            .fill(0, first, &mut views)
+            .map_err(CompressError::Source)?;
+    }
+    let mut pending = (0, first);
     loop {
-        let next = (start < rows).then(|| (start, (start + block_rows).min(rows)));
-        if next.is_none() && pending.is_none() {
-            break;
-        }
+        let (start, end) = pending;
+        let next = (end < rows).then(|| (end, block_end(end)));
+        let b_next = next.map_or(0, |(a, e)| e - a);
+        // Block i is folded in, the channels side by side (each step's products are too
+        // thin to keep two cores busy on their own), on another thread while the source
+        // fills block i + 1 on this one (sources need not be Send).
+        let (steps, mut views): (Vec<Step<'_>>, Vec<MatMut<'_, f64>>) =
+            svds.iter_mut().map(|s| s.split(b_next)).unzip();
         let (filled, pushed) = std::thread::scope(|scope| {
-            let pusher = pending.take().map(|p| {
-                let svds = &mut svds;
-                scope.spawn(move || push(svds, p))
+            let pusher = scope.spawn(move || {
+                use rayon::prelude::*;
+                steps
+                    .into_par_iter()
+                    .try_for_each(|step| step.fold(end - start, params.par))
+                    .map_err(|_| CompressError::Svd { start, end })
             });
-            let filled = next.map(|(a, b)| {
-                let mut blocks: Vec<Mat<f64>> = (0..nch).map(|_| Mat::zeros(b - a, cols)).collect();
-                source
-                    .fill(a, b, &mut blocks)
-                    .map(|()| (a, b, blocks))
-                    .map_err(CompressError::Source)
-            });
-            let pushed = pusher.map(|h| h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
+            let filled =
+                next.map(|(a, e)| source.fill(a, e, &mut views).map_err(CompressError::Source));
+            let pushed = pusher
+                .join()
+                .unwrap_or_else(|p| std::panic::resume_unwind(p));
             (filled, pushed)
         });
-        if let Some(done) = pushed {
-            progress(done?);
+        pushed?;
+        for s in &mut svds {
+            s.cur = 1 - s.cur;
         }
-        if let Some(f) = filled {
-            let f = f?;
-            start = f.1;
-            pending = Some(f);
+        progress(end);
+        match (next, filled) {
+            (Some(n), Some(f)) => {
+                f?;
+                pending = n;
+            }
+            _ => break,
         }
     }
     Ok(svds
@@ -418,5 +494,83 @@ mod tests {
             }
         }
         assert!(err < 1e-12, "{err}");
+    }
+
+    /// A source serving the rows of a matrix, several channels.
+    struct MatSource(Vec<Mat<f64>>);
+
+    impl RowSource for MatSource {
+        fn rows(&self) -> usize {
+            self.0[0].nrows()
+        }
+        fn cols(&self) -> usize {
+            self.0[0].ncols()
+        }
+        fn channels(&self) -> usize {
+            self.0.len()
+        }
+        fn fill(
+            &mut self,
+            start: usize,
+            end: usize,
+            out: &mut [MatMut<'_, f64>],
+        ) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
+            for (m, o) in self.0.iter().zip(out.iter_mut()) {
+                o.copy_from(m.as_ref().subrows(start, end - start));
+            }
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn compress_matches_the_dense_svd_over_uneven_blocks_and_ranks() {
+        // Channel 0 has rank 5 (below the working rank 4 + 3 = 7: the step that moves the
+        // block next to a narrow right factor), channel 1 full rank with a fast-decaying
+        // spectrum; 101 rows in blocks of 12 leave a last block of 5.
+        let full = {
+            let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+            let a = Mat::from_fn(101, 60, |_, _| rng.random::<f64>() - 0.5);
+            let svd = a.thin_svd().unwrap();
+            let s = Mat::from_fn(
+                60,
+                60,
+                |i, j| if i == j { 0.3f64.powi(i as i32) } else { 0.0 },
+            );
+            svd.U() * &s * svd.V().transpose()
+        };
+        let mut src = MatSource(vec![random_low_rank(101, 60, 5, 3), full]);
+        let params = CompressParams {
+            components: 4,
+            oversample: 3,
+            block_rows: 12,
+            scalar: Scalar::F64,
+            par: Par::Seq,
+        };
+        let mut seen = Vec::new();
+        let channels = compress(&mut src, &params, &mut |d| seen.push(d)).unwrap();
+        assert_eq!(seen.last(), Some(&101));
+        assert_eq!(seen.len(), 9);
+        for (ch, a) in channels.iter().zip(&src.0) {
+            let exact = a.thin_svd().unwrap();
+            let s = exact.S().column_vector();
+            for j in 0..4 {
+                let rel = (ch.sigma[j] - s[j]).abs() / s[0];
+                assert!(rel < 1e-9, "sigma {j}: {} vs {} ({rel})", ch.sigma[j], s[j]);
+            }
+            // The rank-4 reconstruction is as good as the truncated SVD's.
+            let mut err: f64 = 0.0;
+            let mut best: f64 = 0.0;
+            for i in 0..101 {
+                for t in 0..60 {
+                    let mut trunc = 0.0;
+                    for j in 0..4 {
+                        trunc += exact.U()[(i, j)] * s[j] * exact.V()[(t, j)];
+                    }
+                    err = err.max((ch.value(i, t) - a[(i, t)]).abs());
+                    best = best.max((trunc - a[(i, t)]).abs());
+                }
+            }
+            assert!(err <= best * (1.0 + 1e-6) + 1e-12, "{err} vs {best}");
+        }
     }
 }

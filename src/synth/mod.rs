@@ -11,7 +11,7 @@ pub mod simulate;
 
 pub use material::{Class, Material, MaterialSpec, Params};
 
-use faer::Mat;
+use faer::MatMut;
 
 use crate::compress::{compress, CompressError, CompressParams, RowSource};
 use crate::directions::DirectionSet;
@@ -57,7 +57,7 @@ impl RowSource for SynthSource<'_> {
         &mut self,
         start: usize,
         end: usize,
-        out: &mut [Mat<f64>],
+        out: &mut [MatMut<'_, f64>],
     ) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
         use rayon::prelude::*;
         let nl = self.lights.len();
@@ -73,7 +73,7 @@ impl RowSource for SynthSource<'_> {
             let (_, vs) = self.cached.as_ref().expect("cached view");
             let (material, lights) = (self.material, self.lights);
             // Parallel over texel ranges; each range renders all lights of the view and
-            // writes its own columns of the three (column-major) blocks.
+            // writes its own columns of the three blocks (stored row by row).
             let [o0, o1, o2] = out else {
                 return Err("the synthetic source has three channels".into());
             };
