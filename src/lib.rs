@@ -102,6 +102,7 @@ pub mod reconstruct;
 pub mod render;
 pub mod solve;
 pub mod synth;
+pub mod vmath;
 pub mod ward;
 
 /// Peak resident memory of this process in bytes (Linux `VmHWM`), if known.

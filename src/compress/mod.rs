@@ -246,7 +246,7 @@ impl IncrementalSvd {
             *self = grown;
         }
         self.block_mut(b).copy_from(block);
-        self.split(0).0.fold(b, par)?;
+        fold_all(vec![self.split(0).0], b, par)?;
         self.cur = 1 - self.cur;
         Ok(())
     }
@@ -287,51 +287,44 @@ impl IncrementalSvd {
     }
 }
 
+/// Texels per task of a step's products: each product runs on one thread over a range of
+/// texels, and all ranges of all channels run side by side, so both cores stay busy
+/// (three channels alone do not share two cores evenly, and splitting each product
+/// across threads costs more than it gains at these thin shapes).
+const TEXEL_TASK: usize = 4096;
+
+/// What a step's eigendecomposition decided for one channel.
+struct Rotation {
+    /// The new singular values (their count is the new rank).
+    sigma: Vec<f64>,
+    /// The leading eigenvectors of the Gram matrix (`(k + b) x k_new`).
+    zk: Mat<f64>,
+    /// `diag(s, 1) Z_k Sigma^-1`: the buffer times this is the new right factor.
+    rot: Mat<f64>,
+}
+
 impl Step<'_> {
-    /// Folds in the `b` rows stored (transposed) in the read buffer's columns
-    /// `k_max..k_max + b`.
-    ///
-    /// `M = [W diag(s) | B^T]` has the same singular values as the stacked rows, and its
-    /// small Gram matrix `G = M^T M = Z Lambda Z^T` gives them without a QR of the tall
-    /// `M`: the new right factor is `M Z Lambda^-1/2` and the new left factor
-    /// `[[U, 0], [0, I]] Z`. `G` is formed from the actual `W`, so any loss of
-    /// orthogonality in `W` does not accumulate from block to block.
-    fn fold(self, b: usize, par: Par) -> Result<(), faer::linalg::evd::EvdError> {
-        use faer::linalg::matmul::matmul;
-        use faer::linalg::matmul::triangular::{self, BlockStructure};
-        use faer::Accum;
-        let Step {
-            u: u_old,
-            s,
-            k_max,
-            mut m,
-            mut w_out,
-        } = self;
-        let k = s.len();
-        let n = k + b;
-        // The live columns, contiguous: [W | B^T]. A right factor narrower than k_max
-        // (low-rank data) has the block moved next to it.
-        let off = if k == 0 { k_max } else { 0 };
-        if k > 0 && k < k_max {
+    /// Makes the live columns `[W | B^T]` contiguous and returns their first column: a
+    /// right factor narrower than `k_max` (low-rank data) has the block moved next to it.
+    fn live(&mut self, b: usize) -> usize {
+        let (k, k_max) = (self.s.len(), self.k_max);
+        if k == 0 {
+            return k_max;
+        }
+        if k < k_max {
             for j in 0..b {
-                let (left, right) = m.as_mut().split_at_col_mut(k_max + j);
+                let (left, right) = self.m.as_mut().split_at_col_mut(k_max + j);
                 left.col_mut(k + j).copy_from(right.col(0));
             }
         }
-        let f = m.as_ref().subcols(off, n);
-        // G = diag(s, 1) F^T F diag(s, 1), from its lower triangle.
-        let mut g = Mat::<f64>::zeros(n, n);
-        triangular::matmul(
-            g.as_mut(),
-            BlockStructure::TriangularLower,
-            Accum::Replace,
-            f.transpose(),
-            BlockStructure::Rectangular,
-            f,
-            BlockStructure::Rectangular,
-            1.0,
-            par,
-        );
+        0
+    }
+
+    /// The new rank, singular values and rotation from the Gram matrix `F^T F` of the
+    /// live columns: `G = diag(s, 1) F^T F diag(s, 1) = Z Lambda Z^T`.
+    fn rotation(&self, mut g: Mat<f64>) -> Result<Rotation, faer::linalg::evd::EvdError> {
+        let (s, k_max) = (&*self.s, self.k_max);
+        let (k, n) = (s.len(), g.nrows());
         let scale = |i: usize| if i < k { s[i] } else { 1.0 };
         for j in 0..n {
             for i in j..n {
@@ -354,33 +347,141 @@ impl Step<'_> {
         let zk = Mat::<f64>::from_fn(n, k_new, |r, c| z[(r, order[c])]);
         // W' = M Z_k Sigma^-1 = F (diag(s, 1) Z_k Sigma^-1).
         let rot = Mat::<f64>::from_fn(n, k_new, |r, c| scale(r) * zk[(r, c)] / sigma[c]);
-        matmul(
-            w_out.as_mut().subcols_mut(0, k_new),
-            Accum::Replace,
-            f,
-            rot.as_ref(),
-            1.0,
-            par,
-        );
-        let rows_old = u_old.nrows();
+        Ok(Rotation { sigma, zk, rot })
+    }
+
+    /// The left factor `[[U, 0], [0, I]] Z_k` and the new singular values.
+    fn finish(self, b: usize, r: Rotation) {
+        use faer::linalg::matmul::matmul;
+        let k = self.s.len();
+        let k_new = r.sigma.len();
+        let rows_old = self.u.nrows();
         let mut u = Mat::<f64>::zeros(rows_old + b, k_new);
         if k > 0 {
             matmul(
                 u.as_mut().subrows_mut(0, rows_old),
-                Accum::Replace,
-                u_old.as_ref(),
-                zk.as_ref().subrows(0, k),
+                faer::Accum::Replace,
+                self.u.as_ref(),
+                r.zk.as_ref().subrows(0, k),
                 1.0,
-                par,
+                Par::Seq,
             );
         }
         u.as_mut()
             .subrows_mut(rows_old, b)
-            .copy_from(zk.as_ref().subrows(k, b));
-        *u_old = u;
-        *s = sigma;
-        Ok(())
+            .copy_from(r.zk.as_ref().subrows(k, b));
+        *self.u = u;
+        *self.s = r.sigma;
     }
+}
+
+/// Folds the `b` rows stored (transposed) in each step's read buffer, columns
+/// `k_max..k_max + b`, into that step's channel; all channels together.
+///
+/// `M = [W diag(s) | B^T]` has the same singular values as the stacked rows, and its
+/// small Gram matrix `G = M^T M = Z Lambda Z^T` gives them without a QR of the tall `M`:
+/// the new right factor is `M Z Lambda^-1/2` and the new left factor `[[U, 0], [0, I]] Z`.
+/// `G` is formed from the actual `W`, so any loss of orthogonality in `W` does not
+/// accumulate from block to block. The two large products (the Gram matrix of the live
+/// buffer columns and the buffer times the rotation) run in texel ranges
+/// ([`TEXEL_TASK`]), in parallel unless `par` is sequential.
+fn fold_all(
+    mut steps: Vec<Step<'_>>,
+    b: usize,
+    par: Par,
+) -> Result<(), faer::linalg::evd::EvdError> {
+    use faer::linalg::matmul::matmul;
+    use faer::linalg::matmul::triangular::{self, BlockStructure};
+    use faer::Accum;
+    use rayon::prelude::*;
+    let seq = matches!(par, Par::Seq);
+    let offs: Vec<usize> = steps.iter_mut().map(|s| s.live(b)).collect();
+    let cols = steps.first().map_or(0, |s| s.m.nrows());
+    let ranges: Vec<(usize, usize)> = (0..cols.div_ceil(TEXEL_TASK))
+        .map(|i| (i * TEXEL_TASK, TEXEL_TASK.min(cols - i * TEXEL_TASK)))
+        .collect();
+    let live = |c: usize| {
+        let st = &steps[c];
+        st.m.as_ref().subcols(offs[c], st.s.len() + b)
+    };
+    // The Gram matrices' lower triangles, one partial sum per (channel, texel range).
+    let tasks: Vec<(usize, usize, usize)> = (0..steps.len())
+        .flat_map(|c| ranges.iter().map(move |&(a, l)| (c, a, l)))
+        .collect();
+    let partial = |&(c, a, l): &(usize, usize, usize)| {
+        let f = live(c).subrows(a, l);
+        let mut g = Mat::<f64>::zeros(f.ncols(), f.ncols());
+        triangular::matmul(
+            g.as_mut(),
+            BlockStructure::TriangularLower,
+            Accum::Replace,
+            f.transpose(),
+            BlockStructure::Rectangular,
+            f,
+            BlockStructure::Rectangular,
+            1.0,
+            Par::Seq,
+        );
+        (c, g)
+    };
+    let partials: Vec<(usize, Mat<f64>)> = if seq {
+        tasks.iter().map(partial).collect()
+    } else {
+        tasks.par_iter().map(partial).collect()
+    };
+    let mut grams: Vec<Mat<f64>> = steps
+        .iter()
+        .map(|s| Mat::zeros(s.s.len() + b, s.s.len() + b))
+        .collect();
+    for (c, g) in partials {
+        grams[c] += g;
+    }
+    let rots: Vec<Rotation> = if seq {
+        steps
+            .iter()
+            .zip(grams)
+            .map(|(s, g)| s.rotation(g))
+            .collect::<Result<_, _>>()?
+    } else {
+        steps
+            .par_iter()
+            .zip(grams)
+            .map(|(s, g)| s.rotation(g))
+            .collect::<Result<_, _>>()?
+    };
+    // The new right factors, in the same texel ranges.
+    let mut updates = Vec::new();
+    for ((st, r), &off) in steps.iter_mut().zip(&rots).zip(&offs) {
+        let n = st.s.len() + b;
+        let Step { m, w_out, .. } = st;
+        let f = m.as_ref().subcols(off, n);
+        let mut rest = w_out.as_mut().subcols_mut(0, r.sigma.len());
+        for &(a, l) in &ranges {
+            let (head, tail) = rest.split_at_row_mut(l);
+            updates.push((f.subrows(a, l), head, r.rot.as_ref()));
+            rest = tail;
+        }
+    }
+    let update = |(f, w, rot): (MatRef<'_, f64>, MatMut<'_, f64>, MatRef<'_, f64>)| {
+        matmul(w, Accum::Replace, f, rot, 1.0, Par::Seq)
+    };
+    if seq {
+        updates.into_iter().for_each(update);
+    } else {
+        updates.into_par_iter().for_each(update);
+    }
+    if seq {
+        steps
+            .into_iter()
+            .zip(rots)
+            .for_each(|(s, r)| s.finish(b, r));
+    } else {
+        steps
+            .into_par_iter()
+            .zip(rots)
+            .for_each(|(s, r)| s.finish(b, r));
+    }
+    Ok(())
 }
 
 /// Compresses every channel of a row source; `progress(rows_done)` is called after each
@@ -432,10 +533,7 @@ pub fn compress(
             svds.iter_mut().map(|s| s.split(b_next)).unzip();
         let (filled, pushed) = std::thread::scope(|scope| {
             let pusher = scope.spawn(move || {
-                use rayon::prelude::*;
-                steps
-                    .into_par_iter()
-                    .try_for_each(|step| step.fold(end - start, params.par))
+                fold_all(steps, end - start, params.par)
                     .map_err(|_| CompressError::Svd { start, end })
             });
             let filled =

@@ -262,10 +262,82 @@ impl LightHorizon {
     }
 }
 
-/// What one view sees at each texel: the hit point's interpolated maps.
+/// What one view sees at each texel: the hit point's interpolated maps, and the terms of
+/// the shading that do not depend on the light, one array per term (for
+/// [`Material::shade_encoded`]).
 pub struct ViewSamples {
     view: DVec3,
     samples: Vec<(TexelMaps, [f32; HORIZON_AZIMUTHS])>,
+    terms: ViewTerms,
+}
+
+/// The light-independent shading terms of one view, structure of arrays.
+struct ViewTerms {
+    /// The normal's components.
+    n: [Vec<f64>; 3],
+    /// The normal times the view.
+    nv: Vec<f64>,
+    /// Y, U and V of the diffuse albedo over pi.
+    diffuse: [Vec<f64>; 3],
+    /// Y, U and V of the inter-reflection per unit light cosine (0 for a flat material).
+    ir: [Vec<f64>; 3],
+    /// Specular strength over `pi alpha^2`.
+    spec: Vec<f64>,
+    /// `-1 / alpha^2`.
+    neg_inv_a2: Vec<f64>,
+    /// Horizon tangents, azimuth-major: `horizon[a][t]`.
+    horizon: Vec<Vec<f32>>,
+}
+
+impl ViewTerms {
+    fn new(
+        view: DVec3,
+        samples: &[(TexelMaps, [f32; HORIZON_AZIMUTHS])],
+        k_ir: f64,
+        flat: bool,
+    ) -> Self {
+        let col =
+            |f: &dyn Fn(&TexelMaps) -> f64| samples.iter().map(|(m, _)| f(m)).collect::<Vec<f64>>();
+        let yuv = |f: &dyn Fn(&TexelMaps) -> [f64; 3]| {
+            let v: Vec<[f64; 3]> = samples
+                .iter()
+                .map(|(m, _)| crate::color::rgb_to_yuv(f(m)))
+                .collect();
+            [0, 1, 2].map(|c| v.iter().map(|x| x[c]).collect::<Vec<f64>>())
+        };
+        Self {
+            n: [
+                col(&|m| m.normal.x),
+                col(&|m| m.normal.y),
+                col(&|m| m.normal.z),
+            ],
+            nv: col(&|m| m.normal.dot(view)),
+            diffuse: yuv(&|m| m.albedo.map(|a| a / std::f64::consts::PI)),
+            ir: yuv(&|m| {
+                if flat {
+                    [0.0; 3]
+                } else {
+                    m.albedo.map(|a| k_ir * a * a * m.occlusion)
+                }
+            }),
+            spec: col(&|m| m.specular / (std::f64::consts::PI * m.alpha * m.alpha)),
+            neg_inv_a2: col(&|m| -1.0 / (m.alpha * m.alpha)),
+            horizon: (0..HORIZON_AZIMUTHS)
+                .map(|a| samples.iter().map(|(_, h)| h[a]).collect())
+                .collect(),
+        }
+    }
+}
+
+/// Per light: the values [`shade_encoded_slice`] needs.
+struct LightTerms {
+    l: DVec3,
+    /// `|l + v|^2`.
+    hh: f64,
+    /// The light's cosine with the sample plane, at least 0.
+    lz: f64,
+    floor: f64,
+    horizon: LightHorizon,
 }
 
 fn wrap(i: i64, n: usize) -> usize {
@@ -561,8 +633,18 @@ impl Material {
                 let (px, py, _) = at(hit);
                 self.bilinear(px, py)
             })
-            .collect();
-        ViewSamples { view, samples }
+            .collect::<Vec<_>>();
+        let terms = ViewTerms::new(
+            view,
+            &samples,
+            self.spec.params.interreflection,
+            self.spec.flat,
+        );
+        ViewSamples {
+            view,
+            samples,
+            terms,
+        }
     }
 
     /// Linear RGB (times the light's cosine) of every texel for a view and a light, in
@@ -588,6 +670,29 @@ impl Material {
     /// parallelise over texel ranges).
     pub fn shade_texels(&self, vs: &ViewSamples, t0: usize, light: DVec3, out: &mut [[f64; 3]]) {
         self.shade_slice(vs.view, &vs.samples[t0..t0 + out.len()], light, out);
+    }
+
+    /// The color model 11 channels (as [`crate::color::encode`] of [`Material::shade`]) of
+    /// texels `t0..t0 + n` for a view and a light, into `out[c][..n]`, on one thread:
+    /// the same model, from the view's precomputed terms, in loops that vectorize (the
+    /// branch-free [`crate::vmath`] `exp` and `ln`, AVX2 where the CPU has it).
+    pub fn shade_encoded(&self, vs: &ViewSamples, t0: usize, light: DVec3, out: [&mut [f64]; 3]) {
+        let h = light + vs.view;
+        let lz = light.z.max(0.0);
+        let lt = LightTerms {
+            l: light,
+            hh: h.length_squared(),
+            lz,
+            floor: FLOOR * lz.max(0.05),
+            horizon: LightHorizon::new(light, self.spec.flat),
+        };
+        #[cfg(target_arch = "x86_64")]
+        if crate::vmath::avx2_fma() {
+            // SAFETY: the CPU has AVX2 and FMA (checked just above).
+            unsafe { shade_encoded_wide(&vs.terms, t0, &lt, out) };
+            return;
+        }
+        shade_encoded_slice(&vs.terms, t0, &lt, out);
     }
 
     fn shade_slice(
@@ -621,5 +726,129 @@ impl Material {
                 *oc = (d + spec) * direct + ir + FLOOR * lz.max(0.05);
             }
         });
+    }
+}
+
+/// [`shade_encoded_slice`] compiled for AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn shade_encoded_wide(terms: &ViewTerms, t0: usize, lt: &LightTerms, out: [&mut [f64]; 3]) {
+    shade_encoded_slice(terms, t0, lt, out)
+}
+
+/// The body of [`Material::shade_encoded`]: [`Material::shade`]'s model rewritten in the
+/// (Y, U, V) basis, which is linear, so the gray terms (specular, floor) only touch Y.
+#[inline(always)]
+fn shade_encoded_slice(terms: &ViewTerms, t0: usize, lt: &LightTerms, out: [&mut [f64]; 3]) {
+    let [o0, o1, o2] = out;
+    let n = o0.len();
+    let r = t0..t0 + n;
+    let (nx, ny, nz) = (
+        &terms.n[0][r.clone()],
+        &terms.n[1][r.clone()],
+        &terms.n[2][r.clone()],
+    );
+    let nv = &terms.nv[r.clone()];
+    let (dy, du, dv) = (
+        &terms.diffuse[0][r.clone()],
+        &terms.diffuse[1][r.clone()],
+        &terms.diffuse[2][r.clone()],
+    );
+    let (iy, iu, iv) = (
+        &terms.ir[0][r.clone()],
+        &terms.ir[1][r.clone()],
+        &terms.ir[2][r.clone()],
+    );
+    let spec = &terms.spec[r.clone()];
+    let nia2 = &terms.neg_inv_a2[r.clone()];
+    let lh = &lt.horizon;
+    let (h0, h1) = (&terms.horizon[lh.a0][r.clone()], &terms.horizon[lh.a1][r]);
+    let (o1, o2) = (&mut o1[..n], &mut o2[..n]);
+    let (l, hh, lz, floor) = (lt.l, lt.hh, lt.lz, lt.floor);
+    let (tan_e, fa, open) = (lh.tan_elev, lh.fa, lh.tan_elev.is_infinite());
+    const Y_MIN: f64 = crate::color::Y_MIN;
+    const EPS: f64 = crate::color::EPS;
+    for t in 0..n {
+        let nl = nx[t] * l.x + ny[t] * l.y + nz[t] * l.z;
+        let lit = nl > 0.0 && nv[t] > 0.0;
+        let hn = nl + nv[t];
+        let hn2 = hn * hn;
+        let tan2 = (hh - hn2).max(0.0) / hn2;
+        let e = crate::vmath::exp(tan2 * nia2[t]);
+        let s = if lit {
+            spec[t] * hh / (hn2 * hn2) * e
+        } else {
+            0.0
+        };
+        let vis = if open {
+            1.0
+        } else {
+            let hz = h0[t] as f64 * (1.0 - fa) + h1[t] as f64 * fa;
+            let d = (tan_e - hz) / (1.0 + tan_e * hz);
+            ((d / 0.05) * 0.5 + 0.5).clamp(0.0, 1.0)
+        };
+        let direct = vis * nl.max(0.0);
+        let y = (dy[t] + s) * direct + iy[t] * lz + floor;
+        let u = du[t] * direct + iu[t] * lz;
+        let v = dv[t] * direct + iv[t] * lz;
+        let ok = y > Y_MIN;
+        o0[t] = crate::vmath::ln(if ok { y + EPS } else { Y_MIN + EPS });
+        o1[t] = if ok { (u - EPS) / y } else { 0.0 };
+        o2[t] = if ok { (v - EPS) / y } else { 0.0 };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::directions::Direction;
+
+    /// The fast encoded path equals `color::encode` of the plain shading, for both classes,
+    /// a flat material, grazing and below-horizon lights, the zenith (never shadowed) and
+    /// texel ranges that are not whole chunks.
+    #[test]
+    fn encoded_shading_matches_encode_of_shade() {
+        for (class, flat) in [
+            (Class::Leather, false),
+            (Class::Fabric, false),
+            (Class::Leather, true),
+        ] {
+            let mut spec = MaterialSpec::draw(class, 23, 17, 5);
+            spec.flat = flat;
+            let m = Material::new(spec);
+            let texels = 23 * 17;
+            for (vz, va) in [(0.0, 0.0), (45.0, 30.0), (80.0, 200.0)] {
+                let vs = m.view_samples(Direction::from_degrees(vz, va).to_vec());
+                for (lz, la) in [
+                    (0.0, 0.0),
+                    (30.0, 100.0),
+                    (75.0, 20.0),
+                    (89.0, 300.0),
+                    (95.0, 10.0),
+                ] {
+                    let l = Direction::from_degrees(lz, la).to_vec();
+                    let mut rgb = vec![[0.0; 3]; texels];
+                    m.shade(&vs, l, &mut rgb);
+                    for (t0, n) in [(0, texels), (5, 100), (texels - 3, 3)] {
+                        let mut out = [vec![f64::NAN; n], vec![f64::NAN; n], vec![f64::NAN; n]];
+                        let [a, b, c] = &mut out;
+                        m.shade_encoded(&vs, t0, l, [a, b, c]);
+                        for j in 0..n {
+                            let e = crate::color::encode(rgb[t0 + j]).unwrap();
+                            for ch in 0..3 {
+                                let d = (out[ch][j] - e[ch]).abs() / e[ch].abs().max(1.0);
+                                assert!(
+                                    d < 1e-11,
+                                    "{class:?} flat {flat} view {vz},{va} light {lz},{la} texel {} channel {ch}: {} vs {}",
+                                    t0 + j,
+                                    out[ch][j],
+                                    e[ch]
+                                );
+                            }
+                        }
+                    }
+                }
+            }
+        }
     }
 }

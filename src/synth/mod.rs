@@ -84,15 +84,25 @@ impl RowSource for SynthSource<'_> {
                 .enumerate()
                 .for_each(|(ci, ((mut c0, mut c1), mut c2))| {
                     let t0 = ci * TEXEL_CHUNK;
-                    let mut rgb = vec![[0.0; 3]; c0.ncols()];
+                    let n = c0.ncols();
+                    let mut enc = [vec![0.0; n], vec![0.0; n], vec![0.0; n]];
                     for r in row..group_end {
-                        material.shade_texels(vs, t0, lights.get(r % nl).to_vec(), &mut rgb);
+                        let [e0, e1, e2] = &mut enc;
+                        material.shade_encoded(vs, t0, lights.get(r % nl).to_vec(), [e0, e1, e2]);
                         let i = r - start;
-                        for (j, c) in rgb.iter().enumerate() {
-                            let e = crate::color::encode(*c).expect("rendered values are finite");
-                            c0[(i, j)] = e[0];
-                            c1[(i, j)] = e[1];
-                            c2[(i, j)] = e[2];
+                        for (mut dst, src) in [c0.as_mut(), c1.as_mut(), c2.as_mut()]
+                            .into_iter()
+                            .zip(&enc)
+                        {
+                            match dst.as_mut().row_mut(i).try_as_row_major_mut() {
+                                Some(d) => d.as_slice_mut().copy_from_slice(src),
+                                None => {
+                                    let mut d = dst.row_mut(i);
+                                    for (j, x) in src.iter().enumerate() {
+                                        d[j] = *x;
+                                    }
+                                }
+                            }
                         }
                     }
                 });
