@@ -24,13 +24,30 @@ const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
 /// from its exponent bits.
 #[inline(always)]
 pub fn exp(x: f64) -> f64 {
+    exp_with::<false>(x)
+}
+
+/// `a * b + c`, as one fused operation when `FMA` (for callers compiled with the FMA
+/// feature; elsewhere `mul_add` is a slow library call).
+#[inline(always)]
+fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
+    if FMA {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
+/// [`exp`], with fused multiply-adds when `FMA` (same bound).
+#[inline(always)]
+pub fn exp_with<const FMA: bool>(x: f64) -> f64 {
     const LOG2E: f64 = std::f64::consts::LOG2_E;
     // Not clamp: f64::max returns the other operand for NaN, and this must not branch.
     #[allow(clippy::manual_clamp)]
     let x = x.max(-708.0).min(709.0);
-    let t = x * LOG2E + SHIFT;
+    let t = madd::<FMA>(x, LOG2E, SHIFT);
     let k = t - SHIFT;
-    let r = (x - k * LN2_HI) - k * LN2_LO;
+    let r = madd::<FMA>(-k, LN2_LO, madd::<FMA>(-k, LN2_HI, x));
     // 1/i!, i = 13 down to 0.
     const C: [f64; 14] = [
         1.0 / 6_227_020_800.0,
@@ -50,7 +67,7 @@ pub fn exp(x: f64) -> f64 {
     ];
     let mut p = C[0];
     for c in &C[1..] {
-        p = p * r + c;
+        p = madd::<FMA>(p, r, *c);
     }
     // k as a two's complement integer in the low bits of t; 2^k from its biased exponent.
     let ki = t.to_bits().wrapping_sub(SHIFT.to_bits());
@@ -64,6 +81,12 @@ pub fn exp(x: f64) -> f64 {
 /// degree 14 in `s`).
 #[inline(always)]
 pub fn ln(x: f64) -> f64 {
+    ln_with::<false>(x)
+}
+
+/// [`ln`], with fused multiply-adds when `FMA` (same bound).
+#[inline(always)]
+pub fn ln_with<const FMA: bool>(x: f64) -> f64 {
     // As printed in e_log.c (more digits than an f64 holds).
     #[allow(clippy::excessive_precision)]
     const LG: [f64; 7] = [
@@ -86,8 +109,12 @@ pub fn ln(x: f64) -> f64 {
     let s = f / (2.0 + f);
     let z = s * s;
     let w = z * z;
-    let t1 = w * (LG[1] + w * (LG[3] + w * LG[5]));
-    let t2 = z * (LG[0] + w * (LG[2] + w * (LG[4] + w * LG[6])));
+    let t1 = w * madd::<FMA>(w, madd::<FMA>(w, LG[5], LG[3]), LG[1]);
+    let t2 = z * madd::<FMA>(
+        w,
+        madd::<FMA>(w, madd::<FMA>(w, LG[6], LG[4]), LG[2]),
+        LG[0],
+    );
     let r = t2 + t1;
     let hfsq = 0.5 * f * f;
     e * LN2_HI - ((hfsq - (s * (hfsq + r) + e * LN2_LO)) - f)
@@ -112,6 +139,17 @@ mod tests {
 
     #[test]
     fn exp_is_within_two_ulp_over_its_range() {
+        exp_bound(exp);
+        exp_bound(exp_with::<true>);
+    }
+
+    #[test]
+    fn ln_is_within_two_ulp_over_normal_numbers() {
+        ln_bound(ln);
+        ln_bound(ln_with::<true>);
+    }
+
+    fn exp_bound(exp: fn(f64) -> f64) {
         let mut worst: f64 = 0.0;
         for i in 0..=200_000 {
             let x = -708.0 + 1417.0 * i as f64 / 200_000.0;
@@ -129,8 +167,7 @@ mod tests {
         assert!(exp(1e300).is_finite());
     }
 
-    #[test]
-    fn ln_is_within_two_ulp_over_normal_numbers() {
+    fn ln_bound(ln: fn(f64) -> f64) {
         let mut worst: f64 = 0.0;
         let mut x = f64::MIN_POSITIVE;
         while x < 1e300 {

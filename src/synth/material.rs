@@ -666,33 +666,30 @@ impl Material {
             .collect()
     }
 
-    /// [`Material::shade`] for texels `t0..t0 + out.len()` on one thread (callers
-    /// parallelise over texel ranges).
-    pub fn shade_texels(&self, vs: &ViewSamples, t0: usize, light: DVec3, out: &mut [[f64; 3]]) {
-        self.shade_slice(vs.view, &vs.samples[t0..t0 + out.len()], light, out);
-    }
-
     /// The color model 11 channels (as [`crate::color::encode`] of [`Material::shade`]) of
     /// texels `t0..t0 + n` for a view and a light, into `out[c][..n]`, on one thread:
     /// the same model, from the view's precomputed terms, in loops that vectorize (the
     /// branch-free [`crate::vmath`] `exp` and `ln`, AVX2 where the CPU has it).
     pub fn shade_encoded(&self, vs: &ViewSamples, t0: usize, light: DVec3, out: [&mut [f64]; 3]) {
-        let h = light + vs.view;
-        let lz = light.z.max(0.0);
-        let lt = LightTerms {
-            l: light,
-            hh: h.length_squared(),
-            lz,
-            floor: FLOOR * lz.max(0.05),
-            horizon: LightHorizon::new(light, self.spec.flat),
-        };
+        let lt = self.light_terms(vs, light);
         #[cfg(target_arch = "x86_64")]
         if crate::vmath::avx2_fma() {
             // SAFETY: the CPU has AVX2 and FMA (checked just above).
             unsafe { shade_encoded_wide(&vs.terms, t0, &lt, out) };
             return;
         }
-        shade_encoded_slice(&vs.terms, t0, &lt, out);
+        shade_encoded_slice::<false>(&vs.terms, t0, &lt, out);
+    }
+
+    fn light_terms(&self, vs: &ViewSamples, light: DVec3) -> LightTerms {
+        let lz = light.z.max(0.0);
+        LightTerms {
+            l: light,
+            hh: (light + vs.view).length_squared(),
+            lz,
+            floor: FLOOR * lz.max(0.05),
+            horizon: LightHorizon::new(light, self.spec.flat),
+        }
     }
 
     fn shade_slice(
@@ -733,13 +730,18 @@ impl Material {
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn shade_encoded_wide(terms: &ViewTerms, t0: usize, lt: &LightTerms, out: [&mut [f64]; 3]) {
-    shade_encoded_slice(terms, t0, lt, out)
+    shade_encoded_slice::<true>(terms, t0, lt, out)
 }
 
 /// The body of [`Material::shade_encoded`]: [`Material::shade`]'s model rewritten in the
 /// (Y, U, V) basis, which is linear, so the gray terms (specular, floor) only touch Y.
 #[inline(always)]
-fn shade_encoded_slice(terms: &ViewTerms, t0: usize, lt: &LightTerms, out: [&mut [f64]; 3]) {
+fn shade_encoded_slice<const FMA: bool>(
+    terms: &ViewTerms,
+    t0: usize,
+    lt: &LightTerms,
+    out: [&mut [f64]; 3],
+) {
     let [o0, o1, o2] = out;
     let n = o0.len();
     let r = t0..t0 + n;
@@ -773,10 +775,11 @@ fn shade_encoded_slice(terms: &ViewTerms, t0: usize, lt: &LightTerms, out: [&mut
         let lit = nl > 0.0 && nv[t] > 0.0;
         let hn = nl + nv[t];
         let hn2 = hn * hn;
-        let tan2 = (hh - hn2).max(0.0) / hn2;
-        let e = crate::vmath::exp(tan2 * nia2[t]);
+        let inv = 1.0 / hn2;
+        let tan2 = (hh - hn2).max(0.0) * inv;
+        let e = crate::vmath::exp_with::<FMA>(tan2 * nia2[t]);
         let s = if lit {
-            spec[t] * hh / (hn2 * hn2) * e
+            spec[t] * hh * inv * inv * e
         } else {
             0.0
         };
@@ -792,9 +795,10 @@ fn shade_encoded_slice(terms: &ViewTerms, t0: usize, lt: &LightTerms, out: [&mut
         let u = du[t] * direct + iu[t] * lz;
         let v = dv[t] * direct + iv[t] * lz;
         let ok = y > Y_MIN;
-        o0[t] = crate::vmath::ln(if ok { y + EPS } else { Y_MIN + EPS });
-        o1[t] = if ok { (u - EPS) / y } else { 0.0 };
-        o2[t] = if ok { (v - EPS) / y } else { 0.0 };
+        o0[t] = crate::vmath::ln_with::<FMA>(if ok { y + EPS } else { Y_MIN + EPS });
+        let inv_y = 1.0 / y;
+        o1[t] = if ok { (u - EPS) * inv_y } else { 0.0 };
+        o2[t] = if ok { (v - EPS) * inv_y } else { 0.0 };
     }
 }
 
@@ -830,10 +834,23 @@ mod tests {
                     let mut rgb = vec![[0.0; 3]; texels];
                     m.shade(&vs, l, &mut rgb);
                     for (t0, n) in [(0, texels), (5, 100), (texels - 3, 3)] {
-                        let mut out = [vec![f64::NAN; n], vec![f64::NAN; n], vec![f64::NAN; n]];
-                        let [a, b, c] = &mut out;
+                        // The dispatched path (AVX2 here where the CPU has it) and the
+                        // plain one.
+                        let mut wide = [vec![f64::NAN; n], vec![f64::NAN; n], vec![f64::NAN; n]];
+                        let [a, b, c] = &mut wide;
                         m.shade_encoded(&vs, t0, l, [a, b, c]);
-                        for j in 0..n {
+                        let mut plain = [vec![f64::NAN; n], vec![f64::NAN; n], vec![f64::NAN; n]];
+                        let [a, b, c] = &mut plain;
+                        shade_encoded_slice::<false>(
+                            &vs.terms,
+                            t0,
+                            &m.light_terms(&vs, l),
+                            [a, b, c],
+                        );
+                        for (out, j) in [&wide, &plain]
+                            .into_iter()
+                            .flat_map(|o| (0..n).map(move |j| (o, j)))
+                        {
                             let e = crate::color::encode(rgb[t0 + j]).unwrap();
                             for ch in 0..3 {
                                 let d = (out[ch][j] - e[ch]).abs() / e[ch].abs().max(1.0);

@@ -85,23 +85,37 @@ impl RowSource for SynthSource<'_> {
                 .for_each(|(ci, ((mut c0, mut c1), mut c2))| {
                     let t0 = ci * TEXEL_CHUNK;
                     let n = c0.ncols();
-                    let mut enc = [vec![0.0; n], vec![0.0; n], vec![0.0; n]];
+                    let mut scratch: Option<[Vec<f64>; 3]> = None;
                     for r in row..group_end {
-                        let [e0, e1, e2] = &mut enc;
-                        material.shade_encoded(vs, t0, lights.get(r % nl).to_vec(), [e0, e1, e2]);
+                        let light = lights.get(r % nl).to_vec();
                         let i = r - start;
+                        // Straight into the rows where they are contiguous (the
+                        // compressor's buffers), else through a scratch row.
+                        let rows = (
+                            c0.as_mut().row_mut(i).try_as_row_major_mut(),
+                            c1.as_mut().row_mut(i).try_as_row_major_mut(),
+                            c2.as_mut().row_mut(i).try_as_row_major_mut(),
+                        );
+                        if let (Some(a), Some(b), Some(c)) = rows {
+                            material.shade_encoded(
+                                vs,
+                                t0,
+                                light,
+                                [a.as_slice_mut(), b.as_slice_mut(), c.as_slice_mut()],
+                            );
+                            continue;
+                        }
+                        let enc = scratch
+                            .get_or_insert_with(|| [vec![0.0; n], vec![0.0; n], vec![0.0; n]]);
+                        let [e0, e1, e2] = enc;
+                        material.shade_encoded(vs, t0, light, [e0, e1, e2]);
                         for (mut dst, src) in [c0.as_mut(), c1.as_mut(), c2.as_mut()]
                             .into_iter()
-                            .zip(&enc)
+                            .zip(enc.iter())
                         {
-                            match dst.as_mut().row_mut(i).try_as_row_major_mut() {
-                                Some(d) => d.as_slice_mut().copy_from_slice(src),
-                                None => {
-                                    let mut d = dst.row_mut(i);
-                                    for (j, x) in src.iter().enumerate() {
-                                        d[j] = *x;
-                                    }
-                                }
+                            let mut d = dst.as_mut().row_mut(i);
+                            for (j, x) in src.iter().enumerate() {
+                                d[j] = *x;
                             }
                         }
                     }
