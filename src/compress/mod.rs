@@ -291,7 +291,34 @@ impl IncrementalSvd {
 /// texels, and all ranges of all channels run side by side, so both cores stay busy
 /// (three channels alone do not share two cores evenly, and splitting each product
 /// across threads costs more than it gains at these thin shapes).
-const TEXEL_TASK: usize = 4096;
+/// 2048 measured fastest for the buffer-times-rotation product (`k = 48, b = 151`: 41
+/// GFLOP/s on one Zen 2 core, against 34 at 4096 and 27 at 8192).
+const TEXEL_TASK: usize = 2048;
+
+/// Rows per block of [`gram_lower_add`]: the microkernel's height (12 for f64 on AVX2).
+const GRAM_ROWS: usize = 12;
+
+/// `g += F^T F` on and below the diagonal (and on some entries above it, which callers
+/// ignore), on one thread: a staircase of `GRAM_ROWS`-high products `F_i^T F[:, ..=i]`.
+/// faer's triangular product recurses down to small diagonal blocks that its kernels
+/// handle at edge-tile speed; the staircase keeps every product full height (measured:
+/// 1.9 ms against 2.1 ms for a 2048 x 199 `F`, one Zen 2 core).
+fn gram_lower_add(mut g: MatMut<'_, f64>, f: MatRef<'_, f64>) {
+    let n = f.ncols();
+    let mut r0 = 0;
+    while r0 < n {
+        let m = GRAM_ROWS.min(n - r0);
+        faer::linalg::matmul::matmul(
+            g.as_mut().submatrix_mut(r0, 0, m, r0 + m),
+            faer::Accum::Add,
+            f.subcols(r0, m).transpose(),
+            f.subcols(0, r0 + m),
+            1.0,
+            Par::Seq,
+        );
+        r0 += m;
+    }
+}
 
 /// What a step's eigendecomposition decided for one channel.
 struct Rotation {
@@ -391,7 +418,6 @@ fn fold_all(
     par: Par,
 ) -> Result<(), faer::linalg::evd::EvdError> {
     use faer::linalg::matmul::matmul;
-    use faer::linalg::matmul::triangular::{self, BlockStructure};
     use faer::Accum;
     use rayon::prelude::*;
     let seq = matches!(par, Par::Seq);
@@ -404,38 +430,27 @@ fn fold_all(
         let st = &steps[c];
         st.m.as_ref().subcols(offs[c], st.s.len() + b)
     };
-    // The Gram matrices' lower triangles, one partial sum per (channel, texel range).
-    let tasks: Vec<(usize, usize, usize)> = (0..steps.len())
-        .flat_map(|c| ranges.iter().map(move |&(a, l)| (c, a, l)))
-        .collect();
-    let partial = |&(c, a, l): &(usize, usize, usize)| {
-        let f = live(c).subrows(a, l);
-        let mut g = Mat::<f64>::zeros(f.ncols(), f.ncols());
-        triangular::matmul(
-            g.as_mut(),
-            BlockStructure::TriangularLower,
-            Accum::Replace,
-            f.transpose(),
-            BlockStructure::Rectangular,
-            f,
-            BlockStructure::Rectangular,
-            1.0,
-            Par::Seq,
-        );
-        (c, g)
+    // The Gram matrices' lower triangles, summed over texel ranges (a sum per thread).
+    let gram = |c: usize| {
+        let n = live(c).ncols();
+        let add = |mut g: Mat<f64>, &(a, l): &(usize, usize)| {
+            gram_lower_add(g.as_mut(), live(c).subrows(a, l));
+            g
+        };
+        if seq {
+            ranges.iter().fold(Mat::zeros(n, n), add)
+        } else {
+            ranges
+                .par_iter()
+                .fold(|| Mat::zeros(n, n), add)
+                .reduce(|| Mat::zeros(n, n), |a, b| a + b)
+        }
     };
-    let partials: Vec<(usize, Mat<f64>)> = if seq {
-        tasks.iter().map(partial).collect()
+    let grams: Vec<Mat<f64>> = if seq {
+        (0..steps.len()).map(gram).collect()
     } else {
-        tasks.par_iter().map(partial).collect()
+        (0..steps.len()).into_par_iter().map(gram).collect()
     };
-    let mut grams: Vec<Mat<f64>> = steps
-        .iter()
-        .map(|s| Mat::zeros(s.s.len() + b, s.s.len() + b))
-        .collect();
-    for (c, g) in partials {
-        grams[c] += g;
-    }
     let rots: Vec<Rotation> = if seq {
         steps
             .iter()
