@@ -88,7 +88,8 @@ pub struct CompressParams {
     pub block_rows: usize,
     /// Scalar type of the written factors.
     pub scalar: Scalar,
-    /// Parallelism of the dense kernels.
+    /// Parallelism of a step's products: `Par::Seq` runs its tasks (texel ranges of
+    /// every channel) one after the other, anything else runs them on rayon's pool.
     pub par: Par,
 }
 

@@ -344,3 +344,49 @@ impl MaterialSpec {
         Ok(spec)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use faer::Mat;
+
+    /// The source's rows, into row-major views (the compressor's) and into column-major
+    /// ones (the scratch path), across a view boundary, equal `color::encode` of the plain
+    /// shading everywhere (poisoned first, so an unwritten entry fails).
+    #[test]
+    fn fill_writes_every_entry_in_both_layouts() {
+        let set = DirectionSet::ubo2003();
+        let m = Material::new(MaterialSpec::draw(Class::Fabric, 37, 29, 3));
+        let (nl, texels) = (set.len(), 37 * 29);
+        let (start, end) = (nl - 5, nl + 7);
+        let b = end - start;
+        let mut row_major: Vec<Mat<f64>> = (0..3).map(|_| Mat::full(texels, b, f64::NAN)).collect();
+        let mut col_major: Vec<Mat<f64>> = (0..3).map(|_| Mat::full(b, texels, f64::NAN)).collect();
+        let mut src = SynthSource::new(&m, &set, &set);
+        let mut views: Vec<MatMut<'_, f64>> = row_major
+            .iter_mut()
+            .map(|x| x.as_mut().transpose_mut())
+            .collect();
+        src.fill(start, end, &mut views).unwrap();
+        let mut views: Vec<MatMut<'_, f64>> = col_major.iter_mut().map(|x| x.as_mut()).collect();
+        src.fill(start, end, &mut views).unwrap();
+        for i in 0..b {
+            let r = start + i;
+            let vs = m.view_samples(set.get(r / nl).to_vec());
+            let mut rgb = vec![[0.0; 3]; texels];
+            m.shade(&vs, set.get(r % nl).to_vec(), &mut rgb);
+            for (t, c) in rgb.iter().enumerate() {
+                let e = crate::color::encode(*c).unwrap();
+                for ch in 0..3 {
+                    let (a, bb) = (row_major[ch][(t, i)], col_major[ch][(i, t)]);
+                    assert_eq!(a, bb, "row {r} texel {t} channel {ch}");
+                    assert!(
+                        (a - e[ch]).abs() <= 1e-11 * e[ch].abs().max(1.0),
+                        "{a} vs {}",
+                        e[ch]
+                    );
+                }
+            }
+        }
+    }
+}
