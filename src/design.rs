@@ -29,6 +29,7 @@ use crate::basis::Basis;
 use crate::capture::device::{Configuration, Device};
 use crate::capture::{Entry, Kind};
 use crate::directions::{Direction, Interpolation};
+use crate::formats::dfmf::FactorizedBtf;
 use crate::solve::{Lambda, Sampling, SolveError};
 
 /// The `format` of a capture plan.
@@ -163,6 +164,42 @@ pub struct Design {
     pub expected: ExpectedError,
     /// The device's own configurations at the same count.
     pub baselines: Baselines,
+    /// How the images were chosen (plans written before this field: A-optimal).
+    #[serde(default)]
+    pub criterion: Criterion,
+    /// With training materials: the cross-validated errors of the design and the
+    /// baselines.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cross_validated: Option<CrossValidated>,
+}
+
+/// How a design chose its images.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Criterion {
+    /// Greedy A-optimal under the class model's noise ([`design`]).
+    #[default]
+    AOptimal,
+    /// Greedy on the left-out training materials' reconstruction error ([`design_with`]).
+    CrossValidated,
+}
+
+/// Cross-validated errors: per channel the relative error `||U_f C - X_f|| / ||X_f||` of
+/// the training materials, each reconstructed (noise-free, from the configurations'
+/// interpolated samples of its own values) under a basis of the others, over every
+/// view-light row and up to [`CV_TEXELS`] texels of each.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CrossValidated {
+    /// The training materials, each left out in turn.
+    pub training: Vec<String>,
+    /// The design's.
+    pub design: ExpectedError,
+    /// All of the device's own configurations.
+    pub preset_all: ExpectedError,
+    /// The preset evenly thinned to the design's count.
+    pub preset_thinned: Option<ExpectedError>,
+    /// The median over [`RANDOM_SEEDS`] of as many chosen at random.
+    pub preset_random_median: Option<ExpectedError>,
 }
 
 impl Design {
@@ -260,6 +297,19 @@ pub fn candidates(device: &Device, step: f64) -> Vec<PlannedImage> {
         }
     }
     out
+}
+
+/// The candidates of a device ([`candidates`]) whose directions the basis covers (within
+/// the reconstruction's mapping limit; it refuses the others).
+pub fn usable_candidates(basis: &Basis, device: &Device, step: f64) -> Vec<PlannedImage> {
+    let within = |d: Direction, set: &crate::directions::DirectionSet| {
+        set.nearest(d)
+            .is_some_and(|(_, a)| a.to_degrees() <= crate::directions::MAX_MAPPING_DEGREES)
+    };
+    candidates(device, step)
+        .into_iter()
+        .filter(|c| within(c.view, &basis.views) && within(c.light, &basis.lights))
+        .collect()
 }
 
 /// The rows of `S U` per channel of each configuration (U and V empty for a mono one).
@@ -443,14 +493,29 @@ pub fn expected_error(
 
 /// Evenly thinned: `n` of `configs` at indices `floor(i len / n)`.
 pub fn thinned(configs: &[Configuration], n: usize) -> Vec<Configuration> {
-    let len = configs.len();
-    (0..n.min(len)).map(|i| configs[i * len / n]).collect()
+    thinned_indices(configs.len(), n)
+        .into_iter()
+        .map(|i| configs[i])
+        .collect()
+}
+
+/// The indices of [`thinned`].
+pub fn thinned_indices(len: usize, n: usize) -> Vec<usize> {
+    (0..n.min(len)).map(|i| i * len / n).collect()
 }
 
 /// `n` of `configs` chosen at random (seeded).
 pub fn random_subset(configs: &[Configuration], n: usize, seed: u64) -> Vec<Configuration> {
+    random_indices(configs.len(), n, seed)
+        .into_iter()
+        .map(|i| configs[i])
+        .collect()
+}
+
+/// The indices of [`random_subset`]: a seeded shuffle of `0..len`, its first `n`.
+pub fn random_indices(len: usize, n: usize, seed: u64) -> Vec<usize> {
     let mut r = rand::rngs::StdRng::seed_from_u64(seed);
-    let mut c = configs.to_vec();
+    let mut c: Vec<usize> = (0..len).collect();
     c.shuffle(&mut r);
     c.truncate(n);
     c
@@ -467,6 +532,22 @@ pub fn design(
     opts: &DesignOptions,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<Design, DesignError> {
+    design_with(basis, device, opts, &[], progress)
+}
+
+/// [`design`], cross-validated on the class's training materials when `training` has any
+/// (at least 2): each step adds the candidate that most lowers the reconstruction error
+/// of the training materials, each left out in turn against a basis of the others
+/// (a greedy step per image), so the part of a material outside the class model, which
+/// the noise model does not see, counts. The plan then also carries the cross-validated
+/// errors of the design and of the preset baselines ([`CrossValidated`]).
+pub fn design_with(
+    basis: &Basis,
+    device: &Device,
+    opts: &DesignOptions,
+    training: &[(String, FactorizedBtf)],
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<Design, DesignError> {
     opts.lambda.check()?;
     if !(opts.rgb_cost.is_finite() && opts.rgb_cost > 0.0) {
         return Err(DesignError::Settings(format!(
@@ -480,15 +561,7 @@ pub fn design(
             opts.turntable_step_deg
         )));
     }
-    // Candidates the basis's directions cover (the reconstruction refuses the others).
-    let within = |d: Direction, set: &crate::directions::DirectionSet| {
-        set.nearest(d)
-            .is_some_and(|(_, a)| a.to_degrees() <= crate::directions::MAX_MAPPING_DEGREES)
-    };
-    let cands: Vec<PlannedImage> = candidates(device, opts.turntable_step_deg)
-        .into_iter()
-        .filter(|c| within(c.view, &basis.views) && within(c.light, &basis.lights))
-        .collect();
+    let cands = usable_candidates(basis, device, opts.turntable_step_deg);
     let cost = |k: Kind| if k == Kind::Rgb { opts.rgb_cost } else { 1.0 };
     let total_cost: f64 = cands.iter().map(|c| cost(c.kind)).sum();
     if !(opts.budget.is_finite() && opts.budget >= 1.0) {
@@ -510,43 +583,53 @@ pub fn design(
         )));
     }
     let configs: Vec<Configuration> = cands.iter().map(|c| c.configuration()).collect();
-    let rows = rows_of(basis, &configs, opts.sampling)?;
-    let mut channels: Vec<Channel> = (0..3)
-        .map(|c| Channel::prior(basis, c, opts.lambda.of(c)))
-        .collect();
-    let mut used = vec![false; cands.len()];
-    let mut chosen = Vec::new();
-    let mut spent = 0.0;
-    let expected_count = (opts.budget).floor() as usize;
-    loop {
-        let best = (0..cands.len())
-            .into_par_iter()
-            .filter(|&i| !used[i] && spent + cost(cands[i].kind) <= opts.budget + 1e-9)
-            .map(|i| {
-                let g: f64 = (0..3).map(|c| channels[c].gain(&rows.rows[c][i])).sum();
-                (i, g / cost(cands[i].kind))
+    let costs: Vec<f64> = cands.iter().map(|c| cost(c.kind)).collect();
+    let preset = device.configurations();
+    let (chosen, cv_folds) = if training.is_empty() {
+        (
+            greedy_a_optimal(basis, &configs, &costs, opts, progress)?,
+            None,
+        )
+    } else {
+        let f = folds(basis, training, &configs, opts.lambda, opts.sampling)?;
+        let chosen = greedy_cross_validated(&mut f.clone(), &costs, opts.budget, progress);
+        (chosen, Some(f))
+    };
+    let n = chosen.len();
+    let cross_validated = match cv_folds {
+        None => None,
+        Some(f) => {
+            let fp = folds(basis, training, &preset, opts.lambda, opts.sampling)?;
+            let all: Vec<usize> = (0..preset.len()).collect();
+            let (thin, random) = if n < preset.len() {
+                let mut randoms: Vec<ExpectedError> = RANDOM_SEEDS
+                    .iter()
+                    .map(|&s| cross_validated_error(&fp, &random_indices(preset.len(), n, s)))
+                    .collect();
+                randoms.sort_by(|a, b| a.total.total_cmp(&b.total));
+                (
+                    Some(cross_validated_error(
+                        &fp,
+                        &thinned_indices(preset.len(), n),
+                    )),
+                    Some(randoms[randoms.len() / 2]),
+                )
+            } else {
+                (None, None)
+            };
+            Some(CrossValidated {
+                training: training.iter().map(|(name, _)| name.clone()).collect(),
+                design: cross_validated_error(&f, &chosen),
+                preset_all: cross_validated_error(&fp, &all),
+                preset_thinned: thin,
+                preset_random_median: random,
             })
-            .reduce_with(|a, b| {
-                if b.1 > a.1 || (b.1 == a.1 && b.0 < a.0) {
-                    b
-                } else {
-                    a
-                }
-            });
-        let Some((i, _)) = best else { break };
-        used[i] = true;
-        spent += cost(cands[i].kind);
-        for (c, ch) in channels.iter_mut().enumerate() {
-            ch.add(&rows.rows[c][i]);
         }
-        chosen.push(cands[i]);
-        progress(chosen.len(), expected_count.max(chosen.len()));
-    }
+    };
+    let chosen: Vec<PlannedImage> = chosen.iter().map(|&i| cands[i]).collect();
     let chosen_configs: Vec<Configuration> = chosen.iter().map(|c| c.configuration()).collect();
     let expected = expected_error(basis, &chosen_configs, opts.lambda, opts.sampling)?;
     // The device's own configurations.
-    let preset = device.configurations();
-    let n = chosen.len();
     let at = |c: &[Configuration]| expected_error(basis, c, opts.lambda, opts.sampling);
     let preset_all = at(&preset)?;
     let (preset_thinned, preset_random_median) = if n < preset.len() {
@@ -580,5 +663,507 @@ pub fn design(
             preset_thinned,
             preset_random_median,
         },
+        criterion: if training.is_empty() {
+            Criterion::AOptimal
+        } else {
+            Criterion::CrossValidated
+        },
+        cross_validated,
     })
+}
+
+/// Greedy A-optimal selection among `configs` (costs per configuration) within the
+/// budget: indices in the order chosen.
+fn greedy_a_optimal(
+    basis: &Basis,
+    configs: &[Configuration],
+    costs: &[f64],
+    opts: &DesignOptions,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<Vec<usize>, DesignError> {
+    let rows = rows_of(basis, configs, opts.sampling)?;
+    let mut channels: Vec<Channel> = (0..3)
+        .map(|c| Channel::prior(basis, c, opts.lambda.of(c)))
+        .collect();
+    let mut used = vec![false; configs.len()];
+    let mut chosen = Vec::new();
+    let mut spent = 0.0;
+    let expected_count = (opts.budget).floor() as usize;
+    loop {
+        let best = (0..configs.len())
+            .into_par_iter()
+            .filter(|&i| !used[i] && spent + costs[i] <= opts.budget + 1e-9)
+            .map(|i| {
+                let g: f64 = (0..3).map(|c| channels[c].gain(&rows.rows[c][i])).sum();
+                (i, g / costs[i])
+            })
+            .reduce_with(|a, b| {
+                if b.1 > a.1 || (b.1 == a.1 && b.0 < a.0) {
+                    b
+                } else {
+                    a
+                }
+            });
+        let Some((i, _)) = best else { break };
+        used[i] = true;
+        spent += costs[i];
+        for (c, ch) in channels.iter_mut().enumerate() {
+            ch.add(&rows.rows[c][i]);
+        }
+        chosen.push(i);
+        progress(chosen.len(), expected_count.max(chosen.len()));
+    }
+    Ok(chosen)
+}
+
+/// Texels of each training material the cross-validated design scores (evenly strided).
+pub const CV_TEXELS: usize = 256;
+
+/// One left-out training material under the basis of the others, one channel: the state of
+/// its reconstruction from the configurations chosen so far (`docs/method.md#sampling-design`).
+#[derive(Clone)]
+struct Fold {
+    /// Candidate rows of `S U_f` (cands x k).
+    a: Mat<f64>,
+    /// The material's values at the candidates (cands x T).
+    y: Mat<f64>,
+    /// `U_f^T U_f`.
+    g: Mat<f64>,
+    /// `(A^T A + lambda^2 I)^-1`.
+    m: Mat<f64>,
+    /// The coefficients (k x T).
+    c: Mat<f64>,
+    /// `R^T U_f` for the residual `R = U_f C - X` (T x k).
+    q: Mat<f64>,
+    /// `||R||^2`.
+    err: f64,
+    /// `||X||^2` (the error with no configuration).
+    err0: f64,
+}
+
+impl Fold {
+    fn new(
+        u: faer::MatRef<'_, f64>,
+        x: faer::MatRef<'_, f64>,
+        taps: &[crate::directions::Weights],
+        lambda: f64,
+    ) -> Self {
+        use faer::linalg::matmul::matmul;
+        let (k, t) = (u.ncols(), x.ncols());
+        let n = taps.len();
+        let mut a = Mat::<f64>::zeros(n, k);
+        let mut y = Mat::<f64>::zeros(n, t);
+        for (i, tp) in taps.iter().enumerate() {
+            for &(row, w) in tp {
+                for j in 0..k {
+                    a[(i, j)] += w * u[(row, j)];
+                }
+                for j in 0..t {
+                    y[(i, j)] += w * x[(row, j)];
+                }
+            }
+        }
+        let mut g = Mat::<f64>::zeros(k, k);
+        matmul(
+            g.as_mut(),
+            faer::Accum::Replace,
+            u.transpose(),
+            u,
+            1.0,
+            Par::Seq,
+        );
+        // Q = R^T U with R = -X before any configuration.
+        let mut q = Mat::<f64>::zeros(t, k);
+        matmul(
+            q.as_mut(),
+            faer::Accum::Replace,
+            x.transpose(),
+            u,
+            -1.0,
+            Par::Seq,
+        );
+        let err0 = x.squared_norm_l2();
+        let l2 = (lambda * lambda).max(1e-300);
+        Self {
+            a,
+            y,
+            g,
+            m: Mat::from_fn(k, k, |i, j| if i == j { 1.0 / l2 } else { 0.0 }),
+            c: Mat::zeros(k, t),
+            q,
+            err: err0,
+            err0,
+        }
+    }
+
+    /// `(s = M a, d = 1 + a^T s, r = y - C^T a)` of candidate `i`.
+    fn step(&self, i: usize) -> (Vec<f64>, f64, Vec<f64>) {
+        let (k, t) = (self.c.nrows(), self.c.ncols());
+        let a = self.a.row(i);
+        let s: Vec<f64> = (0..k)
+            .map(|p| (0..k).map(|j| self.m[(p, j)] * a[j]).sum())
+            .collect();
+        let d = 1.0 + (0..k).map(|j| a[j] * s[j]).sum::<f64>();
+        let r: Vec<f64> = (0..t)
+            .map(|tt| self.y[(i, tt)] - (0..k).map(|j| self.c[(j, tt)] * a[j]).sum::<f64>())
+            .collect();
+        (s, d, r)
+    }
+
+    /// [`Fold::delta`] of every candidate at once, from four products: `S = A M` (rows
+    /// `s_i`), the residuals `Y - A C` (rows `r_i`), `S Q^T` (rows `Q s_i`) and `S G`.
+    fn deltas(&self) -> Vec<f64> {
+        use faer::linalg::matmul::matmul;
+        use faer::Accum;
+        let (n, k, t) = (self.a.nrows(), self.a.ncols(), self.c.ncols());
+        let mut s = Mat::<f64>::zeros(n, k);
+        matmul(
+            s.as_mut(),
+            Accum::Replace,
+            self.a.as_ref(),
+            self.m.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        let mut r = self.y.clone();
+        matmul(
+            r.as_mut(),
+            Accum::Add,
+            self.a.as_ref(),
+            self.c.as_ref(),
+            -1.0,
+            Par::Seq,
+        );
+        let mut qs = Mat::<f64>::zeros(n, t);
+        matmul(
+            qs.as_mut(),
+            Accum::Replace,
+            s.as_ref(),
+            self.q.transpose(),
+            1.0,
+            Par::Seq,
+        );
+        let mut sg = Mat::<f64>::zeros(n, k);
+        matmul(
+            sg.as_mut(),
+            Accum::Replace,
+            s.as_ref(),
+            self.g.as_ref(),
+            1.0,
+            Par::Seq,
+        );
+        (0..n)
+            .map(|i| {
+                let d = 1.0 + (0..k).map(|j| self.a[(i, j)] * s[(i, j)]).sum::<f64>();
+                let gs: f64 = (0..k).map(|j| sg[(i, j)] * s[(i, j)]).sum();
+                let rr: f64 = (0..t).map(|j| r[(i, j)] * r[(i, j)]).sum();
+                let rqs: f64 = (0..t).map(|j| r[(i, j)] * qs[(i, j)]).sum();
+                2.0 * rqs / d + gs * rr / (d * d)
+            })
+            .collect()
+    }
+
+    /// The change of `||R||^2` from adding candidate `i`: with `C' = C + s r^T / d`,
+    /// `R' = R + (U s) r^T / d`.
+    fn delta(&self, i: usize) -> f64 {
+        let (s, d, r) = self.step(i);
+        let k = s.len();
+        let gs: f64 = (0..k)
+            .map(|p| s[p] * (0..k).map(|j| self.g[(p, j)] * s[j]).sum::<f64>())
+            .sum();
+        let rr: f64 = r.iter().map(|x| x * x).sum();
+        let rqs: f64 = r
+            .iter()
+            .enumerate()
+            .map(|(tt, rt)| rt * (0..k).map(|j| self.q[(tt, j)] * s[j]).sum::<f64>())
+            .sum();
+        2.0 * rqs / d + gs * rr / (d * d)
+    }
+
+    fn add(&mut self, i: usize) {
+        let delta = self.delta(i);
+        let (s, d, r) = self.step(i);
+        let k = s.len();
+        let gs: Vec<f64> = (0..k)
+            .map(|p| (0..k).map(|j| self.g[(p, j)] * s[j]).sum())
+            .collect();
+        // M -= s s^T / d, C += s r^T / d, Q += r (G s)^T / d.
+        for (p, sp) in s.iter().enumerate() {
+            for (j, sj) in s.iter().enumerate() {
+                self.m[(p, j)] -= sp * sj / d;
+            }
+            for (tt, rt) in r.iter().enumerate() {
+                self.c[(p, tt)] += sp * rt / d;
+            }
+        }
+        for (tt, rt) in r.iter().enumerate() {
+            for (j, g) in gs.iter().enumerate() {
+                self.q[(tt, j)] += rt * g / d;
+            }
+        }
+        self.err = (self.err + delta).max(0.0);
+    }
+}
+
+/// The training materials of a class, each left out in turn against the basis of the
+/// others, for `greedy_cross_validated` and `cross_validated_error`.
+#[derive(Clone)]
+struct Folds {
+    /// `[fold][channel]`.
+    folds: Vec<[Fold; 3]>,
+    kinds: Vec<Kind>,
+}
+
+/// Sets up the folds: for each of `materials` (at least 2, on the basis's directions), a
+/// basis of the others at the basis's ranks (capped by what they support), and the
+/// material's values at up to [`CV_TEXELS`] texels, mapped through the candidates' taps.
+fn folds(
+    basis: &Basis,
+    materials: &[(String, FactorizedBtf)],
+    configs: &[Configuration],
+    lambda: Lambda,
+    rule: Interpolation,
+) -> Result<Folds, DesignError> {
+    use crate::basis::{BasisLearner, Ranks};
+    if materials.len() < 2 {
+        return Err(DesignError::Settings(format!(
+            "a cross-validated design needs at least 2 training materials, got {}",
+            materials.len()
+        )));
+    }
+    for (name, btf) in materials {
+        if btf.color_model != crate::color::COLOR_MODEL_LOG_YUV || btf.channels.len() != 3 {
+            return Err(DesignError::Settings(format!(
+                "training material {name}: color model {} with {} channels; the design needs color model 11 (log Y, U/Y, V/Y) with 3",
+                btf.color_model,
+                btf.channels.len()
+            )));
+        }
+        for (what, ours, theirs) in [
+            ("view", &basis.views, &btf.views),
+            ("light", &basis.lights, &btf.lights),
+        ] {
+            crate::basis::directions_match(ours, theirs).map_err(|detail| {
+                DesignError::Settings(format!(
+                    "training material {name}: its {what} directions are not the basis's: {detail}"
+                ))
+            })?;
+        }
+    }
+    let entries: Vec<Entry> = configs
+        .iter()
+        .enumerate()
+        .map(|(i, c)| Entry {
+            file: format!("configuration {i}"),
+            kind: c.kind,
+            view: c.view,
+            light: c.light,
+            mask: None,
+        })
+        .collect();
+    let s = Sampling::with_rule(&entries, basis, rule)?;
+    let ranks = Ranks([0, 1, 2].map(|c| basis.channels[c].rank()));
+    let folds = (0..materials.len())
+        .into_par_iter()
+        .map(|f| {
+            let mut l = BasisLearner::new(Par::Seq);
+            for (i, (name, btf)) in materials.iter().enumerate() {
+                if i != f {
+                    l.add(name, btf).map_err(|e| {
+                        DesignError::Settings(format!("training material {name}: {e}"))
+                    })?;
+                }
+            }
+            let (b, _) = l.finish(ranks).map_err(|e| {
+                DesignError::Settings(format!("the fold basis without {}: {e}", materials[f].0))
+            })?;
+            let btf = &materials[f].1;
+            let texels = btf.texels();
+            let t = texels.min(CV_TEXELS);
+            let pick: Vec<usize> = (0..t).map(|i| i * texels / t).collect();
+            let xs: Vec<Mat<f64>> = (0..3)
+                .map(|c| {
+                    let ch = &btf.channels[c];
+                    Mat::<f64>::from_fn(btf.rows(), t, |r, j| ch.value(r, pick[j]))
+                })
+                .collect();
+            let fold = |c: usize| {
+                let x = &xs[c];
+                let taps: Vec<crate::directions::Weights> = s
+                    .taps
+                    .iter()
+                    .zip(configs)
+                    .map(|(tp, cfg)| {
+                        if c > 0 && cfg.kind != Kind::Rgb {
+                            Vec::new()
+                        } else {
+                            tp.clone()
+                        }
+                    })
+                    .collect();
+                Fold::new(b.channels[c].u.as_ref(), x.as_ref(), &taps, lambda.of(c))
+            };
+            Ok([fold(0), fold(1), fold(2)])
+        })
+        .collect::<Result<Vec<_>, DesignError>>()?;
+    Ok(Folds {
+        folds,
+        kinds: configs.iter().map(|c| c.kind).collect(),
+    })
+}
+
+impl Folds {
+    /// The relative error (per channel `||R|| / ||X||` over all folds, and their mean
+    /// square root) of the reconstructions so far.
+    pub fn error(&self) -> ExpectedError {
+        let v: [f64; 3] = [0, 1, 2].map(|c| {
+            let (e, e0) = self
+                .folds
+                .iter()
+                .fold((0.0, 0.0), |(e, e0), f| (e + f[c].err, e0 + f[c].err0));
+            e / e0.max(1e-300)
+        });
+        expected_of(v)
+    }
+
+    /// Per candidate, the decrease of the summed relative squared error from adding it
+    /// (the folds and channels side by side; a mono candidate's U and V rows are zero,
+    /// so it gains nothing there).
+    fn gains(&self, e0: &[f64; 3]) -> Vec<f64> {
+        let parts: Vec<(usize, Vec<f64>)> = self
+            .folds
+            .par_iter()
+            .flat_map(|f| f.par_iter().enumerate().map(|(c, ch)| (c, ch.deltas())))
+            .collect();
+        let mut g = vec![0.0; self.kinds.len()];
+        for (c, d) in parts {
+            for (gi, di) in g.iter_mut().zip(d) {
+                *gi -= di / e0[c];
+            }
+        }
+        g
+    }
+
+    fn add(&mut self, i: usize) {
+        let channels = if self.kinds[i] == Kind::Rgb { 3 } else { 1 };
+        for f in &mut self.folds {
+            for ch in f.iter_mut().take(channels) {
+                ch.add(i);
+            }
+        }
+    }
+
+    fn e0(&self) -> [f64; 3] {
+        [0, 1, 2].map(|c| {
+            self.folds
+                .iter()
+                .map(|f| f[c].err0)
+                .sum::<f64>()
+                .max(1e-300)
+        })
+    }
+}
+
+/// The cross-validated error of configurations `chosen` (indices into the configurations
+/// the folds were set up with), from a fresh copy of the folds' prior state.
+fn cross_validated_error(folds: &Folds, chosen: &[usize]) -> ExpectedError {
+    let mut f = folds.clone();
+    for &i in chosen {
+        f.add(i);
+    }
+    f.error()
+}
+
+/// Greedy cross-validated design: like [`design`], but each step adds the candidate that
+/// most lowers the reconstruction error of the class's own training materials, each left
+/// out in turn against a basis of the others, so the material's part outside the class
+/// model (which the noise model does not see) counts. Returns the indices into `configs`.
+fn greedy_cross_validated(
+    folds: &mut Folds,
+    costs: &[f64],
+    budget: f64,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Vec<usize> {
+    let e0 = folds.e0();
+    let n = costs.len();
+    let mut used = vec![false; n];
+    let mut chosen = Vec::new();
+    let mut spent = 0.0;
+    let expected = budget.floor() as usize;
+    loop {
+        if !(0..n).any(|i| !used[i] && spent + costs[i] <= budget + 1e-9) {
+            break;
+        }
+        let gains = folds.gains(&e0);
+        let best = (0..n)
+            .filter(|&i| !used[i] && spent + costs[i] <= budget + 1e-9)
+            .map(|i| (i, gains[i] / costs[i]))
+            .reduce(|a, b| if b.1 > a.1 { b } else { a });
+        let Some((i, _)) = best else { break };
+        used[i] = true;
+        spent += costs[i];
+        folds.add(i);
+        chosen.push(i);
+        progress(chosen.len(), expected.max(chosen.len()));
+    }
+    chosen
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The rank-one updates of a fold equal the direct Tikhonov solve from the chosen
+    /// rows, and each predicted change of the error is the change that adding makes.
+    #[test]
+    fn fold_updates_match_the_direct_solve() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let (rows, k, t) = (30, 5, 7);
+        let u = Mat::<f64>::from_fn(rows, k, |_, _| rng.random::<f64>() - 0.5);
+        let x = Mat::<f64>::from_fn(rows, t, |_, _| rng.random::<f64>() - 0.5);
+        // Candidates: single rows, and one interpolated between two.
+        let mut taps: Vec<crate::directions::Weights> =
+            (0..12).map(|i| vec![(2 * i, 1.0)]).collect();
+        taps.push(vec![(3, 0.25), (4, 0.75)]);
+        let lambda = 0.7;
+        let mut f = Fold::new(u.as_ref(), x.as_ref(), &taps, lambda);
+        let mut chosen = Vec::new();
+        for &i in &[12usize, 0, 5, 7, 3, 11] {
+            let before = f.err;
+            let predicted = f.delta(i);
+            let all = f.deltas();
+            for (j, dj) in all.iter().enumerate() {
+                assert!((dj - f.delta(j)).abs() < 1e-10, "candidate {j}");
+            }
+            f.add(i);
+            chosen.push(i);
+            assert!((f.err - (before + predicted)).abs() < 1e-9);
+            // Direct: A = rows of the chosen taps, C = (A^T A + l^2 I)^-1 A^T Y.
+            let a = Mat::<f64>::from_fn(chosen.len(), k, |r, j| {
+                taps[chosen[r]]
+                    .iter()
+                    .map(|&(row, w)| w * u[(row, j)])
+                    .sum()
+            });
+            let y = Mat::<f64>::from_fn(chosen.len(), t, |r, j| {
+                taps[chosen[r]]
+                    .iter()
+                    .map(|&(row, w)| w * x[(row, j)])
+                    .sum()
+            });
+            let mut g = a.transpose() * &a;
+            for j in 0..k {
+                g[(j, j)] += lambda * lambda;
+            }
+            let c = g.llt(faer::Side::Lower).unwrap().inverse() * (a.transpose() * &y);
+            let err = (&u * &c - &x).squared_norm_l2();
+            assert!((f.c.as_ref() - c.as_ref()).norm_max() < 1e-10);
+            assert!(
+                (f.err - err).abs() < 1e-9 * err.max(1.0),
+                "{} vs {err}",
+                f.err
+            );
+        }
+    }
 }

@@ -1,9 +1,9 @@
-//! Sampling design against the device's own configurations: N designed configurations
-//! have a lower expected error under the class model than N of the preset's chosen at
-//! random (median over seeds) and than the preset thinned evenly; on a held-out material
-//! (leave-one-out, shot noise) all three are reconstructed and their image-space errors
-//! printed. Also the command line: `design`, then `capture --plan`, and a budget larger
-//! than the candidates is a clear error.
+//! Sampling design against the device's own configurations: on a held-out material of
+//! each class (shot noise), N configurations of the cross-validated design reconstruct
+//! with a lower image-space error than N of the preset's chosen at random (median over
+//! seeds) and than the preset thinned evenly; the A-optimal design wins on its expected
+//! error. Also the command line: `design` (with and without `--training`), then
+//! `capture --plan`, and a budget larger than the candidates is a clear error.
 
 mod common;
 
@@ -11,7 +11,9 @@ use btfgpu::basis::{BasisLearner, Ranks};
 use btfgpu::capture::device::{Configuration, Device};
 use btfgpu::capture::Capture;
 use btfgpu::compress::CompressParams;
-use btfgpu::design::{design, random_subset, thinned, DesignOptions};
+use btfgpu::design::{
+    design, design_with, random_subset, thinned, Criterion, DesignOptions, RANDOM_SEEDS,
+};
 use btfgpu::directions::DirectionSet;
 use btfgpu::eval::{compare_images, Pairs};
 use btfgpu::formats::dfmf::Scalar;
@@ -21,9 +23,14 @@ use btfgpu::synth::simulate::{simulate, Noise, Subject};
 use btfgpu::synth::{synthesize, Class, Material, MaterialSpec};
 use common::*;
 
-#[test]
-fn designed_configurations_beat_random_and_thinned_preset_ones_in_expected_error() {
-    let dir = scratch("design-held-out");
+/// One class: six training materials (12 x 12 texels, 16 components) and a basis of
+/// rank 48/32/32, a held-out material captured by `tac7-30` with shot noise, the weights
+/// chosen automatically on its full preset capture; then 120 images by the
+/// cross-validated design, the preset evenly thinned and the preset at random (median of
+/// the design's seeds), each reconstructed with those weights and scored in image space
+/// (relative RMSE, linear RGB, 1500 seeded pairs). Returns (design, thinned, random
+/// median, all 784), and checks the A-optimal design's own objective on the way.
+fn held_out(class: Class, dir: &std::path::Path) -> [f64; 4] {
     let set = DirectionSet::ubo2014();
     let params = CompressParams {
         components: 16,
@@ -31,13 +38,15 @@ fn designed_configurations_beat_random_and_thinned_preset_ones_in_expected_error
         ..CompressParams::default()
     };
     let mut learner = BasisLearner::new(faer::Par::rayon(0));
-    for seed in 1..=3 {
-        let m = Material::new(MaterialSpec::draw(Class::Leather, 12, 12, seed));
+    let mut training = Vec::new();
+    for seed in 1..=6 {
+        let m = Material::new(MaterialSpec::draw(class, 12, 12, seed));
         let btf = synthesize(&m, &set, &set, &params, &mut |_| {}).unwrap();
         learner.add(&format!("m{seed}"), &btf).unwrap();
+        training.push((format!("m{seed}"), btf));
     }
     let (basis, _) = learner.finish(Ranks([48, 32, 32])).unwrap();
-    let truth = Material::new(MaterialSpec::draw(Class::Leather, 12, 12, 4));
+    let truth = Material::new(MaterialSpec::draw(class, 12, 12, 100));
     let device = Device::preset("tac7-30").unwrap();
     let preset = device.configurations();
     let pairs = Pairs::Random {
@@ -47,7 +56,7 @@ fn designed_configurations_beat_random_and_thinned_preset_ones_in_expected_error
     let mut n_capture = 0;
     let mut run = |name: &str, configs: &[Configuration], lambda: LambdaSetting| {
         n_capture += 1;
-        let cap_dir = dir.join(format!("{n_capture}-{name}"));
+        let cap_dir = dir.join(format!("{}-{n_capture}-{name}", class.name()));
         simulate(
             &Subject::Material(&truth),
             configs,
@@ -64,10 +73,10 @@ fn designed_configurations_beat_random_and_thinned_preset_ones_in_expected_error
             ..Options::default()
         };
         let rec = reconstruct_capture(&basis, &capture, &options, &mut |_| {}).unwrap();
+        std::fs::remove_dir_all(&cap_dir).unwrap();
         let m = compare_images(&truth, &rec.btf, &set, &set, pairs, &mut |_, _| {}).unwrap();
         (m.rel_rmse, rec.report.lambda)
     };
-    // The class's weights: chosen automatically on a full preset capture.
     let (full, lambda) = run("full", &preset, LambdaSetting::Auto(AutoLambda::default()));
     let n = 120;
     let opts = DesignOptions {
@@ -75,37 +84,60 @@ fn designed_configurations_beat_random_and_thinned_preset_ones_in_expected_error
         lambda,
         ..DesignOptions::default()
     };
-    let d = design(&basis, &device, &opts, &mut |_, _| {}).unwrap();
+    // The A-optimal design wins on its own objective, the expected error under the noise
+    // model.
+    let a = design(&basis, &device, &opts, &mut |_, _| {}).unwrap();
+    assert_eq!(a.criterion, Criterion::AOptimal);
+    assert!(a.expected.total < a.baselines.preset_random_median.unwrap().total);
+    assert!(a.expected.total < a.baselines.preset_thinned.unwrap().total);
+    // The cross-validated one on the training materials' reconstruction, and (below) on
+    // the held-out material.
+    let d = design_with(&basis, &device, &opts, &training, &mut |_, _| {}).unwrap();
     assert_eq!(d.images.len(), n);
-    let b = &d.baselines;
-    assert!(d.expected.total < b.preset_random_median.unwrap().total);
-    assert!(d.expected.total < b.preset_thinned.unwrap().total);
+    assert_eq!(d.criterion, Criterion::CrossValidated);
+    let cv = d.cross_validated.clone().unwrap();
+    assert_eq!(cv.training.len(), 6);
+    assert!(cv.design.total < cv.preset_random_median.unwrap().total);
+    assert!(cv.design.total < cv.preset_thinned.unwrap().total);
     let given = LambdaSetting::Given(lambda);
     let (designed, _) = run("design", &d.configurations(), given);
     let (thin, _) = run("thinned", &thinned(&preset, n), given);
-    let mut randoms: Vec<f64> = [1u64, 2, 3]
+    let mut randoms: Vec<f64> = RANDOM_SEEDS
         .iter()
         .map(|&s| run("random", &random_subset(&preset, n, s), given).0)
         .collect();
     randoms.sort_by(f64::total_cmp);
-    let random = randoms[1];
+    let random = randoms[randoms.len() / 2];
     eprintln!(
-        "held-out leather, {n} images, lambda {:.3e},{:.3e}: design {designed:.4}, random preset (median of 3) {random:.4} ({randoms:?}), thinned preset {thin:.4}; all {} preset images {full:.4}; expected: design {:.4e}, random {:.4e}, thinned {:.4e}",
+        "held-out {} (6 training materials), {n} images, lambda {:.3e},{:.3e}: cross-validated design {designed:.4}, preset thinned {thin:.4}, preset at random (median of {}) {random:.4} ({randoms:.4?}); all {} preset images {full:.4}; cross-validated error: design {:.4}, thinned {:.4}, random {:.4}",
+        class.name(),
         lambda.luminance,
         lambda.color,
+        randoms.len(),
         preset.len(),
-        d.expected.total,
-        b.preset_random_median.unwrap().total,
-        b.preset_thinned.unwrap().total
+        cv.design.total,
+        cv.preset_thinned.unwrap().total,
+        cv.preset_random_median.unwrap().total,
     );
-    // The held-out image-space errors are printed, not compared: under the linear-RGB
-    // metric the design does not beat the preset's own configurations yet (README,
-    // "Sampling design"). What is asserted is the design's own objective, above, and that
-    // the plan is a usable capture: within twice the error of all 784 preset images.
-    assert!(
-        designed < 2.0 * full,
-        "design {designed} vs full preset {full}"
-    );
+    [designed, thin, random, full]
+}
+
+#[test]
+fn cross_validated_designs_beat_random_and_thinned_preset_ones_on_held_out_materials() {
+    let dir = scratch("design-held-out");
+    for class in [Class::Leather, Class::Fabric] {
+        let [designed, thin, random, _full] = held_out(class, &dir);
+        assert!(
+            designed < random,
+            "{}: design {designed} vs random median {random}",
+            class.name()
+        );
+        assert!(
+            designed < thin,
+            "{}: design {designed} vs thinned {thin}",
+            class.name()
+        );
+    }
 }
 
 #[test]
@@ -120,7 +152,12 @@ fn design_and_capture_plan_on_the_command_line() {
     let spec = MaterialSpec::draw(Class::Fabric, 6, 5, 1);
     let m = Material::new(spec.clone());
     let btf = synthesize(&m, &set, &set, &params, &mut |_| {}).unwrap();
-    let basis = btfgpu::basis::Basis::learn(&[btf], Ranks([8, 6, 6])).unwrap();
+    let m2 = Material::new(MaterialSpec::draw(Class::Fabric, 6, 5, 2));
+    let btf2 = synthesize(&m2, &set, &set, &params, &mut |_| {}).unwrap();
+    let (t1, t2) = (dir.join("fabric-01.btf"), dir.join("fabric-02.btf"));
+    btf.write(&t1).unwrap();
+    btf2.write(&t2).unwrap();
+    let basis = btfgpu::basis::Basis::learn(&[btf, btf2], Ranks([8, 6, 6])).unwrap();
     let basis_path = dir.join("class.basis");
     basis.save(&basis_path).unwrap();
     let spec_path = dir.join("m.json");
@@ -142,6 +179,55 @@ fn design_and_capture_plan_on_the_command_line() {
     ]);
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["images"], 40);
+    assert_eq!(v["criterion"], "a-optimal");
+    assert!(v["cross_validated"].is_null());
+    // Cross-validated on the two training materials.
+    let cv_plan = dir.join("plan-cv.json");
+    let out = btfgpu_ok(&[
+        "design",
+        "--basis",
+        s(&basis_path),
+        "--device",
+        "tac7-45",
+        "--budget",
+        "30",
+        "--turntable-step",
+        "15",
+        "--training",
+        s(&t1),
+        s(&t2),
+        "--out",
+        s(&cv_plan),
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["images"], 30);
+    assert_eq!(v["criterion"], "cross-validated");
+    assert_eq!(
+        v["cross_validated"]["training"].as_array().unwrap().len(),
+        2
+    );
+    let cv = btfgpu::design::Design::load(&cv_plan).unwrap();
+    let c = cv.cross_validated.unwrap();
+    assert!(c.design.total < c.preset_all.total * 10.0 && c.design.total > 0.0);
+    // One training material cannot be left out against the others.
+    btfgpu_fails(
+        &[
+            "design",
+            "--basis",
+            s(&basis_path),
+            "--device",
+            "tac7-45",
+            "--budget",
+            "30",
+            "--training",
+            s(&t1),
+            "--out",
+            s(&dir.join("one.json")),
+        ],
+        &["fabric-01.btf", "at least 2"],
+    );
+    assert!(!dir.join("one.json").exists());
     let cap = dir.join("cap");
     btfgpu_ok(&[
         "capture",

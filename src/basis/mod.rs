@@ -174,7 +174,7 @@ pub struct BasisLearner {
     blocks: [Vec<Mat<f64>>; 3],
 }
 
-fn directions_match(a: &DirectionSet, b: &DirectionSet) -> Result<(), String> {
+pub(crate) fn directions_match(a: &DirectionSet, b: &DirectionSet) -> Result<(), String> {
     if a.len() != b.len() {
         return Err(format!("{} vs {} directions", b.len(), a.len()));
     }

@@ -251,15 +251,33 @@ fn merge_cmd(a: &MergeArgs) -> Result<()> {
 
 fn design_cmd(a: &DesignArgs) -> Result<()> {
     use btfgpu::capture::device::Device;
-    use btfgpu::design::{design, DesignOptions};
+    use btfgpu::design::{design_with, DesignOptions};
     let device_path = Path::new(&a.device);
     let mut inputs = vec![a.basis.as_path()];
     if Device::preset(&a.device).is_none() {
         inputs.push(device_path);
     }
+    inputs.extend(a.training.iter().map(|p| p.as_path()));
     check_output(&a.out, &inputs)?;
     let device = Device::by_name_or_file(&a.device)?;
     let basis = btfgpu::basis::Basis::load(&a.basis)?;
+    if a.training.len() == 1 {
+        bail!(
+            "--training {}: a cross-validated design leaves each material out against the others, so it needs at least 2",
+            a.training[0].display()
+        );
+    }
+    let training = a
+        .training
+        .iter()
+        .map(|p| {
+            let name = p.file_stem().map_or_else(
+                || p.display().to_string(),
+                |s| s.to_string_lossy().into_owned(),
+            );
+            Ok((name, FactorizedBtf::read(p)?))
+        })
+        .collect::<Result<Vec<_>>>()?;
     let opts = DesignOptions {
         budget: a.budget,
         lambda: a.lambda,
@@ -268,7 +286,7 @@ fn design_cmd(a: &DesignArgs) -> Result<()> {
         rgb_cost: a.rgb_cost,
     };
     let pb = bar(a.budget.max(0.0) as u64, "design");
-    let d = design(&basis, &device, &opts, &mut |done, total| {
+    let d = design_with(&basis, &device, &opts, &training, &mut |done, total| {
         pb.set_length(total as u64);
         pb.set_position(done as u64);
     })?;
@@ -283,6 +301,8 @@ fn design_cmd(a: &DesignArgs) -> Result<()> {
             "rgb": rgb,
             "expected": d.expected,
             "baselines": d.baselines,
+            "criterion": d.criterion,
+            "cross_validated": d.cross_validated,
         });
         println!("{summary}");
     }
@@ -314,6 +334,20 @@ fn design_cmd(a: &DesignArgs) -> Result<()> {
         eprintln!(
             "  all {} of the device's own configurations: {:.4e}",
             b.preset_count, b.preset_all.total
+        );
+    }
+    if let Some(cv) = &d.cross_validated {
+        let or_dash = |e: &Option<btfgpu::design::ExpectedError>| {
+            e.map_or_else(|| "-".to_string(), |e| format!("{:.4}", e.total))
+        };
+        eprintln!(
+            "  cross-validated on {} training materials (relative error of each left out): design {:.4}; the device's own: thinned {}, at random (median) {}, all {} {:.4}",
+            cv.training.len(),
+            cv.design.total,
+            or_dash(&cv.preset_thinned),
+            or_dash(&cv.preset_random_median),
+            b.preset_count,
+            cv.preset_all.total
         );
     }
     Ok(())

@@ -111,6 +111,11 @@ pub struct DesignArgs {
     /// Cost of an rgb image relative to a mono one.
     #[arg(long, default_value_t = 1.0)]
     pub rgb_cost: f64,
+    /// The class's training materials (the `.btf` files the basis was learned from, at
+    /// least 2): choose the images that best reconstruct each of them left out against a
+    /// basis of the others (cross-validated), instead of by the noise model alone.
+    #[arg(long, num_args = 1..)]
+    pub training: Vec<PathBuf>,
     /// Print the summary as one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
