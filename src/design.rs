@@ -14,6 +14,12 @@
 //! per unit of cost, by a rank-one (Sherman-Morrison) update, until the budget is spent.
 //! A mono image costs 1 and an rgb image `rgb_cost` (default 1: the device takes either
 //! with one exposure; set it higher where color takes several).
+//!
+//! With the class's training materials ([`design_with`]) the greedy step is
+//! cross-validated instead: each material is left out in turn against a basis of the
+//! others, and the step adds the candidate that most lowers the error of reconstructing
+//! the left-out materials, so the part of a material outside the class model (which the
+//! noise model does not see, and which dominates held-out errors) counts.
 
 use std::path::Path;
 
