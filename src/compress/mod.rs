@@ -420,7 +420,6 @@ fn fold_all(
 ) -> Result<(), faer::linalg::evd::EvdError> {
     use faer::linalg::matmul::matmul;
     use faer::Accum;
-    use rayon::prelude::*;
     let seq = matches!(par, Par::Seq);
     let offs: Vec<usize> = steps.iter_mut().map(|s| s.live(b)).collect();
     let cols = steps.first().map_or(0, |s| s.m.nrows());
@@ -431,40 +430,31 @@ fn fold_all(
         let st = &steps[c];
         st.m.as_ref().subcols(offs[c], st.s.len() + b)
     };
-    // The Gram matrices' lower triangles, summed over texel ranges (a sum per thread).
-    let gram = |c: usize| {
+    // The Gram matrices' lower triangles: a partial sum per channel and group of
+    // GRAM_GROUP texel ranges, added in order, so the result does not depend on how the
+    // tasks were scheduled.
+    let groups: Vec<(usize, &[(usize, usize)])> = (0..steps.len())
+        .flat_map(|c| ranges.chunks(GRAM_GROUP).map(move |g| (c, g)))
+        .collect();
+    let partials = run_tasks(seq, groups, |(c, group)| {
         let n = live(c).ncols();
-        let add = |mut g: Mat<f64>, &(a, l): &(usize, usize)| {
+        let mut g = Mat::<f64>::zeros(n, n);
+        for &(a, l) in group {
             gram_lower_add(g.as_mut(), live(c).subrows(a, l));
-            g
-        };
-        if seq {
-            ranges.iter().fold(Mat::zeros(n, n), add)
-        } else {
-            ranges
-                .par_iter()
-                .fold(|| Mat::zeros(n, n), add)
-                .reduce(|| Mat::zeros(n, n), |a, b| a + b)
         }
-    };
-    let grams: Vec<Mat<f64>> = if seq {
-        (0..steps.len()).map(gram).collect()
-    } else {
-        (0..steps.len()).into_par_iter().map(gram).collect()
-    };
-    let rots: Vec<Rotation> = if seq {
-        steps
-            .iter()
-            .zip(grams)
-            .map(|(s, g)| s.rotation(g))
-            .collect::<Result<_, _>>()?
-    } else {
-        steps
-            .par_iter()
-            .zip(grams)
-            .map(|(s, g)| s.rotation(g))
-            .collect::<Result<_, _>>()?
-    };
+        (c, g)
+    });
+    let mut grams: Vec<Mat<f64>> = (0..steps.len())
+        .map(|c| Mat::zeros(live(c).ncols(), live(c).ncols()))
+        .collect();
+    for (c, g) in partials {
+        grams[c] += g;
+    }
+    let rots: Vec<Rotation> = run_tasks(seq, steps.iter().zip(grams).collect(), |(s, g)| {
+        s.rotation(g)
+    })
+    .into_iter()
+    .collect::<Result<_, _>>()?;
     // The new right factors, in the same texel ranges.
     let mut updates = Vec::new();
     for ((st, r), &off) in steps.iter_mut().zip(&rots).zip(&offs) {
@@ -478,26 +468,31 @@ fn fold_all(
             rest = tail;
         }
     }
-    let update = |(f, w, rot): (MatRef<'_, f64>, MatMut<'_, f64>, MatRef<'_, f64>)| {
+    run_tasks(seq, updates, |(f, w, rot)| {
         matmul(w, Accum::Replace, f, rot, 1.0, Par::Seq)
-    };
-    if seq {
-        updates.into_iter().for_each(update);
-    } else {
-        updates.into_par_iter().for_each(update);
-    }
-    if seq {
-        steps
-            .into_iter()
-            .zip(rots)
-            .for_each(|(s, r)| s.finish(b, r));
-    } else {
-        steps
-            .into_par_iter()
-            .zip(rots)
-            .for_each(|(s, r)| s.finish(b, r));
-    }
+    });
+    run_tasks(seq, steps.into_iter().zip(rots).collect(), |(s, r)| {
+        s.finish(b, r)
+    });
     Ok(())
+}
+
+/// Texel ranges per partial Gram sum (a fixed grouping, so sums are reproducible).
+const GRAM_GROUP: usize = 4;
+
+/// `f` over `items`, one after the other when `seq`, else on rayon's pool; the results in
+/// the items' order.
+fn run_tasks<T: Send, R: Send>(
+    seq: bool,
+    items: Vec<T>,
+    f: impl Fn(T) -> R + Sync + Send,
+) -> Vec<R> {
+    use rayon::prelude::*;
+    if seq {
+        items.into_iter().map(f).collect()
+    } else {
+        items.into_par_iter().map(f).collect()
+    }
 }
 
 /// Compresses every channel of a row source; `progress(rows_done)` is called after each
