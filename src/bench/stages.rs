@@ -200,13 +200,7 @@ pub(super) fn device_layout(name: &str) -> Result<Vec<Entry>, BenchError> {
         .configurations()
         .into_iter()
         .enumerate()
-        .map(|(i, c)| Entry {
-            file: format!("img-{i:05}.exr"),
-            kind: c.kind,
-            view: c.view,
-            light: c.light,
-            mask: None,
-        })
+        .map(|(i, c)| c.entry(format!("img-{i:05}.exr")))
         .collect())
 }
 

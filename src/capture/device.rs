@@ -56,6 +56,19 @@ pub struct Configuration {
     pub kind: Kind,
 }
 
+impl Configuration {
+    /// The manifest entry of an image taken in this configuration, stored as `file`.
+    pub fn entry(&self, file: String) -> super::Entry {
+        super::Entry {
+            file,
+            kind: self.kind,
+            view: self.view,
+            light: self.light,
+            mask: None,
+        }
+    }
+}
+
 impl Device {
     /// A built-in preset: `tac7-45` or `tac7-30`.
     pub fn preset(name: &str) -> Option<Device> {
