@@ -324,23 +324,26 @@ struct Rows {
     rows: [Vec<Vec<f64>>; 3],
 }
 
+/// How the reconstruction would sample configurations on the basis's directions.
+fn sampling_of(
+    basis: &Basis,
+    configs: &[Configuration],
+    rule: Interpolation,
+) -> Result<Sampling, SolveError> {
+    let entries: Vec<Entry> = configs
+        .iter()
+        .enumerate()
+        .map(|(i, c)| c.entry(format!("configuration {i}")))
+        .collect();
+    Sampling::with_rule(&entries, basis, rule)
+}
+
 fn rows_of(
     basis: &Basis,
     configs: &[Configuration],
     rule: Interpolation,
 ) -> Result<Rows, SolveError> {
-    let entries: Vec<Entry> = configs
-        .iter()
-        .enumerate()
-        .map(|(i, c)| Entry {
-            file: format!("configuration {i}"),
-            kind: c.kind,
-            view: c.view,
-            light: c.light,
-            mask: None,
-        })
-        .collect();
-    let s = Sampling::with_rule(&entries, basis, rule)?;
+    let s = sampling_of(basis, configs, rule)?;
     let mut rows: [Vec<Vec<f64>>; 3] = [vec![], vec![], vec![]];
     for (c, out) in rows.iter_mut().enumerate() {
         let u = basis.channels[c].u.as_ref();
@@ -530,6 +533,28 @@ pub fn random_indices(len: usize, n: usize, seed: u64) -> Vec<usize> {
 /// Seeds of the random baselines.
 pub const RANDOM_SEEDS: [u64; 5] = [1, 2, 3, 4, 5];
 
+/// The preset baselines of a design of `n` images among `len` preset configurations,
+/// scored by `score` (indices into the preset): all of them, evenly thinned to `n`, and
+/// the median over [`RANDOM_SEEDS`] of `n` at random (the last two only when `n < len`).
+#[allow(clippy::type_complexity)]
+fn preset_baselines(
+    len: usize,
+    n: usize,
+    score: impl Fn(&[usize]) -> Result<ExpectedError, DesignError>,
+) -> Result<(ExpectedError, Option<ExpectedError>, Option<ExpectedError>), DesignError> {
+    let all = score(&(0..len).collect::<Vec<_>>())?;
+    if n >= len {
+        return Ok((all, None, None));
+    }
+    let mut randoms = RANDOM_SEEDS
+        .iter()
+        .map(|&s| score(&random_indices(len, n, s)))
+        .collect::<Result<Vec<_>, _>>()?;
+    randoms.sort_by(|a, b| a.total.total_cmp(&b.total));
+    let thin = score(&thinned_indices(len, n))?;
+    Ok((all, Some(thin), Some(randoms[randoms.len() / 2])))
+}
+
 /// Designs a capture plan for `basis` on `device`. `progress(done, total)` follows the
 /// images chosen.
 pub fn design(
@@ -591,66 +616,43 @@ pub fn design_with(
     let configs: Vec<Configuration> = cands.iter().map(|c| c.configuration()).collect();
     let costs: Vec<f64> = cands.iter().map(|c| cost(c.kind)).collect();
     let preset = device.configurations();
-    let (chosen, cv_folds) = if training.is_empty() {
+    let (chosen, cross_validated) = if training.is_empty() {
         (
             greedy_a_optimal(basis, &configs, &costs, opts, progress)?,
             None,
         )
     } else {
-        let f = folds(basis, training, &configs, opts.lambda, opts.sampling)?;
+        let [f, fp]: [Folds; 2] = folds(
+            basis,
+            training,
+            &[&configs, &preset],
+            opts.lambda,
+            opts.sampling,
+        )?
+        .try_into()
+        .unwrap_or_else(|_| unreachable!("one Folds per set"));
         let chosen = greedy_cross_validated(&mut f.clone(), &costs, opts.budget, progress);
-        (chosen, Some(f))
-    };
-    let n = chosen.len();
-    let cross_validated = match cv_folds {
-        None => None,
-        Some(f) => {
-            let fp = folds(basis, training, &preset, opts.lambda, opts.sampling)?;
-            let all: Vec<usize> = (0..preset.len()).collect();
-            let (thin, random) = if n < preset.len() {
-                let mut randoms: Vec<ExpectedError> = RANDOM_SEEDS
-                    .iter()
-                    .map(|&s| cross_validated_error(&fp, &random_indices(preset.len(), n, s)))
-                    .collect();
-                randoms.sort_by(|a, b| a.total.total_cmp(&b.total));
-                (
-                    Some(cross_validated_error(
-                        &fp,
-                        &thinned_indices(preset.len(), n),
-                    )),
-                    Some(randoms[randoms.len() / 2]),
-                )
-            } else {
-                (None, None)
-            };
-            Some(CrossValidated {
-                training: training.iter().map(|(name, _)| name.clone()).collect(),
-                design: cross_validated_error(&f, &chosen),
-                preset_all: cross_validated_error(&fp, &all),
-                preset_thinned: thin,
-                preset_random_median: random,
-            })
-        }
+        let (all, thin, random) = preset_baselines(preset.len(), chosen.len(), |idx| {
+            Ok(cross_validated_error(&fp, idx))
+        })?;
+        let cv = CrossValidated {
+            training: training.iter().map(|(name, _)| name.clone()).collect(),
+            design: cross_validated_error(&f, &chosen),
+            preset_all: all,
+            preset_thinned: thin,
+            preset_random_median: random,
+        };
+        (chosen, Some(cv))
     };
     let chosen: Vec<PlannedImage> = chosen.iter().map(|&i| cands[i]).collect();
     let chosen_configs: Vec<Configuration> = chosen.iter().map(|c| c.configuration()).collect();
     let expected = expected_error(basis, &chosen_configs, opts.lambda, opts.sampling)?;
     // The device's own configurations.
-    let at = |c: &[Configuration]| expected_error(basis, c, opts.lambda, opts.sampling);
-    let preset_all = at(&preset)?;
-    let (preset_thinned, preset_random_median) = if n < preset.len() {
-        let mut randoms = RANDOM_SEEDS
-            .iter()
-            .map(|&s| at(&random_subset(&preset, n, s)))
-            .collect::<Result<Vec<_>, _>>()?;
-        randoms.sort_by(|a, b| a.total.total_cmp(&b.total));
-        (
-            Some(at(&thinned(&preset, n))?),
-            Some(randoms[randoms.len() / 2]),
-        )
-    } else {
-        (None, None)
-    };
+    let (preset_all, preset_thinned, preset_random_median) =
+        preset_baselines(preset.len(), chosen.len(), |idx| {
+            let c: Vec<Configuration> = idx.iter().map(|&i| preset[i]).collect();
+            expected_error(basis, &c, opts.lambda, opts.sampling)
+        })?;
     Ok(Design {
         format: PLAN_FORMAT.into(),
         version: 1,
@@ -816,8 +818,9 @@ impl Fold {
         (s, d, r)
     }
 
-    /// [`Fold::delta`] of every candidate at once, from four products: `S = A M` (rows
-    /// `s_i`), the residuals `Y - A C` (rows `r_i`), `S Q^T` (rows `Q s_i`) and `S G`.
+    /// The change of `||R||^2` ([`Fold::delta_of`]) of every candidate at once, from four
+    /// products: `S = A M` (rows `s_i`), the residuals `Y - A C` (rows `r_i`), `S Q^T`
+    /// (rows `Q s_i`) and `S G`.
     fn deltas(&self) -> Vec<f64> {
         use faer::linalg::matmul::matmul;
         use faer::Accum;
@@ -869,30 +872,47 @@ impl Fold {
             .collect()
     }
 
-    /// The change of `||R||^2` from adding candidate `i`: with `C' = C + s r^T / d`,
-    /// `R' = R + (U s) r^T / d`.
+    /// The change of `||R||^2` from adding candidate `i` (one at a time: the unit test's
+    /// reference for [`Fold::deltas`]).
+    #[cfg(test)]
     fn delta(&self, i: usize) -> f64 {
         let (s, d, r) = self.step(i);
+        let gs = self.g_times(&s);
+        self.delta_of(&s, d, &r, &gs)
+    }
+
+    /// `G s`.
+    fn g_times(&self, s: &[f64]) -> Vec<f64> {
         let k = s.len();
-        let gs: f64 = (0..k)
-            .map(|p| s[p] * (0..k).map(|j| self.g[(p, j)] * s[j]).sum::<f64>())
-            .sum();
+        (0..k)
+            .map(|p| (0..k).map(|j| self.g[(p, j)] * s[j]).sum())
+            .collect()
+    }
+
+    /// The change of `||R||^2` from adding a candidate, from its `(s, d, r)` of
+    /// [`Fold::step`] and `G s`: with `C' = C + s r^T / d`, `R' = R + (U s) r^T / d`, so
+    /// the change is `2 r^T Q s / d + (s^T G s) |r|^2 / d^2`.
+    fn delta_of(&self, s: &[f64], d: f64, r: &[f64], gs: &[f64]) -> f64 {
+        let sgs: f64 = s.iter().zip(gs).map(|(a, b)| a * b).sum();
         let rr: f64 = r.iter().map(|x| x * x).sum();
         let rqs: f64 = r
             .iter()
             .enumerate()
-            .map(|(tt, rt)| rt * (0..k).map(|j| self.q[(tt, j)] * s[j]).sum::<f64>())
+            .map(|(tt, rt)| {
+                rt * s
+                    .iter()
+                    .enumerate()
+                    .map(|(j, sj)| self.q[(tt, j)] * sj)
+                    .sum::<f64>()
+            })
             .sum();
-        2.0 * rqs / d + gs * rr / (d * d)
+        2.0 * rqs / d + sgs * rr / (d * d)
     }
 
     fn add(&mut self, i: usize) {
-        let delta = self.delta(i);
         let (s, d, r) = self.step(i);
-        let k = s.len();
-        let gs: Vec<f64> = (0..k)
-            .map(|p| (0..k).map(|j| self.g[(p, j)] * s[j]).sum())
-            .collect();
+        let gs = self.g_times(&s);
+        let delta = self.delta_of(&s, d, &r, &gs);
         // M -= s s^T / d, C += s r^T / d, Q += r (G s)^T / d.
         for (p, sp) in s.iter().enumerate() {
             for (j, sj) in s.iter().enumerate() {
@@ -920,16 +940,19 @@ struct Folds {
     kinds: Vec<Kind>,
 }
 
-/// Sets up the folds: for each of `materials` (at least 2, on the basis's directions), a
-/// basis of the others at the basis's ranks (capped by what they support), and the
-/// material's values at up to [`CV_TEXELS`] texels, mapped through the candidates' taps.
+/// Sets up the folds for each set of configurations in `sets`: for each of `materials`
+/// (at least 2, on the basis's directions), a basis of the others at the basis's ranks
+/// (capped by what they support), learned once for all sets, and the material's values at
+/// up to [`CV_TEXELS`] texels mapped through each set's taps (the basis's sampling; U and
+/// V only for rgb configurations). A fold's basis and values are dropped once its states
+/// are built, so only the states stay in memory.
 fn folds(
     basis: &Basis,
     materials: &[(String, FactorizedBtf)],
-    configs: &[Configuration],
+    sets: &[&[Configuration]],
     lambda: Lambda,
     rule: Interpolation,
-) -> Result<Folds, DesignError> {
+) -> Result<Vec<Folds>, DesignError> {
     use crate::basis::{BasisLearner, Ranks};
     if materials.len() < 2 {
         return Err(DesignError::Settings(format!(
@@ -956,20 +979,29 @@ fn folds(
             })?;
         }
     }
-    let entries: Vec<Entry> = configs
+    // Per set and channel, each configuration's taps.
+    let taps = sets
         .iter()
-        .enumerate()
-        .map(|(i, c)| Entry {
-            file: format!("configuration {i}"),
-            kind: c.kind,
-            view: c.view,
-            light: c.light,
-            mask: None,
+        .map(|configs| {
+            let s = sampling_of(basis, configs, rule)?;
+            Ok([0, 1, 2].map(|c| {
+                s.taps
+                    .iter()
+                    .zip(configs.iter())
+                    .map(|(tp, cfg)| {
+                        if c > 0 && cfg.kind != Kind::Rgb {
+                            Vec::new()
+                        } else {
+                            tp.clone()
+                        }
+                    })
+                    .collect::<Vec<crate::directions::Weights>>()
+            }))
         })
-        .collect();
-    let s = Sampling::with_rule(&entries, basis, rule)?;
+        .collect::<Result<Vec<_>, DesignError>>()?;
     let ranks = Ranks([0, 1, 2].map(|c| basis.channels[c].rank()));
-    let folds = (0..materials.len())
+    // [fold][set]
+    let per_fold = (0..materials.len())
         .into_par_iter()
         .map(|f| {
             let mut l = BasisLearner::new(Par::Seq);
@@ -987,35 +1019,38 @@ fn folds(
             let texels = btf.texels();
             let t = texels.min(CV_TEXELS);
             let pick: Vec<usize> = (0..t).map(|i| i * texels / t).collect();
-            let xs: Vec<Mat<f64>> = (0..3)
-                .map(|c| {
-                    let ch = &btf.channels[c];
-                    Mat::<f64>::from_fn(btf.rows(), t, |r, j| ch.value(r, pick[j]))
-                })
-                .collect();
-            let fold = |c: usize| {
-                let x = &xs[c];
-                let taps: Vec<crate::directions::Weights> = s
-                    .taps
-                    .iter()
-                    .zip(configs)
-                    .map(|(tp, cfg)| {
-                        if c > 0 && cfg.kind != Kind::Rgb {
-                            Vec::new()
-                        } else {
-                            tp.clone()
-                        }
+            let xs = [0, 1, 2].map(|c| {
+                let ch = &btf.channels[c];
+                Mat::<f64>::from_fn(btf.rows(), t, |r, j| ch.value(r, pick[j]))
+            });
+            Ok(taps
+                .iter()
+                .map(|tp| {
+                    [0, 1, 2].map(|c| {
+                        Fold::new(
+                            b.channels[c].u.as_ref(),
+                            xs[c].as_ref(),
+                            &tp[c],
+                            lambda.of(c),
+                        )
                     })
-                    .collect();
-                Fold::new(b.channels[c].u.as_ref(), x.as_ref(), &taps, lambda.of(c))
-            };
-            Ok([fold(0), fold(1), fold(2)])
+                })
+                .collect::<Vec<_>>())
         })
         .collect::<Result<Vec<_>, DesignError>>()?;
-    Ok(Folds {
-        folds,
-        kinds: configs.iter().map(|c| c.kind).collect(),
-    })
+    let mut out: Vec<Folds> = sets
+        .iter()
+        .map(|configs| Folds {
+            folds: Vec::with_capacity(materials.len()),
+            kinds: configs.iter().map(|c| c.kind).collect(),
+        })
+        .collect();
+    for fold in per_fold {
+        for (o, f) in out.iter_mut().zip(fold) {
+            o.folds.push(f);
+        }
+    }
+    Ok(out)
 }
 
 impl Folds {
