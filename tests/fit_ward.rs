@@ -169,6 +169,21 @@ fn ward_fit_recovers_known_parameters_and_beats_the_baselines() {
         }
     }
 
+    // The auto model keeps the recovery: on data of the model itself it chooses lobes
+    // (and normals where they are tilted), and its progress still runs from 0 to all.
+    let mut calls = Vec::new();
+    let auto = fit_capture(&capture, FitModel::Auto, &mut |d, n| calls.push((d, n))).unwrap();
+    assert_eq!(calls.first(), Some(&(0, W * H)));
+    assert_eq!(calls.last(), Some(&(W * H, W * H)));
+    assert!(calls.windows(2).all(|w| w[0].0 <= w[1].0), "{calls:?}");
+    let ea = recovery_errors(&auto, &truth);
+    eprintln!("auto recovery {ea:?}, selected {:?}", auto.selected);
+    assert_eq!(auto.selected[0], 0, "{:?}", auto.selected);
+    assert!(
+        ea[0] < 0.005 && ea[1] < 0.02 && ea[2] < 0.02 && ea[3] < 0.5,
+        "{ea:?}"
+    );
+
     let no_normal = fit_capture(&capture, FitModel::WardNoNormal, &mut |_, _| {}).unwrap();
     let lambert = fit_capture(&capture, FitModel::Lambert, &mut |_, _| {}).unwrap();
     assert!(no_normal.texels.iter().all(|p| p.normal == [0.0, 0.0, 1.0]));
@@ -368,7 +383,7 @@ fn small_fit(dir: &Path, model: FitModel) -> (WardFit, PathBuf) {
 /// description and the five maps; an existing non-empty folder is refused.
 #[test]
 fn save_and_load_round_trip() {
-    for model in [FitModel::Ward, FitModel::WardNoNormal, FitModel::Lambert] {
+    for model in FitModel::ALL {
         let dir = scratch(&format!("fit-ward-roundtrip-{model}"));
         let (fit, out) = small_fit(&dir, model);
         let back = WardFit::load(&out).unwrap();
@@ -575,4 +590,70 @@ fn broken_fit_folders_give_clear_errors() {
     let d = copy("lambert-specular");
     set_json(&d, &|v| v["model"] = "lambert".into());
     expect(&d, &["specular.exr", "lambert"]);
+}
+
+/// The `auto` model is a baseline that deserves the name: on a capture where the Ward fit
+/// with normals extrapolates worse than a Lambertian fit to directions the scanner never
+/// measured (a synthetic fabric, two turntable angles of `tac7-45`, 224 images, 20
+/// photons per unit of reflectance), `auto` is not worse than Lambert there; on the same
+/// material captured well (all of `tac7-45`, 2000 photons) it keeps the lobes and beats
+/// Lambert by far. Scored against the material's exact model at 600 seeded pairs of the
+/// UBO2014 directions (held-out directions: the eval pairs are not the capture's).
+#[test]
+fn auto_fit_is_never_worse_than_lambert_on_held_out_directions() {
+    use btfgpu::directions::DirectionSet;
+    use btfgpu::eval::{compare_images, Pairs};
+    use btfgpu::synth::simulate::{simulate, Noise, Subject};
+    use btfgpu::synth::{Class, Material, MaterialSpec};
+    let dir = scratch("fit-ward-auto");
+    let material = Material::new(MaterialSpec::draw(Class::Fabric, 16, 16, 24));
+    let set = DirectionSet::ubo2014();
+    let mut sparse = Device::preset("tac7-45").unwrap();
+    sparse.turntable = vec![0.0, 90.0];
+    let full = Device::preset("tac7-45").unwrap();
+    let score = |fit: &WardFit| {
+        compare_images(
+            &material,
+            fit,
+            &set,
+            &set,
+            Pairs::Random {
+                count: 600,
+                seed: 5,
+            },
+            &mut |_, _| {},
+        )
+        .unwrap()
+        .rel_rmse
+    };
+    for (name, device, photons, ward_loses) in [
+        ("sparse-dark", &sparse, 20.0, true),
+        ("full", &full, 2000.0, false),
+    ] {
+        let cap = simulate(
+            &Subject::Material(&material),
+            &device.configurations(),
+            Noise::shot(photons, 3).unwrap(),
+            &dir.join(name),
+            &mut |_| {},
+        )
+        .unwrap();
+        let capture = Capture::open(&cap).unwrap();
+        let fits = [FitModel::Ward, FitModel::Lambert, FitModel::Auto]
+            .map(|m| fit_capture(&capture, m, &mut |_, _| {}).unwrap());
+        let [ward, lambert, auto] = [&fits[0], &fits[1], &fits[2]].map(score);
+        eprintln!(
+            "{name}: ward {ward:.4}, lambert {lambert:.4}, auto {auto:.4} (selected {:?})",
+            fits[2].selected
+        );
+        assert_eq!(fits[2].selected.iter().sum::<usize>(), 256);
+        if ward_loses {
+            // Today's fit is worse than Lambert here: the case the auto model exists for.
+            assert!(ward > 1.2 * lambert, "ward {ward}, lambert {lambert}");
+        } else {
+            assert!(ward < 0.8 * lambert, "ward {ward}, lambert {lambert}");
+            assert!(auto < 0.8 * lambert, "auto {auto}, lambert {lambert}");
+        }
+        assert!(auto <= lambert * 1.001, "auto {auto}, lambert {lambert}");
+    }
 }

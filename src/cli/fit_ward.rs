@@ -21,6 +21,9 @@ pub enum FitModelArg {
     WardNoNormal,
     /// Diffuse only (no lobe, normal z).
     Lambert,
+    /// Per texel the best of the three on held-out images (4-fold cross-validation over
+    /// the capture's images): never worse than Lambert where Ward overfits.
+    Auto,
 }
 
 impl FitModelArg {
@@ -30,6 +33,7 @@ impl FitModelArg {
             FitModelArg::Ward => FitModel::Ward,
             FitModelArg::WardNoNormal => FitModel::WardNoNormal,
             FitModelArg::Lambert => FitModel::Lambert,
+            FitModelArg::Auto => FitModel::Auto,
         }
     }
 }
@@ -42,8 +46,9 @@ pub struct FitWardArgs {
     /// Output folder (EXR parameter maps and ward.json); must not exist or be empty.
     #[arg(long, value_name = "FIT")]
     pub out: PathBuf,
-    /// The model fitted.
-    #[arg(long, value_enum, default_value_t = FitModelArg::Ward)]
+    /// The model fitted (`auto`: per texel whichever of lambert, ward-no-normal and ward
+    /// predicts held-out images best).
+    #[arg(long, value_enum, default_value_t = FitModelArg::Auto)]
     pub model: FitModelArg,
     /// Smallest roughness fitted (0.01 to 1). The scanner's directions are tens of
     /// degrees apart; 0.05 keeps texels from fitting lobes that spike between them.
@@ -87,6 +92,10 @@ pub fn fit_ward_cmd(a: &FitWardArgs) -> Result<()> {
         );
     }
     fit.save(&a.out)?;
+    if model == FitModel::Auto {
+        let [l, n, w] = fit.selected;
+        eprintln!("model per texel: lambert {l}, ward-no-normal {n}, ward {w}");
+    }
     eprintln!(
         "wrote {}: {model} fit of {}x{} texels from {} images, median relative residual {:.4}, in {:.2} s",
         a.out.display(),

@@ -13,7 +13,8 @@
 //! FIT/residual.exr   relative RMS error per texel (Y)
 //! ```
 //!
-//! `model` is `ward`, `ward-no-normal` or `lambert`. The folder is written under a
+//! `model` is `ward`, `ward-no-normal`, `lambert` or `auto` (per texel the best of the
+//! three on held-out images; `selected` counts its choices). The folder is written under a
 //! temporary name and renamed when complete ([`crate::output::PartialDir`]). Loading
 //! checks the description, that every listed file exists with the listed channels and the
 //! stated size, and every value (finite; diffuse, specular and residual `>= 0`; alpha in
@@ -102,6 +103,10 @@ pub struct Description {
     /// The smallest roughness the fit allowed.
     #[serde(default = "default_alpha_min")]
     pub alpha_min: f64,
+    /// Texels fitted with Lambert, Ward without normal and Ward (an `auto` fit's
+    /// choices; absent in older folders).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub selected: Option<[usize; 3]>,
 }
 
 fn default_alpha_min() -> f64 {
@@ -163,6 +168,7 @@ pub fn save(fit: &WardFit, dir: &Path) -> Result<(), FitError> {
         capture: fit.capture.display().to_string(),
         empty_texels: fit.empty_texels,
         alpha_min: fit.alpha_min,
+        selected: Some(fit.selected),
     };
     let json = serde_json::to_string_pretty(&desc).expect("description serialises");
     let path = tmp.path().join(DESCRIPTION);
@@ -196,7 +202,7 @@ pub fn parse_description(bytes: &[u8], path: &str) -> Result<(Description, FitMo
     }
     let model = FitModel::from_name(&d.model).ok_or_else(|| {
         bad(format!(
-            "model {:?} is not one of \"ward\", \"ward-no-normal\", \"lambert\"",
+            "model {:?} is not one of \"ward\", \"ward-no-normal\", \"lambert\", \"auto\"",
             d.model
         ))
     })?;
@@ -304,6 +310,16 @@ pub fn load(dir: &Path) -> Result<WardFit, FitError> {
         rms,
         empty_texels: d.empty_texels,
         alpha_min: d.alpha_min,
+        selected: d.selected.unwrap_or_else(|| {
+            let mut s = [0; 3];
+            let slot = match model {
+                FitModel::Lambert => 0,
+                FitModel::WardNoNormal => 1,
+                _ => 2,
+            };
+            s[slot] = texels - d.empty_texels.min(texels);
+            s
+        }),
         capture: d.capture.into(),
     })
 }
@@ -358,7 +374,7 @@ fn check_values(
                         format!("normal {px:?} is not a unit vector with z > 0"),
                     ));
                 }
-                if model != FitModel::Ward && px != [0.0, 0.0, 1.0] {
+                if !model.fits_normal() && px != [0.0, 0.0, 1.0] {
                     return Err(bad(
                         t,
                         format!("normal {px:?} in a {model} fit (must be (0, 0, 1))"),

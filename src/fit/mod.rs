@@ -53,6 +53,22 @@
 //! The per-texel residual [`WardFit::rms`] is the relative RMS error of the linear values,
 //! `sqrt(sum (m - y)^2 / sum y^2)` over the texel's valid values.
 //!
+//! # The held-out model choice (`auto`)
+//!
+//! A Ward lobe with a free normal can explain a texel's samples and still extrapolate
+//! badly to the directions between them: with few images or much noise it fits lobes to
+//! the noise, and a Lambertian fit predicts the unmeasured directions better (a synthetic
+//! fabric from two turntable angles of `tac7-45` at 20 photons: relative RMSE 0.316
+//! against Lambert's 0.262 over UBO2014 pairs; `tests/fit_ward.rs`). [`FitModel::Auto`]
+//! chooses by held-out prediction: the images are split into [`SELECTION_FOLDS`] folds by
+//! view zenith ring (a fold's images are seen from a zenith the fit did not see), each of
+//! Lambert, Ward without normal and Ward is fitted without each fold and scored by the
+//! squared linear error of that fold's values, and then either one model for the whole
+//! capture or the best model per texel is used, whichever has the lower held-out total
+//! (the per-texel rule scored by cross-fitting, see `select_models`). On data the Ward
+//! model renders it keeps the lobes and normals (same recovery); where Ward loses to
+//! Lambert it falls back. It costs about six Ward fits.
+//!
 //! # The smallest roughness
 //!
 //! The TAC7 directions are tens of degrees apart. A texel whose highlight falls between
@@ -82,7 +98,7 @@ use crate::solve::{SolveError, Stack};
 
 pub use texel::{
     ALPHA_MAX, ALPHA_MIN, ALPHA_STARTS, DEFAULT_ALPHA_MIN, HUBER_DELTA, LOG_EPS_FRACTION,
-    SPECULAR_MAX, TILT_MAX,
+    SELECTION_FOLDS, SPECULAR_MAX, TILT_MAX,
 };
 
 /// Errors of fitting, saving or loading a Ward fit.
@@ -130,24 +146,41 @@ pub enum FitModel {
     WardNoNormal,
     /// Diffuse only (`rho_s = 0`, normal `z`).
     Lambert,
+    /// Per texel, whichever of [`FitModel::Lambert`], [`FitModel::WardNoNormal`] and
+    /// [`FitModel::Ward`] predicts the texel's held-out values best (a
+    /// [`SELECTION_FOLDS`]-fold cross-validation over the capture's images, see the module
+    /// documentation): the baseline a careful vendor fit gives.
+    Auto,
 }
 
 impl FitModel {
+    /// Every model.
+    pub const ALL: [FitModel; 4] = [
+        FitModel::Ward,
+        FitModel::WardNoNormal,
+        FitModel::Lambert,
+        FitModel::Auto,
+    ];
+
     /// The name in `ward.json` and on the command line: `ward`, `ward-no-normal`,
-    /// `lambert`.
+    /// `lambert`, `auto`.
     pub fn name(self) -> &'static str {
         match self {
             FitModel::Ward => "ward",
             FitModel::WardNoNormal => "ward-no-normal",
             FitModel::Lambert => "lambert",
+            FitModel::Auto => "auto",
         }
     }
 
     /// The model of a name ([`FitModel::name`]).
     pub fn from_name(name: &str) -> Option<Self> {
-        [FitModel::Ward, FitModel::WardNoNormal, FitModel::Lambert]
-            .into_iter()
-            .find(|m| m.name() == name)
+        Self::ALL.into_iter().find(|m| m.name() == name)
+    }
+
+    /// Whether a texel's normal may differ from `z`.
+    pub fn fits_normal(self) -> bool {
+        matches!(self, FitModel::Ward | FitModel::Auto)
     }
 }
 
@@ -215,6 +248,10 @@ pub struct WardFit {
     pub empty_texels: usize,
     /// The smallest roughness the fit allowed ([`FitOptions::alpha_min`]).
     pub alpha_min: f64,
+    /// Texels fitted with each of Lambert, Ward without normal and Ward (in that order):
+    /// the choices of a [`FitModel::Auto`] fit; a single-model fit counts every texel
+    /// with samples under its model.
+    pub selected: [usize; 3],
     /// The capture folder fitted.
     pub capture: PathBuf,
 }
@@ -250,13 +287,15 @@ fn load_stack(capture: &Capture) -> Result<Stack, FitError> {
 }
 
 fn geometry(capture: &Capture) -> Vec<texel::Geometry> {
-    capture
-        .manifest
-        .images
+    let images = &capture.manifest.images;
+    let views: Vec<DVec3> = images.iter().map(|e| e.view.to_vec()).collect();
+    images
         .iter()
-        .map(|e| texel::Geometry {
+        .zip(texel::folds(&views))
+        .map(|(e, fold)| texel::Geometry {
             l: e.light.to_vec(),
             v: e.view.to_vec(),
+            fold,
         })
         .collect()
 }
@@ -344,28 +383,63 @@ pub fn fit_capture_with(
     let mut params = vec![WardParams::EMPTY; texels];
     let mut rms = vec![0f32; texels];
     let mut empty = vec![false; texels];
+    // The model of each texel (an index into texel::CANDIDATES).
+    let single = texel::CANDIDATES.iter().position(|&k| k == model);
+    let mut chosen = vec![single.unwrap_or(0) as u8; texels];
     progress(0, texels);
+    // Progress is reported in texels; an auto fit's selection pass counts for 4/5.
+    let selection_share = |done: usize| done * 4 / 5;
+    if model == FitModel::Auto {
+        let mut scores = vec![[[0.0f64; 3]; SELECTION_FOLDS]; texels];
+        for start in (0..texels).step_by(BLOCK_TEXELS) {
+            let end = (start + BLOCK_TEXELS).min(texels);
+            scores[start..end].par_iter_mut().enumerate().for_each_init(
+                || (Vec::new(), lm::Workspace::default()),
+                |(obs, ws), (k, s)| {
+                    observations(&stack, start + k, obs);
+                    if !obs.is_empty() {
+                        *s = texel::fold_scores(&geom, obs, alpha_min, ws);
+                    }
+                },
+            );
+            progress(selection_share(end), texels);
+        }
+        chosen = select_models(&scores);
+    }
+    let offset = if model == FitModel::Auto {
+        selection_share(texels)
+    } else {
+        0
+    };
     for start in (0..texels).step_by(BLOCK_TEXELS) {
         let end = (start + BLOCK_TEXELS).min(texels);
         params[start..end]
             .par_iter_mut()
             .zip(rms[start..end].par_iter_mut())
             .zip(empty[start..end].par_iter_mut())
+            .zip(chosen[start..end].par_iter())
             .enumerate()
             .for_each_init(
                 || (Vec::new(), lm::Workspace::default()),
-                |(obs, ws), (k, ((p, r), e))| {
+                |(obs, ws), (k, (((p, r), e), c))| {
                     observations(&stack, start + k, obs);
                     if obs.is_empty() {
                         *e = true;
                         return;
                     }
-                    let (x, err) = texel::fit(&geom, obs, model, alpha_min, ws);
-                    *p = to_params(&x, model);
+                    let m = texel::CANDIDATES[*c as usize];
+                    let (x, err) = texel::fit(&geom, obs, m, alpha_min, ws);
+                    *p = to_params(&x, m);
                     *r = err as f32;
                 },
             );
-        progress(end, texels);
+        progress(offset + (end * (texels - offset)) / texels.max(1), texels);
+    }
+    let mut selected = [0usize; 3];
+    for (c, e) in chosen.iter().zip(&empty) {
+        if !e {
+            selected[*c as usize] += 1;
+        }
     }
     Ok(WardFit {
         width,
@@ -375,8 +449,49 @@ pub fn fit_capture_with(
         rms,
         empty_texels: empty.iter().filter(|&&e| e).count(),
         alpha_min,
+        selected,
         capture: capture.dir.clone(),
     })
+}
+
+/// The model of every texel of an auto fit, from the held-out scores of
+/// [`texel::fold_scores`] (per texel, fold and candidate).
+///
+/// Two rules compete, each scored on held-out images over the whole capture: one model
+/// for every texel (each candidate's summed score), and a model per texel (its own
+/// lowest score). The per-texel rule is scored honestly by cross-fitting: for each fold,
+/// a texel's model is the one best on the *other* folds, and the fold's own score of that
+/// model counts. The rule with the lowest total wins (ties to the single model, simplest
+/// first). Per-texel choice pays where texels differ (a lobe here, none there); a
+/// single model wins where the per-texel scores are too noisy to choose by (a dark or
+/// noisy capture, where choosing per texel picks lobes that fit the noise).
+fn select_models(scores: &[[[f64; 3]; SELECTION_FOLDS]]) -> Vec<u8> {
+    let mut single = [0.0f64; 3];
+    let mut per_texel = 0.0f64;
+    for s in scores {
+        for row in s {
+            for (t, v) in single.iter_mut().zip(row) {
+                *t += v;
+            }
+        }
+        for (f, row) in s.iter().enumerate() {
+            per_texel += row[texel::best_without(s, Some(f))];
+        }
+    }
+    let mut best = 0;
+    for (k, t) in single.iter().enumerate() {
+        if *t < single[best] {
+            best = k;
+        }
+    }
+    if per_texel < single[best] {
+        scores
+            .iter()
+            .map(|s| texel::best_without(s, None) as u8)
+            .collect()
+    } else {
+        vec![best as u8; scores.len()]
+    }
 }
 
 impl WardFit {
@@ -503,7 +618,7 @@ mod tests {
 
     #[test]
     fn model_names_round_trip() {
-        for m in [FitModel::Ward, FitModel::WardNoNormal, FitModel::Lambert] {
+        for m in FitModel::ALL {
             assert_eq!(FitModel::from_name(m.name()), Some(m));
             assert_eq!(m.to_string(), m.name());
         }

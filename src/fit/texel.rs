@@ -61,6 +61,8 @@ pub(crate) struct Geometry {
     pub l: DVec3,
     /// Unit view direction.
     pub v: DVec3,
+    /// The image's fold in the held-out model choice ([`fold_scores`]).
+    pub fold: usize,
 }
 
 /// One measured value of a texel.
@@ -154,7 +156,7 @@ impl<'a> Texel<'a> {
             eps,
             targets,
             lobe: model != FitModel::Lambert,
-            tilt: model == FitModel::Ward,
+            tilt: matches!(model, FitModel::Ward | FitModel::Auto),
         }
     }
 
@@ -352,7 +354,7 @@ pub(crate) fn options(model: FitModel, loss: Loss, alpha_min: f64) -> Options<N>
         TILT_MAX,
     ];
     o.free = match model {
-        FitModel::Ward => [true; N],
+        FitModel::Ward | FitModel::Auto => [true; N],
         FitModel::WardNoNormal => [true, true, true, true, true, false, false],
         FitModel::Lambert => [true, true, true, false, false, false, false],
     };
@@ -412,6 +414,101 @@ pub(crate) fn fit(
     (p, relative_rms(&t, &p))
 }
 
+/// Folds of the held-out model choice ([`fit_selected`]).
+pub const SELECTION_FOLDS: usize = 4;
+
+/// The folds of a capture's images for [`fold_scores`]: by view zenith ring (each
+/// camera of a TAC7-style device is one ring), so that a fold's images are seen from a
+/// zenith the fit did not see, the extrapolation a fit must make to directions the
+/// scanner never measured (with more rings than folds, rings `i`, `i + F`, ... share
+/// fold `i`); with a single ring, a fixed scramble of the image index.
+pub(crate) fn folds(views: &[DVec3]) -> Vec<usize> {
+    let ring = |v: &DVec3| (v.z.clamp(-1.0, 1.0).acos().to_degrees() * 2.0).round() as i64;
+    let mut rings: Vec<i64> = views.iter().map(ring).collect();
+    rings.sort_unstable();
+    rings.dedup();
+    if rings.len() >= 2 {
+        views
+            .iter()
+            .map(|v| rings.binary_search(&ring(v)).expect("listed") % SELECTION_FOLDS)
+            .collect()
+    } else {
+        (0..views.len())
+            .map(|i| {
+                ((i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 32) as usize % SELECTION_FOLDS
+            })
+            .collect()
+    }
+}
+
+/// The models [`fit_selected`] chooses from, simplest first.
+pub(crate) const CANDIDATES: [FitModel; 3] =
+    [FitModel::Lambert, FitModel::WardNoNormal, FitModel::Ward];
+
+/// Held-out scores of one texel: for each fold of the images ([`folds`]) and each of
+/// [`CANDIDATES`], the squared linear error of that fold's values under the model fitted
+/// without them (zeros for a fold with no values, or with nothing else to fit).
+/// `obs` must not be empty.
+pub(crate) fn fold_scores(
+    geometry: &[Geometry],
+    obs: &[Obs],
+    alpha_min: f64,
+    ws: &mut lm::Workspace<N>,
+) -> [[f64; CANDIDATES.len()]; SELECTION_FOLDS] {
+    let mut train = Vec::with_capacity(obs.len());
+    let mut test = Vec::with_capacity(obs.len());
+    let mut scores = [[0.0f64; CANDIDATES.len()]; SELECTION_FOLDS];
+    let mut values = Vec::new();
+    for (f, row) in scores.iter_mut().enumerate() {
+        train.clear();
+        test.clear();
+        for o in obs {
+            if geometry[o.image as usize].fold == f {
+                test.push(*o);
+            } else {
+                train.push(*o);
+            }
+        }
+        if test.is_empty() || train.is_empty() {
+            continue;
+        }
+        for (m, score) in CANDIDATES.iter().zip(row.iter_mut()) {
+            let (p, _) = fit(geometry, &train, *m, alpha_min, ws);
+            let t = Texel::new(geometry, &test, 1.0, *m);
+            t.model_values(&p, &mut values);
+            *score = values
+                .iter()
+                .zip(&test)
+                .map(|(v, o)| (v - o.y) * (v - o.y))
+                .sum::<f64>();
+        }
+    }
+    scores
+}
+
+/// The candidate with the lowest summed score over the folds other than `skip` (the
+/// simpler one on a tie).
+pub(crate) fn best_without(
+    scores: &[[f64; CANDIDATES.len()]; SELECTION_FOLDS],
+    skip: Option<usize>,
+) -> usize {
+    let mut sums = [0.0f64; CANDIDATES.len()];
+    for (f, row) in scores.iter().enumerate() {
+        if Some(f) != skip {
+            for (s, v) in sums.iter_mut().zip(row) {
+                *s += v;
+            }
+        }
+    }
+    let mut best = 0;
+    for (k, s) in sums.iter().enumerate() {
+        if *s < sums[best] {
+            best = k;
+        }
+    }
+    best
+}
+
 /// `sqrt(sum (m - y)^2 / sum y^2)` over a texel's values (0 when all are 0).
 pub(crate) fn relative_rms(t: &Texel<'_>, p: &[f64; N]) -> f64 {
     let mut m = Vec::with_capacity(t.obs.len());
@@ -439,6 +536,7 @@ mod tests {
             .map(|c| Geometry {
                 l: c.light.to_vec(),
                 v: c.view.to_vec(),
+                fold: 0,
             })
             .collect()
     }
