@@ -3,7 +3,8 @@
 //! Synthesize a leather class, leave one material out, learn the basis from the others,
 //! simulate a `tac7-30` capture of the held-out one with shot noise, reconstruct it (auto
 //! backend, automatic lambda), fit the scanner vendor's Ward SVBRDF to the same capture
-//! (and, for scale, the Ward fit without normals and a Lambertian fit),
+//! (the `auto` fit, [`crate::fit::FitModel::Auto`], as the baseline; for scale the plain
+//! Ward fit with normals, the one without normals and a Lambertian fit),
 //! and score both against the held-out material's exact model in image space, with the
 //! basis's oracle (the held-out BTF projected onto the basis) as the floor. Writes
 //! `report.json`, `report.md`, `figure.png` (the exact model | BTF | Ward at three
@@ -134,8 +135,11 @@ pub struct DemoReport {
     pub held_out: String,
     /// The BTF reconstruction.
     pub btf: Scored,
-    /// The Ward SVBRDF fit (with per-texel normals) of the same capture.
+    /// The Ward SVBRDF baseline of the same capture: the `auto` fit (per texel Lambert,
+    /// Ward without normal or Ward with normal, chosen on held-out images).
     pub ward: Option<Scored>,
+    /// The plain Ward fit with per-texel normals.
+    pub ward_normals: Option<Scored>,
     /// The Ward fit with the normal fixed to z.
     pub ward_no_normal: Option<Scored>,
     /// A Lambertian fit (diffuse only).
@@ -285,6 +289,7 @@ pub fn run(
     // 5. The vendor's SVBRDF route on the same capture, and two simpler baselines.
     let mut fits = Vec::new();
     for (name, model) in [
+        ("fit ward (auto)", crate::fit::FitModel::Auto),
         ("fit ward", crate::fit::FitModel::Ward),
         ("fit ward-no-normal", crate::fit::FitModel::WardNoNormal),
         ("fit lambert", crate::fit::FitModel::Lambert),
@@ -296,9 +301,10 @@ pub fn run(
     fits[0].save(&dir.join("ward")).map_err(stage("fit-ward"))?;
     lap("fit-ward", &mut t);
     let btf = score("eval btf", &rec.btf, progress)?;
-    let ward = score("eval ward", &fits[0], progress)?;
-    let ward_no_normal = score("eval ward-no-normal", &fits[1], progress)?;
-    let lambert = score("eval lambert", &fits[2], progress)?;
+    let ward = score("eval ward (auto)", &fits[0], progress)?;
+    let ward_normals = score("eval ward", &fits[1], progress)?;
+    let ward_no_normal = score("eval ward-no-normal", &fits[2], progress)?;
+    let lambert = score("eval lambert", &fits[3], progress)?;
     let oracle_btf = projection(&basis, &held_btf).map_err(stage("eval"))?;
     // The confidence map against the measured error of every row (against the held-out
     // BTF, in the color model's encoded units).
@@ -353,6 +359,7 @@ pub fn run(
         held_out: held_name,
         btf,
         ward: Some(ward),
+        ward_normals: Some(ward_normals),
         ward_no_normal: Some(ward_no_normal),
         lambert: Some(lambert),
         oracle,
@@ -408,7 +415,13 @@ pub fn markdown(r: &DemoReport) -> String {
     };
     s.push_str(&row("BTF reconstruction", &r.btf.metrics));
     if let Some(w) = &r.ward {
-        s.push_str(&row("Ward SVBRDF fit (with normals)", &w.metrics));
+        s.push_str(&row(
+            "Ward SVBRDF baseline (auto: Lambert, Ward or Ward with normal per texel, held-out choice)",
+            &w.metrics,
+        ));
+    }
+    if let Some(w) = &r.ward_normals {
+        s.push_str(&row("Ward fit with normals", &w.metrics));
     }
     if let Some(w) = &r.ward_no_normal {
         s.push_str(&row("Ward fit without normals", &w.metrics));

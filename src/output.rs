@@ -285,6 +285,14 @@ where
     Ok(())
 }
 
+/// Writes `text` to `path` atomically ([`write_atomically`]).
+pub fn write_text_atomically(path: &Path, text: &str) -> Result<(), OutputError> {
+    write_atomically(path, |w| {
+        w.write_all(text.as_bytes())
+            .map_err(|e| OutputError::io(path, &e))
+    })
+}
+
 /// A temporary folder beside its target folder, renamed into place by
 /// [`PartialDir::commit`] and removed when dropped uncommitted.
 pub struct PartialDir {

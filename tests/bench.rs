@@ -180,3 +180,83 @@ fn bad_settings_are_clear_errors() {
         assert!(!err.contains("panicked"), "{err}");
     }
 }
+
+/// `bench fidelity` on the smallest class it allows (fabric, 4 materials of 8 x 8 texels,
+/// one held out): every method scored for both presets, the Ward baseline never worse
+/// than the Lambertian fit, the oracle below the simplest fit; the class is cached, so a
+/// second run synthesizes nothing and scores the same; the CLI writes JSON and Markdown.
+#[test]
+fn fidelity_scores_every_method_and_caches_the_class() {
+    use btfgpu::bench::fidelity::{self, FidelityConfig, METHODS, PRESETS};
+    use btfgpu::synth::Class;
+    let dir = tempfile::tempdir().unwrap();
+    let config = FidelityConfig {
+        materials: 4,
+        held_out: 1,
+        size: 8,
+        components: 6,
+        rank: 12,
+        pairs: 120,
+        backend: btfgpu::reconstruct::Backend::Cpu,
+        ..FidelityConfig::quick(vec![Class::Fabric])
+    };
+    let mut synth_calls = 0;
+    let a = fidelity::run(&config, dir.path(), &mut |stage, _, _| {
+        synth_calls += usize::from(stage == "fabric")
+    })
+    .unwrap();
+    assert!(synth_calls > 0);
+    assert_eq!(a.cases.len(), PRESETS.len());
+    assert_eq!(a.summary.len(), PRESETS.len() * METHODS.len());
+    for case in &a.cases {
+        assert_eq!(case.material, "fabric-04");
+        let names: Vec<&str> = case.scores.iter().map(|s| s.method.as_str()).collect();
+        assert_eq!(names, METHODS);
+        let r = |m: &str| case.score(m).unwrap().rel_rmse;
+        for s in &case.scores {
+            assert!(s.rel_rmse.is_finite() && s.rel_rmse > 0.0, "{s:?}");
+            assert!(s.ssim > -1.0 && s.ssim <= 1.0, "{s:?}");
+        }
+        assert!(r("ward") <= r("lambert") * 1.001, "{case:?}");
+        assert!(r("oracle") < r("lambert"), "{case:?}");
+    }
+    // The second run: the cached class, the same scores.
+    let mut again = 0;
+    let b = fidelity::run(&config, dir.path(), &mut |stage, _, _| {
+        again += usize::from(stage == "fabric")
+    })
+    .unwrap();
+    assert_eq!(again, 0, "the class was synthesized again");
+    for (x, y) in a.cases.iter().zip(&b.cases) {
+        for (s, t) in x.scores.iter().zip(&y.scores) {
+            assert_eq!(s.rel_rmse, t.rel_rmse, "{s:?} {t:?}");
+        }
+    }
+    let md = fidelity::markdown(&b);
+    assert!(md.contains("| fabric | tac7-45 | ward |"), "{md}");
+    // Bad sizes are refused before anything runs.
+    let bad = FidelityConfig {
+        materials: 2,
+        ..config.clone()
+    };
+    let e = fidelity::run(&bad, dir.path(), &mut |_, _, _| {}).unwrap_err();
+    assert!(e.to_string().contains("at least 2 must train"), "{e}");
+}
+
+/// The CLI's `bench fidelity` refuses a work folder that is a file, naming it.
+#[test]
+fn fidelity_cli_names_a_bad_work_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("f");
+    std::fs::write(&file, b"x").unwrap();
+    let out = bin()
+        .args([
+            "bench", "fidelity", "--quick", "--class", "fabric", "--work",
+        ])
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(&*file.to_string_lossy()), "{err}");
+}

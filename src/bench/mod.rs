@@ -12,6 +12,7 @@
 
 pub mod counts;
 mod data;
+pub mod fidelity;
 pub mod scaling;
 mod stages;
 

@@ -728,7 +728,52 @@ fn demo_cmd(a: &DemoArgs) -> Result<()> {
     Ok(())
 }
 
+fn bench_fidelity(a: &BenchArgs) -> Result<()> {
+    use btfgpu::bench::fidelity;
+    use btfgpu::synth::Class;
+    let classes = match a.class {
+        super::FidelityClass::Leather => vec![Class::Leather],
+        super::FidelityClass::Fabric => vec![Class::Fabric],
+        super::FidelityClass::All => vec![Class::Leather, Class::Fabric],
+    };
+    let mut config = if a.quick {
+        fidelity::FidelityConfig::quick(classes)
+    } else {
+        fidelity::FidelityConfig::full(classes)
+    };
+    if a.cpu_only {
+        config.backend = btfgpu::reconstruct::Backend::Cpu;
+    }
+    let mut pb = bar(1, "fidelity");
+    let mut current = String::new();
+    let report = fidelity::run(&config, &a.work, &mut |stage, done, total| {
+        if stage != current {
+            pb.finish_and_clear();
+            pb = bar(total as u64, stage);
+            current = stage.to_string();
+        }
+        pb.set_length(total as u64);
+        pb.set_position(done as u64);
+    })?;
+    pb.finish_and_clear();
+    let json = serde_json::to_string_pretty(&report)?;
+    let md = fidelity::markdown(&report);
+    let (jp, mp) = (a.work.join("fidelity.json"), a.work.join("fidelity.md"));
+    btfgpu::output::write_text_atomically(&jp, &json)?;
+    btfgpu::output::write_text_atomically(&mp, &md)?;
+    if a.json {
+        println!("{json}");
+    } else {
+        print!("{md}");
+        eprintln!("wrote {} and {}", jp.display(), mp.display());
+    }
+    Ok(())
+}
+
 fn bench_cmd(a: &BenchArgs) -> Result<()> {
+    if a.stage == BenchStage::Fidelity {
+        return bench_fidelity(a);
+    }
     let mut progress = |m: &str| eprintln!("bench: {m}");
     if a.stage == BenchStage::Scaling {
         let d = btfgpu::bench::scaling::Sweep::default();
@@ -823,7 +868,9 @@ fn bench_cmd(a: &BenchArgs) -> Result<()> {
         BenchStage::Reconstruct => vec![Stage::Reconstruct],
         BenchStage::Decode => vec![Stage::Decode],
         BenchStage::Synth => vec![Stage::Synth],
-        BenchStage::Scaling | BenchStage::Tune => unreachable!("handled above"),
+        BenchStage::Scaling | BenchStage::Tune | BenchStage::Fidelity => {
+            unreachable!("handled above")
+        }
     };
     let cfg = btfgpu::bench::Config {
         stages,

@@ -457,6 +457,20 @@ pub enum BenchStage {
     /// Time every multiply kernel that fits the adapter and cache the fastest (the choice
     /// the reconstruction then uses on this adapter and driver).
     Tune,
+    /// Image-space fidelity on held-out synthetic materials: the BTF reconstruction
+    /// against the Ward baseline, the simpler fits and the basis's oracle, both presets.
+    Fidelity,
+}
+
+/// The classes of `bench fidelity`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum FidelityClass {
+    /// Synthetic leathers.
+    Leather,
+    /// Synthetic fabrics.
+    Fabric,
+    /// Both.
+    All,
 }
 
 #[derive(Debug, Args)]
@@ -498,6 +512,13 @@ pub struct BenchArgs {
     /// Print one JSON object on stdout instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// `fidelity`: the classes benchmarked.
+    #[arg(long, value_enum, default_value = "all")]
+    pub class: FidelityClass,
+    /// `fidelity`: the small version (6 materials of 12 x 12 texels, rank 24) instead of
+    /// 12 materials of 64 x 64 texels, rank 256.
+    #[arg(long)]
+    pub quick: bool,
 }
 
 #[derive(Debug, Args)]

@@ -1,0 +1,506 @@
+//! `btfgpu bench fidelity`: how close each method's material comes to the real one, on
+//! materials the method has never seen.
+//!
+//! For each synthetic class (leather, fabric) a class of `materials` is synthesized (and
+//! cached in the work folder, keyed by its parameters, so a second run only
+//! reconstructs). The last `held_out` materials are left out in turn: the basis is learned
+//! from all the others, each scanner preset (`tac7-30`, `tac7-45`) captures the held-out
+//! material with shot noise, and every method is scored against the material's exact
+//! model in image space ([`crate::eval::compare_images`]: relative RMSE in linear RGB,
+//! PSNR and SSIM of the tone-mapped images) at the same seeded view-light pairs:
+//!
+//! - `btf`: the reconstruction with every default (automatic lambda, interpolated
+//!   sampling);
+//! - `btf-nearest`: the paper's direction mapping (nearest basis view and light),
+//!   automatic lambda;
+//! - `ward`: the SVBRDF baseline, [`FitModel::Auto`] (per texel Lambert, Ward without
+//!   normal or Ward, chosen on held-out images);
+//! - `ward-normals`: the plain Ward fit with per-texel normals;
+//! - `lambert`: the Lambertian fit;
+//! - `oracle`: the held-out BTF projected onto the basis (the best the basis can do).
+//!
+//! Nothing here is tuned on the materials it scores: the basis never contains the
+//! held-out material, and every method runs with its defaults.
+
+use std::path::{Path, PathBuf};
+
+use serde::Serialize;
+
+use crate::basis::{BasisLearner, Ranks};
+use crate::capture::device::Device;
+use crate::capture::Capture;
+use crate::compress::CompressParams;
+use crate::directions::{DirectionSet, Interpolation};
+use crate::eval::{compare_images, projection, Appearance, Pairs};
+use crate::fit::{fit_capture, FitModel};
+use crate::formats::dfmf::FactorizedBtf;
+use crate::formats::Scalar;
+use crate::reconstruct::{reconstruct_capture, Backend, Options};
+use crate::synth::simulate::{simulate, Noise, Subject};
+use crate::synth::{synthesize, Class, Material, MaterialSpec};
+
+/// The methods scored, in table order.
+pub const METHODS: [&str; 6] = [
+    "btf",
+    "btf-nearest",
+    "ward",
+    "ward-normals",
+    "lambert",
+    "oracle",
+];
+
+/// The scanner presets captured.
+pub const PRESETS: [&str; 2] = ["tac7-30", "tac7-45"];
+
+/// Sizes of a fidelity run.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct FidelityConfig {
+    /// Classes benchmarked.
+    pub classes: Vec<Class>,
+    /// Materials per class (training + held out).
+    pub materials: usize,
+    /// Held-out materials per class (the last ones).
+    pub held_out: usize,
+    /// Texels per side.
+    pub size: usize,
+    /// Components per channel of each synthesized material.
+    pub components: usize,
+    /// Basis rank per channel.
+    pub rank: usize,
+    /// Shot-noise photons per unit of reflectance.
+    pub photons: f64,
+    /// Seeded view-light pairs scored.
+    pub pairs: usize,
+    /// Seed of the classes, captures and pairs.
+    pub seed: u64,
+    /// Where the reconstruction's per-texel work runs.
+    #[serde(skip)]
+    pub backend: Backend,
+}
+
+impl FidelityConfig {
+    /// The full benchmark: 12 materials of 64 x 64 texels with 32 components per class,
+    /// basis rank 256, 3 held out, 2000 pairs.
+    pub fn full(classes: Vec<Class>) -> Self {
+        Self {
+            classes,
+            materials: 12,
+            held_out: 3,
+            size: 64,
+            components: 32,
+            rank: 256,
+            photons: 2000.0,
+            pairs: 2000,
+            seed: 1,
+            backend: Backend::Auto,
+        }
+    }
+
+    /// The small version the tests run: 6 materials of 12 x 12 texels, rank 24.
+    pub fn quick(classes: Vec<Class>) -> Self {
+        Self {
+            materials: 6,
+            size: 12,
+            components: 8,
+            rank: 24,
+            pairs: 300,
+            ..Self::full(classes)
+        }
+    }
+
+    fn check(&self) -> Result<(), String> {
+        if self.classes.is_empty() {
+            return Err("no class to benchmark".into());
+        }
+        if self.held_out == 0 || self.materials < self.held_out + 2 {
+            return Err(format!(
+                "{} materials with {} held out: at least 2 must train the basis",
+                self.materials, self.held_out
+            ));
+        }
+        if self.size == 0 || self.components == 0 || self.rank == 0 || self.pairs == 0 {
+            return Err("size, components, rank and pairs must be at least 1".into());
+        }
+        if !(self.photons.is_finite() && self.photons > 0.0) {
+            return Err(format!("photons {} must be finite and > 0", self.photons));
+        }
+        Ok(())
+    }
+
+    /// The cache key of a class's materials: every parameter they depend on.
+    fn class_key(&self, class: Class) -> String {
+        format!(
+            "{}-m{}-s{}-c{}-seed{}-ubo2014-v1",
+            class.name(),
+            self.materials,
+            self.size,
+            self.components,
+            self.seed
+        )
+    }
+}
+
+/// The scores of one method on one capture.
+#[derive(Clone, Debug, Serialize)]
+pub struct Score {
+    /// The method ([`METHODS`]).
+    pub method: String,
+    /// Relative RMSE, linear RGB.
+    pub rel_rmse: f64,
+    /// PSNR of the tone-mapped images, dB (`None`: identical).
+    pub psnr_db: Option<f64>,
+    /// Mean SSIM.
+    pub ssim: f64,
+}
+
+/// One held-out material under one preset.
+#[derive(Clone, Debug, Serialize)]
+pub struct Case {
+    /// The class.
+    pub class: Class,
+    /// The held-out material's name.
+    pub material: String,
+    /// The scanner preset.
+    pub preset: String,
+    /// Each method's scores, in [`METHODS`] order.
+    pub scores: Vec<Score>,
+}
+
+impl Case {
+    /// The scores of a method.
+    pub fn score(&self, method: &str) -> Option<&Score> {
+        self.scores.iter().find(|s| s.method == method)
+    }
+}
+
+/// The means of one method over the held-out materials of one class and preset.
+#[derive(Clone, Debug, Serialize)]
+pub struct Summary {
+    /// The class.
+    pub class: Class,
+    /// The preset.
+    pub preset: String,
+    /// The method.
+    pub method: String,
+    /// Mean relative RMSE.
+    pub rel_rmse: f64,
+    /// Mean PSNR (finite values).
+    pub psnr_db: f64,
+    /// Mean SSIM.
+    pub ssim: f64,
+    /// Mean relative RMSE over the oracle's.
+    pub to_oracle: f64,
+    /// Held-out materials where the method's relative RMSE is below the `ward` baseline's.
+    pub beats_ward_rmse: usize,
+    /// Held-out materials.
+    pub materials: usize,
+}
+
+/// A fidelity run's results.
+#[derive(Clone, Debug, Serialize)]
+pub struct FidelityReport {
+    /// The sizes.
+    pub config: FidelityConfig,
+    /// Every held-out material under every preset.
+    pub cases: Vec<Case>,
+    /// Per class, preset and method.
+    pub summary: Vec<Summary>,
+    /// Seconds, in all.
+    pub seconds: f64,
+}
+
+/// Errors of a fidelity run: the stage and what went wrong.
+#[derive(Debug, thiserror::Error)]
+pub enum FidelityError {
+    /// Bad sizes.
+    #[error("bench fidelity: {0}")]
+    Config(String),
+    /// A stage failed.
+    #[error("bench fidelity, {stage}: {message}")]
+    Stage {
+        stage: &'static str,
+        message: String,
+    },
+}
+
+fn stage<E: std::fmt::Display>(stage: &'static str) -> impl FnOnce(E) -> FidelityError {
+    move |e| FidelityError::Stage {
+        stage,
+        message: e.to_string(),
+    }
+}
+
+/// A synthesized class in the cache: each material's BTF and its exact model.
+struct CachedClass {
+    names: Vec<String>,
+    btfs: Vec<FactorizedBtf>,
+    materials: Vec<Material>,
+}
+
+/// Loads a class from the cache, or synthesizes it there (written under a temporary name
+/// and renamed, so an interrupted run leaves no half class).
+fn class_of(
+    config: &FidelityConfig,
+    class: Class,
+    work: &Path,
+    progress: &mut dyn FnMut(&str, usize, usize),
+) -> Result<CachedClass, FidelityError> {
+    let dir = work.join(config.class_key(class));
+    let set = DirectionSet::ubo2014();
+    let names: Vec<String> = (0..config.materials)
+        .map(|i| format!("{}-{:02}", class.name(), i + 1))
+        .collect();
+    let specs: Vec<MaterialSpec> = (0..config.materials)
+        .map(|i| {
+            MaterialSpec::draw(
+                class,
+                config.size,
+                config.size,
+                config.seed * 1000 + i as u64,
+            )
+        })
+        .collect();
+    if !dir.is_dir() {
+        let partial = crate::output::PartialDir::create(&dir).map_err(stage("cache"))?;
+        let params = CompressParams {
+            components: config.components,
+            scalar: Scalar::F32,
+            ..CompressParams::default()
+        };
+        let rows = set.len() * set.len();
+        let n = config.materials;
+        for (i, spec) in specs.iter().enumerate() {
+            let m = Material::new(spec.clone());
+            let btf = synthesize(&m, &set, &set, &params, &mut |d| {
+                progress(class.name(), i * rows + d, n * rows)
+            })
+            .map_err(stage("synth"))?;
+            btf.write(&partial.path().join(format!("{}.btf", names[i])))
+                .map_err(stage("synth"))?;
+        }
+        partial.commit().map_err(stage("cache"))?;
+    }
+    let btfs = names
+        .iter()
+        .map(|n| FactorizedBtf::read(&dir.join(format!("{n}.btf"))))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(stage("cache"))?;
+    Ok(CachedClass {
+        names,
+        btfs,
+        materials: specs.into_iter().map(Material::new).collect(),
+    })
+}
+
+/// Runs the benchmark; synthesized classes are cached in `work`, captures and fits go
+/// to a scratch folder inside it that is removed afterwards. `progress(stage, done,
+/// total)`.
+pub fn run(
+    config: &FidelityConfig,
+    work: &Path,
+    progress: &mut dyn FnMut(&str, usize, usize),
+) -> Result<FidelityReport, FidelityError> {
+    config.check().map_err(FidelityError::Config)?;
+    let start = std::time::Instant::now();
+    let set = DirectionSet::ubo2014();
+    let pairs = Pairs::Random {
+        count: config.pairs,
+        seed: config.seed,
+    };
+    if work.exists() && !work.is_dir() {
+        return Err(FidelityError::Config(format!(
+            "the work folder {} exists and is not a folder",
+            work.display()
+        )));
+    }
+    std::fs::create_dir_all(work).map_err(|e| FidelityError::Stage {
+        stage: "work folder",
+        message: format!("{}: {}", work.display(), crate::output::io_message(&e)),
+    })?;
+    let scratch = tempfile::Builder::new()
+        .prefix(".btfgpu-partial-fidelity-")
+        .tempdir_in(work)
+        .map_err(stage("scratch"))?;
+    let mut cases = Vec::new();
+    for &class in &config.classes {
+        let c = class_of(config, class, work, progress)?;
+        let n = config.materials;
+        for h in n - config.held_out..n {
+            let mut learner = BasisLearner::new(faer::Par::rayon(0));
+            for i in (0..n).filter(|&i| i != h) {
+                learner
+                    .add(&c.names[i], &c.btfs[i])
+                    .map_err(stage("basis"))?;
+            }
+            let (basis, _) = learner
+                .finish(Ranks([config.rank; 3]))
+                .map_err(stage("basis"))?;
+            let oracle = projection(&basis, &c.btfs[h]).map_err(stage("oracle"))?;
+            let truth = &c.materials[h];
+            for (p, preset) in PRESETS.iter().enumerate() {
+                let label = format!("{} {preset}", c.names[h]);
+                let configs = Device::preset(preset)
+                    .expect("a built-in preset")
+                    .configurations();
+                let cap_dir = scratch.path().join(format!("{}-{preset}", c.names[h]));
+                let noise = Noise::shot(config.photons, config.seed + 100 * h as u64 + p as u64)
+                    .map_err(|e| FidelityError::Config(e.to_string()))?;
+                simulate(
+                    &Subject::Material(truth),
+                    &configs,
+                    noise,
+                    &cap_dir,
+                    &mut |_| {},
+                )
+                .map_err(stage("capture"))?;
+                let capture = Capture::open(&cap_dir).map_err(stage("capture"))?;
+                let rec = |sampling: Interpolation| {
+                    reconstruct_capture(
+                        &basis,
+                        &capture,
+                        &Options {
+                            sampling,
+                            backend: config.backend,
+                            ..Options::default()
+                        },
+                        &mut |_| {},
+                    )
+                    .map(|r| r.btf)
+                    .map_err(stage("reconstruct"))
+                };
+                progress(&label, 0, METHODS.len());
+                let btf = rec(Interpolation::Barycentric)?;
+                let btf_nearest = rec(Interpolation::Nearest)?;
+                let fit =
+                    |model| fit_capture(&capture, model, &mut |_, _| {}).map_err(stage("fit-ward"));
+                let ward = fit(FitModel::Auto)?;
+                let ward_normals = fit(FitModel::Ward)?;
+                let lambert = fit(FitModel::Lambert)?;
+                let candidates: [&dyn Appearance; 6] =
+                    [&btf, &btf_nearest, &ward, &ward_normals, &lambert, &oracle];
+                let mut scores = Vec::new();
+                for (k, (method, cand)) in METHODS.iter().zip(candidates).enumerate() {
+                    let m = compare_images(truth, cand, &set, &set, pairs, &mut |_, _| {})
+                        .map_err(stage("eval"))?;
+                    scores.push(Score {
+                        method: method.to_string(),
+                        rel_rmse: m.rel_rmse,
+                        psnr_db: m.psnr_db,
+                        ssim: m.ssim,
+                    });
+                    progress(&label, k + 1, METHODS.len());
+                }
+                std::fs::remove_dir_all(&cap_dir).map_err(stage("scratch"))?;
+                cases.push(Case {
+                    class,
+                    material: c.names[h].clone(),
+                    preset: preset.to_string(),
+                    scores,
+                });
+            }
+        }
+    }
+    drop(scratch);
+    let summary = summarize(config, &cases);
+    Ok(FidelityReport {
+        config: config.clone(),
+        cases,
+        summary,
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+fn summarize(config: &FidelityConfig, cases: &[Case]) -> Vec<Summary> {
+    let mut out = Vec::new();
+    for &class in &config.classes {
+        for preset in PRESETS {
+            let group: Vec<&Case> = cases
+                .iter()
+                .filter(|c| c.class == class && c.preset == preset)
+                .collect();
+            if group.is_empty() {
+                continue;
+            }
+            let mean = |f: &dyn Fn(&Score) -> Option<f64>, method: &str| {
+                let v: Vec<f64> = group
+                    .iter()
+                    .filter_map(|c| c.score(method).and_then(f))
+                    .filter(|x| x.is_finite())
+                    .collect();
+                v.iter().sum::<f64>() / v.len().max(1) as f64
+            };
+            let oracle = mean(&|s| Some(s.rel_rmse), "oracle");
+            for method in METHODS {
+                let rel = mean(&|s| Some(s.rel_rmse), method);
+                out.push(Summary {
+                    class,
+                    preset: preset.to_string(),
+                    method: method.to_string(),
+                    rel_rmse: rel,
+                    psnr_db: mean(&|s| s.psnr_db, method),
+                    ssim: mean(&|s| Some(s.ssim), method),
+                    to_oracle: rel / oracle,
+                    beats_ward_rmse: group
+                        .iter()
+                        .filter(|c| match (c.score(method), c.score("ward")) {
+                            (Some(a), Some(w)) => a.rel_rmse < w.rel_rmse,
+                            _ => false,
+                        })
+                        .count(),
+                    materials: group.len(),
+                });
+            }
+        }
+    }
+    out
+}
+
+/// The report as Markdown: the per-class table, then every case.
+pub fn markdown(r: &FidelityReport) -> String {
+    let c = &r.config;
+    let mut s = format!(
+        "Fidelity: {} materials per class of {} x {} texels ({} components), basis rank {} from the others, the last {} held out in turn; `tac7-30` and `tac7-45` captures with shot noise ({} photons); {} seeded UBO2014 view-light pairs against the exact model; {:.0} s.\n\n",
+        c.materials, c.size, c.size, c.components, c.rank, c.held_out, c.photons, c.pairs, r.seconds
+    );
+    s.push_str("| class | preset | method | rel. RMSE | PSNR (dB) | SSIM | RMSE / oracle | RMSE below ward |\n|---|---|---|---|---|---|---|---|\n");
+    for m in &r.summary {
+        s.push_str(&format!(
+            "| {} | {} | {} | {:.4} | {:.2} | {:.4} | {:.2} | {}/{} |\n",
+            m.class.name(),
+            m.preset,
+            m.method,
+            m.rel_rmse,
+            m.psnr_db,
+            m.ssim,
+            m.to_oracle,
+            m.beats_ward_rmse,
+            m.materials
+        ));
+    }
+    s.push_str("\nPer material (relative RMSE / PSNR / SSIM):\n\n| material | preset |");
+    for m in METHODS {
+        s.push_str(&format!(" {m} |"));
+    }
+    s.push_str("\n|---|---|");
+    s.push_str(&"---|".repeat(METHODS.len()));
+    s.push('\n');
+    for case in &r.cases {
+        s.push_str(&format!("| {} | {} |", case.material, case.preset));
+        for sc in &case.scores {
+            s.push_str(&format!(
+                " {:.4} / {} / {:.3} |",
+                sc.rel_rmse,
+                sc.psnr_db
+                    .map_or_else(|| "inf".to_string(), |p| format!("{p:.2}")),
+                sc.ssim
+            ));
+        }
+        s.push('\n');
+    }
+    s
+}
+
+/// The default work folder of the benchmark's cache.
+pub fn default_work() -> PathBuf {
+    PathBuf::from("btfgpu-bench")
+}
