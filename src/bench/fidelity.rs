@@ -230,6 +230,79 @@ fn stage<E: std::fmt::Display>(stage: &'static str) -> impl FnOnce(E) -> Fidelit
     }
 }
 
+/// The exact model's images at the scored pairs, rendered once per held-out material
+/// and served to every method's comparison (the ray-marched model is the slow part of a
+/// comparison).
+struct RenderedReference {
+    size: (usize, usize),
+    images: std::collections::HashMap<[u64; 4], Vec<[f32; 3]>>,
+}
+
+fn key(view: crate::directions::Direction, light: crate::directions::Direction) -> [u64; 4] {
+    [
+        view.theta.to_bits(),
+        view.phi.to_bits(),
+        light.theta.to_bits(),
+        light.phi.to_bits(),
+    ]
+}
+
+impl RenderedReference {
+    fn new(
+        reference: &dyn Appearance,
+        set: &DirectionSet,
+        pairs: Pairs,
+    ) -> Result<Self, crate::eval::EvalError> {
+        use rayon::prelude::*;
+        let list = crate::eval::image::select_pairs(set, set, pairs);
+        let mut by_view: Vec<(usize, Vec<usize>)> = Vec::new();
+        for &(v, l) in &list {
+            match by_view.last_mut() {
+                Some((vv, ls)) if *vv == v => ls.push(l),
+                _ => by_view.push((v, vec![l])),
+            }
+        }
+        let parts = by_view
+            .par_iter()
+            .map(|(v, ls)| {
+                let view = set.get(*v);
+                let lights: Vec<_> = ls.iter().map(|&l| set.get(l)).collect();
+                let imgs = reference.render_view(view, &lights)?;
+                Ok(lights
+                    .into_iter()
+                    .zip(imgs)
+                    .map(|(l, img)| (key(view, l), img))
+                    .collect::<Vec<_>>())
+            })
+            .collect::<Result<Vec<_>, crate::eval::EvalError>>()?;
+        Ok(Self {
+            size: reference.size(),
+            images: parts.into_iter().flatten().collect(),
+        })
+    }
+}
+
+impl Appearance for RenderedReference {
+    fn size(&self) -> (usize, usize) {
+        self.size
+    }
+
+    fn render_view(
+        &self,
+        view: crate::directions::Direction,
+        lights: &[crate::directions::Direction],
+    ) -> Result<Vec<Vec<[f32; 3]>>, crate::eval::EvalError> {
+        lights
+            .iter()
+            .map(|&l| {
+                self.images.get(&key(view, l)).cloned().ok_or_else(|| {
+                    crate::eval::EvalError::Shape("a pair the reference was not rendered at".into())
+                })
+            })
+            .collect()
+    }
+}
+
 /// A synthesized class in the cache: each material's BTF and its exact model.
 struct CachedClass {
     names: Vec<String>,
@@ -337,6 +410,7 @@ pub fn run(
                 .map_err(stage("basis"))?;
             let oracle = projection(&basis, &c.btfs[h]).map_err(stage("oracle"))?;
             let truth = &c.materials[h];
+            let rendered = RenderedReference::new(truth, &set, pairs).map_err(stage("eval"))?;
             for (p, preset) in PRESETS.iter().enumerate() {
                 let label = format!("{} {preset}", c.names[h]);
                 let configs = Device::preset(preset)
@@ -380,7 +454,7 @@ pub fn run(
                     [&btf, &btf_nearest, &ward, &ward_normals, &lambert, &oracle];
                 let mut scores = Vec::new();
                 for (k, (method, cand)) in METHODS.iter().zip(candidates).enumerate() {
-                    let m = compare_images(truth, cand, &set, &set, pairs, &mut |_, _| {})
+                    let m = compare_images(&rendered, cand, &set, &set, pairs, &mut |_, _| {})
                         .map_err(stage("eval"))?;
                     scores.push(Score {
                         method: method.to_string(),
