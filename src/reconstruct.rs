@@ -225,6 +225,9 @@ pub struct Options {
     /// Bytes of image planes read and solved at a time ([`BLOCK_BYTES`] by default): the
     /// peak host memory is about two blocks, whatever the capture's size.
     pub block_bytes: usize,
+    /// How the samples are weighted in the fit (set from the sample rows, the same for
+    /// every tile).
+    pub weighting: crate::solve::Weighting,
 }
 
 impl Default for Options {
@@ -238,6 +241,7 @@ impl Default for Options {
             tile: None,
             kernel: None,
             block_bytes: BLOCK_BYTES,
+            weighting: crate::solve::Weighting::default(),
         }
     }
 }
@@ -543,8 +547,9 @@ fn prepare(
         seconds.push((name.to_string(), t.elapsed().as_secs_f64()));
         *t = std::time::Instant::now();
     };
-    let sampling = Sampling::with_rule(&capture.manifest.images, basis, options.sampling)?;
+    let mut sampling = Sampling::with_rule(&capture.manifest.images, basis, options.sampling)?;
     lap("sampling", &mut t);
+    let weighted = options.weighting != crate::solve::Weighting::Uniform;
     let (w, h) = (capture.manifest.width, capture.manifest.height);
     let (mut rows, mut tile) = (0..h, None);
     if let Some(t) = options.tile {
@@ -565,7 +570,7 @@ fn prepare(
     if let LambdaSetting::Given(l) = options.lambda {
         lambda = Some(l);
     }
-    if lambda.is_none() || options.confidence {
+    if lambda.is_none() || options.confidence || weighted {
         let want = match options.lambda {
             LambdaSetting::Auto(o) => o.texels,
             LambdaSetting::Given(_) => 0,
@@ -573,6 +578,7 @@ fn prepare(
         .max(crate::solve::confidence::NOISE_TEXELS);
         let sample = load_rows(capture, &sample_rows(w, h, want))?;
         lap("sample rows", &mut t);
+        sampling.weigh(&sample, options.weighting);
         let (l, choice) = resolve_lambda(options.lambda, basis, &sample, &sampling)?;
         if choice.is_some() {
             lap("lambda", &mut t);
@@ -822,6 +828,8 @@ pub struct SamplingProvenance {
     pub color_samples: usize,
     /// Largest mapping distance, degrees.
     pub max_mapping_degrees: f64,
+    /// How the samples were weighted ([`crate::solve::Weighting::name`]).
+    pub weights: String,
 }
 
 /// The sidecar's path for an output: `OUT.btf` -> `OUT.btf.json`.
@@ -906,6 +914,7 @@ pub fn reconstruct_files(
             y_samples: rec.sampling.len(0),
             color_samples: rec.sampling.len(1),
             max_mapping_degrees: rec.sampling.max_distance_deg,
+            weights: rec.sampling.weighting.name().to_string(),
         },
         backend: rec.backend.clone(),
         scalar_size: options.scalar.size(),

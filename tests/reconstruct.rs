@@ -12,6 +12,7 @@ use btfgpu::directions::DirectionSet;
 use btfgpu::formats::dfmf::FactorizedBtf;
 use btfgpu::formats::image::{Image, Scalar};
 use common::*;
+use faer::linalg::solvers::Solve;
 use faer::Mat;
 use rand::Rng;
 
@@ -28,6 +29,12 @@ const H: usize = 7;
 /// A basis on 10 x 10 directions and a capture of a BTF inside its span, at the basis's
 /// own directions: 40 mono and 12 rgb images.
 fn setup(dir: &Path, seed: u64) -> Setup {
+    setup_with(dir, seed, &|_| 1.0)
+}
+
+/// [`setup`] with image `i`'s linear values multiplied by `gain(i)` (its log Y moves by
+/// `ln gain`, its chroma stays).
+fn setup_with(dir: &Path, seed: u64, gain: &dyn Fn(usize) -> f64) -> Setup {
     let mut r = rng(seed);
     let set = ubo_subset(10);
     let rows = 100;
@@ -68,8 +75,12 @@ fn setup(dir: &Path, seed: u64) -> Setup {
         let kind = if i % 13 < 3 { Kind::Rgb } else { Kind::Mono };
         let row = (i * 37 + 11) % rows;
         let (v, l) = (row / 10, row % 10);
+        let g = gain(i);
         let rgb: Vec<[f64; 3]> = (0..texels)
-            .map(|t| color::decode([truth[0][(row, t)], truth[1][(row, t)], truth[2][(row, t)]]))
+            .map(|t| {
+                color::decode([truth[0][(row, t)], truth[1][(row, t)], truth[2][(row, t)]])
+                    .map(|x| x * g)
+            })
             .collect();
         let img = match kind {
             Kind::Rgb => Image {
@@ -83,7 +94,7 @@ fn setup(dir: &Path, seed: u64) -> Setup {
                 height: H,
                 channels: 1,
                 data: (0..texels)
-                    .map(|t| (truth[0][(row, t)].exp() - color::EPS) as f32)
+                    .map(|t| ((truth[0][(row, t)].exp() - color::EPS) * g) as f32)
                     .collect(),
             },
         };
@@ -549,4 +560,114 @@ fn tiles_merge_into_the_one_shot_file_bitwise() {
         ],
         &["has no rows", "at most 7 tiles"],
     );
+}
+
+/// `--weights luminance|luminance2`: every image weighs by its mean linear luminance over
+/// the median image's (or its square), the same weight for all texels; the result is the
+/// weighted Tikhonov solution `(A^T W A + lambda^2 I)^-1 A^T W b`, written out here
+/// independently, on both backends; the sidecar records the rule, and the weights change
+/// the result (against `uniform`) where lambda shrinks it.
+#[test]
+fn weighted_fit_is_the_weighted_normal_equations_on_both_backends() {
+    let dir = scratch("reconstruct-weights");
+    // Images from about 1/20 to 20 times as bright as the median one.
+    let gain = |i: usize| (3.0 * ((i * 7) as f64).sin()).exp();
+    let su = setup_with(&dir, 5, &gain);
+    let basis = Basis::load(&su.basis_path).unwrap();
+    let lambda = 4.0;
+    let run = |backend: &str, weights: &str| -> FactorizedBtf {
+        let out = dir.join(format!("{backend}-{weights}.btf"));
+        btfgpu_ok(&[
+            "reconstruct",
+            "--basis",
+            s(&su.basis_path),
+            "--capture",
+            s(&su.capture),
+            "--out",
+            s(&out),
+            "--lambda",
+            &format!("{lambda},{lambda}"),
+            "--backend",
+            backend,
+            "--precision",
+            "f32",
+            "--weights",
+            weights,
+        ]);
+        let text = std::fs::read_to_string(btfgpu::reconstruct::sidecar_path(&out)).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert_eq!(v["sampling"]["weights"], weights);
+        FactorizedBtf::read(&out).unwrap()
+    };
+    // The images as setup() wrote them: row, kind, mean linear luminance.
+    let texels = W * H;
+    let images: Vec<(usize, bool, f64, f64)> = (0..52)
+        .map(|i| {
+            let row = (i * 37 + 11) % 100;
+            let y = (0..texels)
+                .map(|t| (su.truth[0][(row, t)].exp() - color::EPS) * gain(i))
+                .sum::<f64>()
+                / texels as f64;
+            (row, i % 13 < 3, y, gain(i).ln())
+        })
+        .collect();
+    let mut ys: Vec<f64> = images.iter().map(|x| x.2).collect();
+    ys.sort_by(f64::total_cmp);
+    let median = ys[ys.len() / 2];
+    let uniform = run("cpu", "uniform");
+    for (weights, power) in [("luminance", 1), ("luminance2", 2)] {
+        let cpu = run("cpu", weights);
+        let gpu = run("gpu", weights);
+        let mut moved: f64 = 0.0;
+        for c in 0..3 {
+            let k = basis.channels[c].rank();
+            let samples: Vec<&(usize, bool, f64, f64)> =
+                images.iter().filter(|x| c == 0 || x.1).collect();
+            let a = Mat::<f64>::from_fn(samples.len(), k, |i, j| {
+                basis.channels[c].u[(samples[i].0, j)]
+            });
+            let w: Vec<f64> = samples.iter().map(|x| (x.2 / median).powi(power)).collect();
+            let mut g = Mat::<f64>::zeros(k, k);
+            for i in 0..samples.len() {
+                for p in 0..k {
+                    for q in 0..k {
+                        g[(p, q)] += w[i] * a[(i, p)] * a[(i, q)];
+                    }
+                }
+            }
+            for p in 0..k {
+                g[(p, p)] += lambda * lambda;
+            }
+            // log Y moves by ln gain; U/Y and V/Y do not.
+            let b = Mat::<f64>::from_fn(samples.len(), texels, |i, t| {
+                let shift = if c == 0 { samples[i].3 } else { 0.0 };
+                w[i] * (su.truth[c][(samples[i].0, t)] + shift)
+            });
+            let rhs = a.transpose() * &b;
+            let want = g.full_piv_lu().solve(&rhs);
+            for t in 0..texels {
+                for j in 0..k {
+                    let x = want[(j, t)];
+                    let (got_c, got_g) = (
+                        cpu.channels[c].sxv[t * k + j],
+                        gpu.channels[c].sxv[t * k + j],
+                    );
+                    let tol = 2e-3 * x.abs().max(0.05);
+                    assert!(
+                        (got_c - x).abs() <= tol,
+                        "{weights} c{c} t{t} j{j}: cpu {got_c} vs {x}"
+                    );
+                    assert!(
+                        (got_g - got_c).abs() <= tol,
+                        "{weights} c{c} t{t} j{j}: gpu {got_g} vs cpu {got_c}"
+                    );
+                    moved = moved.max((got_c - uniform.channels[c].sxv[t * k + j]).abs());
+                }
+            }
+        }
+        assert!(
+            moved > 1e-3,
+            "{weights}: the weights changed nothing ({moved:e})"
+        );
+    }
 }

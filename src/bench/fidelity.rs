@@ -13,6 +13,8 @@
 //!   sampling);
 //! - `btf-nearest`: the paper's direction mapping (nearest basis view and light),
 //!   automatic lambda;
+//! - `btf-w-lum`, `btf-w-lum2`: the default with the samples weighted by their image's
+//!   luminance, or its square ([`Weighting`]);
 //! - `ward`: the SVBRDF baseline, [`FitModel::Auto`] (per texel Lambert, Ward without
 //!   normal or Ward, chosen on held-out images);
 //! - `ward-normals`: the plain Ward fit with per-texel normals;
@@ -36,13 +38,16 @@ use crate::fit::{fit_capture, FitModel};
 use crate::formats::dfmf::FactorizedBtf;
 use crate::formats::Scalar;
 use crate::reconstruct::{reconstruct_capture, Backend, Options};
+use crate::solve::Weighting;
 use crate::synth::simulate::{simulate, Noise, Subject};
 use crate::synth::{synthesize, Class, Material, MaterialSpec};
 
 /// The methods scored, in table order.
-pub const METHODS: [&str; 6] = [
+pub const METHODS: [&str; 8] = [
     "btf",
     "btf-nearest",
+    "btf-w-lum",
+    "btf-w-lum2",
     "ward",
     "ward-normals",
     "lambert",
@@ -353,6 +358,15 @@ fn class_of(
         }
         partial.commit().map_err(stage("cache"))?;
     }
+    // The exact models beside the BTFs, so any case can be looked at again with the
+    // command-line tools (`capture --material`, `eval --reference`).
+    for (name, spec) in names.iter().zip(&specs) {
+        let path = dir.join(format!("{name}.json"));
+        if !path.exists() {
+            let text = serde_json::to_string_pretty(spec).expect("a spec serialises");
+            crate::output::write_text_atomically(&path, &text).map_err(stage("cache"))?;
+        }
+    }
     let btfs = names
         .iter()
         .map(|n| FactorizedBtf::read(&dir.join(format!("{n}.btf"))))
@@ -390,9 +404,9 @@ pub fn run(
         stage: "work folder",
         message: format!("{}: {}", work.display(), crate::output::io_message(&e)),
     })?;
-    let scratch = tempfile::Builder::new()
-        .prefix(".btfgpu-partial-fidelity-")
-        .tempdir_in(work)
+    // Captures and fits live in a temporary folder that is never committed: removed at
+    // the end, on error and on Ctrl-C (it is registered like every partial output).
+    let scratch = crate::output::PartialDir::create(&work.join("fidelity-scratch"))
         .map_err(stage("scratch"))?;
     let mut cases = Vec::new();
     for &class in &config.classes {
@@ -428,12 +442,13 @@ pub fn run(
                 )
                 .map_err(stage("capture"))?;
                 let capture = Capture::open(&cap_dir).map_err(stage("capture"))?;
-                let rec = |sampling: Interpolation| {
+                let rec = |sampling: Interpolation, weighting: Weighting| {
                     reconstruct_capture(
                         &basis,
                         &capture,
                         &Options {
                             sampling,
+                            weighting,
                             backend: config.backend,
                             ..Options::default()
                         },
@@ -443,15 +458,25 @@ pub fn run(
                     .map_err(stage("reconstruct"))
                 };
                 progress(&label, 0, METHODS.len());
-                let btf = rec(Interpolation::Barycentric)?;
-                let btf_nearest = rec(Interpolation::Nearest)?;
+                let btf = rec(Interpolation::Barycentric, Weighting::Uniform)?;
+                let btf_nearest = rec(Interpolation::Nearest, Weighting::Uniform)?;
+                let btf_lum = rec(Interpolation::Barycentric, Weighting::Luminance)?;
+                let btf_lum2 = rec(Interpolation::Barycentric, Weighting::LuminanceSquared)?;
                 let fit =
                     |model| fit_capture(&capture, model, &mut |_, _| {}).map_err(stage("fit-ward"));
                 let ward = fit(FitModel::Auto)?;
                 let ward_normals = fit(FitModel::Ward)?;
                 let lambert = fit(FitModel::Lambert)?;
-                let candidates: [&dyn Appearance; 6] =
-                    [&btf, &btf_nearest, &ward, &ward_normals, &lambert, &oracle];
+                let candidates: [&dyn Appearance; METHODS.len()] = [
+                    &btf,
+                    &btf_nearest,
+                    &btf_lum,
+                    &btf_lum2,
+                    &ward,
+                    &ward_normals,
+                    &lambert,
+                    &oracle,
+                ];
                 let mut scores = Vec::new();
                 for (k, (method, cand)) in METHODS.iter().zip(candidates).enumerate() {
                     let m = compare_images(&rendered, cand, &set, &set, pairs, &mut |_, _| {})

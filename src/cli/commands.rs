@@ -392,6 +392,7 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
             tile: a.tile,
             kernel: a.kernel,
             block_bytes: (a.block_mib as usize) << 20,
+            weighting: a.weights,
         },
         &curves,
         &mut |d| pb.set_position(d as u64),

@@ -230,6 +230,11 @@ impl SamplingArg {
     }
 }
 
+fn parse_weighting(s: &str) -> Result<btfgpu::solve::Weighting, String> {
+    btfgpu::solve::Weighting::from_name(s)
+        .ok_or_else(|| format!("{s:?} is not one of uniform, luminance, luminance2"))
+}
+
 /// Where the per-texel solve runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum BackendArg {
@@ -550,6 +555,11 @@ pub struct ReconstructArgs {
     /// texel rows, so peak memory is about two blocks whatever the capture's size.
     #[arg(long, value_name = "MIB", default_value_t = 256, value_parser = clap::value_parser!(u64).range(1..=1 << 20))]
     pub block_mib: u64,
+    /// How the samples weigh in the fit: `uniform` (the paper), `luminance` (each image by
+    /// its mean luminance over the median image's: inverse shot-noise variance in log Y)
+    /// or `luminance2` (its square: the linear-domain error).
+    #[arg(long, value_name = "RULE", default_value = "uniform", value_parser = parse_weighting)]
+    pub weights: btfgpu::solve::Weighting,
     /// Also write the confidence map: the predicted error of every view-light row, from
     /// the Tikhonov posterior, as JSON (`.json`) or a view x light heat map (`.png`).
     #[arg(long, value_name = "OUT.png|OUT.json")]

@@ -36,7 +36,7 @@ use super::{output_buffer, read_buffer, storage_buffer, GpuError};
 use crate::basis::{Basis, CHANNEL_NAMES};
 use crate::capture::Kind;
 use crate::solve::{
-    shared_inverse, solve_flagged, ChunkSink, Coefficients, FlaggedCounts, Lambda, Sampling, Stack,
+    solve_flagged, ChunkSink, Coefficients, FlaggedCounts, Lambda, Sampling, Stack,
 };
 
 /// Settings of the GPU path.
@@ -297,13 +297,9 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
         let start = std::time::Instant::now();
         let (samples_y, samples_c, planes) = super::gather::sample_tables_for(kinds, sampling)?;
         let mut ms = Vec::with_capacity(3);
-        for (c, name) in CHANNEL_NAMES.iter().enumerate() {
+        for c in 0..CHANNEL_NAMES.len() {
             let u = self.basis().channels[c].u.as_ref();
-            ms.push(shared_inverse(
-                sampling.design_all(u, c).as_ref(),
-                lambda.of(c),
-                name,
-            )?);
+            ms.push(sampling.inverse(u, c, None, lambda.of(c))?);
         }
         let chunk = self.chunk_texels(planes, sampling)?;
         let problem = scoped(&self.device, "uploading the shared inverses", || {

@@ -142,10 +142,11 @@ fn read_tile(path: &Path) -> Result<TileFile, ReconstructError> {
             .unwrap_or_default()
             .to_string(),
         lambda: [bits(&v["lambda"]["luminance"]), bits(&v["lambda"]["color"])],
-        sampling: v["sampling"]["method"]
-            .as_str()
-            .unwrap_or_default()
-            .to_string(),
+        sampling: format!(
+            "{}, weights {}",
+            v["sampling"]["method"].as_str().unwrap_or_default(),
+            v["sampling"]["weights"].as_str().unwrap_or("uniform")
+        ),
         capture: [
             v["capture"]["width"].as_u64().unwrap_or(0),
             v["capture"]["height"].as_u64().unwrap_or(0),

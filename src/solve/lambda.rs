@@ -175,10 +175,14 @@ struct Fold {
     y_test: Option<Mat<f64>>,
 }
 
+/// `root_w`: per sample, the square root of its weight in the fit
+/// ([`Sampling::weights`]); the training rows are weighted, the held-out ones scored as
+/// they are.
 fn prepare_fold(
     su: MatRef<'_, f64>,
     b: &Mat<f64>,
     y: Option<&Mat<f64>>,
+    root_w: &[f64],
     train: &[usize],
     test: &[usize],
 ) -> Result<Option<Fold>, SolveError> {
@@ -186,14 +190,16 @@ fn prepare_fold(
         return Ok(None);
     }
     let k = su.ncols();
-    let a_train = Mat::<f64>::from_fn(train.len(), k, |i, j| su[(train[i], j)]);
+    let a_train = Mat::<f64>::from_fn(train.len(), k, |i, j| root_w[train[i]] * su[(train[i], j)]);
     let svd = a_train.thin_svd().map_err(|_| SolveError::Svd)?;
     let (p, q) = (svd.U(), svd.V());
     let s: Vec<f64> = (0..svd.S().column_vector().nrows())
         .map(|i| svd.S().column_vector()[i])
         .collect();
     let a_test = Mat::<f64>::from_fn(test.len(), k, |i, j| su[(test[i], j)]);
-    let b_train = Mat::<f64>::from_fn(train.len(), b.ncols(), |i, t| b[(train[i], t)]);
+    let b_train = Mat::<f64>::from_fn(train.len(), b.ncols(), |i, t| {
+        root_w[train[i]] * b[(train[i], t)]
+    });
     let b_test = Mat::<f64>::from_fn(test.len(), b.ncols(), |i, t| b[(test[i], t)]);
     let mut g = Mat::<f64>::zeros(test.len(), s.len());
     faer::linalg::matmul::matmul(
@@ -280,6 +286,9 @@ pub fn choose_lambda(
     for (c, top) in smax.iter_mut().enumerate() {
         let rows = &sampling.rows[c];
         let su = sampling.design_all(basis.channels[c].u.as_ref(), c);
+        let root_w: Vec<f64> = (0..rows.len())
+            .map(|i| sampling.weight(c, i).sqrt())
+            .collect();
         let b = measurements(stack, sampling, c, &texels);
         // The linear luminance of each color sample's image, to score chroma linearly.
         let y = (c > 0).then(|| {
@@ -292,7 +301,7 @@ pub fn choose_lambda(
         for f in 0..folds {
             let (test, train): (Vec<usize>, Vec<usize>) =
                 (0..rows.len()).partition(|&i| fold_of(rows[i]) == f);
-            if let Some(fold) = prepare_fold(su.as_ref(), &b, y.as_ref(), &train, &test)? {
+            if let Some(fold) = prepare_fold(su.as_ref(), &b, y.as_ref(), &root_w, &train, &test)? {
                 *top = top.max(fold.s.first().copied().unwrap_or(0.0));
                 fs.push(fold);
             }

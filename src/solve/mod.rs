@@ -138,7 +138,67 @@ pub struct Sampling {
     /// Largest distance from a capture direction to its nearest basis direction over all
     /// images, degrees.
     pub max_distance_deg: f64,
+    /// Per image: its weight in the least-squares fit (1 for every image unless
+    /// [`Sampling::weigh`] set them).
+    pub image_weights: Vec<f64>,
+    /// The rule that set [`Sampling::image_weights`].
+    pub weighting: Weighting,
 }
+
+/// How the capture's samples are weighted in the per-texel least-squares fit.
+///
+/// The fit runs in the color model's domain (log Y, U/Y, V/Y), where a sample's error
+/// means the same relative error at every brightness. Two facts argue against treating
+/// every sample alike there: shot noise makes the variance of log Y about `1 / (photons
+/// Y)`, so dark images (grazing light, back-lit) are far noisier than bright ones; and a
+/// relative error costs in linear units (how an image is judged) in proportion to `Y`.
+/// A weight per image (the same for every texel, so the inverse stays shared) from the
+/// image's mean linear luminance `Ybar` over the sample rows, relative to the median
+/// image's:
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Weighting {
+    /// Every sample alike (the paper's fit).
+    #[default]
+    Uniform,
+    /// `Ybar / median`: inverse shot-noise variance.
+    Luminance,
+    /// `(Ybar / median)^2`: the first-order linear-domain error.
+    LuminanceSquared,
+}
+
+impl Weighting {
+    /// Every rule.
+    pub const ALL: [Weighting; 3] = [
+        Weighting::Uniform,
+        Weighting::Luminance,
+        Weighting::LuminanceSquared,
+    ];
+
+    /// The name on the command line and in the sidecar.
+    pub fn name(self) -> &'static str {
+        match self {
+            Weighting::Uniform => "uniform",
+            Weighting::Luminance => "luminance",
+            Weighting::LuminanceSquared => "luminance2",
+        }
+    }
+
+    /// The rule of a name ([`Weighting::name`]).
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|w| w.name() == name)
+    }
+
+    fn power(self) -> i32 {
+        match self {
+            Weighting::Uniform => 0,
+            Weighting::Luminance => 1,
+            Weighting::LuminanceSquared => 2,
+        }
+    }
+}
+
+/// The bounds of an image weight relative to the median image's.
+pub const WEIGHT_RANGE: (f64, f64) = (1e-3, 1e3);
 
 impl Sampling {
     /// Maps every capture image to the nearest basis view and light (the paper's
@@ -170,6 +230,8 @@ impl Sampling {
             taps: Vec::with_capacity(entries.len()),
             rule,
             max_distance_deg: 0.0,
+            image_weights: vec![1.0; entries.len()],
+            weighting: Weighting::Uniform,
         };
         for (i, e) in entries.iter().enumerate() {
             let mut idx = [0usize; 2];
@@ -217,6 +279,88 @@ impl Sampling {
     /// Number of samples of channel `c`.
     pub fn len(&self, c: usize) -> usize {
         self.rows[c].len()
+    }
+
+    /// The weight of sample `s` of channel `c` (its image's).
+    pub fn weight(&self, c: usize, s: usize) -> f64 {
+        self.image_weights[self.images[c][s]]
+    }
+
+    /// Sets the image weights of `rule` from `stack` (the capture's sample rows, the same
+    /// for every tile of a capture): each image's mean linear luminance over the texels
+    /// where it is valid, relative to the median image's, to the rule's power, bounded by
+    /// [`WEIGHT_RANGE`]; an image with no valid texel, or every image under
+    /// [`Weighting::Uniform`], weighs 1.
+    pub fn weigh(&mut self, stack: &Stack, rule: Weighting) {
+        self.weighting = rule;
+        let n = self.image_weights.len();
+        if rule == Weighting::Uniform || stack.images.len() != n {
+            self.image_weights = vec![1.0; n];
+            return;
+        }
+        let mean_y: Vec<Option<f64>> = (0..n)
+            .map(|i| {
+                let (mut sum, mut count) = (0.0, 0usize);
+                for t in 0..stack.texels {
+                    if let Some(e) = encoded(stack, i, 0, t) {
+                        sum += (e.exp() - crate::color::EPS).max(0.0);
+                        count += 1;
+                    }
+                }
+                (count > 0).then(|| sum / count as f64)
+            })
+            .collect();
+        let mut known: Vec<f64> = mean_y.iter().flatten().copied().collect();
+        known.sort_by(f64::total_cmp);
+        let median = known.get(known.len() / 2).copied().unwrap_or(0.0);
+        self.image_weights = mean_y
+            .iter()
+            .map(|y| match y {
+                Some(y) if median > 0.0 => (y / median)
+                    .powi(rule.power())
+                    .clamp(WEIGHT_RANGE.0, WEIGHT_RANGE.1),
+                _ => 1.0,
+            })
+            .collect();
+    }
+
+    /// The shared inverse of channel `c` over its samples `samples` (all when `None`):
+    /// `M = ((SU)^T W SU + lambda^2 I)^-1 (SU)^T W` with `W` the samples' weights, so
+    /// the coefficients are `M b` (f64, Cholesky; [`shared_inverse`] of the weighted
+    /// design, its columns scaled back).
+    pub fn inverse(
+        &self,
+        basis_u: MatRef<'_, f64>,
+        c: usize,
+        samples: Option<&[usize]>,
+        lambda: f64,
+    ) -> Result<Mat<f64>, SolveError> {
+        let all: Vec<usize>;
+        let samples = match samples {
+            Some(s) => s,
+            None => {
+                all = (0..self.len(c)).collect();
+                &all
+            }
+        };
+        let root: Vec<f64> = samples.iter().map(|&s| self.weight(c, s).sqrt()).collect();
+        let mut su = self.design(basis_u, c, samples);
+        if root.iter().any(|&r| r != 1.0) {
+            for (i, r) in root.iter().enumerate() {
+                for j in 0..su.ncols() {
+                    su[(i, j)] *= r;
+                }
+            }
+        }
+        let mut m = shared_inverse(su.as_ref(), lambda, crate::basis::CHANNEL_NAMES[c])?;
+        if root.iter().any(|&r| r != 1.0) {
+            for (i, r) in root.iter().enumerate() {
+                for j in 0..m.nrows() {
+                    m[(j, i)] *= r;
+                }
+            }
+        }
+        Ok(m)
     }
 
     /// `SU` of channel `c` restricted to its samples `samples` (indices into the
@@ -533,8 +677,7 @@ pub fn solve_flagged(
             continue;
         }
         counts.partial += texels.len();
-        let su = sampling.design(basis_u, c, &valid);
-        let m = shared_inverse(su.as_ref(), lambda, crate::basis::CHANNEL_NAMES[c])?;
+        let m = sampling.inverse(basis_u, c, Some(&valid), lambda)?;
         let b = Mat::<f64>::from_fn(valid.len(), texels.len(), |s, i| {
             encoded(stack, imgs[valid[s]], c, texels[i]).expect("valid sample")
         });
@@ -596,13 +739,7 @@ impl<'a> CpuProblem<'a> {
         lambda.check()?;
         let mut inverses = Vec::with_capacity(3);
         for c in 0..3 {
-            let m = shared_inverse(
-                sampling
-                    .design_all(basis.channels[c].u.as_ref(), c)
-                    .as_ref(),
-                lambda.of(c),
-                crate::basis::CHANNEL_NAMES[c],
-            )?;
+            let m = sampling.inverse(basis.channels[c].u.as_ref(), c, None, lambda.of(c))?;
             inverses.push(Mat::<f32>::from_fn(m.nrows(), m.ncols(), |i, j| {
                 m[(i, j)] as f32
             }));
