@@ -27,6 +27,7 @@ fn a_btf_against_itself_has_zero_error_and_infinite_psnr() {
     assert_eq!(v["image"]["rel_rmse"], 0.0);
     assert!(v["image"]["psnr_db"].is_null(), "identical: infinite PSNR");
     assert!((v["image"]["ssim"].as_f64().unwrap() - 1.0).abs() < 1e-9);
+    assert_eq!(v["image"]["flip"], 0.0, "identical: FLIP 0");
     assert_eq!(v["image"]["pairs"], 100);
     assert_eq!(v["factor"]["test"][0], 0.0);
     let text = btfgpu_ok(&["eval", "--reference", s(&p), s(&p)]);
@@ -72,6 +73,8 @@ fn a_material_json_reference_scores_its_compressed_btf_and_the_oracle_is_better(
     );
     assert_eq!(v["image"]["pairs"], 300);
     assert_eq!(v["reference_kind"], "material");
+    let flip_self = v["image"]["flip"].as_f64().unwrap();
+    assert!(flip_self > 0.0 && flip_self < 1.0, "{v}");
     // The oracle: another material's BTF projected onto a basis of the class.
     let basis = root.join("c.basis");
     btfgpu_ok(&[
@@ -103,6 +106,13 @@ fn a_material_json_reference_scores_its_compressed_btf_and_the_oracle_is_better(
     assert!(
         oracle < cand,
         "projection {oracle} vs another material {cand}"
+    );
+    // FLIP orders them as RMSE does: another material is farther than the material's
+    // own compressed BTF from its exact model.
+    let flip_other = v["image"]["flip"].as_f64().unwrap();
+    assert!(
+        flip_other > flip_self && flip_other < 1.0,
+        "{flip_other} vs {flip_self}"
     );
     assert!(!v["image"]["by_zenith"].as_array().unwrap().is_empty());
 }

@@ -657,3 +657,46 @@ fn auto_fit_is_never_worse_than_lambert_on_held_out_directions() {
         assert!(auto <= lambert * 1.001, "auto {auto}, lambert {lambert}");
     }
 }
+
+/// `render FIT`: a Ward fit folder renders at any view and light (linear EXR equal to
+/// `WardFit::render`), and as a contact sheet; `--image` is refused with the folder named.
+#[test]
+fn render_accepts_a_ward_fit_folder() {
+    let dir = scratch("fit-ward-render");
+    let (fit, out) = small_fit(&dir, FitModel::Auto);
+    let exr = dir.join("w.exr");
+    btfgpu_ok(&[
+        "render",
+        s(&out),
+        "--view",
+        "30,10",
+        "--light",
+        "40,200",
+        "--out",
+        s(&exr),
+    ]);
+    let got = btfgpu::formats::image::read_exr_channels(&exr, &["R", "G", "B"]).unwrap();
+    let want = fit.render(
+        Direction::from_degrees(30.0, 10.0),
+        Direction::from_degrees(40.0, 200.0),
+    );
+    assert_eq!((got.width, got.height), (want.width, want.height));
+    assert!(want.data.iter().any(|&x| x > 0.0));
+    for (g, w) in got.data.iter().zip(&want.data) {
+        assert!((g - w).abs() <= 1e-6 * w.abs().max(1.0), "{g} vs {w}");
+    }
+    let sheet = dir.join("sheet.png");
+    btfgpu_ok(&["render", s(&out), "--sheet", "2x3", "--out", s(&sheet)]);
+    assert!(std::fs::metadata(&sheet).unwrap().len() > 0);
+    btfgpu_fails(
+        &[
+            "render",
+            s(&out),
+            "--image",
+            "0",
+            "--out",
+            s(&dir.join("x.png")),
+        ],
+        &["Ward fit folder", "--image"],
+    );
+}

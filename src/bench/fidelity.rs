@@ -7,7 +7,7 @@
 //! from all the others, each scanner preset (`tac7-30`, `tac7-45`) captures the held-out
 //! material with shot noise, and every method is scored against the material's exact
 //! model in image space ([`crate::eval::compare_images`]: relative RMSE in linear RGB,
-//! PSNR and SSIM of the tone-mapped images) at the same seeded view-light pairs:
+//! PSNR, SSIM and FLIP of the tone-mapped images) at the same seeded view-light pairs:
 //!
 //! - `btf`: the reconstruction with every default (automatic lambda, interpolated
 //!   sampling);
@@ -156,6 +156,8 @@ pub struct Score {
     pub psnr_db: Option<f64>,
     /// Mean SSIM.
     pub ssim: f64,
+    /// Mean FLIP (0 identical).
+    pub flip: f64,
 }
 
 /// One held-out material under one preset.
@@ -193,6 +195,8 @@ pub struct Summary {
     pub psnr_db: f64,
     /// Mean SSIM.
     pub ssim: f64,
+    /// Mean FLIP.
+    pub flip: f64,
     /// Mean relative RMSE over the oracle's.
     pub to_oracle: f64,
     /// Held-out materials where the method's relative RMSE is below the `ward` baseline's.
@@ -486,6 +490,7 @@ pub fn run(
                         rel_rmse: m.rel_rmse,
                         psnr_db: m.psnr_db,
                         ssim: m.ssim,
+                        flip: m.flip,
                     });
                     progress(&label, k + 1, METHODS.len());
                 }
@@ -538,6 +543,7 @@ fn summarize(config: &FidelityConfig, cases: &[Case]) -> Vec<Summary> {
                     rel_rmse: rel,
                     psnr_db: mean(&|s| s.psnr_db, method),
                     ssim: mean(&|s| Some(s.ssim), method),
+                    flip: mean(&|s| Some(s.flip), method),
                     to_oracle: rel / oracle,
                     beats_ward_rmse: group
                         .iter()
@@ -561,22 +567,23 @@ pub fn markdown(r: &FidelityReport) -> String {
         "Fidelity: {} materials per class of {} x {} texels ({} components), basis rank {} from the others, the last {} held out in turn; `tac7-30` and `tac7-45` captures with shot noise ({} photons); {} seeded UBO2014 view-light pairs against the exact model; {:.0} s.\n\n",
         c.materials, c.size, c.size, c.components, c.rank, c.held_out, c.photons, c.pairs, r.seconds
     );
-    s.push_str("| class | preset | method | rel. RMSE | PSNR (dB) | SSIM | RMSE / oracle | RMSE below ward |\n|---|---|---|---|---|---|---|---|\n");
+    s.push_str("| class | preset | method | rel. RMSE | PSNR (dB) | SSIM | FLIP | RMSE / oracle | RMSE below ward |\n|---|---|---|---|---|---|---|---|---|\n");
     for m in &r.summary {
         s.push_str(&format!(
-            "| {} | {} | {} | {:.4} | {:.2} | {:.4} | {:.2} | {}/{} |\n",
+            "| {} | {} | {} | {:.4} | {:.2} | {:.4} | {:.4} | {:.2} | {}/{} |\n",
             m.class.name(),
             m.preset,
             m.method,
             m.rel_rmse,
             m.psnr_db,
             m.ssim,
+            m.flip,
             m.to_oracle,
             m.beats_ward_rmse,
             m.materials
         ));
     }
-    s.push_str("\nPer material (relative RMSE / PSNR / SSIM):\n\n| material | preset |");
+    s.push_str("\nPer material (relative RMSE / PSNR / SSIM / FLIP):\n\n| material | preset |");
     for m in METHODS {
         s.push_str(&format!(" {m} |"));
     }
@@ -587,11 +594,12 @@ pub fn markdown(r: &FidelityReport) -> String {
         s.push_str(&format!("| {} | {} |", case.material, case.preset));
         for sc in &case.scores {
             s.push_str(&format!(
-                " {:.4} / {} / {:.3} |",
+                " {:.4} / {} / {:.3} / {:.4} |",
                 sc.rel_rmse,
                 sc.psnr_db
                     .map_or_else(|| "inf".to_string(), |p| format!("{p:.2}")),
-                sc.ssim
+                sc.ssim,
+                sc.flip
             ));
         }
         s.push('\n');

@@ -539,9 +539,51 @@ fn prov_texels(capture: &Path) -> u64 {
         .unwrap_or(0)
 }
 
+/// `render FIT`: a Ward fit folder (`fit-ward`) at any view and light, exactly (the model
+/// is analytic: no stored directions to snap to), or as a contact sheet.
+fn render_ward(a: &RenderArgs) -> Result<()> {
+    if a.image.is_some() {
+        bail!(
+            "{} is a Ward fit folder, not a capture: --image does not apply (give --view and --light)",
+            a.input.display()
+        );
+    }
+    let fit = btfgpu::fit::WardFit::load(&a.input)?;
+    if let Some((nv, nl)) = a.sheet {
+        let view_phi = a.view.map_or(0.0, |d| d.to_degrees().1);
+        let light_theta = a.light.map_or(45.0, |d| d.to_degrees().0);
+        let pairs = render::sheet_pairs(nv, nl, view_phi, light_theta);
+        let images: Vec<Image> = pairs.iter().map(|&(v, l)| fit.render(v, l)).collect();
+        let gap = (fit.width.max(fit.height) / 16).max(1);
+        write_rgb(&a.out, &render::grid(&images, nl, gap), a.exposure)?;
+        eprintln!(
+            "{nv} x {nl} sheet of the {} fit: rows view zenith 0 to 75 degrees at azimuth {view_phi:.1}, columns light azimuth 0 to {:.1} at zenith {light_theta:.1} -> {}",
+            fit.model,
+            360.0 * (nl - 1) as f64 / nl as f64,
+            a.out.display()
+        );
+        return Ok(());
+    }
+    let (Some(view), Some(light)) = (a.view, a.light) else {
+        bail!("rendering a Ward fit needs --view THETA,PHI and --light THETA,PHI (or --sheet VIEWSxLIGHTS)");
+    };
+    write_rgb(&a.out, &fit.render(view, light), a.exposure)?;
+    let (vt, vp) = view.to_degrees();
+    let (lt, lp) = light.to_degrees();
+    eprintln!(
+        "{} fit at view ({vt:.2}, {vp:.2}), light ({lt:.2}, {lp:.2}) -> {}",
+        fit.model,
+        a.out.display()
+    );
+    Ok(())
+}
+
 fn render_cmd(a: &RenderArgs) -> Result<()> {
     btfgpu::formats::image::OutputKind::of(&a.out)?;
     check_output(&a.out, &[&a.input])?;
+    if a.input.is_dir() && a.input.join(btfgpu::fit::file::DESCRIPTION).is_file() {
+        return render_ward(a);
+    }
     if a.input.is_dir() {
         let Some(i) = a.image else {
             bail!("{} is a capture folder: give --image N", a.input.display());
@@ -745,6 +787,7 @@ fn bench_fidelity(a: &BenchArgs) -> Result<()> {
     if a.cpu_only {
         config.backend = btfgpu::reconstruct::Backend::Cpu;
     }
+    config.seed = a.fidelity_seed;
     let mut pb = bar(1, "fidelity");
     let mut current = String::new();
     let report = fidelity::run(&config, &a.work, &mut |stage, done, total| {

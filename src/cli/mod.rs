@@ -524,6 +524,10 @@ pub struct BenchArgs {
     /// 12 materials of 64 x 64 texels, rank 256.
     #[arg(long)]
     pub quick: bool,
+    /// `fidelity`: the seed of the classes, captures and pairs (another seed draws other
+    /// materials: a development set apart from the one reported).
+    #[arg(long = "seed", default_value_t = 1)]
+    pub fidelity_seed: u64,
 }
 
 #[derive(Debug, Args)]

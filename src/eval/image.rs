@@ -150,6 +150,9 @@ pub struct ImageMetrics {
     pub ssim: f64,
     /// Pairs SSIM was computed on.
     pub ssim_pairs: usize,
+    /// Mean FLIP (NVIDIA's perceptual difference, LDR, of the tone-mapped sRGB images at
+    /// the default 67 pixels per degree; 0 identical, 1 most different) over every pair.
+    pub flip: f64,
     /// By view zenith x light zenith.
     pub by_zenith: Vec<ZenithCell>,
 }
@@ -185,6 +188,27 @@ pub fn select_pairs(
 
 fn tone(x: f32) -> f32 {
     srgb_encode(if x.is_finite() { x } else { 0.0 })
+}
+
+/// The mean of FLIP's error map between two linear RGB images, both tone-mapped to 8-bit
+/// sRGB as PSNR and SSIM see them (the `nv-flip` bindings of NVIDIA's reference code).
+fn flip_mean(reference: &[[f32; 3]], test: &[[f32; 3]], w: usize, h: usize) -> f64 {
+    let rgb8 = |img: &[[f32; 3]]| -> Vec<u8> {
+        img.iter()
+            .flat_map(|p| p.map(|x| (tone(x) * 255.0 + 0.5).clamp(0.0, 255.0) as u8))
+            .collect()
+    };
+    let (a, b) = (rgb8(reference), rgb8(test));
+    if a == b {
+        return 0.0;
+    }
+    let (w, h) = (w as u32, h as u32);
+    let map = nv_flip::flip(
+        nv_flip::FlipImageRgb8::with_data(w, h, &a),
+        nv_flip::FlipImageRgb8::with_data(w, h, &b),
+        nv_flip::DEFAULT_PIXELS_PER_DEGREE,
+    );
+    nv_flip::FlipPool::from_image(&map).mean() as f64
 }
 
 fn gray(img: &[[f32; 3]], w: usize, h: usize) -> image::GrayImage {
@@ -238,6 +262,7 @@ pub fn compare_images(
         n: usize,
         cells: Vec<(f64, f64, usize)>,
         ssim: Vec<f64>,
+        flip: f64,
     }
     let mut done = 0;
     let total = list.len();
@@ -269,6 +294,7 @@ pub fn compare_images(
                             a.tone_err += td * td;
                         }
                     }
+                    a.flip += flip_mean(&r[k], &c[k], w, h);
                     a.err += e;
                     a.refsq += rs;
                     a.n += w * h * 3;
@@ -296,6 +322,7 @@ pub fn compare_images(
             acc.tone_err += p.tone_err;
             acc.n += p.n;
             acc.ssim.extend(p.ssim);
+            acc.flip += p.flip;
             for (x, y) in acc.cells.iter_mut().zip(&p.cells) {
                 x.0 += y.0;
                 x.1 += y.1;
@@ -330,6 +357,7 @@ pub fn compare_images(
         psnr_db: (tone_mse > 0.0).then(|| 10.0 * (1.0 / tone_mse).log10()),
         ssim: acc.ssim.iter().sum::<f64>() / acc.ssim.len().max(1) as f64,
         ssim_pairs: acc.ssim.len(),
+        flip: acc.flip / list.len() as f64,
         by_zenith,
     })
 }

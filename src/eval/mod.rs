@@ -78,8 +78,8 @@ fn show_image(f: &mut std::fmt::Formatter<'_>, name: &str, m: &ImageMetrics) -> 
         .map_or_else(|| "inf".to_string(), |p| format!("{p:.2}"));
     write!(
         f,
-        "\n  {name:<24} rel RMSE {:.4}  RMSE {:.4e}  PSNR {psnr} dB  SSIM {:.4} ({} pairs)",
-        m.rel_rmse, m.rmse, m.ssim, m.pairs
+        "\n  {name:<24} rel RMSE {:.4}  RMSE {:.4e}  PSNR {psnr} dB  SSIM {:.4}  FLIP {:.4} ({} pairs)",
+        m.rel_rmse, m.rmse, m.ssim, m.flip, m.pairs
     )
 }
 
@@ -87,7 +87,7 @@ impl std::fmt::Display for EvalReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "image space (linear RGB; PSNR and SSIM of tone-mapped sRGB) against {} ({})",
+            "image space (linear RGB; PSNR, SSIM and FLIP of tone-mapped sRGB) against {} ({})",
             self.reference, self.reference_kind
         )?;
         show_image(f, &self.candidate, &self.image)?;
