@@ -216,6 +216,7 @@ fn fidelity_scores_every_method_and_caches_the_class() {
         for s in &case.scores {
             assert!(s.rel_rmse.is_finite() && s.rel_rmse > 0.0, "{s:?}");
             assert!(s.ssim > -1.0 && s.ssim <= 1.0, "{s:?}");
+            assert!(s.flip > 0.0 && s.flip < 1.0, "{s:?}");
         }
         assert!(r("ward") <= r("lambert") * 1.001, "{case:?}");
         assert!(r("oracle") < r("lambert"), "{case:?}");
