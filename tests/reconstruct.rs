@@ -16,6 +16,12 @@ use faer::linalg::solvers::Solve;
 use faer::Mat;
 use rand::Rng;
 
+/// The provenance sidecar of a reconstruction, as JSON.
+fn sidecar(out: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(btfgpu::reconstruct::sidecar_path(out)).unwrap();
+    serde_json::from_str(&text).unwrap()
+}
+
 struct Setup {
     basis_path: PathBuf,
     capture: PathBuf,
@@ -153,9 +159,10 @@ fn span_member_is_recovered_on_both_backends() {
     // The sidecar records the sampling: interpolated by default, nearest when asked; at
     // the basis's own directions both give the same factors.
     let sampling_of = |out: &Path| -> String {
-        let text = std::fs::read_to_string(btfgpu::reconstruct::sidecar_path(out)).unwrap();
-        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
-        v["sampling"]["method"].as_str().unwrap().to_string()
+        sidecar(out)["sampling"]["method"]
+            .as_str()
+            .unwrap()
+            .to_string()
     };
     assert_eq!(sampling_of(&dir.join("cpu.btf")), "barycentric");
     let nearest = dir.join("nearest.btf");
@@ -437,10 +444,7 @@ fn tiles_merge_into_the_one_shot_file_bitwise() {
             .collect();
         for (i, t) in tiles.iter().enumerate() {
             rec(t, &["--backend", backend, "--tile", &format!("{i}/3")]);
-            let side: serde_json::Value = serde_json::from_str(
-                &std::fs::read_to_string(btfgpu::reconstruct::sidecar_path(t)).unwrap(),
-            )
-            .unwrap();
+            let side = sidecar(t);
             assert_eq!(side["tile"]["index"], i);
             // Where the time went, stage by stage.
             let stages: Vec<&str> = side["stages"]
@@ -519,10 +523,7 @@ fn tiles_merge_into_the_one_shot_file_bitwise() {
     assert!(out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("different backends"), "{err}");
-    let side: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(btfgpu::reconstruct::sidecar_path(&mixed)).unwrap(),
-    )
-    .unwrap();
+    let side = sidecar(&mixed);
     assert!(
         side["backend"].as_str().unwrap().starts_with("mixed: "),
         "{side}"
@@ -594,9 +595,7 @@ fn weighted_fit_is_the_weighted_normal_equations_on_both_backends() {
             "--weights",
             weights,
         ]);
-        let text = std::fs::read_to_string(btfgpu::reconstruct::sidecar_path(&out)).unwrap();
-        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
-        assert_eq!(v["sampling"]["weights"], weights);
+        assert_eq!(sidecar(&out)["sampling"]["weights"], weights);
         FactorizedBtf::read(&out).unwrap()
     };
     // The images as setup() wrote them: row, kind, mean linear luminance.

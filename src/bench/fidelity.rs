@@ -264,18 +264,11 @@ impl RenderedReference {
     ) -> Result<Self, crate::eval::EvalError> {
         use rayon::prelude::*;
         let list = crate::eval::image::select_pairs(set, set, pairs);
-        let mut by_view: Vec<(usize, Vec<usize>)> = Vec::new();
-        for &(v, l) in &list {
-            match by_view.last_mut() {
-                Some((vv, ls)) if *vv == v => ls.push(l),
-                _ => by_view.push((v, vec![l])),
-            }
-        }
-        let parts = by_view
+        let parts = crate::eval::image::group_by_view(&list)
             .par_iter()
             .map(|(v, ls)| {
                 let view = set.get(*v);
-                let lights: Vec<_> = ls.iter().map(|&l| set.get(l)).collect();
+                let lights: Vec<_> = ls.iter().map(|&(l, _)| set.get(l)).collect();
                 let imgs = reference.render_view(view, &lights)?;
                 Ok(lights
                     .into_iter()

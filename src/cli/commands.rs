@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 
-use super::progress::{bar, follow, report_resources};
+use super::progress::{bar, follow, report_resources, StagedBar};
 use super::*;
 use btfgpu::capture::{Capture, DenseLayout, Kind};
 use btfgpu::compress::{cap_components, CompressParams};
@@ -738,18 +738,11 @@ fn demo_cmd(a: &DemoArgs) -> Result<()> {
         sampling: a.sampling.rule(),
         ..DemoSettings::default()
     };
-    let mut current = String::new();
-    let mut pb = bar(0, "demo");
+    let mut pb = StagedBar::new();
     let report = run(&a.out, &settings, &mut |stage, done, total| {
-        if stage != current {
-            pb.finish_and_clear();
-            pb = bar(total as u64, stage);
-            current = stage.to_string();
-        }
-        pb.set_length(total as u64);
-        pb.set_position(done as u64);
+        pb.update(stage, done, total)
     })?;
-    pb.finish_and_clear();
+    pb.finish();
     for (k, v) in &report.seconds {
         eprintln!("  {k:<12} {v:>6.1} s");
     }
@@ -788,18 +781,11 @@ fn bench_fidelity(a: &BenchArgs) -> Result<()> {
         config.backend = btfgpu::reconstruct::Backend::Cpu;
     }
     config.seed = a.fidelity_seed;
-    let mut pb = bar(1, "fidelity");
-    let mut current = String::new();
+    let mut pb = StagedBar::new();
     let report = fidelity::run(&config, &a.work, &mut |stage, done, total| {
-        if stage != current {
-            pb.finish_and_clear();
-            pb = bar(total as u64, stage);
-            current = stage.to_string();
-        }
-        pb.set_length(total as u64);
-        pb.set_position(done as u64);
+        pb.update(stage, done, total)
     })?;
-    pb.finish_and_clear();
+    pb.finish();
     let json = serde_json::to_string_pretty(&report)?;
     let md = fidelity::markdown(&report);
     let (jp, mp) = (a.work.join("fidelity.json"), a.work.join("fidelity.md"));

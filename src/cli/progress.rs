@@ -23,6 +23,39 @@ pub fn follow(pb: &ProgressBar) -> impl FnMut(usize, usize) + '_ {
     }
 }
 
+/// One bar per stage for a `progress(stage, done, total)` callback: a new stage name
+/// clears the bar and starts the next one.
+pub struct StagedBar {
+    pb: ProgressBar,
+    stage: String,
+}
+
+impl StagedBar {
+    /// No stage yet.
+    pub fn new() -> Self {
+        Self {
+            pb: bar(0, ""),
+            stage: String::new(),
+        }
+    }
+
+    /// Shows `done` of `total` in stage `stage`.
+    pub fn update(&mut self, stage: &str, done: usize, total: usize) {
+        if stage != self.stage {
+            self.pb.finish_and_clear();
+            self.pb = bar(total as u64, stage);
+            self.stage = stage.to_string();
+        }
+        self.pb.set_length(total as u64);
+        self.pb.set_position(done as u64);
+    }
+
+    /// Clears the bar.
+    pub fn finish(self) {
+        self.pb.finish_and_clear();
+    }
+}
+
 /// Prints elapsed time and peak memory (`--verbose`).
 pub fn report_resources(start: std::time::Instant) {
     let peak = btfgpu::peak_memory_bytes()

@@ -219,6 +219,19 @@ fn gray(img: &[[f32; 3]], w: usize, h: usize) -> image::GrayImage {
     })
 }
 
+/// The pairs of [`select_pairs`] grouped by view (they come grouped): per view, its light
+/// indices and their positions in `list`.
+pub(crate) fn group_by_view(list: &[(usize, usize)]) -> Vec<(usize, Vec<(usize, usize)>)> {
+    let mut by_view: Vec<(usize, Vec<(usize, usize)>)> = Vec::new();
+    for (i, &(v, l)) in list.iter().enumerate() {
+        match by_view.last_mut() {
+            Some((vv, ls)) if *vv == v => ls.push((l, i)),
+            _ => by_view.push((v, vec![(l, i)])),
+        }
+    }
+    by_view
+}
+
 /// Compares `candidate` with `reference` at the pairs of `views` x `lights` asked for.
 pub fn compare_images(
     reference: &dyn Appearance,
@@ -246,14 +259,7 @@ pub fn compare_images(
         .collect();
     let rings = (90.0 / ZENITH_RING).ceil() as usize;
     let ring = |d: Direction| ((d.theta.to_degrees() / ZENITH_RING) as usize).min(rings - 1);
-    // Per view: its light indices and positions in `list`.
-    let mut by_view: Vec<(usize, Vec<(usize, usize)>)> = Vec::new();
-    for (i, &(v, l)) in list.iter().enumerate() {
-        match by_view.last_mut() {
-            Some((vv, ls)) if *vv == v => ls.push((l, i)),
-            _ => by_view.push((v, vec![(l, i)])),
-        }
-    }
+    let by_view = group_by_view(&list);
     #[derive(Default, Clone)]
     struct Acc {
         err: f64,

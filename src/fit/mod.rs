@@ -478,12 +478,7 @@ fn select_models(scores: &[[[f64; 3]; SELECTION_FOLDS]]) -> Vec<u8> {
             per_texel += row[texel::best_without(s, Some(f))];
         }
     }
-    let mut best = 0;
-    for (k, t) in single.iter().enumerate() {
-        if *t < single[best] {
-            best = k;
-        }
-    }
+    let best = texel::argmin(&single);
     if per_texel < single[best] {
         scores
             .iter()

@@ -500,9 +500,14 @@ pub(crate) fn best_without(
             }
         }
     }
+    argmin(&sums)
+}
+
+/// The index of the smallest value (the first on a tie: the simpler candidate).
+pub(crate) fn argmin(values: &[f64]) -> usize {
     let mut best = 0;
-    for (k, s) in sums.iter().enumerate() {
-        if *s < sums[best] {
+    for (k, v) in values.iter().enumerate() {
+        if *v < values[best] {
             best = k;
         }
     }

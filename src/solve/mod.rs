@@ -344,8 +344,9 @@ impl Sampling {
             }
         };
         let root: Vec<f64> = samples.iter().map(|&s| self.weight(c, s).sqrt()).collect();
+        let weighted = root.iter().any(|&r| r != 1.0);
         let mut su = self.design(basis_u, c, samples);
-        if root.iter().any(|&r| r != 1.0) {
+        if weighted {
             for (i, r) in root.iter().enumerate() {
                 for j in 0..su.ncols() {
                     su[(i, j)] *= r;
@@ -353,7 +354,7 @@ impl Sampling {
             }
         }
         let mut m = shared_inverse(su.as_ref(), lambda, crate::basis::CHANNEL_NAMES[c])?;
-        if root.iter().any(|&r| r != 1.0) {
+        if weighted {
             for (i, r) in root.iter().enumerate() {
                 for j in 0..m.nrows() {
                     m[(j, i)] *= r;
