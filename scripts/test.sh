@@ -48,11 +48,13 @@ if [ ${#need[@]} -gt 0 ]; then
 fi
 
 # The library without the CLI's crates: what a viewer depending on btfgpu with
-# `default-features = false` gets.
+# `default-features = false` gets. Checked, not built: its dependencies' features differ
+# from the test build's (the CLI's and the viewer's crates unify others), so a build would
+# compile wgpu and faer a second time.
 if cargo tree -e normal --no-default-features --prefix none | grep -E '^(clap|anyhow|indicatif|ctrlc) ' >&2; then
     echo "scripts/test.sh: the library pulls in CLI crates without the cli feature (above)" >&2
     exit 1
 fi
-cargo build --lib --no-default-features
+cargo check --lib --no-default-features
 
 cargo test "$@"

@@ -406,12 +406,13 @@ pub fn markdown(r: &DemoReport) -> String {
     s.push_str("| method | relative RMSE | PSNR (dB) | SSIM | FLIP |\n|---|---|---|---|---|\n");
     let row = |name: &str, m: &ImageMetrics| {
         format!(
-            "| {name} | {:.4} | {} | {:.4} | {:.4} |\n",
+            "| {name} | {:.4} | {} | {:.4} | {} |\n",
             m.rel_rmse,
             m.psnr_db
                 .map_or_else(|| "inf".to_string(), |p| format!("{p:.2}")),
             m.ssim,
             m.flip
+                .map_or_else(|| "-".to_string(), |x| format!("{x:.4}"))
         )
     };
     s.push_str(&row("BTF reconstruction", &r.btf.metrics));

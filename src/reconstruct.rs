@@ -228,6 +228,8 @@ pub struct Options {
     /// How the samples are weighted in the fit (set from the sample rows, the same for
     /// every tile).
     pub weighting: crate::solve::Weighting,
+    /// What the fit shrinks toward ([`crate::solve::Prior`]).
+    pub prior: crate::solve::Prior,
 }
 
 impl Default for Options {
@@ -242,6 +244,7 @@ impl Default for Options {
             kernel: None,
             block_bytes: BLOCK_BYTES,
             weighting: crate::solve::Weighting::default(),
+            prior: crate::solve::Prior::default(),
         }
     }
 }
@@ -548,6 +551,7 @@ fn prepare(
         *t = std::time::Instant::now();
     };
     let mut sampling = Sampling::with_rule(&capture.manifest.images, basis, options.sampling)?;
+    sampling.set_prior(basis, options.prior)?;
     lap("sampling", &mut t);
     let weighted = options.weighting != crate::solve::Weighting::Uniform;
     let (w, h) = (capture.manifest.width, capture.manifest.height);
@@ -830,6 +834,8 @@ pub struct SamplingProvenance {
     pub max_mapping_degrees: f64,
     /// How the samples were weighted ([`crate::solve::Weighting::name`]).
     pub weights: String,
+    /// What the fit shrank toward ([`crate::solve::Prior::name`]).
+    pub prior: String,
 }
 
 /// The sidecar's path for an output: `OUT.btf` -> `OUT.btf.json`.
@@ -915,6 +921,7 @@ pub fn reconstruct_files(
             color_samples: rec.sampling.len(1),
             max_mapping_degrees: rec.sampling.max_distance_deg,
             weights: rec.sampling.weighting.name().to_string(),
+            prior: rec.sampling.prior.name().to_string(),
         },
         backend: rec.backend.clone(),
         scalar_size: options.scalar.size(),

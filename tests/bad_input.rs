@@ -33,6 +33,7 @@ fn basis_on(set: &DirectionSet, u: impl Fn(usize, usize) -> f64) -> Basis {
         channels: [4, 3, 3].map(|k| BasisChannel {
             u: Mat::from_fn(rows, k, &u),
             sigma: vec![1.0; k],
+            mean: None,
         }),
         materials: vec!["m".into()],
     }

@@ -86,6 +86,62 @@ fn merged_basis_case(mats: &[FactorizedBtf]) {
     }
 }
 
+/// The class mean the basis stores is the mean over every training texel of its
+/// least-squares coefficients in the basis (solved here texel by texel from the dense
+/// matrices, materials of different sizes weighing by their texels), and it survives the
+/// file; a basis without one loads as such.
+#[test]
+fn class_mean_is_the_training_texels_mean_coefficients() {
+    let dir = scratch("basis-mean");
+    let mut mats = materials(2, (6, 5), [4, 3, 3], 30);
+    mats.extend(materials(1, (3, 2), [4, 3, 3], 40));
+    let basis = Basis::learn(&mats, Ranks([6, 5, 5])).unwrap();
+    let total: usize = mats.iter().map(|m| m.texels()).sum();
+    for ch in 0..3 {
+        let bc = &basis.channels[ch];
+        let mean = bc.mean.as_ref().expect("a learned basis has a mean");
+        assert_eq!(mean.len(), bc.rank());
+        // Least squares per texel: (U^T U) c = U^T x.
+        let gram = bc.u.transpose() * &bc.u;
+        let llt = gram.llt(faer::Side::Lower).unwrap();
+        let mut want = vec![0.0; bc.rank()];
+        for m in &mats {
+            let x = dense(m, ch);
+            let coef = faer::linalg::solvers::Solve::solve(&llt, bc.u.transpose() * &x);
+            for t in 0..x.ncols() {
+                for (j, w) in want.iter_mut().enumerate() {
+                    *w += coef[(j, t)] / total as f64;
+                }
+            }
+        }
+        let scale = want.iter().fold(0.0f64, |a, &x| a.max(x.abs()));
+        for j in 0..bc.rank() {
+            assert!(
+                (mean[j] - want[j]).abs() <= 1e-9 * scale,
+                "channel {ch} coefficient {j}: {} vs {}",
+                mean[j],
+                want[j]
+            );
+        }
+    }
+    let path = dir.join("m.basis");
+    basis.save(&path).unwrap();
+    let back = Basis::load(&path).unwrap();
+    for ch in 0..3 {
+        assert_eq!(back.channels[ch].mean, basis.channels[ch].mean);
+    }
+    let mut old = basis.clone();
+    for c in &mut old.channels {
+        c.mean = None;
+    }
+    old.save(&path).unwrap();
+    assert!(Basis::load(&path)
+        .unwrap()
+        .channels
+        .iter()
+        .all(|c| c.mean.is_none()));
+}
+
 #[test]
 fn file_round_trip_and_rank_cap() {
     let dir = scratch("basis-file");
@@ -325,6 +381,10 @@ fn partials_merged_equal_the_one_shot_basis() {
         "6,4",
     ]);
     let (a, b) = (Basis::load(&one).unwrap(), Basis::load(&merged).unwrap());
+    assert!(
+        a.channels.iter().all(|c| c.mean.is_some()),
+        "a learned basis stores its class mean"
+    );
     assert_eq!(a, b, "merged partials differ from the one-shot basis");
     // Principal angles between the spaces, for the record: the merge is exact.
     for c in 0..3 {

@@ -15,7 +15,7 @@ use btfgpu::design::{
     design, design_with, random_subset, thinned, Criterion, DesignOptions, RANDOM_SEEDS,
 };
 use btfgpu::directions::DirectionSet;
-use btfgpu::eval::{compare_images, Pairs};
+use btfgpu::eval::{compare_images_with, MetricOptions, Pairs, Rendered};
 use btfgpu::formats::dfmf::Scalar;
 use btfgpu::reconstruct::{reconstruct_capture, Backend, Options};
 use btfgpu::solve::{AutoLambda, LambdaSetting};
@@ -26,8 +26,8 @@ use common::*;
 /// One class: six training materials (12 x 12 texels, 16 components) and a basis of
 /// rank 48/32/32, a held-out material captured by `tac7-30` with shot noise, the weights
 /// chosen automatically on its full preset capture; then 120 images by the
-/// cross-validated design, the preset evenly thinned and the preset at random (median of
-/// the design's seeds), each reconstructed with those weights and scored in image space
+/// cross-validated design (turntable candidates every 15 degrees), the preset evenly thinned
+/// and the preset at random (median of the design's seeds), each reconstructed with those weights and scored in image space
 /// (relative RMSE, linear RGB, 1500 seeded pairs). Returns (design, thinned, random
 /// median, all 784), and checks the A-optimal design's own objective on the way.
 fn held_out(class: Class, dir: &std::path::Path) -> [f64; 4] {
@@ -53,6 +53,7 @@ fn held_out(class: Class, dir: &std::path::Path) -> [f64; 4] {
         count: 1500,
         seed: 9,
     };
+    let reference = Rendered::new(&truth, &set, &set, pairs).unwrap();
     let mut n_capture = 0;
     let mut run = |name: &str, configs: &[Configuration], lambda: LambdaSetting| {
         n_capture += 1;
@@ -74,7 +75,17 @@ fn held_out(class: Class, dir: &std::path::Path) -> [f64; 4] {
         };
         let rec = reconstruct_capture(&basis, &capture, &options, &mut |_| {}).unwrap();
         std::fs::remove_dir_all(&cap_dir).unwrap();
-        let m = compare_images(&truth, &rec.btf, &set, &set, pairs, &mut |_, _| {}).unwrap();
+        let rmse_only = MetricOptions { flip: false };
+        let m = compare_images_with(
+            &reference,
+            &rec.btf,
+            &set,
+            &set,
+            pairs,
+            rmse_only,
+            &mut |_, _| {},
+        )
+        .unwrap();
         (m.rel_rmse, rec.report.lambda)
     };
     let (full, lambda) = run("full", &preset, LambdaSetting::Auto(AutoLambda::default()));
@@ -82,6 +93,7 @@ fn held_out(class: Class, dir: &std::path::Path) -> [f64; 4] {
     let opts = DesignOptions {
         budget: n as f64,
         lambda,
+        turntable_step_deg: 15.0,
         ..DesignOptions::default()
     };
     // The A-optimal design wins on its own objective, the expected error under the noise

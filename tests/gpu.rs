@@ -16,7 +16,7 @@ use btfgpu::gpu::{
     output_buffer, read_buffer, storage_buffer, AdapterChoice, GpuContext, Reconstructor,
     ReconstructorOptions,
 };
-use btfgpu::solve::{gather, reconstruct_cpu, Lambda, Sampling, Stack};
+use btfgpu::solve::{gather, reconstruct_cpu, Lambda, Prior, Sampling, Stack};
 use common::*;
 use faer::linalg::solvers::Solve;
 use faer::Mat;
@@ -292,6 +292,7 @@ fn problem(
     let channels = ranks.map(|k| BasisChannel {
         u: Mat::from_fn(rows, k, |_, _| r.random::<f64>() - 0.5),
         sigma: vec![1.0; k],
+        mean: None,
     });
     let basis = Basis {
         views: views.clone(),
@@ -475,6 +476,121 @@ fn reconstruction_matches_cpu_reference_including_chunks() {
         assert_eq!(gc, cc);
         compare_coefficients(&gpu, &cpu, &format!("texels {texels}, chunk {max_chunk}"));
     }
+}
+
+/// The class-mean prior: every texel (valid, partly masked, empty; interpolated
+/// sampling; a size that is no multiple of a tile, over several chunks) gets the MAP
+/// solution `(A^T A + lambda^2 I)^-1 (A^T b + lambda^2 m)` of its own valid samples,
+/// written out here plainly, on the CPU path, the GPU path and the GPU path that leaves
+/// the coefficients in device buffers; the prior moves the result; a basis without a
+/// mean is a clear error.
+#[test]
+fn class_mean_prior_is_the_map_solution_on_both_backends() {
+    let ctx = context();
+    let lambda = Lambda {
+        luminance: 0.8,
+        color: 0.6,
+    };
+    let texels = 389;
+    let mut p = problem(texels, [6, 4, 5], 36, 71, 0.04);
+    for (_, planes) in &mut p.stack.images {
+        for pl in planes.iter_mut() {
+            pl[11] = f32::NAN;
+        }
+    }
+    for e in &mut p.entries {
+        e.view = Direction::new(e.view.theta + 2f64.to_radians(), e.view.phi + 0.05);
+        e.light = Direction::new(e.light.theta + 1f64.to_radians(), e.light.phi - 0.04);
+    }
+    let mut sampling =
+        Sampling::with_rule(&p.entries, &p.basis, Interpolation::Barycentric).unwrap();
+    let e = sampling.set_prior(&p.basis, Prior::Mean).unwrap_err();
+    assert!(e.to_string().contains("no class mean"), "{e}");
+    let mut r = rng(72);
+    for ch in &mut p.basis.channels {
+        ch.mean = Some(
+            (0..ch.rank())
+                .map(|_| 2.0 * r.random::<f64>() - 1.0)
+                .collect(),
+        );
+    }
+    let (zero, _) = reconstruct_cpu(&p.basis, &p.stack, &sampling, lambda, 100).unwrap();
+    sampling.set_prior(&p.basis, Prior::Mean).unwrap();
+    let (cpu, counts) = reconstruct_cpu(&p.basis, &p.stack, &sampling, lambda, 100).unwrap();
+    assert!(counts[0].partial > 20 && counts[0].empty == 1, "{counts:?}");
+    let opts = ReconstructorOptions {
+        poison_outputs: true,
+        max_chunk_texels: 128,
+        ..Default::default()
+    };
+    let rec = Reconstructor::with_options(&ctx.device, &ctx.queue, &p.basis, opts);
+    let (gpu, gc) = rec
+        .reconstruct(&p.stack, &sampling, lambda, &mut |_| {})
+        .unwrap();
+    assert_eq!(gc, counts);
+    compare_coefficients(&gpu, &cpu, "class-mean prior");
+    let rec1 = Reconstructor::with_options(
+        &ctx.device,
+        &ctx.queue,
+        &p.basis,
+        ReconstructorOptions {
+            poison_outputs: true,
+            ..Default::default()
+        },
+    );
+    let bufs = rec1
+        .reconstruct_to_buffers(&p.stack, &sampling, lambda)
+        .unwrap();
+    let in_buffers: [Mat<f32>; 3] = [0, 1, 2].map(|c| {
+        let k = bufs.ranks[c];
+        let data: Vec<f32> =
+            btfgpu::gpu::read_buffer(&ctx.device, &ctx.queue, &bufs.buffers[c], k * bufs.stride)
+                .unwrap();
+        Mat::<f32>::from_fn(k, texels, |j, t| data[j * bufs.stride + t])
+    });
+    compare_coefficients(&in_buffers, &cpu, "class-mean prior, device buffers");
+    let mut moved = 0f64;
+    for t in [0usize, 11, 57, 200, 388] {
+        for c in 0..3 {
+            let bu = &p.basis.channels[c].u;
+            let k = bu.ncols();
+            let m = p.basis.channels[c].mean.as_ref().unwrap();
+            let valid: Vec<(Vec<f64>, f64)> = sampling.images[c]
+                .iter()
+                .filter_map(|&img| {
+                    btfgpu::solve::encoded(&p.stack, img, c, t).map(|v| {
+                        let row = (0..k)
+                            .map(|j| {
+                                sampling.taps[img]
+                                    .iter()
+                                    .map(|&(r, w)| w * bu[(r, j)])
+                                    .sum()
+                            })
+                            .collect();
+                        (row, v)
+                    })
+                })
+                .collect();
+            let l = lambda.of(c);
+            let a = Mat::<f64>::from_fn(valid.len(), k, |i, j| valid[i].0[j]);
+            let b = Mat::<f64>::from_fn(valid.len(), 1, |i, _| valid[i].1);
+            let g = a.transpose() * &a
+                + Mat::<f64>::from_fn(k, k, |i, j| if i == j { l * l } else { 0.0 });
+            let rhs = a.transpose() * &b + Mat::<f64>::from_fn(k, 1, |j, _| l * l * m[j]);
+            let x = g.partial_piv_lu().solve(&rhs);
+            let got: Vec<f32> = (0..k).map(|j| cpu[c][(j, t)]).collect();
+            let want: Vec<f64> = (0..k).map(|j| x[(j, 0)]).collect();
+            let e = rel_err(&got, &want);
+            assert!(e <= 1e-4, "texel {t} channel {c}: {e:e}");
+            if t == 11 {
+                assert!(valid.is_empty(), "texel 11 has no valid sample");
+            }
+            for j in 0..k {
+                moved = moved.max((cpu[c][(j, t)] - zero[c][(j, t)]).abs() as f64);
+            }
+        }
+    }
+    assert!(moved > 1e-2, "the prior changed nothing ({moved:e})");
 }
 
 #[test]
@@ -895,7 +1011,7 @@ fn owned_reconstructor_records_into_the_callers_encoder_from_gpu_planes() {
     }
     // After the one readback and the exact solves: every texel.
     let fixed = rec
-        .solve_flagged(&p.stack, &sampling, lambda, &out, 0)
+        .solve_flagged(&problem, &p.stack, &sampling, lambda, &out, 0)
         .unwrap();
     assert_eq!(fixed, counts);
     let gpu: [Mat<f32>; 3] = [0, 1, 2].map(|c| {

@@ -11,7 +11,7 @@ use btfgpu::capture::device::Device;
 use btfgpu::capture::Capture;
 use btfgpu::compress::CompressParams;
 use btfgpu::directions::{DirectionSet, Interpolation};
-use btfgpu::eval::{compare_images, Pairs};
+use btfgpu::eval::{compare_images_with, MetricOptions, Pairs, Rendered};
 use btfgpu::formats::dfmf::Scalar;
 use btfgpu::reconstruct::{reconstruct_capture, Backend, Options};
 use btfgpu::solve::{AutoLambda, Lambda, LambdaSetting};
@@ -49,6 +49,10 @@ fn check_class(class: Class, held_out_seed: u64) {
         count: 1500,
         seed: 3,
     };
+    // The exact model's images once; every weight of the grid is scored against them
+    // (relative RMSE only: FLIP would cost more than the reconstruction).
+    let reference = Rendered::new(&truth, &set, &set, pairs).unwrap();
+    let rmse_only = MetricOptions { flip: false };
     let error_with = |setting: LambdaSetting, sampling: Interpolation| -> (f64, Lambda) {
         let options = Options {
             lambda: setting,
@@ -61,7 +65,16 @@ fn check_class(class: Class, held_out_seed: u64) {
             ..Default::default()
         };
         let rec = reconstruct_capture(&basis, &capture, &options, &mut |_| {}).unwrap();
-        let m = compare_images(&truth, &rec.btf, &set, &set, pairs, &mut |_, _| {}).unwrap();
+        let m = compare_images_with(
+            &reference,
+            &rec.btf,
+            &set,
+            &set,
+            pairs,
+            rmse_only,
+            &mut |_, _| {},
+        )
+        .unwrap();
         (m.rel_rmse, rec.report.lambda)
     };
     // The default sampling (interpolated) is the one auto is held to.

@@ -352,6 +352,7 @@ fn small_basis(views: usize, lights: usize, ks: [usize; 3], seed: u64) -> Basis 
         // Values representable in f32, as a written basis holds.
         u: Mat::from_fn(rows, k, |_, _| (r.random::<f32>() - 0.5) as f64),
         sigma: (0..k).map(|j| 2.0 / (1.0 + j as f64)).collect(),
+        mean: None,
     };
     let channels = [mk(ks[0], &mut r), mk(ks[1], &mut r), mk(ks[2], &mut r)];
     Basis {

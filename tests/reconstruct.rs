@@ -55,6 +55,7 @@ fn setup_with(dir: &Path, seed: u64, gain: &dyn Fn(usize) -> f64) -> Setup {
             }
         }),
         sigma: vec![1.0; k],
+        mean: None,
     });
     let basis = Basis {
         views: set.clone(),

@@ -169,6 +169,7 @@ fn setup(dir: &Path, seed: u64) -> (Basis, Capture) {
     let channels = [7, 5, 5].map(|k| BasisChannel {
         u: Mat::from_fn(144, k, |_, _| r.random::<f64>() - 0.5),
         sigma: vec![1.0; k],
+        mean: None,
     });
     let basis = Basis {
         views: set.clone(),

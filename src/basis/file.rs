@@ -4,6 +4,7 @@
 //! |---|---|---|---|
 //! | `Y`, `U`, `V` | f32 | (rows, k) | `Ubar * Sigmabar`, rows in `view * light_count + light` order |
 //! | `sigma_Y`, `sigma_U`, `sigma_V` | f64 | (k,) | singular values |
+//! | `mean_Y`, `mean_U`, `mean_V` | f64 | (k,) | the class mean as coefficients (optional: absent in bases written before it) |
 //!
 //! Metadata: `format = "btfgpu-basis"`, `version = "1"`, `color_model = "11"`, `views` and
 //! `lights` (JSON lists of `[theta, phi]` radians), `materials` (JSON list of file stems).
@@ -37,6 +38,10 @@ impl Basis {
             owned.push((name.to_string(), Dtype::F32, vec![rows, k], data));
             let sigma: Vec<u8> = ch.sigma.iter().flat_map(|s| s.to_le_bytes()).collect();
             owned.push((format!("sigma_{name}"), Dtype::F64, vec![ch.rank()], sigma));
+            if let Some(mean) = &ch.mean {
+                let bytes: Vec<u8> = mean.iter().flat_map(|s| s.to_le_bytes()).collect();
+                owned.push((format!("mean_{name}"), Dtype::F64, vec![mean.len()], bytes));
+            }
         }
         let views: Vec<TensorView<'_>> = owned
             .iter()
@@ -183,7 +188,31 @@ impl Basis {
                     sigma[i]
                 )));
             }
-            channels.push(BasisChannel { u, sigma });
+            let mean = match st.tensor(&format!("mean_{cname}")) {
+                Err(_) => None,
+                Ok(t) => {
+                    if t.dtype() != Dtype::F64 || t.shape() != [k] {
+                        return Err(bad(format!(
+                            "tensor 'mean_{cname}' is {:?} {:?}; expected f64 ({k},)",
+                            t.dtype(),
+                            t.shape()
+                        )));
+                    }
+                    let mean: Vec<f64> = t
+                        .data()
+                        .chunks_exact(8)
+                        .map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes")))
+                        .collect();
+                    if let Some(i) = mean.iter().position(|x| !x.is_finite()) {
+                        return Err(bad(format!(
+                            "tensor 'mean_{cname}' entry {i} is {}; the class mean must be finite",
+                            mean[i]
+                        )));
+                    }
+                    Some(mean)
+                }
+            };
+            channels.push(BasisChannel { u, sigma, mean });
         }
         Ok(Basis {
             views: DirectionSet::from_pairs(&views),

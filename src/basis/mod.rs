@@ -13,7 +13,10 @@
 //! one material's factors plus the concatenation. f64 throughout.
 //!
 //! The basis stores `U = Ubar * Sigmabar` (the paper's U) per channel, rows in
-//! `view * light_count + light` order.
+//! `view * light_count + light` order, and the class mean in that basis: the training
+//! texels' mean column `xbar` (a material's is `U_m` times its texels' mean row of `SxV`,
+//! so it too comes from the factors) as coefficients `m = Sigmabar^-1 Ubar^T xbar`, the
+//! prior mean of the reconstruction's `--prior mean` (`docs/method.md#class-mean-prior`).
 
 mod file;
 mod partial;
@@ -108,6 +111,10 @@ pub struct BasisChannel {
     pub u: Mat<f64>,
     /// Singular values, k.
     pub sigma: Vec<f64>,
+    /// The class mean as coefficients of `u` (k): the mean over every training texel of
+    /// its least-squares coefficients. `None` in a basis file written before it was
+    /// stored.
+    pub mean: Option<Vec<f64>>,
 }
 
 impl BasisChannel {
@@ -159,6 +166,7 @@ pub struct RankCap {
 }
 
 /// The first material's name and directions, which every later one must match.
+#[derive(Clone)]
 struct Reference {
     name: String,
     views: DirectionSet,
@@ -172,6 +180,16 @@ pub struct BasisLearner {
     names: Vec<String>,
     /// Per channel, the `X_i = U_m F_i` blocks.
     blocks: [Vec<Mat<f64>>; 3],
+    /// Per material, its texel count and per channel its mean column (rows), for the
+    /// class mean; `None` for a material from a partial written without them.
+    means: Vec<Option<MaterialMean>>,
+}
+
+/// A material's texel count and mean column per channel.
+#[derive(Clone, Debug)]
+pub(crate) struct MaterialMean {
+    pub(crate) texels: usize,
+    pub(crate) columns: [Vec<f64>; 3],
 }
 
 pub(crate) fn directions_match(a: &DirectionSet, b: &DirectionSet) -> Result<(), String> {
@@ -225,6 +243,7 @@ impl BasisLearner {
             first: None,
             names: Vec::new(),
             blocks: [Vec::new(), Vec::new(), Vec::new()],
+            means: Vec::new(),
         }
     }
 
@@ -253,6 +272,7 @@ impl BasisLearner {
         }
         let rows = btf.rows();
         let texels = btf.texels();
+        let mut columns: [Vec<f64>; 3] = Default::default();
         for (ci, ch) in btf.channels.iter().enumerate() {
             let c = ch.components;
             let sxv = crate::layout::mat_from_row_major(texels, c, &ch.sxv, |x| x);
@@ -270,8 +290,20 @@ impl BasisLearner {
                 self.par,
             );
             self.blocks[ci].push(x);
+            // The mean column: U_m times the texels' mean row of SxV.
+            let mut row = vec![0.0; c];
+            for t in 0..texels {
+                for (r, &v) in row.iter_mut().zip(&ch.sxv[t * c..(t + 1) * c]) {
+                    *r += v;
+                }
+            }
+            let inv = 1.0 / texels.max(1) as f64;
+            columns[ci] = (0..rows)
+                .map(|i| (0..c).map(|j| u[(i, j)] * row[j] * inv).sum())
+                .collect();
         }
         self.names.push(name.to_string());
+        self.means.push(Some(MaterialMean { texels, columns }));
         Ok(())
     }
 
@@ -303,7 +335,7 @@ impl BasisLearner {
     /// Merges everything added into the class basis, truncated to `ranks` (capped to the
     /// rank the data support; each cap is returned).
     pub fn finish(self, ranks: Ranks) -> Result<(Basis, Vec<RankCap>), BasisError> {
-        let Some(Reference { views, lights, .. }) = self.first else {
+        let Some(Reference { views, lights, .. }) = self.first.clone() else {
             return Err(BasisError::Empty);
         };
         let mut caps = Vec::new();
@@ -343,9 +375,16 @@ impl BasisLearner {
             }
             let u_bar = svd.U();
             let u = Mat::<f64>::from_fn(rows, k, |i, j| u_bar[(i, j)] * s[j]);
+            let mean = self.class_mean(ci).map(|xbar| {
+                // m = Sigmabar^-1 Ubar^T xbar = (U^T xbar) / sigma^2.
+                (0..k)
+                    .map(|j| (0..rows).map(|i| u[(i, j)] * xbar[i]).sum::<f64>() / (s[j] * s[j]))
+                    .collect()
+            });
             channels.push(BasisChannel {
                 u,
                 sigma: (0..k).map(|j| s[j]).collect(),
+                mean,
             });
         }
         let channels: [BasisChannel; 3] = channels.try_into().expect("three channels");
@@ -358,6 +397,28 @@ impl BasisLearner {
             },
             caps,
         ))
+    }
+}
+
+impl BasisLearner {
+    /// The texel-weighted mean column of channel `c` over every material, when every
+    /// material has one.
+    fn class_mean(&self, c: usize) -> Option<Vec<f64>> {
+        let means: Vec<&MaterialMean> = self
+            .means
+            .iter()
+            .map(|m| m.as_ref())
+            .collect::<Option<_>>()?;
+        let total: usize = means.iter().map(|m| m.texels).sum();
+        let rows = means.first()?.columns[c].len();
+        let mut xbar = vec![0.0; rows];
+        for m in &means {
+            let w = m.texels as f64 / total.max(1) as f64;
+            for (x, &v) in xbar.iter_mut().zip(&m.columns[c]) {
+                *x += w * v;
+            }
+        }
+        Some(xbar)
     }
 }
 

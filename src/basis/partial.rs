@@ -6,7 +6,9 @@
 //! File (safetensors, like the basis): per channel `Y`, `U`, `V` and material `i`, an f64
 //! tensor `Y.i` of shape (rows, C_i); metadata `format = "btfgpu-basis-partial"`,
 //! `version = "1"`, `views`, `lights` (JSON `[theta, phi]` radians) and `materials` (the
-//! names, in block order).
+//! names, in block order). With each material's mean (for the class mean, [`super`]):
+//! an f64 tensor `mean_Y.i` (and `U`, `V`) of shape (rows,) and metadata `texels`, the
+//! materials' texel counts; a partial without them merges into a basis without a mean.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -14,7 +16,7 @@ use std::path::Path;
 use faer::Mat;
 use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 
-use super::{BasisError, BasisLearner, Reference, CHANNEL_NAMES};
+use super::{BasisError, BasisLearner, MaterialMean, Reference, CHANNEL_NAMES};
 use crate::directions::DirectionSet;
 
 /// The `format` metadata of a partial.
@@ -38,6 +40,16 @@ impl BasisLearner {
                 owned.push((format!("{name}.{i}"), vec![b.nrows(), b.ncols()], data));
             }
         }
+        let all_means: Option<Vec<&MaterialMean>> = self.means.iter().map(|m| m.as_ref()).collect();
+        if let Some(means) = &all_means {
+            for (ci, name) in CHANNEL_NAMES.iter().enumerate() {
+                for (i, m) in means.iter().enumerate() {
+                    let col = &m.columns[ci];
+                    let data: Vec<u8> = col.iter().flat_map(|x| x.to_le_bytes()).collect();
+                    owned.push((format!("mean_{name}.{i}"), vec![col.len()], data));
+                }
+            }
+        }
         let views: Vec<TensorView<'_>> = owned
             .iter()
             .map(|(_, s, d)| TensorView::new(Dtype::F64, s.clone(), d).expect("consistent"))
@@ -54,6 +66,10 @@ impl BasisLearner {
             ),
         ]
         .into_iter()
+        .chain(all_means.map(|means| {
+            let texels: Vec<usize> = means.iter().map(|m| m.texels).collect();
+            ("texels", serde_json::to_string(&texels).expect("serialise"))
+        }))
         .map(|(k, v)| (k.to_string(), v))
         .collect();
         Ok(safetensors::tensor::serialize(
@@ -154,6 +170,49 @@ impl BasisLearner {
                 blocks[ci].push(m);
             }
         }
+        // The materials' means, when the partial has them (all or none).
+        let means: Vec<Option<MaterialMean>> = match meta.get("texels") {
+            None => vec![None; materials.len()],
+            Some(t) => {
+                let texels: Vec<usize> =
+                    serde_json::from_str(t).map_err(|e| bad(format!("metadata 'texels': {e}")))?;
+                if texels.len() != materials.len() || texels.contains(&0) {
+                    return Err(bad(format!(
+                        "metadata 'texels' has {} counts for {} materials (each at least 1)",
+                        texels.len(),
+                        materials.len()
+                    )));
+                }
+                let mut out = Vec::with_capacity(materials.len());
+                for (i, &n) in texels.iter().enumerate() {
+                    let mut columns: [Vec<f64>; 3] = Default::default();
+                    for (ci, cname) in CHANNEL_NAMES.iter().enumerate() {
+                        let key = format!("mean_{cname}.{i}");
+                        let t = st
+                            .tensor(&key)
+                            .map_err(|_| bad(format!("tensor '{key}' is missing")))?;
+                        if t.dtype() != Dtype::F64 || t.shape() != [rows] {
+                            return Err(bad(format!(
+                                "tensor '{key}' is {:?} {:?}, expected f64 ({rows},)",
+                                t.dtype(),
+                                t.shape()
+                            )));
+                        }
+                        let col: Vec<f64> = t
+                            .data()
+                            .chunks_exact(8)
+                            .map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes")))
+                            .collect();
+                        if col.iter().any(|x| !x.is_finite()) {
+                            return Err(bad(format!("tensor '{key}' holds a non-finite value")));
+                        }
+                        columns[ci] = col;
+                    }
+                    out.push(Some(MaterialMean { texels: n, columns }));
+                }
+                out
+            }
+        };
         for m in &materials {
             if self.names.contains(m) {
                 return Err(bad(format!(
@@ -173,6 +232,7 @@ impl BasisLearner {
             self.blocks[ci].extend(b);
         }
         self.names.extend(materials);
+        self.means.extend(means);
         Ok(())
     }
 }

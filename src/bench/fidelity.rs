@@ -15,6 +15,8 @@
 //!   automatic lambda;
 //! - `btf-w-lum`, `btf-w-lum2`: the default with the samples weighted by their image's
 //!   luminance, or its square ([`Weighting`]);
+//! - `btf-mean`, `btf-mean-w-lum`: the class-mean prior ([`Prior::Mean`]), without and
+//!   with luminance weights;
 //! - `ward`: the SVBRDF baseline, [`FitModel::Auto`] (per texel Lambert, Ward without
 //!   normal or Ward, chosen on held-out images);
 //! - `ward-normals`: the plain Ward fit with per-texel normals;
@@ -33,25 +35,95 @@ use crate::capture::device::Device;
 use crate::capture::Capture;
 use crate::compress::CompressParams;
 use crate::directions::{DirectionSet, Interpolation};
-use crate::eval::{compare_images, projection, Appearance, Pairs};
+use crate::eval::{compare_images, projection, Appearance, Pairs, Rendered};
 use crate::fit::{fit_capture, FitModel};
 use crate::formats::dfmf::FactorizedBtf;
 use crate::formats::Scalar;
 use crate::reconstruct::{reconstruct_capture, Backend, Options};
-use crate::solve::Weighting;
+use crate::solve::{Prior, Weighting};
 use crate::synth::simulate::{simulate, Noise, Subject};
 use crate::synth::{synthesize, Class, Material, MaterialSpec};
 
-/// The methods scored, in table order.
-pub const METHODS: [&str; 8] = [
+/// The methods scored, in table order: the reconstruction variants ([`VARIANTS`]), then
+/// the baselines.
+pub const METHODS: [&str; 10] = [
     "btf",
     "btf-nearest",
     "btf-w-lum",
     "btf-w-lum2",
+    "btf-mean",
+    "btf-mean-w-lum",
     "ward",
     "ward-normals",
     "lambert",
     "oracle",
+];
+
+/// A reconstruction variant: how it differs from the defaults (automatic lambda always).
+#[derive(Clone, Copy, Debug)]
+pub struct Variant {
+    /// Its name in [`METHODS`].
+    pub name: &'static str,
+    /// Direction mapping.
+    pub sampling: Interpolation,
+    /// Sample weights.
+    pub weighting: Weighting,
+    /// Prior.
+    pub prior: Prior,
+}
+
+const fn variant(
+    name: &'static str,
+    sampling: Interpolation,
+    weighting: Weighting,
+    prior: Prior,
+) -> Variant {
+    Variant {
+        name,
+        sampling,
+        weighting,
+        prior,
+    }
+}
+
+/// The reconstruction variants, the first [`METHODS`].
+pub const VARIANTS: [Variant; 6] = [
+    variant(
+        "btf",
+        Interpolation::Barycentric,
+        Weighting::Uniform,
+        Prior::Zero,
+    ),
+    variant(
+        "btf-nearest",
+        Interpolation::Nearest,
+        Weighting::Uniform,
+        Prior::Zero,
+    ),
+    variant(
+        "btf-w-lum",
+        Interpolation::Barycentric,
+        Weighting::Luminance,
+        Prior::Zero,
+    ),
+    variant(
+        "btf-w-lum2",
+        Interpolation::Barycentric,
+        Weighting::LuminanceSquared,
+        Prior::Zero,
+    ),
+    variant(
+        "btf-mean",
+        Interpolation::Barycentric,
+        Weighting::Uniform,
+        Prior::Mean,
+    ),
+    variant(
+        "btf-mean-w-lum",
+        Interpolation::Barycentric,
+        Weighting::Luminance,
+        Prior::Mean,
+    ),
 ];
 
 /// The scanner presets captured.
@@ -239,72 +311,6 @@ fn stage<E: std::fmt::Display>(stage: &'static str) -> impl FnOnce(E) -> Fidelit
     }
 }
 
-/// The exact model's images at the scored pairs, rendered once per held-out material
-/// and served to every method's comparison (the ray-marched model is the slow part of a
-/// comparison).
-struct RenderedReference {
-    size: (usize, usize),
-    images: std::collections::HashMap<[u64; 4], Vec<[f32; 3]>>,
-}
-
-fn key(view: crate::directions::Direction, light: crate::directions::Direction) -> [u64; 4] {
-    [
-        view.theta.to_bits(),
-        view.phi.to_bits(),
-        light.theta.to_bits(),
-        light.phi.to_bits(),
-    ]
-}
-
-impl RenderedReference {
-    fn new(
-        reference: &dyn Appearance,
-        set: &DirectionSet,
-        pairs: Pairs,
-    ) -> Result<Self, crate::eval::EvalError> {
-        use rayon::prelude::*;
-        let list = crate::eval::image::select_pairs(set, set, pairs);
-        let parts = crate::eval::image::group_by_view(&list)
-            .par_iter()
-            .map(|(v, ls)| {
-                let view = set.get(*v);
-                let lights: Vec<_> = ls.iter().map(|&(l, _)| set.get(l)).collect();
-                let imgs = reference.render_view(view, &lights)?;
-                Ok(lights
-                    .into_iter()
-                    .zip(imgs)
-                    .map(|(l, img)| (key(view, l), img))
-                    .collect::<Vec<_>>())
-            })
-            .collect::<Result<Vec<_>, crate::eval::EvalError>>()?;
-        Ok(Self {
-            size: reference.size(),
-            images: parts.into_iter().flatten().collect(),
-        })
-    }
-}
-
-impl Appearance for RenderedReference {
-    fn size(&self) -> (usize, usize) {
-        self.size
-    }
-
-    fn render_view(
-        &self,
-        view: crate::directions::Direction,
-        lights: &[crate::directions::Direction],
-    ) -> Result<Vec<Vec<[f32; 3]>>, crate::eval::EvalError> {
-        lights
-            .iter()
-            .map(|&l| {
-                self.images.get(&key(view, l)).cloned().ok_or_else(|| {
-                    crate::eval::EvalError::Shape("a pair the reference was not rendered at".into())
-                })
-            })
-            .collect()
-    }
-}
-
 /// A synthesized class in the cache: each material's BTF and its exact model.
 struct CachedClass {
     names: Vec<String>,
@@ -421,7 +427,7 @@ pub fn run(
                 .map_err(stage("basis"))?;
             let oracle = projection(&basis, &c.btfs[h]).map_err(stage("oracle"))?;
             let truth = &c.materials[h];
-            let rendered = RenderedReference::new(truth, &set, pairs).map_err(stage("eval"))?;
+            let rendered = Rendered::new(truth, &set, &set, pairs).map_err(stage("eval"))?;
             for (p, preset) in PRESETS.iter().enumerate() {
                 let label = format!("{} {preset}", c.names[h]);
                 let configs = Device::preset(preset)
@@ -439,41 +445,29 @@ pub fn run(
                 )
                 .map_err(stage("capture"))?;
                 let capture = Capture::open(&cap_dir).map_err(stage("capture"))?;
-                let rec = |sampling: Interpolation, weighting: Weighting| {
-                    reconstruct_capture(
-                        &basis,
-                        &capture,
-                        &Options {
-                            sampling,
-                            weighting,
+                progress(&label, 0, METHODS.len());
+                let btfs = VARIANTS
+                    .iter()
+                    .map(|v| {
+                        let options = Options {
+                            sampling: v.sampling,
+                            weighting: v.weighting,
+                            prior: v.prior,
                             backend: config.backend,
                             ..Options::default()
-                        },
-                        &mut |_| {},
-                    )
-                    .map(|r| r.btf)
-                    .map_err(stage("reconstruct"))
-                };
-                progress(&label, 0, METHODS.len());
-                let btf = rec(Interpolation::Barycentric, Weighting::Uniform)?;
-                let btf_nearest = rec(Interpolation::Nearest, Weighting::Uniform)?;
-                let btf_lum = rec(Interpolation::Barycentric, Weighting::Luminance)?;
-                let btf_lum2 = rec(Interpolation::Barycentric, Weighting::LuminanceSquared)?;
+                        };
+                        reconstruct_capture(&basis, &capture, &options, &mut |_| {})
+                            .map(|r| r.btf)
+                            .map_err(stage("reconstruct"))
+                    })
+                    .collect::<Result<Vec<_>, _>>()?;
                 let fit =
                     |model| fit_capture(&capture, model, &mut |_, _| {}).map_err(stage("fit-ward"));
                 let ward = fit(FitModel::Auto)?;
                 let ward_normals = fit(FitModel::Ward)?;
                 let lambert = fit(FitModel::Lambert)?;
-                let candidates: [&dyn Appearance; METHODS.len()] = [
-                    &btf,
-                    &btf_nearest,
-                    &btf_lum,
-                    &btf_lum2,
-                    &ward,
-                    &ward_normals,
-                    &lambert,
-                    &oracle,
-                ];
+                let baselines: [&dyn Appearance; 4] = [&ward, &ward_normals, &lambert, &oracle];
+                let candidates = btfs.iter().map(|b| b as &dyn Appearance).chain(baselines);
                 let mut scores = Vec::new();
                 for (k, (method, cand)) in METHODS.iter().zip(candidates).enumerate() {
                     let m = compare_images(&rendered, cand, &set, &set, pairs, &mut |_, _| {})
@@ -483,7 +477,7 @@ pub fn run(
                         rel_rmse: m.rel_rmse,
                         psnr_db: m.psnr_db,
                         ssim: m.ssim,
-                        flip: m.flip,
+                        flip: m.flip.unwrap_or(f64::NAN),
                     });
                     progress(&label, k + 1, METHODS.len());
                 }
@@ -603,4 +597,19 @@ pub fn markdown(r: &FidelityReport) -> String {
 /// The default work folder of the benchmark's cache.
 pub fn default_work() -> PathBuf {
     PathBuf::from("btfgpu-bench")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn methods_name_the_variants_then_the_baselines() {
+        let names: Vec<&str> = VARIANTS.iter().map(|v| v.name).collect();
+        assert_eq!(&METHODS[..VARIANTS.len()], &names[..]);
+        assert_eq!(
+            &METHODS[VARIANTS.len()..],
+            &["ward", "ward-normals", "lambert", "oracle"]
+        );
+    }
 }

@@ -214,6 +214,7 @@ pub(super) fn random_basis(rank: usize) -> Basis {
             move |i, j| v[i * rank + j]
         }),
         sigma: vec![1.0; rank],
+        mean: None,
     });
     Basis {
         views: set.clone(),

@@ -393,6 +393,7 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
             kernel: a.kernel,
             block_bytes: (a.block_mib as usize) << 20,
             weighting: a.weights,
+            prior: a.prior,
         },
         &curves,
         &mut |d| pb.set_position(d as u64),

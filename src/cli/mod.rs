@@ -230,6 +230,13 @@ impl SamplingArg {
     }
 }
 
+fn parse_prior(s: &str) -> Result<btfgpu::solve::Prior, String> {
+    btfgpu::solve::Prior::from_name(s).ok_or_else(|| {
+        let names: Vec<&str> = btfgpu::solve::Prior::ALL.iter().map(|p| p.name()).collect();
+        format!("unknown prior '{s}' (one of: {})", names.join(", "))
+    })
+}
+
 fn parse_weighting(s: &str) -> Result<btfgpu::solve::Weighting, String> {
     btfgpu::solve::Weighting::from_name(s)
         .ok_or_else(|| format!("{s:?} is not one of uniform, luminance, luminance2"))
@@ -564,6 +571,11 @@ pub struct ReconstructArgs {
     /// or `luminance2` (its square: the linear-domain error).
     #[arg(long, value_name = "RULE", default_value = "uniform", value_parser = parse_weighting)]
     pub weights: btfgpu::solve::Weighting,
+    /// What the fit shrinks the coefficients toward where the data say little: `zero`
+    /// (the paper's Tikhonov fit) or `mean` (the class mean the basis stores: the MAP fit
+    /// under a prior centred on the training materials).
+    #[arg(long, value_name = "PRIOR", default_value = "zero", value_parser = parse_prior)]
+    pub prior: btfgpu::solve::Prior,
     /// Also write the confidence map: the predicted error of every view-light row, from
     /// the Tikhonov posterior, as JSON (`.json`) or a view x light heat map (`.png`).
     #[arg(long, value_name = "OUT.png|OUT.json")]

@@ -113,6 +113,74 @@ impl Appearance for crate::fit::WardFit {
     }
 }
 
+/// A reference's images at a fixed set of pairs, rendered once and served to many
+/// comparisons (a ray-marched synthetic model is the slow part of a comparison). It
+/// renders only the pairs it was made for; any other pair is an error.
+pub struct Rendered {
+    size: (usize, usize),
+    images: std::collections::HashMap<[u64; 4], Vec<[f32; 3]>>,
+}
+
+fn pair_key(view: Direction, light: Direction) -> [u64; 4] {
+    [
+        view.theta.to_bits(),
+        view.phi.to_bits(),
+        light.theta.to_bits(),
+        light.phi.to_bits(),
+    ]
+}
+
+impl Rendered {
+    /// Renders `reference` at the pairs of `views` x `lights` that `pairs` selects.
+    pub fn new(
+        reference: &dyn Appearance,
+        views: &DirectionSet,
+        lights: &DirectionSet,
+        pairs: Pairs,
+    ) -> Result<Self, EvalError> {
+        use rayon::prelude::*;
+        let list = select_pairs(views, lights, pairs);
+        let parts = group_by_view(&list)
+            .par_iter()
+            .map(|(v, ls)| {
+                let view = views.get(*v);
+                let ldirs: Vec<_> = ls.iter().map(|&(l, _)| lights.get(l)).collect();
+                let imgs = reference.render_view(view, &ldirs)?;
+                Ok(ldirs
+                    .into_iter()
+                    .zip(imgs)
+                    .map(|(l, img)| (pair_key(view, l), img))
+                    .collect::<Vec<_>>())
+            })
+            .collect::<Result<Vec<_>, EvalError>>()?;
+        Ok(Self {
+            size: reference.size(),
+            images: parts.into_iter().flatten().collect(),
+        })
+    }
+}
+
+impl Appearance for Rendered {
+    fn size(&self) -> (usize, usize) {
+        self.size
+    }
+
+    fn render_view(
+        &self,
+        view: Direction,
+        lights: &[Direction],
+    ) -> Result<Vec<Vec<[f32; 3]>>, EvalError> {
+        lights
+            .iter()
+            .map(|&l| {
+                self.images.get(&pair_key(view, l)).cloned().ok_or_else(|| {
+                    EvalError::Shape("a pair the reference was not rendered at".into())
+                })
+            })
+            .collect()
+    }
+}
+
 /// Which view-light pairs to evaluate.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Pairs {
@@ -151,8 +219,9 @@ pub struct ImageMetrics {
     /// Pairs SSIM was computed on.
     pub ssim_pairs: usize,
     /// Mean FLIP (NVIDIA's perceptual difference, LDR, of the tone-mapped sRGB images at
-    /// the default 67 pixels per degree; 0 identical, 1 most different) over every pair.
-    pub flip: f64,
+    /// the default 67 pixels per degree; 0 identical, 1 most different) over every pair;
+    /// `None` when not asked for ([`MetricOptions::flip`]).
+    pub flip: Option<f64>,
     /// By view zenith x light zenith.
     pub by_zenith: Vec<ZenithCell>,
 }
@@ -232,13 +301,42 @@ pub(crate) fn group_by_view(list: &[(usize, usize)]) -> Vec<(usize, Vec<(usize, 
     by_view
 }
 
-/// Compares `candidate` with `reference` at the pairs of `views` x `lights` asked for.
+/// What a comparison computes beyond the RMSE, PSNR, SSIM and the zenith table.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct MetricOptions {
+    /// FLIP over every pair (the costliest metric on small images: about 70 us a pair at
+    /// 16 x 16 texels, more than rendering both images).
+    pub flip: bool,
+}
+
+impl Default for MetricOptions {
+    fn default() -> Self {
+        Self { flip: true }
+    }
+}
+
+/// Compares `candidate` with `reference` at the pairs of `views` x `lights` asked for,
+/// with every metric.
 pub fn compare_images(
     reference: &dyn Appearance,
     candidate: &dyn Appearance,
     views: &DirectionSet,
     lights: &DirectionSet,
     pairs: Pairs,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<ImageMetrics, EvalError> {
+    let all = MetricOptions::default();
+    compare_images_with(reference, candidate, views, lights, pairs, all, progress)
+}
+
+/// [`compare_images`] with a choice of the metrics computed.
+pub fn compare_images_with(
+    reference: &dyn Appearance,
+    candidate: &dyn Appearance,
+    views: &DirectionSet,
+    lights: &DirectionSet,
+    pairs: Pairs,
+    metrics: MetricOptions,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<ImageMetrics, EvalError> {
     use rayon::prelude::*;
@@ -300,7 +398,9 @@ pub fn compare_images(
                             a.tone_err += td * td;
                         }
                     }
-                    a.flip += flip_mean(&r[k], &c[k], w, h);
+                    if metrics.flip {
+                        a.flip += flip_mean(&r[k], &c[k], w, h);
+                    }
                     a.err += e;
                     a.refsq += rs;
                     a.n += w * h * 3;
@@ -363,7 +463,7 @@ pub fn compare_images(
         psnr_db: (tone_mse > 0.0).then(|| 10.0 * (1.0 / tone_mse).log10()),
         ssim: acc.ssim.iter().sum::<f64>() / acc.ssim.len().max(1) as f64,
         ssim_pairs: acc.ssim.len(),
-        flip: acc.flip / list.len() as f64,
+        flip: metrics.flip.then(|| acc.flip / list.len() as f64),
         by_zenith,
     })
 }

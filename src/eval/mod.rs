@@ -8,7 +8,9 @@
 
 pub mod image;
 
-pub use image::{compare_images, Appearance, ImageMetrics, Pairs};
+pub use image::{
+    compare_images, compare_images_with, Appearance, ImageMetrics, MetricOptions, Pairs, Rendered,
+};
 
 use faer::{Mat, MatRef, Par};
 use thiserror::Error;
@@ -78,8 +80,12 @@ fn show_image(f: &mut std::fmt::Formatter<'_>, name: &str, m: &ImageMetrics) -> 
         .map_or_else(|| "inf".to_string(), |p| format!("{p:.2}"));
     write!(
         f,
-        "\n  {name:<24} rel RMSE {:.4}  RMSE {:.4e}  PSNR {psnr} dB  SSIM {:.4}  FLIP {:.4} ({} pairs)",
-        m.rel_rmse, m.rmse, m.ssim, m.flip, m.pairs
+        "\n  {name:<24} rel RMSE {:.4}  RMSE {:.4e}  PSNR {psnr} dB  SSIM {:.4}  FLIP {} ({} pairs)",
+        m.rel_rmse,
+        m.rmse,
+        m.ssim,
+        m.flip.map_or_else(|| "-".to_string(), |x| format!("{x:.4}")),
+        m.pairs
     )
 }
 

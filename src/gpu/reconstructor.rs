@@ -33,7 +33,7 @@ use faer::Mat;
 use super::gather::{GatherBuffers, GatherKernel, GatherParams, FLAG_C, FLAG_Y};
 use super::matmul::{pack_a, Kernel, MatmulKernel, MatmulParams};
 use super::{output_buffer, read_buffer, storage_buffer, GpuError};
-use crate::basis::{Basis, CHANNEL_NAMES};
+use crate::basis::Basis;
 use crate::capture::Kind;
 use crate::solve::{
     solve_flagged, ChunkSink, Coefficients, FlaggedCounts, Lambda, Sampling, Stack,
@@ -79,9 +79,18 @@ pub struct GpuProblem {
     samples: [usize; 2],
     ranks: [usize; 3],
     chunk: usize,
+    shifts: [Option<Vec<f32>>; 3],
 }
 
 impl GpuProblem {
+    /// Per channel, the prior's constant (`m - M A m`, [`Sampling::prior_shift`]) under
+    /// the class-mean prior: the kernels compute `M b`, and the host adds it after the
+    /// readback ([`Reconstructor::reconstruct_prepared`], [`Reconstructor::solve_flagged`]);
+    /// a caller of [`Reconstructor::encode`] adds it itself.
+    pub fn shifts(&self) -> &[Option<Vec<f32>>; 3] {
+        &self.shifts
+    }
+
     /// Image planes the input buffer holds per texel: one per mono image and three (R, G,
     /// B) per rgb image, in the capture's image order.
     pub fn planes(&self) -> usize {
@@ -297,9 +306,14 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
         let start = std::time::Instant::now();
         let (samples_y, samples_c, planes) = super::gather::sample_tables_for(kinds, sampling)?;
         let mut ms = Vec::with_capacity(3);
-        for c in 0..CHANNEL_NAMES.len() {
+        let mut shifts: [Option<Vec<f32>>; 3] = Default::default();
+        for (c, shift) in shifts.iter_mut().enumerate() {
             let u = self.basis().channels[c].u.as_ref();
-            ms.push(sampling.inverse(u, c, None, lambda.of(c))?);
+            let m = sampling.inverse(u, c, None, lambda.of(c))?;
+            *shift = sampling
+                .prior_shift(u, c, None, m.as_ref())
+                .map(|d| d.iter().map(|&x| x as f32).collect());
+            ms.push(m);
         }
         let chunk = self.chunk_texels(planes, sampling)?;
         let problem = scoped(&self.device, "uploading the shared inverses", || {
@@ -323,6 +337,7 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
                 samples: [sampling.len(0), sampling.len(1)],
                 ranks: [0, 1, 2].map(|c| self.rank(c)),
                 chunk,
+                shifts,
             })
         });
         self.add_time(|t| &mut t.inverse, start);
@@ -467,6 +482,7 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
     /// from. Returns the flagged counts per channel.
     pub fn solve_flagged(
         &self,
+        problem: &GpuProblem,
         stack: &Stack,
         sampling: &Sampling,
         lambda: Lambda,
@@ -477,18 +493,22 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
         let mut counts = [FlaggedCounts::default(); 3];
         for (c, count) in counts.iter_mut().enumerate() {
             let list = flagged_texels(&flags, c, t0);
-            if list.is_empty() {
+            let shift = problem.shifts[c].as_deref();
+            if list.is_empty() && shift.is_none() {
                 continue;
             }
             let (k, stride, n) = (out.ranks[c], out.stride, out.texels);
             let buf = &out.coefficients[c];
             let mut data = read_buffer::<f32>(&self.device, &self.queue, buf, k * stride)?;
             let mut coef = Mat::<f32>::from_fn(k, n, |j, t| data[j * stride + t]);
+            if let Some(d) = shift {
+                crate::solve::add_shift(&mut coef, d);
+            }
             *count =
                 self.solve_flagged_channel(stack, sampling, lambda, c, &list, &mut coef, t0)?;
-            for &t in &list {
-                for j in 0..k {
-                    data[j * stride + t - t0] = coef[(j, t - t0)];
+            for j in 0..k {
+                for t in 0..n {
+                    data[j * stride + t] = coef[(j, t)];
                 }
             }
             self.queue.write_buffer(buf, 0, bytemuck::cast_slice(&data));
@@ -653,6 +673,9 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
                     k * stride,
                 )?;
                 let mut coef = Mat::<f32>::from_fn(k, n, |j, i| data[j * stride + i]);
+                if let Some(d) = &problem.shifts[c] {
+                    crate::solve::add_shift(&mut coef, d);
+                }
                 self.add_time(|t| &mut t.readback, start);
                 let start = std::time::Instant::now();
                 let flagged = flagged_texels(&flags, c, t0);
@@ -698,7 +721,7 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
         let problem = self.prepare_stack(stack, sampling, lambda)?;
         let out = self.outputs(&problem, stack.texels)?;
         self.run_chunk(&problem, stack, &out, 0)?;
-        let flagged = self.solve_flagged(stack, sampling, lambda, &out, 0)?;
+        let flagged = self.solve_flagged(&problem, stack, sampling, lambda, &out, 0)?;
         Ok(GpuCoefficients {
             ranks: out.ranks,
             texels: out.texels,

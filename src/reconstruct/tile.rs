@@ -143,9 +143,10 @@ fn read_tile(path: &Path) -> Result<TileFile, ReconstructError> {
             .to_string(),
         lambda: [bits(&v["lambda"]["luminance"]), bits(&v["lambda"]["color"])],
         sampling: format!(
-            "{}, weights {}",
+            "{}, weights {}, prior {}",
             v["sampling"]["method"].as_str().unwrap_or_default(),
-            v["sampling"]["weights"].as_str().unwrap_or("uniform")
+            v["sampling"]["weights"].as_str().unwrap_or("uniform"),
+            v["sampling"]["prior"].as_str().unwrap_or("zero")
         ),
         capture: [
             v["capture"]["width"].as_u64().unwrap_or(0),
@@ -170,7 +171,7 @@ fn read_tile(path: &Path) -> Result<TileFile, ReconstructError> {
 
 /// Joins the tiles of one capture into `out` (and its sidecar `OUT.btf.json`), both
 /// written atomically. Every tile of `0..N` must be given once, with its sidecar, and all
-/// must agree in basis (SHA-256), weights, sampling, capture size and scalar type; their
+/// must agree in basis (SHA-256), weights, sampling (and prior), capture size and scalar type; their
 /// `.btf` files must hold the same directions and basis rows.
 pub fn merge_tiles(out: &Path, tiles: &[PathBuf]) -> Result<MergeReport, ReconstructError> {
     use crate::output::{check_not_input, check_target};

@@ -169,6 +169,9 @@ struct Fold {
     c: Mat<f64>,
     /// `b_test` (n_test x texels).
     b_test: Mat<f64>,
+    /// The prior's value at each test sample (`A_test m`; zeros under the zero prior):
+    /// the fold is solved for `b - A m` and predicts `A_test m` plus its solution.
+    o_test: Vec<f64>,
     /// Linear luminance of each test sample (n_test x texels): the color channels' errors
     /// are scored as linear chroma, `Y (pred - b)`; `None` for luminance itself, scored as
     /// `exp(pred) - exp(b)`.
@@ -177,14 +180,15 @@ struct Fold {
 
 /// `root_w`: per sample, the square root of its weight in the fit
 /// ([`Sampling::weights`]); the training rows are weighted, the held-out ones scored as
-/// they are.
+/// they are. `offsets`: the prior's value at each sample (`A m`,
+/// [`Sampling::prior_values`]), `None` under the zero prior.
 fn prepare_fold(
     su: MatRef<'_, f64>,
     b: &Mat<f64>,
     y: Option<&Mat<f64>>,
     root_w: &[f64],
-    train: &[usize],
-    test: &[usize],
+    offsets: Option<&[f64]>,
+    (train, test): (&[usize], &[usize]),
 ) -> Result<Option<Fold>, SolveError> {
     if train.is_empty() || test.is_empty() {
         return Ok(None);
@@ -197,9 +201,11 @@ fn prepare_fold(
         .map(|i| svd.S().column_vector()[i])
         .collect();
     let a_test = Mat::<f64>::from_fn(test.len(), k, |i, j| su[(test[i], j)]);
+    let o = |s: usize| offsets.map_or(0.0, |o| o[s]);
     let b_train = Mat::<f64>::from_fn(train.len(), b.ncols(), |i, t| {
-        root_w[train[i]] * b[(train[i], t)]
+        root_w[train[i]] * (b[(train[i], t)] - o(train[i]))
     });
+    let o_test: Vec<f64> = test.iter().map(|&s| o(s)).collect();
     let b_test = Mat::<f64>::from_fn(test.len(), b.ncols(), |i, t| b[(test[i], t)]);
     let mut g = Mat::<f64>::zeros(test.len(), s.len());
     faer::linalg::matmul::matmul(
@@ -225,6 +231,7 @@ fn prepare_fold(
         g,
         c,
         b_test,
+        o_test,
         y_test,
     }))
 }
@@ -248,7 +255,7 @@ fn fold_error(f: &Fold, lambda: f64) -> (f64, usize) {
     let mut sum = 0.0;
     for t in 0..pred.ncols() {
         for i in 0..pred.nrows() {
-            let (p, b) = (pred[(i, t)], f.b_test[(i, t)]);
+            let (p, b) = (pred[(i, t)] + f.o_test[i], f.b_test[(i, t)]);
             let d = match &f.y_test {
                 None => p.exp() - b.exp(),
                 Some(y) => y[(i, t)] * (p - b),
@@ -290,6 +297,7 @@ pub fn choose_lambda(
             .map(|i| sampling.weight(c, i).sqrt())
             .collect();
         let b = measurements(stack, sampling, c, &texels);
+        let offsets = sampling.prior_values(basis.channels[c].u.as_ref(), c);
         // The linear luminance of each color sample's image, to score chroma linearly.
         let y = (c > 0).then(|| {
             let imgs = &sampling.images[c];
@@ -301,7 +309,9 @@ pub fn choose_lambda(
         for f in 0..folds {
             let (test, train): (Vec<usize>, Vec<usize>) =
                 (0..rows.len()).partition(|&i| fold_of(rows[i]) == f);
-            if let Some(fold) = prepare_fold(su.as_ref(), &b, y.as_ref(), &root_w, &train, &test)? {
+            let split = (&train[..], &test[..]);
+            let o = offsets.as_deref();
+            if let Some(fold) = prepare_fold(su.as_ref(), &b, y.as_ref(), &root_w, o, split)? {
                 *top = top.max(fold.s.first().copied().unwrap_or(0.0));
                 fs.push(fold);
             }

@@ -66,6 +66,9 @@ pub enum SolveError {
     /// No texel has all its samples valid (choosing lambda needs some).
     #[error("no texel has all its samples valid: lambda cannot be chosen automatically; give --lambda LY,LC")]
     NoValidTexels,
+    /// `--prior mean` with a basis that stores no class mean.
+    #[error("the basis stores no class mean (it was written before btfgpu stored one): relearn it with `btfgpu basis`, or use --prior zero")]
+    NoClassMean,
     /// Image sizes do not agree.
     #[error("image {index} is {found} texels, expected {expected}")]
     Size {
@@ -143,6 +146,48 @@ pub struct Sampling {
     pub image_weights: Vec<f64>,
     /// The rule that set [`Sampling::image_weights`].
     pub weighting: Weighting,
+    /// What the fit shrinks the coefficients toward ([`Sampling::set_prior`]).
+    pub prior: Prior,
+    /// Per channel, the prior mean `m` (k) under [`Prior::Mean`]; `None` under
+    /// [`Prior::Zero`].
+    pub prior_mean: Option<[Vec<f64>; 3]>,
+}
+
+/// What the per-texel fit shrinks the coefficients toward
+/// (`docs/method.md#class-mean-prior`).
+///
+/// The paper's fit is `min |W^1/2 (A c - b)|^2 + lambda^2 |c|^2`: with little data a
+/// coefficient goes to zero, which in the color model is `log Y = 0` (`Y = 1`, far brighter
+/// than most materials at most directions) and zero chroma. The class-mean prior
+/// minimises `|W^1/2 (A c - b)|^2 + lambda^2 |c - m|^2` with `m` the training texels'
+/// mean coefficients (the MAP estimate under a Gaussian prior centred there). Its
+/// solution is `c = M b + (m - M A m)` with the same shared `M`: one constant vector per
+/// channel, added after the multiply, and `m` itself where a texel has no valid sample.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Prior {
+    /// Toward zero (the paper's fit).
+    #[default]
+    Zero,
+    /// Toward the class mean stored in the basis.
+    Mean,
+}
+
+impl Prior {
+    /// Every prior.
+    pub const ALL: [Prior; 2] = [Prior::Zero, Prior::Mean];
+
+    /// The name on the command line and in the sidecar.
+    pub fn name(self) -> &'static str {
+        match self {
+            Prior::Zero => "zero",
+            Prior::Mean => "mean",
+        }
+    }
+
+    /// The prior of a name ([`Prior::name`]).
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|p| p.name() == name)
+    }
 }
 
 /// How the capture's samples are weighted in the per-texel least-squares fit.
@@ -232,6 +277,8 @@ impl Sampling {
             max_distance_deg: 0.0,
             image_weights: vec![1.0; entries.len()],
             weighting: Weighting::Uniform,
+            prior: Prior::Zero,
+            prior_mean: None,
         };
         for (i, e) in entries.iter().enumerate() {
             let mut idx = [0usize; 2];
@@ -362,6 +409,69 @@ impl Sampling {
             }
         }
         Ok(m)
+    }
+
+    /// Sets the prior: under [`Prior::Mean`] the basis's class mean, an error when the
+    /// basis has none.
+    pub fn set_prior(&mut self, basis: &Basis, prior: Prior) -> Result<(), SolveError> {
+        self.prior_mean = match prior {
+            Prior::Zero => None,
+            Prior::Mean => {
+                let means: Option<Vec<Vec<f64>>> =
+                    basis.channels.iter().map(|c| c.mean.clone()).collect();
+                let means = means.ok_or(SolveError::NoClassMean)?;
+                Some(means.try_into().expect("three channels"))
+            }
+        };
+        self.prior = prior;
+        Ok(())
+    }
+
+    /// The prior's predicted value at each sample of channel `c` (`A m`, n), or `None`
+    /// under the zero prior.
+    pub fn prior_values(&self, basis_u: MatRef<'_, f64>, c: usize) -> Option<Vec<f64>> {
+        let m = &self.prior_mean.as_ref()?[c];
+        let a = self.design_all(basis_u, c);
+        Some(
+            (0..a.nrows())
+                .map(|i| (0..a.ncols()).map(|j| a[(i, j)] * m[j]).sum())
+                .collect(),
+        )
+    }
+
+    /// The constant `m - M A m` (k) that the prior adds to the coefficients `M b` of
+    /// channel `c` solved over its samples `samples` (all when `None`) with the inverse
+    /// `inverse` of [`Sampling::inverse`] over the same samples; `None` under the zero
+    /// prior.
+    pub fn prior_shift(
+        &self,
+        basis_u: MatRef<'_, f64>,
+        c: usize,
+        samples: Option<&[usize]>,
+        inverse: MatRef<'_, f64>,
+    ) -> Option<Vec<f64>> {
+        let m = &self.prior_mean.as_ref()?[c];
+        let all: Vec<usize>;
+        let samples = match samples {
+            Some(s) => s,
+            None => {
+                all = (0..self.len(c)).collect();
+                &all
+            }
+        };
+        let a = self.design(basis_u, c, samples);
+        let am: Vec<f64> = (0..a.nrows())
+            .map(|i| (0..a.ncols()).map(|j| a[(i, j)] * m[j]).sum())
+            .collect();
+        Some(
+            (0..inverse.nrows())
+                .map(|j| {
+                    m[j] - (0..inverse.ncols())
+                        .map(|i| inverse[(j, i)] * am[i])
+                        .sum::<f64>()
+                })
+                .collect(),
+        )
     }
 
     /// `SU` of channel `c` restricted to its samples `samples` (indices into the
@@ -668,24 +778,28 @@ pub fn solve_flagged(
     let k = basis_u.ncols();
     for (pattern, texels) in groups {
         let valid: Vec<usize> = (0..pattern.len()).filter(|&s| pattern[s]).collect();
+        let prior = sampling.prior_mean.as_ref().map(|m| &m[c]);
         if valid.is_empty() {
+            // Nothing measured: the prior itself (zero, or the class mean).
             counts.empty += texels.len();
             for &t in &texels {
                 for j in 0..k {
-                    coef[(j, t - t0)] = 0.0;
+                    coef[(j, t - t0)] = prior.map_or(0.0, |m| m[j] as f32);
                 }
             }
             continue;
         }
         counts.partial += texels.len();
         let m = sampling.inverse(basis_u, c, Some(&valid), lambda)?;
+        let shift = sampling.prior_shift(basis_u, c, Some(&valid), m.as_ref());
         let b = Mat::<f64>::from_fn(valid.len(), texels.len(), |s, i| {
             encoded(stack, imgs[valid[s]], c, texels[i]).expect("valid sample")
         });
         let x = &m * &b;
         for (i, &t) in texels.iter().enumerate() {
             for j in 0..k {
-                coef[(j, t - t0)] = x[(j, i)] as f32;
+                let d = shift.as_ref().map_or(0.0, |d| d[j]);
+                coef[(j, t - t0)] = (x[(j, i)] + d) as f32;
             }
         }
     }
@@ -724,6 +838,8 @@ pub struct CpuProblem<'a> {
     sampling: &'a Sampling,
     lambda: Lambda,
     inverses: Vec<Mat<f32>>,
+    /// Per channel, the prior's constant ([`Sampling::prior_shift`]), if any.
+    shifts: Vec<Option<Vec<f32>>>,
     /// Seconds: making the inverses, then gather, multiply and flagged texels summed over
     /// every chunk solved so far.
     seconds: std::cell::Cell<[f64; 4]>,
@@ -739,8 +855,15 @@ impl<'a> CpuProblem<'a> {
         let start = std::time::Instant::now();
         lambda.check()?;
         let mut inverses = Vec::with_capacity(3);
+        let mut shifts = Vec::with_capacity(3);
         for c in 0..3 {
-            let m = sampling.inverse(basis.channels[c].u.as_ref(), c, None, lambda.of(c))?;
+            let u = basis.channels[c].u.as_ref();
+            let m = sampling.inverse(u, c, None, lambda.of(c))?;
+            shifts.push(
+                sampling
+                    .prior_shift(u, c, None, m.as_ref())
+                    .map(|d| d.iter().map(|&x| x as f32).collect()),
+            );
             inverses.push(Mat::<f32>::from_fn(m.nrows(), m.ncols(), |i, j| {
                 m[(i, j)] as f32
             }));
@@ -750,6 +873,7 @@ impl<'a> CpuProblem<'a> {
             sampling,
             lambda,
             inverses,
+            shifts,
             seconds: std::cell::Cell::new([start.elapsed().as_secs_f64(), 0.0, 0.0, 0.0]),
         })
     }
@@ -804,6 +928,9 @@ impl<'a> CpuProblem<'a> {
                     1.0,
                     Par::rayon(0),
                 );
+                if let Some(d) = &self.shifts[c] {
+                    add_shift(&mut coef, d);
+                }
                 self.lap(2, &mut t);
                 let flagged: Vec<usize> = flags
                     .iter()
@@ -828,6 +955,15 @@ impl<'a> CpuProblem<'a> {
             t0 = t1;
         }
         Ok(counts)
+    }
+}
+
+/// Adds the prior's constant `d` (k) to every column of `coef` (k x texels).
+pub fn add_shift(coef: &mut Coefficients, d: &[f32]) {
+    for t in 0..coef.ncols() {
+        for (j, &x) in d.iter().enumerate() {
+            coef[(j, t)] += x;
+        }
     }
 }
 
