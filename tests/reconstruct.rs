@@ -671,3 +671,63 @@ fn weighted_fit_is_the_weighted_normal_equations_on_both_backends() {
         );
     }
 }
+
+/// The cross-validation's variants (`bench fidelity` scores them): light-zenith folds add
+/// one fold per light ring beside the view rings and move the choice; scoring held-out
+/// samples at their nearest stored row is the same as scoring their blend when every
+/// image sits on a stored direction (as here), so the choice is unchanged.
+#[test]
+fn lambda_cross_validation_variants() {
+    use btfgpu::solve::{choose_lambda, AutoLambda, Sampling};
+    let dir = scratch("reconstruct-cv-variants");
+    let su = setup(&dir, 8);
+    let basis = Basis::load(&su.basis_path).unwrap();
+    let capture = btfgpu::capture::Capture::open(&su.capture).unwrap();
+    let stack = btfgpu::reconstruct::load_stack(&capture).unwrap();
+    let sampling = Sampling::with_rule(
+        &capture.manifest.images,
+        &basis,
+        btfgpu::directions::Interpolation::Barycentric,
+    )
+    .unwrap();
+    let base = choose_lambda(&basis, &stack, &sampling, &AutoLambda::default()).unwrap();
+    let lights = choose_lambda(
+        &basis,
+        &stack,
+        &sampling,
+        &AutoLambda {
+            light_folds: true,
+            ..AutoLambda::default()
+        },
+    )
+    .unwrap();
+    let rings = |set: &DirectionSet| {
+        let mut r: Vec<i64> = set
+            .as_slice()
+            .iter()
+            .map(|d| (d.theta.to_degrees() / 7.5).round() as i64)
+            .collect();
+        r.sort_unstable();
+        r.dedup();
+        r.len()
+    };
+    assert!(rings(&basis.lights) >= 2);
+    assert!(
+        lights.folds > base.folds,
+        "light folds: {} vs {}",
+        lights.folds,
+        base.folds
+    );
+    assert_ne!(lights.curves[0].points, base.curves[0].points);
+    let rows = choose_lambda(
+        &basis,
+        &stack,
+        &sampling,
+        &AutoLambda {
+            score_rows: true,
+            ..AutoLambda::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(rows.lambda, base.lambda);
+}

@@ -46,13 +46,17 @@ use crate::synth::{synthesize, Class, Material, MaterialSpec};
 
 /// The methods scored, in table order: the reconstruction variants ([`VARIANTS`]), then
 /// the baselines.
-pub const METHODS: [&str; 10] = [
+pub const METHODS: [&str; 14] = [
     "btf",
     "btf-nearest",
     "btf-w-lum",
     "btf-w-lum2",
     "btf-mean",
     "btf-mean-w-lum",
+    "btf-cv-lights",
+    "btf-cv-lights-w-lum",
+    "btf-cv-rows",
+    "btf-cv-rows-w-lum",
     "ward",
     "ward-normals",
     "lambert",
@@ -62,6 +66,10 @@ pub const METHODS: [&str; 10] = [
 /// A reconstruction variant: how it differs from the defaults (automatic lambda always).
 #[derive(Clone, Copy, Debug)]
 pub struct Variant {
+    /// Cross-validate lambda over light rings too ([`crate::solve::AutoLambda::light_folds`]).
+    pub light_folds: bool,
+    /// Score the cross-validation at the stored rows ([`crate::solve::AutoLambda::score_rows`]).
+    pub score_rows: bool,
     /// Its name in [`METHODS`].
     pub name: &'static str,
     /// Direction mapping.
@@ -77,53 +85,38 @@ const fn variant(
     sampling: Interpolation,
     weighting: Weighting,
     prior: Prior,
+    (light_folds, score_rows): (bool, bool),
 ) -> Variant {
     Variant {
         name,
         sampling,
         weighting,
         prior,
+        light_folds,
+        score_rows,
     }
 }
 
+const CV: (bool, bool) = (false, false);
+
+const BARY: Interpolation = Interpolation::Barycentric;
+const UNIFORM: Weighting = Weighting::Uniform;
+const LUM: Weighting = Weighting::Luminance;
+const LUM2: Weighting = Weighting::LuminanceSquared;
+const NEAREST: Interpolation = Interpolation::Nearest;
+
 /// The reconstruction variants, the first [`METHODS`].
-pub const VARIANTS: [Variant; 6] = [
-    variant(
-        "btf",
-        Interpolation::Barycentric,
-        Weighting::Uniform,
-        Prior::Zero,
-    ),
-    variant(
-        "btf-nearest",
-        Interpolation::Nearest,
-        Weighting::Uniform,
-        Prior::Zero,
-    ),
-    variant(
-        "btf-w-lum",
-        Interpolation::Barycentric,
-        Weighting::Luminance,
-        Prior::Zero,
-    ),
-    variant(
-        "btf-w-lum2",
-        Interpolation::Barycentric,
-        Weighting::LuminanceSquared,
-        Prior::Zero,
-    ),
-    variant(
-        "btf-mean",
-        Interpolation::Barycentric,
-        Weighting::Uniform,
-        Prior::Mean,
-    ),
-    variant(
-        "btf-mean-w-lum",
-        Interpolation::Barycentric,
-        Weighting::Luminance,
-        Prior::Mean,
-    ),
+pub const VARIANTS: [Variant; 10] = [
+    variant("btf", BARY, UNIFORM, Prior::Zero, CV),
+    variant("btf-nearest", NEAREST, UNIFORM, Prior::Zero, CV),
+    variant("btf-w-lum", BARY, LUM, Prior::Zero, CV),
+    variant("btf-w-lum2", BARY, LUM2, Prior::Zero, CV),
+    variant("btf-mean", BARY, UNIFORM, Prior::Mean, CV),
+    variant("btf-mean-w-lum", BARY, LUM, Prior::Mean, CV),
+    variant("btf-cv-lights", BARY, UNIFORM, Prior::Zero, (true, false)),
+    variant("btf-cv-lights-w-lum", BARY, LUM, Prior::Zero, (true, false)),
+    variant("btf-cv-rows", BARY, UNIFORM, Prior::Zero, (false, true)),
+    variant("btf-cv-rows-w-lum", BARY, LUM, Prior::Zero, (false, true)),
 ];
 
 /// The scanner presets captured.
@@ -450,6 +443,11 @@ pub fn run(
                     .iter()
                     .map(|v| {
                         let options = Options {
+                            lambda: crate::solve::LambdaSetting::Auto(crate::solve::AutoLambda {
+                                light_folds: v.light_folds,
+                                score_rows: v.score_rows,
+                                ..Default::default()
+                            }),
                             sampling: v.sampling,
                             weighting: v.weighting,
                             prior: v.prior,

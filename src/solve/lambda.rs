@@ -45,6 +45,13 @@ pub struct AutoLambda {
     pub seed: u64,
     /// Grid points per channel (log-spaced), before refinement.
     pub grid: usize,
+    /// Also hold out light-zenith rings, each a fold of its own beside the view rings: a
+    /// lambda is then also scored on predicting lights nobody measured, not only views.
+    pub light_folds: bool,
+    /// Score each held-out sample at its nearest stored row (what the written BTF holds
+    /// there) instead of through the sampling's blend of rows: under interpolated
+    /// sampling a row that is only ever blended is then scored too.
+    pub score_rows: bool,
 }
 
 impl Default for AutoLambda {
@@ -53,6 +60,8 @@ impl Default for AutoLambda {
             texels: 2048,
             seed: 0x5eed,
             grid: 25,
+            light_folds: false,
+            score_rows: false,
         }
     }
 }
@@ -183,11 +192,11 @@ struct Fold {
 /// they are. `offsets`: the prior's value at each sample (`A m`,
 /// [`Sampling::prior_values`]), `None` under the zero prior.
 fn prepare_fold(
-    su: MatRef<'_, f64>,
+    (su, su_test): (MatRef<'_, f64>, MatRef<'_, f64>),
     b: &Mat<f64>,
     y: Option<&Mat<f64>>,
     root_w: &[f64],
-    offsets: Option<&[f64]>,
+    offsets: Option<(&[f64], &[f64])>,
     (train, test): (&[usize], &[usize]),
 ) -> Result<Option<Fold>, SolveError> {
     if train.is_empty() || test.is_empty() {
@@ -200,12 +209,15 @@ fn prepare_fold(
     let s: Vec<f64> = (0..svd.S().column_vector().nrows())
         .map(|i| svd.S().column_vector()[i])
         .collect();
-    let a_test = Mat::<f64>::from_fn(test.len(), k, |i, j| su[(test[i], j)]);
-    let o = |s: usize| offsets.map_or(0.0, |o| o[s]);
+    let a_test = Mat::<f64>::from_fn(test.len(), k, |i, j| su_test[(test[i], j)]);
+    let o = |s: usize| offsets.map_or(0.0, |o| o.0[s]);
     let b_train = Mat::<f64>::from_fn(train.len(), b.ncols(), |i, t| {
         root_w[train[i]] * (b[(train[i], t)] - o(train[i]))
     });
-    let o_test: Vec<f64> = test.iter().map(|&s| o(s)).collect();
+    let o_test: Vec<f64> = test
+        .iter()
+        .map(|&s| offsets.map_or(0.0, |o| o.1[s]))
+        .collect();
     let b_test = Mat::<f64>::from_fn(test.len(), b.ncols(), |i, t| b[(test[i], t)]);
     let mut g = Mat::<f64>::zeros(test.len(), s.len());
     faer::linalg::matmul::matmul(
@@ -287,17 +299,50 @@ pub fn choose_lambda(
     distinct.dedup();
     let folds = distinct.len().max(2);
     let fold_of = |row: usize| distinct.iter().position(|&v| v == zen(row)).unwrap_or(0) % folds;
+    // Light rings, when asked: folds `folds..folds + light_rings`.
+    let lzen = |row: usize| (basis.lights.get(row % nl).theta.to_degrees() / 7.5).round() as usize;
+    let mut light_rings: Vec<usize> = if opts.light_folds {
+        sampling.rows[0].iter().map(|&r| lzen(r)).collect()
+    } else {
+        Vec::new()
+    };
+    light_rings.sort_unstable();
+    light_rings.dedup();
+    if light_rings.len() < 2 {
+        light_rings.clear();
+    }
+    let held_out = |f: usize, row: usize| {
+        if f < folds {
+            fold_of(row) == f
+        } else {
+            light_rings[f - folds] == lzen(row)
+        }
+    };
 
     let mut channel_folds: Vec<Vec<Fold>> = Vec::with_capacity(3);
     let mut smax = [0.0f64; 3];
     for (c, top) in smax.iter_mut().enumerate() {
         let rows = &sampling.rows[c];
-        let su = sampling.design_all(basis.channels[c].u.as_ref(), c);
+        let bu = basis.channels[c].u.as_ref();
+        let su = sampling.design_all(bu, c);
+        let su_test = if opts.score_rows {
+            Mat::<f64>::from_fn(rows.len(), bu.ncols(), |i, j| bu[(rows[i], j)])
+        } else {
+            su.clone()
+        };
         let root_w: Vec<f64> = (0..rows.len())
             .map(|i| sampling.weight(c, i).sqrt())
             .collect();
         let b = measurements(stack, sampling, c, &texels);
-        let offsets = sampling.prior_values(basis.channels[c].u.as_ref(), c);
+        // The prior's values through the fit's design and through the scored one.
+        let offsets = sampling.prior_mean.as_ref().map(|m| {
+            let at = |a: &Mat<f64>| -> Vec<f64> {
+                (0..a.nrows())
+                    .map(|i| (0..a.ncols()).map(|j| a[(i, j)] * m[c][j]).sum())
+                    .collect()
+            };
+            (at(&su), at(&su_test))
+        });
         // The linear luminance of each color sample's image, to score chroma linearly.
         let y = (c > 0).then(|| {
             let imgs = &sampling.images[c];
@@ -306,12 +351,13 @@ pub fn choose_lambda(
             })
         });
         let mut fs = Vec::new();
-        for f in 0..folds {
+        for f in 0..folds + light_rings.len() {
             let (test, train): (Vec<usize>, Vec<usize>) =
-                (0..rows.len()).partition(|&i| fold_of(rows[i]) == f);
+                (0..rows.len()).partition(|&i| held_out(f, rows[i]));
             let split = (&train[..], &test[..]);
-            let o = offsets.as_deref();
-            if let Some(fold) = prepare_fold(su.as_ref(), &b, y.as_ref(), &root_w, o, split)? {
+            let o = offsets.as_ref().map(|(a, b)| (&a[..], &b[..]));
+            let designs = (su.as_ref(), su_test.as_ref());
+            if let Some(fold) = prepare_fold(designs, &b, y.as_ref(), &root_w, o, split)? {
                 *top = top.max(fold.s.first().copied().unwrap_or(0.0));
                 fs.push(fold);
             }
@@ -468,7 +514,7 @@ pub fn choose_lambda(
             color: chosen[1],
         },
         curves,
-        folds,
+        folds: folds + light_rings.len(),
         texels: texels.len(),
         seed: opts.seed,
     })

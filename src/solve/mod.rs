@@ -427,18 +427,6 @@ impl Sampling {
         Ok(())
     }
 
-    /// The prior's predicted value at each sample of channel `c` (`A m`, n), or `None`
-    /// under the zero prior.
-    pub fn prior_values(&self, basis_u: MatRef<'_, f64>, c: usize) -> Option<Vec<f64>> {
-        let m = &self.prior_mean.as_ref()?[c];
-        let a = self.design_all(basis_u, c);
-        Some(
-            (0..a.nrows())
-                .map(|i| (0..a.ncols()).map(|j| a[(i, j)] * m[j]).sum())
-                .collect(),
-        )
-    }
-
     /// The constant `m - M A m` (k) that the prior adds to the coefficients `M b` of
     /// channel `c` solved over its samples `samples` (all when `None`) with the inverse
     /// `inverse` of [`Sampling::inverse`] over the same samples; `None` under the zero
