@@ -159,6 +159,61 @@ pub struct DemoReport {
     pub seconds: Vec<(String, f64)>,
 }
 
+/// The demo's largest sizes: what 2 cores and a few GiB run in hours, not what aborts.
+pub const DEMO_LIMITS: DemoLimits = DemoLimits {
+    materials: 256,
+    size: 1024,
+    components: 256,
+};
+
+/// Upper bounds of [`DemoSettings`] ([`DEMO_LIMITS`]).
+#[derive(Clone, Copy, Debug)]
+pub struct DemoLimits {
+    /// Materials in the class.
+    pub materials: usize,
+    /// Texels per side.
+    pub size: usize,
+    /// Components (and basis rank) per channel.
+    pub components: usize,
+}
+
+impl DemoSettings {
+    /// Checks every size before anything is allocated or written: at least 3 materials,
+    /// a size, components and one pair; at most [`DEMO_LIMITS`], and no more pairs than
+    /// the UBO2014 set has.
+    pub fn check(&self) -> Result<(), DemoError> {
+        let l = DEMO_LIMITS;
+        let set = DirectionSet::ubo2014().len();
+        let all_pairs = set * set;
+        let bad = |m: String| Err(DemoError::Settings(m));
+        if self.materials < 3 || self.materials > l.materials {
+            return bad(format!(
+                "--materials {}: the demo takes 3 to {} materials",
+                self.materials, l.materials
+            ));
+        }
+        if self.size == 0 || self.size > l.size {
+            return bad(format!(
+                "--size {}: the demo takes 1 to {} texels per side",
+                self.size, l.size
+            ));
+        }
+        if self.components == 0 || self.components > l.components || self.rank == 0 {
+            return bad(format!(
+                "{} components and rank {}: the demo takes 1 to {} components and a rank of at least 1",
+                self.components, self.rank, l.components
+            ));
+        }
+        if self.pairs == 0 || self.pairs > all_pairs {
+            return bad(format!(
+                "--pairs {}: score 1 to {all_pairs} view-light pairs (every UBO2014 pair)",
+                self.pairs
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// Runs the demo into `out` (created; must not exist or be empty). `progress(stage, done,
 /// total)`.
 pub fn run(
@@ -166,11 +221,7 @@ pub fn run(
     settings: &DemoSettings,
     progress: &mut dyn FnMut(&str, usize, usize),
 ) -> Result<DemoReport, DemoError> {
-    if settings.materials < 3 || settings.size == 0 || settings.components == 0 {
-        return Err(DemoError::Settings(
-            "the demo needs at least 3 materials, a size and components".into(),
-        ));
-    }
+    settings.check()?;
     let partial = crate::output::PartialDir::create(out)?;
     let dir = partial.path().to_path_buf();
     let mut seconds = Vec::new();

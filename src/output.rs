@@ -27,6 +27,9 @@ pub enum OutputError {
     /// The target exists and is not a regular file.
     #[error("{path}: exists and is {what}, not a regular file; refusing to replace it")]
     NotRegular { path: String, what: &'static str },
+    /// A folder output's target exists and is not a folder.
+    #[error("{path}: exists and is {what}, not a folder; refusing to replace it")]
+    NotFolder { path: String, what: &'static str },
     /// The target is one of the inputs, or inside an input folder.
     #[error("{path}: the output would overwrite the input {input}; choose another output path")]
     IsInput { path: String, input: String },
@@ -78,7 +81,10 @@ fn kind_of(meta: &std::fs::Metadata) -> &'static str {
             return "a socket";
         }
     }
-    "not a regular file"
+    if t.is_file() {
+        return "a regular file";
+    }
+    "an unknown kind of file"
 }
 
 /// Refuses a file output that exists and is not a regular file.
@@ -316,7 +322,7 @@ impl PartialDir {
                 }
             }
             Ok(meta) => {
-                return Err(OutputError::NotRegular {
+                return Err(OutputError::NotFolder {
                     path: target.display().to_string(),
                     what: kind_of(&meta),
                 })
@@ -374,6 +380,24 @@ impl Drop for PartialDir {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_folder_output_over_a_file_names_what_it_is() {
+        let d = tempfile::tempdir().unwrap();
+        let file = d.path().join("out");
+        std::fs::write(&file, b"x").unwrap();
+        let e = PartialDir::create(&file)
+            .err()
+            .expect("a file is not a folder");
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "{}: exists and is a regular file, not a folder; refusing to replace it",
+                file.display()
+            )
+        );
+        assert_eq!(std::fs::read(&file).unwrap(), b"x");
+    }
 
     #[test]
     fn io_message_drops_the_os_error_suffix() {

@@ -269,3 +269,25 @@ fn every_command_has_help() {
         assert!(out.contains("Usage"), "{cmd}: {out}");
     }
 }
+
+/// The demo's sizes are checked before anything is written: zero pairs, more pairs than
+/// UBO2014 has, absurd class sizes and texel sizes are clear errors, and no output
+/// folder appears.
+#[test]
+fn demo_sizes_are_checked_before_any_work() {
+    let dir = scratch("cli-demo-sizes");
+    let out = dir.join("demo");
+    for (args, needle) in [
+        (vec!["--pairs", "0"], "--pairs 0"),
+        (vec!["--pairs", "22802"], "22801"),
+        (vec!["--materials", "1000000000"], "3 to 256 materials"),
+        (vec!["--materials", "2"], "3 to 256 materials"),
+        (vec!["--size", "1000000"], "1 to 1024 texels"),
+    ] {
+        let mut a = vec!["demo", "--out", s(&out)];
+        a.extend(args);
+        btfgpu_fails(&a, &[needle]);
+        assert!(!out.exists(), "{a:?} left {}", out.display());
+        assert!(files_in(&dir).is_empty(), "{a:?}: {:?}", files_in(&dir));
+    }
+}

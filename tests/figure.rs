@@ -468,6 +468,19 @@ fn lambda_curve_outputs_are_refused_with_a_given_lambda_or_an_input_path() {
     run(&["--lambda-curve", s(&f.basis)], &["c.basis", "input"]);
     assert_eq!(std::fs::read(&f.basis).unwrap(), before);
     run(&["--lambda-plot", s(&out)], &["r.btf"]);
+    // Two outputs on one file, also through another spelling of it: refused before any
+    // work, nothing written.
+    let same = dir.join("c.json");
+    let again = dir.join(".").join("c.json");
+    run(
+        &["--confidence", s(&same), "--lambda-curve", s(&again)],
+        &["--confidence", "--lambda-curve", "name the same file"],
+    );
+    run(
+        &["--lambda-curve", s(&dir.join("r.btf.json"))],
+        &["its sidecar", "--lambda-curve", "name the same file"],
+    );
+    assert!(!same.exists() && !out.exists());
     // Checked before the work: nothing was written.
     assert!(!out.exists() && !curve.exists() && !plot.exists());
     assert!(files_in(&dir).is_empty(), "{:?}", files_in(&dir));

@@ -1,7 +1,7 @@
 //! One function per command: checked settings -> one library call -> printed summary.
 //! No format, math or file policy lives here; that is the library's.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
@@ -365,11 +365,51 @@ fn confidence_format(path: &Path) -> Result<&'static str> {
     }
 }
 
+/// Refuses two outputs of one command that name the same file (one would overwrite the
+/// other): `outputs` are (flag, path) pairs.
+fn distinct_outputs(outputs: &[(&str, &Path)]) -> Result<()> {
+    // The same file through another spelling: an absolute path with its folder resolved.
+    let key = |p: &Path| -> PathBuf {
+        let abs = std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
+        match (abs.parent(), abs.file_name()) {
+            (Some(dir), Some(name)) => dir
+                .canonicalize()
+                .map(|d| d.join(name))
+                .unwrap_or_else(|_| abs.clone()),
+            _ => abs,
+        }
+    };
+    for (i, (fa, pa)) in outputs.iter().enumerate() {
+        for (fb, pb) in &outputs[..i] {
+            if key(pa) == key(pb) {
+                bail!(
+                    "{fb} {} and {fa} {} name the same file: give each output its own path",
+                    pb.display(),
+                    pa.display()
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
 fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
     use btfgpu::figure::reconstruct_files_with_curves;
     use btfgpu::reconstruct::sidecar_path;
     let start = Instant::now();
     let backend = backend_of(a.backend);
+    let sidecar = sidecar_path(&a.out);
+    let mut outputs: Vec<(&str, &Path)> = vec![("--out", &a.out), ("its sidecar", &sidecar)];
+    for (flag, p) in [
+        ("--confidence", &a.confidence),
+        ("--lambda-curve", &a.lambda_curve),
+        ("--lambda-plot", &a.lambda_plot),
+    ] {
+        if let Some(p) = p {
+            outputs.push((flag, p));
+        }
+    }
+    distinct_outputs(&outputs)?;
     if let Some(c) = &a.confidence {
         confidence_format(c)?;
         check_output(c, &[&a.basis, &a.capture, &a.out, &sidecar_path(&a.out)])?;
