@@ -221,18 +221,32 @@ fn fidelity_scores_every_method_and_caches_the_class() {
         assert!(r("ward") <= r("lambert") * 1.001, "{case:?}");
         assert!(r("oracle") < r("lambert"), "{case:?}");
     }
-    // The second run: the cached class, the same scores.
+    // The second run, of a few methods: the cached class, only those methods (with the
+    // Ward baseline and the oracle), the same scores.
     let mut again = 0;
-    let b = fidelity::run(&config, dir.path(), &mut |stage, _, _| {
+    let few = config
+        .clone()
+        .with_methods(&["lambert".to_string(), "btf".to_string()])
+        .unwrap();
+    let b = fidelity::run(&few, dir.path(), &mut |stage, _, _| {
         again += usize::from(stage == "fabric")
     })
     .unwrap();
     assert_eq!(again, 0, "the class was synthesized again");
+    assert_eq!(b.summary.len(), PRESETS.len() * 4);
     for (x, y) in a.cases.iter().zip(&b.cases) {
-        for (s, t) in x.scores.iter().zip(&y.scores) {
+        let names: Vec<&str> = y.scores.iter().map(|s| s.method.as_str()).collect();
+        assert_eq!(names, ["btf", "ward", "lambert", "oracle"]);
+        for t in &y.scores {
+            let s = x.score(&t.method).unwrap();
             assert_eq!(s.rel_rmse, t.rel_rmse, "{s:?} {t:?}");
         }
     }
+    let e = config
+        .clone()
+        .with_methods(&["btf-nosuch".to_string()])
+        .unwrap_err();
+    assert!(e.contains("btf-nosuch") && e.contains("btf-w-lum"), "{e}");
     let md = fidelity::markdown(&b);
     assert!(md.contains("| fabric | tac7-45 | ward |"), "{md}");
     // Bad sizes are refused before anything runs.
@@ -260,4 +274,30 @@ fn fidelity_cli_names_a_bad_work_folder() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains(&*file.to_string_lossy()), "{err}");
+}
+
+/// `bench fidelity --methods` with an unknown name is a clear error naming the known ones,
+/// before any work.
+#[test]
+fn fidelity_cli_refuses_an_unknown_method() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = bin()
+        .args([
+            "bench",
+            "fidelity",
+            "--quick",
+            "--methods",
+            "btf,nosuch",
+            "--work",
+        ])
+        .arg(dir.path().join("w"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--methods") && err.contains("'nosuch'") && err.contains("btf-cv-rows"),
+        "{err}"
+    );
+    assert!(!dir.path().join("w").exists());
 }

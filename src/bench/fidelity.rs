@@ -146,6 +146,8 @@ pub struct FidelityConfig {
     /// Where the reconstruction's per-texel work runs.
     #[serde(skip)]
     pub backend: Backend,
+    /// The methods scored, in [`METHODS`] order ([`FidelityConfig::with_methods`]).
+    pub methods: Vec<&'static str>,
 }
 
 impl FidelityConfig {
@@ -163,7 +165,25 @@ impl FidelityConfig {
             pairs: 2000,
             seed: 1,
             backend: Backend::Auto,
+            methods: METHODS.to_vec(),
         }
+    }
+
+    /// Scores only `names` of [`METHODS`], plus the Ward baseline and the oracle, which
+    /// every table is measured against; an unknown name is an error naming the known ones.
+    pub fn with_methods(mut self, names: &[String]) -> Result<Self, String> {
+        if let Some(bad) = names.iter().find(|n| !METHODS.contains(&n.as_str())) {
+            return Err(format!(
+                "unknown method '{bad}' (one of: {})",
+                METHODS.join(", ")
+            ));
+        }
+        self.methods = METHODS
+            .iter()
+            .copied()
+            .filter(|m| *m == "ward" || *m == "oracle" || names.iter().any(|n| n == m))
+            .collect();
+        Ok(self)
     }
 
     /// The small version the tests run: 6 materials of 12 x 12 texels, rank 24.
@@ -438,9 +458,12 @@ pub fn run(
                 )
                 .map_err(stage("capture"))?;
                 let capture = Capture::open(&cap_dir).map_err(stage("capture"))?;
-                progress(&label, 0, METHODS.len());
+                let methods = &config.methods;
+                let wanted = |name: &str| methods.contains(&name);
+                progress(&label, 0, methods.len());
                 let btfs = VARIANTS
                     .iter()
+                    .filter(|v| wanted(v.name))
                     .map(|v| {
                         let options = Options {
                             lambda: crate::solve::LambdaSetting::Auto(crate::solve::AutoLambda {
@@ -462,12 +485,21 @@ pub fn run(
                 let fit =
                     |model| fit_capture(&capture, model, &mut |_, _| {}).map_err(stage("fit-ward"));
                 let ward = fit(FitModel::Auto)?;
-                let ward_normals = fit(FitModel::Ward)?;
-                let lambert = fit(FitModel::Lambert)?;
-                let baselines: [&dyn Appearance; 4] = [&ward, &ward_normals, &lambert, &oracle];
-                let candidates = btfs.iter().map(|b| b as &dyn Appearance).chain(baselines);
+                let ward_normals = wanted("ward-normals")
+                    .then(|| fit(FitModel::Ward))
+                    .transpose()?;
+                let lambert = wanted("lambert")
+                    .then(|| fit(FitModel::Lambert))
+                    .transpose()?;
+                let mut candidates: Vec<&dyn Appearance> =
+                    btfs.iter().map(|b| b as &dyn Appearance).collect();
+                candidates.push(&ward);
+                candidates.extend(ward_normals.as_ref().map(|f| f as &dyn Appearance));
+                candidates.extend(lambert.as_ref().map(|f| f as &dyn Appearance));
+                candidates.push(&oracle);
+                debug_assert_eq!(candidates.len(), methods.len());
                 let mut scores = Vec::new();
-                for (k, (method, cand)) in METHODS.iter().zip(candidates).enumerate() {
+                for (k, (method, cand)) in methods.iter().zip(candidates).enumerate() {
                     let m = compare_images(&rendered, cand, &set, &set, pairs, &mut |_, _| {})
                         .map_err(stage("eval"))?;
                     scores.push(Score {
@@ -477,7 +509,7 @@ pub fn run(
                         ssim: m.ssim,
                         flip: m.flip.unwrap_or(f64::NAN),
                     });
-                    progress(&label, k + 1, METHODS.len());
+                    progress(&label, k + 1, methods.len());
                 }
                 std::fs::remove_dir_all(&cap_dir).map_err(stage("scratch"))?;
                 cases.push(Case {
@@ -519,7 +551,7 @@ fn summarize(config: &FidelityConfig, cases: &[Case]) -> Vec<Summary> {
                 v.iter().sum::<f64>() / v.len().max(1) as f64
             };
             let oracle = mean(&|s| Some(s.rel_rmse), "oracle");
-            for method in METHODS {
+            for &method in &config.methods {
                 let rel = mean(&|s| Some(s.rel_rmse), method);
                 out.push(Summary {
                     class,
@@ -569,11 +601,11 @@ pub fn markdown(r: &FidelityReport) -> String {
         ));
     }
     s.push_str("\nPer material (relative RMSE / PSNR / SSIM / FLIP):\n\n| material | preset |");
-    for m in METHODS {
+    for m in &c.methods {
         s.push_str(&format!(" {m} |"));
     }
     s.push_str("\n|---|---|");
-    s.push_str(&"---|".repeat(METHODS.len()));
+    s.push_str(&"---|".repeat(c.methods.len()));
     s.push('\n');
     for case in &r.cases {
         s.push_str(&format!("| {} | {} |", case.material, case.preset));

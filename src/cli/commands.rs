@@ -822,6 +822,11 @@ fn bench_fidelity(a: &BenchArgs) -> Result<()> {
         config.backend = btfgpu::reconstruct::Backend::Cpu;
     }
     config.seed = a.fidelity_seed;
+    if !a.methods.is_empty() {
+        config = config
+            .with_methods(&a.methods)
+            .map_err(|e| anyhow::anyhow!("--methods: {e}"))?;
+    }
     let mut pb = StagedBar::new();
     let report = fidelity::run(&config, &a.work, &mut |stage, done, total| {
         pb.update(stage, done, total)

@@ -535,6 +535,11 @@ pub struct BenchArgs {
     /// materials: a development set apart from the one reported).
     #[arg(long = "seed", default_value_t = 1)]
     pub fidelity_seed: u64,
+    /// `fidelity`: score only these methods (comma-separated, e.g.
+    /// `btf,btf-w-lum,lambert`); the Ward baseline and the oracle are always scored.
+    /// Default: every method.
+    #[arg(long, value_delimiter = ',', value_name = "METHOD,...")]
+    pub methods: Vec<String>,
 }
 
 #[derive(Debug, Args)]
