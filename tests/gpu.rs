@@ -478,6 +478,46 @@ fn reconstruction_matches_cpu_reference_including_chunks() {
     }
 }
 
+/// Texel `t`'s coefficients of channel `c` from its own normal equations, written out
+/// plainly over its valid samples (the row of a sample is the weighted sum of the basis
+/// rows of its image's taps), toward `mean` (zero when `None`): `(A^T A + lambda^2 I)^-1
+/// (A^T b + lambda^2 m)`. Also the count of valid samples.
+fn own_solution(
+    p: &Problem,
+    sampling: &Sampling,
+    c: usize,
+    t: usize,
+    lambda: f64,
+    mean: Option<&[f64]>,
+) -> (Vec<f64>, usize) {
+    let bu = &p.basis.channels[c].u;
+    let k = bu.ncols();
+    let valid: Vec<(Vec<f64>, f64)> = sampling.images[c]
+        .iter()
+        .filter_map(|&img| {
+            btfgpu::solve::encoded(&p.stack, img, c, t).map(|v| {
+                let row = (0..k)
+                    .map(|j| {
+                        sampling.taps[img]
+                            .iter()
+                            .map(|&(r, w)| w * bu[(r, j)])
+                            .sum()
+                    })
+                    .collect();
+                (row, v)
+            })
+        })
+        .collect();
+    let a = Mat::<f64>::from_fn(valid.len(), k, |i, j| valid[i].0[j]);
+    let b = Mat::<f64>::from_fn(valid.len(), 1, |i, _| valid[i].1);
+    let l2 = lambda * lambda;
+    let g = a.transpose() * &a + Mat::<f64>::from_fn(k, k, |i, j| if i == j { l2 } else { 0.0 });
+    let rhs =
+        a.transpose() * &b + Mat::<f64>::from_fn(k, 1, |j, _| l2 * mean.map_or(0.0, |m| m[j]));
+    let x = g.partial_piv_lu().solve(&rhs);
+    ((0..k).map(|j| x[(j, 0)]).collect(), valid.len())
+}
+
 /// The class-mean prior: every texel (valid, partly masked, empty; interpolated
 /// sampling; a size that is no multiple of a tile, over several chunks) gets the MAP
 /// solution `(A^T A + lambda^2 I)^-1 (A^T b + lambda^2 m)` of its own valid samples,
@@ -552,38 +592,14 @@ fn class_mean_prior_is_the_map_solution_on_both_backends() {
     let mut moved = 0f64;
     for t in [0usize, 11, 57, 200, 388] {
         for c in 0..3 {
-            let bu = &p.basis.channels[c].u;
-            let k = bu.ncols();
-            let m = p.basis.channels[c].mean.as_ref().unwrap();
-            let valid: Vec<(Vec<f64>, f64)> = sampling.images[c]
-                .iter()
-                .filter_map(|&img| {
-                    btfgpu::solve::encoded(&p.stack, img, c, t).map(|v| {
-                        let row = (0..k)
-                            .map(|j| {
-                                sampling.taps[img]
-                                    .iter()
-                                    .map(|&(r, w)| w * bu[(r, j)])
-                                    .sum()
-                            })
-                            .collect();
-                        (row, v)
-                    })
-                })
-                .collect();
-            let l = lambda.of(c);
-            let a = Mat::<f64>::from_fn(valid.len(), k, |i, j| valid[i].0[j]);
-            let b = Mat::<f64>::from_fn(valid.len(), 1, |i, _| valid[i].1);
-            let g = a.transpose() * &a
-                + Mat::<f64>::from_fn(k, k, |i, j| if i == j { l * l } else { 0.0 });
-            let rhs = a.transpose() * &b + Mat::<f64>::from_fn(k, 1, |j, _| l * l * m[j]);
-            let x = g.partial_piv_lu().solve(&rhs);
+            let k = p.basis.channels[c].rank();
+            let m = p.basis.channels[c].mean.as_deref();
+            let (want, valid) = own_solution(&p, &sampling, c, t, lambda.of(c), m);
             let got: Vec<f32> = (0..k).map(|j| cpu[c][(j, t)]).collect();
-            let want: Vec<f64> = (0..k).map(|j| x[(j, 0)]).collect();
             let e = rel_err(&got, &want);
             assert!(e <= 1e-4, "texel {t} channel {c}: {e:e}");
             if t == 11 {
-                assert!(valid.is_empty(), "texel 11 has no valid sample");
+                assert_eq!(valid, 0, "texel 11 has no valid sample");
             }
             for j in 0..k {
                 moved = moved.max((cpu[c][(j, t)] - zero[c][(j, t)]).abs() as f64);
@@ -638,33 +654,9 @@ fn masked_and_empty_texels_match_per_texel_solve() {
         // sample is the weighted sum of the basis rows of its image's taps.
         for t in [0usize, 3, 150, 299] {
             for c in 0..3 {
-                let bu = &p.basis.channels[c].u;
-                let k = bu.ncols();
-                let valid: Vec<(Vec<f64>, f64)> = sampling.images[c]
-                    .iter()
-                    .filter_map(|&img| {
-                        btfgpu::solve::encoded(&p.stack, img, c, t).map(|v| {
-                            let row = (0..k)
-                                .map(|j| {
-                                    sampling.taps[img]
-                                        .iter()
-                                        .map(|&(r, w)| w * bu[(r, j)])
-                                        .sum()
-                                })
-                                .collect();
-                            (row, v)
-                        })
-                    })
-                    .collect();
-                let a = Mat::<f64>::from_fn(valid.len(), k, |i, j| valid[i].0[j]);
-                let b = Mat::<f64>::from_fn(valid.len(), 1, |i, _| valid[i].1);
-                let l = lambda.of(c);
-                let g = a.transpose() * &a
-                    + Mat::<f64>::from_fn(k, k, |i, j| if i == j { l * l } else { 0.0 });
-                let rhs = a.transpose() * &b;
-                let x = g.partial_piv_lu().solve(&rhs);
+                let k = p.basis.channels[c].rank();
+                let (want, _) = own_solution(&p, &sampling, c, t, lambda.of(c), None);
                 let got: Vec<f32> = (0..k).map(|j| gpu[c][(j, t)]).collect();
-                let want: Vec<f64> = (0..k).map(|j| x[(j, 0)]).collect();
                 let e = rel_err(&got, &want);
                 assert!(e <= 1e-4, "{rule:?} texel {t} channel {c}: {e:e}");
             }

@@ -177,11 +177,7 @@ impl Basis {
                 )));
             }
             let u = crate::layout::mat_from_row_major(r, k, &vals, |x| x as f64);
-            let sigma: Vec<f64> = s
-                .data()
-                .chunks_exact(8)
-                .map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes")))
-                .collect();
+            let sigma: Vec<f64> = super::f64_values(s.data());
             if let Some(i) = sigma.iter().position(|x| !x.is_finite() || *x < 0.0) {
                 return Err(bad(format!(
                     "tensor 'sigma_{cname}' entry {i} is {}; singular values must be finite and >= 0",
@@ -198,11 +194,7 @@ impl Basis {
                             t.shape()
                         )));
                     }
-                    let mean: Vec<f64> = t
-                        .data()
-                        .chunks_exact(8)
-                        .map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes")))
-                        .collect();
+                    let mean: Vec<f64> = super::f64_values(t.data());
                     if let Some(i) = mean.iter().position(|x| !x.is_finite()) {
                         return Err(bad(format!(
                             "tensor 'mean_{cname}' entry {i} is {}; the class mean must be finite",

@@ -31,6 +31,13 @@ use crate::color::COLOR_MODEL_LOG_YUV;
 use crate::directions::DirectionSet;
 use crate::formats::dfmf::FactorizedBtf;
 
+/// The values of a little-endian f64 tensor's bytes (the basis and partial files).
+pub(crate) fn f64_values(data: &[u8]) -> Vec<f64> {
+    data.chunks_exact(8)
+        .map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes")))
+        .collect()
+}
+
 /// Channel names of color model 11, in order.
 pub const CHANNEL_NAMES: [&str; 3] = ["Y", "U", "V"];
 

@@ -198,11 +198,7 @@ impl BasisLearner {
                                 t.shape()
                             )));
                         }
-                        let col: Vec<f64> = t
-                            .data()
-                            .chunks_exact(8)
-                            .map(|b| f64::from_le_bytes(b.try_into().expect("8 bytes")))
-                            .collect();
+                        let col: Vec<f64> = super::f64_values(t.data());
                         if col.iter().any(|x| !x.is_finite()) {
                             return Err(bad(format!("tensor '{key}' holds a non-finite value")));
                         }

@@ -83,7 +83,7 @@ pub struct GpuProblem {
 }
 
 impl GpuProblem {
-    /// Per channel, the prior's constant (`m - M A m`, [`Sampling::prior_shift`]) under
+    /// Per channel, the prior's constant (`m - M A m`, [`Sampling::inverse_and_shift`]) under
     /// the class-mean prior: the kernels compute `M b`, and the host adds it after the
     /// readback ([`Reconstructor::reconstruct_prepared`], [`Reconstructor::solve_flagged`]);
     /// a caller of [`Reconstructor::encode`] adds it itself.
@@ -309,10 +309,8 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
         let mut shifts: [Option<Vec<f32>>; 3] = Default::default();
         for (c, shift) in shifts.iter_mut().enumerate() {
             let u = self.basis().channels[c].u.as_ref();
-            let m = sampling.inverse(u, c, None, lambda.of(c))?;
-            *shift = sampling
-                .prior_shift(u, c, None, m.as_ref())
-                .map(|d| d.iter().map(|&x| x as f32).collect());
+            let (m, shift_f64) = sampling.inverse_and_shift(u, c, None, lambda.of(c))?;
+            *shift = shift_f64.map(|d| d.iter().map(|&x| x as f32).collect());
             ms.push(m);
         }
         let chunk = self.chunk_texels(planes, sampling)?;

@@ -336,11 +336,7 @@ pub fn choose_lambda(
         let b = measurements(stack, sampling, c, &texels);
         // The prior's values through the fit's design and through the scored one.
         let offsets = sampling.prior_mean.as_ref().map(|m| {
-            let at = |a: &Mat<f64>| -> Vec<f64> {
-                (0..a.nrows())
-                    .map(|i| (0..a.ncols()).map(|j| a[(i, j)] * m[c][j]).sum())
-                    .collect()
-            };
+            let at = |a: &Mat<f64>| super::mat_vec(a.as_ref(), &m[c]);
             (at(&su), at(&su_test))
         });
         // The linear luminance of each color sample's image, to score chroma linearly.

@@ -382,6 +382,20 @@ impl Sampling {
         samples: Option<&[usize]>,
         lambda: f64,
     ) -> Result<Mat<f64>, SolveError> {
+        self.inverse_and_shift(basis_u, c, samples, lambda)
+            .map(|(m, _)| m)
+    }
+
+    /// [`Sampling::inverse`] and, under the class-mean prior, the constant `m - M A m`
+    /// (k) the prior adds to the coefficients `M b` over the same samples (`None` under
+    /// the zero prior); the design `A` is built once for both.
+    pub fn inverse_and_shift(
+        &self,
+        basis_u: MatRef<'_, f64>,
+        c: usize,
+        samples: Option<&[usize]>,
+        lambda: f64,
+    ) -> Result<(Mat<f64>, Option<Vec<f64>>), SolveError> {
         let all: Vec<usize>;
         let samples = match samples {
             Some(s) => s,
@@ -393,6 +407,9 @@ impl Sampling {
         let root: Vec<f64> = samples.iter().map(|&s| self.weight(c, s).sqrt()).collect();
         let weighted = root.iter().any(|&r| r != 1.0);
         let mut su = self.design(basis_u, c, samples);
+        // The prior's value at each sample, `A m`, from the unweighted design.
+        let mean = self.prior_mean.as_ref().map(|m| &m[c]);
+        let am = mean.map(|m| mat_vec(su.as_ref(), m));
         if weighted {
             for (i, r) in root.iter().enumerate() {
                 for j in 0..su.ncols() {
@@ -408,7 +425,11 @@ impl Sampling {
                 }
             }
         }
-        Ok(m)
+        let shift = mean.zip(am).map(|(mean, am)| {
+            let mam = mat_vec(m.as_ref(), &am);
+            mean.iter().zip(mam).map(|(x, y)| x - y).collect()
+        });
+        Ok((m, shift))
     }
 
     /// Sets the prior: under [`Prior::Mean`] the basis's class mean, an error when the
@@ -425,41 +446,6 @@ impl Sampling {
         };
         self.prior = prior;
         Ok(())
-    }
-
-    /// The constant `m - M A m` (k) that the prior adds to the coefficients `M b` of
-    /// channel `c` solved over its samples `samples` (all when `None`) with the inverse
-    /// `inverse` of [`Sampling::inverse`] over the same samples; `None` under the zero
-    /// prior.
-    pub fn prior_shift(
-        &self,
-        basis_u: MatRef<'_, f64>,
-        c: usize,
-        samples: Option<&[usize]>,
-        inverse: MatRef<'_, f64>,
-    ) -> Option<Vec<f64>> {
-        let m = &self.prior_mean.as_ref()?[c];
-        let all: Vec<usize>;
-        let samples = match samples {
-            Some(s) => s,
-            None => {
-                all = (0..self.len(c)).collect();
-                &all
-            }
-        };
-        let a = self.design(basis_u, c, samples);
-        let am: Vec<f64> = (0..a.nrows())
-            .map(|i| (0..a.ncols()).map(|j| a[(i, j)] * m[j]).sum())
-            .collect();
-        Some(
-            (0..inverse.nrows())
-                .map(|j| {
-                    m[j] - (0..inverse.ncols())
-                        .map(|i| inverse[(j, i)] * am[i])
-                        .sum::<f64>()
-                })
-                .collect(),
-        )
     }
 
     /// `SU` of channel `c` restricted to its samples `samples` (indices into the
@@ -483,6 +469,13 @@ impl Sampling {
         let all: Vec<usize> = (0..self.len(c)).collect();
         self.design(basis_u, c, &all)
     }
+}
+
+/// `a v` for a matrix `a` and a vector `v` of its column count.
+pub(crate) fn mat_vec(a: MatRef<'_, f64>, v: &[f64]) -> Vec<f64> {
+    (0..a.nrows())
+        .map(|i| (0..a.ncols()).map(|j| a[(i, j)] * v[j]).sum())
+        .collect()
 }
 
 /// `M = ((SU)^T SU + lambda^2 I)^-1 (SU)^T` (k x n) for the design matrix `su` (n x k,
@@ -778,8 +771,7 @@ pub fn solve_flagged(
             continue;
         }
         counts.partial += texels.len();
-        let m = sampling.inverse(basis_u, c, Some(&valid), lambda)?;
-        let shift = sampling.prior_shift(basis_u, c, Some(&valid), m.as_ref());
+        let (m, shift) = sampling.inverse_and_shift(basis_u, c, Some(&valid), lambda)?;
         let b = Mat::<f64>::from_fn(valid.len(), texels.len(), |s, i| {
             encoded(stack, imgs[valid[s]], c, texels[i]).expect("valid sample")
         });
@@ -826,7 +818,7 @@ pub struct CpuProblem<'a> {
     sampling: &'a Sampling,
     lambda: Lambda,
     inverses: Vec<Mat<f32>>,
-    /// Per channel, the prior's constant ([`Sampling::prior_shift`]), if any.
+    /// Per channel, the prior's constant ([`Sampling::inverse_and_shift`]), if any.
     shifts: Vec<Option<Vec<f32>>>,
     /// Seconds: making the inverses, then gather, multiply and flagged texels summed over
     /// every chunk solved so far.
@@ -846,12 +838,8 @@ impl<'a> CpuProblem<'a> {
         let mut shifts = Vec::with_capacity(3);
         for c in 0..3 {
             let u = basis.channels[c].u.as_ref();
-            let m = sampling.inverse(u, c, None, lambda.of(c))?;
-            shifts.push(
-                sampling
-                    .prior_shift(u, c, None, m.as_ref())
-                    .map(|d| d.iter().map(|&x| x as f32).collect()),
-            );
+            let (m, shift) = sampling.inverse_and_shift(u, c, None, lambda.of(c))?;
+            shifts.push(shift.map(|d| d.iter().map(|&x| x as f32).collect()));
             inverses.push(Mat::<f32>::from_fn(m.nrows(), m.ncols(), |i, j| {
                 m[(i, j)] as f32
             }));
