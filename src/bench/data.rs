@@ -61,23 +61,58 @@ pub fn prepare(b: &ReconstructBench) -> Result<(PathBuf, PathBuf), Box<dyn std::
     Ok((basis_path, cap))
 }
 
-/// One end-to-end run: load basis and capture, solve, write the `.btf`. Returns seconds
-/// and the backend that ran.
+/// The reconstruction methods `bench reconstruct` times side by side.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Method {
+    /// The paper's: nearest basis directions, the paper's lambda given, zero prior.
+    Paper,
+    /// `reconstruct`'s defaults: automatic lambda, interpolated sampling.
+    Default,
+}
+
+impl Method {
+    /// Both, paper first.
+    pub const ALL: [Method; 2] = [Method::Paper, Method::Default];
+
+    /// In words, for the table.
+    pub fn describe(self) -> &'static str {
+        match self {
+            Method::Paper => "paper's method (nearest, lambda given)",
+            Method::Default => "default (automatic lambda, interpolated)",
+        }
+    }
+
+    /// The options (f16 factors, as `reconstruct` writes by default).
+    pub fn options(self, backend: Backend) -> crate::reconstruct::Options {
+        let base = crate::reconstruct::Options {
+            backend,
+            scalar: Scalar::F16,
+            ..Default::default()
+        };
+        match self {
+            Method::Paper => crate::reconstruct::Options {
+                lambda: crate::solve::PAPER_LAMBDA.into(),
+                sampling: crate::directions::Interpolation::Nearest,
+                ..base
+            },
+            Method::Default => base,
+        }
+    }
+}
+
+/// One reconstruction end to end, files included: loads the basis and capture, solves
+/// with `method` on `backend`, writes `out`; (seconds, backend description).
 pub fn end_to_end(
     basis: &Path,
     capture: &Path,
     out: &Path,
     backend: Backend,
+    method: Method,
 ) -> Result<(f64, String), Box<dyn std::error::Error>> {
     let t = Instant::now();
     let basis = Basis::load(basis)?;
     let cap = Capture::open(capture)?;
-    let options = crate::reconstruct::Options {
-        lambda: crate::solve::PAPER_LAMBDA.into(),
-        backend,
-        scalar: Scalar::F16,
-        ..Default::default()
-    };
+    let options = method.options(backend);
     let rec = reconstruct_capture_to_file(&basis, &cap, &options, out, &mut |_| {})?;
     Ok((t.elapsed().as_secs_f64(), rec.backend))
 }

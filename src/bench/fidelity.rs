@@ -46,7 +46,7 @@ use crate::synth::{synthesize, Class, Material, MaterialSpec};
 
 /// The methods scored, in table order: the reconstruction variants ([`VARIANTS`]), then
 /// the baselines.
-pub const METHODS: [&str; 14] = [
+pub const METHODS: [&str; 15] = [
     "btf",
     "btf-nearest",
     "btf-w-lum",
@@ -57,6 +57,7 @@ pub const METHODS: [&str; 14] = [
     "btf-cv-lights-w-lum",
     "btf-cv-rows",
     "btf-cv-rows-w-lum",
+    "btf-ward",
     "ward",
     "ward-normals",
     "lambert",
@@ -78,6 +79,9 @@ pub struct Variant {
     pub weighting: Weighting,
     /// Prior.
     pub prior: Prior,
+    /// Shrink toward the capture's own Ward fit (`ward`) projected onto the basis instead
+    /// ([`crate::solve::texel_prior`]).
+    pub ward_prior: bool,
 }
 
 const fn variant(
@@ -94,6 +98,7 @@ const fn variant(
         prior,
         light_folds,
         score_rows,
+        ward_prior: false,
     }
 }
 
@@ -106,7 +111,7 @@ const LUM2: Weighting = Weighting::LuminanceSquared;
 const NEAREST: Interpolation = Interpolation::Nearest;
 
 /// The reconstruction variants, the first [`METHODS`].
-pub const VARIANTS: [Variant; 10] = [
+pub const VARIANTS: [Variant; 11] = [
     variant("btf", BARY, UNIFORM, Prior::Zero, CV),
     variant("btf-nearest", NEAREST, UNIFORM, Prior::Zero, CV),
     variant("btf-w-lum", BARY, LUM, Prior::Zero, CV),
@@ -117,6 +122,10 @@ pub const VARIANTS: [Variant; 10] = [
     variant("btf-cv-lights-w-lum", BARY, LUM, Prior::Zero, (true, false)),
     variant("btf-cv-rows", BARY, UNIFORM, Prior::Zero, (false, true)),
     variant("btf-cv-rows-w-lum", BARY, LUM, Prior::Zero, (false, true)),
+    Variant {
+        ward_prior: true,
+        ..variant("btf-ward", BARY, UNIFORM, Prior::Zero, CV)
+    },
 ];
 
 /// The scanner presets captured.
@@ -461,6 +470,16 @@ pub fn run(
                 let methods = &config.methods;
                 let wanted = |name: &str| methods.contains(&name);
                 progress(&label, 0, methods.len());
+                let fit =
+                    |model| fit_capture(&capture, model, &mut |_, _| {}).map_err(stage("fit-ward"));
+                let ward = fit(FitModel::Auto)?;
+                let ward_normals = wanted("ward-normals")
+                    .then(|| fit(FitModel::Ward))
+                    .transpose()?;
+                let lambert = wanted("lambert")
+                    .then(|| fit(FitModel::Lambert))
+                    .transpose()?;
+                let mut ward_coefficients = None;
                 let btfs = VARIANTS
                     .iter()
                     .filter(|v| wanted(v.name))
@@ -477,20 +496,33 @@ pub fn run(
                             backend: config.backend,
                             ..Options::default()
                         };
-                        reconstruct_capture(&basis, &capture, &options, &mut |_| {})
-                            .map(|r| r.btf)
-                            .map_err(stage("reconstruct"))
+                        let r = reconstruct_capture(&basis, &capture, &options, &mut |_| {})
+                            .map_err(stage("reconstruct"))?;
+                        let mut btf = r.btf;
+                        if v.ward_prior {
+                            if ward_coefficients.is_none() {
+                                ward_coefficients = Some(
+                                    crate::solve::texel_prior::appearance_prior(
+                                        &basis,
+                                        &ward,
+                                        r.report.lambda,
+                                    )
+                                    .map_err(stage("ward prior"))?,
+                                );
+                            }
+                            let p = ward_coefficients.as_ref().expect("just set");
+                            crate::solve::texel_prior::add_texel_prior(
+                                &basis,
+                                &r.report.sampling,
+                                r.report.lambda,
+                                p,
+                                &mut btf,
+                            )
+                            .map_err(stage("ward prior"))?;
+                        }
+                        Ok(btf)
                     })
-                    .collect::<Result<Vec<_>, _>>()?;
-                let fit =
-                    |model| fit_capture(&capture, model, &mut |_, _| {}).map_err(stage("fit-ward"));
-                let ward = fit(FitModel::Auto)?;
-                let ward_normals = wanted("ward-normals")
-                    .then(|| fit(FitModel::Ward))
-                    .transpose()?;
-                let lambert = wanted("lambert")
-                    .then(|| fit(FitModel::Lambert))
-                    .transpose()?;
+                    .collect::<Result<Vec<_>, FidelityError>>()?;
                 let mut candidates: Vec<&dyn Appearance> =
                     btfs.iter().map(|b| b as &dyn Appearance).collect();
                 candidates.push(&ward);

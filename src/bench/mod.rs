@@ -23,7 +23,7 @@ use std::time::Instant;
 use serde::Serialize;
 
 pub use counts::Work;
-pub use data::{end_to_end, prepare, ReconstructBench};
+pub use data::{end_to_end, prepare, Method, ReconstructBench};
 pub use stages::tune;
 
 /// A benchmarked stage.
@@ -200,6 +200,9 @@ pub struct Row {
     pub vs_cpu: Option<f64>,
     /// The multiply kernel (matmul and reconstruct GPU rows).
     pub kernel: Option<String>,
+    /// Reconstruct rows of the default method: their median over the paper's method's on
+    /// the same path and size (the cost of the defaults; [`Method`]).
+    pub vs_paper: Option<f64>,
 }
 
 impl Row {
@@ -216,6 +219,7 @@ impl Row {
             of_limit: None,
             vs_cpu: None,
             kernel: None,
+            vs_paper: None,
         }
     }
 }
@@ -480,6 +484,17 @@ impl fmt::Display for Report {
             )?;
         }
         writeln!(f)?;
+        for row in self.rows.iter().filter(|r| r.vs_paper.is_some()) {
+            writeln!(
+                f,
+                "reconstruct, {}: the default costs {:.2}x the paper's method ({} against {}, {})",
+                row.path,
+                row.vs_paper.unwrap_or(f64::NAN),
+                si_time(row.timing.median_s),
+                si_time(row.timing.median_s / row.vs_paper.unwrap_or(f64::NAN)),
+                row.shape.split(", files").next().unwrap_or(&row.shape),
+            )?;
+        }
         writeln!(
             f,
             "median of the runs after a warm-up, spread = (max - min) / 2; limit = the roofline's time bound (flops at the GEMM peak or bytes at the copy bandwidth, the larger) over the median; vs cpu = the CPU path's median over this row's (> 1: faster than the CPU). {:.1} s in all.",

@@ -397,27 +397,37 @@ pub(super) fn run_stage(
                 };
                 let (basis, cap) = super::prepare(&b)?;
                 let out = cfg.work.join("reconstructed.btf");
-                let shape = format!(
-                    "{side} x {side} texels, k {k}, {}, files, lambda given",
-                    cfg.device
-                );
                 let work = counts::reconstruct(side * side, planes, ny, nc, [k; 3]);
                 let mut paths = vec![("cpu", Backend::Cpu)];
                 if gpu.is_some() {
                     paths.push(("wgsl", Backend::Gpu));
                 }
                 for (path, backend) in paths {
-                    progress(&format!("reconstruct {shape}: {path}"));
-                    // No warm-up run: the data were just written (or reused), and each
-                    // run builds its own device and pipelines as the command does.
-                    let timing = measure(0, cfg.runs, "wall", || {
-                        Ok(super::end_to_end(&basis, &cap, &out, backend)?.0)
-                    })?;
-                    let mut row = Row::new(stage, path, shape.clone(), work, timing);
-                    if path == "wgsl" {
-                        row.kernel = gpu.map(|g| g.choice.kernel.name());
+                    let mut paper_median = None;
+                    for method in super::Method::ALL {
+                        let shape = format!(
+                            "{side} x {side} texels, k {k}, {}, files, {}",
+                            cfg.device,
+                            method.describe()
+                        );
+                        progress(&format!("reconstruct {shape}: {path}"));
+                        // No warm-up run: the data were just written (or reused), and each
+                        // run builds its own device and pipelines as the command does.
+                        let timing = measure(0, cfg.runs, "wall", || {
+                            Ok(super::end_to_end(&basis, &cap, &out, backend, method)?.0)
+                        })?;
+                        let mut row = Row::new(stage, path, shape, work, timing);
+                        if path == "wgsl" {
+                            row.kernel = gpu.map(|g| g.choice.kernel.name());
+                        }
+                        match method {
+                            super::Method::Paper => paper_median = Some(row.timing.median_s),
+                            super::Method::Default => {
+                                row.vs_paper = paper_median.map(|p| row.timing.median_s / p)
+                            }
+                        }
+                        rows.push(row);
                     }
-                    rows.push(row);
                 }
                 let _ = std::fs::remove_file(&out);
                 let _ = std::fs::remove_file(crate::reconstruct::sidecar_path(&out));

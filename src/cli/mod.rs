@@ -458,7 +458,7 @@ pub enum BenchStage {
     Gather,
     /// The batched multiply (WGSL and faer f32 GEMM).
     Matmul,
-    /// A capture to a .btf end to end, files included, lambda given (CPU and GPU).
+    /// A capture to a .btf end to end, files included: the paper's method (nearest, lambda given) and the defaults (automatic lambda, interpolated), side by side (CPU and GPU).
     Reconstruct,
     /// One image decoded from factors (GPU kernel and CPU).
     Decode,

@@ -18,10 +18,14 @@
 //! and 14-27% more image error than the best of a ground-truth grid; with the rule, within
 //! 2%. Scoring in the encoded domain instead of linear units was worse still.
 //!
-//! One thin SVD per fold and channel makes every lambda cheap: with `A_train = P S Q^T`,
-//! the coefficients are `Q diag(s / (s^2 + lambda^2)) P^T b`, so the held-out prediction is
-//! `(A_test Q) diag(w) (P^T b_train)`, one small product per lambda on a log grid, refined
-//! by golden-section search around the grid's best. f64 throughout.
+//! One symmetric eigendecomposition per fold and channel makes every lambda cheap: with
+//! `A_train^T A_train = Q E Q^T`, the coefficients are `Q diag(1 / (e + lambda^2)) Q^T
+//! A_train^T b` (the thin SVD's `Q diag(s / (s^2 + lambda^2)) P^T b`), so the held-out
+//! prediction is `(A_test Q) diag(w) (Q^T A_train^T b)`, one small product per lambda on a
+//! log grid, refined by golden-section search around the grid's best. The decomposition
+//! is f64; the products that only score a lambda are f32 (at the paper's scale, 784
+//! samples, k = 512 and 2048 texels, the choice took 3.0 to 3.9 s with a thin SVD and f64
+//! products, 1.8 to 2.2 s now, with the same weights chosen).
 //!
 //! The texel sample is drawn with a fixed seed from the stack it is given;
 //! `reconstruct` gives it rows spread evenly over the whole capture
@@ -168,29 +172,48 @@ pub(crate) fn measurements(
     })
 }
 
-/// One fold of one channel, prepared for any lambda.
+/// One fold of one channel, prepared for any lambda: the held-out prediction is
+/// `G diag(1 / (e + lambda^2)) C` (see [`prepare_fold`]).
 struct Fold {
-    /// Singular values of `A_train`.
-    s: Vec<f64>,
-    /// `A_test Q` (n_test x r).
-    g: Mat<f64>,
-    /// `P^T b_train` (r x texels).
-    c: Mat<f64>,
-    /// `b_test` (n_test x texels).
-    b_test: Mat<f64>,
+    /// Eigenvalues `e` of the training Gram matrix (the squared singular values of
+    /// `A_train`), clamped at 0.
+    e: Vec<f64>,
+    /// `G` (n_test x r), f32: the prediction is scored, not solved, in f32.
+    g: Mat<f32>,
+    /// `C` (r x texels), f32.
+    c: Mat<f32>,
+    /// `b_test` (n_test x texels); for luminance `exp(b_test)`, what its error is
+    /// scored against.
+    b_test: Mat<f32>,
     /// The prior's value at each test sample (`A_test m`; zeros under the zero prior):
     /// the fold is solved for `b - A m` and predicts `A_test m` plus its solution.
-    o_test: Vec<f64>,
+    o_test: Vec<f32>,
     /// Linear luminance of each test sample (n_test x texels): the color channels' errors
     /// are scored as linear chroma, `Y (pred - b)`; `None` for luminance itself, scored as
     /// `exp(pred) - exp(b)`.
-    y_test: Option<Mat<f64>>,
+    y_test: Option<Mat<f32>>,
+}
+
+impl Fold {
+    /// The largest singular value of `A_train`.
+    fn top(&self) -> f64 {
+        self.e.iter().copied().fold(0.0, f64::max).sqrt()
+    }
 }
 
 /// `root_w`: per sample, the square root of its weight in the fit
 /// ([`Sampling::weights`]); the training rows are weighted, the held-out ones scored as
 /// they are. `offsets`: the prior's value at each sample (`A m`,
 /// [`Sampling::prior_values`]), `None` under the zero prior.
+///
+/// The Tikhonov solution `(A^T A + lambda^2 I)^-1 A^T b` for every lambda from one
+/// symmetric eigendecomposition (f64) of the smaller Gram matrix of `A = A_train`
+/// (n x k): with `A^T A = Q E Q^T` (k <= n) the prediction is
+/// `(A_test Q) diag(1 / (e + lambda^2)) (Q^T A^T b)`; with `A A^T = P E P^T` (n < k) it is
+/// `(A_test A^T P) diag(1 / (e + lambda^2)) (P^T b)`. Both are the SVD's
+/// `Q diag(s / (s^2 + lambda^2)) P^T b`, several times cheaper than the thin SVD, and well
+/// conditioned for every lambda of the search (its smallest `lambda^2` is `1e-10` of the
+/// largest `e`, far above the eigenvalues' rounding).
 fn prepare_fold(
     (su, su_test): (MatRef<'_, f64>, MatRef<'_, f64>),
     b: &Mat<f64>,
@@ -199,47 +222,121 @@ fn prepare_fold(
     offsets: Option<(&[f64], &[f64])>,
     (train, test): (&[usize], &[usize]),
 ) -> Result<Option<Fold>, SolveError> {
+    use faer::linalg::matmul::matmul;
+    use faer::Accum::Replace;
     if train.is_empty() || test.is_empty() {
         return Ok(None);
     }
     let k = su.ncols();
+    let par = Par::rayon(0);
     let a_train = Mat::<f64>::from_fn(train.len(), k, |i, j| root_w[train[i]] * su[(train[i], j)]);
-    let svd = a_train.thin_svd().map_err(|_| SolveError::Svd)?;
-    let (p, q) = (svd.U(), svd.V());
-    let s: Vec<f64> = (0..svd.S().column_vector().nrows())
-        .map(|i| svd.S().column_vector()[i])
-        .collect();
     let a_test = Mat::<f64>::from_fn(test.len(), k, |i, j| su_test[(test[i], j)]);
     let o = |s: usize| offsets.map_or(0.0, |o| o.0[s]);
     let b_train = Mat::<f64>::from_fn(train.len(), b.ncols(), |i, t| {
         root_w[train[i]] * (b[(train[i], t)] - o(train[i]))
     });
-    let o_test: Vec<f64> = test
-        .iter()
-        .map(|&s| offsets.map_or(0.0, |o| o.1[s]))
+    let wide = train.len() < k;
+    let f32_of =
+        |m: MatRef<'_, f64>| Mat::<f32>::from_fn(m.nrows(), m.ncols(), |i, j| m[(i, j)] as f32);
+    let mut h = if wide {
+        Mat::<f64>::zeros(train.len(), train.len())
+    } else {
+        Mat::<f64>::zeros(k, k)
+    };
+    if wide {
+        matmul(
+            h.as_mut(),
+            Replace,
+            a_train.as_ref(),
+            a_train.transpose(),
+            1.0,
+            par,
+        );
+    } else {
+        matmul(
+            h.as_mut(),
+            Replace,
+            a_train.transpose(),
+            a_train.as_ref(),
+            1.0,
+            par,
+        );
+    }
+    let evd = h
+        .self_adjoint_eigen(faer::Side::Lower)
+        .map_err(|_| SolveError::Svd)?;
+    let e: Vec<f64> = (0..evd.U().ncols())
+        .map(|i| evd.S().column_vector()[i].max(0.0))
         .collect();
-    let b_test = Mat::<f64>::from_fn(test.len(), b.ncols(), |i, t| b[(test[i], t)]);
-    let mut g = Mat::<f64>::zeros(test.len(), s.len());
-    faer::linalg::matmul::matmul(
-        g.as_mut(),
-        faer::Accum::Replace,
-        a_test.as_ref(),
-        q,
-        1.0,
-        Par::rayon(0),
-    );
-    let mut c = Mat::<f64>::zeros(s.len(), b.ncols());
-    faer::linalg::matmul::matmul(
-        c.as_mut(),
-        faer::Accum::Replace,
-        p.transpose(),
-        b_train.as_ref(),
-        1.0,
-        Par::rayon(0),
-    );
-    let y_test = y.map(|y| Mat::<f64>::from_fn(test.len(), b.ncols(), |i, t| y[(test[i], t)]));
+    let r = e.len();
+    // The eigenvectors are f64; the products below only score, in f32.
+    let vecs = f32_of(evd.U());
+    let a_train = f32_of(a_train.as_ref());
+    let a_test = f32_of(a_test.as_ref());
+    let b_train = f32_of(b_train.as_ref());
+    let mut g = Mat::<f32>::zeros(test.len(), r);
+    let mut c = Mat::<f32>::zeros(r, b.ncols());
+    if wide {
+        // G = A_test A^T P, C = P^T b.
+        let mut ap = Mat::<f32>::zeros(k, r);
+        matmul(
+            ap.as_mut(),
+            Replace,
+            a_train.transpose(),
+            vecs.as_ref(),
+            1.0,
+            par,
+        );
+        matmul(g.as_mut(), Replace, a_test.as_ref(), ap.as_ref(), 1.0, par);
+        matmul(
+            c.as_mut(),
+            Replace,
+            vecs.transpose(),
+            b_train.as_ref(),
+            1.0,
+            par,
+        );
+    } else {
+        // G = A_test Q, C = (A Q)^T b.
+        let mut aq = Mat::<f32>::zeros(train.len(), r);
+        matmul(
+            aq.as_mut(),
+            Replace,
+            a_train.as_ref(),
+            vecs.as_ref(),
+            1.0,
+            par,
+        );
+        matmul(
+            g.as_mut(),
+            Replace,
+            a_test.as_ref(),
+            vecs.as_ref(),
+            1.0,
+            par,
+        );
+        matmul(
+            c.as_mut(),
+            Replace,
+            aq.transpose(),
+            b_train.as_ref(),
+            1.0,
+            par,
+        );
+    }
+    let o_test: Vec<f32> = test
+        .iter()
+        .map(|&s| offsets.map_or(0.0, |o| o.1[s]) as f32)
+        .collect();
+    // Luminance is scored as exp(pred) - exp(b): exp(b) once here.
+    let b_test = Mat::<f32>::from_fn(test.len(), b.ncols(), |i, t| {
+        let v = b[(test[i], t)];
+        (if y.is_none() { v.exp() } else { v }) as f32
+    });
+    let y_test =
+        y.map(|y| Mat::<f32>::from_fn(test.len(), b.ncols(), |i, t| y[(test[i], t)] as f32));
     Ok(Some(Fold {
-        s,
+        e,
         g,
         c,
         b_test,
@@ -248,34 +345,44 @@ fn prepare_fold(
     }))
 }
 
-/// Sum of squared held-out errors and the count of predicted values at `lambda`.
-fn fold_error(f: &Fold, lambda: f64) -> (f64, usize) {
+/// Sum of squared held-out errors and the count of predicted values at `lambda`, over
+/// the first `texels` of the fold's texels (all when larger).
+fn fold_error(f: &Fold, lambda: f64, texels: usize) -> (f64, usize) {
     let l2 = lambda * lambda;
-    let gw = Mat::<f64>::from_fn(f.g.nrows(), f.g.ncols(), |i, j| {
-        let s = f.s[j];
-        f.g[(i, j)] * s / (s * s + l2)
-    });
-    let mut pred = Mat::<f64>::zeros(f.g.nrows(), f.c.ncols());
+    let n = texels.min(f.c.ncols());
+    let w: Vec<f32> = f.e.iter().map(|&e| (1.0 / (e + l2)) as f32).collect();
+    let gw = Mat::<f32>::from_fn(f.g.nrows(), f.g.ncols(), |i, j| f.g[(i, j)] * w[j]);
+    let mut pred = Mat::<f32>::zeros(f.g.nrows(), n);
     faer::linalg::matmul::matmul(
         pred.as_mut(),
         faer::Accum::Replace,
         gw.as_ref(),
-        f.c.as_ref(),
+        f.c.as_ref().subcols(0, n),
         1.0,
         Par::rayon(0),
     );
-    let mut sum = 0.0;
-    for t in 0..pred.ncols() {
-        for i in 0..pred.nrows() {
-            let (p, b) = (pred[(i, t)] + f.o_test[i], f.b_test[(i, t)]);
-            let d = match &f.y_test {
-                None => p.exp() - b.exp(),
-                Some(y) => y[(i, t)] * (p - b),
-            };
-            sum += d * d;
+    let mut sum = 0.0f64;
+    for t in 0..n {
+        let (p, b) = (pred.col(t), f.b_test.col(t));
+        let mut col = 0.0f32;
+        match &f.y_test {
+            None => {
+                for i in 0..p.nrows() {
+                    let d = (p[i] + f.o_test[i]).exp() - b[i];
+                    col += d * d;
+                }
+            }
+            Some(y) => {
+                let y = y.col(t);
+                for i in 0..p.nrows() {
+                    let d = y[i] * (p[i] + f.o_test[i] - b[i]);
+                    col += d * d;
+                }
+            }
         }
+        sum += col as f64;
     }
-    (sum, pred.nrows() * pred.ncols())
+    (sum, pred.nrows() * n)
 }
 
 /// Chooses `(LY, LC)` by cross-validation (module docs).
@@ -354,7 +461,7 @@ pub fn choose_lambda(
             let o = offsets.as_ref().map(|(a, b)| (&a[..], &b[..]));
             let designs = (su.as_ref(), su_test.as_ref());
             if let Some(fold) = prepare_fold(designs, &b, y.as_ref(), &root_w, o, split)? {
-                *top = top.max(fold.s.first().copied().unwrap_or(0.0));
+                *top = top.max(fold.top());
                 fs.push(fold);
             }
         }
@@ -364,7 +471,7 @@ pub fn choose_lambda(
         let (mut sum, mut n) = (0.0, 0usize);
         for &c in channels {
             for f in &channel_folds[c] {
-                let (s, k) = fold_error(f, lambda);
+                let (s, k) = fold_error(f, lambda, usize::MAX);
                 sum += s;
                 n += k;
             }
@@ -387,7 +494,7 @@ pub fn choose_lambda(
                 let (mut sum, mut n) = (0.0, 0usize);
                 for &c in channels {
                     if let Some(fold) = channel_folds[c].get(f) {
-                        let (s, m) = fold_error(fold, lambda);
+                        let (s, m) = fold_error(fold, lambda, usize::MAX);
                         sum += s;
                         n += m;
                     }

@@ -22,6 +22,7 @@
 mod lambda;
 
 pub mod confidence;
+pub mod texel_prior;
 
 pub use confidence::{confidence, ChannelConfidence, Confidence};
 pub use lambda::{choose_lambda, AutoLambda, Curve, CurvePoint, LambdaChoice, LambdaSetting};
@@ -69,6 +70,9 @@ pub enum SolveError {
     /// `--prior mean` with a basis that stores no class mean.
     #[error("the basis stores no class mean (it was written before btfgpu stored one): relearn it with `btfgpu basis`, or use --prior zero")]
     NoClassMean,
+    /// The appearance model of a per-texel prior could not be evaluated.
+    #[error("the prior's appearance model: {0}")]
+    Model(String),
     /// Image sizes do not agree.
     #[error("image {index} is {found} texels, expected {expected}")]
     Size {
