@@ -405,6 +405,10 @@ fn draw_curve(area: &Area<'_>, c: &Curve, title: &str) -> Result<(), String> {
     }
     y0 /= 1.15;
     y1 *= 1.15;
+    // A log axis of at most 60 decades (a real curve spans about 6): the tick layout's
+    // work grows with the span.
+    x0 = x0.max(x1 * 1e-60);
+    y0 = y0.max(y1 * 1e-60);
     let mut chart = ChartBuilder::on(area)
         .caption(title, (FAMILY, 15))
         .margin(8)
@@ -946,8 +950,14 @@ fn json_f64(v: &serde_json::Value) -> f64 {
     v.as_f64().unwrap_or(f64::NAN)
 }
 
+/// Largest lambda or error a curve file may hold ([`choice_from_json`]).
+pub const MAX_CURVE_VALUE: f64 = 1e100;
+
+/// Most points the curves of one file may hold (a reconstruction writes about 80).
+pub const MAX_CURVE_POINTS: usize = 100_000;
+
 /// A [`LambdaChoice`] from its JSON (as `--lambda-curve` and the provenance sidecar's
-/// `lambda.choice` write it).
+/// `lambda.choice` write it); values outside `0..=MAX_CURVE_VALUE` are an error.
 pub fn choice_from_json(v: &serde_json::Value) -> Result<LambdaChoice, String> {
     let lambda = v["lambda"]
         .as_array()
@@ -978,6 +988,31 @@ pub fn choice_from_json(v: &serde_json::Value) -> Result<LambdaChoice, String> {
             })
         })
         .collect::<Result<Vec<_>, String>>()?;
+    // Values a reconstruction can write: a lambda or an error far outside them is a
+    // damaged file (and would make a log axis span hundreds of decades).
+    let plausible = |x: f64| x.is_nan() || (x.is_finite() && (0.0..=MAX_CURVE_VALUE).contains(&x));
+    for c in &curves {
+        for (what, x) in c
+            .points
+            .iter()
+            .flat_map(|p| [("a point's lambda", p.lambda), ("a point's error", p.error)])
+            .chain([
+                ("`chosen`", c.chosen),
+                ("`error`", c.error),
+                ("`bound`", c.bound),
+            ])
+        {
+            if !plausible(x) {
+                return Err(format!(
+                    "curve '{}': {what} is {x:e}, outside 0..={MAX_CURVE_VALUE:e}",
+                    c.weight
+                ));
+            }
+        }
+    }
+    if curves.iter().map(|c| c.points.len()).sum::<usize>() > MAX_CURVE_POINTS {
+        return Err(format!("more than {MAX_CURVE_POINTS} curve points"));
+    }
     Ok(LambdaChoice {
         lambda: Lambda {
             luminance: json_f64(&lambda[0]),

@@ -117,8 +117,30 @@ fn resolve(path: &Path) -> PathBuf {
     }
 }
 
-/// Refuses an output that is one of `inputs` (files or folders) or lies inside an input
-/// folder.
+/// Makes sure `dir` is a folder a command may keep its work in (a benchmark's `--work`):
+/// created when missing, an error naming it when it exists and is not a folder.
+pub fn work_folder(dir: &Path) -> Result<(), OutputError> {
+    if let Ok(meta) = std::fs::metadata(dir) {
+        if !meta.is_dir() {
+            return Err(OutputError::NotFolder {
+                path: dir.display().to_string(),
+                what: kind_of(&meta),
+            });
+        }
+    }
+    std::fs::create_dir_all(dir).map_err(|e| OutputError::io(dir, &e))
+}
+
+/// The first path of `paths` that names the same file as an earlier one (through another
+/// spelling or a link): `(earlier, later)` indices.
+pub fn first_duplicate<P: AsRef<Path>>(paths: &[P]) -> Option<(usize, usize)> {
+    let resolved: Vec<PathBuf> = paths.iter().map(|p| resolve(p.as_ref())).collect();
+    (0..resolved.len()).find_map(|j| (0..j).find(|&i| resolved[i] == resolved[j]).map(|i| (i, j)))
+}
+
+/// Refuses an output that is one of `inputs` (files or folders), lies inside an input
+/// folder, or is (after links are resolved) a file that an input capture folder's
+/// manifest names ([`crate::capture::input_files`]).
 pub fn check_not_input(output: &Path, inputs: &[&Path]) -> Result<(), OutputError> {
     let out = resolve(output);
     for input in inputs {
@@ -128,6 +150,16 @@ pub fn check_not_input(output: &Path, inputs: &[&Path]) -> Result<(), OutputErro
                 path: output.display().to_string(),
                 input: input.display().to_string(),
             });
+        }
+        // A capture folder's files, resolved: an image linked from elsewhere is an
+        // input too.
+        for file in crate::capture::input_files(input) {
+            if resolve(&file) == out {
+                return Err(OutputError::IsInput {
+                    path: output.display().to_string(),
+                    input: format!("{} (named by {})", file.display(), input.display()),
+                });
+            }
         }
     }
     Ok(())

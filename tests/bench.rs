@@ -168,9 +168,10 @@ fn bad_settings_are_clear_errors() {
             &["bench", "decode", "--rank", "0"][..],
             "--rank must be positive",
         ),
+        // Issue 19, class 6: the message says what the name is not.
         (
             &["bench", "matmul", "--device", "no-such-device"][..],
-            "no-such-device",
+            "device 'no-such-device': not a device preset (tac7-30, tac7-45) and not a readable device file",
         ),
     ] {
         let out = bin().args(args).args(["--cpu-only"]).output().unwrap();
@@ -274,6 +275,30 @@ fn fidelity_cli_names_a_bad_work_folder() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains(&*file.to_string_lossy()), "{err}");
+    // Issue 19, class 6: every stage with a work folder says what is wrong with it (it
+    // used to print "File exists (os error 17)").
+    for stage in ["reconstruct", "scaling"] {
+        let out = bin()
+            .args([
+                "bench",
+                stage,
+                "--cpu-only",
+                "--texels",
+                "8",
+                "--rank",
+                "4",
+                "--work",
+            ])
+            .arg(&file)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{stage}: {err}");
+        assert!(
+            err.contains(&*file.to_string_lossy()) && err.contains("a regular file, not a folder"),
+            "{stage}: {err}"
+        );
+    }
 }
 
 /// `bench fidelity --methods` with an unknown name is a clear error naming the known ones,

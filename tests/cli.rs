@@ -291,3 +291,101 @@ fn demo_sizes_are_checked_before_any_work() {
         assert!(files_in(&dir).is_empty(), "{a:?}: {:?}", files_in(&dir));
     }
 }
+
+/// Issue 19, class 1 (an input file destroyed): manifest paths stay inside the capture
+/// folder, and an output is checked against every file a capture names, links resolved.
+#[test]
+fn inputs_confined_manifest_paths_outside_the_folder_are_refused() {
+    let root = scratch("cli-confined");
+    let cap = good_capture(&root);
+    let outside = root.join("v.exr");
+    std::fs::copy(cap.join("img-00000.exr"), &outside).unwrap();
+    let before = std::fs::read(&outside).unwrap();
+    for path in [
+        outside.display().to_string(),
+        "../v.exr".to_string(),
+        "a/../../v.exr".into(),
+    ] {
+        let p = path.clone();
+        edit_manifest(&cap, move |m| m.images[0].file = p);
+        let out = root.join("r.png");
+        for args in [
+            vec!["render", s(&cap), "--image", "0", "--out", s(&outside)],
+            vec!["render", s(&cap), "--image", "0", "--out", s(&out)],
+            vec!["compress", s(&cap), "-c", "2", "--out", s(&outside)],
+        ] {
+            btfgpu_fails(
+                &args,
+                &[
+                    "manifest.json",
+                    "image 0",
+                    "not a path inside the capture folder",
+                ],
+            );
+        }
+        assert_eq!(
+            std::fs::read(&outside).unwrap(),
+            before,
+            "{path}: the input changed"
+        );
+        assert!(!out.exists());
+    }
+}
+
+#[cfg(unix)]
+#[test]
+fn inputs_confined_an_output_that_is_a_linked_capture_image_is_refused() {
+    let root = scratch("cli-linked-input");
+    let cap = good_capture(&root);
+    let outside = root.join("elsewhere.exr");
+    std::fs::rename(cap.join("img-00001.exr"), &outside).unwrap();
+    std::os::unix::fs::symlink(&outside, cap.join("img-00001.exr")).unwrap();
+    let before = std::fs::read(&outside).unwrap();
+    // The link works as an input...
+    let ok = root.join("ok.png");
+    btfgpu_ok(&["render", s(&cap), "--image", "1", "--out", s(&ok)]);
+    assert!(ok.is_file());
+    // ... and its target is refused as an output, by every command that reads a capture.
+    for args in [
+        vec!["render", s(&cap), "--image", "0", "--out", s(&outside)],
+        vec!["compress", s(&cap), "-c", "2", "--out", s(&outside)],
+    ] {
+        btfgpu_fails(&args, &["would overwrite the input", "img-00001.exr"]);
+    }
+    assert_eq!(std::fs::read(&outside).unwrap(), before);
+}
+
+/// Issue 19, classes 2 and 6: a manifest's size is checked before anything is sized from
+/// it, and a size that disagrees with the images names the image, not the output.
+#[test]
+fn sizes_checked_manifest_sizes_are_checked_at_open() {
+    let root = scratch("cli-manifest-size");
+    let cap = good_capture(&root);
+    let out = root.join("out.btf");
+    for (w, h, needle) in [
+        (usize::MAX, usize::MAX, "texels a capture may have"),
+        (4_294_967_295, 4_294_967_295, "texels a capture may have"),
+        (100_000, 100_000, "texels a capture may have"),
+        (40_000, 20_000, "img-00000.exr"),
+    ] {
+        edit_manifest(&cap, move |m| {
+            m.width = w;
+            m.height = h;
+        });
+        btfgpu_fails(
+            &["compress", s(&cap), "-c", "2", "--out", s(&out)],
+            &[needle],
+        );
+        let rec = btfgpu(&[
+            "fit-ward",
+            "--capture",
+            s(&cap),
+            "--out",
+            s(&root.join("w")),
+        ]);
+        assert_eq!(rec.status.code(), Some(1));
+        let err = String::from_utf8_lossy(&rec.stderr);
+        assert!(err.contains(needle) && !err.contains("panicked"), "{err}");
+        assert!(!out.exists() && !root.join("w").exists());
+    }
+}

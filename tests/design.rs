@@ -240,6 +240,28 @@ fn design_and_capture_plan_on_the_command_line() {
         &["fabric-01.btf", "at least 2"],
     );
     assert!(!dir.join("one.json").exists());
+    // Issue 19, class 5 (silent loss): the same material twice (here through another
+    // spelling of its path) would be left out against a copy of itself.
+    let again = t1.parent().unwrap().join(".").join(t1.file_name().unwrap());
+    btfgpu_fails(
+        &[
+            "design",
+            "--basis",
+            s(&basis_path),
+            "--device",
+            "tac7-45",
+            "--budget",
+            "30",
+            "--training",
+            s(&t1),
+            s(&t2),
+            s(&again),
+            "--out",
+            s(&dir.join("dup.json")),
+        ],
+        &["is the same file as", "fabric-01.btf", "copy of itself"],
+    );
+    assert!(!dir.join("dup.json").exists());
     let cap = dir.join("cap");
     btfgpu_ok(&[
         "capture",

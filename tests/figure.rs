@@ -378,6 +378,32 @@ fn compare_bad_input_names_the_file_and_leaves_nothing() {
     );
     assert!(!fig.exists());
     no_partials(&dir);
+    // Issue 19, class 3 (hangs): a sidecar whose lambda curve holds absurd values (a
+    // lambda of 1e307 made the log axis loop) is a clear error naming the sidecar.
+    let copy = dir.join("tampered.btf");
+    std::fs::copy(&f.rec, &copy).unwrap();
+    let side = btfgpu::reconstruct::sidecar_path(&f.rec);
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&side).unwrap()).unwrap();
+    v["lambda"]["choice"]["curves"][0]["points"][0]["lambda"] = 1e307.into();
+    std::fs::write(
+        btfgpu::reconstruct::sidecar_path(&copy),
+        serde_json::to_string(&v).unwrap(),
+    )
+    .unwrap();
+    btfgpu_fails(
+        &[
+            "compare",
+            "--reference",
+            s(&f.json),
+            s(&copy),
+            "--out",
+            s(&fig),
+        ],
+        &["tampered.btf.json", "lambda is 1e307", "outside"],
+    );
+    assert!(!fig.exists());
+    no_partials(&dir);
 }
 
 #[test]

@@ -270,6 +270,46 @@ fn bad_inputs() {
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("not a kernel name"));
     assert!(!out.exists());
+    // Issue 19, class 3 (hangs): names the parser used to accept and a driver then
+    // compiled forever are refused as usage errors, before any device is opened.
+    for (name, needle) in [
+        ("tex-8x16x64", "1024 asked"),
+        ("reg-8x32x8", "256 asked"),
+        ("reg-8x4x2-u4096", "4096 asked"),
+        ("wg-16x16-64x8-k8", "512 asked"),
+        ("wg-64x64-4x4-k8", "4096 asked"),
+    ] {
+        let bad = common::btfgpu(&gpu_args(name));
+        let err = String::from_utf8_lossy(&bad.stderr);
+        assert_eq!(bad.status.code(), Some(2), "{name}: {err}");
+        assert!(
+            err.contains("outside what btfgpu generates") && err.contains(needle),
+            "{name}: {err}"
+        );
+        assert!(!out.exists());
+    }
+    // Issue 19, class 5 (false claims): a capture whose views all lie on one zenith ring
+    // cannot cross-validate lambda over rings; it used to report two rings and use 1,1.
+    let one_ring = dir.join("one-ring");
+    std::fs::create_dir_all(&one_ring).unwrap();
+    for entry in std::fs::read_dir(&su.capture).unwrap() {
+        let p = entry.unwrap().path();
+        std::fs::copy(&p, one_ring.join(p.file_name().unwrap())).unwrap();
+    }
+    let mp = one_ring.join(btfgpu::capture::MANIFEST);
+    let mut m: btfgpu::capture::Manifest =
+        serde_json::from_str(&std::fs::read_to_string(&mp).unwrap()).unwrap();
+    // Every view at the pole (the basis has it; other rings of this small basis are sparse).
+    for e in &mut m.images {
+        e.view = btfgpu::directions::Direction::from_degrees(0.0, 0.0);
+    }
+    std::fs::write(&mp, serde_json::to_string(&m).unwrap()).unwrap();
+    run(
+        &su.basis_path,
+        &one_ring,
+        &[],
+        &["one view-zenith ring", "give --lambda LY,LC"],
+    );
     // A basis whose directions cannot cover the capture: only the pole and the 11-degree
     // ring, while the capture reaches 23.5 degrees.
     let mut small = Basis::load(&su.basis_path).unwrap();

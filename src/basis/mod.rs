@@ -502,16 +502,11 @@ fn fold_files(
         }
     }
     // The same file twice (also through another path or a link) would weigh it double.
-    let mut seen: Vec<(std::path::PathBuf, &std::path::Path)> = Vec::new();
-    for f in files {
-        let canon = f.canonicalize().unwrap_or_else(|_| f.clone());
-        if let Some((_, first)) = seen.iter().find(|(c, _)| *c == canon) {
-            return Err(BasisError::Duplicate {
-                path: f.display().to_string(),
-                first: first.display().to_string(),
-            });
-        }
-        seen.push((canon, f));
+    if let Some((i, j)) = crate::output::first_duplicate(files) {
+        return Err(BasisError::Duplicate {
+            path: files[j].display().to_string(),
+            first: files[i].display().to_string(),
+        });
     }
     let chosen: Vec<(&std::path::PathBuf, &String)> = files
         .iter()

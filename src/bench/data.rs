@@ -30,7 +30,7 @@ pub struct ReconstructBench {
 /// Writes a random basis on the UBO2014 directions and a random capture of `device`,
 /// unless they exist.
 pub fn prepare(b: &ReconstructBench) -> Result<(PathBuf, PathBuf), Box<dyn std::error::Error>> {
-    std::fs::create_dir_all(&b.work)?;
+    crate::output::work_folder(&b.work)?;
     let basis_path = b.work.join(format!("random-k{}.basis", b.rank));
     if !basis_path.is_file() {
         super::stages::random_basis(b.rank).save(&basis_path)?;

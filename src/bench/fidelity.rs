@@ -419,16 +419,7 @@ pub fn run(
         count: config.pairs,
         seed: config.seed,
     };
-    if work.exists() && !work.is_dir() {
-        return Err(FidelityError::Config(format!(
-            "the work folder {} exists and is not a folder",
-            work.display()
-        )));
-    }
-    std::fs::create_dir_all(work).map_err(|e| FidelityError::Stage {
-        stage: "work folder",
-        message: format!("{}: {}", work.display(), crate::output::io_message(&e)),
-    })?;
+    crate::output::work_folder(work).map_err(|e| FidelityError::Config(e.to_string()))?;
     // Captures and fits live in a temporary folder that is never committed: removed at
     // the end, on error and on Ctrl-C (it is registered like every partial output).
     let scratch = crate::output::PartialDir::create(&work.join("fidelity-scratch"))

@@ -166,8 +166,7 @@ pub fn run(s: &Sweep, progress: &mut dyn FnMut(&str)) -> Result<Scaling, BenchEr
 
 /// Writes `scaling.json` and `scaling.png` into `dir` (atomically each).
 pub fn write(s: &Scaling, dir: &Path) -> Result<(), BenchError> {
-    std::fs::create_dir_all(dir)
-        .map_err(|e| BenchError::Other(format!("{}: {e}", dir.display())))?;
+    crate::output::work_folder(dir).map_err(|e| BenchError::Other(e.to_string()))?;
     let json = dir.join("scaling.json");
     let text = serde_json::to_string_pretty(s).map_err(|e| BenchError::Other(e.to_string()))?;
     crate::output::write_atomically(&json, |w| {

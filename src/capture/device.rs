@@ -87,9 +87,12 @@ impl Device {
         }
         let path = Path::new(name);
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| CaptureError::Io {
-            path: p.clone(),
-            source,
+        let text = std::fs::read_to_string(path).map_err(|e| CaptureError::Device {
+            name: p.clone(),
+            message: format!(
+                "not a device preset (tac7-30, tac7-45) and not a readable device file: {}",
+                crate::output::io_message(&e)
+            ),
         })?;
         let d: Device = serde_json::from_str(&text).map_err(|e| CaptureError::Manifest {
             path: p.clone(),

@@ -42,6 +42,9 @@ pub enum CaptureError {
         #[source]
         source: std::io::Error,
     },
+    /// A device name that is neither a preset nor a readable device file.
+    #[error("device '{name}': {message}")]
+    Device { name: String, message: String },
     /// The manifest is not valid JSON of the expected shape.
     #[error("{path}: invalid manifest: {message}")]
     Manifest { path: String, message: String },
@@ -203,10 +206,26 @@ impl Manifest {
                 manifest.width, manifest.height
             )));
         }
+        match manifest.width.checked_mul(manifest.height) {
+            Some(t) if t <= MAX_TEXELS => {}
+            _ => {
+                return Err(bad(format!(
+                    "image size {}x{} is more than the {MAX_TEXELS} texels a capture may have",
+                    manifest.width, manifest.height
+                )))
+            }
+        }
         if manifest.images.is_empty() {
             return Err(bad("no images".into()));
         }
         for (i, e) in manifest.images.iter().enumerate() {
+            for f in std::iter::once(&e.file).chain(e.mask.as_ref()) {
+                if !confined(f) {
+                    return Err(bad(format!(
+                        "image {i}: '{f}' is not a path inside the capture folder (absolute, empty or with '..'): image and mask paths are relative to the folder the manifest is in (copy or link the files into it)"
+                    )));
+                }
+            }
             for (what, a) in [("view", e.view), ("light", e.light)] {
                 if !in_hemisphere(a) {
                     let (theta, phi) = a.to_degrees();
@@ -219,6 +238,40 @@ impl Manifest {
         }
         Ok(manifest)
     }
+}
+
+/// Most texels per image a manifest may declare (32768 x 32768): far above any scanner,
+/// small enough that sizes derived from it cannot overflow.
+pub const MAX_TEXELS: usize = 1 << 30;
+
+/// A manifest path that stays inside the capture folder: relative, at least one name,
+/// no `..`, no root or drive prefix. Links inside the folder are followed (the output
+/// checks compare resolved paths, [`input_files`]).
+fn confined(f: &str) -> bool {
+    use std::path::Component;
+    let p = Path::new(f);
+    p.components()
+        .all(|c| matches!(c, Component::Normal(_) | Component::CurDir))
+        && p.components().any(|c| matches!(c, Component::Normal(_)))
+}
+
+/// Every file a capture folder's manifest names (the manifest, images and masks), for
+/// the output checks ([`crate::output::check_not_input`]); only the folder's manifest
+/// when it cannot be parsed (the command then fails on it before writing anything),
+/// nothing when `dir` is not a capture folder.
+pub fn input_files(dir: &Path) -> Vec<PathBuf> {
+    let path = dir.join(MANIFEST);
+    let Ok(bytes) = std::fs::read(&path) else {
+        return Vec::new();
+    };
+    let mut out = vec![path.clone()];
+    if let Ok(m) = Manifest::parse(&bytes, &path.display().to_string()) {
+        for e in &m.images {
+            out.push(dir.join(&e.file));
+            out.extend(e.mask.as_ref().map(|f| dir.join(f)));
+        }
+    }
+    out
 }
 
 /// One loaded capture image.
@@ -271,10 +324,16 @@ impl Capture {
                 }
             }
         }
-        Ok(Self {
+        let capture = Self {
             dir: dir.to_path_buf(),
             manifest,
-        })
+        };
+        // The first image's header against the manifest's size, before anyone sizes
+        // buffers from the manifest (every image is checked again when read).
+        let first = dir.join(&capture.manifest.images[0].file);
+        let file = image::ExrRows::open(&first)?;
+        capture.check_dims(&first, file.width, file.height)?;
+        Ok(capture)
     }
 
     /// Number of images.

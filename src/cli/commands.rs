@@ -261,6 +261,13 @@ fn design_cmd(a: &DesignArgs) -> Result<()> {
     check_output(&a.out, &inputs)?;
     let device = Device::by_name_or_file(&a.device)?;
     let basis = btfgpu::basis::Basis::load(&a.basis)?;
+    if let Some((i, j)) = btfgpu::output::first_duplicate(&a.training) {
+        bail!(
+            "--training {} is the same file as {}: each material must be left out against the others, not against a copy of itself",
+            a.training[j].display(),
+            a.training[i].display()
+        );
+    }
     if a.training.len() == 1 {
         bail!(
             "--training {}: a cross-validated design leaves each material out against the others, so it needs at least 2",

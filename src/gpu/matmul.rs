@@ -163,6 +163,14 @@ impl Target {
     }
 }
 
+/// Most vec4 accumulators per invocation of a parsed kernel (rows x vec4 columns): the
+/// default register tile has 128 (32 x 4).
+pub const MAX_ACCUMULATORS: u64 = 128;
+
+/// Most unrolled samples (register kernels) or staged samples (`bk`, the tiled kernel)
+/// of a parsed kernel.
+pub const MAX_UNROLL: u64 = 64;
+
 impl Kernel {
     /// The default register kernel.
     pub const DEFAULT: Kernel = Kernel::Register(DEFAULT_TILE);
@@ -303,8 +311,34 @@ impl Kernel {
         }
     }
 
-    /// Parses [`Kernel::name`]'s form.
+    /// Parses [`Kernel::name`]'s form, within the sizes btfgpu generates
+    /// ([`MAX_ACCUMULATORS`], [`MAX_UNROLL`], 1024 invocations).
     pub fn parse(s: &str) -> Result<Kernel, String> {
+        let k = Self::parse_shape(s)?;
+        // Sizes the generated shader unrolls: beyond these a driver spends minutes (or
+        // forever) compiling a kernel no device could keep in registers.
+        let (accumulators, steps, invocations) = match k {
+            Kernel::Register(t) | Kernel::Texture { tile: t, .. } => (
+                t.rows as u64 * t.cols as u64,
+                t.unroll as u64,
+                t.workgroup as u64,
+            ),
+            Kernel::Workgroup(w) => (
+                4 * w.tm4 as u64 * w.tn as u64,
+                w.bk as u64,
+                w.wx as u64 * w.wy as u64,
+            ),
+        };
+        if accumulators > MAX_ACCUMULATORS || steps > MAX_UNROLL || invocations > 1024 {
+            return Err(format!(
+                "kernel {s:?} is outside what btfgpu generates: at most {MAX_ACCUMULATORS} vec4 accumulators (rows x vec4 columns; {accumulators} asked), {MAX_UNROLL} unrolled or staged samples ({steps} asked) and 1024 invocations per workgroup ({invocations} asked)"
+            ));
+        }
+        Ok(k)
+    }
+
+    /// [`Kernel::parse`] without the size bounds.
+    fn parse_shape(s: &str) -> Result<Kernel, String> {
         let bad = || {
             format!(
                 "not a kernel name: {s:?} (expected e.g. {}, {} or {})",
@@ -323,7 +357,7 @@ impl Kernel {
                 Some(r) => (r, true),
                 None => (rest, false),
             };
-            match Kernel::parse(&format!("reg-{rest}")).map_err(|_| bad())? {
+            match Kernel::parse_shape(&format!("reg-{rest}")).map_err(|_| bad())? {
                 Kernel::Register(tile) => Kernel::Texture { tile, subgroup },
                 _ => return Err(bad()),
             }

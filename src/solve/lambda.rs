@@ -404,7 +404,11 @@ pub fn choose_lambda(
     let mut distinct: Vec<usize> = sampling.rows[0].iter().map(|&r| zen(r)).collect();
     distinct.sort_unstable();
     distinct.dedup();
-    let folds = distinct.len().max(2);
+    if distinct.len() < 2 {
+        // One ring: nothing to hold out that the others could predict.
+        return Err(SolveError::OneRing);
+    }
+    let folds = distinct.len();
     let fold_of = |row: usize| distinct.iter().position(|&v| v == zen(row)).unwrap_or(0) % folds;
     // Light rings, when asked: folds `folds..folds + light_rings`.
     let lzen = |row: usize| (basis.lights.get(row % nl).theta.to_degrees() / 7.5).round() as usize;

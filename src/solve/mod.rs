@@ -67,6 +67,9 @@ pub enum SolveError {
     /// No texel has all its samples valid (choosing lambda needs some).
     #[error("no texel has all its samples valid: lambda cannot be chosen automatically; give --lambda LY,LC")]
     NoValidTexels,
+    /// `--lambda auto` on a capture whose views all lie on one zenith ring.
+    #[error("every view of the capture lies on one view-zenith ring (7.5-degree rings): lambda cannot be cross-validated over rings; give --lambda LY,LC")]
+    OneRing,
     /// `--prior mean` with a basis that stores no class mean.
     #[error("the basis stores no class mean (it was written before btfgpu stored one): relearn it with `btfgpu basis`, or use --prior zero")]
     NoClassMean,
