@@ -234,11 +234,14 @@ impl Design {
         }
         for (i, im) in d.images.iter().enumerate() {
             for (what, dir) in [("view", im.view), ("light", im.light)] {
-                if !dir.is_in_hemisphere() {
+                // The manifest's rule (`capture::Manifest::parse`), so that a plan
+                // `capture --plan` takes makes a capture `reconstruct` takes.
+                let theta_ok = (0.0..=std::f64::consts::FRAC_PI_2 + 1e-12).contains(&dir.theta);
+                if !(dir.is_in_hemisphere() && theta_ok) {
                     return Err(DesignError::Plan {
                         path: p,
                         message: format!(
-                            "image {i}: {what} ({:.2}, {:.2}) is not in the upper hemisphere",
+                            "image {i}: {what} ({:.2}, {:.2}) is not in the sample hemisphere (theta in 0..=90 degrees)",
                             dir.to_degrees().0,
                             dir.to_degrees().1
                         ),
@@ -268,6 +271,10 @@ impl Design {
         Ok(())
     }
 }
+
+/// Most candidates (turntable angles x cameras x LEDs) a design weighs: the greedy
+/// selection keeps a row of `S U` per candidate and channel.
+pub const MAX_CANDIDATES: usize = 1_000_000;
 
 /// Turntable angles: the device's own and, with `step` > 0, every `step` degrees over
 /// their range; sorted, duplicates (within 1e-9) removed.
@@ -590,6 +597,24 @@ pub fn design_with(
         return Err(DesignError::Settings(format!(
             "the turntable step must be >= 0 degrees, got {}",
             opts.turntable_step_deg
+        )));
+    }
+    // The candidate count before any candidate is made.
+    let step = opts.turntable_step_deg;
+    let turntable = &device.turntable;
+    let angles = if step > 0.0 && !turntable.is_empty() {
+        let lo = turntable.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = turntable.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        ((hi - lo) / step).floor() + 1.0 + turntable.len() as f64
+    } else {
+        turntable.len() as f64
+    };
+    let count = angles * device.cameras.len() as f64 * device.lights.len() as f64;
+    if count > MAX_CANDIDATES as f64 {
+        return Err(DesignError::Settings(format!(
+            "a turntable step of {step} degrees gives about {count:.3e} candidates ({angles:.3e} turntable angles x {} cameras x {} LEDs), more than the {MAX_CANDIDATES} a design weighs; use a larger --turntable-step",
+            device.cameras.len(),
+            device.lights.len()
         )));
     }
     let cands = usable_candidates(basis, device, opts.turntable_step_deg);

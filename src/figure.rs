@@ -380,6 +380,67 @@ fn fit(area: &Area<'_>, s: &str, px: u32, size: u32) -> String {
 }
 
 /// Draws one weight's cross-validation curve into `area`.
+/// Most pixels a comparison figure may have (about 200 megapixels, 600 MB of RGB).
+pub const MAX_FIGURE_PIXELS: u64 = 200_000_000;
+
+/// A comparison figure's layout: gaps, the label column, the grid's top and row height,
+/// and the canvas size.
+struct Layout {
+    gap: u32,
+    label_w: u32,
+    title_h: u32,
+    grid_top: u32,
+    row_h: u32,
+    grid_h: u32,
+    metrics_h: u32,
+    bar_h: u32,
+    width: u32,
+    height: u32,
+}
+
+/// The layout of `pairs` rows of a reference and `candidates` candidate and error panels
+/// of `tw x th` pixels, then the metrics, the color bar and `curves` lambda-curve panels;
+/// an error naming the size when it exceeds [`MAX_FIGURE_PIXELS`].
+fn layout(
+    tw: u32,
+    th: u32,
+    candidates: usize,
+    pairs: usize,
+    curves: usize,
+) -> Result<Layout, FigureError> {
+    let (gap, label_w, title_h, head_h, under_h, bar_h) =
+        (10u64, 150u64, 34u64, 22u64, 36u64, 70u64);
+    let cols = 1 + 2 * candidates as u64;
+    let grid_w = label_w + cols * (tw as u64 + gap) + gap;
+    let row_h = th as u64 + under_h + gap;
+    let grid_top = title_h + head_h;
+    let grid_h = pairs as u64 * row_h;
+    let metrics_h = 20 * candidates as u64 + 10;
+    let curves_h = curves as u64 * (CURVE_PANEL.1 as u64 + gap);
+    let width = grid_w.max(CURVE_PANEL.0 as u64 + 2 * gap).max(640);
+    let height = grid_top + grid_h + metrics_h + bar_h + curves_h + gap;
+    let pixels = width.saturating_mul(height);
+    if pixels > MAX_FIGURE_PIXELS {
+        return Err(FigureError::Settings(format!(
+            "the figure would be {width} x {height} pixels ({:.1} GB of RGB; at most {MAX_FIGURE_PIXELS} pixels): lower --cell or compare fewer pairs and candidates",
+            pixels as f64 * 3.0 / 1e9
+        )));
+    }
+    let u = |x: u64| x as u32;
+    Ok(Layout {
+        gap: u(gap),
+        label_w: u(label_w),
+        title_h: u(title_h),
+        grid_top: u(grid_top),
+        row_h: u(row_h),
+        grid_h: u(grid_h),
+        metrics_h: u(metrics_h),
+        bar_h: u(bar_h),
+        width: u(width),
+        height: u(height),
+    })
+}
+
 fn draw_curve(area: &Area<'_>, c: &Curve, title: &str) -> Result<(), String> {
     let pts: Vec<(f64, f64)> = c
         .points
@@ -598,7 +659,13 @@ pub fn compare(
     };
     // Render every row.
     let k = ((options.cell as usize) / w.max(h)).max(1);
-    let (tw, th) = ((w * k) as u32, (h * k) as u32);
+    let (tw, th) = (
+        u32::try_from(w * k).unwrap_or(u32::MAX),
+        u32::try_from(h * k).unwrap_or(u32::MAX),
+    );
+    // The figure's size before any rendering: a cell that large times many pairs is an
+    // error with the numbers, not an overflow.
+    layout(tw, th, candidates.len(), pairs.len(), lambda_curves.len())?;
     struct Row {
         exposure: f32,
         reference: Vec<[f32; 3]>,
@@ -706,25 +773,18 @@ pub fn compare(
     }
     // Layout.
     register_font();
-    let gap = 10u32;
-    let label_w = 150u32;
-    let title_h = 34u32;
-    let head_h = 22u32;
-    let under_h = 36u32;
-    let cols = 1 + 2 * candidates.len() as u32;
-    let grid_w = label_w + cols * (tw + gap) + gap;
-    let row_h = th + under_h + gap;
-    let grid_top = title_h + head_h;
-    let grid_h = pairs.len() as u32 * row_h;
-    let metrics_h = 20 * candidates.len() as u32 + 10;
-    let bar_h = 70u32;
-    let curves_h = if lambda_curves.is_empty() {
-        0
-    } else {
-        lambda_curves.len() as u32 * (CURVE_PANEL.1 + gap)
-    };
-    let width = grid_w.max(CURVE_PANEL.0 + 2 * gap).max(640);
-    let height = grid_top + grid_h + metrics_h + bar_h + curves_h + gap;
+    let Layout {
+        gap,
+        label_w,
+        title_h,
+        grid_top,
+        row_h,
+        grid_h,
+        metrics_h,
+        bar_h,
+        width,
+        height,
+    } = layout(tw, th, candidates.len(), pairs.len(), lambda_curves.len())?;
     let mut panels = Vec::new();
     let col_x = |c: u32| label_w + gap + c * (tw + gap);
     for (p, _) in pairs.iter().enumerate() {
@@ -765,7 +825,7 @@ pub fn compare(
             }
         })
         .collect();
-    let mut buf = vec![255u8; (width * height * 3) as usize];
+    let mut buf = vec![255u8; width as usize * height as usize * 3];
     {
         let mut draw = || -> Result<(), String> {
             let root = BitMapBackend::with_buffer(&mut buf, (width, height)).into_drawing_area();

@@ -36,6 +36,13 @@ pub enum OutputError {
     /// A folder output exists and is not empty.
     #[error("{path}: exists and is not an empty folder; refusing to write into it")]
     NotEmpty { path: String },
+    /// Work too large for the machine's memory.
+    #[error("{what} needs about {need_gib:.1} GiB, more than the {avail_gib:.1} GiB of memory available")]
+    Memory {
+        what: String,
+        need_gib: f64,
+        avail_gib: f64,
+    },
     /// Creating, writing or renaming failed.
     #[error("{path}: {message}")]
     Io { path: String, message: String },
@@ -117,6 +124,28 @@ fn resolve(path: &Path) -> PathBuf {
     }
 }
 
+/// Bytes of memory available to a new allocation (`MemAvailable` of `/proc/meminfo`);
+/// `None` where the system does not say.
+pub fn available_memory() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib * 1024)
+}
+
+/// Refuses work whose buffers (`bytes`, estimated) exceed the available memory, with
+/// both numbers in the message; passes where the system does not report its memory.
+pub fn check_memory(what: &str, bytes: u64) -> Result<(), OutputError> {
+    match available_memory() {
+        Some(avail) if bytes > avail => Err(OutputError::Memory {
+            what: what.to_string(),
+            need_gib: bytes as f64 / (1u64 << 30) as f64,
+            avail_gib: avail as f64 / (1u64 << 30) as f64,
+        }),
+        _ => Ok(()),
+    }
+}
+
 /// Makes sure `dir` is a folder a command may keep its work in (a benchmark's `--work`):
 /// created when missing, an error naming it when it exists and is not a folder.
 pub fn work_folder(dir: &Path) -> Result<(), OutputError> {
@@ -182,6 +211,19 @@ fn unregister(path: &Path) {
 fn remove_all(list: &[PathBuf]) -> usize {
     let mut n = 0;
     for p in list {
+        // A folder is first renamed away, so a thread still writing into it fails on its
+        // next file instead of refilling it while it is removed (an interrupt during a
+        // capture of 20,000 images took up to 32 s of retries); then removed once.
+        let doomed = p.with_file_name(format!(
+            "{}-removing",
+            p.file_name()
+                .map_or_else(String::new, |n| n.to_string_lossy().into_owned())
+        ));
+        let p = if p.is_dir() && std::fs::rename(p, &doomed).is_ok() {
+            &doomed
+        } else {
+            p
+        };
         // Another thread may still be writing into a folder: retry until it is gone.
         let mut ok = false;
         for _ in 0..20 {

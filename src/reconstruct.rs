@@ -558,11 +558,11 @@ fn prepare(
     let (mut rows, mut tile) = (0..h, None);
     if let Some(t) = options.tile {
         let (y0, y1) = t.rows(h);
-        if y1 <= y0 {
+        if y1 <= y0 || t.count > h {
             return Err(ReconstructError::Tile {
                 path: capture.dir.display().to_string(),
                 message: format!(
-                    "tile {}/{} of a capture {h} texel rows high has no rows: use at most {h} tiles",
+                    "tile {}/{}: a capture {h} texel rows high splits into at most {h} tiles",
                     t.index, t.count
                 ),
             });
@@ -805,6 +805,8 @@ pub struct CaptureProvenance {
     pub width: usize,
     /// Texels.
     pub height: usize,
+    /// [`Capture::digest`]: tiles of one capture share it, and `merge` checks it.
+    pub digest: String,
 }
 
 /// The weights of a [`Provenance`].
@@ -905,6 +907,7 @@ pub fn reconstruct_files(
             images: m.images.len(),
             width: m.width,
             height: m.height,
+            digest: capture.digest()?,
         },
         lambda: LambdaProvenance {
             mode: match setting {

@@ -829,6 +829,22 @@ fn case_12_inputs_that_were_accepted_silently() {
         &["eval", "--reference", s(&a), s(&d)],
         &["channel names differ"],
     );
+    // Issue 19, class 6: a basis on another direction set names both files.
+    let other_basis = root.join("other.basis");
+    basis_on(&other_set, |i, j| ((i * 3 + j) % 7) as f64)
+        .save(&other_basis)
+        .unwrap();
+    btfgpu_fails(
+        &[
+            "eval",
+            "--reference",
+            s(&a),
+            s(&a),
+            "--basis",
+            s(&other_basis),
+        ],
+        &["other.basis", "a.btf", "do not match"],
+    );
     let _ = f.set;
     no_partials(&root);
 }

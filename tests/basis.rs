@@ -431,4 +431,32 @@ fn partials_merged_equal_the_one_shot_basis() {
         &["--exclude"],
     );
     assert!(!out.exists());
+    // Issue 19, class 6: a partial whose values are damaged (1e300, whose squares
+    // overflow in the merge) names the file and the tensor instead of failing in an SVD.
+    let bytes = std::fs::read(&parts[0]).unwrap();
+    let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n]).unwrap();
+    let (key, t) = header
+        .as_object()
+        .unwrap()
+        .iter()
+        .find(|(k, t)| k.starts_with("U") && t["dtype"] == "F64")
+        .expect("an f64 factor tensor");
+    let at = 8 + n + t["data_offsets"][0].as_u64().unwrap() as usize;
+    let mut damaged = bytes.clone();
+    damaged[at..at + 8].copy_from_slice(&1e300f64.to_le_bytes());
+    let bad_part = dir.join("damaged.part");
+    std::fs::write(&bad_part, damaged).unwrap();
+    btfgpu_fails(
+        &[
+            "basis",
+            "--out",
+            s(&out),
+            "--merge",
+            s(&bad_part),
+            s(&parts[2]),
+        ],
+        &["damaged.part", key.as_str(), "beyond 1e100"],
+    );
+    assert!(!out.exists());
 }

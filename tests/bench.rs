@@ -168,6 +168,32 @@ fn bad_settings_are_clear_errors() {
             &["bench", "decode", "--rank", "0"][..],
             "--rank must be positive",
         ),
+        // Issue 19, class 2: sizes checked before anything is allocated (these panicked,
+        // aborted, or silently benchmarked one texel).
+        (
+            &["bench", "matmul", "--texels", "1000000"][..],
+            "--texels 1000000 is more than 8192",
+        ),
+        (
+            &["bench", "matmul", "--texels", "18446744073709551615"][..],
+            "is more than 8192",
+        ),
+        (
+            &["bench", "matmul", "--rank", "1000000000"][..],
+            "--rank 1000000000 is more than 4096",
+        ),
+        (
+            &["bench", "matmul", "--runs", "4294967296"][..],
+            "--runs 4294967296 is more than 1000",
+        ),
+        (
+            &["bench", "matmul", "--texels", "8192", "--rank", "4096"][..],
+            "GiB of memory available",
+        ),
+        (
+            &["bench", "scaling", "--ranks", "64,100000"][..],
+            "rank 100000 is more than 4096",
+        ),
         // Issue 19, class 6: the message says what the name is not.
         (
             &["bench", "matmul", "--device", "no-such-device"][..],

@@ -389,3 +389,39 @@ fn sizes_checked_manifest_sizes_are_checked_at_open() {
         assert!(!out.exists() && !root.join("w").exists());
     }
 }
+
+/// Issue 19, class 2: compression sizes are checked before anything is allocated
+/// (`--oversample 1000000000` panicked in the allocator; `--block-rows` had no cap).
+#[test]
+fn sizes_checked_compression_parameters() {
+    let root = scratch("cli-compress-sizes");
+    let cap = good_capture(&root);
+    let out = root.join("out.btf");
+    for (flag, value, needle) in [
+        (
+            "--oversample",
+            "1000000000",
+            "oversampling (--oversample) 1000000000 is more than 4096",
+        ),
+        (
+            "--block-rows",
+            "100000",
+            "rows per block (--block-rows) 100000 is more than 4096",
+        ),
+    ] {
+        btfgpu_fails(
+            &[
+                "compress",
+                s(&cap),
+                "-c",
+                "2",
+                flag,
+                value,
+                "--out",
+                s(&out),
+            ],
+            &[needle],
+        );
+        assert!(!out.exists());
+    }
+}

@@ -262,6 +262,29 @@ fn design_and_capture_plan_on_the_command_line() {
         &["is the same file as", "fabric-01.btf", "copy of itself"],
     );
     assert!(!dir.join("dup.json").exists());
+    // Issue 19, class 2: a turntable step that would make billions of candidates is
+    // refused with the count before any is made (it aborted on a 1.4 TB allocation).
+    btfgpu_fails(
+        &[
+            "design",
+            "--basis",
+            s(&basis_path),
+            "--device",
+            "tac7-45",
+            "--budget",
+            "30",
+            "--turntable-step",
+            "1e-9",
+            "--out",
+            s(&dir.join("tiny-step.json")),
+        ],
+        &[
+            "turntable step of 0.000000001 degrees",
+            "candidates",
+            "larger --turntable-step",
+        ],
+    );
+    assert!(!dir.join("tiny-step.json").exists());
     let cap = dir.join("cap");
     btfgpu_ok(&[
         "capture",
@@ -309,4 +332,24 @@ fn design_and_capture_plan_on_the_command_line() {
         ],
         &["m.json", "not a capture plan"],
     );
+    // Issue 19, class 6: a plan direction `reconstruct` would refuse (theta -30 points
+    // up, but no capture manifest takes it) is refused by `capture --plan` already.
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&plan).unwrap()).unwrap();
+    v["images"][0]["view"]["theta"] = (-30.0).into();
+    let bad_plan = dir.join("bad-plan.json");
+    std::fs::write(&bad_plan, serde_json::to_string(&v).unwrap()).unwrap();
+    btfgpu_fails(
+        &[
+            "capture",
+            "--material",
+            s(&spec_path),
+            "--plan",
+            s(&bad_plan),
+            "--out",
+            s(&dir.join("cap3")),
+        ],
+        &["bad-plan.json", "image 0", "sample hemisphere"],
+    );
+    assert!(!dir.join("cap3").exists());
 }

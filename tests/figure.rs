@@ -378,6 +378,24 @@ fn compare_bad_input_names_the_file_and_leaves_nothing() {
     );
     assert!(!fig.exists());
     no_partials(&dir);
+    // Issue 19, class 2: the figure's size is checked before any rendering (a u32
+    // product overflowed in the buffer and plotters panicked).
+    btfgpu_fails(
+        &[
+            "compare",
+            "--reference",
+            s(&f.json),
+            s(&f.rec),
+            s(&f.ward),
+            s(&f.other),
+            "--cell",
+            "4096",
+            "--out",
+            s(&fig),
+        ],
+        &["the figure would be", "pixels", "lower --cell"],
+    );
+    assert!(!fig.exists());
     // Issue 19, class 3 (hangs): a sidecar whose lambda curve holds absurd values (a
     // lambda of 1e307 made the log axis loop) is a clear error naming the sidecar.
     let copy = dir.join("tampered.btf");

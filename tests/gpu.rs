@@ -268,6 +268,24 @@ fn tuner_times_candidates_and_caches_the_winner() {
         .expect("cached under the adapter's key");
     assert_eq!(entry.kernel, choice.kernel.name());
     assert!(dir.path().join("kernels.json").is_file());
+    assert_eq!(
+        choice.cache.as_ref().map(|c| c.as_ref().ok().cloned()),
+        Some(Some(dir.path().join("kernels.json")))
+    );
+    // Issue 19, class 5: a cache folder that is a file is reported, not claimed written.
+    let file = dir.path().join("not-a-folder");
+    std::fs::write(&file, b"x").unwrap();
+    std::env::set_var("BTFGPU_CACHE_DIR", &file);
+    let again = btfgpu::gpu::tune::tune(&ctx.device, &ctx.queue, &info, &kernels, shape).unwrap();
+    let why = again
+        .cache
+        .expect("tuned")
+        .expect_err("a file is not a cache folder");
+    assert!(
+        why.contains("not-a-folder") && why.contains("not a folder"),
+        "{why}"
+    );
+    assert_eq!(std::fs::read(&file).unwrap(), b"x");
     std::env::remove_var("BTFGPU_CACHE_DIR");
 }
 

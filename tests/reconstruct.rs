@@ -600,8 +600,83 @@ fn tiles_merge_into_the_one_shot_file_bitwise() {
             "--tile",
             "0/8",
         ],
-        &["has no rows", "at most 7 tiles"],
+        &["0/8", "at most 7 tiles"],
     );
+    // Issue 19, class 4: a tile of more tiles than rows is refused even where it has
+    // rows (99999998/99999999 of 7 rows is row 6).
+    btfgpu_fails(
+        &[
+            "reconstruct",
+            "--basis",
+            s(&su.basis_path),
+            "--capture",
+            s(&su.capture),
+            "--out",
+            s(&dir.join("x.btf")),
+            "--tile",
+            "99999998/99999999",
+        ],
+        &["99999998/99999999", "at most 7 tiles"],
+    );
+    assert!(!dir.join("x.btf").exists());
+    // Issue 19, class 4: tiles of two different captures of the same size are refused
+    // (the capture's digest is in every sidecar).
+    let other = dir.join("other-capture");
+    std::fs::create_dir_all(&other).unwrap();
+    for entry in std::fs::read_dir(&su.capture).unwrap() {
+        let p = entry.unwrap().path();
+        std::fs::copy(&p, other.join(p.file_name().unwrap())).unwrap();
+    }
+    let mp = other.join(btfgpu::capture::MANIFEST);
+    let mut m: btfgpu::capture::Manifest =
+        serde_json::from_str(&std::fs::read_to_string(&mp).unwrap()).unwrap();
+    let l = m.images[0].light.to_degrees();
+    m.images[0].light = btfgpu::directions::Direction::from_degrees(l.0, l.1 + 1.0);
+    std::fs::write(&mp, serde_json::to_string(&m).unwrap()).unwrap();
+    let theirs = dir.join("other-tile1.btf");
+    btfgpu_ok(&[
+        "reconstruct",
+        "--basis",
+        s(&su.basis_path),
+        "--capture",
+        s(&other),
+        "--out",
+        s(&theirs),
+        "--backend",
+        "cpu",
+        "--tile",
+        "1/3",
+    ]);
+    let ours: Vec<std::path::PathBuf> = (0..3)
+        .map(|i| dir.join(format!("cpu-tile{i}.btf")))
+        .collect();
+    let out = dir.join("two-captures.btf");
+    btfgpu_fails(
+        &[
+            "merge",
+            "--out",
+            s(&out),
+            s(&ours[0]),
+            s(&theirs),
+            s(&ours[2]),
+        ],
+        &[
+            "other-tile1.btf",
+            "capture (its manifest or image files differ)",
+        ],
+    );
+    assert!(!out.exists());
+    // A sidecar claiming a huge tile count: a short error, not gigabytes of tile names.
+    let side_path = btfgpu::reconstruct::sidecar_path(&theirs);
+    let mut v = sidecar(&theirs);
+    v["tile"]["count"] = 99_999_999.into();
+    std::fs::write(&side_path, serde_json::to_string(&v).unwrap()).unwrap();
+    let err = btfgpu_fails(
+        &["merge", "--out", s(&out), s(&theirs)],
+        &["at most as many tiles as it has rows"],
+    );
+    assert!(err.len() < 2000, "{} bytes of error", err.len());
+    assert!(!out.exists());
 }
 
 /// `--weights luminance|luminance2`: every image weighs by its mean linear luminance over

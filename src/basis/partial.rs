@@ -19,6 +19,15 @@ use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use super::{BasisError, BasisLearner, MaterialMean, Reference, CHANNEL_NAMES};
 use crate::directions::DirectionSet;
 
+/// A partial's factor and mean values: finite and at most 1e100 in magnitude, so the
+/// merge's Gram products (squares) cannot overflow.
+fn plausible(x: f64) -> bool {
+    x.is_finite() && x.abs() <= 1e100
+}
+
+/// What [`plausible`] refuses, for the messages.
+const IMPLAUSIBLE: &str = "a non-finite value or one beyond 1e100 (a damaged file)";
+
 /// The `format` metadata of a partial.
 pub const PARTIAL_FORMAT: &str = "btfgpu-basis-partial";
 
@@ -164,8 +173,8 @@ impl BasisLearner {
                     let at = (r * cols + c) * 8;
                     f64::from_le_bytes(data[at..at + 8].try_into().expect("8 bytes"))
                 });
-                if m.col_iter().any(|c| c.iter().any(|x| !x.is_finite())) {
-                    return Err(bad(format!("tensor '{key}' holds a non-finite value")));
+                if m.col_iter().any(|c| c.iter().any(|&x| !plausible(x))) {
+                    return Err(bad(format!("tensor '{key}' holds {IMPLAUSIBLE}")));
                 }
                 blocks[ci].push(m);
             }
@@ -199,8 +208,8 @@ impl BasisLearner {
                             )));
                         }
                         let col: Vec<f64> = super::f64_values(t.data());
-                        if col.iter().any(|x| !x.is_finite()) {
-                            return Err(bad(format!("tensor '{key}' holds a non-finite value")));
+                        if col.iter().any(|&x| !plausible(x)) {
+                            return Err(bad(format!("tensor '{key}' holds {IMPLAUSIBLE}")));
                         }
                         columns[ci] = col;
                     }

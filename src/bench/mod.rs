@@ -311,6 +311,56 @@ impl From<Box<dyn std::error::Error>> for BenchError {
     }
 }
 
+/// Most timed runs per measurement.
+pub const MAX_RUNS: usize = 1000;
+/// Most texels per side of a benchmark shape.
+pub const MAX_SIDE: usize = 8192;
+/// Most basis rank of a benchmark shape.
+pub const MAX_RANK: usize = 4096;
+
+/// The sizes of `cfg` against fixed bounds and the machine's memory, before anything is
+/// allocated: the largest shape's coefficients (side^2 x rank x 3 channels, f32) must fit
+/// in the available memory.
+fn check_sizes(cfg: &Config) -> Result<(), BenchError> {
+    if cfg.runs > MAX_RUNS {
+        return Err(BenchError::Settings(format!(
+            "--runs {} is more than {MAX_RUNS}",
+            cfg.runs
+        )));
+    }
+    let sides = cfg.texels.clone().unwrap_or_default();
+    if let Some(&side) = sides.iter().find(|&&t| t > MAX_SIDE) {
+        return Err(BenchError::Settings(format!(
+            "--texels {side} is more than {MAX_SIDE} texels per side"
+        )));
+    }
+    if let Some(k) = cfg.rank.filter(|&k| k > MAX_RANK) {
+        return Err(BenchError::Settings(format!(
+            "--rank {k} is more than {MAX_RANK}"
+        )));
+    }
+    for (flag, n) in [
+        ("--materials", cfg.materials),
+        ("--components", cfg.components),
+    ] {
+        if n > MAX_RANK {
+            return Err(BenchError::Settings(format!(
+                "{flag} {n} is more than {MAX_RANK}"
+            )));
+        }
+    }
+    let side = sides.iter().copied().max().unwrap_or(256) as u64;
+    let k = cfg.rank.unwrap_or(512) as u64;
+    // The solve's coefficients, and the basis stage's random materials (f64 factors).
+    let (m, c) = (cfg.materials as u64, cfg.components as u64);
+    let bytes = (side * side * k * 3 * 4).max(m * (side * side + 151 * 151) * c * 3 * 8);
+    crate::output::check_memory(
+        "the benchmark's largest shape (coefficients, or the basis stage's materials)",
+        bytes,
+    )
+    .map_err(|e| BenchError::Settings(e.to_string()))
+}
+
 /// Runs the stages of `cfg`; `progress(message)` before each measurement.
 pub fn run(cfg: &Config, progress: &mut dyn FnMut(&str)) -> Result<Report, BenchError> {
     if cfg.runs == 0 {
@@ -326,6 +376,7 @@ pub fn run(cfg: &Config, progress: &mut dyn FnMut(&str)) -> Result<Report, Bench
     if cfg.rank == Some(0) {
         return Err(BenchError::Settings("--rank must be positive".into()));
     }
+    check_sizes(cfg)?;
     let start = Instant::now();
     progress("roofline: faer f32 GEMM peak and memory copy bandwidth");
     let mut roofline = stages::roofline()?;

@@ -336,6 +336,30 @@ impl Capture {
         Ok(capture)
     }
 
+    /// An identity of the capture for merging its tiles: hex SHA-256 of the manifest's
+    /// bytes and, per image and mask in manifest order, its file's length. Two captures
+    /// of the same size and directions whose images differ in length differ here; the
+    /// pixels themselves are not hashed (that would read the whole capture).
+    pub fn digest(&self) -> Result<String, CaptureError> {
+        let path = self.dir.join(MANIFEST);
+        let io = |p: &Path| {
+            let p = p.to_path_buf();
+            move |source| CaptureError::Io {
+                path: p.display().to_string(),
+                source,
+            }
+        };
+        let mut bytes = std::fs::read(&path).map_err(io(&path))?;
+        for e in &self.manifest.images {
+            for f in std::iter::once(&e.file).chain(e.mask.as_ref()) {
+                let p = self.dir.join(f);
+                let len = std::fs::metadata(&p).map_err(io(&p))?.len();
+                bytes.extend_from_slice(&len.to_le_bytes());
+            }
+        }
+        Ok(crate::cache::sha256_hex(&bytes))
+    }
+
     /// Number of images.
     pub fn len(&self) -> usize {
         self.manifest.images.len()

@@ -872,6 +872,20 @@ fn bench_cmd(a: &BenchArgs) -> Result<()> {
         if sweep.sides.contains(&0) || sweep.ranks.contains(&0) || sweep.rank == 0 {
             anyhow::bail!("bench scaling: --texels, --ranks and --rank must be positive");
         }
+        use btfgpu::bench::{MAX_RANK, MAX_SIDE};
+        if let Some(t) = sweep.sides.iter().find(|&&t| t > MAX_SIDE) {
+            anyhow::bail!("bench scaling: --texels {t} is more than {MAX_SIDE} texels per side");
+        }
+        if let Some(k) = sweep
+            .ranks
+            .iter()
+            .chain([&sweep.rank])
+            .find(|&&k| k > MAX_RANK)
+        {
+            anyhow::bail!("bench scaling: rank {k} is more than {MAX_RANK}");
+        }
+        // The work folder before the sweep, not after it.
+        btfgpu::output::work_folder(&a.work)?;
         let s = btfgpu::bench::scaling::run(&sweep, &mut progress)?;
         btfgpu::bench::scaling::write(&s, &a.work)?;
         if a.json {
@@ -922,7 +936,8 @@ fn bench_cmd(a: &BenchArgs) -> Result<()> {
                     "adapter": adapter,
                     "kernel": choice.kernel.name(),
                     "measured": choice.measured,
-                    "cache": btfgpu::gpu::tune::cache_dir().map(|d| d.join("kernels.json")),
+                    "cache": choice.cache.as_ref().and_then(|c| c.as_ref().ok()),
+                    "cache_error": choice.cache.as_ref().and_then(|c| c.as_ref().err()),
                 })
             );
         } else {
@@ -935,9 +950,10 @@ fn bench_cmd(a: &BenchArgs) -> Result<()> {
                 };
                 println!("  {k:<20} {g:8.1} GFLOP/s{mark}");
             }
-            match btfgpu::gpu::tune::cache_dir() {
-                Some(d) => println!("cached in {}", d.join("kernels.json").display()),
-                None => println!("not cached: no cache folder (set BTFGPU_CACHE_DIR)"),
+            match &choice.cache {
+                Some(Ok(p)) => println!("cached in {}", p.display()),
+                Some(Err(why)) => println!("not cached: {why}"),
+                None => println!("not cached: nothing was timed"),
             }
         }
         return Ok(());

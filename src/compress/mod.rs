@@ -136,6 +136,10 @@ pub fn auto_block_rows(k: usize) -> usize {
     (2 * k).max(BLOCK_ROWS_MIN)
 }
 
+/// Most components, oversampling or rows per block a compression takes: each step
+/// eigendecomposes a Gram matrix of `k + b` squared.
+pub const MAX_WORKING_RANK: usize = 4096;
+
 /// Smallest automatic block.
 pub const BLOCK_ROWS_MIN: usize = 96;
 
@@ -508,6 +512,22 @@ pub fn compress(
             "components must be at least 1".into(),
         ));
     }
+    for (what, n) in [
+        ("components", params.components),
+        ("oversampling (--oversample)", params.oversample),
+        ("rows per block (--block-rows)", params.block_rows),
+    ] {
+        if n > MAX_WORKING_RANK {
+            return Err(CompressError::Params(format!(
+                "{what} {n} is more than {MAX_WORKING_RANK}"
+            )));
+        }
+    }
+    crate::output::check_memory(
+        "compressing this capture",
+        estimate_memory(params, rows, cols, nch),
+    )
+    .map_err(|e| CompressError::Params(e.to_string()))?;
     let k_max = params.components + params.oversample;
     let block_rows = match params.block_rows {
         0 => auto_block_rows(k_max),

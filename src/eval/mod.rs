@@ -220,7 +220,8 @@ pub fn evaluate(
         let norms: Vec<f64> = errs.iter().map(|e| e.1.max(1e-300)).collect();
         let rel = |v: &[f64]| -> Vec<f64> { v.iter().zip(&norms).map(|(e, n)| e / n).collect() };
         let projection = match &opts.basis {
-            Some(b) => Some(rel(&projection_errors(&Basis::load(b)?, rb)?)),
+            Some(b) => Some(rel(&projection_errors(&Basis::load(b)?, rb)
+                .map_err(|e| basis_named(e, b, reference))?)),
             None => None,
         };
         let class_mean = if opts.training.is_empty() {
@@ -257,7 +258,7 @@ pub fn evaluate(
     .map_err(named)?;
     let oracle = match (&opts.basis, &r) {
         (Some(b), Subject::Btf(rb)) => {
-            let p = projection(&Basis::load(b)?, rb)?;
+            let p = projection(&Basis::load(b)?, rb).map_err(|e| basis_named(e, b, reference))?;
             Some(compare_images(
                 rb.as_ref(),
                 &p,
@@ -445,15 +446,24 @@ pub fn row_errors(
         .collect())
 }
 
+/// A shape error between `--basis` and the reference, with both files named.
+fn basis_named(e: EvalError, basis: &std::path::Path, reference: &std::path::Path) -> EvalError {
+    match e {
+        EvalError::Shape(m) => EvalError::Shape(format!(
+            "the basis {} and the reference {} do not match: {m} (a basis learned on another direction set)",
+            basis.display(),
+            reference.display()
+        )),
+        e => e,
+    }
+}
+
 /// Per channel: ||B - P B||_F, P the orthogonal projector onto the basis's column space.
 pub fn projection_errors(basis: &Basis, reference: &FactorizedBtf) -> Result<Vec<f64>, EvalError> {
-    if basis.rows() != reference.rows() {
-        return Err(EvalError::Shape(format!(
-            "basis has {} rows, BTF {}",
-            basis.rows(),
-            reference.rows()
-        )));
-    }
+    same_directions(
+        (&basis.views, &basis.lights),
+        (&reference.views, &reference.lights),
+    )?;
     let (rows, texels) = (reference.rows(), reference.texels());
     Ok(basis
         .channels
@@ -480,6 +490,10 @@ pub fn projection_errors(basis: &Basis, reference: &FactorizedBtf) -> Result<Vec
 /// (`Q Q^T A` with `Q` the basis's orthonormal columns), as a BTF: the best any
 /// reconstruction with this basis can do (the oracle of image-space evaluation).
 pub fn projection(basis: &Basis, reference: &FactorizedBtf) -> Result<FactorizedBtf, EvalError> {
+    same_directions(
+        (&basis.views, &basis.lights),
+        (&reference.views, &reference.lights),
+    )?;
     if basis.rows() != reference.rows() || reference.channels.len() != 3 {
         return Err(EvalError::Shape(format!(
             "the basis has {} rows, the BTF {} rows and {} channels",

@@ -217,6 +217,7 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
                     kernel: super::tune::default_kernel_for(&super::matmul::Target::of(device)),
                     source: super::tune::Source::Default,
                     measured: Vec::new(),
+                    cache: None,
                 }
             });
         Self::build(device, queue, basis, options, choice)

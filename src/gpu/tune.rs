@@ -138,6 +138,8 @@ pub struct Choice {
     pub source: Source,
     /// What the tuner measured (kernel name, GFLOP/s), when it ran or was cached.
     pub measured: Vec<(String, f64)>,
+    /// Where a tuned choice was cached, or why it could not be (`None`: not tuned).
+    pub cache: Option<Result<PathBuf, String>>,
 }
 
 /// The cache key of an adapter and driver.
@@ -193,7 +195,7 @@ pub fn read_cache() -> BTreeMap<String, CacheEntry> {
 /// returned for the caller to report; they never stop a reconstruction.
 pub fn write_cache(key: &str, entry: CacheEntry) -> Result<PathBuf, String> {
     let dir = cache_dir().ok_or("no cache folder (set BTFGPU_CACHE_DIR)")?;
-    std::fs::create_dir_all(&dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+    crate::output::work_folder(&dir).map_err(|e| e.to_string())?;
     let path = dir.join("kernels.json");
     let mut file = CacheFile {
         format: CACHE_FORMAT.into(),
@@ -291,6 +293,7 @@ pub fn choose(
             kernel: k,
             source: Source::Pinned,
             measured: Vec::new(),
+            cache: None,
         });
     }
     let cands = candidates_for(&target);
@@ -299,6 +302,7 @@ pub fn choose(
             kernel: cands.first().copied().unwrap_or(Kernel::DEFAULT),
             source: Source::Only,
             measured: Vec::new(),
+            cache: None,
         });
     }
     let key = adapter_key(info);
@@ -308,6 +312,7 @@ pub fn choose(
                 kernel: k,
                 source: Source::Cached,
                 measured: e.measured.clone(),
+                cache: None,
             });
         }
     }
@@ -324,8 +329,9 @@ fn record(key: &str, times: Vec<(Kernel, f64)>, shape: String) -> Choice {
         .max_by(|a, b| a.1.total_cmp(&b.1))
         .map_or(Kernel::DEFAULT, |(k, _)| k);
     let measured: Vec<(String, f64)> = times.iter().map(|(k, g)| (k.name(), *g)).collect();
-    // A cache that cannot be written costs a re-tune next time, nothing else.
-    let _ = write_cache(
+    // A cache that cannot be written costs a re-tune next time, nothing else; the
+    // result is reported (`bench tune` says where, or why not).
+    let cache = write_cache(
         key,
         CacheEntry {
             kernel: best.name(),
@@ -337,6 +343,7 @@ fn record(key: &str, times: Vec<(Kernel, f64)>, shape: String) -> Choice {
         kernel: best,
         source: Source::Tuned,
         measured,
+        cache: Some(cache),
     }
 }
 

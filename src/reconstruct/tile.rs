@@ -93,6 +93,7 @@ struct Identity {
     basis_sha256: String,
     lambda: [u64; 2],
     sampling: String,
+    capture_digest: String,
     capture: [u64; 3],
     scalar_size: u64,
 }
@@ -148,6 +149,10 @@ fn read_tile(path: &Path) -> Result<TileFile, ReconstructError> {
             v["sampling"]["weights"].as_str().unwrap_or("uniform"),
             v["sampling"]["prior"].as_str().unwrap_or("zero")
         ),
+        capture_digest: v["capture"]["digest"]
+            .as_str()
+            .unwrap_or_default()
+            .to_string(),
         capture: [
             v["capture"]["width"].as_u64().unwrap_or(0),
             v["capture"]["height"].as_u64().unwrap_or(0),
@@ -194,14 +199,17 @@ pub fn merge_tiles(out: &Path, tiles: &[PathBuf]) -> Result<MergeReport, Reconst
     let first = &files[0];
     for f in &files[1..] {
         if f.identity != first.identity {
-            let what = if f.identity.basis_sha256 != first.identity.basis_sha256 {
+            // The capture first: another capture explains any other difference.
+            let what = if f.identity.capture != first.identity.capture {
+                "capture size"
+            } else if f.identity.capture_digest != first.identity.capture_digest {
+                "capture (its manifest or image files differ)"
+            } else if f.identity.basis_sha256 != first.identity.basis_sha256 {
                 "basis"
             } else if f.identity.lambda != first.identity.lambda {
                 "lambda"
             } else if f.identity.sampling != first.identity.sampling {
                 "sampling"
-            } else if f.identity.capture != first.identity.capture {
-                "capture size"
             } else {
                 "precision"
             };
@@ -228,12 +236,28 @@ pub fn merge_tiles(out: &Path, tiles: &[PathBuf]) -> Result<MergeReport, Reconst
         }
     }
     let count = first.count;
+    if count > first.height || first.identity.capture[1] != first.height as u64 {
+        return Err(tile_err(
+            &first.path,
+            format!(
+                "its sidecar says tile {}/{count} of a capture {} rows high (and {} in the capture's record): a capture splits into at most as many tiles as it has rows",
+                first.index, first.height, first.identity.capture[1]
+            ),
+        ));
+    }
     let given: Vec<usize> = files.iter().map(|f| f.index).collect();
     if given != (0..count).collect::<Vec<_>>() {
-        let missing: Vec<String> = (0..count)
-            .filter(|i| !given.contains(i))
-            .map(|i| format!("{i}/{count}"))
-            .collect();
+        // At most 10 named: a count from a damaged sidecar may be huge.
+        let absent = (0..count).filter(|i| given.binary_search(i).is_err());
+        let n_missing = (0..count).len().saturating_sub({
+            let mut g: Vec<usize> = given.iter().copied().filter(|&i| i < count).collect();
+            g.dedup();
+            g.len()
+        });
+        let mut missing: Vec<String> = absent.take(10).map(|i| format!("{i}/{count}")).collect();
+        if n_missing > missing.len() {
+            missing.push(format!("... {n_missing} in all"));
+        }
         let twice: Vec<String> = given
             .windows(2)
             .filter(|w| w[0] == w[1])
@@ -274,6 +298,7 @@ pub fn merge_tiles(out: &Path, tiles: &[PathBuf]) -> Result<MergeReport, Reconst
     for (f, b) in files.iter().zip(&btfs) {
         let rows = f.rows[1] - f.rows[0];
         let same = b.width == merged.width
+            && b.width as u64 == first.identity.capture[0]
             && b.height == rows
             && b.views == merged.views
             && b.lights == merged.lights
@@ -286,8 +311,8 @@ pub fn merge_tiles(out: &Path, tiles: &[PathBuf]) -> Result<MergeReport, Reconst
             return Err(tile_err(
                 &f.path,
                 format!(
-                    "its .btf ({} x {} texels) does not match its sidecar's rows ({rows}) or the other tiles' directions and basis rows",
-                    b.width, b.height
+                    "its .btf ({} x {} texels) does not match its sidecar's capture width ({}) and rows ({rows}), or the other tiles' directions and basis rows",
+                    b.width, b.height, first.identity.capture[0]
                 ),
             ));
         }
