@@ -212,11 +212,18 @@ impl Design {
     /// Reads a plan file.
     pub fn load(path: &Path) -> Result<Self, DesignError> {
         let p = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|e| DesignError::Plan {
+        let bytes = std::fs::read(path).map_err(|e| DesignError::Plan {
             path: p.clone(),
             message: crate::output::io_message(&e),
         })?;
-        let d: Design = serde_json::from_str(&text).map_err(|e| DesignError::Plan {
+        Self::parse(&bytes, &p)
+    }
+
+    /// Parses and checks a plan's bytes (format, version, images, directions); `path`
+    /// names it in errors.
+    pub fn parse(bytes: &[u8], path: &str) -> Result<Self, DesignError> {
+        let p = path.to_string();
+        let d: Design = serde_json::from_slice(bytes).map_err(|e| DesignError::Plan {
             path: p.clone(),
             message: format!("not a capture plan: {e}"),
         })?;

@@ -1090,7 +1090,7 @@ pub fn choice_from_json(v: &serde_json::Value) -> Result<LambdaChoice, String> {
 /// sidecar, a given lambda); an unreadable or malformed sidecar is an error.
 pub fn sidecar_curve(btf: &Path) -> Result<Result<LambdaChoice, String>, FigureError> {
     let side = crate::reconstruct::sidecar_path(btf);
-    let text = match std::fs::read_to_string(&side) {
+    let bytes = match std::fs::read(&side) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
             return Ok(Err(format!(
@@ -1106,12 +1106,22 @@ pub fn sidecar_curve(btf: &Path) -> Result<Result<LambdaChoice, String>, FigureE
             })
         }
     };
+    curve_from_sidecar(&bytes, &side)
+}
+
+/// [`sidecar_curve`] on a sidecar's bytes (`side` names it): the recorded lambda choice,
+/// `Ok(Err(why))` when lambda was given, an error for a damaged sidecar. The fuzzing and
+/// mutation tests' entry point.
+pub fn curve_from_sidecar(
+    bytes: &[u8],
+    side: &Path,
+) -> Result<Result<LambdaChoice, String>, FigureError> {
     let bad = |message: String| FigureError::Sidecar {
         path: side.display().to_string(),
         message,
     };
     let v: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| bad(format!("not JSON: {e}")))?;
+        serde_json::from_slice(bytes).map_err(|e| bad(format!("not JSON: {e}")))?;
     if v["format"] != "btfgpu-provenance" {
         return Err(bad("not a btfgpu provenance sidecar".into()));
     }

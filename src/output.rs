@@ -43,6 +43,13 @@ pub enum OutputError {
         need_gib: f64,
         avail_gib: f64,
     },
+    /// Not enough free disk for the output.
+    #[error("{path}: the output needs about {need_gib:.2} GiB, more than the {free_gib:.2} GiB free there")]
+    Disk {
+        path: String,
+        need_gib: f64,
+        free_gib: f64,
+    },
     /// Creating, writing or renaming failed.
     #[error("{path}: {message}")]
     Io { path: String, message: String },
@@ -141,6 +148,44 @@ pub fn check_memory(what: &str, bytes: u64) -> Result<(), OutputError> {
             what: what.to_string(),
             need_gib: bytes as f64 / (1u64 << 30) as f64,
             avail_gib: avail as f64 / (1u64 << 30) as f64,
+        }),
+        _ => Ok(()),
+    }
+}
+
+/// Bytes free for an unprivileged writer on the file system holding `path` (or its
+/// nearest existing ancestor); `None` where the system does not say.
+pub fn available_disk(path: &Path) -> Option<u64> {
+    #[cfg(unix)]
+    {
+        use std::os::unix::ffi::OsStrExt;
+        let mut dir = resolve(path);
+        while !dir.exists() {
+            dir = dir.parent()?.to_path_buf();
+        }
+        let c = std::ffi::CString::new(dir.as_os_str().as_bytes()).ok()?;
+        let mut s: libc::statvfs = unsafe { std::mem::zeroed() };
+        // SAFETY: `c` is a valid NUL-terminated path and `s` a writable statvfs.
+        if unsafe { libc::statvfs(c.as_ptr(), &mut s) } != 0 {
+            return None;
+        }
+        Some(s.f_bavail as u64 * s.f_frsize as u64)
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = path;
+        None
+    }
+}
+
+/// Refuses to write `bytes` (estimated) to `path` when its file system has less free,
+/// with both numbers in the message; passes where the system does not say.
+pub fn check_disk(path: &Path, bytes: u64) -> Result<(), OutputError> {
+    match available_disk(path) {
+        Some(free) if bytes > free => Err(OutputError::Disk {
+            path: path.display().to_string(),
+            need_gib: bytes as f64 / (1u64 << 30) as f64,
+            free_gib: free as f64 / (1u64 << 30) as f64,
         }),
         _ => Ok(()),
     }
@@ -454,6 +499,27 @@ impl Drop for PartialDir {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Issue 19, class 2: sizes against the machine's memory and disk, with the numbers.
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn memory_and_disk_checks_refuse_what_cannot_fit() {
+        let d = tempfile::tempdir().unwrap();
+        let out = d.path().join("sub").join("x.btf");
+        assert!(available_disk(&out).is_some_and(|b| b > 0));
+        assert!(check_disk(&out, 1).is_ok());
+        let e = check_disk(&out, u64::MAX / 2).unwrap_err().to_string();
+        assert!(e.contains("x.btf") && e.contains("GiB free"), "{e}");
+        assert!(available_memory().is_some_and(|b| b > 0));
+        assert!(check_memory("a test", 1).is_ok());
+        let e = check_memory("a test", u64::MAX / 2)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("a test needs about") && e.contains("GiB of memory available"),
+            "{e}"
+        );
+    }
 
     #[test]
     fn a_folder_output_over_a_file_names_what_it_is() {

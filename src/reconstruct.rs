@@ -646,6 +646,11 @@ pub fn reconstruct_capture_to_file(
     progress: &mut dyn FnMut(usize),
 ) -> Result<StreamedReconstruction, ReconstructError> {
     let p = prepare(basis, capture, options)?;
+    // The file's factors: U (rows x k) and the coefficients (texels x k), per channel.
+    let k: u64 = basis.channels.iter().map(|c| c.rank() as u64).sum();
+    let texels = (p.size.0 * p.size.1) as u64;
+    let bytes = (basis.rows() as u64 + texels) * k * options.scalar.size() as u64;
+    crate::output::check_disk(out, bytes)?;
     let (ran, written) = std::thread::scope(|scope| {
         // One chunk waits while the writer writes the one before (or creates the file,
         // header and basis, while the first chunk is solved).

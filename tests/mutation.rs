@@ -1,15 +1,19 @@
-//! Seeded mutation test of the three file parsers that read untrusted bytes: the DFMF
-//! reader ([`FactorizedBtf::from_bytes`]), the basis reader ([`Basis::from_bytes`]) and
-//! the capture manifest ([`Manifest::parse`]).
+//! Seeded mutation test of the file parsers that read untrusted bytes: the DFMF reader
+//! ([`FactorizedBtf::from_bytes`]), the basis reader ([`Basis::from_bytes`]), the capture
+//! manifest ([`Manifest::parse`]), and the capture plan (`design::Design::parse`), the
+//! provenance sidecar (`reconstruct::tile::check_tile_sidecar`,
+//! `figure::curve_from_sidecar`) and the Ward description (`fit::file::parse_description`).
 //!
 //! Small valid inputs are built here (DFMF header versions 1 to 4, f16/f32/f64 factors,
 //! cosine flag off and on, with and without the `R` rotations signature; a few bases; a
-//! few manifests) and mutated byte by byte (bit flips, byte sets, inserts, deletions,
-//! truncations, copied chunks, u32 count fields set to extremes at the known field
-//! offsets and at random ones) and, for the basis's safetensors header and the manifest,
-//! at the JSON level (huge, negative and non-finite numbers, wrong types, deep nesting,
-//! missing and duplicate keys). 70,000 mutated inputs are parsed in all (40,000 DFMF,
-//! 15,000 basis, 15,000 manifest; at least [`MIN_MUTATIONS`]), in about a second.
+//! few manifests; the plans, sidecars and Ward descriptions are the committed fuzz seeds,
+//! `fuzz/corpus/{plan_reader,sidecar_reader,ward_description}`) and mutated byte by byte
+//! (bit flips, byte sets, inserts, deletions, truncations, copied chunks, u32 count fields
+//! set to extremes at the known field offsets and at random ones) and, for the JSON
+//! formats and the basis's safetensors header, at the JSON level (huge, negative and
+//! non-finite numbers, wrong types, deep nesting, missing and duplicate keys). 85,000
+//! mutated inputs are parsed in all (40,000 DFMF, 15,000 basis, 15,000 manifest, 5,000
+//! each of plan, sidecar and Ward description; at least [`MIN_MUTATIONS`]).
 //!
 //! Each parse (and, when it succeeds, a write-back and re-parse) must
 //! - not panic (each runs under `catch_unwind`), and
@@ -1035,10 +1039,31 @@ fn mutate_basis(seed: u64) -> usize {
 }
 
 fn mutate_manifest(seed: u64) -> usize {
-    let inputs = manifest_inputs();
+    mutate_json(
+        "manifest",
+        seed,
+        3,
+        MANIFEST_MUTATIONS,
+        &manifest_inputs(),
+        &["\"width\":9,", "\"format\":\"x\",", "\"images\":[],"],
+        &check_manifest,
+    )
+}
+
+/// JSON-level (70%) and byte-level mutations of a JSON format's valid `inputs`; `dups`
+/// are keys inserted at the start now and then (a duplicate key).
+fn mutate_json(
+    format: &str,
+    seed: u64,
+    format_id: u64,
+    count: usize,
+    inputs: &[(String, Vec<u8>)],
+    dups: &[&str],
+    check: &dyn Fn(&[u8]) -> bool,
+) -> usize {
     let (mut failures, mut stats) = (Vec::new(), Stats::default());
-    for i in 0..MANIFEST_MUTATIONS {
-        let mut r = mutation_rng(seed, 3, i);
+    for i in 0..count {
+        let mut r = mutation_rng(seed, format_id, i);
         let (name, bytes) = &inputs[r.random_range(0..inputs.len())];
         let mut ops = Vec::new();
         let mut b = if r.random_bool(0.7) {
@@ -1055,9 +1080,7 @@ fn mutate_manifest(seed: u64) -> usize {
             }
             let mut text = json_text(&v, raw.as_deref(), r.random_bool(0.5));
             if r.random_bool(0.1) {
-                // A duplicate key.
-                let key =
-                    ["\"width\":9,", "\"format\":\"x\",", "\"images\":[],"][r.random_range(0..3)];
+                let key = dups[r.random_range(0..dups.len())];
                 text.splice(1..1, key.bytes());
                 ops.push(format!("insert {key} at the start"));
             }
@@ -1069,18 +1092,125 @@ fn mutate_manifest(seed: u64) -> usize {
             ops.push(byte_mutation(&mut r, &mut b, &[]));
         }
         run_one(
-            "manifest",
+            format,
             seed,
             i,
             name,
             &ops,
             &b,
-            &check_manifest,
+            check,
             &mut failures,
             &mut stats,
         );
     }
-    finish("manifest", MANIFEST_MUTATIONS, stats, failures)
+    finish(format, count, stats, failures)
+}
+
+/// The committed seed files of a fuzz target (`fuzz/corpus/TARGET/*.json`): the valid
+/// inputs of the plan, sidecar and Ward description readers, made by the test suite's
+/// own runs (`tests/design.rs`, `tests/scale_out.rs`, `tests/fit_ward.rs`).
+fn corpus_inputs(target: &str) -> Vec<(String, Vec<u8>)> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("fuzz")
+        .join("corpus")
+        .join(target);
+    let mut out: Vec<(String, Vec<u8>)> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|x| x == "json"))
+        .map(|p| {
+            let name = p.file_name().unwrap().to_string_lossy().into_owned();
+            (name, std::fs::read(&p).unwrap())
+        })
+        .collect();
+    out.sort();
+    assert!(out.len() >= 2, "{}: seed files", dir.display());
+    out
+}
+
+/// Parses a capture plan; when it parses, its JSON parses back to as many images.
+fn check_plan(b: &[u8]) -> bool {
+    match btfgpu::design::Design::parse(b, "plan.json") {
+        Ok(d) => {
+            let text = serde_json::to_vec(&d).unwrap();
+            let again =
+                btfgpu::design::Design::parse(&text, "rewritten.json").expect("rewrite parses");
+            assert_eq!(again.images.len(), d.images.len());
+            true
+        }
+        Err(e) => {
+            assert!(e.to_string().contains("plan.json"), "{e}");
+            false
+        }
+    }
+}
+
+/// Reads a sidecar as `merge` and `compare` do; a curve read holds plausible values.
+fn check_sidecar(b: &[u8]) -> bool {
+    let tile = btfgpu::reconstruct::tile::check_tile_sidecar(b, Path::new("t.btf"));
+    if let Err(e) = &tile {
+        assert!(e.to_string().contains("t.btf"), "{e}");
+    }
+    let curve = btfgpu::figure::curve_from_sidecar(b, Path::new("t.btf.json"));
+    match &curve {
+        Ok(Ok(choice)) => {
+            let ok = |x: f64| x.is_nan() || (0.0..=btfgpu::figure::MAX_CURVE_VALUE).contains(&x);
+            for c in &choice.curves {
+                assert!(c.points.iter().all(|p| ok(p.lambda) && ok(p.error)));
+            }
+        }
+        Ok(Err(_)) => {}
+        Err(e) => assert!(e.to_string().contains("t.btf.json"), "{e}"),
+    }
+    tile.is_ok() || matches!(curve, Ok(Ok(_)))
+}
+
+/// Parses a Ward description; when it parses, its JSON parses back to the same model.
+fn check_ward(b: &[u8]) -> bool {
+    use btfgpu::fit::file::parse_description;
+    match parse_description(b, "ward.json") {
+        Ok((d, model)) => {
+            let text = serde_json::to_vec(&d).unwrap();
+            let (_, again) = parse_description(&text, "rewritten.json").expect("rewrite parses");
+            assert_eq!(again, model);
+            true
+        }
+        Err(e) => {
+            assert!(e.to_string().contains("ward.json"), "{e}");
+            false
+        }
+    }
+}
+
+const JSON_READER_MUTATIONS: usize = 5_000;
+
+/// The plan, sidecar and Ward description readers (issue 19), 5,000 mutations each.
+fn mutate_other_json(seed: u64) -> usize {
+    mutate_json(
+        "plan",
+        seed,
+        4,
+        JSON_READER_MUTATIONS,
+        &corpus_inputs("plan_reader"),
+        &["\"images\":[],", "\"format\":\"x\",", "\"version\":2,"],
+        &check_plan,
+    ) + mutate_json(
+        "sidecar",
+        seed,
+        5,
+        JSON_READER_MUTATIONS,
+        &corpus_inputs("sidecar_reader"),
+        &["\"tile\":null,", "\"format\":\"x\",", "\"lambda\":{},"],
+        &check_sidecar,
+    ) + mutate_json(
+        "ward description",
+        seed,
+        6,
+        JSON_READER_MUTATIONS,
+        &corpus_inputs("ward_description"),
+        &["\"width\":9,", "\"format\":\"x\",", "\"files\":{},"],
+        &check_ward,
+    )
 }
 
 /// Every mutated input parses or fails cleanly, with no allocation above the bound.
@@ -1088,7 +1218,8 @@ fn mutate_manifest(seed: u64) -> usize {
 fn mutated_inputs_never_panic_or_allocate_unbounded() {
     let seed = seed();
     // The formats in turn on this thread: the allocation tracking is per thread.
-    let total = mutate_dfmf(seed) + mutate_basis(seed) + mutate_manifest(seed);
+    let total =
+        mutate_dfmf(seed) + mutate_basis(seed) + mutate_manifest(seed) + mutate_other_json(seed);
     assert!(total >= MIN_MUTATIONS, "{total} mutations");
 }
 

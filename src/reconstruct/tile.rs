@@ -110,7 +110,7 @@ struct TileFile {
 
 fn read_tile(path: &Path) -> Result<TileFile, ReconstructError> {
     let side = sidecar_path(path);
-    let text = std::fs::read_to_string(&side).map_err(|e| {
+    let bytes = std::fs::read(&side).map_err(|e| {
         tile_err(
             &side,
             format!(
@@ -119,7 +119,19 @@ fn read_tile(path: &Path) -> Result<TileFile, ReconstructError> {
             ),
         )
     })?;
-    let v: serde_json::Value = serde_json::from_str(&text)
+    parse_tile(&bytes, path, &side)
+}
+
+/// Checks a tile's provenance sidecar (`bytes`, as `merge` reads it beside the tile
+/// `tile`): format, tile index, count and rows, and the identity fields; `Ok` when
+/// `merge` would take it. The fuzzing and mutation tests' entry point.
+pub fn check_tile_sidecar(bytes: &[u8], tile: &Path) -> Result<(), ReconstructError> {
+    parse_tile(bytes, tile, &sidecar_path(tile)).map(|_| ())
+}
+
+fn parse_tile(bytes: &[u8], path: &Path, side: &Path) -> Result<TileFile, ReconstructError> {
+    let side = side.to_path_buf();
+    let v: serde_json::Value = serde_json::from_slice(bytes)
         .map_err(|e| tile_err(&side, format!("not a provenance sidecar: {e}")))?;
     if v["format"] != "btfgpu-provenance" {
         return Err(tile_err(&side, "not a btfgpu provenance sidecar"));

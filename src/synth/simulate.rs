@@ -131,6 +131,12 @@ pub fn simulate(
         Subject::Material(m) => format!("material seed {}", m.spec.seed),
         Subject::Btf(b) => crate::formats::dfmf::text80_str(&b.header.measurement_setup),
     };
+    // Every image in f32 (a little more than the EXR files take), before the first.
+    let planes: u64 = configs
+        .iter()
+        .map(|c| if c.kind == Kind::Rgb { 3 } else { 1 })
+        .sum();
+    crate::output::check_disk(out, planes * (w * h) as u64 * 4)?;
     let mut writer = CaptureWriter::new(out, w, h, Scalar::F32)?;
     let mut rgb = vec![[0.0; 3]; w * h];
     let mut cached: Option<(Direction, crate::synth::material::ViewSamples)> = None;
