@@ -36,20 +36,6 @@ pub enum OutputError {
     /// A folder output exists and is not empty.
     #[error("{path}: exists and is not an empty folder; refusing to write into it")]
     NotEmpty { path: String },
-    /// Work too large for the machine's memory.
-    #[error("{what} needs about {need_gib:.1} GiB, more than the {avail_gib:.1} GiB of memory available")]
-    Memory {
-        what: String,
-        need_gib: f64,
-        avail_gib: f64,
-    },
-    /// Not enough free disk for the output.
-    #[error("{path}: the output needs about {need_gib:.2} GiB, more than the {free_gib:.2} GiB free there")]
-    Disk {
-        path: String,
-        need_gib: f64,
-        free_gib: f64,
-    },
     /// Creating, writing or renaming failed.
     #[error("{path}: {message}")]
     Io { path: String, message: String },
@@ -128,66 +114,6 @@ fn resolve(path: &Path) -> PathBuf {
     match path.file_name() {
         Some(n) => base.join(n),
         None => base,
-    }
-}
-
-/// Bytes of memory available to a new allocation (`MemAvailable` of `/proc/meminfo`);
-/// `None` where the system does not say.
-pub fn available_memory() -> Option<u64> {
-    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
-    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kib * 1024)
-}
-
-/// Refuses work whose buffers (`bytes`, estimated) exceed the available memory, with
-/// both numbers in the message; passes where the system does not report its memory.
-pub fn check_memory(what: &str, bytes: u64) -> Result<(), OutputError> {
-    match available_memory() {
-        Some(avail) if bytes > avail => Err(OutputError::Memory {
-            what: what.to_string(),
-            need_gib: bytes as f64 / (1u64 << 30) as f64,
-            avail_gib: avail as f64 / (1u64 << 30) as f64,
-        }),
-        _ => Ok(()),
-    }
-}
-
-/// Bytes free for an unprivileged writer on the file system holding `path` (or its
-/// nearest existing ancestor); `None` where the system does not say.
-pub fn available_disk(path: &Path) -> Option<u64> {
-    #[cfg(unix)]
-    {
-        use std::os::unix::ffi::OsStrExt;
-        let mut dir = resolve(path);
-        while !dir.exists() {
-            dir = dir.parent()?.to_path_buf();
-        }
-        let c = std::ffi::CString::new(dir.as_os_str().as_bytes()).ok()?;
-        let mut s: libc::statvfs = unsafe { std::mem::zeroed() };
-        // SAFETY: `c` is a valid NUL-terminated path and `s` a writable statvfs.
-        if unsafe { libc::statvfs(c.as_ptr(), &mut s) } != 0 {
-            return None;
-        }
-        Some(s.f_bavail as u64 * s.f_frsize as u64)
-    }
-    #[cfg(not(unix))]
-    {
-        let _ = path;
-        None
-    }
-}
-
-/// Refuses to write `bytes` (estimated) to `path` when its file system has less free,
-/// with both numbers in the message; passes where the system does not say.
-pub fn check_disk(path: &Path, bytes: u64) -> Result<(), OutputError> {
-    match available_disk(path) {
-        Some(free) if bytes > free => Err(OutputError::Disk {
-            path: path.display().to_string(),
-            need_gib: bytes as f64 / (1u64 << 30) as f64,
-            free_gib: free as f64 / (1u64 << 30) as f64,
-        }),
-        _ => Ok(()),
     }
 }
 
@@ -500,23 +426,27 @@ impl Drop for PartialDir {
 mod tests {
     use super::*;
 
-    /// Issue 19, class 2: sizes against the machine's memory and disk, with the numbers.
+    /// Issue 19, class 2: the crate's size checks (`crate::check_memory`,
+    /// `crate::check_disk`) refuse what cannot fit, with the numbers.
     #[cfg(target_os = "linux")]
     #[test]
     fn memory_and_disk_checks_refuse_what_cannot_fit() {
         let d = tempfile::tempdir().unwrap();
-        let out = d.path().join("sub").join("x.btf");
-        assert!(available_disk(&out).is_some_and(|b| b > 0));
-        assert!(check_disk(&out, 1).is_ok());
-        let e = check_disk(&out, u64::MAX / 2).unwrap_err().to_string();
-        assert!(e.contains("x.btf") && e.contains("GiB free"), "{e}");
-        assert!(available_memory().is_some_and(|b| b > 0));
-        assert!(check_memory("a test", 1).is_ok());
-        let e = check_memory("a test", u64::MAX / 2)
+        let out = d.path().join("x.btf");
+        assert!(crate::check_disk("a test file", &out, 1).is_ok());
+        let e = crate::check_disk("a test file", &out, u64::MAX / 2)
             .unwrap_err()
             .to_string();
         assert!(
-            e.contains("a test needs about") && e.contains("GiB of memory available"),
+            e.contains("a test file needs about") && e.contains("of disk space"),
+            "{e}"
+        );
+        assert!(crate::check_memory("a test", 1).is_ok());
+        let e = crate::check_memory("a test", u64::MAX / 2)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("a test needs about") && e.contains("GiB of memory"),
             "{e}"
         );
     }

@@ -188,7 +188,7 @@ fn bad_settings_are_clear_errors() {
         ),
         (
             &["bench", "matmul", "--texels", "8192", "--rank", "4096"][..],
-            "GiB of memory available",
+            "GiB of memory",
         ),
         (
             &["bench", "scaling", "--ranks", "64,100000"][..],

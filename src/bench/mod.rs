@@ -354,7 +354,7 @@ fn check_sizes(cfg: &Config) -> Result<(), BenchError> {
     // The solve's coefficients, and the basis stage's random materials (f64 factors).
     let (m, c) = (cfg.materials as u64, cfg.components as u64);
     let bytes = (side * side * k * 3 * 4).max(m * (side * side + 151 * 151) * c * 3 * 8);
-    crate::output::check_memory(
+    crate::check_memory(
         "the benchmark's largest shape (coefficients, or the basis stage's materials)",
         bytes,
     )

@@ -42,6 +42,9 @@ pub enum CaptureError {
         #[source]
         source: std::io::Error,
     },
+    /// The capture would not fit the disk.
+    #[error(transparent)]
+    TooLarge(#[from] crate::TooLarge),
     /// A device name that is neither a preset nor a readable device file.
     #[error("device '{name}': {message}")]
     Device { name: String, message: String },

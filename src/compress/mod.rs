@@ -523,7 +523,7 @@ pub fn compress(
             )));
         }
     }
-    crate::output::check_memory(
+    crate::check_memory(
         "compressing this capture",
         estimate_memory(params, rows, cols, nch),
     )
