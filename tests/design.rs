@@ -222,29 +222,20 @@ fn design_and_capture_plan_on_the_command_line() {
     let cv = btfgpu::design::Design::load(&cv_plan).unwrap();
     let c = cv.cross_validated.unwrap();
     assert!(c.design.total < c.preset_all.total * 10.0 && c.design.total > 0.0);
-    // One training material cannot be left out against the others.
-    btfgpu_fails(
-        &[
-            "design",
-            "--basis",
-            s(&basis_path),
-            "--device",
-            "tac7-45",
-            "--budget",
-            "30",
-            "--training",
-            s(&t1),
-            "--out",
-            s(&dir.join("one.json")),
-        ],
-        &["fabric-01.btf", "at least 2"],
-    );
-    assert!(!dir.join("one.json").exists());
-    // Issue 19, class 5 (silent loss): the same material twice (here through another
-    // spelling of its path) would be left out against a copy of itself.
+    // One training material cannot be left out against the others; the same material
+    // twice (issue 19, class 5; here through another spelling of its path) would be left
+    // out against a copy of itself.
     let again = t1.parent().unwrap().join(".").join(t1.file_name().unwrap());
-    btfgpu_fails(
-        &[
+    for (training, out, needles) in [
+        (vec![&t1], "one.json", &["fabric-01.btf", "at least 2"][..]),
+        (
+            vec![&t1, &t2, &again],
+            "dup.json",
+            &["is the same file as", "fabric-01.btf", "copy of itself"][..],
+        ),
+    ] {
+        let out = dir.join(out);
+        let mut args = vec![
             "design",
             "--basis",
             s(&basis_path),
@@ -253,15 +244,12 @@ fn design_and_capture_plan_on_the_command_line() {
             "--budget",
             "30",
             "--training",
-            s(&t1),
-            s(&t2),
-            s(&again),
-            "--out",
-            s(&dir.join("dup.json")),
-        ],
-        &["is the same file as", "fabric-01.btf", "copy of itself"],
-    );
-    assert!(!dir.join("dup.json").exists());
+        ];
+        args.extend(training.iter().map(|p| s(p)));
+        args.extend(["--out", s(&out)]);
+        btfgpu_fails(&args, needles);
+        assert!(!out.exists());
+    }
     // Issue 19, class 2: a turntable step that would make billions of candidates is
     // refused with the count before any is made (it aborted on a 1.4 TB allocation).
     btfgpu_fails(

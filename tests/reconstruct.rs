@@ -16,6 +16,20 @@ use faer::linalg::solvers::Solve;
 use faer::Mat;
 use rand::Rng;
 
+/// Copies a capture folder to `dst` and edits the copy's manifest.
+fn copy_capture(src: &Path, dst: &Path, edit: impl FnOnce(&mut btfgpu::capture::Manifest)) {
+    std::fs::create_dir_all(dst).unwrap();
+    for entry in std::fs::read_dir(src).unwrap() {
+        let p = entry.unwrap().path();
+        std::fs::copy(&p, dst.join(p.file_name().unwrap())).unwrap();
+    }
+    let mp = dst.join(btfgpu::capture::MANIFEST);
+    let mut m: btfgpu::capture::Manifest =
+        serde_json::from_str(&std::fs::read_to_string(&mp).unwrap()).unwrap();
+    edit(&mut m);
+    std::fs::write(&mp, serde_json::to_string(&m).unwrap()).unwrap();
+}
+
 /// The provenance sidecar of a reconstruction, as JSON.
 fn sidecar(out: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(btfgpu::reconstruct::sidecar_path(out)).unwrap();
@@ -291,19 +305,12 @@ fn bad_inputs() {
     // Issue 19, class 5 (false claims): a capture whose views all lie on one zenith ring
     // cannot cross-validate lambda over rings; it used to report two rings and use 1,1.
     let one_ring = dir.join("one-ring");
-    std::fs::create_dir_all(&one_ring).unwrap();
-    for entry in std::fs::read_dir(&su.capture).unwrap() {
-        let p = entry.unwrap().path();
-        std::fs::copy(&p, one_ring.join(p.file_name().unwrap())).unwrap();
-    }
-    let mp = one_ring.join(btfgpu::capture::MANIFEST);
-    let mut m: btfgpu::capture::Manifest =
-        serde_json::from_str(&std::fs::read_to_string(&mp).unwrap()).unwrap();
     // Every view at the pole (the basis has it; other rings of this small basis are sparse).
-    for e in &mut m.images {
-        e.view = btfgpu::directions::Direction::from_degrees(0.0, 0.0);
-    }
-    std::fs::write(&mp, serde_json::to_string(&m).unwrap()).unwrap();
+    copy_capture(&su.capture, &one_ring, |m| {
+        for e in &mut m.images {
+            e.view = btfgpu::directions::Direction::from_degrees(0.0, 0.0);
+        }
+    });
     run(
         &su.basis_path,
         &one_ring,
@@ -587,52 +594,32 @@ fn tiles_merge_into_the_one_shot_file_bitwise() {
         &["l2-tile1.btf", "lambda differs"],
     );
     assert!(!out.exists());
-    // More tiles than rows.
-    btfgpu_fails(
-        &[
-            "reconstruct",
-            "--basis",
-            s(&su.basis_path),
-            "--capture",
-            s(&su.capture),
-            "--out",
-            s(&dir.join("x.btf")),
-            "--tile",
-            "0/8",
-        ],
-        &["0/8", "at most 7 tiles"],
-    );
-    // Issue 19, class 4: a tile of more tiles than rows is refused even where it has
-    // rows (99999998/99999999 of 7 rows is row 6).
-    btfgpu_fails(
-        &[
-            "reconstruct",
-            "--basis",
-            s(&su.basis_path),
-            "--capture",
-            s(&su.capture),
-            "--out",
-            s(&dir.join("x.btf")),
-            "--tile",
-            "99999998/99999999",
-        ],
-        &["99999998/99999999", "at most 7 tiles"],
-    );
+    // More tiles than rows; also where that tile has rows (issue 19, class 4:
+    // 99999998/99999999 of 7 rows is row 6).
+    for tile in ["0/8", "99999998/99999999"] {
+        btfgpu_fails(
+            &[
+                "reconstruct",
+                "--basis",
+                s(&su.basis_path),
+                "--capture",
+                s(&su.capture),
+                "--out",
+                s(&dir.join("x.btf")),
+                "--tile",
+                tile,
+            ],
+            &[tile, "at most 7 tiles"],
+        );
+    }
     assert!(!dir.join("x.btf").exists());
     // Issue 19, class 4: tiles of two different captures of the same size are refused
     // (the capture's digest is in every sidecar).
     let other = dir.join("other-capture");
-    std::fs::create_dir_all(&other).unwrap();
-    for entry in std::fs::read_dir(&su.capture).unwrap() {
-        let p = entry.unwrap().path();
-        std::fs::copy(&p, other.join(p.file_name().unwrap())).unwrap();
-    }
-    let mp = other.join(btfgpu::capture::MANIFEST);
-    let mut m: btfgpu::capture::Manifest =
-        serde_json::from_str(&std::fs::read_to_string(&mp).unwrap()).unwrap();
-    let l = m.images[0].light.to_degrees();
-    m.images[0].light = btfgpu::directions::Direction::from_degrees(l.0, l.1 + 1.0);
-    std::fs::write(&mp, serde_json::to_string(&m).unwrap()).unwrap();
+    copy_capture(&su.capture, &other, |m| {
+        let l = m.images[0].light.to_degrees();
+        m.images[0].light = btfgpu::directions::Direction::from_degrees(l.0, l.1 + 1.0);
+    });
     let theirs = dir.join("other-tile1.btf");
     btfgpu_ok(&[
         "reconstruct",
