@@ -241,10 +241,9 @@ impl Design {
         }
         for (i, im) in d.images.iter().enumerate() {
             for (what, dir) in [("view", im.view), ("light", im.light)] {
-                // The manifest's rule (`capture::Manifest::parse`), so that a plan
-                // `capture --plan` takes makes a capture `reconstruct` takes.
-                let theta_ok = (0.0..=std::f64::consts::FRAC_PI_2 + 1e-12).contains(&dir.theta);
-                if !(dir.is_in_hemisphere() && theta_ok) {
+                // The manifest's rule, so that a plan `capture --plan` takes makes a
+                // capture `reconstruct` takes.
+                if !crate::capture::in_hemisphere(dir) {
                     return Err(DesignError::Plan {
                         path: p,
                         message: format!(
@@ -283,15 +282,26 @@ impl Design {
 /// selection keeps a row of `S U` per candidate and channel.
 pub const MAX_CANDIDATES: usize = 1_000_000;
 
+/// With `step` > 0 (and turntable angles): the lowest angle and the number of steps
+/// `n` to the highest, so the stepped angles are `lo + step * i` for `i` in `0..=n`
+/// (`n` as f64, so a tiny step is counted before it is made).
+fn turntable_steps(device: &Device, step: f64) -> Option<(f64, f64)> {
+    let a = &device.turntable;
+    if step > 0.0 && !a.is_empty() {
+        let lo = a.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = a.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        Some((lo, ((hi - lo) / step).floor()))
+    } else {
+        None
+    }
+}
+
 /// Turntable angles: the device's own and, with `step` > 0, every `step` degrees over
 /// their range; sorted, duplicates (within 1e-9) removed.
 pub fn turntable_angles(device: &Device, step: f64) -> Vec<f64> {
     let mut a = device.turntable.clone();
-    if step > 0.0 && !a.is_empty() {
-        let lo = a.iter().copied().fold(f64::INFINITY, f64::min);
-        let hi = a.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        let n = ((hi - lo) / step).floor() as usize;
-        a.extend((0..=n).map(|i| lo + step * i as f64));
+    if let Some((lo, n)) = turntable_steps(device, step) {
+        a.extend((0..=n as usize).map(|i| lo + step * i as f64));
     }
     a.sort_by(f64::total_cmp);
     a.dedup_by(|x, y| (*x - *y).abs() < 1e-9);
@@ -608,14 +618,8 @@ pub fn design_with(
     }
     // The candidate count before any candidate is made.
     let step = opts.turntable_step_deg;
-    let turntable = &device.turntable;
-    let angles = if step > 0.0 && !turntable.is_empty() {
-        let lo = turntable.iter().copied().fold(f64::INFINITY, f64::min);
-        let hi = turntable.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        ((hi - lo) / step).floor() + 1.0 + turntable.len() as f64
-    } else {
-        turntable.len() as f64
-    };
+    let stepped = turntable_steps(device, step).map_or(0.0, |(_, n)| n + 1.0);
+    let angles = stepped + device.turntable.len() as f64;
     let count = angles * device.cameras.len() as f64 * device.lights.len() as f64;
     if count > MAX_CANDIDATES as f64 {
         return Err(DesignError::Settings(format!(

@@ -14,7 +14,7 @@ pub mod counts;
 mod data;
 pub mod fidelity;
 pub mod scaling;
-mod stages;
+pub(crate) mod stages;
 
 use std::fmt;
 use std::path::PathBuf;
@@ -318,34 +318,40 @@ pub const MAX_SIDE: usize = 8192;
 /// Most basis rank of a benchmark shape.
 pub const MAX_RANK: usize = 4096;
 
-/// The sizes of `cfg` against fixed bounds and the machine's memory, before anything is
-/// allocated: the largest shape's coefficients (side^2 x rank x 3 channels, f32) must fit
-/// in the available memory.
-fn check_sizes(cfg: &Config) -> Result<(), BenchError> {
-    if cfg.runs > MAX_RUNS {
-        return Err(BenchError::Settings(format!(
-            "--runs {} is more than {MAX_RUNS}",
-            cfg.runs
-        )));
-    }
-    let sides = cfg.texels.clone().unwrap_or_default();
-    if let Some(&side) = sides.iter().find(|&&t| t > MAX_SIDE) {
+/// Texels per side and ranks against [`MAX_SIDE`] and [`MAX_RANK`] (every stage, and
+/// the `scaling` sweep).
+pub(crate) fn check_bounds(
+    sides: &[usize],
+    ranks: &[usize],
+    rank_flag: &str,
+) -> Result<(), BenchError> {
+    if let Some(side) = sides.iter().find(|&&t| t > MAX_SIDE) {
         return Err(BenchError::Settings(format!(
             "--texels {side} is more than {MAX_SIDE} texels per side"
         )));
     }
-    if let Some(k) = cfg.rank.filter(|&k| k > MAX_RANK) {
+    if let Some(k) = ranks.iter().find(|&&k| k > MAX_RANK) {
         return Err(BenchError::Settings(format!(
-            "--rank {k} is more than {MAX_RANK}"
+            "{rank_flag} {k} is more than {MAX_RANK}"
         )));
     }
-    for (flag, n) in [
-        ("--materials", cfg.materials),
-        ("--components", cfg.components),
+    Ok(())
+}
+
+/// The sizes of `cfg` against fixed bounds and the machine's memory, before anything is
+/// allocated: the largest shape's coefficients (side^2 x rank x 3 channels, f32) must fit
+/// in the available memory.
+fn check_sizes(cfg: &Config) -> Result<(), BenchError> {
+    let sides = cfg.texels.clone().unwrap_or_default();
+    check_bounds(&sides, cfg.rank.as_slice(), "--rank")?;
+    for (flag, n, max) in [
+        ("--runs", cfg.runs, MAX_RUNS),
+        ("--materials", cfg.materials, MAX_RANK),
+        ("--components", cfg.components, MAX_RANK),
     ] {
-        if n > MAX_RANK {
+        if n > max {
             return Err(BenchError::Settings(format!(
-                "{flag} {n} is more than {MAX_RANK}"
+                "{flag} {n} is more than {max}"
             )));
         }
     }

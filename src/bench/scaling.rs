@@ -77,8 +77,16 @@ impl Default for Sweep {
     }
 }
 
+/// The sweep's sizes against the benchmark's bounds ([`super::MAX_SIDE`],
+/// [`super::MAX_RANK`]), before anything is made; [`run`] checks them too.
+pub fn check(s: &Sweep) -> Result<(), BenchError> {
+    let ranks: Vec<usize> = s.ranks.iter().copied().chain([s.rank]).collect();
+    super::check_bounds(&s.sides, &ranks, "bench scaling: rank")
+}
+
 /// Runs both sweeps; `progress(message)` before each point.
 pub fn run(s: &Sweep, progress: &mut dyn FnMut(&str)) -> Result<Scaling, BenchError> {
+    check(s)?;
     let entries = super::stages::device_layout(&s.device)?;
     let ny = entries.len();
     let nc = entries.iter().filter(|e| e.kind == Kind::Rgb).count();

@@ -194,7 +194,7 @@ pub fn tune(
 }
 
 /// The device's Y and color sample counts and its image kinds.
-pub(super) fn device_layout(name: &str) -> Result<Vec<Entry>, BenchError> {
+pub(crate) fn device_layout(name: &str) -> Result<Vec<Entry>, BenchError> {
     let device = Device::by_name_or_file(name).map_err(|e| BenchError::Other(e.to_string()))?;
     Ok(device
         .configurations()
@@ -205,7 +205,7 @@ pub(super) fn device_layout(name: &str) -> Result<Vec<Entry>, BenchError> {
 }
 
 /// A random basis on the UBO2014 directions.
-pub(super) fn random_basis(rank: usize) -> Basis {
+pub(crate) fn random_basis(rank: usize) -> Basis {
     let set = DirectionSet::ubo2014();
     let rows = set.len() * set.len();
     let channels = [0u64, 1, 2].map(|c| BasisChannel {

@@ -297,7 +297,9 @@ pub struct Capture {
     pub manifest: Manifest,
 }
 
-fn in_hemisphere(a: Direction) -> bool {
+/// Whether a direction lies in the sample hemisphere as manifests (and capture plans,
+/// [`crate::design::Design::parse`]) take it: finite, theta in 0..=90 degrees.
+pub(crate) fn in_hemisphere(a: Direction) -> bool {
     a.theta.is_finite()
         && a.phi.is_finite()
         && (0.0..=std::f64::consts::FRAC_PI_2 + 1e-12).contains(&a.theta)

@@ -872,19 +872,8 @@ fn bench_cmd(a: &BenchArgs) -> Result<()> {
         if sweep.sides.contains(&0) || sweep.ranks.contains(&0) || sweep.rank == 0 {
             anyhow::bail!("bench scaling: --texels, --ranks and --rank must be positive");
         }
-        use btfgpu::bench::{MAX_RANK, MAX_SIDE};
-        if let Some(t) = sweep.sides.iter().find(|&&t| t > MAX_SIDE) {
-            anyhow::bail!("bench scaling: --texels {t} is more than {MAX_SIDE} texels per side");
-        }
-        if let Some(k) = sweep
-            .ranks
-            .iter()
-            .chain([&sweep.rank])
-            .find(|&&k| k > MAX_RANK)
-        {
-            anyhow::bail!("bench scaling: rank {k} is more than {MAX_RANK}");
-        }
-        // The work folder before the sweep, not after it.
+        // The sizes and the work folder before the sweep, not after it.
+        btfgpu::bench::scaling::check(&sweep)?;
         btfgpu::output::work_folder(&a.work)?;
         let s = btfgpu::bench::scaling::run(&sweep, &mut progress)?;
         btfgpu::bench::scaling::write(&s, &a.work)?;

@@ -205,14 +205,17 @@ pub fn evaluate(
 ) -> Result<EvalReport, EvalError> {
     let r = Subject::load(reference)?;
     let t = Subject::load(candidate)?;
-    let named = |e: EvalError| match e {
-        EvalError::Shape(m) => EvalError::Shape(format!(
-            "{} and {} cannot be compared: {m}",
-            candidate.display(),
-            reference.display()
-        )),
-        e => e,
+    let named = |e: EvalError| {
+        in_context(e, |m| {
+            format!(
+                "{} and {} cannot be compared: {m}",
+                candidate.display(),
+                reference.display()
+            )
+        })
     };
+    // The basis, loaded where it is first needed and kept for the oracle.
+    let mut loaded: Option<Basis> = None;
     let mut factor = None;
     if let (Subject::Btf(rb), Subject::Btf(tb)) = (&r, &t) {
         check(tb, rb).map_err(named)?;
@@ -220,8 +223,12 @@ pub fn evaluate(
         let norms: Vec<f64> = errs.iter().map(|e| e.1.max(1e-300)).collect();
         let rel = |v: &[f64]| -> Vec<f64> { v.iter().zip(&norms).map(|(e, n)| e / n).collect() };
         let projection = match &opts.basis {
-            Some(b) => Some(rel(&projection_errors(&Basis::load(b)?, rb)
-                .map_err(|e| basis_named(e, b, reference))?)),
+            Some(b) => {
+                let basis = loaded.insert(Basis::load(b)?);
+                Some(rel(
+                    &projection_errors(basis, rb).map_err(|e| basis_named(e, b, reference))?
+                ))
+            }
             None => None,
         };
         let class_mean = if opts.training.is_empty() {
@@ -258,7 +265,11 @@ pub fn evaluate(
     .map_err(named)?;
     let oracle = match (&opts.basis, &r) {
         (Some(b), Subject::Btf(rb)) => {
-            let p = projection(&Basis::load(b)?, rb).map_err(|e| basis_named(e, b, reference))?;
+            let basis = match loaded.take() {
+                Some(basis) => basis,
+                None => Basis::load(b)?,
+            };
+            let p = projection(&basis, rb).map_err(|e| basis_named(e, b, reference))?;
             Some(compare_images(
                 rb.as_ref(),
                 &p,
@@ -448,12 +459,19 @@ pub fn row_errors(
 
 /// A shape error between `--basis` and the reference, with both files named.
 fn basis_named(e: EvalError, basis: &std::path::Path, reference: &std::path::Path) -> EvalError {
-    match e {
-        EvalError::Shape(m) => EvalError::Shape(format!(
+    in_context(e, |m| {
+        format!(
             "the basis {} and the reference {} do not match: {m} (a basis learned on another direction set)",
             basis.display(),
             reference.display()
-        )),
+        )
+    })
+}
+
+/// A shape error's message put in context (other errors unchanged).
+fn in_context(e: EvalError, context: impl FnOnce(String) -> String) -> EvalError {
+    match e {
+        EvalError::Shape(m) => EvalError::Shape(context(m)),
         e => e,
     }
 }
@@ -494,7 +512,8 @@ pub fn projection(basis: &Basis, reference: &FactorizedBtf) -> Result<Factorized
         (&basis.views, &basis.lights),
         (&reference.views, &reference.lights),
     )?;
-    if basis.rows() != reference.rows() || reference.channels.len() != 3 {
+    // The rows agree once the directions do.
+    if reference.channels.len() != 3 {
         return Err(EvalError::Shape(format!(
             "the basis has {} rows, the BTF {} rows and {} channels",
             basis.rows(),

@@ -138,37 +138,18 @@ pub fn add_texel_prior(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::basis::BasisChannel;
-    use crate::directions::{DirectionSet, Interpolation};
+    use crate::directions::Interpolation;
     use crate::formats::dfmf::{Channel, FactorizedBtf, Scalar};
     use rand::{Rng, SeedableRng};
 
-    fn random_basis(k: usize, seed: u64) -> Basis {
-        let set = DirectionSet::ubo2014();
-        let rows = set.len() * set.len();
-        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
-        let channels = [0, 1, 2].map(|_| BasisChannel {
-            u: Mat::from_fn(rows, k, |_, _| rng.random::<f64>() - 0.5),
-            sigma: vec![1.0; k],
-            mean: None,
-        });
-        Basis {
-            views: set.clone(),
-            lights: set,
-            channels,
-            materials: vec!["random".into()],
-        }
-    }
-
-    fn sampling(basis: &Basis) -> Sampling {
-        let device = crate::capture::device::Device::preset("tac7-30").expect("a preset");
-        let entries: Vec<_> = device
-            .configurations()
-            .into_iter()
-            .enumerate()
-            .map(|(i, c)| c.entry(format!("img-{i:05}.exr")))
-            .collect();
-        Sampling::with_rule(&entries, basis, Interpolation::Barycentric).expect("sampling")
+    /// The benchmark's random basis on the UBO2014 directions, sampled as a `tac7-30`
+    /// capture would be.
+    fn basis_and_sampling(k: usize) -> (Basis, Sampling) {
+        let basis = crate::bench::stages::random_basis(k);
+        let entries = crate::bench::stages::device_layout("tac7-30").expect("a preset");
+        let s =
+            Sampling::with_rule(&entries, &basis, Interpolation::Barycentric).expect("sampling");
+        (basis, s)
     }
 
     /// `M b + term` is the solution of the MAP normal equations
@@ -176,8 +157,7 @@ mod tests {
     #[test]
     fn terms_make_the_map_solution() {
         let k = 6;
-        let basis = random_basis(k, 7);
-        let s = sampling(&basis);
+        let (basis, s) = basis_and_sampling(k);
         let lambda = Lambda {
             luminance: 3.0,
             color: 0.7,
@@ -214,7 +194,7 @@ mod tests {
     #[test]
     fn appearance_prior_recovers_a_member_of_the_span() {
         let k = 4;
-        let mut basis = random_basis(k, 9);
+        let mut basis = crate::bench::stages::random_basis(k);
         // Small values keep the decoded images finite and positive.
         for c in &mut basis.channels {
             for j in 0..k {
