@@ -100,6 +100,7 @@ pub mod layout;
 pub mod output;
 pub mod reconstruct;
 pub mod render;
+pub mod residual;
 pub mod solve;
 pub mod synth;
 pub mod vmath;

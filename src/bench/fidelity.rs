@@ -17,6 +17,10 @@
 //!   luminance, or its square ([`Weighting`]);
 //! - `btf-mean`, `btf-mean-w-lum`: the class-mean prior ([`Prior::Mean`]), without and
 //!   with luminance weights;
+//! - `btf-residual`: the capture's Ward fit plus a reconstruction on a basis of the
+//!   training materials' residuals against their own Ward fits ([`crate::residual`]);
+//! - `btf-blend`: `btf` where the capture covers the view and light zeniths, `btf-residual`
+//!   outside;
 //! - `ward`: the SVBRDF baseline, [`FitModel::Auto`] (per texel Lambert, Ward without
 //!   normal or Ward, chosen on held-out images);
 //! - `ward-normals`: the plain Ward fit with per-texel normals;
@@ -40,13 +44,14 @@ use crate::fit::{fit_capture, FitModel};
 use crate::formats::dfmf::FactorizedBtf;
 use crate::formats::Scalar;
 use crate::reconstruct::{reconstruct_capture, Backend, Options};
+use crate::residual::{CoverageBlend, WardResidual};
 use crate::solve::{Prior, Weighting};
 use crate::synth::simulate::{simulate, Noise, Subject};
 use crate::synth::{synthesize, Class, Material, MaterialSpec};
 
 /// The methods scored, in table order: the reconstruction variants ([`VARIANTS`]), then
 /// the baselines.
-pub const METHODS: [&str; 15] = [
+pub const METHODS: [&str; 17] = [
     "btf",
     "btf-nearest",
     "btf-w-lum",
@@ -58,6 +63,8 @@ pub const METHODS: [&str; 15] = [
     "btf-cv-rows",
     "btf-cv-rows-w-lum",
     "btf-ward",
+    "btf-residual",
+    "btf-blend",
     "ward",
     "ward-normals",
     "lambert",
@@ -190,7 +197,14 @@ impl FidelityConfig {
         self.methods = METHODS
             .iter()
             .copied()
-            .filter(|m| *m == "ward" || *m == "oracle" || names.iter().any(|n| n == m))
+            .filter(|m| {
+                // The blend is made of the default and the residual model.
+                let blend = names.iter().any(|n| n == "btf-blend");
+                *m == "ward"
+                    || *m == "oracle"
+                    || names.iter().any(|n| n == m)
+                    || (blend && (*m == "btf" || *m == "btf-residual"))
+            })
             .collect();
         Ok(self)
     }
@@ -428,6 +442,9 @@ pub fn run(
     for &class in &config.classes {
         let c = class_of(config, class, work, progress)?;
         let n = config.materials;
+        // The training materials' residuals against their own Ward fits, per (material,
+        // preset), computed when first needed (`btf-residual`).
+        let mut training = std::collections::HashMap::new();
         for h in n - config.held_out..n {
             let mut learner = BasisLearner::new(faer::Par::rayon(0));
             for i in (0..n).filter(|&i| i != h) {
@@ -514,8 +531,40 @@ pub fn run(
                         Ok(btf)
                     })
                     .collect::<Result<Vec<_>, FidelityError>>()?;
+                let residual_btf = if wanted("btf-residual") {
+                    let basis = residual_basis(config, &c, h, p, &mut training, scratch.path())?;
+                    let dir = scratch.path().join(format!("{}-{preset}-residual", c.names[h]));
+                    let rcap = crate::residual::residual_capture(&capture, &ward, &dir)
+                        .map_err(stage("residual"))?;
+                    let options = Options {
+                        backend: config.backend,
+                        ..Options::default()
+                    };
+                    let r = reconstruct_capture(&basis, &rcap, &options, &mut |_| {})
+                        .map_err(stage("residual"))?;
+                    std::fs::remove_dir_all(&dir).map_err(stage("scratch"))?;
+                    Some(r.btf)
+                } else {
+                    None
+                };
+                let hybrid = residual_btf.as_ref().map(|r| WardResidual {
+                    fit: &ward,
+                    residual: r,
+                });
                 let mut candidates: Vec<&dyn Appearance> =
                     btfs.iter().map(|b| b as &dyn Appearance).collect();
+                candidates.extend(hybrid.as_ref().map(|x| x as &dyn Appearance));
+                let (max_view, max_light) = crate::residual::coverage(&capture);
+                let blend = match (wanted("btf-blend"), btfs.first(), hybrid.as_ref()) {
+                    (true, Some(inside), Some(outside)) => Some(CoverageBlend {
+                        inside,
+                        outside,
+                        max_view,
+                        max_light,
+                    }),
+                    _ => None,
+                };
+                candidates.extend(blend.as_ref().map(|x| x as &dyn Appearance));
                 candidates.push(&ward);
                 candidates.extend(ward_normals.as_ref().map(|f| f as &dyn Appearance));
                 candidates.extend(lambert.as_ref().map(|f| f as &dyn Appearance));
@@ -552,6 +601,80 @@ pub fn run(
         summary,
         seconds: start.elapsed().as_secs_f64(),
     })
+}
+
+/// Texels of a training material whose residual enters the residual basis: every one up
+/// to [`RESIDUAL_TEXELS`], else an even stride over the image.
+fn training_texels(texels: usize) -> Vec<usize> {
+    let stride = texels.div_ceil(RESIDUAL_TEXELS).max(1);
+    (0..texels).step_by(stride).collect()
+}
+
+/// Most texels of a training material fitted for the residual basis: the per-texel Ward
+/// fit is the slow part (about 9 ms a texel for `auto`), and the residual's leading
+/// directions settle long before every texel is in.
+pub const RESIDUAL_TEXELS: usize = 512;
+
+/// The residual basis for held-out material `h` under preset `p`: learned from every
+/// other material's residual against the Ward fit of its own simulated capture (the same
+/// preset and noise model; a seed no held-out capture uses), with the class basis's rank.
+fn residual_basis(
+    config: &FidelityConfig,
+    c: &CachedClass,
+    h: usize,
+    p: usize,
+    training: &mut std::collections::HashMap<(usize, usize), FactorizedBtf>,
+    scratch: &Path,
+) -> Result<crate::basis::Basis, FidelityError> {
+    let preset = PRESETS[p];
+    let mut learner = BasisLearner::new(faer::Par::rayon(0));
+    for i in (0..config.materials).filter(|&i| i != h) {
+        if !training.contains_key(&(i, p)) {
+            let configs = Device::preset(preset)
+                .expect("a built-in preset")
+                .configurations();
+            let dir = scratch.join(format!("train-{}-{preset}", c.names[i]));
+            let noise = Noise::shot(
+                config.photons,
+                config.seed + 50_000 + 100 * i as u64 + p as u64,
+            )
+            .map_err(|e| FidelityError::Config(e.to_string()))?;
+            simulate(
+                &Subject::Material(&c.materials[i]),
+                &configs,
+                noise,
+                &dir,
+                &mut |_| {},
+            )
+            .map_err(stage("residual training capture"))?;
+            let capture = Capture::open(&dir).map_err(stage("residual training capture"))?;
+            let texels = training_texels(config.size * config.size);
+            let fit = crate::fit::fit_capture_texels(
+                &capture,
+                FitModel::Auto,
+                &crate::fit::FitOptions::default(),
+                &texels,
+                &mut |_, _| {},
+            )
+            .map_err(stage("residual training fit"))?;
+            std::fs::remove_dir_all(&dir).map_err(stage("scratch"))?;
+            let r = crate::residual::training_residual(
+                &c.btfs[i],
+                &fit,
+                &texels,
+                2 * config.components,
+            )
+            .map_err(stage("residual training"))?;
+            training.insert((i, p), r);
+        }
+        learner
+            .add(&c.names[i], &training[&(i, p)])
+            .map_err(stage("residual basis"))?;
+    }
+    let (basis, _) = learner
+        .finish(Ranks([config.rank; 3]))
+        .map_err(stage("residual basis"))?;
+    Ok(basis)
 }
 
 fn summarize(config: &FidelityConfig, cases: &[Case]) -> Vec<Summary> {
@@ -662,7 +785,14 @@ mod tests {
         assert_eq!(&METHODS[..VARIANTS.len()], &names[..]);
         assert_eq!(
             &METHODS[VARIANTS.len()..],
-            &["ward", "ward-normals", "lambert", "oracle"]
+            &[
+                "btf-residual",
+                "btf-blend",
+                "ward",
+                "ward-normals",
+                "lambert",
+                "oracle"
+            ]
         );
     }
 }

@@ -370,6 +370,39 @@ pub fn fit_capture_with(
     options: &FitOptions,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<WardFit, FitError> {
+    let (width, height) = (capture.manifest.width, capture.manifest.height);
+    let all: Vec<usize> = (0..width * height).collect();
+    fit_indexed(capture, model, options, &all, (width, height), progress)
+}
+
+/// Fits only the listed texels (row-major indices into the capture's images, each less
+/// than `width * height`) of a capture: a [`WardFit`] of `texels.len()` x 1 texels, in
+/// the order given. For what needs fits of many texels but not of all (the training
+/// residuals of [`crate::residual`]).
+pub fn fit_capture_texels(
+    capture: &Capture,
+    model: FitModel,
+    options: &FitOptions,
+    texels: &[usize],
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<WardFit, FitError> {
+    let all = capture.manifest.width * capture.manifest.height;
+    if let Some(bad) = texels.iter().find(|&&t| t >= all) {
+        return Err(FitError::Options(format!(
+            "texel {bad} is outside the capture's {all} texels"
+        )));
+    }
+    fit_indexed(capture, model, options, texels, (texels.len(), 1), progress)
+}
+
+fn fit_indexed(
+    capture: &Capture,
+    model: FitModel,
+    options: &FitOptions,
+    index: &[usize],
+    (width, height): (usize, usize),
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<WardFit, FitError> {
     let alpha_min = options.alpha_min;
     if !(ALPHA_MIN..=ALPHA_MAX).contains(&alpha_min) {
         return Err(FitError::Options(format!(
@@ -378,8 +411,7 @@ pub fn fit_capture_with(
     }
     let stack = load_stack(capture)?;
     let geom = geometry(capture);
-    let (width, height) = (capture.manifest.width, capture.manifest.height);
-    let texels = width * height;
+    let texels = index.len();
     let mut params = vec![WardParams::EMPTY; texels];
     let mut rms = vec![0f32; texels];
     let mut empty = vec![false; texels];
@@ -396,7 +428,7 @@ pub fn fit_capture_with(
             scores[start..end].par_iter_mut().enumerate().for_each_init(
                 || (Vec::new(), lm::Workspace::default()),
                 |(obs, ws), (k, s)| {
-                    observations(&stack, start + k, obs);
+                    observations(&stack, index[start + k], obs);
                     if !obs.is_empty() {
                         *s = texel::fold_scores(&geom, obs, alpha_min, ws);
                     }
@@ -422,7 +454,7 @@ pub fn fit_capture_with(
             .for_each_init(
                 || (Vec::new(), lm::Workspace::default()),
                 |(obs, ws), (k, (((p, r), e), c))| {
-                    observations(&stack, start + k, obs);
+                    observations(&stack, index[start + k], obs);
                     if obs.is_empty() {
                         *e = true;
                         return;

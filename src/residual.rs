@@ -1,0 +1,456 @@
+//! The analytic-plus-data-driven model (`docs/method.md#ward-residual`): each texel's
+//! Ward fit carries the appearance everywhere (the *carrier*), and a class basis learned
+//! from the training materials' residuals against their own Ward fits carries what the
+//! Ward model misses where the capture shows it.
+//!
+//! In color model 11 (`docs/color-model.md`) the model is
+//!
+//! `e(t, v, l) = encode(carrier_t(v, l)) + U r_t`
+//!
+//! with `carrier_t` the texel's Ward value plus a small Lambertian floor
+//! ([`CARRIER_FLOOR`], so that its logarithm is finite wherever a light is above the
+//! sample plane) and `r_t` the texel's residual coefficients. Where nothing is measured
+//! the Tikhonov shrinkage pulls `r_t` toward zero, that is toward the Ward fit, instead of
+//! toward the class basis's extrapolation.
+//!
+//! This module owns:
+//!
+//! - [`carrier`]: the carrier value of a fitted texel;
+//! - [`training_residual`]: a training material's residual against its Ward fit, over
+//!   every row of its direction sets, truncated to a few components, as a factorized BTF
+//!   the [`crate::basis::BasisLearner`] takes like any material;
+//! - [`residual_capture`]: a capture whose values are the residuals of another against
+//!   its Ward fit, which [`crate::reconstruct::reconstruct_capture`] solves like any
+//!   capture (the residual basis in place of the class basis);
+//! - [`WardResidual`]: the sum, as an [`Appearance`].
+
+use std::path::Path;
+
+use faer::{Mat, Par};
+use glam::DVec3;
+use rayon::prelude::*;
+
+use crate::capture::{Capture, CaptureError, CaptureWriter, Kind};
+use crate::color::{decode, encode, encode_luminance, EPS, Y_MIN};
+use crate::directions::Direction;
+use crate::eval::{Appearance, EvalError};
+use crate::fit::{WardFit, WardParams};
+use crate::formats::dfmf::{Channel, FactorizedBtf};
+use crate::formats::image::Image;
+use crate::formats::Scalar;
+
+/// The Lambertian floor of the carrier, as a fraction of the texel's diffuse albedo (or
+/// an albedo of [`CARRIER_FLOOR`] for a black texel), lit with the geometric normal: a
+/// Ward value is exactly 0 where the light is below a tilted normal's horizon, and the
+/// logarithm of 0 would make the residual there as large as the clamp of the color model.
+pub const CARRIER_FLOOR: f64 = 0.01;
+
+/// Errors of the residual model.
+#[derive(Debug, thiserror::Error)]
+pub enum ResidualError {
+    /// The BTF, fit and texel list do not belong together.
+    #[error("residual model: {0}")]
+    Shape(String),
+    /// A capture could not be read or written.
+    #[error(transparent)]
+    Capture(#[from] CaptureError),
+    /// The eigendecomposition of a residual's Gram matrix failed.
+    #[error("residual model: the eigendecomposition of channel {0}'s residual failed")]
+    Eigen(&'static str),
+}
+
+/// The carrier of a fitted texel at unit view `v` and light `l` (sample frame): linear
+/// RGB, the light's cosine included, as captured.
+pub fn carrier(p: &WardParams, v: DVec3, l: DVec3) -> [f64; 3] {
+    let w = p.eval(v, l);
+    let mean = p.diffuse.iter().map(|&d| d as f64).sum::<f64>() / 3.0;
+    let albedo = if mean > 0.0 { mean } else { 1.0 };
+    let floor = CARRIER_FLOOR * albedo / std::f64::consts::PI * l.z.max(0.0);
+    w.map(|x| x + floor)
+}
+
+/// The carrier in color model 11 (below every light's horizon: the color model's
+/// clamp, as for a black measurement).
+fn carrier_encoded(p: &WardParams, v: DVec3, l: DVec3) -> [f64; 3] {
+    encode(carrier(p, v, l)).unwrap_or([(Y_MIN + EPS).ln(), 0.0, 0.0])
+}
+
+/// The residual of a training material against a Ward fit of some of its texels:
+/// `encode(btf) - encode(carrier)` at every row of the BTF's direction sets for texels
+/// `texels` (the fit's texels, in order: [`crate::fit::fit_capture_texels`]), truncated
+/// per channel to its `components` leading singular directions. The result is a
+/// factorized BTF of `texels.len()` x 1 texels (its values are residuals, not colors;
+/// only [`crate::basis::BasisLearner::add`] should take it).
+pub fn training_residual(
+    btf: &FactorizedBtf,
+    fit: &WardFit,
+    texels: &[usize],
+    components: usize,
+) -> Result<FactorizedBtf, ResidualError> {
+    let n = texels.len();
+    if fit.texels.len() != n || n == 0 {
+        return Err(ResidualError::Shape(format!(
+            "a fit of {} texels for {n} listed texels",
+            fit.texels.len()
+        )));
+    }
+    if let Some(bad) = texels.iter().find(|&&t| t >= btf.texels()) {
+        return Err(ResidualError::Shape(format!(
+            "texel {bad} is outside the BTF's {} texels",
+            btf.texels()
+        )));
+    }
+    if btf.color_model != crate::color::COLOR_MODEL_LOG_YUV || btf.channels.len() != 3 {
+        return Err(ResidualError::Shape(
+            "the training BTF is not in color model 11 with 3 channels".into(),
+        ));
+    }
+    let (nv, nl) = (btf.views.len(), btf.lights.len());
+    let rows = nv * nl;
+    // Row-major rows x n per channel, filled a view at a time in parallel.
+    let mut r: [Vec<f64>; 3] = [0, 1, 2].map(|_| vec![0.0; rows * n]);
+    {
+        let [r0, r1, r2] = &mut r;
+        r0.par_chunks_mut(nl * n)
+            .zip(r1.par_chunks_mut(nl * n))
+            .zip(r2.par_chunks_mut(nl * n))
+            .enumerate()
+            .for_each(|(v, ((a, b), c))| {
+                let vd = btf.views.get(v).to_vec();
+                for l in 0..nl {
+                    let ld = btf.lights.get(l).to_vec();
+                    let row = v * nl + l;
+                    for (i, &t) in texels.iter().enumerate() {
+                        let e = carrier_encoded(&fit.texels[i], vd, ld);
+                        let at = l * n + i;
+                        a[at] = btf.channels[0].value(row, t) - e[0];
+                        b[at] = btf.channels[1].value(row, t) - e[1];
+                        c[at] = btf.channels[2].value(row, t) - e[2];
+                    }
+                }
+            });
+    }
+    let mut channels = Vec::with_capacity(3);
+    for (c, values) in r.iter().enumerate() {
+        let m = crate::layout::mat_from_row_major(rows, n, values, |x| x);
+        channels.push(truncate(m.as_ref(), components, c)?);
+    }
+    Ok(FactorizedBtf::model11(
+        &btf.views,
+        &btf.lights,
+        n,
+        1,
+        channels,
+    ))
+}
+
+/// The rank-`k` truncation `R V_k V_k^T` of a rows x n matrix from the eigenvectors of
+/// its Gram matrix, as factors `U = R V_k` and `SxV = V_k` (so the learner's Gram factor
+/// of `SxV` is the identity and it merges `R V_k` itself).
+fn truncate(r: faer::MatRef<'_, f64>, k: usize, channel: usize) -> Result<Channel, ResidualError> {
+    let n = r.ncols();
+    let k = k.clamp(1, n);
+    let mut g = Mat::<f64>::zeros(n, n);
+    faer::linalg::matmul::matmul(
+        g.as_mut(),
+        faer::Accum::Replace,
+        r.transpose(),
+        r,
+        1.0,
+        Par::rayon(0),
+    );
+    let evd = g
+        .self_adjoint_eigen(faer::Side::Lower)
+        .map_err(|_| ResidualError::Eigen(crate::basis::CHANNEL_NAMES[channel]))?;
+    let s = evd.S().column_vector();
+    let mut order: Vec<usize> = (0..n).collect();
+    order.sort_by(|&a, &b| s[b].total_cmp(&s[a]));
+    let mut vk = Mat::<f64>::zeros(n, k);
+    for (j, &i) in order.iter().take(k).enumerate() {
+        for row in 0..n {
+            vk[(row, j)] = evd.U()[(row, i)];
+        }
+    }
+    let u = r * &vk;
+    let sigma = order.iter().take(k).map(|&i| s[i].max(0.0).sqrt()).collect();
+    let mut uf = vec![0.0; u.nrows() * k];
+    for i in 0..u.nrows() {
+        for j in 0..k {
+            uf[i * k + j] = u[(i, j)];
+        }
+    }
+    let mut sxv = vec![0.0; n * k];
+    for t in 0..n {
+        for j in 0..k {
+            sxv[t * k + j] = vk[(t, j)];
+        }
+    }
+    Ok(Channel {
+        scalar: Scalar::F32,
+        components: k,
+        sigma,
+        u: uf,
+        sxv,
+    })
+}
+
+/// Writes to `out` a capture with the images of `capture`, each value replaced by its
+/// residual against the fit's carrier at that image's view and light: an image whose
+/// color model 11 encoding is `encode(value) - encode(carrier)` (mono images: the
+/// luminance channel alone). The fit must be of the whole capture. Masked captures are
+/// refused (their masks would have to travel too).
+pub fn residual_capture(
+    capture: &Capture,
+    fit: &WardFit,
+    out: &Path,
+) -> Result<Capture, ResidualError> {
+    let (w, h) = (capture.manifest.width, capture.manifest.height);
+    if (fit.width, fit.height) != (w, h) {
+        return Err(ResidualError::Shape(format!(
+            "a fit of {} x {} texels for a capture of {w} x {h}",
+            fit.width, fit.height
+        )));
+    }
+    if let Some(e) = capture.manifest.images.iter().find(|e| e.mask.is_some()) {
+        return Err(ResidualError::Shape(format!(
+            "{}: image {} has a mask; the residual model takes unmasked captures",
+            capture.dir.display(),
+            e.file
+        )));
+    }
+    let mut writer = CaptureWriter::new(out, w, h, Scalar::F32)?;
+    let names: Vec<String> = (0..capture.len())
+        .map(|i| format!("img-{i:05}.exr"))
+        .collect();
+    (0..capture.len())
+        .into_par_iter()
+        .try_for_each(|i| -> Result<(), ResidualError> {
+            let img = capture.load(i)?;
+            let (v, l) = (img.entry.view.to_vec(), img.entry.light.to_vec());
+            let data = residual_values(&img.image, img.entry.kind, fit, v, l);
+            let res = Image {
+                width: w,
+                height: h,
+                channels: img.image.channels,
+                data,
+            };
+            writer.write_file(&names[i], img.entry.kind, &res)?;
+            Ok(())
+        })?;
+    for (i, e) in capture.manifest.images.iter().enumerate() {
+        writer.push_entry(&names[i], e.kind, e.view, e.light);
+    }
+    let dir = writer.finish()?;
+    Ok(Capture::open(&dir)?)
+}
+
+/// The residual image's values for one image (see [`residual_capture`]).
+fn residual_values(img: &Image, kind: Kind, fit: &WardFit, v: DVec3, l: DVec3) -> Vec<f32> {
+    let ch = img.channels;
+    let mut out = vec![0f32; img.data.len()];
+    for (t, (o, p)) in out
+        .chunks_exact_mut(ch)
+        .zip(img.data.chunks_exact(ch))
+        .enumerate()
+    {
+        let e = carrier_encoded(&fit.texels[t], v, l);
+        match kind {
+            Kind::Mono => {
+                let y = encode_luminance(p[0] as f64).unwrap_or(e[0]);
+                o[0] = ((y - e[0]).exp() - EPS) as f32;
+            }
+            Kind::Rgb => {
+                let m = encode([p[0], p[1], p[2]].map(f64::from)).unwrap_or(e);
+                let rgb = decode([m[0] - e[0], m[1] - e[1], m[2] - e[2]]);
+                for c in 0..3 {
+                    o[c] = rgb[c] as f32;
+                }
+            }
+        }
+    }
+    out
+}
+
+/// The model: a Ward fit's carrier plus a reconstructed residual BTF (of the same
+/// texels), evaluated at the residual's nearest stored view and light.
+pub struct WardResidual<'a> {
+    /// The per-texel fit (the carrier).
+    pub fit: &'a WardFit,
+    /// The residual's coefficients on the residual basis, as a BTF.
+    pub residual: &'a FactorizedBtf,
+}
+
+impl WardResidual<'_> {
+    /// Linear RGB of every texel at one view and light.
+    fn values(&self, view: Direction, light: Direction) -> Vec<[f32; 3]> {
+        let (vi, li) = crate::render::nearest_pair(self.residual, view, light);
+        let r = self.residual.channel_values(vi, li);
+        let (v, l) = (view.to_vec(), light.to_vec());
+        self.fit
+            .texels
+            .par_iter()
+            .zip(r.par_iter())
+            .map(|(p, r)| {
+                let e = carrier_encoded(p, v, l);
+                decode([e[0] + r[0], e[1] + r[1], e[2] + r[2]]).map(|x| x as f32)
+            })
+            .collect()
+    }
+}
+
+impl Appearance for WardResidual<'_> {
+    fn size(&self) -> (usize, usize) {
+        (self.fit.width, self.fit.height)
+    }
+
+    fn render_view(
+        &self,
+        view: Direction,
+        lights: &[Direction],
+    ) -> Result<Vec<Vec<[f32; 3]>>, EvalError> {
+        if self.residual.texels() != self.fit.texels.len() {
+            return Err(EvalError::Shape(format!(
+                "a residual of {} texels on a fit of {}",
+                self.residual.texels(),
+                self.fit.texels.len()
+            )));
+        }
+        Ok(lights.iter().map(|&l| self.values(view, l)).collect())
+    }
+}
+
+/// One model inside the directions a capture covers and another outside them: a view-light
+/// pair is covered when its view zenith is at most `max_view` and its light zenith at most
+/// `max_light` (radians; a capture's largest, [`coverage`]).
+pub struct CoverageBlend<'a> {
+    /// The model where the capture measures (the reconstruction).
+    pub inside: &'a dyn Appearance,
+    /// The model where it does not (the Ward fit and its residual).
+    pub outside: &'a dyn Appearance,
+    /// Largest view zenith covered, radians.
+    pub max_view: f64,
+    /// Largest light zenith covered, radians.
+    pub max_light: f64,
+}
+
+/// The largest view and light zenith of a capture's images, radians.
+pub fn coverage(capture: &Capture) -> (f64, f64) {
+    capture
+        .manifest
+        .images
+        .iter()
+        .fold((0.0f64, 0.0f64), |(v, l), e| {
+            (v.max(e.view.theta), l.max(e.light.theta))
+        })
+}
+
+impl Appearance for CoverageBlend<'_> {
+    fn size(&self) -> (usize, usize) {
+        self.inside.size()
+    }
+
+    fn render_view(
+        &self,
+        view: Direction,
+        lights: &[Direction],
+    ) -> Result<Vec<Vec<[f32; 3]>>, EvalError> {
+        if self.inside.size() != self.outside.size() {
+            return Err(EvalError::Shape(
+                "the blended models differ in size".into(),
+            ));
+        }
+        let covered = |l: &Direction| {
+            view.theta <= self.max_view + 1e-9 && l.theta <= self.max_light + 1e-9
+        };
+        let (ins, outs): (Vec<Direction>, Vec<Direction>) =
+            lights.iter().partition(|l| covered(l));
+        let mut a = self.inside.render_view(view, &ins)?.into_iter();
+        let mut b = self.outside.render_view(view, &outs)?.into_iter();
+        lights
+            .iter()
+            .map(|l| {
+                if covered(l) { a.next() } else { b.next() }
+                    .ok_or_else(|| EvalError::Shape("a model rendered too few images".into()))
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params() -> WardParams {
+        WardParams {
+            diffuse: [0.3, 0.2, 0.1],
+            specular: 0.2,
+            alpha: 0.2,
+            normal: [0.3, 0.0, (1.0f32 - 0.09).sqrt()],
+        }
+    }
+
+    #[test]
+    fn carrier_is_the_ward_value_plus_a_positive_floor() {
+        let p = params();
+        let v = Direction::new(0.3, 0.0).to_vec();
+        // A light below the tilted normal's horizon: Ward gives 0, the carrier the floor.
+        let low = Direction::new(80f64.to_radians(), std::f64::consts::PI).to_vec();
+        assert_eq!(p.eval(v, low), [0.0; 3]);
+        let c = carrier(&p, v, low);
+        assert!(c.iter().all(|&x| x > 0.0), "{c:?}");
+        let l = Direction::new(0.4, 0.5).to_vec();
+        let w = p.eval(v, l);
+        let c = carrier(&p, v, l);
+        for k in 0..3 {
+            assert!(c[k] > w[k] && c[k] < w[k] * 1.02, "{c:?} {w:?}");
+        }
+    }
+
+    #[test]
+    fn a_residual_image_encodes_to_the_difference_of_encodings() {
+        let p = params();
+        let fit = WardFit {
+            width: 2,
+            height: 1,
+            model: crate::fit::FitModel::Ward,
+            texels: vec![p, WardParams::EMPTY],
+            rms: vec![0.0; 2],
+            empty_texels: 1,
+            alpha_min: 0.05,
+            selected: [0, 0, 1],
+            capture: "x".into(),
+        };
+        let (v, l) = (
+            Direction::new(0.3, 0.0).to_vec(),
+            Direction::new(0.5, 2.0).to_vec(),
+        );
+        let img = Image {
+            width: 2,
+            height: 1,
+            channels: 3,
+            data: vec![0.5, 0.4, 0.2, 0.01, 0.02, 0.03],
+        };
+        let out = residual_values(&img, Kind::Rgb, &fit, v, l);
+        for t in 0..2 {
+            let m = encode([0, 1, 2].map(|c| img.data[t * 3 + c] as f64)).unwrap();
+            let e = carrier_encoded(&fit.texels[t], v, l);
+            let r = encode([0, 1, 2].map(|c| out[t * 3 + c] as f64)).unwrap();
+            for c in 0..3 {
+                assert!((r[c] - (m[c] - e[c])).abs() < 1e-4, "{t} {c}: {r:?}");
+            }
+        }
+        let mono = Image {
+            width: 2,
+            height: 1,
+            channels: 1,
+            data: vec![0.3, 0.002],
+        };
+        let out = residual_values(&mono, Kind::Mono, &fit, v, l);
+        for t in 0..2 {
+            let m = encode_luminance(mono.data[t] as f64).unwrap();
+            let e = carrier_encoded(&fit.texels[t], v, l);
+            let r = encode_luminance(out[t] as f64).unwrap();
+            assert!((r - (m - e[0])).abs() < 1e-4, "{t}: {r} {m} {e:?}");
+        }
+    }
+}
