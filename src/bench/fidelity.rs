@@ -21,6 +21,9 @@
 //!   training materials' residuals against their own Ward fits ([`crate::residual`]);
 //! - `btf-blend`: `btf` where the capture covers the view and light zeniths, `btf-residual`
 //!   outside;
+//! - `btf-residual-linear`, `btf-blend-linear`: the same with the closed-form carrier of
+//!   [`crate::fit::linear`] (normal `z`, roughness from a grid) for the training materials
+//!   and the capture;
 //! - `ward`: the SVBRDF baseline, [`FitModel::Auto`] (per texel Lambert, Ward without
 //!   normal or Ward, chosen on held-out images);
 //! - `ward-normals`: the plain Ward fit with per-texel normals;
@@ -40,7 +43,7 @@ use crate::capture::Capture;
 use crate::compress::CompressParams;
 use crate::directions::{DirectionSet, Interpolation};
 use crate::eval::{compare_images, projection, Appearance, Pairs, Rendered};
-use crate::fit::{fit_capture, FitModel};
+use crate::fit::{fit_capture, FitModel, WardFit};
 use crate::formats::dfmf::FactorizedBtf;
 use crate::formats::Scalar;
 use crate::reconstruct::{reconstruct_capture, Backend, Options};
@@ -51,7 +54,7 @@ use crate::synth::{synthesize, Class, Material, MaterialSpec};
 
 /// The methods scored, in table order: the reconstruction variants ([`VARIANTS`]), then
 /// the baselines.
-pub const METHODS: [&str; 17] = [
+pub const METHODS: [&str; 19] = [
     "btf",
     "btf-nearest",
     "btf-w-lum",
@@ -65,6 +68,8 @@ pub const METHODS: [&str; 17] = [
     "btf-ward",
     "btf-residual",
     "btf-blend",
+    "btf-residual-linear",
+    "btf-blend-linear",
     "ward",
     "ward-normals",
     "lambert",
@@ -198,12 +203,14 @@ impl FidelityConfig {
             .iter()
             .copied()
             .filter(|m| {
-                // The blend is made of the default and the residual model.
-                let blend = names.iter().any(|n| n == "btf-blend");
+                // A blend is made of the default and its residual model.
+                let asked = |x: &str| names.iter().any(|n| n == x);
                 *m == "ward"
                     || *m == "oracle"
-                    || names.iter().any(|n| n == m)
-                    || (blend && (*m == "btf" || *m == "btf-residual"))
+                    || asked(m)
+                    || ((asked("btf-blend") || asked("btf-blend-linear")) && *m == "btf")
+                    || (asked("btf-blend") && *m == "btf-residual")
+                    || (asked("btf-blend-linear") && *m == "btf-residual-linear")
             })
             .collect();
         Ok(self)
@@ -443,7 +450,7 @@ pub fn run(
         let c = class_of(config, class, work, progress)?;
         let n = config.materials;
         // The training materials' residuals against their own Ward fits, per (material,
-        // preset), computed when first needed (`btf-residual`).
+        // preset and carrier), computed when first needed.
         let mut training = std::collections::HashMap::new();
         for h in n - config.held_out..n {
             let mut learner = BasisLearner::new(faer::Par::rayon(0));
@@ -531,10 +538,17 @@ pub fn run(
                         Ok(btf)
                     })
                     .collect::<Result<Vec<_>, FidelityError>>()?;
-                let residual_btf = if wanted("btf-residual") {
-                    let basis = residual_basis(config, &c, h, p, &mut training, scratch.path())?;
+                let linear_fit = wanted("btf-residual-linear")
+                    .then(|| {
+                        let all: Vec<usize> = (0..config.size * config.size).collect();
+                        crate::fit::linear::fit_linear(&capture, &all).map_err(stage("linear fit"))
+                    })
+                    .transpose()?;
+                let mut residual = |carrier: Carrier, fit: &WardFit| {
+                    let basis =
+                        residual_basis(config, &c, h, p, carrier, &mut training, scratch.path())?;
                     let dir = scratch.path().join(format!("{}-{preset}-residual", c.names[h]));
-                    let rcap = crate::residual::residual_capture(&capture, &ward, &dir)
+                    let rcap = crate::residual::residual_capture(&capture, fit, &dir)
                         .map_err(stage("residual"))?;
                     let options = Options {
                         backend: config.backend,
@@ -543,28 +557,42 @@ pub fn run(
                     let r = reconstruct_capture(&basis, &rcap, &options, &mut |_| {})
                         .map_err(stage("residual"))?;
                     std::fs::remove_dir_all(&dir).map_err(stage("scratch"))?;
-                    Some(r.btf)
-                } else {
-                    None
+                    Ok::<_, FidelityError>(r.btf)
                 };
-                let hybrid = residual_btf.as_ref().map(|r| WardResidual {
-                    fit: &ward,
-                    residual: r,
-                });
+                let res_ward = wanted("btf-residual")
+                    .then(|| residual(Carrier::Ward, &ward))
+                    .transpose()?;
+                let res_linear = match &linear_fit {
+                    Some(f) => Some(residual(Carrier::Linear, f)?),
+                    None => None,
+                };
+                let hybrids = [
+                    res_ward.as_ref().map(|r| WardResidual {
+                        fit: &ward,
+                        residual: r,
+                    }),
+                    res_linear
+                        .as_ref()
+                        .zip(linear_fit.as_ref())
+                        .map(|(r, fit)| WardResidual { fit, residual: r }),
+                ];
+                let (max_view, max_light) = crate::residual::coverage(&capture);
+                let blends = [("btf-blend", &hybrids[0]), ("btf-blend-linear", &hybrids[1])]
+                    .map(|(name, hybrid)| match (wanted(name), btfs.first(), hybrid) {
+                        (true, Some(inside), Some(outside)) => Some(CoverageBlend {
+                            inside,
+                            outside,
+                            max_view,
+                            max_light,
+                        }),
+                        _ => None,
+                    });
                 let mut candidates: Vec<&dyn Appearance> =
                     btfs.iter().map(|b| b as &dyn Appearance).collect();
-                candidates.extend(hybrid.as_ref().map(|x| x as &dyn Appearance));
-                let (max_view, max_light) = crate::residual::coverage(&capture);
-                let blend = match (wanted("btf-blend"), btfs.first(), hybrid.as_ref()) {
-                    (true, Some(inside), Some(outside)) => Some(CoverageBlend {
-                        inside,
-                        outside,
-                        max_view,
-                        max_light,
-                    }),
-                    _ => None,
-                };
-                candidates.extend(blend.as_ref().map(|x| x as &dyn Appearance));
+                for (hybrid, blend) in hybrids.iter().zip(&blends) {
+                    candidates.extend(hybrid.as_ref().map(|x| x as &dyn Appearance));
+                    candidates.extend(blend.as_ref().map(|x| x as &dyn Appearance));
+                }
                 candidates.push(&ward);
                 candidates.extend(ward_normals.as_ref().map(|f| f as &dyn Appearance));
                 candidates.extend(lambert.as_ref().map(|f| f as &dyn Appearance));
@@ -603,6 +631,14 @@ pub fn run(
     })
 }
 
+/// The per-texel model a residual is taken against: the baseline's Ward fit, or the
+/// closed-form fit of [`crate::fit::linear`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+enum Carrier {
+    Ward,
+    Linear,
+}
+
 /// Texels of a training material whose residual enters the residual basis: every one up
 /// to [`RESIDUAL_TEXELS`], else an even stride over the image.
 fn training_texels(texels: usize) -> Vec<usize> {
@@ -623,13 +659,14 @@ fn residual_basis(
     c: &CachedClass,
     h: usize,
     p: usize,
-    training: &mut std::collections::HashMap<(usize, usize), FactorizedBtf>,
+    carrier: Carrier,
+    training: &mut std::collections::HashMap<(usize, usize, Carrier), FactorizedBtf>,
     scratch: &Path,
 ) -> Result<crate::basis::Basis, FidelityError> {
     let preset = PRESETS[p];
     let mut learner = BasisLearner::new(faer::Par::rayon(0));
     for i in (0..config.materials).filter(|&i| i != h) {
-        if !training.contains_key(&(i, p)) {
+        if !training.contains_key(&(i, p, carrier)) {
             let configs = Device::preset(preset)
                 .expect("a built-in preset")
                 .configurations();
@@ -649,13 +686,16 @@ fn residual_basis(
             .map_err(stage("residual training capture"))?;
             let capture = Capture::open(&dir).map_err(stage("residual training capture"))?;
             let texels = training_texels(config.size * config.size);
-            let fit = crate::fit::fit_capture_texels(
-                &capture,
-                FitModel::Auto,
-                &crate::fit::FitOptions::default(),
-                &texels,
-                &mut |_, _| {},
-            )
+            let fit = match carrier {
+                Carrier::Ward => crate::fit::fit_capture_texels(
+                    &capture,
+                    FitModel::Auto,
+                    &crate::fit::FitOptions::default(),
+                    &texels,
+                    &mut |_, _| {},
+                ),
+                Carrier::Linear => crate::fit::linear::fit_linear(&capture, &texels),
+            }
             .map_err(stage("residual training fit"))?;
             std::fs::remove_dir_all(&dir).map_err(stage("scratch"))?;
             let r = crate::residual::training_residual(
@@ -665,10 +705,10 @@ fn residual_basis(
                 2 * config.components,
             )
             .map_err(stage("residual training"))?;
-            training.insert((i, p), r);
+            training.insert((i, p, carrier), r);
         }
         learner
-            .add(&c.names[i], &training[&(i, p)])
+            .add(&c.names[i], &training[&(i, p, carrier)])
             .map_err(stage("residual basis"))?;
     }
     let (basis, _) = learner
@@ -788,6 +828,8 @@ mod tests {
             &[
                 "btf-residual",
                 "btf-blend",
+                "btf-residual-linear",
+                "btf-blend-linear",
                 "ward",
                 "ward-normals",
                 "lambert",

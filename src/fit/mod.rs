@@ -81,6 +81,7 @@
 //! other capture's).
 
 pub mod file;
+pub mod linear;
 pub mod lm;
 mod texel;
 
