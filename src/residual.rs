@@ -172,7 +172,11 @@ fn truncate(r: faer::MatRef<'_, f64>, k: usize, channel: usize) -> Result<Channe
         }
     }
     let u = r * &vk;
-    let sigma = order.iter().take(k).map(|&i| s[i].max(0.0).sqrt()).collect();
+    let sigma = order
+        .iter()
+        .take(k)
+        .map(|&i| s[i].max(0.0).sqrt())
+        .collect();
     let mut uf = vec![0.0; u.nrows() * k];
     for i in 0..u.nrows() {
         for j in 0..k {
@@ -355,15 +359,11 @@ impl Appearance for CoverageBlend<'_> {
         lights: &[Direction],
     ) -> Result<Vec<Vec<[f32; 3]>>, EvalError> {
         if self.inside.size() != self.outside.size() {
-            return Err(EvalError::Shape(
-                "the blended models differ in size".into(),
-            ));
+            return Err(EvalError::Shape("the blended models differ in size".into()));
         }
-        let covered = |l: &Direction| {
-            view.theta <= self.max_view + 1e-9 && l.theta <= self.max_light + 1e-9
-        };
-        let (ins, outs): (Vec<Direction>, Vec<Direction>) =
-            lights.iter().partition(|l| covered(l));
+        let covered =
+            |l: &Direction| view.theta <= self.max_view + 1e-9 && l.theta <= self.max_light + 1e-9;
+        let (ins, outs): (Vec<Direction>, Vec<Direction>) = lights.iter().partition(|l| covered(l));
         let mut a = self.inside.render_view(view, &ins)?.into_iter();
         let mut b = self.outside.render_view(view, &outs)?.into_iter();
         lights

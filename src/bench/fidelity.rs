@@ -547,7 +547,9 @@ pub fn run(
                 let mut residual = |carrier: Carrier, fit: &WardFit| {
                     let basis =
                         residual_basis(config, &c, h, p, carrier, &mut training, scratch.path())?;
-                    let dir = scratch.path().join(format!("{}-{preset}-residual", c.names[h]));
+                    let dir = scratch
+                        .path()
+                        .join(format!("{}-{preset}-residual", c.names[h]));
                     let rcap = crate::residual::residual_capture(&capture, fit, &dir)
                         .map_err(stage("residual"))?;
                     let options = Options {
@@ -577,8 +579,12 @@ pub fn run(
                         .map(|(r, fit)| WardResidual { fit, residual: r }),
                 ];
                 let (max_view, max_light) = crate::residual::coverage(&capture);
-                let blends = [("btf-blend", &hybrids[0]), ("btf-blend-linear", &hybrids[1])]
-                    .map(|(name, hybrid)| match (wanted(name), btfs.first(), hybrid) {
+                let blends = [
+                    ("btf-blend", &hybrids[0]),
+                    ("btf-blend-linear", &hybrids[1]),
+                ]
+                .map(
+                    |(name, hybrid)| match (wanted(name), btfs.first(), hybrid) {
                         (true, Some(inside), Some(outside)) => Some(CoverageBlend {
                             inside,
                             outside,
@@ -586,7 +592,8 @@ pub fn run(
                             max_light,
                         }),
                         _ => None,
-                    });
+                    },
+                );
                 let mut candidates: Vec<&dyn Appearance> =
                     btfs.iter().map(|b| b as &dyn Appearance).collect();
                 for (hybrid, blend) in hybrids.iter().zip(&blends) {

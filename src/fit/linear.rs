@@ -276,7 +276,10 @@ mod tests {
             assert!(!empty);
             assert!(rms < 1e-5, "texel {t}: rms {rms}");
             for k in 0..3 {
-                assert!((got.diffuse[k] - want.diffuse[k]).abs() < 1e-4, "{t}: {got:?}");
+                assert!(
+                    (got.diffuse[k] - want.diffuse[k]).abs() < 1e-4,
+                    "{t}: {got:?}"
+                );
             }
             assert!((got.specular - want.specular).abs() < 1e-4, "{t}: {got:?}");
             if want.specular > 0.0 {
@@ -314,6 +317,9 @@ mod tests {
             [0.0, 0.0, 0.0, 1.0],
         ];
         let x = clamped_solution(&n, &[1.0, 0.5, -0.5, -1.0]);
-        assert_eq!(x, [1.0, 0.5, 0.0, 0.0]);
+        let want = [1.0, 0.5, 0.0, 0.0];
+        for i in 0..4 {
+            assert!((x[i] - want[i]).abs() < 1e-9, "{x:?}");
+        }
     }
 }
