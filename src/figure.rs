@@ -31,6 +31,7 @@
 //!   weight, as [`lambda_curve`] draws it.
 
 mod confidence;
+mod fidelity;
 mod scaling;
 
 /// An axis label of a positive value: two decimals at the value's magnitude (0.043, 0.5,
@@ -42,6 +43,7 @@ pub(crate) fn two_digits(v: f64) -> String {
     let decimals = (1.0 - v.log10().floor()).max(0.0) as usize;
     format!("{v:.decimals$}")
 }
+pub use fidelity::{fidelity_plot, prior_curve_plot};
 pub use scaling::scaling_plot;
 
 pub use confidence::confidence_map;

@@ -446,10 +446,10 @@ mod tests {
             data: vec![0.3, 0.002],
         };
         let out = residual_values(&mono, Kind::Mono, &fit, v, l);
-        for t in 0..2 {
-            let m = encode_luminance(mono.data[t] as f64).unwrap();
+        for (t, (&y, &o)) in mono.data.iter().zip(&out).enumerate() {
+            let m = encode_luminance(y as f64).unwrap();
             let e = carrier_encoded(&fit.texels[t], v, l);
-            let r = encode_luminance(out[t] as f64).unwrap();
+            let r = encode_luminance(o as f64).unwrap();
             assert!((r - (m - e[0])).abs() < 1e-4, "{t}: {r} {m} {e:?}");
         }
     }

@@ -276,6 +276,34 @@ fn fidelity_scores_every_method_and_caches_the_class() {
     assert!(e.contains("btf-nosuch") && e.contains("btf-w-lum"), "{e}");
     let md = fidelity::markdown(&b);
     assert!(md.contains("| fabric | tac7-45 | ward |"), "{md}");
+    // The figure: a PNG of the means.
+    let png = dir.path().join("fidelity.png");
+    btfgpu::figure::fidelity_plot(&b, &png).unwrap();
+    assert!(image::open(&png).unwrap().width() > 1000);
+    // The prior curve: one point per side and component count, on the cached class.
+    let points =
+        fidelity::prior_curve(&config, &[4, 8], &[3, 6], dir.path(), &mut |_, _, _| {}).unwrap();
+    assert_eq!(points.len(), 4);
+    for (p, (side, k)) in points.iter().zip([(4, 3), (4, 6), (8, 3), (8, 6)]) {
+        assert_eq!(
+            (p.side, p.texels, p.components),
+            (side, side * side, k),
+            "{p:?}"
+        );
+        assert_eq!(p.rank, (3 * k).min(config.rank), "{p:?}");
+        assert!(p.rel_rmse.is_finite() && p.rel_rmse > 0.0, "{p:?}");
+        assert!(
+            p.oracle_rel_rmse.is_finite() && p.oracle_rel_rmse > 0.0,
+            "{p:?}"
+        );
+    }
+    let curve_png = dir.path().join("curve.png");
+    btfgpu::figure::prior_curve_plot(&points, &curve_png).unwrap();
+    assert!(image::open(&curve_png).unwrap().width() > 1000);
+    assert!(fidelity::curve_markdown(&points).contains("| fabric | 16 (4 x 4) | 3 |"));
+    // Sizes beyond the class are refused, naming the bound.
+    let e = fidelity::prior_curve(&config, &[9], &[3], dir.path(), &mut |_, _, _| {}).unwrap_err();
+    assert!(e.to_string().contains("1..=8"), "{e}");
     // Bad sizes are refused before anything runs.
     let bad = FidelityConfig {
         materials: 2,

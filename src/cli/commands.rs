@@ -835,20 +835,64 @@ fn bench_fidelity(a: &BenchArgs) -> Result<()> {
             .map_err(|e| anyhow::anyhow!("--methods: {e}"))?;
     }
     let mut pb = StagedBar::new();
+    if a.curve {
+        // Sides and component counts: the class's, halved twice.
+        let (sides, comps): (Vec<usize>, Vec<usize>) = if a.quick {
+            (vec![6, 12], vec![4, 8])
+        } else {
+            (vec![16, 32, 64], vec![8, 16, 32])
+        };
+        let points = fidelity::prior_curve(&config, &sides, &comps, &a.work, &mut |s, d, t| {
+            pb.update(s, d, t)
+        })?;
+        pb.finish();
+        let json = serde_json::to_string_pretty(&points)?;
+        let md = fidelity::curve_markdown(&points);
+        let (jp, mp, pp) = (
+            a.work.join("fidelity-curve.json"),
+            a.work.join("fidelity-curve.md"),
+            a.work.join("fidelity-curve.png"),
+        );
+        btfgpu::output::write_text_atomically(&jp, &json)?;
+        btfgpu::output::write_text_atomically(&mp, &md)?;
+        btfgpu::figure::prior_curve_plot(&points, &pp)?;
+        if a.json {
+            println!("{json}");
+        } else {
+            print!("{md}");
+            eprintln!(
+                "wrote {}, {} and {}",
+                jp.display(),
+                mp.display(),
+                pp.display()
+            );
+        }
+        return Ok(());
+    }
     let report = fidelity::run(&config, &a.work, &mut |stage, done, total| {
         pb.update(stage, done, total)
     })?;
     pb.finish();
     let json = serde_json::to_string_pretty(&report)?;
     let md = fidelity::markdown(&report);
-    let (jp, mp) = (a.work.join("fidelity.json"), a.work.join("fidelity.md"));
+    let (jp, mp, pp) = (
+        a.work.join("fidelity.json"),
+        a.work.join("fidelity.md"),
+        a.work.join("fidelity.png"),
+    );
     btfgpu::output::write_text_atomically(&jp, &json)?;
     btfgpu::output::write_text_atomically(&mp, &md)?;
+    btfgpu::figure::fidelity_plot(&report, &pp)?;
     if a.json {
         println!("{json}");
     } else {
         print!("{md}");
-        eprintln!("wrote {} and {}", jp.display(), mp.display());
+        eprintln!(
+            "wrote {}, {} and {}",
+            jp.display(),
+            mp.display(),
+            pp.display()
+        );
     }
     Ok(())
 }

@@ -540,6 +540,11 @@ pub struct BenchArgs {
     /// Default: every method.
     #[arg(long, value_delimiter = ',', value_name = "METHOD,...")]
     pub methods: Vec<String>,
+    /// `fidelity`: instead of the table, how the default reconstruction's held-out errors
+    /// move with the prior's size: the training materials cut to fewer texels and
+    /// components (`tac7-30` captures; `fidelity-curve.{json,md,png}` in the work folder).
+    #[arg(long)]
+    pub curve: bool,
 }
 
 #[derive(Debug, Args)]

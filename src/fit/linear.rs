@@ -208,8 +208,9 @@ fn solve(n: &[[f64; 4]; 4], b: &[f64; 4], k: usize) -> [f64; 4] {
         for r in 0..k {
             if r != col {
                 let f = a[r][col] / d;
-                for c in col..5 {
-                    a[r][c] -= f * a[col][c];
+                let pivot = a[col];
+                for (x, p) in a[r][col..].iter_mut().zip(&pivot[col..]) {
+                    *x -= f * p;
                 }
             }
         }
