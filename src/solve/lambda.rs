@@ -23,9 +23,12 @@
 //! A_train^T b` (the thin SVD's `Q diag(s / (s^2 + lambda^2)) P^T b`), so the held-out
 //! prediction is `(A_test Q) diag(w) (Q^T A_train^T b)`, one small product per lambda on a
 //! log grid, refined by golden-section search around the grid's best. The decomposition
-//! is f64; the products that only score a lambda are f32 (at the paper's scale, 784
-//! samples, k = 512 and 2048 texels, the choice took 3.0 to 3.9 s with a thin SVD and f64
-//! products, 1.8 to 2.2 s now, with the same weights chosen).
+//! is f64; the products that only score a lambda are f32. The texel sample is 512 (at the
+//! paper's scale, 784 samples and k = 512, the choice took 3.0 to 3.9 s over 2048 texels
+//! with a thin SVD and f64 products, 1.8 to 2.2 s with the decompositions and f32, and
+//! 0.6 s over 512 texels; the same weights there, and the same weights and scores on all
+//! 12 cases of the fidelity benchmark's development set, `docs/method.md#lambda-cost`:
+//! 400,000 held-out residuals per lambda are plenty for choosing two numbers).
 //!
 //! The texel sample is drawn with a fixed seed from the stack it is given;
 //! `reconstruct` gives it rows spread evenly over the whole capture
@@ -43,7 +46,7 @@ use crate::basis::Basis;
 /// Settings of the automatic choice.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct AutoLambda {
-    /// Texels sampled from the capture (all texels if fewer).
+    /// Texels sampled from the capture (all texels if fewer; 512 by default).
     pub texels: usize,
     /// Seed of the fold split and the texel sample.
     pub seed: u64,
@@ -61,7 +64,7 @@ pub struct AutoLambda {
 impl Default for AutoLambda {
     fn default() -> Self {
         Self {
-            texels: 2048,
+            texels: 512,
             seed: 0x5eed,
             grid: 25,
             light_folds: false,
