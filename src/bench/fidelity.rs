@@ -467,21 +467,9 @@ pub fn run(
             let rendered = Rendered::new(truth, &set, &set, pairs).map_err(stage("eval"))?;
             for (p, preset) in PRESETS.iter().enumerate() {
                 let label = format!("{} {preset}", c.names[h]);
-                let configs = Device::preset(preset)
-                    .expect("a built-in preset")
-                    .configurations();
                 let cap_dir = scratch.path().join(format!("{}-{preset}", c.names[h]));
-                let noise = Noise::shot(config.photons, config.seed + 100 * h as u64 + p as u64)
-                    .map_err(|e| FidelityError::Config(e.to_string()))?;
-                simulate(
-                    &Subject::Material(truth),
-                    &configs,
-                    noise,
-                    &cap_dir,
-                    &mut |_| {},
-                )
-                .map_err(stage("capture"))?;
-                let capture = Capture::open(&cap_dir).map_err(stage("capture"))?;
+                let seed = config.seed + 100 * h as u64 + p as u64;
+                let capture = capture_of(config, truth, preset, seed, &cap_dir, "capture")?;
                 let methods = &config.methods;
                 let wanted = |name: &str| methods.contains(&name);
                 progress(&label, 0, methods.len());
@@ -638,6 +626,32 @@ pub fn run(
     })
 }
 
+/// A capture of `material` by a built-in preset with the benchmark's shot noise (seeded
+/// `seed`), simulated into `dir` and opened; errors name the stage `what`.
+fn capture_of(
+    config: &FidelityConfig,
+    material: &Material,
+    preset: &str,
+    seed: u64,
+    dir: &Path,
+    what: &'static str,
+) -> Result<Capture, FidelityError> {
+    let configs = Device::preset(preset)
+        .expect("a built-in preset")
+        .configurations();
+    let noise =
+        Noise::shot(config.photons, seed).map_err(|e| FidelityError::Config(e.to_string()))?;
+    simulate(
+        &Subject::Material(material),
+        &configs,
+        noise,
+        dir,
+        &mut |_| {},
+    )
+    .map_err(stage(what))?;
+    Capture::open(dir).map_err(stage(what))
+}
+
 /// The per-texel model a residual is taken against: the baseline's Ward fit, or the
 /// closed-form fit of [`crate::fit::linear`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -675,24 +689,10 @@ fn residual_basis(
     for i in (0..config.materials).filter(|&i| i != h) {
         let key = (i, p, carrier);
         if let std::collections::hash_map::Entry::Vacant(slot) = training.entry(key) {
-            let configs = Device::preset(preset)
-                .expect("a built-in preset")
-                .configurations();
             let dir = scratch.join(format!("train-{}-{preset}", c.names[i]));
-            let noise = Noise::shot(
-                config.photons,
-                config.seed + 50_000 + 100 * i as u64 + p as u64,
-            )
-            .map_err(|e| FidelityError::Config(e.to_string()))?;
-            simulate(
-                &Subject::Material(&c.materials[i]),
-                &configs,
-                noise,
-                &dir,
-                &mut |_| {},
-            )
-            .map_err(stage("residual training capture"))?;
-            let capture = Capture::open(&dir).map_err(stage("residual training capture"))?;
+            let seed = config.seed + 50_000 + 100 * i as u64 + p as u64;
+            let what = "residual training capture";
+            let capture = capture_of(config, &c.materials[i], preset, seed, &dir, what)?;
             let texels = training_texels(config.size * config.size);
             let fit = match carrier {
                 Carrier::Ward => crate::fit::fit_capture_texels(
@@ -916,20 +916,8 @@ pub fn prior_curve(
         let mut cases = Vec::new();
         for &h in &held {
             let dir = scratch.path().join(format!("{}-{preset}", c.names[h]));
-            let noise = Noise::shot(config.photons, config.seed + 100 * h as u64)
-                .map_err(|e| FidelityError::Config(e.to_string()))?;
-            let configs = Device::preset(preset)
-                .expect("a built-in preset")
-                .configurations();
-            simulate(
-                &Subject::Material(&c.materials[h]),
-                &configs,
-                noise,
-                &dir,
-                &mut |_| {},
-            )
-            .map_err(stage("capture"))?;
-            let capture = Capture::open(&dir).map_err(stage("capture"))?;
+            let seed = config.seed + 100 * h as u64;
+            let capture = capture_of(config, &c.materials[h], preset, seed, &dir, "capture")?;
             let rendered =
                 Rendered::new(&c.materials[h], &set, &set, pairs).map_err(stage("eval"))?;
             cases.push((h, capture, rendered));

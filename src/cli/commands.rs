@@ -846,43 +846,35 @@ fn bench_fidelity(a: &BenchArgs) -> Result<()> {
             pb.update(s, d, t)
         })?;
         pb.finish();
-        let json = serde_json::to_string_pretty(&points)?;
         let md = fidelity::curve_markdown(&points);
-        let (jp, mp, pp) = (
-            a.work.join("fidelity-curve.json"),
-            a.work.join("fidelity-curve.md"),
-            a.work.join("fidelity-curve.png"),
-        );
-        btfgpu::output::write_text_atomically(&jp, &json)?;
-        btfgpu::output::write_text_atomically(&mp, &md)?;
-        btfgpu::figure::prior_curve_plot(&points, &pp)?;
-        if a.json {
-            println!("{json}");
-        } else {
-            print!("{md}");
-            eprintln!(
-                "wrote {}, {} and {}",
-                jp.display(),
-                mp.display(),
-                pp.display()
-            );
-        }
-        return Ok(());
+        return write_fidelity(a, "fidelity-curve", &points, &md, |p| {
+            btfgpu::figure::prior_curve_plot(&points, p)
+        });
     }
     let report = fidelity::run(&config, &a.work, &mut |stage, done, total| {
         pb.update(stage, done, total)
     })?;
     pb.finish();
-    let json = serde_json::to_string_pretty(&report)?;
     let md = fidelity::markdown(&report);
-    let (jp, mp, pp) = (
-        a.work.join("fidelity.json"),
-        a.work.join("fidelity.md"),
-        a.work.join("fidelity.png"),
-    );
+    write_fidelity(a, "fidelity", &report, &md, |p| {
+        btfgpu::figure::fidelity_plot(&report, p)
+    })
+}
+
+/// Writes `STEM.json`, `STEM.md` and the figure `STEM.png` into the work folder (each
+/// atomically) and prints the JSON (`--json`) or the Markdown.
+fn write_fidelity<T: serde::Serialize>(
+    a: &BenchArgs,
+    stem: &str,
+    value: &T,
+    md: &str,
+    draw: impl FnOnce(&std::path::Path) -> Result<(), btfgpu::figure::FigureError>,
+) -> Result<()> {
+    let json = serde_json::to_string_pretty(value)?;
+    let [jp, mp, pp] = ["json", "md", "png"].map(|e| a.work.join(format!("{stem}.{e}")));
     btfgpu::output::write_text_atomically(&jp, &json)?;
-    btfgpu::output::write_text_atomically(&mp, &md)?;
-    btfgpu::figure::fidelity_plot(&report, &pp)?;
+    btfgpu::output::write_text_atomically(&mp, md)?;
+    draw(&pp)?;
     if a.json {
         println!("{json}");
     } else {
