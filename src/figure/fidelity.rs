@@ -180,7 +180,7 @@ pub fn prior_curve_plot(points: &[CurvePoint], out: &Path) -> Result<(), FigureE
                 }
                 let (x0, x1) = (
                     xs.iter().copied().fold(f64::INFINITY, f64::min) / 1.5,
-                    xs.iter().copied().fold(0.0, f64::max) * 1.5,
+                    xs.iter().copied().fold(0.0, f64::max) * 1.25,
                 );
                 let (ylo, yhi) = (
                     ys.iter().copied().fold(f64::INFINITY, f64::min),
@@ -198,6 +198,7 @@ pub fn prior_curve_plot(points: &[CurvePoint], out: &Path) -> Result<(), FigureE
                 chart
                     .configure_mesh()
                     .x_desc("training texels per material")
+                    .x_labels(4)
                     .y_desc("relative RMSE")
                     .x_label_formatter(&|x| format!("{x:.0}"))
                     .y_label_formatter(&|y| super::two_digits(*y))
@@ -244,7 +245,8 @@ pub fn prior_curve_plot(points: &[CurvePoint], out: &Path) -> Result<(), FigureE
                 }
                 chart
                     .configure_series_labels()
-                    .position(SeriesLabelPosition::UpperRight)
+                    // Between the reconstruction's lines (above) and the oracle's.
+                    .position(SeriesLabelPosition::MiddleRight)
                     .background_style(WHITE.mix(0.8))
                     .border_style(BLACK)
                     .label_font((FAMILY, 11))
