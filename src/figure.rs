@@ -544,6 +544,29 @@ fn draw_choice(area: &Area<'_>, name: &str, choice: &LambdaChoice) -> Result<(),
     Ok(())
 }
 
+/// Draws a `w` x `h` figure on a white canvas with `draw` and writes it to `out` (PNG,
+/// atomically); a drawing error names `out`. Every figure here starts this way.
+fn png_figure(
+    out: &Path,
+    (w, h): (u32, u32),
+    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>) -> Result<(), String>,
+) -> Result<(), FigureError> {
+    register_font();
+    let mut buf = vec![255u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        root.fill(&WHITE)
+            .map_err(draw_err)
+            .and_then(|()| draw(&root))
+            .and_then(|()| root.present().map_err(draw_err))
+            .map_err(|message| FigureError::Draw {
+                path: out.display().to_string(),
+                message,
+            })?;
+    }
+    encode_png(out, (w, h), buf)
+}
+
 fn encode_png(out: &Path, (w, h): (u32, u32), buf: Vec<u8>) -> Result<(), FigureError> {
     let p = out.display().to_string();
     let img = image::RgbImage::from_raw(w, h, buf).ok_or_else(|| FigureError::Draw {
@@ -566,32 +589,21 @@ const CURVE_PANEL: (u32, u32) = (760, 300);
 /// log axes, the chosen value marked, the one-standard-error bound dashed) as a PNG,
 /// atomically.
 pub fn lambda_curve(choice: &LambdaChoice, out: &Path) -> Result<(), FigureError> {
-    register_font();
     let (w, h) = (CURVE_PANEL.0 + 20, CURVE_PANEL.1 + 50);
-    let mut buf = vec![255u8; (w * h * 3) as usize];
-    {
-        let mut draw = || -> Result<(), String> {
-            let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
-            root.fill(&WHITE).map_err(draw_err)?;
-            text(
-                &root,
-                &format!(
-                    "automatic lambda: LY {:.3e}, LC {:.3e} (cross-validation over {} view-zenith folds, {} texels, one-standard-error rule)",
-                    choice.lambda.luminance, choice.lambda.color, choice.folds, choice.texels
-                ),
-                (10, 12),
-                13,
-            )?;
-            let panel = root.clone().shrink((10, 40), CURVE_PANEL);
-            draw_choice(&panel, "", choice)?;
-            root.present().map_err(draw_err)
-        };
-        draw().map_err(|message| FigureError::Draw {
-            path: out.display().to_string(),
-            message,
-        })?;
-    }
-    encode_png(out, (w, h), buf)
+    png_figure(out, (w, h), |root| {
+        text(
+            root,
+            &format!(
+                "automatic lambda: LY {:.3e}, LC {:.3e} (cross-validation over {} view-zenith folds, {} texels, one-standard-error rule)",
+                choice.lambda.luminance, choice.lambda.color, choice.folds, choice.texels
+            ),
+            (10, 12),
+            13,
+        )?;
+        let panel = root.clone().shrink((10, 40), CURVE_PANEL);
+        draw_choice(&panel, "", choice)?;
+        Ok(())
+    })
 }
 
 /// Draws the comparison figure of `candidates` (name, appearance) against `reference`

@@ -177,24 +177,12 @@ fn truncate(r: faer::MatRef<'_, f64>, k: usize, channel: usize) -> Result<Channe
         .take(k)
         .map(|&i| s[i].max(0.0).sqrt())
         .collect();
-    let mut uf = vec![0.0; u.nrows() * k];
-    for i in 0..u.nrows() {
-        for j in 0..k {
-            uf[i * k + j] = u[(i, j)];
-        }
-    }
-    let mut sxv = vec![0.0; n * k];
-    for t in 0..n {
-        for j in 0..k {
-            sxv[t * k + j] = vk[(t, j)];
-        }
-    }
     Ok(Channel {
         scalar: Scalar::F32,
         components: k,
         sigma,
-        u: uf,
-        sxv,
+        u: crate::layout::row_major_of(u.as_ref(), |x| x),
+        sxv: crate::layout::row_major_of(vk.as_ref(), |x| x),
     })
 }
 

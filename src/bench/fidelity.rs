@@ -425,6 +425,24 @@ fn class_of(
     })
 }
 
+/// What every run needs: the direction set, the scored pairs, the checked work folder and
+/// a scratch folder `scratch` inside it for captures and fits, never committed (removed
+/// at the end, on error and on Ctrl-C: it is registered like every partial output).
+fn setup(
+    config: &FidelityConfig,
+    work: &Path,
+    scratch: &str,
+) -> Result<(DirectionSet, Pairs, crate::output::PartialDir), FidelityError> {
+    let pairs = Pairs::Random {
+        count: config.pairs,
+        seed: config.seed,
+    };
+    crate::output::work_folder(work).map_err(|e| FidelityError::Config(e.to_string()))?;
+    let scratch =
+        crate::output::PartialDir::create(&work.join(scratch)).map_err(stage("scratch"))?;
+    Ok((DirectionSet::ubo2014(), pairs, scratch))
+}
+
 /// Runs the benchmark; synthesized classes are cached in `work`, captures and fits go
 /// to a scratch folder inside it that is removed afterwards. `progress(stage, done,
 /// total)`.
@@ -435,16 +453,7 @@ pub fn run(
 ) -> Result<FidelityReport, FidelityError> {
     config.check().map_err(FidelityError::Config)?;
     let start = std::time::Instant::now();
-    let set = DirectionSet::ubo2014();
-    let pairs = Pairs::Random {
-        count: config.pairs,
-        seed: config.seed,
-    };
-    crate::output::work_folder(work).map_err(|e| FidelityError::Config(e.to_string()))?;
-    // Captures and fits live in a temporary folder that is never committed: removed at
-    // the end, on error and on Ctrl-C (it is registered like every partial output).
-    let scratch = crate::output::PartialDir::create(&work.join("fidelity-scratch"))
-        .map_err(stage("scratch"))?;
+    let (set, pairs, scratch) = setup(config, work, "fidelity-scratch")?;
     let mut cases = Vec::new();
     for &class in &config.classes {
         let c = class_of(config, class, work, progress)?;
@@ -898,14 +907,7 @@ pub fn prior_curve(
             config.size, config.components
         )));
     }
-    let set = DirectionSet::ubo2014();
-    let pairs = Pairs::Random {
-        count: config.pairs,
-        seed: config.seed,
-    };
-    crate::output::work_folder(work).map_err(|e| FidelityError::Config(e.to_string()))?;
-    let scratch = crate::output::PartialDir::create(&work.join("fidelity-curve-scratch"))
-        .map_err(stage("scratch"))?;
+    let (set, pairs, scratch) = setup(config, work, "fidelity-curve-scratch")?;
     let preset = "tac7-30";
     let mut out = Vec::new();
     for &class in &config.classes {

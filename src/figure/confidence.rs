@@ -9,7 +9,7 @@ use std::path::Path;
 
 use plotters::prelude::*;
 
-use super::{draw_err, encode_png, register_font, text, two_digits, FigureError, FAMILY};
+use super::{draw_err, png_figure, text, two_digits, FigureError, FAMILY};
 use crate::solve::Confidence;
 
 /// Side of one panel's plotting area, pixels.
@@ -27,35 +27,24 @@ fn values(c: &crate::solve::ChannelConfidence) -> (&[f64], &'static str) {
 
 /// Draws the heat map of `conf` into `out` (PNG, atomically).
 pub fn confidence_map(conf: &Confidence, out: &Path) -> Result<(), FigureError> {
-    register_font();
     let n = conf.channels.len() as u32;
     let (w, h) = (n * (PANEL + 130) + 20, PANEL + 150);
-    let mut buf = vec![255u8; (w * h * 3) as usize];
-    {
-        let mut draw = || -> Result<(), String> {
-            let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
-            root.fill(&WHITE).map_err(draw_err)?;
-            text(
-                &root,
-                "confidence map: predicted error of every reconstructed view-light row (Tikhonov posterior)",
-                (10, 10),
-                15,
-            )?;
-            for (i, c) in conf.channels.iter().enumerate() {
-                let x0 = 10 + i as i32 * (PANEL + 130) as i32;
-                let area = root
-                    .clone()
-                    .shrink((x0 as u32, 34), (PANEL + 120, PANEL + 110));
-                panel(&area, conf, c)?;
-            }
-            root.present().map_err(draw_err)
-        };
-        draw().map_err(|message| FigureError::Draw {
-            path: out.display().to_string(),
-            message,
-        })?;
-    }
-    encode_png(out, (w, h), buf)
+    png_figure(out, (w, h), |root| {
+        text(
+            root,
+            "confidence map: predicted error of every reconstructed view-light row (Tikhonov posterior)",
+            (10, 10),
+            15,
+        )?;
+        for (i, c) in conf.channels.iter().enumerate() {
+            let x0 = 10 + i as i32 * (PANEL + 130) as i32;
+            let area = root
+                .clone()
+                .shrink((x0 as u32, 34), (PANEL + 120, PANEL + 110));
+            panel(&area, conf, c)?;
+        }
+        Ok(())
+    })
 }
 
 /// A value with two significant digits, in plain decimals (0.40, 0.032, 12).

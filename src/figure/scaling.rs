@@ -5,48 +5,37 @@ use std::path::Path;
 
 use plotters::prelude::*;
 
-use super::{draw_err, encode_png, register_font, FigureError, FAMILY};
+use super::{draw_err, png_figure, FigureError, FAMILY};
 use crate::bench::scaling::{Point, Scaling};
 
 /// Draws `s` into `out` (PNG, atomically).
 pub fn scaling_plot(s: &Scaling, out: &Path) -> Result<(), FigureError> {
-    register_font();
     let (w, h) = (1100u32, 440u32);
-    let mut buf = vec![255u8; (w * h * 3) as usize];
-    {
-        let mut draw = || -> Result<(), String> {
-            let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
-            root.fill(&WHITE).map_err(draw_err)?;
-            let title = format!(
-                "reconstruction (in memory, {}) on {}",
-                s.device,
-                s.adapter.as_deref().unwrap_or("the CPU only")
-            );
-            root.draw_text(&title, &(FAMILY, 14).into_font().color(&BLACK), (10, 8))
-                .map_err(draw_err)?;
-            let panels = root.margin(30, 5, 5, 5).split_evenly((1, 2));
-            panel(
-                &panels[0],
-                &s.by_texels,
-                |p| (p.side * p.side) as f64,
-                "texels",
-                &format!("time against texels (rank {})", s.rank_of_texel_sweep),
-            )?;
-            panel(
-                &panels[1],
-                &s.by_rank,
-                |p| p.rank as f64,
-                "rank per channel",
-                &format!("time against rank ({0} x {0} texels)", s.side_of_rank_sweep),
-            )?;
-            root.present().map_err(draw_err)
-        };
-        draw().map_err(|message| FigureError::Draw {
-            path: out.display().to_string(),
-            message,
-        })?;
-    }
-    encode_png(out, (w, h), buf)
+    png_figure(out, (w, h), |root| {
+        let title = format!(
+            "reconstruction (in memory, {}) on {}",
+            s.device,
+            s.adapter.as_deref().unwrap_or("the CPU only")
+        );
+        root.draw_text(&title, &(FAMILY, 14).into_font().color(&BLACK), (10, 8))
+            .map_err(draw_err)?;
+        let panels = root.margin(30, 5, 5, 5).split_evenly((1, 2));
+        panel(
+            &panels[0],
+            &s.by_texels,
+            |p| (p.side * p.side) as f64,
+            "texels",
+            &format!("time against texels (rank {})", s.rank_of_texel_sweep),
+        )?;
+        panel(
+            &panels[1],
+            &s.by_rank,
+            |p| p.rank as f64,
+            "rank per channel",
+            &format!("time against rank ({0} x {0} texels)", s.side_of_rank_sweep),
+        )?;
+        Ok(())
+    })
 }
 
 fn panel(
