@@ -1,6 +1,6 @@
 //! `btfgpu demo`: the paper's method end to end on a synthetic class, measured.
 //!
-//! Synthesize a leather class, leave one material out, learn the basis from the others,
+//! Synthesize a class (leather by default), leave one material out, learn the basis from the others,
 //! simulate a `tac7-30` capture of the held-out one with shot noise, reconstruct it (auto
 //! backend, automatic lambda), fit the scanner vendor's Ward SVBRDF to the same capture
 //! (the `auto` fit, [`crate::fit::FitModel::Auto`], as the baseline; for scale the plain
@@ -33,6 +33,8 @@ use crate::synth::{synthesize, Class, Material, MaterialSpec};
 /// Settings of the demo.
 #[derive(Clone, Debug)]
 pub struct DemoSettings {
+    /// The synthetic class.
+    pub class: Class,
     /// Materials in the class (one is held out).
     pub materials: usize,
     /// Texels per side.
@@ -56,6 +58,7 @@ pub struct DemoSettings {
 impl Default for DemoSettings {
     fn default() -> Self {
         Self {
+            class: Class::Leather,
             materials: 12,
             size: 32,
             components: 16,
@@ -114,6 +117,8 @@ pub struct LambdaReport {
 /// Sizes of the run.
 #[derive(Clone, Debug, Serialize)]
 pub struct Sizes {
+    /// The class's name.
+    pub class: String,
     /// Materials (training + 1).
     pub materials: usize,
     /// Texels per side.
@@ -247,7 +252,7 @@ pub fn run(
     let mut held_spec = None;
     for i in 0..n {
         let spec = MaterialSpec::draw(
-            Class::Leather,
+            settings.class,
             settings.size,
             settings.size,
             settings.seed + i as u64,
@@ -257,7 +262,7 @@ pub fn run(
             progress("synth", i * rows + d, n * rows)
         })
         .map_err(stage("synth"))?;
-        let name = format!("leather-{:02}", i + 1);
+        let name = format!("{}-{:02}", settings.class.name(), i + 1);
         btf.write(&class_dir.join(format!("{name}.btf")))
             .map_err(stage("synth"))?;
         let text = serde_json::to_string_pretty(&spec).expect("a spec serialises");
@@ -379,7 +384,7 @@ pub fn run(
     let oracle = score("eval oracle", &oracle_btf, progress)?;
     lap("eval", &mut t);
     // 7. The figure (reference | BTF | Ward, errors, lambda curve) and the lambda plot.
-    let held_name = format!("leather-{:02}", held + 1);
+    let held_name = format!("{}-{:02}", settings.class.name(), held + 1);
     let curves: Vec<(&str, &LambdaChoice)> = rec
         .report
         .lambda_choice
@@ -420,6 +425,7 @@ pub fn run(
         },
         backend: rec.report.backend.clone(),
         sizes: Sizes {
+            class: settings.class.name().to_string(),
             materials: n,
             texels: settings.size,
             directions: set.len(),
@@ -442,8 +448,9 @@ pub fn markdown(r: &DemoReport) -> String {
     let mut s = String::new();
     s.push_str("# btfgpu demo\n\n");
     s.push_str(&format!(
-        "Held-out material {} of a synthetic leather class ({} materials, {} x {} texels, {} x {} directions), captured by a simulated `tac7-30` ({} images, shot noise), reconstructed with a basis of rank {:?} learned from the other {}; scored against the material's exact model at {} seeded view-light pairs (linear RGB).\n\n",
+        "Held-out material {} of a synthetic {} class ({} materials, {} x {} texels, {} x {} directions), captured by a simulated `tac7-30` ({} images, shot noise), reconstructed with a basis of rank {:?} learned from the other {}; scored against the material's exact model at {} seeded view-light pairs (linear RGB).\n\n",
         r.held_out,
+        r.sizes.class,
         r.sizes.materials,
         r.sizes.texels,
         r.sizes.texels,

@@ -157,13 +157,19 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
     Ok(())
 }
 
+/// The library's class of a `--class` value.
+fn class_of(c: ClassArg) -> btfgpu::synth::Class {
+    use btfgpu::synth::Class;
+    match c {
+        ClassArg::Leather => Class::Leather,
+        ClassArg::Fabric => Class::Fabric,
+    }
+}
+
 fn synth_cmd(a: &SynthArgs) -> Result<()> {
-    use btfgpu::synth::{write_class, Class, ClassJob};
+    use btfgpu::synth::{write_class, ClassJob};
     let job = ClassJob {
-        class: match a.class {
-            ClassArg::Leather => Class::Leather,
-            ClassArg::Fabric => Class::Fabric,
-        },
+        class: class_of(a.class),
         count: a.count,
         width: a.size.0,
         height: a.size.1,
@@ -778,6 +784,7 @@ fn demo_cmd(a: &DemoArgs) -> Result<()> {
     use btfgpu::demo::{run, DemoSettings};
     let start = Instant::now();
     let settings = DemoSettings {
+        class: class_of(a.class),
         materials: a.materials,
         size: a.size,
         pairs: a.pairs,

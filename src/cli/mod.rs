@@ -126,6 +126,9 @@ pub struct DemoArgs {
     /// Output folder (must not exist, or be empty).
     #[arg(long, default_value = "btfgpu-demo")]
     pub out: PathBuf,
+    /// The synthetic class.
+    #[arg(long, value_enum, default_value_t = ClassArg::Leather)]
+    pub class: ClassArg,
     /// Materials in the class (one held out).
     #[arg(long, default_value_t = 12)]
     pub materials: usize,
