@@ -17,8 +17,6 @@
 //!   luminance, or its square ([`Weighting`]);
 //! - `btf-mean`, `btf-mean-w-lum`: the class-mean prior ([`Prior::Mean`]), without and
 //!   with luminance weights;
-//! - `btf-rows`, `btf-rows-w-lum`: the class mean also as virtual samples at the rows the
-//!   capture does not reach ([`Prior::Rows`]), without and with luminance weights;
 //! - `btf-residual`: the capture's Ward fit plus a reconstruction on a basis of the
 //!   training materials' residuals against their own Ward fits ([`crate::residual`]);
 //! - `btf-blend`: `btf` where the capture covers the view and light zeniths, `btf-residual`
@@ -56,15 +54,13 @@ use crate::synth::{synthesize, Class, Material, MaterialSpec};
 
 /// The methods scored, in table order: the reconstruction variants ([`VARIANTS`]), then
 /// the baselines.
-pub const METHODS: [&str; 21] = [
+pub const METHODS: [&str; 19] = [
     "btf",
     "btf-nearest",
     "btf-w-lum",
     "btf-w-lum2",
     "btf-mean",
     "btf-mean-w-lum",
-    "btf-rows",
-    "btf-rows-w-lum",
     "btf-cv-lights",
     "btf-cv-lights-w-lum",
     "btf-cv-rows",
@@ -127,15 +123,13 @@ const LUM2: Weighting = Weighting::LuminanceSquared;
 const NEAREST: Interpolation = Interpolation::Nearest;
 
 /// The reconstruction variants, the first [`METHODS`].
-pub const VARIANTS: [Variant; 13] = [
+pub const VARIANTS: [Variant; 11] = [
     variant("btf", BARY, UNIFORM, Prior::Zero, CV),
     variant("btf-nearest", NEAREST, UNIFORM, Prior::Zero, CV),
     variant("btf-w-lum", BARY, LUM, Prior::Zero, CV),
     variant("btf-w-lum2", BARY, LUM2, Prior::Zero, CV),
     variant("btf-mean", BARY, UNIFORM, Prior::Mean, CV),
     variant("btf-mean-w-lum", BARY, LUM, Prior::Mean, CV),
-    variant("btf-rows", BARY, UNIFORM, Prior::Rows, CV),
-    variant("btf-rows-w-lum", BARY, LUM, Prior::Rows, CV),
     variant("btf-cv-lights", BARY, UNIFORM, Prior::Zero, (true, false)),
     variant("btf-cv-lights-w-lum", BARY, LUM, Prior::Zero, (true, false)),
     variant("btf-cv-rows", BARY, UNIFORM, Prior::Zero, (false, true)),

@@ -219,7 +219,6 @@ impl Fold {
 /// largest `e`, far above the eigenvalues' rounding).
 fn prepare_fold(
     (su, su_test): (MatRef<'_, f64>, MatRef<'_, f64>),
-    extra: Option<&Mat<f64>>,
     b: &Mat<f64>,
     y: Option<&Mat<f64>>,
     root_w: &[f64],
@@ -239,8 +238,7 @@ fn prepare_fold(
     let b_train = Mat::<f64>::from_fn(train.len(), b.ncols(), |i, t| {
         root_w[train[i]] * (b[(train[i], t)] - o(train[i]))
     });
-    // With extra terms in the normal equations only the k x k Gram matrix holds them.
-    let wide = train.len() < k && extra.is_none();
+    let wide = train.len() < k;
     let f32_of =
         |m: MatRef<'_, f64>| Mat::<f32>::from_fn(m.nrows(), m.ncols(), |i, j| m[(i, j)] as f32);
     let mut h = if wide {
@@ -266,9 +264,6 @@ fn prepare_fold(
             1.0,
             par,
         );
-        if let Some(p) = extra {
-            h += p;
-        }
     }
     let evd = h
         .self_adjoint_eigen(faer::Side::Lower)
@@ -472,8 +467,7 @@ pub fn choose_lambda(
             let split = (&train[..], &test[..]);
             let o = offsets.as_ref().map(|(a, b)| (&a[..], &b[..]));
             let designs = (su.as_ref(), su_test.as_ref());
-            let extra = sampling.virtual_gram.as_ref().map(|p| &p[c]);
-            if let Some(fold) = prepare_fold(designs, extra, &b, y.as_ref(), &root_w, o, split)? {
+            if let Some(fold) = prepare_fold(designs, &b, y.as_ref(), &root_w, o, split)? {
                 *top = top.max(fold.top());
                 fs.push(fold);
             }

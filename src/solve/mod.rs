@@ -155,13 +155,9 @@ pub struct Sampling {
     pub weighting: Weighting,
     /// What the fit shrinks the coefficients toward ([`Sampling::set_prior`]).
     pub prior: Prior,
-    /// Per channel, the prior mean `m` (k) under [`Prior::Mean`] and [`Prior::Rows`];
-    /// `None` under [`Prior::Zero`].
+    /// Per channel, the prior mean `m` (k) under [`Prior::Mean`]; `None` under
+    /// [`Prior::Zero`].
     pub prior_mean: Option<[Vec<f64>; 3]>,
-    /// Per channel under [`Prior::Rows`], the virtual samples' Gram matrix `P` (k x k)
-    /// added to the normal equations: `omega sum_r q_r u_r^T u_r` over the basis rows,
-    /// `q_r = max(0, 1 - coverage_r)` ([`Sampling::virtual_gram`]).
-    pub virtual_gram: Option<[Mat<f64>; 3]>,
 }
 
 /// What the per-texel fit shrinks the coefficients toward
@@ -181,26 +177,17 @@ pub enum Prior {
     Zero,
     /// Toward the class mean stored in the basis.
     Mean,
-    /// Toward the class mean, and at the basis rows the capture does not reach also in
-    /// value: virtual samples of the class mean there ([`ROWS_WEIGHT`],
-    /// `docs/method.md#unmeasured-rows`).
-    Rows,
 }
-
-/// Under [`Prior::Rows`], the virtual samples' total weight as a fraction of the
-/// capture's sample count.
-pub const ROWS_WEIGHT: f64 = 0.1;
 
 impl Prior {
     /// Every prior.
-    pub const ALL: [Prior; 3] = [Prior::Zero, Prior::Mean, Prior::Rows];
+    pub const ALL: [Prior; 2] = [Prior::Zero, Prior::Mean];
 
     /// The name on the command line and in the sidecar.
     pub fn name(self) -> &'static str {
         match self {
             Prior::Zero => "zero",
             Prior::Mean => "mean",
-            Prior::Rows => "rows",
         }
     }
 
@@ -299,7 +286,6 @@ impl Sampling {
             weighting: Weighting::Uniform,
             prior: Prior::Zero,
             prior_mean: None,
-            virtual_gram: None,
         };
         for (i, e) in entries.iter().enumerate() {
             let mut idx = [0usize; 2];
@@ -438,9 +424,7 @@ impl Sampling {
                 }
             }
         }
-        let extra = self.virtual_gram.as_ref().map(|p| p[c].as_ref());
-        let mut m =
-            shared_inverse_with(su.as_ref(), extra, lambda, crate::basis::CHANNEL_NAMES[c])?;
+        let mut m = shared_inverse(su.as_ref(), lambda, crate::basis::CHANNEL_NAMES[c])?;
         if weighted {
             for (i, r) in root.iter().enumerate() {
                 for j in 0..m.nrows() {
@@ -458,15 +442,9 @@ impl Sampling {
     /// Sets the prior: under [`Prior::Mean`] the basis's class mean, an error when the
     /// basis has none.
     pub fn set_prior(&mut self, basis: &Basis, prior: Prior) -> Result<(), SolveError> {
-        self.virtual_gram = match prior {
-            Prior::Rows => {
-                Some([0, 1, 2].map(|c| self.virtual_gram(basis.channels[c].u.as_ref(), c)))
-            }
-            _ => None,
-        };
         self.prior_mean = match prior {
             Prior::Zero => None,
-            Prior::Mean | Prior::Rows => {
+            Prior::Mean => {
                 let means: Option<Vec<Vec<f64>>> =
                     basis.channels.iter().map(|c| c.mean.clone()).collect();
                 let means = means.ok_or(SolveError::NoClassMean)?;
@@ -475,42 +453,6 @@ impl Sampling {
         };
         self.prior = prior;
         Ok(())
-    }
-
-    /// The virtual samples' Gram matrix of channel `c` under [`Prior::Rows`]: each basis
-    /// row `r` that the capture's taps reach with total weight `coverage_r < 1` becomes a
-    /// virtual sample of the class mean with weight `omega q_r`, `q_r = 1 - coverage_r`,
-    /// and `omega` such that the virtual weights sum to [`ROWS_WEIGHT`] times the
-    /// channel's sample count: `P = omega sum_r q_r u_r^T u_r` (k x k, f64).
-    pub fn virtual_gram(&self, basis_u: MatRef<'_, f64>, c: usize) -> Mat<f64> {
-        let (rows, k) = (basis_u.nrows(), basis_u.ncols());
-        let mut coverage = vec![0.0f64; rows];
-        for &i in &self.images[c] {
-            for &(row, w) in &self.taps[i] {
-                coverage[row] += w;
-            }
-        }
-        let q: Vec<f64> = coverage.iter().map(|&x| (1.0 - x).max(0.0)).collect();
-        let total: f64 = q.iter().sum();
-        let mut p = Mat::<f64>::zeros(k, k);
-        if total <= 0.0 {
-            return p;
-        }
-        let beta = std::env::var("BTFGPU_ROWS_WEIGHT")
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(ROWS_WEIGHT);
-        let omega = beta * self.len(c) as f64 / total;
-        let g = Mat::<f64>::from_fn(rows, k, |r, j| (omega * q[r]).sqrt() * basis_u[(r, j)]);
-        faer::linalg::matmul::matmul(
-            p.as_mut(),
-            faer::Accum::Replace,
-            g.transpose(),
-            g.as_ref(),
-            1.0,
-            Par::rayon(0),
-        );
-        p
     }
 
     /// `SU` of channel `c` restricted to its samples `samples` (indices into the
@@ -550,17 +492,6 @@ pub fn shared_inverse(
     lambda: f64,
     channel: &'static str,
 ) -> Result<Mat<f64>, SolveError> {
-    shared_inverse_with(su, None, lambda, channel)
-}
-
-/// [`shared_inverse`] with `extra` (k x k, symmetric positive semi-definite) added to the
-/// normal equations: `M = ((SU)^T SU + P + lambda^2 I)^-1 (SU)^T`.
-pub fn shared_inverse_with(
-    su: MatRef<'_, f64>,
-    extra: Option<MatRef<'_, f64>>,
-    lambda: f64,
-    channel: &'static str,
-) -> Result<Mat<f64>, SolveError> {
     let (n, k) = (su.nrows(), su.ncols());
     let mut g = Mat::<f64>::zeros(k, k);
     faer::linalg::matmul::matmul(
@@ -571,9 +502,6 @@ pub fn shared_inverse_with(
         1.0,
         Par::rayon(0),
     );
-    if let Some(p) = extra {
-        g += p;
-    }
     for j in 0..k {
         g[(j, j)] += lambda * lambda;
     }
