@@ -1096,6 +1096,11 @@ pub fn choice_from_json(v: &serde_json::Value) -> Result<LambdaChoice, String> {
         folds: v["folds"].as_u64().unwrap_or(0) as usize,
         texels: v["texels"].as_u64().unwrap_or(0) as usize,
         seed: v["seed"].as_u64().unwrap_or(0),
+        rule: if v["rule"].as_str() == Some("minimum") {
+            "minimum"
+        } else {
+            "one-standard-error"
+        },
     })
 }
 
@@ -1416,10 +1421,12 @@ mod tests {
             folds: 4,
             texels: 64,
             seed: 9,
+            rule: "minimum",
         };
         let v = serde_json::to_value(&choice).unwrap();
         let back = choice_from_json(&v).unwrap();
         assert_eq!(back.curves[0], choice.curves[0]);
+        assert_eq!(back.rule, "minimum");
         assert!(back.curves[1].error.is_nan());
         assert_eq!(back.lambda, choice.lambda);
         assert_eq!((back.folds, back.texels, back.seed), (4, 64, 9));

@@ -233,6 +233,8 @@ pub struct Options {
     pub weighting: crate::solve::Weighting,
     /// What the fit shrinks toward ([`crate::solve::Prior`]).
     pub prior: crate::solve::Prior,
+    /// The tap anchors' weight `kappa` in `[0, 1)` ([`Sampling::spread_gram`]; 0: none).
+    pub anchor: f64,
 }
 
 impl Default for Options {
@@ -248,6 +250,7 @@ impl Default for Options {
             block_bytes: BLOCK_BYTES,
             weighting: crate::solve::Weighting::default(),
             prior: crate::solve::Prior::default(),
+            anchor: 0.0,
         }
     }
 }
@@ -555,6 +558,7 @@ fn prepare(
     };
     let mut sampling = Sampling::with_rule(&capture.manifest.images, basis, options.sampling)?;
     sampling.set_prior(basis, options.prior)?;
+    sampling.anchor = options.anchor;
     lap("sampling", &mut t);
     let weighted = options.weighting != crate::solve::Weighting::Uniform;
     let (w, h) = (capture.manifest.width, capture.manifest.height);
@@ -846,6 +850,8 @@ pub struct SamplingProvenance {
     pub weights: String,
     /// What the fit shrank toward ([`crate::solve::Prior::name`]).
     pub prior: String,
+    /// The tap anchors' weight ([`Options::anchor`]; 0: none).
+    pub anchor: f64,
 }
 
 /// The sidecar's path for an output: `OUT.btf` -> `OUT.btf.json`.
@@ -933,6 +939,7 @@ pub fn reconstruct_files(
             max_mapping_degrees: rec.sampling.max_distance_deg,
             weights: rec.sampling.weighting.name().to_string(),
             prior: rec.sampling.prior.name().to_string(),
+            anchor: rec.sampling.anchor,
         },
         backend: rec.backend.clone(),
         scalar_size: options.scalar.size(),

@@ -832,4 +832,159 @@ fn lambda_cross_validation_variants() {
     )
     .unwrap();
     assert_eq!(rows.lambda, base.lambda);
+    // The curve's minimum: never above the one-standard-error rule's choice, and the
+    // lowest point of each curve.
+    let min = choose_lambda(
+        &basis,
+        &stack,
+        &sampling,
+        &AutoLambda {
+            minimum: true,
+            ..AutoLambda::default()
+        },
+    )
+    .unwrap();
+    assert_eq!((min.rule, base.rule), ("minimum", "one-standard-error"));
+    for (m, b) in min.curves.iter().zip(&base.curves) {
+        assert!(
+            m.chosen <= b.chosen,
+            "{}: {} > {}",
+            m.weight,
+            m.chosen,
+            b.chosen
+        );
+        let lowest = m
+            .points
+            .iter()
+            .min_by(|p, q| p.error.total_cmp(&q.error))
+            .unwrap();
+        assert_eq!(m.chosen, lowest.lambda, "{}", m.weight);
+    }
+}
+
+/// The tap anchors (`reconstruct --anchor K`) are what their documentation says: the
+/// shared inverse with the anchors equals the least-squares fit over the samples plus one
+/// virtual sample per tap row (the sample's value, weight `epsilon w_j`, `epsilon = K /
+/// (1 - K)`) with lambda scaled by `sqrt(1 + epsilon)`; under nearest sampling (one tap a
+/// sample) they add nothing.
+#[test]
+fn tap_anchors_are_the_augmented_least_squares() {
+    use btfgpu::solve::Sampling;
+    let dir = scratch("reconstruct-anchors");
+    let su = setup(&dir, 9);
+    let basis = Basis::load(&su.basis_path).unwrap();
+    let capture = btfgpu::capture::Capture::open(&su.capture).unwrap();
+    let mut sampling = Sampling::with_rule(
+        &capture.manifest.images,
+        &basis,
+        btfgpu::directions::Interpolation::Nearest,
+    )
+    .unwrap();
+    let u = basis.channels[0].u.as_ref();
+    let (rows, k) = (u.nrows(), u.ncols());
+    let n = sampling.len(0);
+    let all: Vec<usize> = (0..n).collect();
+    sampling.anchor = 0.4;
+    assert!(sampling.spread_gram(u, 0, &all).norm_max() == 0.0);
+    // Two or three taps per image, as interpolated sampling gives off the stored directions.
+    let mut r = rng(90);
+    for taps in sampling.taps.iter_mut() {
+        let row = taps[0].0;
+        let w = r.random_range(0.3..0.8);
+        let other = (row + r.random_range(1..rows)) % rows;
+        *taps = vec![
+            (row, w),
+            (other, (1.0 - w) * 0.7),
+            ((other + 1) % rows, (1.0 - w) * 0.3),
+        ];
+    }
+    let (kappa, lambda) = (0.4, 0.7);
+    let eps = kappa / (1.0 - kappa);
+    let m = sampling.inverse(u, 0, None, lambda).unwrap();
+    let b: Vec<f64> = (0..n).map(|_| r.random_range(-1.0..1.0)).collect();
+    let got: Vec<f64> = (0..k)
+        .map(|j| (0..n).map(|s| m[(j, s)] * b[s]).sum())
+        .collect();
+    // The augmented problem, written out.
+    let a = sampling.design(u, 0, &all);
+    let mut g = a.transpose() * &a;
+    let mut rhs: Vec<f64> = (0..k)
+        .map(|j| (0..n).map(|s| a[(s, j)] * b[s]).sum())
+        .collect();
+    for (s, &bs) in b.iter().enumerate() {
+        for &(row, w) in &sampling.taps[sampling.images[0][s]] {
+            for i in 0..k {
+                rhs[i] += eps * w * u[(row, i)] * bs;
+                for j in 0..k {
+                    g[(i, j)] += eps * w * u[(row, i)] * u[(row, j)];
+                }
+            }
+        }
+    }
+    for i in 0..k {
+        g[(i, i)] += lambda * lambda * (1.0 + eps);
+    }
+    let want = g
+        .llt(faer::Side::Lower)
+        .unwrap()
+        .solve(Mat::from_fn(k, 1, |i, _| rhs[i]));
+    let mut moved = 0.0f64;
+    sampling.anchor = 0.0;
+    let plain = sampling.inverse(u, 0, None, lambda).unwrap();
+    for j in 0..k {
+        let scale = want[(j, 0)].abs().max(1.0);
+        assert!(
+            (got[j] - want[(j, 0)]).abs() <= 1e-9 * scale,
+            "coefficient {j}: {} vs {}",
+            got[j],
+            want[(j, 0)]
+        );
+        let p: f64 = (0..n).map(|s| plain[(j, s)] * b[s]).sum();
+        moved = moved.max((p - got[j]).abs());
+    }
+    assert!(moved > 1e-3, "the anchors changed nothing ({moved:e})");
+    // On the command line: recorded in the sidecar, with the lambda rule; a weight
+    // outside [0, 1) refused.
+    let out = dir.join("anchored.btf");
+    let args = |anchor: &'static str| {
+        vec![
+            "reconstruct".to_string(),
+            "--basis".into(),
+            s(&su.basis_path).into(),
+            "--capture".into(),
+            s(&su.capture).into(),
+            "--out".into(),
+            s(&out).into(),
+            "--backend".into(),
+            "cpu".into(),
+            "--lambda".into(),
+            "auto-min".into(),
+            "--anchor".into(),
+            anchor.into(),
+        ]
+    };
+    let a = args("0.3");
+    let o = btfgpu(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("minimum rule"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let side = sidecar(&out);
+    assert_eq!(side["sampling"]["anchor"], 0.3);
+    assert_eq!(side["lambda"]["choice"]["rule"], "minimum");
+    std::fs::remove_file(&out).unwrap();
+    std::fs::remove_file(btfgpu::reconstruct::sidecar_path(&out)).unwrap();
+    for bad in ["1", "-0.1", "nan", "x"] {
+        let a = args(bad);
+        let o = btfgpu(&a.iter().map(String::as_str).collect::<Vec<_>>());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "--anchor {bad}: {err}");
+        assert!(
+            err.contains("--anchor") && !err.contains("panicked"),
+            "{err}"
+        );
+        assert!(!out.exists());
+    }
 }

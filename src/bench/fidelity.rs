@@ -17,6 +17,13 @@
 //!   luminance, or its square ([`Weighting`]);
 //! - `btf-mean`, `btf-mean-w-lum`: the class-mean prior ([`Prior::Mean`]), without and
 //!   with luminance weights;
+//! - `btf-cv-lights`, `btf-cv-rows`, `btf-cv-min` (each also `-w-lum`): other lambda
+//!   rules: light-zenith folds too, scoring at the stored rows, the curve's minimum
+//!   instead of the one-standard-error rule ([`crate::solve::AutoLambda`]);
+//! - `btf-anchor`, `btf-anchor-min`: tap anchors ([`crate::solve::Sampling::spread_gram`],
+//!   weight 0.25), with the one-standard-error rule or the curve's minimum;
+//! - `btf-ward`: the capture's Ward fit projected onto the basis as each texel's prior
+//!   mean ([`crate::solve::texel_prior`]);
 //! - `btf-residual`: the capture's Ward fit plus a reconstruction on a basis of the
 //!   training materials' residuals against their own Ward fits ([`crate::residual`]);
 //! - `btf-blend`: `btf` where the capture covers the view and light zeniths, `btf-residual`
@@ -24,6 +31,8 @@
 //! - `btf-residual-linear`, `btf-blend-linear`: the same with the closed-form carrier of
 //!   [`crate::fit::linear`] (normal `z`, roughness from a grid) for the training materials
 //!   and the capture;
+//! - `btf-split`: `btf-cv-min` where the capture covers the view and light zeniths, `btf`
+//!   outside (the curve's minimum where the data are, the larger lambda elsewhere);
 //! - `ward`: the SVBRDF baseline, [`FitModel::Auto`] (per texel Lambert, Ward without
 //!   normal or Ward, chosen on held-out images);
 //! - `ward-normals`: the plain Ward fit with per-texel normals;
@@ -54,7 +63,7 @@ use crate::synth::{synthesize, Class, Material, MaterialSpec};
 
 /// The methods scored, in table order: the reconstruction variants ([`VARIANTS`]), then
 /// the baselines.
-pub const METHODS: [&str; 19] = [
+pub const METHODS: [&str; 24] = [
     "btf",
     "btf-nearest",
     "btf-w-lum",
@@ -65,11 +74,16 @@ pub const METHODS: [&str; 19] = [
     "btf-cv-lights-w-lum",
     "btf-cv-rows",
     "btf-cv-rows-w-lum",
+    "btf-cv-min",
+    "btf-cv-min-w-lum",
+    "btf-anchor",
+    "btf-anchor-min",
     "btf-ward",
     "btf-residual",
     "btf-blend",
     "btf-residual-linear",
     "btf-blend-linear",
+    "btf-split",
     "ward",
     "ward-normals",
     "lambert",
@@ -83,6 +97,10 @@ pub struct Variant {
     pub light_folds: bool,
     /// Score the cross-validation at the stored rows ([`crate::solve::AutoLambda::score_rows`]).
     pub score_rows: bool,
+    /// Take the cross-validation curve's minimum ([`crate::solve::AutoLambda::minimum`]).
+    pub cv_minimum: bool,
+    /// The tap anchors' weight ([`crate::reconstruct::Options::anchor`]).
+    pub anchor: f64,
     /// Its name in [`METHODS`].
     pub name: &'static str,
     /// Direction mapping.
@@ -110,11 +128,16 @@ const fn variant(
         prior,
         light_folds,
         score_rows,
+        cv_minimum: false,
+        anchor: 0.0,
         ward_prior: false,
     }
 }
 
 const CV: (bool, bool) = (false, false);
+
+/// The tap anchors' weight of the `btf-anchor` variants.
+const ANCHOR: f64 = 0.25;
 
 const BARY: Interpolation = Interpolation::Barycentric;
 const UNIFORM: Weighting = Weighting::Uniform;
@@ -123,7 +146,7 @@ const LUM2: Weighting = Weighting::LuminanceSquared;
 const NEAREST: Interpolation = Interpolation::Nearest;
 
 /// The reconstruction variants, the first [`METHODS`].
-pub const VARIANTS: [Variant; 11] = [
+pub const VARIANTS: [Variant; 15] = [
     variant("btf", BARY, UNIFORM, Prior::Zero, CV),
     variant("btf-nearest", NEAREST, UNIFORM, Prior::Zero, CV),
     variant("btf-w-lum", BARY, LUM, Prior::Zero, CV),
@@ -134,6 +157,23 @@ pub const VARIANTS: [Variant; 11] = [
     variant("btf-cv-lights-w-lum", BARY, LUM, Prior::Zero, (true, false)),
     variant("btf-cv-rows", BARY, UNIFORM, Prior::Zero, (false, true)),
     variant("btf-cv-rows-w-lum", BARY, LUM, Prior::Zero, (false, true)),
+    Variant {
+        cv_minimum: true,
+        ..variant("btf-cv-min", BARY, UNIFORM, Prior::Zero, CV)
+    },
+    Variant {
+        cv_minimum: true,
+        ..variant("btf-cv-min-w-lum", BARY, LUM, Prior::Zero, CV)
+    },
+    Variant {
+        anchor: ANCHOR,
+        ..variant("btf-anchor", BARY, UNIFORM, Prior::Zero, CV)
+    },
+    Variant {
+        anchor: ANCHOR,
+        cv_minimum: true,
+        ..variant("btf-anchor-min", BARY, UNIFORM, Prior::Zero, CV)
+    },
     Variant {
         ward_prior: true,
         ..variant("btf-ward", BARY, UNIFORM, Prior::Zero, CV)
@@ -211,6 +251,7 @@ impl FidelityConfig {
                     || ((asked("btf-blend") || asked("btf-blend-linear")) && *m == "btf")
                     || (asked("btf-blend") && *m == "btf-residual")
                     || (asked("btf-blend-linear") && *m == "btf-residual-linear")
+                    || (asked("btf-split") && (*m == "btf" || *m == "btf-cv-min"))
             })
             .collect();
         Ok(self)
@@ -500,11 +541,13 @@ pub fn run(
                             lambda: crate::solve::LambdaSetting::Auto(crate::solve::AutoLambda {
                                 light_folds: v.light_folds,
                                 score_rows: v.score_rows,
+                                minimum: v.cv_minimum,
                                 ..Default::default()
                             }),
                             sampling: v.sampling,
                             weighting: v.weighting,
                             prior: v.prior,
+                            anchor: v.anchor,
                             backend: config.backend,
                             ..Options::default()
                         };
@@ -597,6 +640,27 @@ pub fn run(
                     candidates.extend(hybrid.as_ref().map(|x| x as &dyn Appearance));
                     candidates.extend(blend.as_ref().map(|x| x as &dyn Appearance));
                 }
+                let variant_btf = |name: &str| {
+                    VARIANTS
+                        .iter()
+                        .filter(|v| wanted(v.name))
+                        .position(|v| v.name == name)
+                        .map(|i| &btfs[i])
+                };
+                let split = match (
+                    wanted("btf-split"),
+                    variant_btf("btf-cv-min"),
+                    variant_btf("btf"),
+                ) {
+                    (true, Some(inside), Some(outside)) => Some(CoverageBlend {
+                        inside,
+                        outside,
+                        max_view,
+                        max_light,
+                    }),
+                    _ => None,
+                };
+                candidates.extend(split.as_ref().map(|x| x as &dyn Appearance));
                 candidates.push(&ward);
                 candidates.extend(ward_normals.as_ref().map(|f| f as &dyn Appearance));
                 candidates.extend(lambert.as_ref().map(|f| f as &dyn Appearance));
@@ -1027,6 +1091,7 @@ mod tests {
                 "btf-blend",
                 "btf-residual-linear",
                 "btf-blend-linear",
+                "btf-split",
                 "ward",
                 "ward-normals",
                 "lambert",

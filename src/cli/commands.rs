@@ -447,6 +447,7 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
             block_bytes: (a.block_mib as usize) << 20,
             weighting: a.weights,
             prior: a.prior,
+            anchor: a.anchor,
         },
         &curves,
         &mut |d| pb.set_position(d as u64),
@@ -468,8 +469,8 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
     match &rec.lambda_choice {
         Some(choice) => {
             eprintln!(
-                "lambda (auto: cross-validation over {} view-zenith rings, one-standard-error rule, {} texels): luminance {:.4e}, color {:.4e}",
-                choice.folds, choice.texels, rec.lambda.luminance, rec.lambda.color
+                "lambda (auto: cross-validation over {} view-zenith rings, {} rule, {} texels): luminance {:.4e}, color {:.4e}",
+                choice.folds, choice.rule, choice.texels, rec.lambda.luminance, rec.lambda.color
             );
             if a.verbose.verbose {
                 for c in &choice.curves {

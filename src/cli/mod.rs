@@ -189,7 +189,10 @@ pub struct LambdaArg {
     /// Tikhonov weights (R = lambda I): `auto` chooses them from the capture by
     /// cross-validation over its view zeniths; "LY,LC" gives luminance, then both color
     /// channels; one value sets both. The paper's choice for UBO2014-scale data was
-    /// 5000,100; the useful range depends on the data's scale.
+    /// 5000,100; the useful range depends on the data's scale. `auto-min` takes the
+    /// cross-validation curve's minimum instead of the one-standard-error rule's larger
+    /// weights (better on the synthetic fabrics, worse on the leathers, whose grazing
+    /// pairs need the larger ones: `docs/method.md#variants-tried`).
     #[arg(long, value_parser = parse_lambda_setting, default_value = "auto", allow_hyphen_values = true)]
     pub lambda: LambdaSetting,
 }
@@ -197,6 +200,12 @@ pub struct LambdaArg {
 fn parse_lambda_setting(s: &str) -> Result<LambdaSetting, String> {
     if s.trim().eq_ignore_ascii_case("auto") {
         return Ok(LambdaSetting::Auto(AutoLambda::default()));
+    }
+    if s.trim().eq_ignore_ascii_case("auto-min") {
+        return Ok(LambdaSetting::Auto(AutoLambda {
+            minimum: true,
+            ..AutoLambda::default()
+        }));
     }
     parse_lambda(s).map(LambdaSetting::Given)
 }
@@ -231,6 +240,16 @@ impl SamplingArg {
             SamplingValue::Idw => Interpolation::InverseDistance { k: 3 },
         }
     }
+}
+
+fn parse_anchor(s: &str) -> Result<f64, String> {
+    let k: f64 = s
+        .parse()
+        .map_err(|_| format!("'{s}' is not a number (the anchors' weight, in [0, 1))"))?;
+    if !(0.0..1.0).contains(&k) {
+        return Err(format!("the anchors' weight must lie in [0, 1), got {s}"));
+    }
+    Ok(k)
 }
 
 fn parse_prior(s: &str) -> Result<btfgpu::solve::Prior, String> {
@@ -589,6 +608,12 @@ pub struct ReconstructArgs {
     /// under a prior centred on the training materials).
     #[arg(long, value_name = "PRIOR", default_value = "zero", value_parser = parse_prior)]
     pub prior: btfgpu::solve::Prior,
+    /// Tap anchors' weight in [0, 1): under interpolated sampling each basis row a
+    /// sample blends is also pulled toward the sample's value, so the fit cannot split a
+    /// blend between an outer row that overshoots and an inner one that undershoots
+    /// (`docs/method.md#tap-anchors`); 0 turns them off.
+    #[arg(long, value_name = "K", default_value_t = 0.0, value_parser = parse_anchor, allow_hyphen_values = true)]
+    pub anchor: f64,
     /// Also write the confidence map: the predicted error of every view-light row, from
     /// the Tikhonov posterior, as JSON (`.json`) or a view x light heat map (`.png`).
     #[arg(long, value_name = "OUT.png|OUT.json")]

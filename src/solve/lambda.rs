@@ -59,6 +59,8 @@ pub struct AutoLambda {
     /// there) instead of through the sampling's blend of rows: under interpolated
     /// sampling a row that is only ever blended is then scored too.
     pub score_rows: bool,
+    /// Take the curve's minimum instead of the one-standard-error rule's larger lambda.
+    pub minimum: bool,
 }
 
 impl Default for AutoLambda {
@@ -69,6 +71,7 @@ impl Default for AutoLambda {
             grid: 25,
             light_folds: false,
             score_rows: false,
+            minimum: false,
         }
     }
 }
@@ -127,6 +130,9 @@ pub struct LambdaChoice {
     pub texels: usize,
     /// Seed.
     pub seed: u64,
+    /// The rule that picked the weights from the curves: `one-standard-error` or
+    /// `minimum` ([`AutoLambda::minimum`]).
+    pub rule: &'static str,
 }
 
 fn ser_lambda<S: serde::Serializer>(l: &Lambda, s: S) -> Result<S::Ok, S::Error> {
@@ -219,6 +225,7 @@ impl Fold {
 /// largest `e`, far above the eigenvalues' rounding).
 fn prepare_fold(
     (su, su_test): (MatRef<'_, f64>, MatRef<'_, f64>),
+    extra: Option<&Mat<f64>>,
     b: &Mat<f64>,
     y: Option<&Mat<f64>>,
     root_w: &[f64],
@@ -238,7 +245,8 @@ fn prepare_fold(
     let b_train = Mat::<f64>::from_fn(train.len(), b.ncols(), |i, t| {
         root_w[train[i]] * (b[(train[i], t)] - o(train[i]))
     });
-    let wide = train.len() < k;
+    // With extra terms in the normal equations only the k x k Gram matrix holds them.
+    let wide = train.len() < k && extra.is_none();
     let f32_of =
         |m: MatRef<'_, f64>| Mat::<f32>::from_fn(m.nrows(), m.ncols(), |i, j| m[(i, j)] as f32);
     let mut h = if wide {
@@ -264,6 +272,9 @@ fn prepare_fold(
             1.0,
             par,
         );
+        if let Some(p) = extra {
+            h += p;
+        }
     }
     let evd = h
         .self_adjoint_eigen(faer::Side::Lower)
@@ -467,7 +478,11 @@ pub fn choose_lambda(
             let split = (&train[..], &test[..]);
             let o = offsets.as_ref().map(|(a, b)| (&a[..], &b[..]));
             let designs = (su.as_ref(), su_test.as_ref());
-            if let Some(fold) = prepare_fold(designs, &b, y.as_ref(), &root_w, o, split)? {
+            // The tap anchors of the fold's training samples.
+            let extra = (sampling.anchor > 0.0).then(|| sampling.spread_gram(bu, c, &train));
+            if let Some(fold) =
+                prepare_fold(designs, extra.as_ref(), &b, y.as_ref(), &root_w, o, split)?
+            {
                 *top = top.max(fold.top());
                 fs.push(fold);
             }
@@ -604,7 +619,7 @@ pub fn choose_lambda(
             if let Some(p) = points
                 .iter()
                 .rev()
-                .find(|p| p.lambda >= min.lambda && p.error <= min.error + se)
+                .find(|p| !opts.minimum && p.lambda >= min.lambda && p.error <= min.error + se)
             {
                 min = *p;
             }
@@ -627,5 +642,10 @@ pub fn choose_lambda(
         folds: folds + light_rings.len(),
         texels: texels.len(),
         seed: opts.seed,
+        rule: if opts.minimum {
+            "minimum"
+        } else {
+            "one-standard-error"
+        },
     })
 }

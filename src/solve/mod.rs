@@ -158,6 +158,9 @@ pub struct Sampling {
     /// Per channel, the prior mean `m` (k) under [`Prior::Mean`]; `None` under
     /// [`Prior::Zero`].
     pub prior_mean: Option<[Vec<f64>; 3]>,
+    /// The weight `kappa` of the tap anchors (0: none; [`Sampling::spread_gram`],
+    /// `docs/method.md#tap-anchors`).
+    pub anchor: f64,
 }
 
 /// What the per-texel fit shrinks the coefficients toward
@@ -286,6 +289,7 @@ impl Sampling {
             weighting: Weighting::Uniform,
             prior: Prior::Zero,
             prior_mean: None,
+            anchor: 0.0,
         };
         for (i, e) in entries.iter().enumerate() {
             let mut idx = [0usize; 2];
@@ -424,7 +428,13 @@ impl Sampling {
                 }
             }
         }
-        let mut m = shared_inverse(su.as_ref(), lambda, crate::basis::CHANNEL_NAMES[c])?;
+        let spread = (self.anchor > 0.0).then(|| self.spread_gram(basis_u, c, samples));
+        let mut m = shared_inverse_with(
+            su.as_ref(),
+            spread.as_ref().map(|p| p.as_ref()),
+            lambda,
+            crate::basis::CHANNEL_NAMES[c],
+        )?;
         if weighted {
             for (i, r) in root.iter().enumerate() {
                 for j in 0..m.nrows() {
@@ -453,6 +463,54 @@ impl Sampling {
         };
         self.prior = prior;
         Ok(())
+    }
+
+    /// The tap anchors' term of the normal equations for channel `c` over its samples
+    /// `samples`: under interpolated sampling a sample constrains only the blend
+    /// `a_s = sum_j w_j u_j` of its rows, so the fit may split it between them as it
+    /// likes (an outer ring high, the inner one low). Anchoring each tap row to the
+    /// sample's value as well, with weight `epsilon w_s w_j`, adds to the normal
+    /// equations `epsilon sum_s w_s sum_j w_j (u_j - a_s)^T (u_j - a_s)` (the taps'
+    /// spread around their blend; the anchors' right-hand side is `epsilon A^T W b`, a
+    /// multiple of the data's own) and, after dividing by `1 + epsilon`,
+    /// `P = kappa sum_s ...` with `kappa = epsilon / (1 + epsilon)` in `[0, 1)`
+    /// ([`Sampling::anchor`]). Zero under nearest sampling (one tap per sample).
+    pub fn spread_gram(&self, basis_u: MatRef<'_, f64>, c: usize, samples: &[usize]) -> Mat<f64> {
+        let k = basis_u.ncols();
+        let kappa = self.anchor;
+        let taps: usize = samples
+            .iter()
+            .map(|&s| self.taps[self.images[c][s]].len())
+            .sum();
+        let mut g = Mat::<f64>::zeros(taps, k);
+        let mut r = 0;
+        for &s in samples {
+            let taps = &self.taps[self.images[c][s]];
+            let ws = self.weight(c, s);
+            let mut blend = vec![0.0; k];
+            for &(row, w) in taps {
+                for (j, b) in blend.iter_mut().enumerate() {
+                    *b += w * basis_u[(row, j)];
+                }
+            }
+            for &(row, w) in taps {
+                let scale = (kappa * ws * w).sqrt();
+                for j in 0..k {
+                    g[(r, j)] = scale * (basis_u[(row, j)] - blend[j]);
+                }
+                r += 1;
+            }
+        }
+        let mut p = Mat::<f64>::zeros(k, k);
+        faer::linalg::matmul::matmul(
+            p.as_mut(),
+            faer::Accum::Replace,
+            g.transpose(),
+            g.as_ref(),
+            1.0,
+            Par::rayon(0),
+        );
+        p
     }
 
     /// `SU` of channel `c` restricted to its samples `samples` (indices into the
@@ -492,6 +550,17 @@ pub fn shared_inverse(
     lambda: f64,
     channel: &'static str,
 ) -> Result<Mat<f64>, SolveError> {
+    shared_inverse_with(su, None, lambda, channel)
+}
+
+/// [`shared_inverse`] with `extra` (k x k, symmetric positive semi-definite) added to the
+/// normal equations: `M = ((SU)^T SU + P + lambda^2 I)^-1 (SU)^T`.
+pub fn shared_inverse_with(
+    su: MatRef<'_, f64>,
+    extra: Option<MatRef<'_, f64>>,
+    lambda: f64,
+    channel: &'static str,
+) -> Result<Mat<f64>, SolveError> {
     let (n, k) = (su.nrows(), su.ncols());
     let mut g = Mat::<f64>::zeros(k, k);
     faer::linalg::matmul::matmul(
@@ -502,6 +571,9 @@ pub fn shared_inverse(
         1.0,
         Par::rayon(0),
     );
+    if let Some(p) = extra {
+        g += p;
+    }
     for j in 0..k {
         g[(j, j)] += lambda * lambda;
     }
