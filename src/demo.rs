@@ -1,6 +1,6 @@
 //! `btfgpu demo`: the paper's method end to end on a synthetic class, measured.
 //!
-//! Synthesize a class (leather by default), leave one material out, learn the basis from the others,
+//! Synthesize a class (fabric by default, `docs/method.md#the-demos-class`), leave one material out, learn the basis from the others,
 //! simulate a `tac7-30` capture of the held-out one with shot noise, reconstruct it (auto
 //! backend, automatic lambda), fit the scanner vendor's Ward SVBRDF to the same capture
 //! (the `auto` fit, [`crate::fit::FitModel::Auto`], as the baseline; for scale the plain
@@ -58,7 +58,7 @@ pub struct DemoSettings {
 impl Default for DemoSettings {
     fn default() -> Self {
         Self {
-            class: Class::Leather,
+            class: Class::Fabric,
             materials: 12,
             size: 32,
             components: 16,

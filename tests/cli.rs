@@ -292,6 +292,32 @@ fn demo_sizes_are_checked_before_any_work() {
     }
 }
 
+/// The demo end to end at a toy size, for each class: the report names the class and its
+/// held-out material, and every method's metrics are there.
+#[test]
+fn demo_runs_for_each_class() {
+    let dir = scratch("cli-demo-classes");
+    for class in ["fabric", "leather"] {
+        let out = dir.join(class);
+        let mut a = vec!["demo", "--out", s(&out), "--size", "6", "--materials", "4"];
+        a.extend(["--pairs", "60", "--backend", "cpu"]);
+        if class == "leather" {
+            a.extend(["--class", "leather"]);
+        }
+        btfgpu_ok(&a);
+        let text = std::fs::read_to_string(out.join("report.json")).unwrap();
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert_eq!(v["sizes"]["class"], class, "{text}");
+        assert_eq!(v["held_out"], format!("{class}-04"));
+        for m in ["btf", "ward"] {
+            let e = v[m]["metrics"]["rel_rmse"].as_f64().unwrap();
+            assert!(e.is_finite() && e > 0.0, "{class} {m}: {e}");
+        }
+        let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+        assert!(md.contains(&format!("synthetic {class} class")), "{md}");
+    }
+}
+
 /// Issue 19, class 1 (an input file destroyed): manifest paths stay inside the capture
 /// folder, and an output is checked against every file a capture names, links resolved.
 #[test]

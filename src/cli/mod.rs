@@ -126,8 +126,9 @@ pub struct DemoArgs {
     /// Output folder (must not exist, or be empty).
     #[arg(long, default_value = "btfgpu-demo")]
     pub out: PathBuf,
-    /// The synthetic class.
-    #[arg(long, value_enum, default_value_t = ClassArg::Leather)]
+    /// The synthetic class: fabric (the default, where the reconstruction beats the Ward
+    /// fit on every metric on 4 of the seeds 1 to 5) or leather (on 2 of them).
+    #[arg(long, value_enum, default_value_t = ClassArg::Fabric)]
     pub class: ClassArg,
     /// Materials in the class (one held out).
     #[arg(long, default_value_t = 12)]
