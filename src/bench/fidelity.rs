@@ -618,48 +618,34 @@ pub fn run(
                         .zip(linear_fit.as_ref())
                         .map(|(r, fit)| WardResidual { fit, residual: r }),
                 ];
-                let (max_view, max_light) = crate::residual::coverage(&capture);
+                let reach = crate::residual::coverage(&capture);
+                let variant_btf = |name: &str| {
+                    VARIANTS
+                        .iter()
+                        .filter(|v| wanted(v.name))
+                        .position(|v| v.name == name)
+                        .map(|i| &btfs[i] as &dyn Appearance)
+                };
                 let blends = [
                     ("btf-blend", &hybrids[0]),
                     ("btf-blend-linear", &hybrids[1]),
                 ]
-                .map(
-                    |(name, hybrid)| match (wanted(name), btfs.first(), hybrid) {
-                        (true, Some(inside), Some(outside)) => Some(CoverageBlend {
-                            inside,
-                            outside,
-                            max_view,
-                            max_light,
-                        }),
-                        _ => None,
-                    },
-                );
+                .map(|(name, hybrid)| {
+                    let outside = hybrid.as_ref().map(|x| x as &dyn Appearance);
+                    coverage_blend(wanted(name), variant_btf("btf"), outside, reach)
+                });
                 let mut candidates: Vec<&dyn Appearance> =
                     btfs.iter().map(|b| b as &dyn Appearance).collect();
                 for (hybrid, blend) in hybrids.iter().zip(&blends) {
                     candidates.extend(hybrid.as_ref().map(|x| x as &dyn Appearance));
                     candidates.extend(blend.as_ref().map(|x| x as &dyn Appearance));
                 }
-                let variant_btf = |name: &str| {
-                    VARIANTS
-                        .iter()
-                        .filter(|v| wanted(v.name))
-                        .position(|v| v.name == name)
-                        .map(|i| &btfs[i])
-                };
-                let split = match (
+                let split = coverage_blend(
                     wanted("btf-split"),
                     variant_btf("btf-cv-min"),
                     variant_btf("btf"),
-                ) {
-                    (true, Some(inside), Some(outside)) => Some(CoverageBlend {
-                        inside,
-                        outside,
-                        max_view,
-                        max_light,
-                    }),
-                    _ => None,
-                };
+                    reach,
+                );
                 candidates.extend(split.as_ref().map(|x| x as &dyn Appearance));
                 candidates.push(&ward);
                 candidates.extend(ward_normals.as_ref().map(|f| f as &dyn Appearance));
@@ -697,6 +683,26 @@ pub fn run(
         summary,
         seconds: start.elapsed().as_secs_f64(),
     })
+}
+
+/// `inside` where the capture reaches (`reach`: its largest view and light zenith,
+/// [`crate::residual::coverage`]) and `outside` elsewhere, when the method is asked for
+/// and both parts were made.
+fn coverage_blend<'a>(
+    asked: bool,
+    inside: Option<&'a dyn Appearance>,
+    outside: Option<&'a dyn Appearance>,
+    (max_view, max_light): (f64, f64),
+) -> Option<CoverageBlend<'a>> {
+    match (asked, inside, outside) {
+        (true, Some(inside), Some(outside)) => Some(CoverageBlend {
+            inside,
+            outside,
+            max_view,
+            max_light,
+        }),
+        _ => None,
+    }
 }
 
 /// A capture of `material` by a built-in preset with the benchmark's shot noise (seeded
