@@ -90,6 +90,24 @@ pub const METHODS: [&str; 24] = [
     "oracle",
 ];
 
+/// What `btfgpu bench fidelity` scores without `--methods`: the default, the variants that
+/// are command-line options (nearest sampling, the weightings, the curve's minimum, tap
+/// anchors) and the baselines. The rest (other lambda rules, the priors, the residual
+/// models, the blends) take `--methods NAME,...` or `--methods all`: the residual models
+/// alone need per-texel fits of every training material.
+pub const DEFAULT_METHODS: [&str; 10] = [
+    "btf",
+    "btf-nearest",
+    "btf-w-lum",
+    "btf-w-lum2",
+    "btf-cv-min",
+    "btf-anchor",
+    "ward",
+    "ward-normals",
+    "lambert",
+    "oracle",
+];
+
 /// A reconstruction variant: how it differs from the defaults (automatic lambda always).
 #[derive(Clone, Copy, Debug)]
 pub struct Variant {
@@ -230,9 +248,14 @@ impl FidelityConfig {
         }
     }
 
-    /// Scores only `names` of [`METHODS`], plus the Ward baseline and the oracle, which
-    /// every table is measured against; an unknown name is an error naming the known ones.
+    /// Scores only `names` of [`METHODS`] (`all`: every one), plus the Ward baseline and
+    /// the oracle, which every table is measured against; an unknown name is an error
+    /// naming the known ones.
     pub fn with_methods(mut self, names: &[String]) -> Result<Self, String> {
+        if names.iter().any(|n| n == "all") {
+            self.methods = METHODS.to_vec();
+            return Ok(self);
+        }
         if let Some(bad) = names.iter().find(|n| !METHODS.contains(&n.as_str())) {
             return Err(format!(
                 "unknown method '{bad}' (one of: {})",
@@ -1090,6 +1113,22 @@ mod tests {
     fn methods_name_the_variants_then_the_baselines() {
         let names: Vec<&str> = VARIANTS.iter().map(|v| v.name).collect();
         assert_eq!(&METHODS[..VARIANTS.len()], &names[..]);
+        assert!(DEFAULT_METHODS.iter().all(|m| METHODS.contains(m)));
+        let config = FidelityConfig::quick(vec![Class::Fabric]);
+        let names = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let default = config
+            .clone()
+            .with_methods(&names(&DEFAULT_METHODS))
+            .unwrap();
+        assert_eq!(default.methods, DEFAULT_METHODS);
+        let all = config.clone().with_methods(&names(&["all"])).unwrap();
+        assert_eq!(all.methods, METHODS);
+        // A blend brings its parts; the baseline and the oracle always come.
+        let split = config.with_methods(&names(&["btf-split"])).unwrap();
+        assert_eq!(
+            split.methods,
+            ["btf", "btf-cv-min", "btf-split", "ward", "oracle"]
+        );
         assert_eq!(
             &METHODS[VARIANTS.len()..],
             &[

@@ -837,11 +837,14 @@ fn bench_fidelity(a: &BenchArgs) -> Result<()> {
         config.backend = btfgpu::reconstruct::Backend::Cpu;
     }
     config.seed = a.fidelity_seed;
-    if !a.methods.is_empty() {
-        config = config
-            .with_methods(&a.methods)
-            .map_err(|e| anyhow::anyhow!("--methods: {e}"))?;
-    }
+    let methods: Vec<String> = if a.methods.is_empty() {
+        fidelity::DEFAULT_METHODS.map(String::from).to_vec()
+    } else {
+        a.methods.clone()
+    };
+    config = config
+        .with_methods(&methods)
+        .map_err(|e| anyhow::anyhow!("--methods: {e}"))?;
     let mut pb = StagedBar::new();
     if a.curve {
         // Sides and component counts: the class's, halved twice.

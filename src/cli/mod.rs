@@ -559,8 +559,9 @@ pub struct BenchArgs {
     #[arg(long = "seed", default_value_t = 1)]
     pub fidelity_seed: u64,
     /// `fidelity`: score only these methods (comma-separated, e.g.
-    /// `btf,btf-w-lum,lambert`); the Ward baseline and the oracle are always scored.
-    /// Default: every method.
+    /// `btf,btf-w-lum,lambert`, or `all`); the Ward baseline and the oracle are always
+    /// scored. Default: the defaults, the variants that are options of `reconstruct`, and
+    /// the baselines (`bench::fidelity::DEFAULT_METHODS`).
     #[arg(long, value_delimiter = ',', value_name = "METHOD,...")]
     pub methods: Vec<String>,
     /// `fidelity`: instead of the table, how the default reconstruction's held-out errors
