@@ -594,6 +594,26 @@ fn tiles_merge_into_the_one_shot_file_bitwise() {
         &["l2-tile1.btf", "lambda differs"],
     );
     assert!(!out.exists());
+    // And tiles made with different tap anchors.
+    let c = dir.join("anchored-tile1.btf");
+    rec(
+        &c,
+        &[
+            "--backend",
+            "cpu",
+            "--lambda",
+            "0.1",
+            "--tile",
+            "1/2",
+            "--anchor",
+            "0.3",
+        ],
+    );
+    btfgpu_fails(
+        &["merge", "--out", s(&out), s(&a), s(&c)],
+        &["anchored-tile1.btf", "sampling differs"],
+    );
+    assert!(!out.exists());
     // More tiles than rows; also where that tile has rows (issue 19, class 4:
     // 99999998/99999999 of 7 rows is row 6).
     for tile in ["0/8", "99999998/99999999"] {

@@ -2,7 +2,7 @@
 //! of a capture (its weights, given or chosen, always from the whole capture, so every
 //! tile of one capture has the same), and [`merge_tiles`] (`btfgpu merge`) joins the
 //! tiles into the `.btf` one run would have written, refusing tiles that differ in basis,
-//! weights, sampling, capture or texel range.
+//! weights, sampling (its rule, weights, prior and tap anchors), capture or texel range.
 
 use std::path::{Path, PathBuf};
 
@@ -156,10 +156,11 @@ fn parse_tile(bytes: &[u8], path: &Path, side: &Path) -> Result<TileFile, Recons
             .to_string(),
         lambda: [bits(&v["lambda"]["luminance"]), bits(&v["lambda"]["color"])],
         sampling: format!(
-            "{}, weights {}, prior {}",
+            "{}, weights {}, prior {}, anchors {:e}",
             v["sampling"]["method"].as_str().unwrap_or_default(),
             v["sampling"]["weights"].as_str().unwrap_or("uniform"),
-            v["sampling"]["prior"].as_str().unwrap_or("zero")
+            v["sampling"]["prior"].as_str().unwrap_or("zero"),
+            v["sampling"]["anchor"].as_f64().unwrap_or(0.0)
         ),
         capture_digest: v["capture"]["digest"]
             .as_str()
