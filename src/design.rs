@@ -497,15 +497,7 @@ pub fn expected_error(
         let a: Vec<&Vec<f64>> = rows.rows[c].iter().filter(|r| !r.is_empty()).collect();
         let k = basis.channels[c].rank();
         let am = Mat::<f64>::from_fn(a.len(), k, |i, j| a[i][j]);
-        let mut g = Mat::<f64>::zeros(k, k);
-        faer::linalg::matmul::matmul(
-            g.as_mut(),
-            faer::Accum::Replace,
-            am.transpose(),
-            am.as_ref(),
-            1.0,
-            Par::rayon(0),
-        );
+        let mut g = crate::solve::gram(am.as_ref(), am.as_ref());
         for j in 0..k {
             g[(j, j)] += l * l;
         }

@@ -18,6 +18,7 @@ use thiserror::Error;
 use crate::basis::Basis;
 use crate::directions::DirectionSet;
 use crate::formats::dfmf::{Channel, FactorizedBtf};
+use crate::solve::gram;
 
 /// Errors of the measures.
 #[derive(Debug, Error)]
@@ -303,19 +304,6 @@ fn factors(ch: &Channel, rows: usize, texels: usize) -> (Mat<f64>, Mat<f64>) {
         Mat::from_fn(rows, c, |i, k| ch.u[i * c + k]),
         Mat::from_fn(texels, c, |t, k| ch.sxv[t * c + k]),
     )
-}
-
-fn gram(a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> Mat<f64> {
-    let mut g = Mat::zeros(a.ncols(), b.ncols());
-    faer::linalg::matmul::matmul(
-        g.as_mut(),
-        faer::Accum::Replace,
-        a.transpose(),
-        b,
-        1.0,
-        Par::rayon(0),
-    );
-    g
 }
 
 /// `tr(X Y)` for X: m x n, Y: n x m.

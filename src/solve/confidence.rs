@@ -15,7 +15,7 @@
 //! matrix, `tr H = k - lambda^2 tr G^-1`.
 
 use faer::linalg::solvers::DenseSolveCore;
-use faer::{Mat, Par};
+use faer::Mat;
 use serde::Serialize;
 
 use super::lambda::{measurements, sample_texels};
@@ -77,15 +77,7 @@ pub fn confidence(
         let l = lambda.of(c);
         let su = sampling.design_all(u, c);
         let n = su.nrows();
-        let mut g = Mat::<f64>::zeros(k, k);
-        faer::linalg::matmul::matmul(
-            g.as_mut(),
-            faer::Accum::Replace,
-            su.transpose(),
-            su.as_ref(),
-            1.0,
-            Par::rayon(0),
-        );
+        let mut g = super::gram(su.as_ref(), su.as_ref());
         for j in 0..k {
             g[(j, j)] += l * l;
         }

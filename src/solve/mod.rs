@@ -482,35 +482,21 @@ impl Sampling {
             .iter()
             .map(|&s| self.taps[self.images[c][s]].len())
             .sum();
+        // Row i of the design is sample i's blend a_s.
+        let blend = self.design(basis_u, c, samples);
         let mut g = Mat::<f64>::zeros(taps, k);
         let mut r = 0;
-        for &s in samples {
-            let taps = &self.taps[self.images[c][s]];
+        for (i, &s) in samples.iter().enumerate() {
             let ws = self.weight(c, s);
-            let mut blend = vec![0.0; k];
-            for &(row, w) in taps {
-                for (j, b) in blend.iter_mut().enumerate() {
-                    *b += w * basis_u[(row, j)];
-                }
-            }
-            for &(row, w) in taps {
+            for &(row, w) in &self.taps[self.images[c][s]] {
                 let scale = (kappa * ws * w).sqrt();
                 for j in 0..k {
-                    g[(r, j)] = scale * (basis_u[(row, j)] - blend[j]);
+                    g[(r, j)] = scale * (basis_u[(row, j)] - blend[(i, j)]);
                 }
                 r += 1;
             }
         }
-        let mut p = Mat::<f64>::zeros(k, k);
-        faer::linalg::matmul::matmul(
-            p.as_mut(),
-            faer::Accum::Replace,
-            g.transpose(),
-            g.as_ref(),
-            1.0,
-            Par::rayon(0),
-        );
-        p
+        gram(g.as_ref(), g.as_ref())
     }
 
     /// `SU` of channel `c` restricted to its samples `samples` (indices into the
@@ -534,6 +520,20 @@ impl Sampling {
         let all: Vec<usize> = (0..self.len(c)).collect();
         self.design(basis_u, c, &all)
     }
+}
+
+/// `a^T b` (f64, rayon-parallel): Gram matrices and normal equations.
+pub(crate) fn gram(a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> Mat<f64> {
+    let mut g = Mat::zeros(a.ncols(), b.ncols());
+    faer::linalg::matmul::matmul(
+        g.as_mut(),
+        faer::Accum::Replace,
+        a.transpose(),
+        b,
+        1.0,
+        Par::rayon(0),
+    );
+    g
 }
 
 /// `a v` for a matrix `a` and a vector `v` of its column count.
@@ -562,15 +562,7 @@ pub fn shared_inverse_with(
     channel: &'static str,
 ) -> Result<Mat<f64>, SolveError> {
     let (n, k) = (su.nrows(), su.ncols());
-    let mut g = Mat::<f64>::zeros(k, k);
-    faer::linalg::matmul::matmul(
-        g.as_mut(),
-        faer::Accum::Replace,
-        su.transpose(),
-        su,
-        1.0,
-        Par::rayon(0),
-    );
+    let mut g = gram(su, su);
     if let Some(p) = extra {
         g += p;
     }
