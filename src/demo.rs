@@ -12,6 +12,7 @@
 //! `lambda.png` ([`crate::figure::lambda_curve`]) and the intermediate files into one
 //! folder.
 
+use crate::limits::{MAX_DEMO_COMPONENTS, MAX_DEMO_MATERIALS, MAX_DEMO_SIZE};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -164,49 +165,30 @@ pub struct DemoReport {
     pub seconds: Vec<(String, f64)>,
 }
 
-/// The demo's largest sizes: what 2 cores and a few GiB run in hours, not what aborts.
-pub const DEMO_LIMITS: DemoLimits = DemoLimits {
-    materials: 256,
-    size: 1024,
-    components: 256,
-};
-
-/// Upper bounds of [`DemoSettings`] ([`DEMO_LIMITS`]).
-#[derive(Clone, Copy, Debug)]
-pub struct DemoLimits {
-    /// Materials in the class.
-    pub materials: usize,
-    /// Texels per side.
-    pub size: usize,
-    /// Components (and basis rank) per channel.
-    pub components: usize,
-}
-
 impl DemoSettings {
     /// Checks every size before anything is allocated or written: at least 3 materials,
-    /// a size, components and one pair; at most [`DEMO_LIMITS`], and no more pairs than
+    /// a size, components and one pair; at most the `limits::MAX_DEMO_*` bounds, and no more pairs than
     /// the UBO2014 set has.
     pub fn check(&self) -> Result<(), DemoError> {
-        let l = DEMO_LIMITS;
         let set = DirectionSet::ubo2014().len();
         let all_pairs = set * set;
         let bad = |m: String| Err(DemoError::Settings(m));
-        if self.materials < 3 || self.materials > l.materials {
+        if self.materials < 3 || self.materials > MAX_DEMO_MATERIALS {
             return bad(format!(
                 "--materials {}: the demo takes 3 to {} materials",
-                self.materials, l.materials
+                self.materials, MAX_DEMO_MATERIALS
             ));
         }
-        if self.size == 0 || self.size > l.size {
+        if self.size == 0 || self.size > MAX_DEMO_SIZE {
             return bad(format!(
                 "--size {}: the demo takes 1 to {} texels per side",
-                self.size, l.size
+                self.size, MAX_DEMO_SIZE
             ));
         }
-        if self.components == 0 || self.components > l.components || self.rank == 0 {
+        if self.components == 0 || self.components > MAX_DEMO_COMPONENTS || self.rank == 0 {
             return bad(format!(
                 "{} components and rank {}: the demo takes 1 to {} components and a rank of at least 1",
-                self.components, self.rank, l.components
+                self.components, self.rank, MAX_DEMO_COMPONENTS
             ));
         }
         if self.pairs == 0 || self.pairs > all_pairs {

@@ -21,6 +21,7 @@
 //! the left-out materials, so the part of a material outside the class model (which the
 //! noise model does not see, and which dominates held-out errors) counts.
 
+use crate::limits::MAX_CANDIDATES;
 use std::path::Path;
 
 use faer::linalg::solvers::DenseSolveCore;
@@ -277,10 +278,6 @@ impl Design {
         Ok(())
     }
 }
-
-/// Most candidates (turntable angles x cameras x LEDs) a design weighs: the greedy
-/// selection keeps a row of `S U` per candidate and channel.
-pub const MAX_CANDIDATES: usize = 1_000_000;
 
 /// With `step` > 0 (and turntable angles): the lowest angle and the number of steps
 /// `n` to the highest, so the stepped angles are `lo + step * i` for `i` in `0..=n`

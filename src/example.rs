@@ -191,7 +191,7 @@ pub enum ExampleError {
     Settings(String),
     /// Too large for this machine.
     #[error(transparent)]
-    TooLarge(#[from] crate::TooLarge),
+    TooLarge(#[from] crate::limits::TooLarge),
     /// Compression failed.
     #[error(transparent)]
     Compress(#[from] crate::compress::CompressError),
@@ -238,11 +238,11 @@ pub fn run(
     };
     let what = format!("the example at {size} x {size} texels with {k} components");
     // The material's texel table (~ 13 f64 each) and the compressor's working set.
-    crate::check_memory(
+    crate::limits::check_memory(
         &what,
         texels as u64 * 13 * 8 + estimate_memory(&params, rows, texels, 3),
     )?;
-    crate::check_disk(
+    crate::limits::check_disk(
         &what,
         out,
         (texels + rows) as u64 * k as u64 * 3 * params.scalar.size() as u64,

@@ -48,6 +48,7 @@ pub use scaling::scaling_plot;
 
 pub use confidence::confidence_map;
 
+use crate::limits::{MAX_CURVE_POINTS, MAX_CURVE_VALUE, MAX_FIGURE_PIXELS};
 use std::path::{Path, PathBuf};
 
 use plotters::coord::Shift;
@@ -380,10 +381,6 @@ fn fit(area: &Area<'_>, s: &str, px: u32, size: u32) -> String {
     }
     "…".into()
 }
-
-/// Draws one weight's cross-validation curve into `area`.
-/// Most pixels a comparison figure may have (about 200 megapixels, 600 MB of RGB).
-pub const MAX_FIGURE_PIXELS: u64 = 200_000_000;
 
 /// A comparison figure's layout: gaps, the label column, the grid's top and row height,
 /// and the canvas size.
@@ -1023,12 +1020,6 @@ fn json_f64(v: &serde_json::Value) -> f64 {
     // serde_json writes NaN (a weight without samples) as null.
     v.as_f64().unwrap_or(f64::NAN)
 }
-
-/// Largest lambda or error a curve file may hold ([`choice_from_json`]).
-pub const MAX_CURVE_VALUE: f64 = 1e100;
-
-/// Most points the curves of one file may hold (a reconstruction writes about 80).
-pub const MAX_CURVE_POINTS: usize = 100_000;
 
 /// A [`LambdaChoice`] from its JSON (as `--lambda-curve` and the provenance sidecar's
 /// `lambda.choice` write it); values outside `0..=MAX_CURVE_VALUE` are an error.

@@ -97,6 +97,7 @@ pub mod formats;
 pub mod gpu;
 pub mod info;
 pub mod layout;
+pub mod limits;
 pub mod output;
 pub mod reconstruct;
 pub mod render;
@@ -112,75 +113,4 @@ pub fn peak_memory_bytes() -> Option<u64> {
     let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
     let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kib * 1024)
-}
-
-/// Memory the system can still give this process (Linux `MemAvailable`), if known.
-pub fn available_memory_bytes() -> Option<u64> {
-    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
-    let line = info.lines().find(|l| l.starts_with("MemAvailable:"))?;
-    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kib * 1024)
-}
-
-/// A job too large for this machine, found before anything was allocated.
-#[derive(Debug, thiserror::Error)]
-#[error("{what} needs about {need:.1} GiB of {kind}, but only {have:.1} GiB are available; use a smaller size")]
-pub struct TooLarge {
-    /// The job.
-    pub what: String,
-    /// `memory` or `disk`.
-    pub kind: &'static str,
-    /// GiB needed (estimate).
-    pub need: f64,
-    /// GiB available.
-    pub have: f64,
-}
-
-/// Refuses a job whose estimated memory exceeds what the system has available.
-pub fn check_memory(what: &str, bytes: u64) -> Result<(), TooLarge> {
-    let gib = |b: u64| b as f64 / (1u64 << 30) as f64;
-    match available_memory_bytes() {
-        Some(have) if bytes > have => Err(TooLarge {
-            what: what.to_string(),
-            kind: "memory",
-            need: gib(bytes),
-            have: gib(have),
-        }),
-        _ => Ok(()),
-    }
-}
-
-/// Free space (bytes) of the file system holding `dir`, if known (`std` has no
-/// `statvfs`, so this asks POSIX `df -Pk`).
-pub fn available_disk_bytes(dir: &std::path::Path) -> Option<u64> {
-    let out = std::process::Command::new("df")
-        .arg("-Pk")
-        .arg(dir)
-        .output()
-        .ok()?;
-    let text = String::from_utf8(out.stdout).ok()?;
-    let line = text.lines().nth(1)?;
-    let kib: u64 = line.split_whitespace().nth(3)?.parse().ok()?;
-    Some(kib * 1024)
-}
-
-/// Refuses a job whose output would not fit the disk holding `dir`.
-pub fn check_disk(what: &str, dir: &std::path::Path, bytes: u64) -> Result<(), TooLarge> {
-    let gib = |b: u64| b as f64 / (1u64 << 30) as f64;
-    let probe = if dir.exists() {
-        dir
-    } else {
-        dir.parent()
-            .filter(|p| !p.as_os_str().is_empty())
-            .unwrap_or(std::path::Path::new("."))
-    };
-    match available_disk_bytes(probe) {
-        Some(have) if bytes > have => Err(TooLarge {
-            what: what.to_string(),
-            kind: "disk space",
-            need: gib(bytes),
-            have: gib(have),
-        }),
-        _ => Ok(()),
-    }
 }

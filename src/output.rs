@@ -426,31 +426,6 @@ impl Drop for PartialDir {
 mod tests {
     use super::*;
 
-    /// Issue 19, class 2: the crate's size checks (`crate::check_memory`,
-    /// `crate::check_disk`) refuse what cannot fit, with the numbers.
-    #[cfg(target_os = "linux")]
-    #[test]
-    fn memory_and_disk_checks_refuse_what_cannot_fit() {
-        let d = tempfile::tempdir().unwrap();
-        let out = d.path().join("x.btf");
-        assert!(crate::check_disk("a test file", &out, 1).is_ok());
-        let e = crate::check_disk("a test file", &out, u64::MAX / 2)
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("a test file needs about") && e.contains("of disk space"),
-            "{e}"
-        );
-        assert!(crate::check_memory("a test", 1).is_ok());
-        let e = crate::check_memory("a test", u64::MAX / 2)
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("a test needs about") && e.contains("GiB of memory"),
-            "{e}"
-        );
-    }
-
     #[test]
     fn a_folder_output_over_a_file_names_what_it_is() {
         let d = tempfile::tempdir().unwrap();

@@ -31,7 +31,7 @@ pub enum ReconstructError {
     Solve(#[from] SolveError),
     /// The output would not fit the disk.
     #[error(transparent)]
-    TooLarge(#[from] crate::TooLarge),
+    TooLarge(#[from] crate::limits::TooLarge),
     /// A GPU failure.
     #[error(transparent)]
     Gpu(#[from] GpuError),
@@ -657,7 +657,7 @@ pub fn reconstruct_capture_to_file(
     let k: u64 = basis.channels.iter().map(|c| c.rank() as u64).sum();
     let texels = (p.size.0 * p.size.1) as u64;
     let bytes = (basis.rows() as u64 + texels) * k * options.scalar.size() as u64;
-    crate::check_disk("the reconstruction's .btf", out, bytes)?;
+    crate::limits::check_disk("the reconstruction's .btf", out, bytes)?;
     let (ran, written) = std::thread::scope(|scope| {
         // One chunk waits while the writer writes the one before (or creates the file,
         // header and basis, while the first chunk is solved).

@@ -1154,7 +1154,7 @@ fn check_sidecar(b: &[u8]) -> bool {
     let curve = btfgpu::figure::curve_from_sidecar(b, Path::new("t.btf.json"));
     match &curve {
         Ok(Ok(choice)) => {
-            let ok = |x: f64| x.is_nan() || (0.0..=btfgpu::figure::MAX_CURVE_VALUE).contains(&x);
+            let ok = |x: f64| x.is_nan() || (0.0..=btfgpu::limits::MAX_CURVE_VALUE).contains(&x);
             for c in &choice.curves {
                 assert!(c.points.iter().all(|p| ok(p.lambda) && ok(p.error)));
             }

@@ -3,7 +3,7 @@
 //! `compare` and `--lambda-plot` read (`figure::curve_from_sidecar`). Any byte string
 //! must give a result or an error, never panic nor make one allocation above 64 MiB +
 //! 64 x the input length (`alloc_guard` aborts); a curve that is read has only values in
-//! `0..=figure::MAX_CURVE_VALUE` (or NaN).
+//! `0..=limits::MAX_CURVE_VALUE` (or NaN).
 //!
 //! Run from the repository root, see `fuzz/README.md`.
 #![no_main]
@@ -21,7 +21,7 @@ fuzz_target!(|data: &[u8]| {
     alloc_guard::set_input_len(data.len());
     let _ = btfgpu::reconstruct::tile::check_tile_sidecar(data, Path::new("tile.btf"));
     if let Ok(Ok(choice)) = btfgpu::figure::curve_from_sidecar(data, Path::new("tile.btf.json")) {
-        let ok = |x: f64| x.is_nan() || (0.0..=btfgpu::figure::MAX_CURVE_VALUE).contains(&x);
+        let ok = |x: f64| x.is_nan() || (0.0..=btfgpu::limits::MAX_CURVE_VALUE).contains(&x);
         for c in &choice.curves {
             assert!(c.points.iter().all(|p| ok(p.lambda) && ok(p.error)));
         }

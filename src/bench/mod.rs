@@ -16,6 +16,7 @@ pub mod fidelity;
 pub mod scaling;
 pub(crate) mod stages;
 
+use crate::limits::{at_most, MAX_BENCH_RANK, MAX_BENCH_RUNS, MAX_BENCH_SIDE};
 use std::fmt;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -311,29 +312,19 @@ impl From<Box<dyn std::error::Error>> for BenchError {
     }
 }
 
-/// Most timed runs per measurement.
-pub const MAX_RUNS: usize = 1000;
-/// Most texels per side of a benchmark shape.
-pub const MAX_SIDE: usize = 8192;
-/// Most basis rank of a benchmark shape.
-pub const MAX_RANK: usize = 4096;
-
-/// Texels per side and ranks against [`MAX_SIDE`] and [`MAX_RANK`] (every stage, and
+/// Texels per side and ranks against [`MAX_BENCH_SIDE`] and [`MAX_BENCH_RANK`] (every stage, and
 /// the `scaling` sweep).
 pub(crate) fn check_bounds(
     sides: &[usize],
     ranks: &[usize],
     rank_flag: &str,
 ) -> Result<(), BenchError> {
-    if let Some(side) = sides.iter().find(|&&t| t > MAX_SIDE) {
-        return Err(BenchError::Settings(format!(
-            "--texels {side} is more than {MAX_SIDE} texels per side"
-        )));
+    let settings = |e: crate::limits::OverBound| BenchError::Settings(e.to_string());
+    for &side in sides {
+        at_most("--texels", side, MAX_BENCH_SIDE, "texels per side").map_err(settings)?;
     }
-    if let Some(k) = ranks.iter().find(|&&k| k > MAX_RANK) {
-        return Err(BenchError::Settings(format!(
-            "{rank_flag} {k} is more than {MAX_RANK}"
-        )));
+    for &k in ranks {
+        at_most(rank_flag, k, MAX_BENCH_RANK, "").map_err(settings)?;
     }
     Ok(())
 }
@@ -345,22 +336,18 @@ fn check_sizes(cfg: &Config) -> Result<(), BenchError> {
     let sides = cfg.texels.clone().unwrap_or_default();
     check_bounds(&sides, cfg.rank.as_slice(), "--rank")?;
     for (flag, n, max) in [
-        ("--runs", cfg.runs, MAX_RUNS),
-        ("--materials", cfg.materials, MAX_RANK),
-        ("--components", cfg.components, MAX_RANK),
+        ("--runs", cfg.runs, MAX_BENCH_RUNS),
+        ("--materials", cfg.materials, MAX_BENCH_RANK),
+        ("--components", cfg.components, MAX_BENCH_RANK),
     ] {
-        if n > max {
-            return Err(BenchError::Settings(format!(
-                "{flag} {n} is more than {max}"
-            )));
-        }
+        at_most(flag, n, max, "").map_err(|e| BenchError::Settings(e.to_string()))?;
     }
     let side = sides.iter().copied().max().unwrap_or(256) as u64;
     let k = cfg.rank.unwrap_or(512) as u64;
     // The solve's coefficients, and the basis stage's random materials (f64 factors).
     let (m, c) = (cfg.materials as u64, cfg.components as u64);
     let bytes = (side * side * k * 3 * 4).max(m * (side * side + 151 * 151) * c * 3 * 8);
-    crate::check_memory(
+    crate::limits::check_memory(
         "the benchmark's largest shape (coefficients, or the basis stage's materials)",
         bytes,
     )

@@ -77,8 +77,8 @@ impl Default for Sweep {
     }
 }
 
-/// The sweep's sizes against the benchmark's bounds ([`super::MAX_SIDE`],
-/// [`super::MAX_RANK`]), before anything is made; [`run`] checks them too.
+/// The sweep's sizes against the benchmark's bounds ([`crate::limits::MAX_BENCH_SIDE`],
+/// [`crate::limits::MAX_BENCH_RANK`]), before anything is made; [`run`] checks them too.
 pub fn check(s: &Sweep) -> Result<(), BenchError> {
     let ranks: Vec<usize> = s.ranks.iter().copied().chain([s.rank]).collect();
     super::check_bounds(&s.sides, &ranks, "bench scaling: rank")

@@ -18,6 +18,7 @@
 
 pub mod device;
 
+use crate::limits::MAX_TEXELS;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -44,7 +45,7 @@ pub enum CaptureError {
     },
     /// The capture would not fit the disk.
     #[error(transparent)]
-    TooLarge(#[from] crate::TooLarge),
+    TooLarge(#[from] crate::limits::TooLarge),
     /// A device name that is neither a preset nor a readable device file.
     #[error("device '{name}': {message}")]
     Device { name: String, message: String },
@@ -242,10 +243,6 @@ impl Manifest {
         Ok(manifest)
     }
 }
-
-/// Most texels per image a manifest may declare (32768 x 32768): far above any scanner,
-/// small enough that sizes derived from it cannot overflow.
-pub const MAX_TEXELS: usize = 1 << 30;
 
 /// A manifest path that stays inside the capture folder: relative, at least one name,
 /// no `..`, no root or drive prefix. Links inside the folder are followed (the output

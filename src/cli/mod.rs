@@ -6,6 +6,7 @@ mod commands;
 mod fit_ward;
 mod progress;
 
+use btfgpu::limits::MAX_LAMBDA;
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
@@ -637,10 +638,6 @@ pub struct ReconstructArgs {
     pub verbose: VerboseArg,
 }
 
-/// Largest lambda accepted: lambda^2 is added to the normal equations in f64, and beyond
-/// 1e150 it overflows to infinity.
-const LAMBDA_MAX: f64 = 1e150;
-
 fn parse_lambda(s: &str) -> Result<Lambda, String> {
     let num = |x: &str| -> Result<f64, String> {
         let v: f64 = x
@@ -650,9 +647,9 @@ fn parse_lambda(s: &str) -> Result<Lambda, String> {
         if !v.is_finite() || v < 0.0 {
             return Err(format!("lambda must be finite and >= 0, got {x}"));
         }
-        if v > LAMBDA_MAX {
+        if v > MAX_LAMBDA {
             return Err(format!(
-                "lambda {x} is too large (at most {LAMBDA_MAX:e}: its square must stay finite)"
+                "lambda {x} is too large (at most {MAX_LAMBDA:e}: its square must stay finite)"
             ));
         }
         Ok(v)

@@ -26,6 +26,7 @@
 mod dense;
 pub use dense::{compress_dense, write_dense_from_btf, DenseSource};
 
+use crate::limits::MAX_WORKING_RANK;
 use faer::{Mat, MatMut, MatRef, Par};
 use thiserror::Error;
 
@@ -135,10 +136,6 @@ pub fn estimate_memory(params: &CompressParams, rows: usize, cols: usize, channe
 pub fn auto_block_rows(k: usize) -> usize {
     (2 * k).max(BLOCK_ROWS_MIN)
 }
-
-/// Most components, oversampling or rows per block a compression takes: each step
-/// eigendecomposes a Gram matrix of `k + b` squared.
-pub const MAX_WORKING_RANK: usize = 4096;
 
 /// Smallest automatic block.
 pub const BLOCK_ROWS_MIN: usize = 96;
@@ -517,13 +514,10 @@ pub fn compress(
         ("oversampling (--oversample)", params.oversample),
         ("rows per block (--block-rows)", params.block_rows),
     ] {
-        if n > MAX_WORKING_RANK {
-            return Err(CompressError::Params(format!(
-                "{what} {n} is more than {MAX_WORKING_RANK}"
-            )));
-        }
+        crate::limits::at_most(what, n, MAX_WORKING_RANK, "")
+            .map_err(|e| CompressError::Params(e.to_string()))?;
     }
-    crate::check_memory(
+    crate::limits::check_memory(
         "compressing this capture",
         estimate_memory(params, rows, cols, nch),
     )

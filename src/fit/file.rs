@@ -21,6 +21,7 @@
 //! `[alpha_min, 1]`; unit normals with `z > 0`; no specular in a Lambert fit, normal `z` in
 //! the fits without normals); errors name the file.
 
+use crate::limits::MAX_WARD_SIDE;
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -35,9 +36,6 @@ pub const DESCRIPTION: &str = "ward.json";
 pub const FORMAT: &str = "btfgpu-ward";
 /// The description's `version`.
 pub const VERSION: u32 = 1;
-/// Largest width or height accepted on load.
-pub const MAX_SIDE: usize = 1 << 15;
-
 /// The model as the description states it.
 pub const FORMULA: &str = "value_c = (rho_d_c / pi + rho_s * lobe(l, v, n, alpha)) * max(n.l, 0) \
 for linear RGB channel c, the light's cosine included; mono images hold the luminance Y = w.rgb, \
@@ -206,9 +204,9 @@ pub fn parse_description(bytes: &[u8], path: &str) -> Result<(Description, FitMo
             d.model
         ))
     })?;
-    if !(1..=MAX_SIDE).contains(&d.width) || !(1..=MAX_SIDE).contains(&d.height) {
+    if !(1..=MAX_WARD_SIDE).contains(&d.width) || !(1..=MAX_WARD_SIDE).contains(&d.height) {
         return Err(bad(format!(
-            "size {}x{} is not in 1..={MAX_SIDE}",
+            "size {}x{} is not in 1..={MAX_WARD_SIDE}",
             d.width, d.height
         )));
     }

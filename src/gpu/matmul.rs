@@ -12,6 +12,7 @@
 //! is n x t4 vec4; `dst` is k x t4 vec4. Uniform layout (`Params`, 16 bytes):
 //! `n, k, k4, t4` (u32 each).
 
+use crate::limits::{MAX_KERNEL_ACCUMULATORS, MAX_KERNEL_UNROLL};
 use bytemuck::{Pod, Zeroable};
 
 /// The register tile of one invocation: `rows` rows of A (a multiple of 4) by `cols` vec4
@@ -163,14 +164,6 @@ impl Target {
     }
 }
 
-/// Most vec4 accumulators per invocation of a parsed kernel (rows x vec4 columns): the
-/// default register tile has 128 (32 x 4).
-pub const MAX_ACCUMULATORS: u64 = 128;
-
-/// Most unrolled samples (register kernels) or staged samples (`bk`, the tiled kernel)
-/// of a parsed kernel.
-pub const MAX_UNROLL: u64 = 64;
-
 impl Kernel {
     /// The default register kernel.
     pub const DEFAULT: Kernel = Kernel::Register(DEFAULT_TILE);
@@ -312,7 +305,7 @@ impl Kernel {
     }
 
     /// Parses [`Kernel::name`]'s form, within the sizes btfgpu generates
-    /// ([`MAX_ACCUMULATORS`], [`MAX_UNROLL`], 1024 invocations).
+    /// ([`MAX_KERNEL_ACCUMULATORS`], [`MAX_KERNEL_UNROLL`], 1024 invocations).
     pub fn parse(s: &str) -> Result<Kernel, String> {
         let k = Self::parse_shape(s)?;
         // Sizes the generated shader unrolls: beyond these a driver spends minutes (or
@@ -329,9 +322,10 @@ impl Kernel {
                 w.wx as u64 * w.wy as u64,
             ),
         };
-        if accumulators > MAX_ACCUMULATORS || steps > MAX_UNROLL || invocations > 1024 {
+        if accumulators > MAX_KERNEL_ACCUMULATORS || steps > MAX_KERNEL_UNROLL || invocations > 1024
+        {
             return Err(format!(
-                "kernel {s:?} is outside what btfgpu generates: at most {MAX_ACCUMULATORS} vec4 accumulators (rows x vec4 columns; {accumulators} asked), {MAX_UNROLL} unrolled or staged samples ({steps} asked) and 1024 invocations per workgroup ({invocations} asked)"
+                "kernel {s:?} is outside what btfgpu generates: at most {MAX_KERNEL_ACCUMULATORS} vec4 accumulators (rows x vec4 columns; {accumulators} asked), {MAX_KERNEL_UNROLL} unrolled or staged samples ({steps} asked) and 1024 invocations per workgroup ({invocations} asked)"
             ));
         }
         Ok(k)

@@ -165,7 +165,7 @@ pub enum SynthError {
     Settings(String),
     /// The job is too large for this machine.
     #[error(transparent)]
-    TooLarge(#[from] crate::TooLarge),
+    TooLarge(#[from] crate::limits::TooLarge),
     /// Compression failed.
     #[error(transparent)]
     Compress(#[from] CompressError),
@@ -262,12 +262,12 @@ pub fn write_class(
     // compressor's working set.
     let material_bytes = texels as u64 * (32 * 4 + 16 * 8);
     let view_block = (texels * job.directions.len() * 3 * 8) as u64;
-    crate::check_memory(
+    crate::limits::check_memory(
         &what,
         material_bytes + view_block + crate::compress::estimate_memory(&params, rows, texels, 3),
     )?;
     let per_material = (texels + rows) as u64 * components as u64 * 3 * job.scalar.size() as u64;
-    crate::check_disk(&what, out, per_material * job.count as u64)?;
+    crate::limits::check_disk(&what, out, per_material * job.count as u64)?;
     if let Some(g) = &job.grid {
         crate::output::check_target(g)?;
         crate::output::check_not_input(g, &[out])?;

@@ -136,7 +136,7 @@ pub fn simulate(
         .iter()
         .map(|c| if c.kind == Kind::Rgb { 3 } else { 1 })
         .sum();
-    crate::check_disk("the capture's images", out, planes * (w * h) as u64 * 4)?;
+    crate::limits::check_disk("the capture's images", out, planes * (w * h) as u64 * 4)?;
     let mut writer = CaptureWriter::new(out, w, h, Scalar::F32)?;
     let mut rgb = vec![[0.0; 3]; w * h];
     let mut cached: Option<(Direction, crate::synth::material::ViewSamples)> = None;

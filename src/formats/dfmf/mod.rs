@@ -51,9 +51,6 @@ pub const SIGNATURE: &[u8; 9] = b"!DFMF08FC";
 /// Byte length of the fixed part of the common header (size, version, texts, ppmm, rgb).
 const FIXED_HEADER_BYTES: u64 = 4 + 4 + 3 * 80 + 4 + 12;
 
-/// Most channels a file may declare (the readers support 3; spectral files have more).
-pub const MAX_CHANNELS: u32 = 64;
-
 pub use super::Scalar;
 
 /// Errors reading or writing a DFMF file.

@@ -1,6 +1,7 @@
 //! Reading DFMF files: every count is checked against the bytes left before anything is
 //! allocated, and every error names the field and its byte offset.
 
+use crate::limits::MAX_CHANNELS;
 use std::fs::File;
 use std::io::{BufReader, Read};
 use std::path::Path;
