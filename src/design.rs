@@ -240,6 +240,16 @@ impl Design {
                 message: "the plan has no images".into(),
             });
         }
+        if d.images.len() > crate::limits::MAX_IMAGES {
+            return Err(DesignError::Plan {
+                path: p,
+                message: format!(
+                    "{} images, more than the {} a capture may have",
+                    d.images.len(),
+                    crate::limits::MAX_IMAGES
+                ),
+            });
+        }
         for (i, im) in d.images.iter().enumerate() {
             for (what, dir) in [("view", im.view), ("light", im.light)] {
                 // The manifest's rule, so that a plan `capture --plan` takes makes a

@@ -146,7 +146,7 @@ pub mod degrees {
 #[derive(Debug, Error)]
 pub enum DirectionsError {
     /// The file could not be read.
-    #[error("cannot read direction file '{path}': {source}")]
+    #[error("cannot read direction file '{path}'")]
     Io {
         path: String,
         #[source]

@@ -247,18 +247,28 @@ pub fn run(
         out,
         (texels + rows) as u64 * k as u64 * 3 * params.scalar.size() as u64,
     )?;
-    std::fs::create_dir_all(out).map_err(|e| crate::output::OutputError::Io {
-        path: out.display().to_string(),
-        message: crate::output::io_message(&e),
-    })?;
+    // A new folder is made under a temporary name and renamed at the end, so that an
+    // error or Ctrl-C leaves nothing; into an existing folder each file is written
+    // atomically.
+    let partial = match std::fs::metadata(out) {
+        Err(_) => Some(crate::output::PartialDir::create(out)?),
+        Ok(meta) if meta.is_dir() => None,
+        Ok(meta) => {
+            return Err(crate::output::OutputError::NotFolder {
+                path: out.display().to_string(),
+                what: crate::output::kind_of(&meta),
+            }
+            .into())
+        }
+    };
+    let dir = partial.as_ref().map_or(out, |p| p.path());
     let mut mat = ExampleMaterial::new(size);
     let (views, lights) = (mat.views().clone(), mat.lights().clone());
     let channels = crate::compress::compress(&mut mat, &params, &mut |d| progress(d, rows))?;
     let mut btf = FactorizedBtf::model11(&views, &lights, size, size, channels);
     // The example's values include the light's cosine.
     btf.header.cosine_flag = true;
-    let btf_path = out.join("example.btf");
-    btf.write(&btf_path)?;
+    btf.write(&dir.join("example.btf"))?;
     let mut tiles = Vec::new();
     for vt in [0.0, 45.0, 67.5] {
         for lp in [0.0, 90.0, 180.0, 270.0] {
@@ -270,8 +280,11 @@ pub fn run(
             tiles.push(render::decode_rgb(&btf, v, l)?);
         }
     }
-    let png = out.join("example.png");
-    crate::formats::image::write_png(&png, &render::grid(&tiles, 4, 2), 2.0)?;
+    crate::formats::image::write_png(&dir.join("example.png"), &render::grid(&tiles, 4, 2), 2.0)?;
+    if let Some(p) = partial {
+        p.commit()?;
+    }
+    let (btf_path, png) = (out.join("example.btf"), out.join("example.png"));
     Ok(ExampleSummary {
         size,
         directions: [views.len(), lights.len()],

@@ -8,6 +8,8 @@
 //! | bound | value | guards |
 //! |---|---|---|
 //! | [`MAX_TEXELS`] | 2^30 texels per image | capture manifests, simulated captures: sizes derived from it stay in `usize` |
+//! | [`MAX_IMAGES`] | 100,000 | images a manifest or a capture plan may list (4x every UBO2014 view-light pair; a TAC7 capture has 784) |
+//! | [`MAX_MATERIAL_SIDE`] | 16384 | width and height of a synthetic material JSON (its tables are also checked against memory) |
 //! | [`MAX_WARD_SIDE`] | 32768 | width and height of a Ward description (`fit-ward` folders) |
 //! | [`MAX_CHANNELS`] | 64 | channels a `.btf` may declare (the readers use 3; spectral files have more) |
 //! | [`MAX_WORKING_RANK`] | 4096 | `compress` components, oversampling, rows per block (each step eigendecomposes a Gram of `k + b` squared) |
@@ -28,6 +30,13 @@ use std::path::Path;
 /// Most texels per image a manifest may declare (32768 x 32768): far above any scanner,
 /// small enough that sizes derived from it cannot overflow.
 pub const MAX_TEXELS: usize = 1 << 30;
+
+/// Most images a capture manifest or a capture plan may list: four times the 22,801
+/// view-light pairs of the densest database (UBO2014), 127 times a TAC7 capture.
+pub const MAX_IMAGES: usize = 100_000;
+
+/// Largest width or height of a synthetic material description.
+pub const MAX_MATERIAL_SIDE: usize = 1 << 14;
 
 /// Largest width or height of a Ward description accepted on load.
 pub const MAX_WARD_SIDE: usize = 1 << 15;

@@ -33,6 +33,9 @@ pub enum OutputError {
     /// The target is one of the inputs, or inside an input folder.
     #[error("{path}: the output would overwrite the input {input}; choose another output path")]
     IsInput { path: String, input: String },
+    /// The target lies inside an input folder.
+    #[error("{path}: lies inside the input folder {input}; write outputs outside it (an input folder is never written to)")]
+    InsideInput { path: String, input: String },
     /// A folder output exists and is not empty.
     #[error("{path}: exists and is not an empty folder; refusing to write into it")]
     NotEmpty { path: String },
@@ -60,7 +63,7 @@ pub fn io_message(e: &std::io::Error) -> String {
     }
 }
 
-fn kind_of(meta: &std::fs::Metadata) -> &'static str {
+pub(crate) fn kind_of(meta: &std::fs::Metadata) -> &'static str {
     let t = meta.file_type();
     if t.is_symlink() {
         return "a symbolic link";
@@ -132,34 +135,84 @@ pub fn work_folder(dir: &Path) -> Result<(), OutputError> {
 }
 
 /// The first path of `paths` that names the same file as an earlier one (through another
-/// spelling or a link): `(earlier, later)` indices.
+/// spelling or a link) or a copy of it (the same length and bytes): `(earlier, later)`
+/// indices. Files of one length are compared piece by piece and stop at the first
+/// difference, which for two materials comes within the first piece.
 pub fn first_duplicate<P: AsRef<Path>>(paths: &[P]) -> Option<(usize, usize)> {
     let resolved: Vec<PathBuf> = paths.iter().map(|p| resolve(p.as_ref())).collect();
-    (0..resolved.len()).find_map(|j| (0..j).find(|&i| resolved[i] == resolved[j]).map(|i| (i, j)))
+    let len: Vec<Option<u64>> = resolved
+        .iter()
+        .map(|p| {
+            std::fs::metadata(p)
+                .ok()
+                .filter(|m| m.is_file())
+                .map(|m| m.len())
+        })
+        .collect();
+    (0..resolved.len()).find_map(|j| {
+        (0..j)
+            .find(|&i| {
+                resolved[i] == resolved[j]
+                    || (len[i].is_some()
+                        && len[i] == len[j]
+                        && same_bytes(&resolved[i], &resolved[j]))
+            })
+            .map(|i| (i, j))
+    })
+}
+
+/// Whether two files hold the same bytes (false when either cannot be read).
+fn same_bytes(a: &Path, b: &Path) -> bool {
+    use std::io::Read;
+    let (Ok(mut fa), Ok(mut fb)) = (std::fs::File::open(a), std::fs::File::open(b)) else {
+        return false;
+    };
+    let (mut ba, mut bb) = (vec![0u8; 1 << 16], vec![0u8; 1 << 16]);
+    loop {
+        let Ok(n) = fa.read(&mut ba) else {
+            return false;
+        };
+        if n == 0 {
+            return fb.read(&mut bb[..1]).is_ok_and(|m| m == 0);
+        }
+        if fb.read_exact(&mut bb[..n]).is_err() || ba[..n] != bb[..n] {
+            return false;
+        }
+    }
 }
 
 /// Refuses an output that is one of `inputs` (files or folders), lies inside an input
 /// folder, or is (after links are resolved) a file that an input capture folder's
-/// manifest names ([`crate::capture::input_files`]).
+/// manifest or an input fit folder's description names ([`crate::capture::input_files`],
+/// [`crate::fit::file::input_files`]).
 pub fn check_not_input(output: &Path, inputs: &[&Path]) -> Result<(), OutputError> {
     let out = resolve(output);
     for input in inputs {
         let inp = resolve(input);
-        if out == inp || (inp.is_dir() && out.starts_with(&inp)) {
+        if out == inp {
             return Err(OutputError::IsInput {
                 path: output.display().to_string(),
                 input: input.display().to_string(),
             });
         }
-        // A capture folder's files, resolved: an image linked from elsewhere is an
-        // input too.
-        for file in crate::capture::input_files(input) {
+        // A capture or fit folder's files, resolved: an image linked from elsewhere is
+        // an input too.
+        let named = crate::capture::input_files(input)
+            .into_iter()
+            .chain(crate::fit::file::input_files(input));
+        for file in named {
             if resolve(&file) == out {
                 return Err(OutputError::IsInput {
                     path: output.display().to_string(),
                     input: format!("{} (named by {})", file.display(), input.display()),
                 });
             }
+        }
+        if inp.is_dir() && out.starts_with(&inp) {
+            return Err(OutputError::InsideInput {
+                path: output.display().to_string(),
+                input: input.display().to_string(),
+            });
         }
     }
     Ok(())

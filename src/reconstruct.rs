@@ -340,11 +340,21 @@ pub struct StreamedReconstruction {
 /// twice (their samples count twice).
 pub fn warnings(capture: &Capture, sampling: &Sampling) -> Vec<String> {
     let mut w = Vec::new();
-    for (a, b) in capture.manifest.duplicate_files() {
+    // The first few pairs by name, then one count: a manifest may list thousands.
+    const NAMED: usize = 5;
+    let twice = capture.manifest.duplicate_files();
+    for &(a, b) in twice.iter().take(NAMED) {
         w.push(format!(
             "{}: images {a} and {b} are the same file '{}': its samples count twice",
             capture.dir.join(crate::capture::MANIFEST).display(),
             capture.manifest.images[a].file
+        ));
+    }
+    if twice.len() > NAMED {
+        w.push(format!(
+            "{}: {} more images repeat an earlier image's file (only the first {NAMED} are named)",
+            capture.dir.join(crate::capture::MANIFEST).display(),
+            twice.len() - NAMED
         ));
     }
     if sampling.len(1) == 0 {
@@ -635,6 +645,7 @@ impl Prepared {
                 count: t.count,
                 rows: [rows.start, rows.end],
                 height: capture.manifest.height,
+                sha256: String::new(),
             }),
         }
     }
@@ -889,6 +900,7 @@ pub fn reconstruct_files(
     let read_s = t.elapsed().as_secs_f64();
     // The hash (software SHA-256, ~0.5 GB/s, or the digest cache's) runs beside the
     // parse and the solve.
+    // The capture's digest (its manifest and every image file) too.
     let (sha256, basis, capture, rec) = std::thread::scope(|scope| {
         let hash = scope.spawn(|| digest.sha256(basis_path, &bytes));
         let mut run = || -> Result<_, ReconstructError> {
@@ -896,14 +908,32 @@ pub fn reconstruct_files(
             let basis = Basis::from_bytes(&bytes, &basis_path.display().to_string())?;
             let capture = Capture::open(capture_path)?;
             let open_s = t.elapsed().as_secs_f64();
-            let mut rec = reconstruct_capture_to_file(&basis, &capture, options, out, progress)?;
+            let capture_hash = scope.spawn({
+                let capture = capture.clone();
+                move || capture.digest()
+            });
+            let rec = reconstruct_capture_to_file(&basis, &capture, options, out, progress);
+            let capture_digest = capture_hash
+                .join()
+                .unwrap_or_else(|p| std::panic::resume_unwind(p));
+            let mut rec = rec?;
             rec.seconds.insert(0, ("open".into(), read_s + open_s));
-            Ok((basis, capture, rec))
+            Ok((basis, (capture, capture_digest?), rec))
         };
         let done = run();
         let sha256 = hash.join().unwrap_or_else(|p| std::panic::resume_unwind(p));
         done.map(|(b, c, r)| (sha256, b, c, r))
     })?;
+    let (capture, capture_digest) = capture;
+    let mut tile = rec.tile.clone();
+    if let Some(t) = tile.as_mut() {
+        // The tile's own hash, for `merge` to tie the file to this sidecar.
+        let bytes = std::fs::read(out).map_err(|e| crate::output::OutputError::Io {
+            path: out.display().to_string(),
+            message: crate::output::io_message(&e),
+        })?;
+        t.sha256 = crate::cache::sha256_hex(&bytes);
+    }
     let m = &capture.manifest;
     let prov = Provenance {
         format: "btfgpu-provenance",
@@ -921,7 +951,7 @@ pub fn reconstruct_files(
             images: m.images.len(),
             width: m.width,
             height: m.height,
-            digest: capture.digest()?,
+            digest: capture_digest,
         },
         lambda: LambdaProvenance {
             mode: match setting {
@@ -944,7 +974,7 @@ pub fn reconstruct_files(
         backend: rec.backend.clone(),
         scalar_size: options.scalar.size(),
         flagged: rec.flagged.map(|f| [f.partial, f.empty]),
-        tile: rec.tile.clone(),
+        tile,
         stages: rec.seconds.clone(),
         warnings: rec.warnings.clone(),
         seconds: start.elapsed().as_secs_f64(),

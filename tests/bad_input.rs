@@ -787,7 +787,15 @@ fn case_12_inputs_that_were_accepted_silently() {
     let b = root.join("b.basis");
     btfgpu_fails(
         &["basis", "--out", s(&b), s(&a), s(&a), "--rank", "2"],
-        &["a.btf", "given twice"],
+        &["a.btf", "the same material as"],
+    );
+    assert!(!b.exists());
+    // A copy of it (other path, same bytes) is the same material.
+    let copy = root.join("copy-of-a.btf");
+    std::fs::copy(&a, &copy).unwrap();
+    btfgpu_fails(
+        &["basis", "--out", s(&b), s(&a), s(&copy), "--rank", "2"],
+        &["copy-of-a.btf", "the same material as", "a copy of it"],
     );
     assert!(!b.exists());
     // render --exposure nan or -1.
@@ -846,5 +854,249 @@ fn case_12_inputs_that_were_accepted_silently() {
         &["other.basis", "a.btf", "do not match"],
     );
     let _ = f.set;
+    no_partials(&root);
+}
+
+/// Issue 19, second round, class 1 (an input destroyed): a Ward fit folder's maps are
+/// inputs too, also when linked from elsewhere; `render FIT --out` on one is refused and
+/// the file stays as it was.
+#[test]
+fn case_13_class_1_a_fit_folders_linked_map_is_an_input() {
+    let root = scratch("bad-13");
+    let f = fixture(&root, true);
+    let fit = root.join("fit");
+    btfgpu_ok(&["fit-ward", "--capture", s(&f.capture), "--out", s(&fit)]);
+    let elsewhere = root.join("elsewhere");
+    std::fs::create_dir(&elsewhere).unwrap();
+    let map = elsewhere.join("n.exr");
+    std::fs::rename(fit.join("normal.exr"), &map).unwrap();
+    std::os::unix::fs::symlink(&map, fit.join("normal.exr")).unwrap();
+    let before = std::fs::read(&map).unwrap();
+    let spelled = root.join("elsewhere/../elsewhere/n.exr");
+    btfgpu_fails(
+        &[
+            "render",
+            s(&fit),
+            "--view",
+            "0,0",
+            "--light",
+            "45,0",
+            "--out",
+            s(&spelled),
+        ],
+        &["would overwrite the input", "normal.exr"],
+    );
+    assert_eq!(std::fs::read(&map).unwrap(), before, "the map was changed");
+    // An output inside an input folder says so (not "overwrite").
+    btfgpu_fails(
+        &[
+            "render",
+            s(&fit),
+            "--view",
+            "0,0",
+            "--light",
+            "45,0",
+            "--out",
+            s(&fit.join("new.png")),
+        ],
+        &["lies inside the input folder"],
+    );
+    assert!(!fit.join("new.png").exists());
+}
+
+/// Issue 19, second round, class 2 (sizes checked first): a manifest listing more images
+/// than a capture may have; a material whose declared size cannot be captured on this
+/// disk is refused before it is built (building it would need tens of GiB); a contact
+/// sheet larger than a figure may be.
+#[test]
+fn case_14_class_2_image_counts_material_sizes_and_sheets_are_checked_first() {
+    let root = scratch("bad-14");
+    let f = fixture(&root, true);
+    let many = root.join("many");
+    std::fs::create_dir(&many).unwrap();
+    for e in std::fs::read_dir(&f.capture).unwrap() {
+        let p = e.unwrap().path();
+        std::fs::copy(&p, many.join(p.file_name().unwrap())).unwrap();
+    }
+    let mp = many.join(MANIFEST);
+    let mut m: Manifest = serde_json::from_str(&std::fs::read_to_string(&mp).unwrap()).unwrap();
+    let first = m.images.clone();
+    while m.images.len() <= btfgpu::limits::MAX_IMAGES {
+        m.images.extend(first.iter().cloned());
+    }
+    std::fs::write(&mp, serde_json::to_string(&m).unwrap()).unwrap();
+    let out = root.join("r.btf");
+    let mut args = reconstruct_args(&f, &out);
+    args[4] = s(&many);
+    btfgpu_fails(
+        &args,
+        &["manifest.json", "more than the 100000 a capture may have"],
+    );
+    assert!(!out.exists());
+    // A material of 16384 x 16384 texels (its tables alone would be about 64 GiB):
+    // refused from its declared size, before it is built.
+    let class = root.join("class");
+    btfgpu_ok(&[
+        "synth",
+        "--class",
+        "leather",
+        "--count",
+        "1",
+        "--size",
+        "8x8",
+        "--directions",
+        "ubo2003",
+        "--components",
+        "2",
+        "--out",
+        s(&class),
+    ]);
+    let spec = class.join("leather-01.json");
+    let mut v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&spec).unwrap()).unwrap();
+    v["width"] = 16384.into();
+    v["height"] = 16384.into();
+    let big = root.join("big.json");
+    std::fs::write(&big, v.to_string()).unwrap();
+    let cap = root.join("big-capture");
+    btfgpu_fails(
+        &[
+            "capture",
+            "--material",
+            s(&big),
+            "--device",
+            "tac7-30",
+            "--out",
+            s(&cap),
+        ],
+        &["big.json", "16384 x 16384 texels", "GiB of memory"],
+    );
+    assert!(!cap.exists());
+    // The same for `eval` and `compare`, which render it.
+    btfgpu_fails(
+        &[
+            "eval",
+            "--reference",
+            s(&big),
+            "--candidate",
+            s(&small_btf(&root, "cand.btf", 8)),
+        ],
+        &["big.json", "GiB of memory"],
+    );
+    no_partials(&root);
+    // `synth --count` too large for the disk names the flag.
+    btfgpu_fails(
+        &[
+            "synth",
+            "--class",
+            "leather",
+            "--count",
+            "1000000000",
+            "--size",
+            "4x4",
+            "--directions",
+            "ubo2003",
+            "--out",
+            s(&root.join("huge-class")),
+        ],
+        &["--count", "disk space"],
+    );
+    // A contact sheet of 64 x 64 images of a 6 x 5 .btf is fine; of a large one it is
+    // refused before decoding.
+    let btf = random_btf(&f.set, &f.set, 4096, 4, [1, 1, 1], Scalar::F16, 3);
+    let wide = root.join("wide.btf");
+    btf.write(&wide).unwrap();
+    let png = root.join("sheet.png");
+    btfgpu_fails(
+        &["render", s(&wide), "--sheet", "64x64", "--out", s(&png)],
+        &["--sheet 64x64", "is more than 200000000"],
+    );
+    assert!(!png.exists());
+}
+
+/// Issue 19, second round, class 6 (messages that mislead): each names what is wrong.
+#[test]
+fn case_15_class_6_messages_name_the_cause() {
+    let root = scratch("bad-15");
+    let f = fixture(&root, true);
+    let png = root.join("x.png");
+    // A render input that does not exist.
+    btfgpu_fails(
+        &[
+            "render",
+            s(&root.join("nosuch")),
+            "--image",
+            "0",
+            "--out",
+            s(&png),
+        ],
+        &["nosuch", "no such file or folder"],
+    );
+    // An image index beyond the capture.
+    btfgpu_fails(
+        &[
+            "render",
+            s(&f.capture),
+            "--image",
+            "18446744073709551615",
+            "--out",
+            s(&png),
+        ],
+        &["--image 18446744073709551615", "has 30 images"],
+    );
+    // A device file that is JSON of another shape is called a device file.
+    let dev = root.join("dev.json");
+    std::fs::write(&dev, r#"{"foo": 1}"#).unwrap();
+    let err = btfgpu_fails(
+        &[
+            "capture",
+            "--material",
+            s(&small_btf(&root, "m.btf", 4)),
+            "--device",
+            s(&dev),
+            "--out",
+            s(&root.join("c")),
+        ],
+        &["dev.json", "not a device file"],
+    );
+    assert!(!err.contains("manifest"), "{err}");
+    // A direction file that cannot be read: the cause once.
+    let err = btfgpu_fails(
+        &[
+            "capture",
+            "--material",
+            s(&small_btf(&root, "m2.btf", 5)),
+            "--device",
+            "dense:nosuch-directions.json",
+            "--out",
+            s(&root.join("c2")),
+        ],
+        &["nosuch-directions.json"],
+    );
+    assert_eq!(err.matches("No such file").count(), 1, "{err}");
+    // A capture folder given as the reference of `eval`.
+    btfgpu_fails(
+        &[
+            "eval",
+            "--reference",
+            s(&f.capture),
+            "--candidate",
+            s(&small_btf(&root, "c.btf", 6)),
+        ],
+        &["a capture folder", "give a DFMF .btf"],
+    );
+    assert!(!png.exists());
+    no_partials(&root);
+}
+
+/// Issue 19, second round, class 7 (leftovers): an interrupted `example` leaves no
+/// output folder (it is written under a temporary name and renamed at the end).
+#[test]
+fn case_16_class_7_an_interrupted_example_leaves_nothing() {
+    let root = scratch("bad-16");
+    let out = root.join("ex");
+    let st = interrupt_when_partial(&["example", "--size", "96", "--out", s(&out)], &root);
+    assert_eq!(st.code(), Some(130), "{st}");
+    assert!(!out.exists(), "the output folder was left behind");
     no_partials(&root);
 }

@@ -459,4 +459,29 @@ fn partials_merged_equal_the_one_shot_basis() {
         &["damaged.part", key.as_str(), "beyond 1e100"],
     );
     assert!(!out.exists());
+    // Second round: every value of the luminance factor just under the reader's bound (9e99)
+    // passes the reader, but the merge overflows; the merged basis is refused, not written
+    // for `reconstruct` to refuse later.
+    let t = &header["Y.0"];
+    let at = 8 + n + t["data_offsets"][0].as_u64().unwrap() as usize;
+    let len =
+        (t["data_offsets"][1].as_u64().unwrap() - t["data_offsets"][0].as_u64().unwrap()) as usize;
+    let mut near = bytes.clone();
+    for x in near[at..at + len].chunks_exact_mut(8) {
+        x.copy_from_slice(&9e99f64.to_le_bytes());
+    }
+    let near_part = dir.join("near-bound.part");
+    std::fs::write(&near_part, near).unwrap();
+    btfgpu_fails(
+        &[
+            "basis",
+            "--out",
+            s(&out),
+            "--merge",
+            s(&near_part),
+            s(&parts[2]),
+        ],
+        &["merged basis is not finite", "too large to merge"],
+    );
+    assert!(!out.exists());
 }

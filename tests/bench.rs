@@ -248,6 +248,31 @@ fn fidelity_scores_every_method_and_caches_the_class() {
         assert!(r("ward") <= r("lambert") * 1.001, "{case:?}");
         assert!(r("oracle") < r("lambert"), "{case:?}");
     }
+    // The calibration: per preset, from the training materials only (never the held-out
+    // fabric-04), the rule with the lowest geometric mean, and `btf-calibrated` is that
+    // rule's reconstruction of the held-out capture.
+    assert_eq!(a.calibration.len(), PRESETS.len());
+    for (k, case) in a.calibration.iter().zip(&a.cases) {
+        assert_eq!(k.preset, case.preset);
+        assert_eq!(k.materials, ["fabric-01", "fabric-02", "fabric-03"]);
+        let names: Vec<&str> = k.rel_rmse.iter().map(|r| r.0.as_str()).collect();
+        assert_eq!(names, fidelity::CALIBRATION_RULES);
+        let best = k
+            .rel_rmse
+            .iter()
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap();
+        assert!(
+            k.rel_rmse.iter().all(|r| r.1.is_finite() && r.1 > 0.0),
+            "{k:?}"
+        );
+        assert_eq!(k.chosen, best.0, "{k:?}");
+        assert_eq!(
+            case.score("btf-calibrated").unwrap().rel_rmse,
+            case.score(&k.chosen).unwrap().rel_rmse,
+            "{k:?} {case:?}"
+        );
+    }
     // The second run, of a few methods: the cached class, only those methods (with the
     // Ward baseline and the oracle), the same scores.
     let mut again = 0;

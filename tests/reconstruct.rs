@@ -317,6 +317,26 @@ fn bad_inputs() {
         &[],
         &["one view-zenith ring", "give --lambda LY,LC"],
     );
+    // The same for one weight (second round): the views on several rings, but every rgb
+    // image on one; the color curve would be empty and the color lambda a silent 1.
+    let rgb_ring = dir.join("rgb-one-ring");
+    copy_capture(&su.capture, &rgb_ring, |m| {
+        for e in &mut m.images {
+            if e.kind == btfgpu::capture::Kind::Rgb {
+                e.view = btfgpu::directions::Direction::from_degrees(0.0, 0.0);
+            }
+        }
+    });
+    run(
+        &su.basis_path,
+        &rgb_ring,
+        &[],
+        &[
+            "color samples lie on 1 view-zenith ring",
+            "color lambda cannot be cross-validated",
+            "give --lambda LY,LC",
+        ],
+    );
     // A basis whose directions cannot cover the capture: only the pole and the 11-degree
     // ring, while the capture reaches 23.5 degrees.
     let mut small = Basis::load(&su.basis_path).unwrap();
@@ -671,6 +691,105 @@ fn tiles_merge_into_the_one_shot_file_bitwise() {
             "other-tile1.btf",
             "capture (its manifest or image files differ)",
         ],
+    );
+    assert!(!out.exists());
+    // Issue 19, class 4, second round: the same manifest, byte for byte, with the pixels
+    // of two images swapped (files of equal length): the digest covers the pixels.
+    let swapped = dir.join("swapped-pixels");
+    std::fs::create_dir_all(&swapped).unwrap();
+    for entry in std::fs::read_dir(&su.capture).unwrap() {
+        let p = entry.unwrap().path();
+        std::fs::copy(&p, swapped.join(p.file_name().unwrap())).unwrap();
+    }
+    let m = btfgpu::capture::Capture::open(&swapped).unwrap().manifest;
+    let (a0, a1) = (0..m.images.len())
+        .flat_map(|i| (i + 1..m.images.len()).map(move |j| (i, j)))
+        .find(|&(i, j)| {
+            let (p, q) = (
+                swapped.join(&m.images[i].file),
+                swapped.join(&m.images[j].file),
+            );
+            m.images[i].kind == m.images[j].kind
+                && std::fs::read(&p).unwrap() != std::fs::read(&q).unwrap()
+                && std::fs::metadata(&p).unwrap().len() == std::fs::metadata(&q).unwrap().len()
+        })
+        .expect("two images of one kind and length");
+    let (p, q) = (
+        swapped.join(&m.images[a0].file),
+        swapped.join(&m.images[a1].file),
+    );
+    let (bp, bq) = (std::fs::read(&p).unwrap(), std::fs::read(&q).unwrap());
+    std::fs::write(&p, bq).unwrap();
+    std::fs::write(&q, bp).unwrap();
+    let theirs2 = dir.join("swapped-tile1.btf");
+    btfgpu_ok(&[
+        "reconstruct",
+        "--basis",
+        s(&su.basis_path),
+        "--capture",
+        s(&swapped),
+        "--out",
+        s(&theirs2),
+        "--backend",
+        "cpu",
+        "--tile",
+        "1/3",
+    ]);
+    btfgpu_fails(
+        &[
+            "merge",
+            "--out",
+            s(&out),
+            s(&ours[0]),
+            s(&theirs2),
+            s(&ours[2]),
+        ],
+        &[
+            "swapped-tile1.btf",
+            "capture (its manifest or image files differ)",
+        ],
+    );
+    assert!(!out.exists());
+    // A tile's .btf beside another tile's sidecar: its SHA-256 is not the sidecar's.
+    let impostor = dir.join("impostor.btf");
+    std::fs::copy(&ours[0], &impostor).unwrap();
+    std::fs::copy(
+        btfgpu::reconstruct::sidecar_path(&ours[1]),
+        btfgpu::reconstruct::sidecar_path(&impostor),
+    )
+    .unwrap();
+    btfgpu_fails(
+        &[
+            "merge",
+            "--out",
+            s(&out),
+            s(&ours[0]),
+            s(&impostor),
+            s(&ours[2]),
+        ],
+        &["impostor.btf", "is not the file its sidecar", "SHA-256"],
+    );
+    assert!(!out.exists());
+    // A sidecar without the tile's hash (an older btfgpu's): refused, with what to do.
+    let old_tile = dir.join("old-tile1.btf");
+    std::fs::copy(&ours[1], &old_tile).unwrap();
+    let mut v = sidecar(&ours[1]);
+    v["tile"].as_object_mut().unwrap().remove("sha256");
+    std::fs::write(
+        btfgpu::reconstruct::sidecar_path(&old_tile),
+        serde_json::to_string(&v).unwrap(),
+    )
+    .unwrap();
+    btfgpu_fails(
+        &[
+            "merge",
+            "--out",
+            s(&out),
+            s(&ours[0]),
+            s(&old_tile),
+            s(&ours[2]),
+        ],
+        &["records no SHA-256", "reconstruct the tile again"],
     );
     assert!(!out.exists());
     // A sidecar claiming a huge tile count: a short error, not gigabytes of tile names.

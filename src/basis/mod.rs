@@ -77,8 +77,16 @@ pub enum BasisError {
         channel: &'static str,
         materials: String,
     },
+    /// The merged basis overflows (inputs near f64's range).
+    #[error("channel {channel} of the merged basis is not finite in f64 or the file's f32 (values of {materials} are too large to merge): check those inputs")]
+    NotFinite {
+        /// Y, U or V.
+        channel: &'static str,
+        /// The inputs.
+        materials: String,
+    },
     /// The same material is given twice.
-    #[error("{path}: given twice (as {first}); each material may appear once")]
+    #[error("{path}: the same material as {first} (the same file, or a copy of it); each material may appear once")]
     Duplicate { path: String, first: String },
     /// `--exclude` names no input.
     #[error("--exclude {name}: no input file has that stem (inputs: {stems})")]
@@ -382,12 +390,32 @@ impl BasisLearner {
             }
             let u_bar = svd.U();
             let u = Mat::<f64>::from_fn(rows, k, |i, j| u_bar[(i, j)] * s[j]);
+            // Values far beyond any reflectance (a damaged partial basis) overflow in the
+            // merge or in the file's f32 basis vectors; a basis every reader refuses is
+            // never made.
+            if !(0..k)
+                .all(|j| s[j].is_finite() && (0..rows).all(|i| (u[(i, j)] as f32).is_finite()))
+            {
+                return Err(BasisError::NotFinite {
+                    channel: CHANNEL_NAMES[ci],
+                    materials: self.names.join(", "),
+                });
+            }
             let mean = self.class_mean(ci).map(|xbar| {
                 // m = Sigmabar^-1 Ubar^T xbar = (U^T xbar) / sigma^2.
                 (0..k)
                     .map(|j| (0..rows).map(|i| u[(i, j)] * xbar[i]).sum::<f64>() / (s[j] * s[j]))
                     .collect()
             });
+            if mean
+                .as_ref()
+                .is_some_and(|m: &Vec<f64>| !m.iter().all(|x| x.is_finite()))
+            {
+                return Err(BasisError::NotFinite {
+                    channel: CHANNEL_NAMES[ci],
+                    materials: self.names.join(", "),
+                });
+            }
             channels.push(BasisChannel {
                 u,
                 sigma: (0..k).map(|j| s[j]).collect(),

@@ -33,6 +33,10 @@
 //!   and the capture;
 //! - `btf-split`: `btf-cv-min` where the capture covers the view and light zeniths, `btf`
 //!   outside (the curve's minimum where the data are, the larger lambda elsewhere);
+//! - `btf-calibrated`: the rule of [`CALIBRATION_RULES`] that reconstructs the class's own
+//!   training materials best, per preset (`calibrate`: each material that is never held
+//!   out is captured in simulation and reconstructed with a basis learned from the
+//!   others; the held-out materials take no part);
 //! - `ward`: the SVBRDF baseline, [`FitModel::Auto`] (per texel Lambert, Ward without
 //!   normal or Ward, chosen on held-out images);
 //! - `ward-normals`: the plain Ward fit with per-texel normals;
@@ -63,7 +67,7 @@ use crate::synth::{synthesize, Class, Material, MaterialSpec};
 
 /// The methods scored, in table order: the reconstruction variants ([`VARIANTS`]), then
 /// the baselines.
-pub const METHODS: [&str; 24] = [
+pub const METHODS: [&str; 25] = [
     "btf",
     "btf-nearest",
     "btf-w-lum",
@@ -84,6 +88,7 @@ pub const METHODS: [&str; 24] = [
     "btf-residual-linear",
     "btf-blend-linear",
     "btf-split",
+    "btf-calibrated",
     "ward",
     "ward-normals",
     "lambert",
@@ -197,6 +202,150 @@ pub const VARIANTS: [Variant; 15] = [
         ..variant("btf-ward", BARY, UNIFORM, Prior::Zero, CV)
     },
 ];
+
+/// The lambda rules and weightings `btf-calibrated` chooses among ([`VARIANTS`] names):
+/// the one-standard-error rule or the curve's minimum, uniform or luminance weights.
+pub const CALIBRATION_RULES: [&str; 4] = ["btf", "btf-w-lum", "btf-cv-min", "btf-cv-min-w-lum"];
+
+/// Seeded view-light pairs each calibration reconstruction is scored at (relative RMSE
+/// only: the choice has to be cheap next to the benchmark).
+pub const CALIBRATION_PAIRS: usize = 500;
+
+/// The reconstruction options of a variant.
+fn options_of(v: &Variant, backend: Backend) -> Options {
+    Options {
+        lambda: crate::solve::LambdaSetting::Auto(crate::solve::AutoLambda {
+            light_folds: v.light_folds,
+            score_rows: v.score_rows,
+            minimum: v.cv_minimum,
+            ..Default::default()
+        }),
+        sampling: v.sampling,
+        weighting: v.weighting,
+        prior: v.prior,
+        anchor: v.anchor,
+        backend,
+        ..Options::default()
+    }
+}
+
+fn variant_named(name: &str) -> &'static Variant {
+    VARIANTS
+        .iter()
+        .find(|v| v.name == name)
+        .expect("a calibration rule is a variant")
+}
+
+/// What [`calibrate`] measured for one class and preset.
+#[derive(Clone, Debug, Serialize)]
+pub struct Calibration {
+    /// The class.
+    pub class: Class,
+    /// The preset.
+    pub preset: String,
+    /// The training materials reconstructed (each with a basis of the others in the pool).
+    pub materials: Vec<String>,
+    /// Per rule of [`CALIBRATION_RULES`]: the geometric mean of its relative RMSE over
+    /// `materials`.
+    pub rel_rmse: Vec<(String, f64)>,
+    /// The rule with the lowest one.
+    pub chosen: String,
+}
+
+/// Chooses a reconstruction rule per preset from the class's own training materials:
+/// every material of `pool` (none of them ever held out) is captured in simulation with
+/// the preset and the benchmark's noise model (seeds no other capture uses),
+/// reconstructed by each rule of [`CALIBRATION_RULES`] with a basis learned from the rest
+/// of `pool`, and scored against its exact model at [`CALIBRATION_PAIRS`] pairs; the rule
+/// with the lowest geometric mean of relative RMSE wins (a geometric mean, so that no one
+/// material's scale rules the choice).
+fn calibrate(
+    config: &FidelityConfig,
+    class: Class,
+    c: &CachedClass,
+    pool: &[usize],
+    scratch: &Path,
+    progress: &mut dyn FnMut(&str, usize, usize),
+) -> Result<Vec<Calibration>, FidelityError> {
+    let (btfs, materials, names) = (&c.btfs, &c.materials, &c.names);
+    if pool.len() < 2 {
+        return Err(FidelityError::Config(format!(
+            "calibration needs at least 2 training materials that are never held out, {} given",
+            pool.len()
+        )));
+    }
+    let set = DirectionSet::ubo2014();
+    let pairs = Pairs::Random {
+        count: CALIBRATION_PAIRS,
+        seed: config.seed + 70_000,
+    };
+    let no_flip = crate::eval::MetricOptions { flip: false };
+    let mut log_sum = vec![vec![0.0f64; CALIBRATION_RULES.len()]; PRESETS.len()];
+    let label = format!("{} calibration", class.name());
+    let total = pool.len() * PRESETS.len() * CALIBRATION_RULES.len();
+    let mut done = 0;
+    progress(&label, 0, total);
+    for &i in pool {
+        let mut learner = BasisLearner::new(faer::Par::rayon(0));
+        for &j in pool.iter().filter(|&&j| j != i) {
+            learner
+                .add(&names[j], &btfs[j])
+                .map_err(stage("calibration basis"))?;
+        }
+        let (basis, _) = learner
+            .finish(Ranks([config.rank; 3]))
+            .map_err(stage("calibration basis"))?;
+        let truth = &materials[i];
+        let rendered = Rendered::new(truth, &set, &set, pairs).map_err(stage("calibration"))?;
+        for (p, preset) in PRESETS.iter().enumerate() {
+            let dir = scratch.join(format!("calibrate-{}-{preset}", names[i]));
+            let seed = config.seed + 80_000 + 100 * i as u64 + p as u64;
+            let capture = capture_of(config, truth, preset, seed, &dir, "calibration capture")?;
+            for (r, rule) in CALIBRATION_RULES.iter().enumerate() {
+                let options = options_of(variant_named(rule), config.backend);
+                let rec = reconstruct_capture(&basis, &capture, &options, &mut |_| {})
+                    .map_err(stage("calibration"))?;
+                let m = crate::eval::compare_images_with(
+                    &rendered,
+                    &rec.btf,
+                    &set,
+                    &set,
+                    pairs,
+                    no_flip,
+                    &mut |_, _| {},
+                )
+                .map_err(stage("calibration"))?;
+                log_sum[p][r] += m.rel_rmse.max(1e-12).ln();
+                done += 1;
+                progress(&label, done, total);
+            }
+            std::fs::remove_dir_all(&dir).map_err(stage("scratch"))?;
+        }
+    }
+    Ok(PRESETS
+        .iter()
+        .zip(&log_sum)
+        .map(|(preset, sums)| {
+            let rel_rmse: Vec<(String, f64)> = CALIBRATION_RULES
+                .iter()
+                .zip(sums)
+                .map(|(r, s)| (r.to_string(), (s / pool.len() as f64).exp()))
+                .collect();
+            let chosen = rel_rmse
+                .iter()
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .map(|r| r.0.clone())
+                .expect("rules");
+            Calibration {
+                class,
+                preset: preset.to_string(),
+                materials: pool.iter().map(|&i| names[i].clone()).collect(),
+                rel_rmse,
+                chosen,
+            }
+        })
+        .collect())
+}
 
 /// The scanner presets captured.
 pub const PRESETS: [&str; 2] = ["tac7-30", "tac7-45"];
@@ -393,6 +542,8 @@ pub struct FidelityReport {
     pub cases: Vec<Case>,
     /// Per class, preset and method.
     pub summary: Vec<Summary>,
+    /// What `btf-calibrated` chose, per class and preset (empty when not asked for).
+    pub calibration: Vec<Calibration>,
     /// Seconds, in all.
     pub seconds: f64,
 }
@@ -519,9 +670,19 @@ pub fn run(
     let start = std::time::Instant::now();
     let (set, pairs, scratch) = setup(config, work, "fidelity-scratch")?;
     let mut cases = Vec::new();
+    let mut calibration = Vec::new();
     for &class in &config.classes {
         let c = class_of(config, class, work, progress)?;
         let n = config.materials;
+        let pool: Vec<usize> = (0..n - config.held_out).collect();
+        let chosen: Vec<&'static Variant> = if config.methods.contains(&"btf-calibrated") {
+            let cal = calibrate(config, class, &c, &pool, scratch.path(), progress)?;
+            let rules = cal.iter().map(|k| variant_named(&k.chosen)).collect();
+            calibration.extend(cal);
+            rules
+        } else {
+            Vec::new()
+        };
         // The training materials' residuals against their own Ward fits, per (material,
         // preset and carrier), computed when first needed.
         let mut training = std::collections::HashMap::new();
@@ -560,20 +721,7 @@ pub fn run(
                     .iter()
                     .filter(|v| wanted(v.name))
                     .map(|v| {
-                        let options = Options {
-                            lambda: crate::solve::LambdaSetting::Auto(crate::solve::AutoLambda {
-                                light_folds: v.light_folds,
-                                score_rows: v.score_rows,
-                                minimum: v.cv_minimum,
-                                ..Default::default()
-                            }),
-                            sampling: v.sampling,
-                            weighting: v.weighting,
-                            prior: v.prior,
-                            anchor: v.anchor,
-                            backend: config.backend,
-                            ..Options::default()
-                        };
+                        let options = options_of(v, config.backend);
                         let r = reconstruct_capture(&basis, &capture, &options, &mut |_| {})
                             .map_err(stage("reconstruct"))?;
                         let mut btf = r.btf;
@@ -670,6 +818,20 @@ pub fn run(
                     reach,
                 );
                 candidates.extend(split.as_ref().map(|x| x as &dyn Appearance));
+                let calibrated = chosen
+                    .get(p)
+                    .map(|v| {
+                        reconstruct_capture(
+                            &basis,
+                            &capture,
+                            &options_of(v, config.backend),
+                            &mut |_| {},
+                        )
+                        .map(|r| r.btf)
+                        .map_err(stage("reconstruct"))
+                    })
+                    .transpose()?;
+                candidates.extend(calibrated.as_ref().map(|x| x as &dyn Appearance));
                 candidates.push(&ward);
                 candidates.extend(ward_normals.as_ref().map(|f| f as &dyn Appearance));
                 candidates.extend(lambert.as_ref().map(|f| f as &dyn Appearance));
@@ -704,6 +866,7 @@ pub fn run(
         config: config.clone(),
         cases,
         summary,
+        calibration,
         seconds: start.elapsed().as_secs_f64(),
     })
 }
@@ -895,6 +1058,22 @@ pub fn markdown(r: &FidelityReport) -> String {
             m.beats_ward_rmse,
             m.materials
         ));
+    }
+    if !r.calibration.is_empty() {
+        s.push_str("\n`btf-calibrated`: each rule's geometric mean of relative RMSE over the training materials that are never held out (each reconstructed with a basis of the others), and the rule chosen:\n\n| class | preset |");
+        for rule in CALIBRATION_RULES {
+            s.push_str(&format!(" {rule} |"));
+        }
+        s.push_str(" chosen |\n|---|---|");
+        s.push_str(&"---|".repeat(CALIBRATION_RULES.len() + 1));
+        s.push('\n');
+        for k in &r.calibration {
+            s.push_str(&format!("| {} | {} |", k.class.name(), k.preset));
+            for (_, e) in &k.rel_rmse {
+                s.push_str(&format!(" {e:.4} |"));
+            }
+            s.push_str(&format!(" {} |\n", k.chosen));
+        }
     }
     s.push_str("\nPer material (relative RMSE / PSNR / SSIM / FLIP):\n\n| material | preset |");
     for m in &c.methods {
@@ -1137,6 +1316,7 @@ mod tests {
                 "btf-residual-linear",
                 "btf-blend-linear",
                 "btf-split",
+                "btf-calibrated",
                 "ward",
                 "ward-normals",
                 "lambert",

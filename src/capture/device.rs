@@ -94,13 +94,13 @@ impl Device {
                 crate::output::io_message(&e)
             ),
         })?;
-        let d: Device = serde_json::from_str(&text).map_err(|e| CaptureError::Manifest {
-            path: p.clone(),
-            message: e.to_string(),
+        let d: Device = serde_json::from_str(&text).map_err(|e| CaptureError::Device {
+            name: p.clone(),
+            message: format!("not a device file ({DEVICE_FORMAT}): {e}"),
         })?;
         if d.format != DEVICE_FORMAT || d.version != 1 {
-            return Err(CaptureError::Manifest {
-                path: p,
+            return Err(CaptureError::Device {
+                name: p,
                 message: format!("not a {DEVICE_FORMAT} version 1 file"),
             });
         }
@@ -112,8 +112,8 @@ impl Device {
             .chain(d.lights.iter().map(|l| (l.theta, l.phi)))
         {
             if !(0.0..=90.0 + 1e-9).contains(&a.0) || !a.1.is_finite() {
-                return Err(CaptureError::Manifest {
-                    path: p,
+                return Err(CaptureError::Device {
+                    name: p,
                     message: format!(
                         "direction ({}, {}) is not in the upper hemisphere",
                         a.0, a.1
@@ -122,8 +122,8 @@ impl Device {
             }
         }
         if d.cameras.is_empty() || d.lights.is_empty() {
-            return Err(CaptureError::Manifest {
-                path: p,
+            return Err(CaptureError::Device {
+                name: p,
                 message: format!(
                     "the device has {} cameras and {} lights; a capture needs at least one of each",
                     d.cameras.len(),
@@ -132,8 +132,8 @@ impl Device {
             });
         }
         if d.turntable.is_empty() {
-            return Err(CaptureError::Manifest {
-                path: p,
+            return Err(CaptureError::Device {
+                name: p,
                 message: "the device has no turntable angles (give [0] for a fixed sample)".into(),
             });
         }

@@ -18,7 +18,7 @@
 
 pub mod device;
 
-use crate::limits::MAX_TEXELS;
+use crate::limits::{MAX_IMAGES, MAX_TEXELS};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
@@ -222,6 +222,12 @@ impl Manifest {
         if manifest.images.is_empty() {
             return Err(bad("no images".into()));
         }
+        if manifest.images.len() > MAX_IMAGES {
+            return Err(bad(format!(
+                "{} images, more than the {MAX_IMAGES} a capture may have",
+                manifest.images.len()
+            )));
+        }
         for (i, e) in manifest.images.iter().enumerate() {
             for f in std::iter::once(&e.file).chain(e.mask.as_ref()) {
                 if !confined(f) {
@@ -339,11 +345,12 @@ impl Capture {
     }
 
     /// An identity of the capture for merging its tiles: hex SHA-256 of the manifest's
-    /// bytes and, per image and mask in manifest order, its file's length. Two captures
-    /// of the same size and directions whose images differ in length differ here; the
-    /// pixels themselves are not hashed (that would read the whole capture).
+    /// bytes and, per image and mask in manifest order, its file's length and contents.
+    /// Two captures differ here whenever any pixel file differs (the files are read once
+    /// more, in 1 MiB pieces; `reconstruct` hashes beside its solve).
     pub fn digest(&self) -> Result<String, CaptureError> {
-        let path = self.dir.join(MANIFEST);
+        use sha2::Digest;
+        use std::io::Read;
         let io = |p: &Path| {
             let p = p.to_path_buf();
             move |source| CaptureError::Io {
@@ -351,15 +358,30 @@ impl Capture {
                 source,
             }
         };
-        let mut bytes = std::fs::read(&path).map_err(io(&path))?;
+        let path = self.dir.join(MANIFEST);
+        let mut hasher = sha2::Sha256::new();
+        hasher.update(std::fs::read(&path).map_err(io(&path))?);
+        let mut buf = vec![0u8; 1 << 20];
         for e in &self.manifest.images {
             for f in std::iter::once(&e.file).chain(e.mask.as_ref()) {
                 let p = self.dir.join(f);
-                let len = std::fs::metadata(&p).map_err(io(&p))?.len();
-                bytes.extend_from_slice(&len.to_le_bytes());
+                let mut file = std::fs::File::open(&p).map_err(io(&p))?;
+                let len = file.metadata().map_err(io(&p))?.len();
+                hasher.update(len.to_le_bytes());
+                loop {
+                    let n = file.read(&mut buf).map_err(io(&p))?;
+                    if n == 0 {
+                        break;
+                    }
+                    hasher.update(&buf[..n]);
+                }
             }
         }
-        Ok(crate::cache::sha256_hex(&bytes))
+        Ok(hasher
+            .finalize()
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect())
     }
 
     /// Number of images.

@@ -269,7 +269,7 @@ fn design_cmd(a: &DesignArgs) -> Result<()> {
     let basis = btfgpu::basis::Basis::load(&a.basis)?;
     if let Some((i, j)) = btfgpu::output::first_duplicate(&a.training) {
         bail!(
-            "--training {} is the same file as {}: each material must be left out against the others, not against a copy of itself",
+            "--training {} is the same file as {} (or a copy of it): each material must be left out against the others, not against a copy of itself",
             a.training[j].display(),
             a.training[i].display()
         );
@@ -605,6 +605,7 @@ fn render_ward(a: &RenderArgs) -> Result<()> {
     }
     let fit = btfgpu::fit::WardFit::load(&a.input)?;
     if let Some((nv, nl)) = a.sheet {
+        check_sheet(nv, nl, fit.width, fit.height)?;
         let view_phi = a.view.map_or(0.0, |d| d.to_degrees().1);
         let light_theta = a.light.map_or(45.0, |d| d.to_degrees().0);
         let pairs = render::sheet_pairs(nv, nl, view_phi, light_theta);
@@ -633,8 +634,29 @@ fn render_ward(a: &RenderArgs) -> Result<()> {
     Ok(())
 }
 
+/// Refuses a contact sheet of `nv x nl` images of `w x h` texels larger than
+/// [`btfgpu::limits::MAX_FIGURE_PIXELS`], before anything is decoded.
+fn check_sheet(nv: usize, nl: usize, w: usize, h: usize) -> Result<()> {
+    let gap = (w.max(h) / 16).max(1) as u64;
+    let (w, h) = (w as u64, h as u64);
+    let pixels = (nl as u64 * (w + gap)).saturating_mul(nv as u64 * (h + gap));
+    btfgpu::limits::at_most(
+        &format!("--sheet {nv}x{nl} of {w} x {h} images:"),
+        pixels,
+        btfgpu::limits::MAX_FIGURE_PIXELS,
+        "pixels; give fewer views or lights",
+    )?;
+    Ok(())
+}
+
 fn render_cmd(a: &RenderArgs) -> Result<()> {
     btfgpu::formats::image::OutputKind::of(&a.out)?;
+    if std::fs::metadata(&a.input).is_err() {
+        bail!(
+            "{}: no such file or folder (render takes a .btf, a capture folder or a Ward fit folder)",
+            a.input.display()
+        );
+    }
     check_output(&a.out, &[&a.input])?;
     if a.input.is_dir() && a.input.join(btfgpu::fit::file::DESCRIPTION).is_file() {
         return render_ward(a);
@@ -644,6 +666,14 @@ fn render_cmd(a: &RenderArgs) -> Result<()> {
             bail!("{} is a capture folder: give --image N", a.input.display());
         };
         let cap = Capture::open(&a.input)?;
+        if i >= cap.len() {
+            bail!(
+                "--image {i}: {} has {} images (0 to {})",
+                a.input.display(),
+                cap.len(),
+                cap.len() - 1
+            );
+        }
         let ci = cap.load(i)?;
         let rgb = render::to_rgb(&ci.image);
         write_rgb(&a.out, &rgb, a.exposure)?;
@@ -663,6 +693,7 @@ fn render_cmd(a: &RenderArgs) -> Result<()> {
     };
     if let Some((nv, nl)) = a.sheet {
         let btf = FactorizedBtf::read(&a.input)?;
+        check_sheet(nv, nl, btf.width, btf.height)?;
         let view_phi = a.view.map_or(0.0, |d| d.to_degrees().1);
         let light_theta = a.light.map_or(45.0, |d| d.to_degrees().0);
         let pairs = render::sheet_pairs(nv, nl, view_phi, light_theta);

@@ -155,6 +155,17 @@ impl Subject {
                 crate::synth::MaterialSpec::load(path)
                     .map_err(|e| EvalError::Shape(e.to_string()))?,
             ))),
+            FileKind::Folder if !path.join(crate::fit::file::DESCRIPTION).exists() => {
+                let what = if path.join(crate::capture::MANIFEST).exists() {
+                    "a capture folder (its images are measurements, not a model to render at every direction)"
+                } else {
+                    "a folder without a Ward fit's description"
+                };
+                Err(EvalError::Shape(format!(
+                    "{}: {what}; give a DFMF .btf, a btfgpu material JSON or a Ward fit folder (`btfgpu fit-ward`)",
+                    path.display()
+                )))
+            }
             FileKind::Folder => Ok(Subject::Ward(
                 crate::fit::WardFit::load(path).map_err(|e| EvalError::Shape(e.to_string()))?,
             )),

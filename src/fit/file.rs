@@ -258,6 +258,25 @@ pub fn parse_description(bytes: &[u8], path: &str) -> Result<(Description, FitMo
     Ok((d, model))
 }
 
+/// Every file a fit folder's description names (the description and its maps), for the
+/// output checks ([`crate::output::check_not_input`]); only the description when it
+/// cannot be parsed, nothing when `dir` is not a fit folder.
+pub fn input_files(dir: &Path) -> Vec<std::path::PathBuf> {
+    let dpath = dir.join(DESCRIPTION);
+    let Ok(bytes) = std::fs::read(&dpath) else {
+        return Vec::new();
+    };
+    let mut out = vec![dpath.clone()];
+    if let Ok((d, _)) = parse_description(&bytes, &dpath.display().to_string()) {
+        for (key, _, _, _) in MAPS {
+            if let Some(f) = d.files.get(key) {
+                out.push(dir.join(&f.file));
+            }
+        }
+    }
+    out
+}
+
 /// Reads and checks a fit folder.
 pub fn load(dir: &Path) -> Result<WardFit, FitError> {
     let dpath = dir.join(DESCRIPTION);

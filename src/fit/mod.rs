@@ -109,7 +109,7 @@ pub enum FitError {
     #[error(transparent)]
     Capture(#[from] CaptureError),
     /// The capture's images do not agree in size.
-    #[error("{path}: {source}")]
+    #[error("{path}")]
     Stack {
         path: String,
         #[source]

@@ -61,6 +61,9 @@ pub struct TileProvenance {
     pub rows: [usize; 2],
     /// The capture's height.
     pub height: usize,
+    /// Hex SHA-256 of the tile's `.btf`, so that `merge` takes only the file this sidecar
+    /// describes (filled in once the file is written).
+    pub sha256: String,
 }
 
 /// What [`merge_tiles`] joined.
@@ -78,6 +81,11 @@ pub struct MergeReport {
     /// than one means the merged coefficients agree with a one-run file only to f32
     /// rounding, not bitwise: pin `--backend` and `--kernel` on every tile of a job.
     pub backends: Vec<String>,
+}
+
+/// The first 12 hex digits of a digest, for messages.
+fn short(hex: &str) -> &str {
+    hex.get(..12).unwrap_or(hex)
 }
 
 fn tile_err(path: &Path, message: impl Into<String>) -> ReconstructError {
@@ -100,6 +108,7 @@ struct Identity {
 
 struct TileFile {
     path: PathBuf,
+    sha256: String,
     sidecar: serde_json::Value,
     identity: Identity,
     index: usize,
@@ -182,6 +191,7 @@ fn parse_tile(bytes: &[u8], path: &Path, side: &Path) -> Result<TileFile, Recons
             us(&t["rows"][1], "tile.rows")?,
         ],
         height: us(&t["height"], "tile.height")?,
+        sha256: t["sha256"].as_str().unwrap_or_default().to_string(),
         sidecar: v,
         identity,
     })
@@ -303,10 +313,35 @@ pub fn merge_tiles(out: &Path, tiles: &[PathBuf]) -> Result<MergeReport, Reconst
         }
         y = f.rows[1];
     }
+    // Each tile's `.btf` must be the file its sidecar was written for: hashed and parsed
+    // from the same bytes.
     let btfs = files
         .iter()
-        .map(|f| FactorizedBtf::read(&f.path))
-        .collect::<Result<Vec<_>, _>>()?;
+        .map(|f| {
+            let bytes = std::fs::read(&f.path).map_err(|e| {
+                tile_err(&f.path, format!("cannot read it: {}", crate::output::io_message(&e)))
+            })?;
+            if f.sha256.is_empty() {
+                return Err(tile_err(
+                    &sidecar_path(&f.path),
+                    "it records no SHA-256 of its tile (written by an older btfgpu): reconstruct the tile again",
+                ));
+            }
+            let sha256 = crate::cache::sha256_hex(&bytes);
+            if sha256 != f.sha256 {
+                return Err(tile_err(
+                    &f.path,
+                    format!(
+                        "it is not the file its sidecar {} describes (SHA-256 {} there, {} here): a tile and its sidecar must come from one `reconstruct --tile` run",
+                        sidecar_path(&f.path).display(),
+                        short(&f.sha256),
+                        short(&sha256)
+                    ),
+                ));
+            }
+            FactorizedBtf::from_bytes(&bytes, &f.path.display().to_string()).map_err(Into::into)
+        })
+        .collect::<Result<Vec<_>, ReconstructError>>()?;
     let mut merged = btfs[0].clone();
     for (f, b) in files.iter().zip(&btfs) {
         let rows = f.rows[1] - f.rows[0];

@@ -489,6 +489,21 @@ pub fn choose_lambda(
         }
         channel_folds.push(fs);
     }
+    // A weight whose samples no fold splits (the color images all on one view-zenith
+    // ring, say) has no curve: refuse rather than keep a default silently.
+    for (weight, c) in [("luminance", 0), ("color", 1)] {
+        // (A weight without samples, a mono-only capture's color, has nothing to choose.)
+        if channel_folds[c].is_empty() && !sampling.rows[c].is_empty() {
+            let mut rings: Vec<usize> = sampling.rows[c].iter().map(|&r| zen(r)).collect();
+            rings.sort_unstable();
+            rings.dedup();
+            return Err(SolveError::WeightNotCrossValidated {
+                weight,
+                samples: sampling.rows[c].len(),
+                rings: rings.len(),
+            });
+        }
+    }
     let score = |channels: &[usize], lambda: f64| -> f64 {
         let (mut sum, mut n) = (0.0, 0usize);
         for &c in channels {

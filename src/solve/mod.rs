@@ -70,6 +70,16 @@ pub enum SolveError {
     /// `--lambda auto` on a capture whose views all lie on one zenith ring.
     #[error("every view of the capture lies on one view-zenith ring (7.5-degree rings): lambda cannot be cross-validated over rings; give --lambda LY,LC")]
     OneRing,
+    /// `--lambda auto` where one weight's samples cannot be split into folds.
+    #[error("the capture's {samples} {weight} samples lie on {rings} view-zenith ring(s) (7.5-degree rings), too few to hold any out: the {weight} lambda cannot be cross-validated; give --lambda LY,LC")]
+    WeightNotCrossValidated {
+        /// `luminance` or `color`.
+        weight: &'static str,
+        /// Its samples.
+        samples: usize,
+        /// Distinct view-zenith rings among them.
+        rings: usize,
+    },
     /// `--prior mean` with a basis that stores no class mean.
     #[error("the basis stores no class mean (it was written before btfgpu stored one): relearn it with `btfgpu basis`, or use --prior zero")]
     NoClassMean,

@@ -167,9 +167,14 @@ impl MaterialSpec {
                 self.format, self.version
             ));
         }
-        if self.width == 0 || self.height == 0 || self.width > 1 << 14 || self.height > 1 << 14 {
+        use crate::limits::MAX_MATERIAL_SIDE;
+        if self.width == 0
+            || self.height == 0
+            || self.width > MAX_MATERIAL_SIDE
+            || self.height > MAX_MATERIAL_SIDE
+        {
             return Err(format!(
-                "size {}x{} is not in 1..=16384",
+                "size {}x{} is not in 1..={MAX_MATERIAL_SIDE}",
                 self.width, self.height
             ));
         }

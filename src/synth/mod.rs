@@ -260,14 +260,18 @@ pub fn write_class(
     );
     // The material's own tables (height field, 32 horizon maps, parameters) and the
     // compressor's working set.
-    let material_bytes = texels as u64 * (32 * 4 + 16 * 8);
+    let material_bytes = material_bytes(texels);
     let view_block = (texels * job.directions.len() * 3 * 8) as u64;
     crate::limits::check_memory(
         &what,
         material_bytes + view_block + crate::compress::estimate_memory(&params, rows, texels, 3),
     )?;
     let per_material = (texels + rows) as u64 * components as u64 * 3 * job.scalar.size() as u64;
-    crate::limits::check_disk(&what, out, per_material * job.count as u64)?;
+    crate::limits::check_disk(
+        &format!("{} materials (--count), each {what}", job.count),
+        out,
+        per_material.saturating_mul(job.count as u64),
+    )?;
     if let Some(g) = &job.grid {
         crate::output::check_target(g)?;
         crate::output::check_not_input(g, &[out])?;
@@ -341,8 +345,24 @@ impl MaterialSpec {
         let spec: MaterialSpec = serde_json::from_slice(&bytes)
             .map_err(|e| bad(format!("not a btfgpu material JSON: {e}")))?;
         spec.validate().map_err(bad)?;
+        // Building it allocates its tables: refuse what cannot fit before anyone does.
+        crate::limits::check_memory(
+            &format!(
+                "the material {} ({} x {} texels)",
+                path.display(),
+                spec.width,
+                spec.height
+            ),
+            material_bytes(spec.width * spec.height),
+        )?;
         Ok(spec)
     }
+}
+
+/// Bytes a [`Material`] of `texels` holds (its height field, 32 horizon maps and
+/// parameters per texel).
+fn material_bytes(texels: usize) -> u64 {
+    texels as u64 * (32 * 4 + 16 * 8)
 }
 
 #[cfg(test)]

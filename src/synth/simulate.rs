@@ -115,6 +115,27 @@ fn image_of(rgb: &[[f64; 3]], width: usize, height: usize, kind: Kind) -> Image 
     }
 }
 
+/// Refuses a capture whose images (every one in f32, a little more than the EXR files
+/// take) would not fit the disk holding `out`.
+fn check_capture_disk(
+    configs: &[Configuration],
+    w: usize,
+    h: usize,
+    out: &Path,
+) -> Result<(), crate::limits::TooLarge> {
+    let planes: u64 = configs
+        .iter()
+        .map(|c| if c.kind == Kind::Rgb { 3 } else { 1 })
+        .sum();
+    crate::limits::check_disk(
+        "the capture's images",
+        out,
+        planes
+            .saturating_mul((w as u64).saturating_mul(h as u64))
+            .saturating_mul(4),
+    )
+}
+
 /// Renders every configuration and writes a capture folder (float EXR); `progress(done)`.
 pub fn simulate(
     subject: &Subject<'_>,
@@ -131,12 +152,7 @@ pub fn simulate(
         Subject::Material(m) => format!("material seed {}", m.spec.seed),
         Subject::Btf(b) => crate::formats::dfmf::text80_str(&b.header.measurement_setup),
     };
-    // Every image in f32 (a little more than the EXR files take), before the first.
-    let planes: u64 = configs
-        .iter()
-        .map(|c| if c.kind == Kind::Rgb { 3 } else { 1 })
-        .sum();
-    crate::limits::check_disk("the capture's images", out, planes * (w * h) as u64 * 4)?;
+    check_capture_disk(configs, w, h, out)?;
     let mut writer = CaptureWriter::new(out, w, h, Scalar::F32)?;
     let mut rgb = vec![[0.0; 3]; w * h];
     let mut cached: Option<(Direction, crate::synth::material::ViewSamples)> = None;
@@ -252,7 +268,12 @@ pub fn simulate_file(
             })
         }
         FileKind::Json => {
-            let m = Material::new(super::MaterialSpec::load(material)?);
+            // The disk check from the declared size, before the material is built (a
+            // large one takes minutes).
+            let spec = super::MaterialSpec::load(material)?;
+            check_capture_disk(configs, spec.width, spec.height, out)
+                .map_err(CaptureError::from)?;
+            let m = Material::new(spec);
             Ok(simulate(
                 &Subject::Material(&m),
                 configs,
