@@ -1184,13 +1184,8 @@ pub fn compare_files(
             out.display()
         )));
     }
-    let r = Subject::load(reference)?;
-    if matches!(r, Subject::Ward(_)) {
-        return Err(FigureError::Settings(format!(
-            "{}: a Ward fit cannot be the reference (give a .btf or a material JSON)",
-            reference.display()
-        )));
-    }
+    // The candidates first: a material reference of another size is refused before it is
+    // built.
     let mut subjects = Vec::with_capacity(candidates.len());
     for c in candidates {
         let s = Subject::load(c)?;
@@ -1201,6 +1196,13 @@ pub fn compare_files(
             )));
         }
         subjects.push(s);
+    }
+    let r = Subject::load_sized(reference, subjects.first().map(|s| s.appearance().size()))?;
+    if matches!(r, Subject::Ward(_)) {
+        return Err(FigureError::Settings(format!(
+            "{}: a Ward fit cannot be the reference (give a .btf or a material JSON)",
+            reference.display()
+        )));
     }
     let mut notes = Vec::new();
     let mut curves: Vec<(String, LambdaChoice)> = Vec::new();

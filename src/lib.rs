@@ -83,6 +83,7 @@
 pub mod basis;
 pub mod bench;
 pub mod cache;
+pub mod calibrate;
 pub mod capture;
 pub mod color;
 pub mod compress;

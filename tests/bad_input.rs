@@ -972,6 +972,29 @@ fn case_14_class_2_image_counts_material_sizes_and_sheets_are_checked_first() {
         &["big.json", "16384 x 16384 texels", "GiB of memory"],
     );
     assert!(!cap.exists());
+    // A reference of another size than the candidate: refused from its description,
+    // before it is built (2048 x 2048 texels would take a while), by `eval` and `compare`.
+    v["width"] = 2048.into();
+    v["height"] = 2048.into();
+    let mid = root.join("mid.json");
+    std::fs::write(&mid, v.to_string()).unwrap();
+    let cand = small_btf(&root, "cand0.btf", 9);
+    btfgpu_fails(
+        &["eval", "--reference", s(&mid), "--candidate", s(&cand)],
+        &["mid.json", "texel sizes differ", "2048 x 2048"],
+    );
+    btfgpu_fails(
+        &[
+            "compare",
+            "--reference",
+            s(&mid),
+            "--out",
+            s(&root.join("cmp.png")),
+            s(&cand),
+        ],
+        &["mid.json", "texel sizes differ"],
+    );
+    assert!(!root.join("cmp.png").exists());
     // The same for `eval` and `compare`, which render it.
     btfgpu_fails(
         &[
@@ -1009,7 +1032,7 @@ fn case_14_class_2_image_counts_material_sizes_and_sheets_are_checked_first() {
     let png = root.join("sheet.png");
     btfgpu_fails(
         &["render", s(&wide), "--sheet", "64x64", "--out", s(&png)],
-        &["--sheet 64x64", "is more than 200000000"],
+        &["--sheet 64x64", "more than the 200000000 a figure may have"],
     );
     assert!(!png.exists());
 }

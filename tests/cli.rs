@@ -451,3 +451,114 @@ fn sizes_checked_compression_parameters() {
         assert!(!out.exists());
     }
 }
+
+/// `btfgpu calibrate` on a toy class: per scanner every rule scored on every training
+/// material (each reconstructed with a basis of the others), the chosen rule the one with
+/// the lowest geometric mean, its `reconstruct` flags printed; the JSON written where
+/// asked; too few materials, a copy of one, and an output over an input refused.
+#[test]
+fn calibrate_chooses_the_rule_with_the_lowest_geometric_mean() {
+    let root = scratch("cli-calibrate");
+    let class = root.join("class");
+    btfgpu_ok(&[
+        "synth",
+        "--class",
+        "fabric",
+        "--count",
+        "3",
+        "--size",
+        "6x6",
+        "--directions",
+        "ubo2014",
+        "--components",
+        "3",
+        "--out",
+        s(&class),
+    ]);
+    let files: Vec<PathBuf> = (1..=3)
+        .map(|i| class.join(format!("fabric-0{i}.btf")))
+        .collect();
+    let out = root.join("cal.json");
+    let mut args = vec!["calibrate", "--training"];
+    args.extend(files.iter().map(|f| s(f)));
+    args.extend([
+        "--device",
+        "tac7-30,tac7-45",
+        "--rank",
+        "6",
+        "--pairs",
+        "40",
+        "--backend",
+        "cpu",
+        "--out",
+        s(&out),
+    ]);
+    let stdout = btfgpu_ok(&args);
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(v["format"], "btfgpu-calibration");
+    let cals = v["calibrations"].as_array().unwrap();
+    assert_eq!(cals.len(), 2);
+    for (c, scanner) in cals.iter().zip(["tac7-30", "tac7-45"]) {
+        assert_eq!(c["scanner"], scanner);
+        assert_eq!(c["materials"].as_array().unwrap().len(), 3);
+        let scores = c["scores"].as_array().unwrap();
+        let names: Vec<&str> = scores
+            .iter()
+            .map(|r| r["rule"]["name"].as_str().unwrap())
+            .collect();
+        assert_eq!(names, btfgpu::calibrate::RULES.map(|r| r.name));
+        let mut best = (0, f64::INFINITY);
+        for (i, r) in scores.iter().enumerate() {
+            let per: Vec<f64> = r["per_material"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_f64().unwrap())
+                .collect();
+            assert_eq!(per.len(), 3);
+            assert!(per.iter().all(|x| x.is_finite() && *x > 0.0), "{r}");
+            // The geometric mean of the per-material errors.
+            let g = (per.iter().map(|x| x.ln()).sum::<f64>() / 3.0).exp();
+            let got = r["rel_rmse"].as_f64().unwrap();
+            assert!((g - got).abs() <= 1e-12 * g, "{g} {got}");
+            if got < best.1 {
+                best = (i, got);
+            }
+        }
+        assert_eq!(c["chosen"].as_u64().unwrap() as usize, best.0);
+        let flags = scores[best.0]["flags"].as_str().unwrap();
+        assert!(
+            stdout.contains(&format!("{scanner}: reconstruct with {flags}")),
+            "{stdout}"
+        );
+    }
+    // Refusals.
+    let one = [
+        "calibrate",
+        "--training",
+        s(&files[0]),
+        "--device",
+        "tac7-30",
+    ];
+    btfgpu_fails(&one, &["fabric-01.btf", "at least 2"]);
+    let copy = root.join("copy.btf");
+    std::fs::copy(&files[0], &copy).unwrap();
+    btfgpu_fails(
+        &["calibrate", "--training", s(&files[0]), s(&copy)],
+        &["copy.btf", "a copy of it"],
+    );
+    let before = std::fs::read(&files[1]).unwrap();
+    btfgpu_fails(
+        &[
+            "calibrate",
+            "--training",
+            s(&files[0]),
+            s(&files[1]),
+            "--out",
+            s(&files[1]),
+        ],
+        &["fabric-02.btf", "would overwrite the input"],
+    );
+    assert_eq!(std::fs::read(&files[1]).unwrap(), before);
+}

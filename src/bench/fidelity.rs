@@ -203,13 +203,18 @@ pub const VARIANTS: [Variant; 15] = [
     },
 ];
 
-/// The lambda rules and weightings `btf-calibrated` chooses among ([`VARIANTS`] names):
-/// the one-standard-error rule or the curve's minimum, uniform or luminance weights.
-pub const CALIBRATION_RULES: [&str; 4] = ["btf", "btf-w-lum", "btf-cv-min", "btf-cv-min-w-lum"];
+/// The lambda rules and weightings `btf-calibrated` chooses among ([`VARIANTS`] names,
+/// [`crate::calibrate::RULES`]).
+pub const CALIBRATION_RULES: [&str; 4] = [
+    crate::calibrate::RULES[0].name,
+    crate::calibrate::RULES[1].name,
+    crate::calibrate::RULES[2].name,
+    crate::calibrate::RULES[3].name,
+];
 
 /// Seeded view-light pairs each calibration reconstruction is scored at (relative RMSE
 /// only: the choice has to be cheap next to the benchmark).
-pub const CALIBRATION_PAIRS: usize = 500;
+pub const CALIBRATION_PAIRS: usize = crate::calibrate::DEFAULT_PAIRS;
 
 /// The reconstruction options of a variant.
 fn options_of(v: &Variant, backend: Backend) -> Options {
@@ -252,13 +257,11 @@ pub struct Calibration {
     pub chosen: String,
 }
 
-/// Chooses a reconstruction rule per preset from the class's own training materials:
-/// every material of `pool` (none of them ever held out) is captured in simulation with
-/// the preset and the benchmark's noise model (seeds no other capture uses),
-/// reconstructed by each rule of [`CALIBRATION_RULES`] with a basis learned from the rest
-/// of `pool`, and scored against its exact model at [`CALIBRATION_PAIRS`] pairs; the rule
-/// with the lowest geometric mean of relative RMSE wins (a geometric mean, so that no one
-/// material's scale rules the choice).
+/// Chooses a reconstruction rule per preset from the class's own training materials
+/// ([`crate::calibrate::calibrate`]): every material of `pool` (none of them ever held
+/// out) is captured in simulation with the preset and the benchmark's noise model (seeds
+/// no other capture uses), reconstructed by each rule with a basis learned from the rest
+/// of `pool`, and scored against its exact model at [`CALIBRATION_PAIRS`] pairs.
 fn calibrate(
     config: &FidelityConfig,
     class: Class,
@@ -267,82 +270,47 @@ fn calibrate(
     scratch: &Path,
     progress: &mut dyn FnMut(&str, usize, usize),
 ) -> Result<Vec<Calibration>, FidelityError> {
-    let (btfs, materials, names) = (&c.btfs, &c.materials, &c.names);
-    if pool.len() < 2 {
-        return Err(FidelityError::Config(format!(
-            "calibration needs at least 2 training materials that are never held out, {} given",
-            pool.len()
-        )));
-    }
-    let set = DirectionSet::ubo2014();
-    let pairs = Pairs::Random {
-        count: CALIBRATION_PAIRS,
-        seed: config.seed + 70_000,
-    };
-    let no_flip = crate::eval::MetricOptions { flip: false };
-    let mut log_sum = vec![vec![0.0f64; CALIBRATION_RULES.len()]; PRESETS.len()];
-    let label = format!("{} calibration", class.name());
-    let total = pool.len() * PRESETS.len() * CALIBRATION_RULES.len();
-    let mut done = 0;
-    progress(&label, 0, total);
-    for &i in pool {
-        let mut learner = BasisLearner::new(faer::Par::rayon(0));
-        for &j in pool.iter().filter(|&&j| j != i) {
-            learner
-                .add(&names[j], &btfs[j])
-                .map_err(stage("calibration basis"))?;
-        }
-        let (basis, _) = learner
-            .finish(Ranks([config.rank; 3]))
-            .map_err(stage("calibration basis"))?;
-        let truth = &materials[i];
-        let rendered = Rendered::new(truth, &set, &set, pairs).map_err(stage("calibration"))?;
-        for (p, preset) in PRESETS.iter().enumerate() {
-            let dir = scratch.join(format!("calibrate-{}-{preset}", names[i]));
-            let seed = config.seed + 80_000 + 100 * i as u64 + p as u64;
-            let capture = capture_of(config, truth, preset, seed, &dir, "calibration capture")?;
-            for (r, rule) in CALIBRATION_RULES.iter().enumerate() {
-                let options = options_of(variant_named(rule), config.backend);
-                let rec = reconstruct_capture(&basis, &capture, &options, &mut |_| {})
-                    .map_err(stage("calibration"))?;
-                let m = crate::eval::compare_images_with(
-                    &rendered,
-                    &rec.btf,
-                    &set,
-                    &set,
-                    pairs,
-                    no_flip,
-                    &mut |_, _| {},
-                )
-                .map_err(stage("calibration"))?;
-                log_sum[p][r] += m.rel_rmse.max(1e-12).ln();
-                done += 1;
-                progress(&label, done, total);
-            }
-            std::fs::remove_dir_all(&dir).map_err(stage("scratch"))?;
-        }
-    }
-    Ok(PRESETS
+    let members: Vec<crate::calibrate::Member> = pool
         .iter()
-        .zip(&log_sum)
-        .map(|(preset, sums)| {
-            let rel_rmse: Vec<(String, f64)> = CALIBRATION_RULES
+        .map(|&i| crate::calibrate::Member {
+            name: &c.names[i],
+            btf: &c.btfs[i],
+            material: Some(&c.materials[i]),
+        })
+        .collect();
+    let scanners: Vec<crate::calibrate::Scanner> = PRESETS
+        .iter()
+        .map(|p| crate::calibrate::Scanner {
+            name: p.to_string(),
+            configs: Device::preset(p)
+                .expect("a built-in preset")
+                .configurations(),
+        })
+        .collect();
+    let settings = crate::calibrate::Settings {
+        photons: config.photons,
+        seed: config.seed,
+        pairs: CALIBRATION_PAIRS,
+        ranks: Ranks([config.rank; 3]),
+        backend: config.backend,
+    };
+    let label = format!("{} calibration", class.name());
+    let cal = crate::calibrate::calibrate(&members, &scanners, &settings, scratch, &mut |d, t| {
+        progress(&label, d, t)
+    })
+    .map_err(stage("calibration"))?;
+    Ok(cal
+        .into_iter()
+        .map(|k| Calibration {
+            class,
+            preset: k.scanner.clone(),
+            materials: k.materials.clone(),
+            rel_rmse: k
+                .scores
                 .iter()
-                .zip(sums)
-                .map(|(r, s)| (r.to_string(), (s / pool.len() as f64).exp()))
-                .collect();
-            let chosen = rel_rmse
-                .iter()
-                .min_by(|a, b| a.1.total_cmp(&b.1))
-                .map(|r| r.0.clone())
-                .expect("rules");
-            Calibration {
-                class,
-                preset: preset.to_string(),
-                materials: pool.iter().map(|&i| names[i].clone()).collect(),
-                rel_rmse,
-                chosen,
-            }
+                .map(|r| (r.rule.name.to_string(), r.rel_rmse))
+                .collect(),
+            chosen: k.rule().name.to_string(),
         })
         .collect())
 }

@@ -62,7 +62,7 @@ pub enum Command {
     /// Run the pipeline on the built-in example material: compress it, write the .btf and
     /// a PNG grid of decoded images.
     Example(ExampleArgs),
-    /// The paper's method end to end on a synthetic leather class: leave one out, learn
+    /// The paper's method end to end on a synthetic class (fabric by default): leave one out, learn
     /// the basis, simulate a tac7-30 capture, reconstruct (auto lambda), score against the
     /// exact model; writes report.md, report.json, figure.png and lambda.png.
     Demo(DemoArgs),
@@ -72,6 +72,46 @@ pub enum Command {
     Design(DesignArgs),
     /// Join the tiles of one reconstruction (`reconstruct --tile I/N`) into one .btf.
     Merge(MergeArgs),
+    /// Choose the reconstruction rule for a class from its own training materials: each is
+    /// captured in simulation and reconstructed, with a basis of the others, by every rule
+    /// (the automatic lambda's rule and the sample weights); prints each rule's error and
+    /// the `reconstruct` flags of the best.
+    Calibrate(CalibrateArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct CalibrateArgs {
+    /// The class's training materials (DFMF .btf files in color model 11, at least 2; the
+    /// files the basis is learned from).
+    #[arg(long, num_args = 1.., required = true)]
+    pub training: Vec<PathBuf>,
+    /// The scanners to calibrate for, comma-separated: presets (tac7-30, tac7-45) or
+    /// device JSON files.
+    #[arg(long, value_delimiter = ',', default_value = "tac7-30")]
+    pub device: Vec<String>,
+    /// Shot-noise photons per unit of reflectance of the simulated captures (the noise
+    /// of the scanner; `bench fidelity` uses 2000).
+    #[arg(long, default_value_t = 2000.0)]
+    pub photons: f64,
+    /// Basis rank per channel of the leave-one-out bases (the `basis` default; capped to
+    /// what the materials support).
+    #[arg(long, default_value_t = 512)]
+    pub rank: usize,
+    /// Seeded view-light pairs each reconstruction is scored at.
+    #[arg(long, default_value_t = btfgpu::calibrate::DEFAULT_PAIRS)]
+    pub pairs: usize,
+    /// Seed of the simulated noise and the scored pairs.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Also write the calibration as JSON to this file.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Where the reconstructions' per-texel work runs.
+    #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
+    pub backend: BackendArg,
+    /// Print the calibration as one JSON object on stdout instead of a table.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

@@ -148,13 +148,32 @@ pub enum Subject {
 impl Subject {
     /// Reads `path`, telling the kinds apart by content.
     pub fn load(path: &std::path::Path) -> Result<Self, EvalError> {
+        Self::load_sized(path, None)
+    }
+
+    /// [`Subject::load`] for a reference that must have `size` texels (the candidate's):
+    /// a material JSON of another size is refused from its description, before its
+    /// tables are built (a large one takes minutes).
+    pub fn load_sized(
+        path: &std::path::Path,
+        size: Option<(usize, usize)>,
+    ) -> Result<Self, EvalError> {
         use crate::formats::{sniff, FileKind};
         match sniff(path).map_err(|e| EvalError::Shape(e.to_string()))? {
             FileKind::Dfmf => Ok(Subject::Btf(Box::new(FactorizedBtf::read(path)?))),
-            FileKind::Json => Ok(Subject::Material(crate::synth::Material::new(
-                crate::synth::MaterialSpec::load(path)
-                    .map_err(|e| EvalError::Shape(e.to_string()))?,
-            ))),
+            FileKind::Json => {
+                let spec = crate::synth::MaterialSpec::load(path)
+                    .map_err(|e| EvalError::Shape(e.to_string()))?;
+                if let Some((cw, ch)) = size.filter(|&s| s != (spec.width, spec.height)) {
+                    return Err(EvalError::Shape(format!(
+                        "{}: texel sizes differ: {} x {} (reference) vs {cw} x {ch} (candidate)",
+                        path.display(),
+                        spec.width,
+                        spec.height
+                    )));
+                }
+                Ok(Subject::Material(crate::synth::Material::new(spec)))
+            }
             FileKind::Folder if !path.join(crate::fit::file::DESCRIPTION).exists() => {
                 let what = if path.join(crate::capture::MANIFEST).exists() {
                     "a capture folder (its images are measurements, not a model to render at every direction)"
@@ -215,8 +234,8 @@ pub fn evaluate(
     opts: &EvalOptions,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<EvalReport, EvalError> {
-    let r = Subject::load(reference)?;
     let t = Subject::load(candidate)?;
+    let r = Subject::load_sized(reference, Some(t.appearance().size()))?;
     let named = |e: EvalError| {
         in_context(e, |m| {
             format!(
