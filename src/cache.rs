@@ -154,17 +154,8 @@ fn store_digest(dir: &Path, id: String, hex: &str) -> Result<(), String> {
             .expect("non-empty");
         file.entries.remove(&oldest);
     }
-    let text = serde_json::to_string_pretty(&file).map_err(|e| e.to_string())?;
     let path = dir.join(DIGESTS);
-    crate::output::write_atomically(&path, |w| {
-        use std::io::Write;
-        w.write_all(text.as_bytes())
-            .map_err(|e| crate::output::OutputError::Io {
-                path: path.display().to_string(),
-                message: crate::output::io_message(&e),
-            })
-    })
-    .map_err(|e| e.to_string())
+    crate::output::write_json(&path, &file).map_err(|e| e.to_string())
 }
 
 #[cfg(test)]

@@ -247,8 +247,8 @@ pub fn run(
         let name = format!("{}-{:02}", settings.class.name(), i + 1);
         btf.write(&class_dir.join(format!("{name}.btf")))
             .map_err(stage("synth"))?;
-        let text = serde_json::to_string_pretty(&spec).expect("a spec serialises");
-        std::fs::write(class_dir.join(format!("{name}.json")), text).map_err(stage("synth"))?;
+        crate::output::write_json(&class_dir.join(format!("{name}.json")), &spec)
+            .map_err(stage("synth"))?;
         if i == held {
             held_btf = Some(btf);
             held_spec = Some(spec);
@@ -361,8 +361,7 @@ pub fn run(
             crate::solve::confidence::spearman(predicted, m)
         })
         .collect();
-    let text = serde_json::to_string_pretty(&conf).expect("confidence serialises");
-    std::fs::write(dir.join("confidence.json"), text).map_err(stage("report"))?;
+    crate::output::write_json(&dir.join("confidence.json"), &conf).map_err(stage("report"))?;
     let oracle = score("eval oracle", &oracle_btf, progress)?;
     lap("eval", &mut t);
     // 7. The figure (reference | BTF | Ward, errors, lambda curve) and the lambda plot.
@@ -418,8 +417,7 @@ pub fn run(
         confidence_spearman: spearman,
         seconds,
     };
-    let json = serde_json::to_string_pretty(&report).expect("the report serialises");
-    std::fs::write(dir.join("report.json"), json).map_err(stage("report"))?;
+    crate::output::write_json(&dir.join("report.json"), &report).map_err(stage("report"))?;
     std::fs::write(dir.join("report.md"), markdown(&report)).map_err(stage("report"))?;
     partial.commit()?;
     Ok(report)

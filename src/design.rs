@@ -276,15 +276,7 @@ impl Design {
 
     /// Writes the plan as JSON, atomically.
     pub fn save(&self, path: &Path) -> Result<(), DesignError> {
-        let text = serde_json::to_string_pretty(self).expect("a plan serialises");
-        crate::output::write_atomically(path, |w| {
-            use std::io::Write;
-            w.write_all(text.as_bytes())
-                .map_err(|e| crate::output::OutputError::Io {
-                    path: path.display().to_string(),
-                    message: crate::output::io_message(&e),
-                })
-        })?;
+        crate::output::write_json(path, self)?;
         Ok(())
     }
 }

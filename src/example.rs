@@ -200,7 +200,7 @@ pub enum ExampleError {
     Dfmf(#[from] crate::formats::dfmf::DfmfError),
     /// Decoding failed.
     #[error(transparent)]
-    Render(#[from] crate::render::RenderError),
+    Decode(#[from] crate::formats::decode::DecodeError),
     /// Writing the picture failed.
     #[error(transparent)]
     Image(#[from] crate::formats::image::ImageError),
@@ -220,8 +220,8 @@ pub fn run(
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<ExampleSummary, ExampleError> {
     use crate::compress::{cap_components, estimate_memory, CompressParams};
+    use crate::formats::decode;
     use crate::formats::dfmf::FactorizedBtf;
-    use crate::render;
     if size == 0 || components == 0 {
         return Err(ExampleError::Settings(
             "the size and the components must be at least 1".into(),
@@ -272,15 +272,19 @@ pub fn run(
     let mut tiles = Vec::new();
     for vt in [0.0, 45.0, 67.5] {
         for lp in [0.0, 90.0, 180.0, 270.0] {
-            let (v, l) = render::nearest_pair(
+            let (v, l) = decode::nearest_pair(
                 &btf,
                 Direction::from_degrees(vt, 0.0),
                 Direction::from_degrees(45.0, lp),
             );
-            tiles.push(render::decode_rgb(&btf, v, l)?);
+            tiles.push(decode::decode_rgb(&btf, v, l)?);
         }
     }
-    crate::formats::image::write_png(&dir.join("example.png"), &render::grid(&tiles, 4, 2), 2.0)?;
+    crate::formats::image::write_png(
+        &dir.join("example.png"),
+        &crate::formats::image::grid(&tiles, 4, 2),
+        2.0,
+    )?;
     if let Some(p) = partial {
         p.commit()?;
     }

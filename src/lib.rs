@@ -8,10 +8,12 @@
 //!
 //! - [`directions`]: view and light direction sets, turntable rotation, nearest lookup.
 //! - [`color`]: color model 11, RGB <-> (log Y, U/Y, V/Y).
-//! - [`formats`]: the Bonn DFMF `.btf` reader and writer, EXR and PNG images.
+//! - [`formats`]: the Bonn DFMF `.btf` reader and writer and its CPU decode, EXR and PNG
+//!   images.
 //! - [`capture`]: capture folders (`manifest.json` + EXR images), dense or sparse.
 //! - [`compress`]: streaming truncated SVD of a dense BTF into DFMF factors.
-//! - [`render`]: decoding images from a factorized BTF.
+//! - [`render`]: decoding images from a factorized BTF on the chosen backend (GPU kernel
+//!   or the CPU decode of `formats::decode`).
 //! - [`basis`]: the class basis (per-material SVD, exact merge, safetensors files).
 //! - [`solve`]: the reconstruction problem: sampling, shared inverse, CPU reference,
 //!   flagged texels (no wgpu, no files).
@@ -76,7 +78,7 @@
 //! ```no_run
 //! use btfgpu::formats::dfmf::FactorizedBtf;
 //! let btf = FactorizedBtf::read("leather05.btf".as_ref())?;
-//! let image = btfgpu::render::decode_rgb(&btf, 0, 0)?;
+//! let image = btfgpu::formats::decode::decode_rgb(&btf, 0, 0)?;
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
@@ -94,6 +96,7 @@ pub mod eval;
 pub mod example;
 pub mod figure;
 pub mod fit;
+mod fixtures;
 pub mod formats;
 pub mod gpu;
 pub mod info;

@@ -397,6 +397,18 @@ pub fn write_text_atomically(path: &Path, text: &str) -> Result<(), OutputError>
     })
 }
 
+/// Writes `value` as pretty-printed JSON to `path` atomically
+/// ([`write_atomically`]). The project's JSON types always serialise (no maps with
+/// non-string keys), so a serialisation failure is reported as an I/O-style error on the
+/// file rather than a panic.
+pub fn write_json<T: serde::Serialize + ?Sized>(path: &Path, value: &T) -> Result<(), OutputError> {
+    let text = serde_json::to_string_pretty(value).map_err(|e| OutputError::Io {
+        path: path.display().to_string(),
+        message: format!("cannot be written as JSON: {e}"),
+    })?;
+    write_text_atomically(path, &text)
+}
+
 /// A temporary folder beside its target folder, renamed into place by
 /// [`PartialDir::commit`] and removed when dropped uncommitted.
 pub struct PartialDir {

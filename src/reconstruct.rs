@@ -13,6 +13,7 @@ use crate::basis::Basis;
 use crate::capture::Capture;
 use crate::directions::Interpolation;
 
+mod sidecar;
 pub mod tile;
 
 use crate::formats::dfmf::{FactorizedBtf, Scalar, StreamWriter};
@@ -21,6 +22,7 @@ use crate::solve::{
     choose_lambda, to_btf, ChunkSink, Coefficients, FlaggedCounts, Lambda, LambdaChoice,
     LambdaSetting, Sampling, SolveError, Stack,
 };
+pub use sidecar::{curve_from_sidecar, sidecar_curve};
 pub use tile::{merge_tiles, MergeReport, Tile, TileProvenance};
 
 /// Errors of a reconstruction run.
@@ -50,6 +52,9 @@ pub enum ReconstructError {
     /// A tile that cannot be made or merged.
     #[error("{path}: {message}")]
     Tile { path: String, message: String },
+    /// A provenance sidecar that cannot be read back.
+    #[error("{path}: {message}")]
+    Sidecar { path: String, message: String },
 }
 
 /// One row block of a capture, loaded: the output texel of its first texel and its
@@ -192,8 +197,10 @@ impl ChunkSolver for GpuSolver<'_> {
 /// Texels gathered at a time by the CPU path.
 pub const CPU_CHUNK_TEXELS: usize = 4096;
 
-/// Where the per-texel work runs.
+/// Where the per-texel work runs (also the command line's `--backend`, whose values are
+/// these names in lowercase).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum Backend {
     /// A hardware GPU when one is present, else the faer CPU path (a CPU Vulkan driver is
     /// slower than faer, so it is not picked).
@@ -202,6 +209,23 @@ pub enum Backend {
     Gpu,
     /// The faer reference.
     Cpu,
+}
+
+impl Backend {
+    /// The one place a backend becomes a device: `Cpu` none, `Gpu` any adapter (an
+    /// error when there is none), `Auto` a hardware GPU or none, with the notice saying
+    /// why the CPU (faer) path is taken. Reconstruction prints the notice, `render`
+    /// reports the device it decoded on.
+    pub fn context(self) -> Result<(Option<GpuContext>, Option<String>), GpuError> {
+        Ok(match self {
+            Backend::Cpu => (None, None),
+            Backend::Gpu => (Some(GpuContext::new(AdapterChoice::Any)?), None),
+            Backend::Auto => match GpuContext::new(AdapterChoice::Hardware) {
+                Ok(c) => (Some(c), None),
+                Err(e) => (None, Some(format!("{e}; using the CPU (faer) path"))),
+            },
+        })
+    }
 }
 
 /// How a capture is reconstructed: the weights, the sampling, where the work runs and
@@ -435,15 +459,7 @@ fn run(
     sink: &mut ChunkSink<'_, ReconstructError>,
 ) -> Result<Ran, ReconstructError> {
     let start = std::time::Instant::now();
-    let (mut notice, mut ctx) = (None, None);
-    match options.backend {
-        Backend::Cpu => {}
-        Backend::Gpu => ctx = Some(GpuContext::new(AdapterChoice::Any)?),
-        Backend::Auto => match GpuContext::new(AdapterChoice::Hardware) {
-            Ok(c) => ctx = Some(c),
-            Err(e) => notice = Some(format!("{e}; using the CPU (faer) path")),
-        },
-    }
+    let (ctx, notice) = options.backend.context()?;
     let solver = make_solver(basis, &ctx, options.kernel)?;
     let device_s = start.elapsed().as_secs_f64();
     let width = capture.manifest.width;
@@ -979,14 +995,6 @@ pub fn reconstruct_files(
         warnings: rec.warnings.clone(),
         seconds: start.elapsed().as_secs_f64(),
     };
-    let text = serde_json::to_string_pretty(&prov).expect("provenance serialises");
-    crate::output::write_atomically(&sidecar, |w| {
-        use std::io::Write;
-        w.write_all(text.as_bytes())
-            .map_err(|e| crate::output::OutputError::Io {
-                path: sidecar.display().to_string(),
-                message: crate::output::io_message(&e),
-            })
-    })?;
+    crate::output::write_json(&sidecar, &prov)?;
     Ok((rec, prov))
 }

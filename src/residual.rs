@@ -275,7 +275,7 @@ pub struct WardResidual<'a> {
 impl WardResidual<'_> {
     /// Linear RGB of every texel at one view and light.
     fn values(&self, view: Direction, light: Direction) -> Vec<[f32; 3]> {
-        let (vi, li) = crate::render::nearest_pair(self.residual, view, light);
+        let (vi, li) = crate::formats::decode::nearest_pair(self.residual, view, light);
         let r = self.residual.channel_values(vi, li);
         let (v, l) = (view.to_vec(), light.to_vec());
         self.fit

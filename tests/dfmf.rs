@@ -236,7 +236,7 @@ fn ubo2014_layout_file_with_info_and_render() {
     let img = btfgpu::formats::image::read_exr_channels(&out, &["R", "G", "B"]).unwrap();
     let v = 1 + 6 + 12 + 12 + 12 + 1;
     assert_eq!(set.get(v).to_degrees(), (45.0, 20.0));
-    let expect = btfgpu::render::decode_rgb(&btf, v, 1).unwrap();
+    let expect = btfgpu::formats::decode::decode_rgb(&btf, v, 1).unwrap();
     assert_eq!((img.width, img.height), (6, 4));
     assert_eq!(img.data, expect.data);
     let png = dir.join("img.png");

@@ -794,8 +794,8 @@ fn rel_rms32(a: &[f32], b: &[f32]) -> f64 {
 
 #[test]
 fn decode_matches_cpu_nearest_and_interpolated() {
+    use btfgpu::formats::decode::{decode_rgb, decode_rgb_at, interpolated_rows};
     use btfgpu::gpu::decode::{DecodeFactors, DecodeKernel};
-    use btfgpu::render::{decode_rgb, decode_rgb_at, interpolated_rows};
     let ctx = context();
     let kernel = DecodeKernel::new(&ctx.device);
     let set = DirectionSet::ubo2014();
@@ -854,8 +854,8 @@ fn decode_matches_cpu_nearest_and_interpolated() {
 
 #[test]
 fn decode_respects_a_small_dispatch_limit() {
+    use btfgpu::formats::decode::{decode_rgb_at, interpolated_rows};
     use btfgpu::gpu::decode::{DecodeFactors, DecodeKernel};
-    use btfgpu::render::{decode_rgb_at, interpolated_rows};
     // A device whose per-dimension workgroup limit is 4: 1000 texels need 16 workgroups,
     // so the dispatch goes 2-D.
     let (device, queue) = device_with(wgpu::Limits {
@@ -1067,8 +1067,8 @@ fn device_errors_are_returned_not_panicked() {
 
 #[test]
 fn surface_matches_cpu_decode_at_random_texels_views_and_lights() {
+    use btfgpu::formats::decode::decode_rgb_at;
     use btfgpu::gpu::surface::{SurfaceMaterial, SurfaceProbe, SurfaceQuery};
-    use btfgpu::render::decode_rgb_at;
     // The limits every WebGPU device has: the material's 7 storage bindings plus the
     // probe's one are within the default 8 per stage.
     let (device, queue) = device_with(wgpu::Limits::default());

@@ -126,7 +126,7 @@ fn compare(py: &Path, file: &Path, pairs: &[(usize, usize)], work: &Path) -> f32
         if vt > 0.0 {
             assert!(dphi(key[3], vp) < 0.11, "{key:?} view phi {vp}");
         }
-        let ours = btfgpu::render::decode_rgb(&btf, v, l).unwrap();
+        let ours = btfgpu::formats::decode::decode_rgb(&btf, v, l).unwrap();
         assert_eq!(line["shape"], serde_json::json!([btf.height, btf.width, 3]));
         for suffix in ["f32", "angles.f32"] {
             let theirs = read_f32(&work.join(format!("{l}_{v}.{suffix}")));

@@ -2,7 +2,7 @@
 //! ([`FactorizedBtf::from_bytes`]), the basis reader ([`Basis::from_bytes`]), the capture
 //! manifest ([`Manifest::parse`]), and the capture plan (`design::Design::parse`), the
 //! provenance sidecar (`reconstruct::tile::check_tile_sidecar`,
-//! `figure::curve_from_sidecar`) and the Ward description (`fit::file::parse_description`).
+//! `reconstruct::curve_from_sidecar`) and the Ward description (`fit::file::parse_description`).
 //!
 //! Small valid inputs are built here (DFMF header versions 1 to 4, f16/f32/f64 factors,
 //! cosine flag off and on, with and without the `R` rotations signature; a few bases; a
@@ -1151,7 +1151,7 @@ fn check_sidecar(b: &[u8]) -> bool {
     if let Err(e) = &tile {
         assert!(e.to_string().contains("t.btf"), "{e}");
     }
-    let curve = btfgpu::figure::curve_from_sidecar(b, Path::new("t.btf.json"));
+    let curve = btfgpu::reconstruct::curve_from_sidecar(b, Path::new("t.btf.json"));
     match &curve {
         Ok(Ok(choice)) => {
             let ok = |x: f64| x.is_nan() || (0.0..=btfgpu::limits::MAX_CURVE_VALUE).contains(&x);

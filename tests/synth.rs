@@ -223,7 +223,7 @@ fn stored_btf_matches_the_render_and_capture_from_btf_reproduces_it() {
     for i in [0, 5, capture.len() - 1] {
         let img = capture.load(i).unwrap();
         let row = (i * 97 / 81) * 81 + (i * 97) % 81;
-        let want = btfgpu::render::decode_rgb(&btf, row / 81, row % 81).unwrap();
+        let want = btfgpu::formats::decode::decode_rgb(&btf, row / 81, row % 81).unwrap();
         assert_eq!(img.image.data, want.data, "image {i}");
     }
 }

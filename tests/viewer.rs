@@ -3,7 +3,9 @@
 //! `--screenshot`, its screenshot's centre compared with `btfgpu render --interpolate` of
 //! the same view and light, and the light, the shape and the error view checked to change
 //! what it shows. Bad input fails with a message naming it. Skips, saying why, only where
-//! `xvfb-run` or a Vulkan adapter is missing (CI installs both).
+//! `xvfb-run` or a Vulkan adapter is missing on a developer's machine; where the `CI`
+//! environment variable is set (`.ci/run` sets it; CI installs both), a missing one fails
+//! the test, so a broken viewer setup cannot pass CI unnoticed.
 
 mod common;
 
@@ -40,6 +42,18 @@ fn missing() -> Option<String> {
         ));
     }
     None
+}
+
+/// Whether the test cannot run here: prints why and returns true on a developer's machine,
+/// fails where `CI` is set (to anything but empty, `0` or `false`).
+fn skip() -> bool {
+    let Some(why) = missing() else {
+        return false;
+    };
+    let ci = std::env::var("CI").is_ok_and(|v| !v.is_empty() && v != "0" && v != "false");
+    assert!(!ci, "CI is set, so the viewer test must run, but {why}");
+    eprintln!("SKIPPED: {why}");
+    true
 }
 
 /// Builds the example in this test's profile and returns its path.
@@ -214,8 +228,7 @@ fn material(dir: &Path) -> PathBuf {
 
 #[test]
 fn viewer_screenshot_matches_render_and_follows_the_light() {
-    if let Some(why) = missing() {
-        eprintln!("SKIPPED: {why}");
+    if skip() {
         return;
     }
     let dir = scratch("viewer");
@@ -297,8 +310,7 @@ fn viewer_screenshot_matches_render_and_follows_the_light() {
 
 #[test]
 fn viewer_refuses_bad_input_with_a_message() {
-    if let Some(why) = missing() {
-        eprintln!("SKIPPED: {why}");
+    if skip() {
         return;
     }
     let bin = viewer_binary();
@@ -330,8 +342,7 @@ fn viewer_refuses_bad_input_with_a_message() {
 
 #[test]
 fn viewer_reconstructs_a_capture_on_its_own_device() {
-    if let Some(why) = missing() {
-        eprintln!("SKIPPED: {why}");
+    if skip() {
         return;
     }
     let bin = viewer_binary();

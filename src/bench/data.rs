@@ -33,7 +33,7 @@ pub fn prepare(b: &ReconstructBench) -> Result<(PathBuf, PathBuf), Box<dyn std::
     crate::output::work_folder(&b.work)?;
     let basis_path = b.work.join(format!("random-k{}.basis", b.rank));
     if !basis_path.is_file() {
-        super::stages::random_basis(b.rank).save(&basis_path)?;
+        crate::fixtures::random_basis(b.rank).save(&basis_path)?;
     }
     let cap = b.work.join(format!("{}-{}", b.device, b.size));
     if !cap.join(crate::capture::MANIFEST).is_file() {

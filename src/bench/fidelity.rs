@@ -592,8 +592,7 @@ fn class_of(
     for (name, spec) in names.iter().zip(&specs) {
         let path = dir.join(format!("{name}.json"));
         if !path.exists() {
-            let text = serde_json::to_string_pretty(spec).expect("a spec serialises");
-            crate::output::write_text_atomically(&path, &text).map_err(stage("cache"))?;
+            crate::output::write_json(&path, spec).map_err(stage("cache"))?;
         }
     }
     let btfs = names

@@ -301,6 +301,9 @@ pub enum BenchError {
     /// The GPU path.
     #[error(transparent)]
     Gpu(#[from] crate::gpu::GpuError),
+    /// A device preset or file, or a capture.
+    #[error(transparent)]
+    Capture(#[from] crate::capture::CaptureError),
     /// Anything else on the way (files, solves, formats).
     #[error("{0}")]
     Other(String),

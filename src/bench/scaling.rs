@@ -87,7 +87,7 @@ pub fn check(s: &Sweep) -> Result<(), BenchError> {
 /// Runs both sweeps; `progress(message)` before each point.
 pub fn run(s: &Sweep, progress: &mut dyn FnMut(&str)) -> Result<Scaling, BenchError> {
     check(s)?;
-    let entries = super::stages::device_layout(&s.device)?;
+    let entries = crate::fixtures::device_layout(&s.device)?;
     let ny = entries.len();
     let nc = entries.iter().filter(|e| e.kind == Kind::Rgb).count();
     let ctx = if s.cpu_only {
@@ -96,7 +96,7 @@ pub fn run(s: &Sweep, progress: &mut dyn FnMut(&str)) -> Result<Scaling, BenchEr
         GpuContext::new(AdapterChoice::Any).ok()
     };
     let mut point = |side: usize, rank: usize| -> Result<Vec<Point>, BenchError> {
-        let basis = super::stages::random_basis(rank);
+        let basis = crate::fixtures::random_basis(rank);
         let sampling =
             Sampling::new(&entries, &basis).map_err(|e| BenchError::Other(e.to_string()))?;
         let stack = super::stages::random_stack(&entries, side * side);
@@ -172,20 +172,10 @@ pub fn run(s: &Sweep, progress: &mut dyn FnMut(&str)) -> Result<Scaling, BenchEr
     })
 }
 
-/// Writes `scaling.json` and `scaling.png` into `dir` (atomically each).
+/// Writes `scaling.json` into `dir` (atomically), creating the folder; the caller
+/// draws the plot (`figure::scaling_plot`), so the harness only measures.
 pub fn write(s: &Scaling, dir: &Path) -> Result<(), BenchError> {
     crate::output::work_folder(dir).map_err(|e| BenchError::Other(e.to_string()))?;
-    let json = dir.join("scaling.json");
-    let text = serde_json::to_string_pretty(s).map_err(|e| BenchError::Other(e.to_string()))?;
-    crate::output::write_atomically(&json, |w| {
-        use std::io::Write;
-        w.write_all(text.as_bytes())
-            .map_err(|e| crate::output::OutputError::Io {
-                path: json.display().to_string(),
-                message: crate::output::io_message(&e),
-            })
-    })
-    .map_err(|e| BenchError::Other(e.to_string()))?;
-    crate::figure::scaling_plot(s, &dir.join("scaling.png"))
+    crate::output::write_json(&dir.join("scaling.json"), s)
         .map_err(|e| BenchError::Other(e.to_string()))
 }

@@ -4,14 +4,14 @@
 use std::time::Instant;
 
 use faer::{Mat, Par};
-use rand::{Rng, SeedableRng};
+use rand::Rng;
 use rayon::prelude::*;
 
 use super::{counts, measure, wall, BenchError, Config, Roofline, Row, Stage, Timing};
-use crate::basis::{Basis, BasisChannel, BasisLearner, Ranks};
-use crate::capture::device::Device;
+use crate::basis::{BasisLearner, Ranks};
 use crate::capture::{Entry, Kind};
 use crate::directions::{Direction, DirectionSet, Interpolation};
+use crate::fixtures::{device_layout, random_basis, random_values, rng};
 use crate::formats::dfmf::{Channel, FactorizedBtf, Scalar};
 use crate::gpu::decode::{DecodeFactors, DecodeKernel};
 use crate::gpu::gather::{sample_tables, GatherBuffers, GatherKernel, GatherParams};
@@ -19,22 +19,6 @@ use crate::gpu::matmul::{MatmulKernel, Operands};
 use crate::gpu::{output_buffer, read_buffer, storage_buffer, AdapterChoice, GpuContext};
 use crate::reconstruct::Backend;
 use crate::solve::{Sampling, Stack};
-
-fn rng(seed: u64) -> rand::rngs::StdRng {
-    rand::rngs::StdRng::seed_from_u64(seed)
-}
-
-/// `n` values in [-0.5, 0.5), in parallel chunks with their own seeded generators.
-fn random_values(n: usize, seed: u64) -> Vec<f64> {
-    let mut v = vec![0.0; n];
-    v.par_chunks_mut(1 << 16).enumerate().for_each(|(i, c)| {
-        let mut r = rng(seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15));
-        for x in c {
-            *x = r.random::<f64>() - 0.5;
-        }
-    });
-    v
-}
 
 /// The machine's faer f32 GEMM peak (best of 5 at 2048^3) and memory copy bandwidth
 /// (best of 5 copies of 256 MiB, counting the bytes read and written).
@@ -193,37 +177,6 @@ pub fn tune(
     Ok((choice, ctx.describe()))
 }
 
-/// The device's Y and color sample counts and its image kinds.
-pub(crate) fn device_layout(name: &str) -> Result<Vec<Entry>, BenchError> {
-    let device = Device::by_name_or_file(name).map_err(|e| BenchError::Other(e.to_string()))?;
-    Ok(device
-        .configurations()
-        .into_iter()
-        .enumerate()
-        .map(|(i, c)| c.entry(format!("img-{i:05}.exr")))
-        .collect())
-}
-
-/// A random basis on the UBO2014 directions.
-pub(crate) fn random_basis(rank: usize) -> Basis {
-    let set = DirectionSet::ubo2014();
-    let rows = set.len() * set.len();
-    let channels = [0u64, 1, 2].map(|c| BasisChannel {
-        u: Mat::from_fn(rows, rank, {
-            let v = random_values(rows * rank, 100 + c);
-            move |i, j| v[i * rank + j]
-        }),
-        sigma: vec![1.0; rank],
-        mean: None,
-    });
-    Basis {
-        views: set.clone(),
-        lights: set,
-        channels,
-        materials: vec!["random".into()],
-    }
-}
-
 /// A random image stack of `texels` for the images of `entries`.
 pub(super) fn random_stack(entries: &[Entry], texels: usize) -> Stack {
     let images = entries
@@ -346,7 +299,7 @@ pub(super) fn run_stage(
                 let timing = measure(1, cfg.runs, "wall", || {
                     wall(|| {
                         std::hint::black_box(
-                            crate::render::decode_rgb_at(
+                            crate::formats::decode::decode_rgb_at(
                                 &btf,
                                 view,
                                 light,
@@ -363,7 +316,7 @@ pub(super) fn run_stage(
                     let dev = &g.ctx.device;
                     let factors = DecodeFactors::upload(dev, &btf)?;
                     let kernel = DecodeKernel::new(dev);
-                    let r = crate::render::interpolated_rows(
+                    let r = crate::formats::decode::interpolated_rows(
                         &btf,
                         view,
                         light,

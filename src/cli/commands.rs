@@ -158,19 +158,10 @@ fn eval_cmd(a: &EvalArgs) -> Result<()> {
     Ok(())
 }
 
-/// The library's class of a `--class` value.
-fn class_of(c: ClassArg) -> btfgpu::synth::Class {
-    use btfgpu::synth::Class;
-    match c {
-        ClassArg::Leather => Class::Leather,
-        ClassArg::Fabric => Class::Fabric,
-    }
-}
-
 fn synth_cmd(a: &SynthArgs) -> Result<()> {
     use btfgpu::synth::{write_class, ClassJob};
     let job = ClassJob {
-        class: class_of(a.class),
+        class: a.class,
         count: a.count,
         width: a.size.0,
         height: a.size.1,
@@ -310,7 +301,7 @@ fn calibrate_cmd(a: &CalibrateArgs) -> Result<()> {
         seed: a.seed,
         pairs: a.pairs,
         ranks: btfgpu::basis::Ranks([a.rank; 3]),
-        backend: backend_of(a.backend),
+        backend: a.backend,
     };
     // The simulated captures go to a scratch folder, removed at the end, on error and on
     // Ctrl-C.
@@ -526,10 +517,10 @@ fn distinct_outputs(outputs: &[(&str, &Path)]) -> Result<()> {
 }
 
 fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
-    use btfgpu::figure::reconstruct_files_with_curves;
+    use super::figures::reconstruct_files_with_curves;
     use btfgpu::reconstruct::sidecar_path;
     let start = Instant::now();
-    let backend = backend_of(a.backend);
+    let backend = a.backend;
     let sidecar = sidecar_path(&a.out);
     let mut outputs: Vec<(&str, &Path)> = vec![("--out", &a.out), ("its sidecar", &sidecar)];
     for (flag, p) in [
@@ -547,7 +538,7 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
         check_output(c, &[&a.basis, &a.capture, &a.out, &sidecar_path(&a.out)])?;
     }
     let pb = bar(prov_texels(&a.capture), "reconstruct");
-    let curves = btfgpu::figure::CurveOutputs {
+    let curves = super::figures::CurveOutputs {
         json: a.lambda_curve.clone(),
         plot: a.lambda_plot.clone(),
     };
@@ -670,8 +661,9 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
 }
 
 fn compare_cmd(a: &CompareArgs) -> Result<()> {
+    use super::figures::compare_files;
     use btfgpu::eval::Pairs;
-    use btfgpu::figure::{compare_files, CompareOptions};
+    use btfgpu::figure::CompareOptions;
     let options = CompareOptions {
         pairs: a.pairs.clone(),
         overall: match a.overall {
@@ -730,7 +722,11 @@ fn render_ward(a: &RenderArgs) -> Result<()> {
         let pairs = render::sheet_pairs(nv, nl, view_phi, light_theta);
         let images: Vec<Image> = pairs.iter().map(|&(v, l)| fit.render(v, l)).collect();
         let gap = (fit.width.max(fit.height) / 16).max(1);
-        write_rgb(&a.out, &render::grid(&images, nl, gap), a.exposure)?;
+        write_rgb(
+            &a.out,
+            &btfgpu::formats::image::grid(&images, nl, gap),
+            a.exposure,
+        )?;
         eprintln!(
             "{nv} x {nl} sheet of the {} fit: rows view zenith 0 to 75 degrees at azimuth {view_phi:.1}, columns light azimuth 0 to {:.1} at zenith {light_theta:.1} -> {}",
             fit.model,
@@ -795,7 +791,7 @@ fn render_cmd(a: &RenderArgs) -> Result<()> {
             );
         }
         let ci = cap.load(i)?;
-        let rgb = render::to_rgb(&ci.image);
+        let rgb = btfgpu::formats::image::to_rgb(&ci.image);
         write_rgb(&a.out, &rgb, a.exposure)?;
         let (vt, vp) = ci.entry.view.to_degrees();
         let (lt, lp) = ci.entry.light.to_degrees();
@@ -817,10 +813,14 @@ fn render_cmd(a: &RenderArgs) -> Result<()> {
         let view_phi = a.view.map_or(0.0, |d| d.to_degrees().1);
         let light_theta = a.light.map_or(45.0, |d| d.to_degrees().0);
         let pairs = render::sheet_pairs(nv, nl, view_phi, light_theta);
-        let (images, on) = render::decode_many(&btf, &pairs, rule, backend_of(a.backend))
+        let (images, on) = render::decode_many(&btf, &pairs, rule, a.backend)
             .with_context(|| format!("decoding {}", a.input.display()))?;
         let gap = (btf.width.max(btf.height) / 16).max(1);
-        write_rgb(&a.out, &render::grid(&images, nl, gap), a.exposure)?;
+        write_rgb(
+            &a.out,
+            &btfgpu::formats::image::grid(&images, nl, gap),
+            a.exposure,
+        )?;
         eprintln!(
             "{nv} x {nl} sheet: rows view zenith 0 to 75 degrees at azimuth {view_phi:.1}, columns light azimuth 0 to {:.1} at zenith {light_theta:.1}, {}, decoded on {on} -> {}",
             360.0 * (nl - 1) as f64 / nl as f64,
@@ -833,9 +833,8 @@ fn render_cmd(a: &RenderArgs) -> Result<()> {
         bail!("rendering a .btf needs --view THETA,PHI and --light THETA,PHI (or --sheet VIEWSxLIGHTS)");
     };
     let btf = FactorizedBtf::read(&a.input)?;
-    let (image, on): (Image, String) =
-        render::decode_rgb_on(&btf, view, light, rule, backend_of(a.backend))
-            .with_context(|| format!("decoding {}", a.input.display()))?;
+    let (image, on): (Image, String) = render::decode_rgb_on(&btf, view, light, rule, a.backend)
+        .with_context(|| format!("decoding {}", a.input.display()))?;
     write_rgb(&a.out, &image, a.exposure)?;
     if a.interpolate {
         let (vt, vp) = view.to_degrees();
@@ -845,7 +844,7 @@ fn render_cmd(a: &RenderArgs) -> Result<()> {
             a.out.display()
         );
     } else {
-        let (v, l) = render::nearest_pair(&btf, view, light);
+        let (v, l) = btfgpu::formats::decode::nearest_pair(&btf, view, light);
         let (vt, vp) = btf.views.get(v).to_degrees();
         let (lt, lp) = btf.lights.get(l).to_degrees();
         eprintln!(
@@ -923,25 +922,16 @@ fn example_cmd(a: &ExampleArgs) -> Result<()> {
     Ok(())
 }
 
-fn backend_of(b: BackendArg) -> btfgpu::reconstruct::Backend {
-    use btfgpu::reconstruct::Backend;
-    match b {
-        BackendArg::Auto => Backend::Auto,
-        BackendArg::Gpu => Backend::Gpu,
-        BackendArg::Cpu => Backend::Cpu,
-    }
-}
-
 fn demo_cmd(a: &DemoArgs) -> Result<()> {
     use btfgpu::demo::{run, DemoSettings};
     let start = Instant::now();
     let settings = DemoSettings {
-        class: class_of(a.class),
+        class: a.class,
         materials: a.materials,
         size: a.size,
         pairs: a.pairs,
         seed: a.seed,
-        backend: backend_of(a.backend),
+        backend: a.backend,
         sampling: a.sampling.rule(),
         ..DemoSettings::default()
     };
@@ -973,7 +963,6 @@ fn demo_cmd(a: &DemoArgs) -> Result<()> {
 
 fn bench_fidelity(a: &BenchArgs) -> Result<()> {
     use btfgpu::bench::fidelity;
-    use btfgpu::synth::Class;
     let classes = match a.class {
         super::FidelityClass::Leather => vec![Class::Leather],
         super::FidelityClass::Fabric => vec![Class::Fabric],
@@ -1075,6 +1064,7 @@ fn bench_cmd(a: &BenchArgs) -> Result<()> {
         btfgpu::output::work_folder(&a.work)?;
         let s = btfgpu::bench::scaling::run(&sweep, &mut progress)?;
         btfgpu::bench::scaling::write(&s, &a.work)?;
+        btfgpu::figure::scaling_plot(&s, &a.work.join("scaling.png"))?;
         if a.json {
             println!("{}", serde_json::to_string_pretty(&s)?);
         } else {

@@ -3,6 +3,7 @@
 //! Errors are `anyhow` here only, printed by `main` as `btfgpu: <chain>`.
 
 mod commands;
+mod figures;
 mod fit_ward;
 mod progress;
 
@@ -13,7 +14,9 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 
 use btfgpu::directions::{Direction, Interpolation};
 use btfgpu::formats::Scalar;
+use btfgpu::reconstruct::Backend;
 use btfgpu::solve::{AutoLambda, Lambda, LambdaSetting};
+use btfgpu::synth::Class;
 
 pub use commands::run;
 
@@ -107,8 +110,8 @@ pub struct CalibrateArgs {
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Where the reconstructions' per-texel work runs.
-    #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
-    pub backend: BackendArg,
+    #[arg(long, value_enum, default_value_t = Backend::Auto)]
+    pub backend: Backend,
     /// Print the calibration as one JSON object on stdout instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -169,8 +172,8 @@ pub struct DemoArgs {
     pub out: PathBuf,
     /// The synthetic class: fabric (the default, where the reconstruction beats the Ward
     /// fit on every metric on 4 of the seeds 1 to 5) or leather (on 2 of them).
-    #[arg(long, value_enum, default_value_t = ClassArg::Fabric)]
-    pub class: ClassArg,
+    #[arg(long, value_enum, default_value_t = Class::Fabric)]
+    pub class: Class,
     /// Materials in the class (one held out).
     #[arg(long, default_value_t = 12)]
     pub materials: usize,
@@ -181,8 +184,8 @@ pub struct DemoArgs {
     #[arg(long, default_value_t = 4000)]
     pub pairs: usize,
     /// Where the per-texel work runs.
-    #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
-    pub backend: BackendArg,
+    #[arg(long, value_enum, default_value_t = Backend::Auto)]
+    pub backend: Backend,
     #[command(flatten)]
     pub sampling: SamplingArg,
     /// Seed.
@@ -306,31 +309,11 @@ fn parse_weighting(s: &str) -> Result<btfgpu::solve::Weighting, String> {
         .ok_or_else(|| format!("{s:?} is not one of uniform, luminance, luminance2"))
 }
 
-/// Where the per-texel solve runs.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum BackendArg {
-    /// A hardware GPU if present, else the CPU.
-    Auto,
-    /// The WGSL kernels on any adapter (lavapipe included).
-    Gpu,
-    /// The faer CPU reference.
-    Cpu,
-}
-
-/// A material class.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum ClassArg {
-    /// Cellular grain with creases.
-    Leather,
-    /// A plain weave of yarns.
-    Fabric,
-}
-
 #[derive(Debug, Args)]
 pub struct SynthArgs {
     /// The class.
     #[arg(long, value_enum)]
-    pub class: ClassArg,
+    pub class: Class,
     /// Number of materials.
     #[arg(long, default_value_t = 1)]
     pub count: usize,
@@ -662,8 +645,8 @@ pub struct ReconstructArgs {
     #[arg(long, value_name = "OUT.png|OUT.json")]
     pub confidence: Option<PathBuf>,
     /// Where the per-texel work runs.
-    #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
-    pub backend: BackendArg,
+    #[arg(long, value_enum, default_value_t = Backend::Auto)]
+    pub backend: Backend,
     #[command(flatten)]
     pub precision: PrecisionArg,
     /// Also write the automatic lambda's cross-validation curve as JSON (needs `--lambda
@@ -793,8 +776,8 @@ pub struct RenderArgs {
     pub sheet: Option<(usize, usize)>,
     /// Where a .btf is decoded: a hardware GPU when present (auto), any adapter (gpu), or
     /// the CPU reference.
-    #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
-    pub backend: BackendArg,
+    #[arg(long, value_enum, default_value_t = Backend::Auto)]
+    pub backend: Backend,
 }
 
 fn parse_sheet(s: &str) -> Result<(usize, usize), String> {

@@ -50,8 +50,8 @@ impl Appearance for FactorizedBtf {
         lights
             .iter()
             .map(|&l| {
-                let (v, li) = crate::render::nearest_pair(self, view, l);
-                let img = crate::render::decode_rgb(self, v, li)
+                let (v, li) = crate::formats::decode::nearest_pair(self, view, l);
+                let img = crate::formats::decode::decode_rgb(self, v, li)
                     .map_err(|e| EvalError::Shape(e.to_string()))?;
                 Ok(img
                     .data

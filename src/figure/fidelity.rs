@@ -176,14 +176,19 @@ pub fn prior_curve_plot(points: &[CurvePoint], out: &Path) -> Result<(), FigureE
                 .margin(8)
                 .x_label_area_size(36)
                 .y_label_area_size(56)
-                .build_cartesian_2d((x0..x1).log_scale(), y0..y1)
+                .build_cartesian_2d(
+                    (x0..x1)
+                        .log_scale()
+                        .with_key_points(super::log_ticks(x0, x1, 5)),
+                    y0..y1,
+                )
                 .map_err(draw_err)?;
             chart
                 .configure_mesh()
                 .x_desc("training texels per material")
                 .x_labels(4)
                 .y_desc("relative RMSE")
-                .x_label_formatter(&|x| format!("{x:.0}"))
+                .x_label_formatter(&|x| super::tick_label(*x))
                 .y_label_formatter(&|y| super::two_digits(*y))
                 .max_light_lines(1)
                 .label_style((FAMILY, 11))

@@ -59,13 +59,20 @@ fn panel(
         .margin(8)
         .x_label_area_size(36)
         .y_label_area_size(56)
-        .build_cartesian_2d((x0..x1).log_scale(), (y0..y1).log_scale())
+        .build_cartesian_2d(
+            (x0..x1)
+                .log_scale()
+                .with_key_points(super::log_ticks(x0, x1, 6)),
+            (y0..y1)
+                .log_scale()
+                .with_key_points(super::log_ticks(y0, y1, 6)),
+        )
         .map_err(draw_err)?;
     chart
         .configure_mesh()
         .x_desc(xlabel)
         .y_desc("seconds")
-        .x_label_formatter(&|x| format!("{x:.0}"))
+        .x_label_formatter(&|x| super::tick_label(*x))
         .y_label_formatter(&|y| super::two_digits(*y))
         .max_light_lines(1)
         .label_style((FAMILY, 11))

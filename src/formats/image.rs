@@ -410,3 +410,45 @@ impl ExrRows {
         Ok(planes)
     }
 }
+
+/// A one- or three-channel image as RGB (mono becomes gray).
+pub fn to_rgb(img: &Image) -> Image {
+    if img.channels == 3 {
+        return img.clone();
+    }
+    let mut data = Vec::with_capacity(img.width * img.height * 3);
+    for px in img.data.chunks(img.channels) {
+        data.extend_from_slice(&[px[0]; 3]);
+    }
+    Image {
+        width: img.width,
+        height: img.height,
+        channels: 3,
+        data,
+    }
+}
+
+/// Tiles equally sized RGB images into a grid of `cols` columns with a `gap`-pixel black
+/// border.
+pub fn grid(images: &[Image], cols: usize, gap: usize) -> Image {
+    assert!(!images.is_empty() && cols > 0);
+    let (w, h) = (images[0].width, images[0].height);
+    let rows = images.len().div_ceil(cols);
+    let gw = cols * w + (cols + 1) * gap;
+    let gh = rows * h + (rows + 1) * gap;
+    let mut data = vec![0f32; gw * gh * 3];
+    for (i, img) in images.iter().enumerate() {
+        let (ox, oy) = (gap + (i % cols) * (w + gap), gap + (i / cols) * (h + gap));
+        for y in 0..h {
+            let src = &img.data[y * w * 3..(y + 1) * w * 3];
+            let d = ((oy + y) * gw + ox) * 3;
+            data[d..d + w * 3].copy_from_slice(src);
+        }
+    }
+    Image {
+        width: gw,
+        height: gh,
+        channels: 3,
+        data,
+    }
+}

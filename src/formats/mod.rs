@@ -1,4 +1,5 @@
-//! File formats: the Bonn DFMF `.btf` container ([`dfmf`]) and the image files of
+//! File formats: the Bonn DFMF `.btf` container ([`dfmf`]) and its CPU decode
+//! ([`decode`]), the image files of
 //! captures and renders ([`image`]: EXR in, EXR and PNG out), and [`sniff`], which tells
 //! a `.btf`, a basis file and a capture folder apart.
 //!
@@ -6,6 +7,7 @@
 //! beside the target, which is renamed over it only once everything was written, so a
 //! failed command never leaves half a file behind.
 
+pub mod decode;
 pub mod dfmf;
 pub mod image;
 

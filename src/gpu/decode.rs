@@ -1,7 +1,7 @@
 //! Launcher of `shaders/decode.wgsl`: the image at any (view, light) from factors held on
 //! the GPU. [`DecodeFactors`] uploads a `.btf`'s per-texel factors once (a viewer keeps
 //! them); each decode uploads only the channels' basis rows at the pair, nearest or
-//! interpolated ([`crate::render::interpolated_rows`], the same weights the CPU decode and
+//! interpolated ([`crate::formats::decode::interpolated_rows`], the same weights the CPU decode and
 //! the interpolated sampling use), and runs one kernel: dot products and the inverse color
 //! model.
 //!
@@ -180,7 +180,7 @@ impl DecodeKernel {
     }
 
     /// Decodes one image and reads it back: `rows` per channel (as
-    /// [`crate::render::interpolated_rows`] gives them); linear RGB, texels in image
+    /// [`crate::formats::decode::interpolated_rows`] gives them); linear RGB, texels in image
     /// order. `poison` fills the output with NaN first (tests: an unwritten texel shows).
     pub fn decode(
         &self,

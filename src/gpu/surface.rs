@@ -5,7 +5,7 @@
 //! so a fragment shader can shade every pixel with its own local directions. The weights
 //! are the CPU's barycentric interpolation ([`crate::directions::Interpolator`], up to
 //! 3 view x 3 light rows), found through a grid over the projected hemisphere, so a pixel
-//! equals [`crate::render::decode_rgb_at`] with [`Interpolation::Barycentric`] at its
+//! equals [`crate::formats::decode::decode_rgb_at`] with [`Interpolation::Barycentric`] at its
 //! texel, view and light (up to f32 rounding). [`SurfaceProbe`] runs that same function
 //! at a list of queries in a compute pass (tests, picking).
 //!

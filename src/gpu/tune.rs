@@ -203,16 +203,7 @@ pub fn write_cache(key: &str, entry: CacheEntry) -> Result<PathBuf, String> {
         entries: read_cache(),
     };
     file.entries.insert(key.to_string(), entry);
-    let text = serde_json::to_string_pretty(&file).map_err(|e| e.to_string())?;
-    crate::output::write_atomically(&path, |w| {
-        use std::io::Write;
-        w.write_all(text.as_bytes())
-            .map_err(|e| crate::output::OutputError::Io {
-                path: path.display().to_string(),
-                message: crate::output::io_message(&e),
-            })
-    })
-    .map_err(|e| e.to_string())?;
+    crate::output::write_json(&path, &file).map_err(|e| e.to_string())?;
     Ok(path)
 }
 

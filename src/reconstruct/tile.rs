@@ -397,15 +397,7 @@ pub fn merge_tiles(out: &Path, tiles: &[PathBuf]) -> Result<MergeReport, Reconst
         .iter()
         .map(|f| f.path.display().to_string())
         .collect::<Vec<_>>());
-    let text = serde_json::to_string_pretty(&side).expect("a sidecar serialises");
-    let written = crate::output::write_atomically(&out_sidecar, |w| {
-        use std::io::Write;
-        w.write_all(text.as_bytes())
-            .map_err(|e| crate::output::OutputError::Io {
-                path: out_sidecar.display().to_string(),
-                message: crate::output::io_message(&e),
-            })
-    });
+    let written = crate::output::write_json(&out_sidecar, &side);
     if let Err(e) = written {
         let _ = std::fs::remove_file(out);
         return Err(e.into());

@@ -171,15 +171,7 @@ fn noise_level(
 impl Confidence {
     /// Writes the map as JSON, atomically.
     pub fn write_json(&self, path: &std::path::Path) -> Result<(), crate::output::OutputError> {
-        let text = serde_json::to_string_pretty(self).expect("confidence serialises");
-        crate::output::write_atomically(path, |w| {
-            use std::io::Write;
-            w.write_all(text.as_bytes())
-                .map_err(|e| crate::output::OutputError::Io {
-                    path: path.display().to_string(),
-                    message: crate::output::io_message(&e),
-                })
-        })
+        crate::output::write_json(path, self)
     }
 }
 

@@ -145,8 +145,8 @@ mod tests {
     /// The benchmark's random basis on the UBO2014 directions, sampled as a `tac7-30`
     /// capture would be.
     fn basis_and_sampling(k: usize) -> (Basis, Sampling) {
-        let basis = crate::bench::stages::random_basis(k);
-        let entries = crate::bench::stages::device_layout("tac7-30").expect("a preset");
+        let basis = crate::fixtures::random_basis(k);
+        let entries = crate::fixtures::device_layout("tac7-30").expect("a preset");
         let s =
             Sampling::with_rule(&entries, &basis, Interpolation::Barycentric).expect("sampling");
         (basis, s)
@@ -194,7 +194,7 @@ mod tests {
     #[test]
     fn appearance_prior_recovers_a_member_of_the_span() {
         let k = 4;
-        let mut basis = crate::bench::stages::random_basis(k);
+        let mut basis = crate::fixtures::random_basis(k);
         // Small values keep the decoded images finite and positive.
         for c in &mut basis.channels {
             for j in 0..k {

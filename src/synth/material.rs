@@ -36,8 +36,9 @@ pub const MARCH_STEPS: usize = 24;
 /// Smallest value rendered.
 pub const FLOOR: f64 = 1e-4;
 
-/// A material class.
+/// A material class (also the command line's `--class`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "lowercase")]
 pub enum Class {
     /// Cellular grain with creases.

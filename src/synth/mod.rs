@@ -309,19 +309,11 @@ pub fn write_class(
         }
         btf.write(&partial.path().join(format!("{name}.btf")))?;
         let json = partial.path().join(format!("{name}.json"));
-        let text = serde_json::to_string_pretty(&spec).expect("a spec serialises");
-        crate::output::write_atomically(&json, |w| {
-            use std::io::Write;
-            w.write_all(text.as_bytes())
-                .map_err(|e| crate::output::OutputError::Io {
-                    path: json.display().to_string(),
-                    message: crate::output::io_message(&e),
-                })
-        })?;
+        crate::output::write_json(&json, &spec)?;
         names.push(name);
     }
     if let Some(g) = &job.grid {
-        crate::formats::image::write_png(g, &crate::render::grid(&tiles, 4, 2), 3.0)?;
+        crate::formats::image::write_png(g, &crate::formats::image::grid(&tiles, 4, 2), 3.0)?;
     }
     let folder = partial.commit()?;
     Ok(ClassSummary {

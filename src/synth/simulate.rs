@@ -166,7 +166,7 @@ pub fn simulate(
                 m.shade(vs, c.light.to_vec(), &mut rgb);
             }
             Subject::Btf(b) => {
-                let (v, l) = crate::render::nearest_pair(b, c.view, c.light);
+                let (v, l) = crate::formats::decode::nearest_pair(b, c.view, c.light);
                 for (what, dir, stored) in [
                     ("view", c.view, b.views.get(v)),
                     ("light", c.light, b.lights.get(l)),
@@ -185,11 +185,12 @@ pub fn simulate(
                         });
                     }
                 }
-                let img =
-                    crate::render::decode_rgb(b, v, l).map_err(|e| CaptureError::Manifest {
+                let img = crate::formats::decode::decode_rgb(b, v, l).map_err(|e| {
+                    CaptureError::Manifest {
                         path: out.display().to_string(),
                         message: e.to_string(),
-                    })?;
+                    }
+                })?;
                 for (p, px) in rgb.iter_mut().zip(img.data.chunks_exact(3)) {
                     *p = [px[0] as f64, px[1] as f64, px[2] as f64];
                 }
