@@ -11,7 +11,8 @@ use std::process::Command;
 use std::time::Instant;
 
 use btfgpu::directions::DirectionSet;
-use btfgpu::formats::dfmf::{Channel, FactorizedBtf, Scalar};
+use btfgpu::formats::dfmf::{Channel, FactorizedBtf};
+use btfgpu::formats::Scalar;
 use rand::{Rng, SeedableRng};
 use rayon::prelude::*;
 

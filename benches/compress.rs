@@ -11,7 +11,7 @@ use std::time::Instant;
 
 use btfgpu::capture::{CaptureWriter, Kind};
 use btfgpu::example::ExampleMaterial;
-use btfgpu::formats::image::Scalar;
+use btfgpu::formats::Scalar;
 use rayon::prelude::*;
 
 fn main() {

@@ -3,7 +3,7 @@
 //! Every file and folder btfgpu writes goes through this module:
 //!
 //! - [`check_target`] refuses an output that exists and is not a regular file (a device
-//!   node, FIFO, symlink or folder is never replaced), and [`check_not_input`] refuses an
+//!   node, FIFO, symlink or folder is never replaced), and [`crate::inputs::check_not_input`] refuses an
 //!   output that is one of the command's inputs or lies inside an input folder.
 //! - [`PartialFile`] and [`PartialDir`] are the temporary beside the target
 //!   (`.btfgpu-partial-*`), renamed into place only when complete. They are registered
@@ -103,7 +103,7 @@ pub fn check_target(path: &Path) -> Result<(), OutputError> {
 
 /// The absolute, symlink-free form of a path that may not exist yet: its parent is
 /// resolved and the file name appended.
-fn resolve(path: &Path) -> PathBuf {
+pub(crate) fn resolve(path: &Path) -> PathBuf {
     if let Ok(p) = path.canonicalize() {
         return p;
     }
@@ -179,43 +179,6 @@ fn same_bytes(a: &Path, b: &Path) -> bool {
             return false;
         }
     }
-}
-
-/// Refuses an output that is one of `inputs` (files or folders), lies inside an input
-/// folder, or is (after links are resolved) a file that an input capture folder's
-/// manifest or an input fit folder's description names ([`crate::capture::input_files`],
-/// [`crate::fit::file::input_files`]).
-pub fn check_not_input(output: &Path, inputs: &[&Path]) -> Result<(), OutputError> {
-    let out = resolve(output);
-    for input in inputs {
-        let inp = resolve(input);
-        if out == inp {
-            return Err(OutputError::IsInput {
-                path: output.display().to_string(),
-                input: input.display().to_string(),
-            });
-        }
-        // A capture or fit folder's files, resolved: an image linked from elsewhere is
-        // an input too.
-        let named = crate::capture::input_files(input)
-            .into_iter()
-            .chain(crate::fit::file::input_files(input));
-        for file in named {
-            if resolve(&file) == out {
-                return Err(OutputError::IsInput {
-                    path: output.display().to_string(),
-                    input: format!("{} (named by {})", file.display(), input.display()),
-                });
-            }
-        }
-        if inp.is_dir() && out.starts_with(&inp) {
-            return Err(OutputError::InsideInput {
-                path: output.display().to_string(),
-                input: input.display().to_string(),
-            });
-        }
-    }
-    Ok(())
 }
 
 static PARTIALS: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
@@ -513,15 +476,6 @@ mod tests {
     fn io_message_drops_the_os_error_suffix() {
         let e = std::io::Error::from_raw_os_error(2);
         assert!(!io_message(&e).contains("os error"));
-    }
-
-    #[test]
-    fn output_inside_an_input_folder_is_refused() {
-        let d = tempfile::tempdir().unwrap();
-        let inner = d.path().join("manifest.json");
-        assert!(check_not_input(&inner, &[d.path()]).is_err());
-        let other = tempfile::tempdir().unwrap();
-        assert!(check_not_input(&other.path().join("x.btf"), &[d.path()]).is_ok());
     }
 
     #[test]

@@ -16,7 +16,8 @@ use crate::directions::Interpolation;
 mod sidecar;
 pub mod tile;
 
-use crate::formats::dfmf::{FactorizedBtf, Scalar, StreamWriter};
+use crate::formats::dfmf::{FactorizedBtf, StreamWriter};
+use crate::formats::Scalar;
 use crate::gpu::{AdapterChoice, GpuContext, GpuError, Reconstructor};
 use crate::solve::{
     choose_lambda, to_btf, ChunkSink, Coefficients, FlaggedCounts, Lambda, LambdaChoice,
@@ -898,7 +899,8 @@ pub fn reconstruct_files(
     options: &Options,
     progress: &mut dyn FnMut(usize),
 ) -> Result<(StreamedReconstruction, Provenance), ReconstructError> {
-    use crate::output::{check_not_input, check_target};
+    use crate::inputs::check_not_input;
+    use crate::output::check_target;
     let start = std::time::Instant::now();
     let sidecar = sidecar_path(out);
     for o in [out, sidecar.as_path()] {

@@ -10,8 +10,9 @@ use std::process::Command;
 use btfgpu::basis::{Basis, BasisChannel};
 use btfgpu::capture::{CaptureWriter, Kind, Manifest, MANIFEST};
 use btfgpu::directions::{Direction, DirectionSet};
-use btfgpu::formats::dfmf::{FactorizedBtf, Scalar};
+use btfgpu::formats::dfmf::FactorizedBtf;
 use btfgpu::formats::image::{write_exr, Image};
+use btfgpu::formats::Scalar;
 use common::*;
 use faer::Mat;
 

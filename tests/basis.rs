@@ -4,7 +4,8 @@
 mod common;
 
 use btfgpu::basis::{Basis, BasisLearner, Ranks};
-use btfgpu::formats::dfmf::{FactorizedBtf, Scalar};
+use btfgpu::formats::dfmf::FactorizedBtf;
+use btfgpu::formats::Scalar;
 use common::*;
 use faer::{Mat, Par};
 

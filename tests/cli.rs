@@ -7,7 +7,8 @@ use std::path::{Path, PathBuf};
 
 use btfgpu::capture::{CaptureWriter, Kind, Manifest, MANIFEST};
 use btfgpu::directions::Direction;
-use btfgpu::formats::image::{write_exr, Image, Scalar};
+use btfgpu::formats::image::{write_exr, Image};
+use btfgpu::formats::Scalar;
 use common::*;
 
 const W: usize = 4;
@@ -183,15 +184,7 @@ fn not_dense_and_outside_hemisphere() {
 fn corrupt_btf_for_info_and_render() {
     let root = scratch("cli-corrupt-btf");
     let set = ubo_subset(3);
-    let btf = random_btf(
-        &set,
-        &set,
-        3,
-        2,
-        [2, 1, 1],
-        btfgpu::formats::dfmf::Scalar::F16,
-        3,
-    );
+    let btf = random_btf(&set, &set, 3, 2, [2, 1, 1], btfgpu::formats::Scalar::F16, 3);
     let good = root.join("good.btf");
     btf.write(&good).unwrap();
     let bytes = std::fs::read(&good).unwrap();

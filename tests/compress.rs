@@ -6,7 +6,8 @@ mod common;
 use btfgpu::capture::{Capture, DenseLayout};
 use btfgpu::compress::{compress, CompressParams, RowSource};
 use btfgpu::compress::{write_dense_from_btf, DenseSource};
-use btfgpu::formats::dfmf::{FactorizedBtf, Scalar};
+use btfgpu::formats::dfmf::FactorizedBtf;
+use btfgpu::formats::Scalar;
 use common::*;
 use faer::Mat;
 

@@ -11,7 +11,7 @@ use btfgpu::capture::Capture;
 use btfgpu::compress::CompressParams;
 use btfgpu::directions::DirectionSet;
 use btfgpu::eval::row_errors;
-use btfgpu::formats::dfmf::Scalar;
+use btfgpu::formats::Scalar;
 use btfgpu::reconstruct::{reconstruct_capture, Backend, Options};
 use btfgpu::solve::confidence::spearman;
 use btfgpu::synth::simulate::{simulate, Noise, Subject};

@@ -16,7 +16,7 @@ use btfgpu::design::{
 };
 use btfgpu::directions::DirectionSet;
 use btfgpu::eval::{compare_images_with, MetricOptions, Pairs, Rendered};
-use btfgpu::formats::dfmf::Scalar;
+use btfgpu::formats::Scalar;
 use btfgpu::reconstruct::{reconstruct_capture, Backend, Options};
 use btfgpu::solve::{AutoLambda, LambdaSetting};
 use btfgpu::synth::simulate::{simulate, Noise, Subject};

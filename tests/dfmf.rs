@@ -4,7 +4,8 @@
 mod common;
 
 use btfgpu::directions::DirectionSet;
-use btfgpu::formats::dfmf::{DfmfError, FactorizedBtf, Header, Scalar};
+use btfgpu::formats::dfmf::{DfmfError, FactorizedBtf, Header};
+use btfgpu::formats::Scalar;
 use common::*;
 use rand::Rng;
 

@@ -3,7 +3,7 @@
 
 mod common;
 
-use btfgpu::formats::dfmf::Scalar;
+use btfgpu::formats::Scalar;
 use common::*;
 
 #[test]

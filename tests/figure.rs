@@ -328,17 +328,9 @@ fn compare_bad_input_names_the_file_and_leaves_nothing() {
     // Mismatched texel sizes.
     let small = dir.join("small.btf");
     let set = btfgpu::directions::DirectionSet::ubo2003();
-    random_btf(
-        &set,
-        &set,
-        7,
-        8,
-        [3, 2, 2],
-        btfgpu::formats::dfmf::Scalar::F32,
-        1,
-    )
-    .write(&small)
-    .unwrap();
+    random_btf(&set, &set, 7, 8, [3, 2, 2], btfgpu::formats::Scalar::F32, 1)
+        .write(&small)
+        .unwrap();
     btfgpu_fails(
         &[
             "compare",
@@ -353,17 +345,9 @@ fn compare_bad_input_names_the_file_and_leaves_nothing() {
     // Different direction sets.
     let ubo = dir.join("ubo.btf");
     let sub = ubo_subset(10);
-    random_btf(
-        &sub,
-        &sub,
-        8,
-        8,
-        [3, 2, 2],
-        btfgpu::formats::dfmf::Scalar::F32,
-        2,
-    )
-    .write(&ubo)
-    .unwrap();
+    random_btf(&sub, &sub, 8, 8, [3, 2, 2], btfgpu::formats::Scalar::F32, 2)
+        .write(&ubo)
+        .unwrap();
     btfgpu_fails(
         &[
             "compare",

@@ -99,10 +99,30 @@ fn matmul_case(ctx: &GpuContext, tile: Kernel, k: usize, n: usize, texels: usize
     );
 }
 
+/// Every kernel of `kernels` against the CPU product at shapes that are multiples of no
+/// tile: one row, odd counts, a texel count one past a power of two, and (for the texture
+/// kernels) B spanning texture rows with a partial last one (70 x 1200 vec4 = 20.5 rows of
+/// 4096). Each failure names the kernel and the shape.
+fn matmul_kernels_match_cpu(ctx: &GpuContext, kernels: &[Kernel], seed: u64) {
+    assert!(!kernels.is_empty(), "no kernel to test");
+    for (i, &kernel) in kernels.iter().enumerate() {
+        for (k, n, texels) in [
+            (1, 1, 1),
+            (13, 7, 63),
+            (9, 40, 4097),
+            (33, 3, 130),
+            (130, 37, 517),
+            (5, 70, 4797),
+        ] {
+            matmul_case(ctx, kernel, k, n, texels, seed + i as u64);
+        }
+    }
+}
+
 #[test]
-fn matmul_matches_cpu_for_uneven_shapes_and_tiles() {
+fn matmul_register_kernels_match_cpu_for_uneven_shapes() {
     let ctx = context();
-    let mut kernels: Vec<Kernel> = [
+    let mut kernels = [
         DEFAULT_TILE,
         Tile {
             workgroup: 64,
@@ -125,13 +145,30 @@ fn matmul_matches_cpu_for_uneven_shapes_and_tiles() {
     ]
     .map(Kernel::Register)
     .to_vec();
+    // And the register kernels among a discrete GPU's candidates.
+    let discrete =
+        btfgpu::gpu::tune::candidates(wgpu::DeviceType::DiscreteGpu, &wgpu::Limits::default());
+    kernels.extend(
+        discrete
+            .into_iter()
+            .filter(|k| matches!(k, Kernel::Register(_))),
+    );
+    matmul_kernels_match_cpu(&ctx, &kernels, 100);
+}
+
+#[test]
+fn matmul_workgroup_kernels_match_cpu_for_uneven_shapes() {
+    let ctx = context();
     // The workgroup-memory kernels real GPUs get (every candidate of a discrete GPU under
     // the WebGPU default limits), and an odd one: 3 x 5 invocations, 8 rows x 3 vec4
-    // columns each, 5 samples per step, so no shape below is a multiple of its block.
-    kernels.extend(btfgpu::gpu::tune::candidates(
-        wgpu::DeviceType::DiscreteGpu,
-        &wgpu::Limits::default(),
-    ));
+    // columns each, 5 samples per step, so no shape is a multiple of its block.
+    let mut kernels =
+        btfgpu::gpu::tune::candidates(wgpu::DeviceType::DiscreteGpu, &wgpu::Limits::default());
+    kernels.retain(|k| matches!(k, Kernel::Workgroup(_)));
+    assert!(
+        !kernels.is_empty(),
+        "a discrete GPU gets workgroup-memory kernels"
+    );
     kernels.push(Kernel::Workgroup(WgTile {
         wx: 3,
         wy: 5,
@@ -139,11 +176,17 @@ fn matmul_matches_cpu_for_uneven_shapes_and_tiles() {
         tn: 3,
         bk: 5,
     }));
+    matmul_kernels_match_cpu(&ctx, &kernels, 200);
+}
+
+#[test]
+fn matmul_texture_kernels_match_cpu_for_uneven_shapes() {
+    let ctx = context();
     // The texture kernels a CPU driver gets, and odd ones: a workgroup of 4 inside a
     // subgroup of 8, rows that need two fetches of A (8 x 44 rows = 11 vec4 groups over
     // 8 invocations), an unrolled one.
     let target = btfgpu::gpu::matmul::Target::of(&ctx.device);
-    kernels.extend(btfgpu::gpu::tune::cpu_kernels(&target));
+    let mut kernels = btfgpu::gpu::tune::cpu_kernels(&target);
     for (workgroup, rows, cols, unroll, subgroup) in [
         (4, 8, 3, 1, true),
         (8, 44, 1, 1, true),
@@ -168,20 +211,7 @@ fn matmul_matches_cpu_for_uneven_shapes_and_tiles() {
         kernels.iter().any(|k| matches!(k, Kernel::Texture { .. })),
         "no texture kernel runs on this adapter"
     );
-    for (i, kernel) in kernels.into_iter().enumerate() {
-        for (k, n, texels) in [
-            (1, 1, 1),
-            (13, 7, 63),
-            (9, 40, 4097),
-            (33, 3, 130),
-            (130, 37, 517),
-            // B spans rows of the texture kernel's textures with a partial last row
-            // (70 x 1200 vec4 = 20.5 rows of 4096).
-            (5, 70, 4797),
-        ] {
-            matmul_case(&ctx, kernel, k, n, texels, 100 + i as u64);
-        }
-    }
+    matmul_kernels_match_cpu(&ctx, &kernels, 400);
 }
 
 #[test]
@@ -365,7 +395,7 @@ fn gather_matches_cpu_gather() {
     for (texels, seed) in [(1usize, 1u64), (63, 2), (4097, 3)] {
         let p = problem(texels, [4, 3, 3], 30, seed, 0.01);
         let sampling = Sampling::new(&p.entries, &p.basis).unwrap();
-        let (sy, sc, _) = btfgpu::gpu::gather::sample_tables(&p.stack, &sampling);
+        let (sy, sc, _) = btfgpu::gpu::gather::sample_tables(&p.stack, &sampling).unwrap();
         let planes: Vec<f32> = p
             .stack
             .images

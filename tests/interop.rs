@@ -14,7 +14,8 @@ use std::process::Command;
 
 use btfgpu::compress::write_dense_from_btf;
 use btfgpu::directions::DirectionSet;
-use btfgpu::formats::dfmf::{FactorizedBtf, Scalar};
+use btfgpu::formats::dfmf::FactorizedBtf;
+use btfgpu::formats::Scalar;
 use common::*;
 
 fn run(cmd: &mut Command) {

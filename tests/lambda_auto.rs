@@ -12,7 +12,7 @@ use btfgpu::capture::Capture;
 use btfgpu::compress::CompressParams;
 use btfgpu::directions::{DirectionSet, Interpolation};
 use btfgpu::eval::{compare_images_with, MetricOptions, Pairs, Rendered};
-use btfgpu::formats::dfmf::Scalar;
+use btfgpu::formats::Scalar;
 use btfgpu::reconstruct::{reconstruct_capture, Backend, Options};
 use btfgpu::solve::{AutoLambda, Lambda, LambdaSetting};
 use btfgpu::synth::simulate::{simulate, Noise, Subject};

@@ -10,7 +10,7 @@ use btfgpu::capture::Capture;
 use btfgpu::compress::CompressParams;
 use btfgpu::directions::DirectionSet;
 use btfgpu::eval::{channel_errors, class_mean_errors, projection_errors};
-use btfgpu::formats::dfmf::Scalar;
+use btfgpu::formats::Scalar;
 use btfgpu::reconstruct::{reconstruct_capture, Backend, Options};
 use btfgpu::solve::Lambda;
 use btfgpu::synth::simulate::{simulate, Noise, Subject};

@@ -9,7 +9,7 @@ use btfgpu::capture::device::{Configuration, Device};
 use btfgpu::capture::Capture;
 use btfgpu::compress::CompressParams;
 use btfgpu::directions::{DirectionSet, Interpolation};
-use btfgpu::formats::dfmf::Scalar;
+use btfgpu::formats::Scalar;
 use btfgpu::reconstruct::{reconstruct_capture, Backend, Options};
 use btfgpu::solve::Lambda;
 use btfgpu::synth::simulate::{simulate, Noise, Subject};

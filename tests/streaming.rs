@@ -9,7 +9,8 @@ use std::path::Path;
 
 use btfgpu::basis::{Basis, BasisChannel};
 use btfgpu::capture::{Capture, Kind, Manifest, MANIFEST};
-use btfgpu::formats::image::{read_exr_channels, ExrRows, Image, Scalar};
+use btfgpu::formats::image::{read_exr_channels, ExrRows, Image};
+use btfgpu::formats::Scalar;
 use btfgpu::reconstruct::{
     block_rows, load_rows, load_stack, reconstruct_capture, sample_rows, Backend, Options,
 };

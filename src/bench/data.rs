@@ -10,8 +10,8 @@ use rayon::prelude::*;
 use crate::basis::Basis;
 use crate::capture::device::Device;
 use crate::capture::{Capture, CaptureWriter};
-use crate::formats::dfmf::Scalar;
 use crate::formats::image::Image;
+use crate::formats::Scalar;
 use crate::reconstruct::{reconstruct_capture_to_file, Backend};
 
 /// Settings of the reconstruction benchmark.

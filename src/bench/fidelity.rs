@@ -23,7 +23,7 @@
 //! - `btf-anchor`, `btf-anchor-min`: tap anchors ([`crate::solve::Sampling::spread_gram`],
 //!   weight 0.25), with the one-standard-error rule or the curve's minimum;
 //! - `btf-ward`: the capture's Ward fit projected onto the basis as each texel's prior
-//!   mean ([`crate::solve::texel_prior`]);
+//!   mean ([`crate::texel_prior`]);
 //! - `btf-residual`: the capture's Ward fit plus a reconstruction on a basis of the
 //!   training materials' residuals against their own Ward fits ([`crate::residual`]);
 //! - `btf-blend`: `btf` where the capture covers the view and light zeniths, `btf-residual`
@@ -133,7 +133,7 @@ pub struct Variant {
     /// Prior.
     pub prior: Prior,
     /// Shrink toward the capture's own Ward fit (`ward`) projected onto the basis instead
-    /// ([`crate::solve::texel_prior`]).
+    /// ([`crate::texel_prior`]).
     pub ward_prior: bool,
 }
 
@@ -695,7 +695,7 @@ pub fn run(
                         if v.ward_prior {
                             if ward_coefficients.is_none() {
                                 ward_coefficients = Some(
-                                    crate::solve::texel_prior::appearance_prior(
+                                    crate::texel_prior::appearance_prior(
                                         &basis,
                                         &ward,
                                         r.report.lambda,
@@ -704,7 +704,7 @@ pub fn run(
                                 );
                             }
                             let p = ward_coefficients.as_ref().expect("just set");
-                            crate::solve::texel_prior::add_texel_prior(
+                            crate::texel_prior::add_texel_prior(
                                 &basis,
                                 &r.report.sampling,
                                 r.report.lambda,

@@ -12,7 +12,8 @@ use crate::basis::{BasisLearner, Ranks};
 use crate::capture::{Entry, Kind};
 use crate::directions::{Direction, DirectionSet, Interpolation};
 use crate::fixtures::{device_layout, random_basis, random_values, rng};
-use crate::formats::dfmf::{Channel, FactorizedBtf, Scalar};
+use crate::formats::dfmf::{Channel, FactorizedBtf};
+use crate::formats::Scalar;
 use crate::gpu::decode::{DecodeFactors, DecodeKernel};
 use crate::gpu::gather::{sample_tables, GatherBuffers, GatherKernel, GatherParams};
 use crate::gpu::matmul::{MatmulKernel, Operands};
@@ -529,7 +530,7 @@ fn gpu_gather(
     let dev = &g.ctx.device;
     let t = stack.texels;
     let stride = t.next_multiple_of(4);
-    let (sy, sc, nplanes) = sample_tables(stack, sampling);
+    let (sy, sc, nplanes) = sample_tables(stack, sampling)?;
     let (ny, nc) = (sampling.len(0), sampling.len(1));
     let limit = crate::gpu::binding_limit(dev);
     let need = (nplanes.max(ny).max(2 * nc) * stride * 4) as u64;

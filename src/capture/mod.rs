@@ -26,7 +26,8 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::directions::{Direction, DirectionSet};
-use crate::formats::image::{self, Image, ImageError, Scalar};
+use crate::formats::image::{self, Image, ImageError};
+use crate::formats::Scalar;
 
 /// The manifest's file name inside a capture folder.
 pub const MANIFEST: &str = "manifest.json";
@@ -262,7 +263,7 @@ fn confined(f: &str) -> bool {
 }
 
 /// Every file a capture folder's manifest names (the manifest, images and masks), for
-/// the output checks ([`crate::output::check_not_input`]); only the folder's manifest
+/// the output checks ([`crate::inputs::check_not_input`]); only the folder's manifest
 /// when it cannot be parsed (the command then fails on it before writing anything),
 /// nothing when `dir` is not a capture folder.
 pub fn input_files(dir: &Path) -> Vec<PathBuf> {

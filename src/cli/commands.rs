@@ -12,7 +12,8 @@ use btfgpu::capture::{Capture, DenseLayout, Kind};
 use btfgpu::compress::{cap_components, CompressParams};
 use btfgpu::formats::dfmf::FactorizedBtf;
 use btfgpu::formats::image::{write_rgb, Image};
-use btfgpu::output::{check_not_input, check_target};
+use btfgpu::inputs::check_not_input;
+use btfgpu::output::check_target;
 use btfgpu::render;
 
 /// Runs a parsed command line.
@@ -168,7 +169,7 @@ fn synth_cmd(a: &SynthArgs) -> Result<()> {
         directions: btfgpu::directions::DirectionSet::by_name_or_file(&a.directions)?,
         components: a.components,
         seed: a.seed,
-        scalar: a.precision.scalar(),
+        scalar: a.precision.precision,
         grid: a.grid.clone(),
     };
     let pb = bar(0, "synth");
@@ -550,7 +551,7 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
             lambda: a.lambda.lambda,
             sampling: a.sampling.rule(),
             backend,
-            scalar: a.precision.scalar(),
+            scalar: a.precision.precision,
             confidence: a.confidence.is_some(),
             tile: a.tile,
             kernel: a.kernel,
@@ -883,7 +884,7 @@ fn compress_cmd(a: &CompressArgs) -> Result<()> {
         components,
         oversample: a.oversample,
         block_rows: a.block_rows,
-        scalar: a.precision.scalar(),
+        scalar: a.precision.precision,
         ..CompressParams::default()
     };
     let pb = bar(rows as u64, "compress");
@@ -1041,102 +1042,11 @@ fn write_fidelity<T: serde::Serialize>(
 }
 
 fn bench_cmd(a: &BenchArgs) -> Result<()> {
-    if a.stage == BenchStage::Fidelity {
-        return bench_fidelity(a);
-    }
-    let mut progress = |m: &str| eprintln!("bench: {m}");
-    if a.stage == BenchStage::Scaling {
-        let d = btfgpu::bench::scaling::Sweep::default();
-        let sweep = btfgpu::bench::scaling::Sweep {
-            sides: a.texels.clone().unwrap_or(d.sides),
-            ranks: a.ranks.clone().unwrap_or(d.ranks),
-            rank: a.rank.unwrap_or(d.rank),
-            device: a.device.clone(),
-            runs: a.runs.min(d.runs).max(1),
-            cpu_only: a.cpu_only,
-            ..d
-        };
-        if sweep.sides.contains(&0) || sweep.ranks.contains(&0) || sweep.rank == 0 {
-            anyhow::bail!("bench scaling: --texels, --ranks and --rank must be positive");
-        }
-        // The sizes and the work folder before the sweep, not after it.
-        btfgpu::bench::scaling::check(&sweep)?;
-        btfgpu::output::work_folder(&a.work)?;
-        let s = btfgpu::bench::scaling::run(&sweep, &mut progress)?;
-        btfgpu::bench::scaling::write(&s, &a.work)?;
-        btfgpu::figure::scaling_plot(&s, &a.work.join("scaling.png"))?;
-        if a.json {
-            println!("{}", serde_json::to_string_pretty(&s)?);
-        } else {
-            println!(
-                "{:<7} {:<6} {:<5} {:>10} {:>9}",
-                "texels", "rank", "path", "seconds", "GFLOP/s"
-            );
-            for p in s.by_texels.iter().chain(&s.by_rank) {
-                println!(
-                    "{:<7} {:<6} {:<5} {:>10.3} {:>9.1}",
-                    format!("{0}^2", p.side),
-                    p.rank,
-                    p.path,
-                    p.seconds,
-                    p.gflops
-                );
-            }
-            println!(
-                "wrote {} and {}",
-                a.work.join("scaling.json").display(),
-                a.work.join("scaling.png").display()
-            );
-        }
-        return Ok(());
-    }
-    if a.stage == BenchStage::Tune {
-        let d = btfgpu::gpu::tune::TuneShape::default();
-        let shape = btfgpu::gpu::tune::TuneShape {
-            k: a.rank.unwrap_or(d.k),
-            texels: a
-                .texels
-                .as_ref()
-                .and_then(|t| t.first())
-                .map_or(d.texels, |s| s * s),
-            ..d
-        };
-        progress(&format!(
-            "tune: timing the multiply kernels at k {} x n {} x {} texels",
-            shape.k, shape.n, shape.texels
-        ));
-        let (choice, adapter) = btfgpu::bench::tune(shape, true)?;
-        if a.json {
-            println!(
-                "{}",
-                serde_json::json!({
-                    "adapter": adapter,
-                    "kernel": choice.kernel.name(),
-                    "measured": choice.measured,
-                    "cache": choice.cache.as_ref().and_then(|c| c.as_ref().ok()),
-                    "cache_error": choice.cache.as_ref().and_then(|c| c.as_ref().err()),
-                })
-            );
-        } else {
-            println!("multiply kernels on {adapter}:");
-            for (k, g) in &choice.measured {
-                let mark = if *k == choice.kernel.name() {
-                    "  <- fastest"
-                } else {
-                    ""
-                };
-                println!("  {k:<20} {g:8.1} GFLOP/s{mark}");
-            }
-            match &choice.cache {
-                Some(Ok(p)) => println!("cached in {}", p.display()),
-                Some(Err(why)) => println!("not cached: {why}"),
-                None => println!("not cached: nothing was timed"),
-            }
-        }
-        return Ok(());
-    }
     use btfgpu::bench::Stage;
     let stages = match a.stage {
+        BenchStage::Fidelity => return bench_fidelity(a),
+        BenchStage::Scaling => return bench_scaling(a),
+        BenchStage::Tune => return bench_tune(a),
         BenchStage::All => Stage::ALL.to_vec(),
         BenchStage::Basis => vec![Stage::Basis],
         BenchStage::Gather => vec![Stage::Gather],
@@ -1144,9 +1054,6 @@ fn bench_cmd(a: &BenchArgs) -> Result<()> {
         BenchStage::Reconstruct => vec![Stage::Reconstruct],
         BenchStage::Decode => vec![Stage::Decode],
         BenchStage::Synth => vec![Stage::Synth],
-        BenchStage::Scaling | BenchStage::Tune | BenchStage::Fidelity => {
-            unreachable!("handled above")
-        }
     };
     let cfg = btfgpu::bench::Config {
         stages,
@@ -1159,11 +1066,106 @@ fn bench_cmd(a: &BenchArgs) -> Result<()> {
         work: a.work.clone(),
         cpu_only: a.cpu_only,
     };
-    let report = btfgpu::bench::run(&cfg, &mut progress)?;
+    let report = btfgpu::bench::run(&cfg, &mut |m: &str| eprintln!("bench: {m}"))?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         print!("{report}");
+    }
+    Ok(())
+}
+
+/// `bench scaling`: reconstruction time against texels and rank, as JSON and a plot.
+fn bench_scaling(a: &BenchArgs) -> Result<()> {
+    let mut progress = |m: &str| eprintln!("bench: {m}");
+    let d = btfgpu::bench::scaling::Sweep::default();
+    let sweep = btfgpu::bench::scaling::Sweep {
+        sides: a.texels.clone().unwrap_or(d.sides),
+        ranks: a.ranks.clone().unwrap_or(d.ranks),
+        rank: a.rank.unwrap_or(d.rank),
+        device: a.device.clone(),
+        runs: a.runs.min(d.runs).max(1),
+        cpu_only: a.cpu_only,
+        ..d
+    };
+    if sweep.sides.contains(&0) || sweep.ranks.contains(&0) || sweep.rank == 0 {
+        anyhow::bail!("bench scaling: --texels, --ranks and --rank must be positive");
+    }
+    // The sizes and the work folder before the sweep, not after it.
+    btfgpu::bench::scaling::check(&sweep)?;
+    btfgpu::output::work_folder(&a.work)?;
+    let s = btfgpu::bench::scaling::run(&sweep, &mut progress)?;
+    btfgpu::bench::scaling::write(&s, &a.work)?;
+    btfgpu::figure::scaling_plot(&s, &a.work.join("scaling.png"))?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&s)?);
+    } else {
+        println!(
+            "{:<7} {:<6} {:<5} {:>10} {:>9}",
+            "texels", "rank", "path", "seconds", "GFLOP/s"
+        );
+        for p in s.by_texels.iter().chain(&s.by_rank) {
+            println!(
+                "{:<7} {:<6} {:<5} {:>10.3} {:>9.1}",
+                format!("{0}^2", p.side),
+                p.rank,
+                p.path,
+                p.seconds,
+                p.gflops
+            );
+        }
+        println!(
+            "wrote {} and {}",
+            a.work.join("scaling.json").display(),
+            a.work.join("scaling.png").display()
+        );
+    }
+    Ok(())
+}
+
+/// `bench tune`: times the multiply kernels that fit the adapter and caches the fastest.
+fn bench_tune(a: &BenchArgs) -> Result<()> {
+    let d = btfgpu::gpu::tune::TuneShape::default();
+    let shape = btfgpu::gpu::tune::TuneShape {
+        k: a.rank.unwrap_or(d.k),
+        texels: a
+            .texels
+            .as_ref()
+            .and_then(|t| t.first())
+            .map_or(d.texels, |s| s * s),
+        ..d
+    };
+    eprintln!(
+        "bench: tune: timing the multiply kernels at k {} x n {} x {} texels",
+        shape.k, shape.n, shape.texels
+    );
+    let (choice, adapter) = btfgpu::bench::tune(shape, true)?;
+    if a.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "adapter": adapter,
+                "kernel": choice.kernel.name(),
+                "measured": choice.measured,
+                "cache": choice.cache.as_ref().and_then(|c| c.as_ref().ok()),
+                "cache_error": choice.cache.as_ref().and_then(|c| c.as_ref().err()),
+            })
+        );
+    } else {
+        println!("multiply kernels on {adapter}:");
+        for (k, g) in &choice.measured {
+            let mark = if *k == choice.kernel.name() {
+                "  <- fastest"
+            } else {
+                ""
+            };
+            println!("  {k:<20} {g:8.1} GFLOP/s{mark}");
+        }
+        match &choice.cache {
+            Some(Ok(p)) => println!("cached in {}", p.display()),
+            Some(Err(why)) => println!("not cached: {why}"),
+            None => println!("not cached: nothing was timed"),
+        }
     }
     Ok(())
 }

@@ -41,7 +41,7 @@ pub(super) fn compare_files(
     inputs.extend(candidates.iter().map(|p| p.as_path()));
     inputs.extend(sidecars.iter().map(|p| p.as_path()));
     btfgpu::output::check_target(out)?;
-    btfgpu::output::check_not_input(out, &inputs)?;
+    btfgpu::inputs::check_not_input(out, &inputs)?;
     if !out
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("png"))
@@ -144,10 +144,10 @@ impl CurveOutputs {
         all_inputs.extend(others);
         for (i, p) in paths.iter().enumerate() {
             btfgpu::output::check_target(p)?;
-            btfgpu::output::check_not_input(p, &all_inputs)?;
+            btfgpu::inputs::check_not_input(p, &all_inputs)?;
             if paths[..i]
                 .iter()
-                .any(|q| btfgpu::output::check_not_input(p, &[q]).is_err())
+                .any(|q| btfgpu::inputs::check_not_input(p, &[q]).is_err())
             {
                 bail!(
                     "{}: given as both the lambda curve and the lambda plot",

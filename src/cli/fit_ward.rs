@@ -72,7 +72,7 @@ pub fn fit_ward_cmd(a: &FitWardArgs) -> Result<()> {
             btfgpu::fit::ALPHA_MAX
         );
     }
-    btfgpu::output::check_not_input(&a.out, &[&a.capture])?;
+    btfgpu::inputs::check_not_input(&a.out, &[&a.capture])?;
     btfgpu::fit::file::check_output(&a.out)?;
     let cap = Capture::open(&a.capture)?;
     let model = a.model.model();

@@ -201,31 +201,12 @@ pub struct VerboseArg {
     pub verbose: bool,
 }
 
-/// Scalar precision of written factors.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum PrecisionValue {
-    /// IEEE half.
-    F16,
-    /// f32.
-    F32,
-}
-
 /// `--precision`, shared by every command that writes factors.
 #[derive(Debug, Args, Clone, Copy)]
 pub struct PrecisionArg {
     /// Scalar type of the stored factors.
-    #[arg(long, value_enum, default_value_t = PrecisionValue::F16)]
-    pub precision: PrecisionValue,
-}
-
-impl PrecisionArg {
-    /// The library's scalar type.
-    pub fn scalar(self) -> Scalar {
-        match self.precision {
-            PrecisionValue::F16 => Scalar::F16,
-            PrecisionValue::F32 => Scalar::F32,
-        }
-    }
+    #[arg(long, value_enum, default_value_t = Scalar::F16)]
+    pub precision: Scalar,
 }
 
 /// `--lambda`, shared by the commands that solve.

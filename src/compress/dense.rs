@@ -105,7 +105,7 @@ pub fn compress_dense(
 pub fn write_dense_from_btf(
     btf: &crate::formats::dfmf::FactorizedBtf,
     dir: &std::path::Path,
-    precision: crate::formats::image::Scalar,
+    precision: crate::formats::Scalar,
     progress: &mut dyn FnMut(usize),
 ) -> Result<std::path::PathBuf, CaptureError> {
     let mut w = crate::capture::CaptureWriter::new(dir, btf.width, btf.height, precision)?;

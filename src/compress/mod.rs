@@ -30,7 +30,8 @@ use crate::limits::MAX_WORKING_RANK;
 use faer::{Mat, MatMut, MatRef, Par};
 use thiserror::Error;
 
-use crate::formats::dfmf::{Channel, Scalar};
+use crate::formats::dfmf::Channel;
+use crate::formats::Scalar;
 
 /// Errors of the compressor.
 #[derive(Debug, Error)]

@@ -28,7 +28,8 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use super::{FitError, FitModel, WardFit, WardParams, ALPHA_MAX, ALPHA_MIN};
-use crate::formats::image::{self, Image, Scalar};
+use crate::formats::image::{self, Image};
+use crate::formats::Scalar;
 
 /// The description's file name inside a fit folder.
 pub const DESCRIPTION: &str = "ward.json";
@@ -259,7 +260,7 @@ pub fn parse_description(bytes: &[u8], path: &str) -> Result<(Description, FitMo
 }
 
 /// Every file a fit folder's description names (the description and its maps), for the
-/// output checks ([`crate::output::check_not_input`]); only the description when it
+/// output checks ([`crate::inputs::check_not_input`]); only the description when it
 /// cannot be parsed, nothing when `dir` is not a fit folder.
 pub fn input_files(dir: &Path) -> Vec<std::path::PathBuf> {
     let dpath = dir.join(DESCRIPTION);

@@ -131,7 +131,7 @@ fn interleave(width: usize, height: usize, planes: &[Vec<f32>]) -> Image {
     }
 }
 
-pub use super::Scalar;
+use super::Scalar;
 
 /// Writes an EXR file atomically with the given channel names (interleaved data in
 /// `image`, one name per channel).

@@ -18,14 +18,17 @@ use std::path::Path;
 
 /// The scalar precision of stored values, one name for every format: a DFMF channel's
 /// factors (`scalar_size` 2, 4 or 8) and EXR samples (half or float; EXR has no f64,
-/// which is written as float).
+/// which is written as float). Also the command line's `--precision` (f16 or f32).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum Scalar {
     /// IEEE 754 half (`scalar_size` 2).
     F16,
     /// f32 (`scalar_size` 4).
     F32,
-    /// f64 (`scalar_size` 8).
+    /// f64 (`scalar_size` 8; read, and written by the library, but not offered by
+    /// `--precision`: the GPU path computes in f32).
+    #[cfg_attr(feature = "cli", value(skip))]
     F64,
 }
 

@@ -108,13 +108,14 @@ impl GatherKernel {
 
 /// The gather's sample tables for a stack: per Y sample its plane (| 1 << 31 for rgb), per
 /// U/V sample its R plane, and the total plane count. Planes are numbered image by image:
-/// one for a mono image, three (R, G, B) for an rgb one.
+/// one for a mono image, three (R, G, B) for an rgb one. An error, not a panic, when the
+/// sampling was made for another stack ([`sample_tables_for`]).
 pub fn sample_tables(
     stack: &crate::solve::Stack,
     sampling: &crate::solve::Sampling,
-) -> (Vec<u32>, Vec<u32>, usize) {
+) -> Result<(Vec<u32>, Vec<u32>, usize), super::GpuError> {
     let kinds: Vec<_> = stack.images.iter().map(|(k, _)| *k).collect();
-    sample_tables_for(&kinds, sampling).expect("the sampling was made for this stack")
+    sample_tables_for(&kinds, sampling)
 }
 
 /// [`sample_tables`] for a capture whose images have `kinds` (in order); an error when
@@ -153,4 +154,47 @@ pub fn sample_tables_for(
         }
     }
     Ok((y, c, planes))
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::capture::Kind;
+    use crate::directions::Interpolation;
+    use crate::solve::{Prior, Sampling, Weighting};
+
+    fn sampling(y: Vec<usize>, c: Vec<usize>) -> Sampling {
+        Sampling {
+            rows: [vec![0; y.len()], vec![0; c.len()], vec![0; c.len()]],
+            images: [y, c.clone(), c],
+            pairs: vec![],
+            taps: vec![],
+            rule: Interpolation::Nearest,
+            max_distance_deg: 0.0,
+            image_weights: vec![],
+            weighting: Weighting::default(),
+            prior: Prior::default(),
+            prior_mean: None,
+            anchor: 0.0,
+        }
+    }
+
+    #[test]
+    fn sample_tables_number_planes_and_refuse_a_sampling_of_another_capture() {
+        let kinds = [Kind::Mono, Kind::Rgb, Kind::Mono];
+        // Planes: image 0 -> 0, image 1 -> 1..=3 (rgb), image 2 -> 4.
+        let (y, c, planes) = super::sample_tables_for(&kinds, &sampling(vec![0, 1, 2], vec![1]))
+            .expect("a sampling of this capture");
+        assert_eq!(y, vec![0, 1 | 1 << 31, 4]);
+        assert_eq!(c, vec![1]);
+        assert_eq!(planes, 5);
+        // An image the capture does not have, and a color sample of a mono image: errors
+        // that say so, not panics.
+        let e = super::sample_tables_for(&kinds, &sampling(vec![3], vec![])).unwrap_err();
+        assert!(e.to_string().contains("image 3 of 3"), "{e}");
+        let e = super::sample_tables_for(&kinds, &sampling(vec![0], vec![2])).unwrap_err();
+        assert!(
+            e.to_string().contains("color sample of mono image 2"),
+            "{e}"
+        );
+    }
 }

@@ -202,7 +202,8 @@ fn parse_tile(bytes: &[u8], path: &Path, side: &Path) -> Result<TileFile, Recons
 /// must agree in basis (SHA-256), weights, sampling (and prior), capture size and scalar type; their
 /// `.btf` files must hold the same directions and basis rows.
 pub fn merge_tiles(out: &Path, tiles: &[PathBuf]) -> Result<MergeReport, ReconstructError> {
-    use crate::output::{check_not_input, check_target};
+    use crate::inputs::check_not_input;
+    use crate::output::check_target;
     let out_sidecar = sidecar_path(out);
     let sidecars: Vec<PathBuf> = tiles.iter().map(|t| sidecar_path(t)).collect();
     let mut inputs: Vec<&Path> = tiles.iter().map(|p| p.as_path()).collect();

@@ -22,7 +22,6 @@
 mod lambda;
 
 pub mod confidence;
-pub mod texel_prior;
 
 pub use confidence::{confidence, ChannelConfidence, Confidence};
 pub use lambda::{choose_lambda, AutoLambda, Curve, CurvePoint, LambdaChoice, LambdaSetting};
@@ -1066,7 +1065,7 @@ pub fn to_btf(
     width: usize,
     height: usize,
     coef: &[Coefficients; 3],
-    scalar: crate::formats::dfmf::Scalar,
+    scalar: crate::formats::Scalar,
 ) -> crate::formats::dfmf::FactorizedBtf {
     btf_of(basis, width, height, Some(coef), scalar)
 }
@@ -1077,7 +1076,7 @@ pub fn btf_skeleton(
     basis: &Basis,
     width: usize,
     height: usize,
-    scalar: crate::formats::dfmf::Scalar,
+    scalar: crate::formats::Scalar,
 ) -> crate::formats::dfmf::FactorizedBtf {
     btf_of(basis, width, height, None, scalar)
 }
@@ -1087,7 +1086,7 @@ fn btf_of(
     width: usize,
     height: usize,
     coef: Option<&[Coefficients; 3]>,
-    scalar: crate::formats::dfmf::Scalar,
+    scalar: crate::formats::Scalar,
 ) -> crate::formats::dfmf::FactorizedBtf {
     use rayon::prelude::*;
     let channels = (0..3)

@@ -202,7 +202,7 @@ pub struct ClassJob {
     /// Seed of the first material.
     pub seed: u64,
     /// Stored scalar type.
-    pub scalar: crate::formats::dfmf::Scalar,
+    pub scalar: crate::formats::Scalar,
     /// Also write a PNG grid of the materials (rows) under a few lights (columns),
     /// rendered exactly from their parameters.
     pub grid: Option<std::path::PathBuf>,
@@ -274,7 +274,7 @@ pub fn write_class(
     )?;
     if let Some(g) = &job.grid {
         crate::output::check_target(g)?;
-        crate::output::check_not_input(g, &[out])?;
+        crate::inputs::check_not_input(g, &[out])?;
     }
     let partial = crate::output::PartialDir::create(out)?;
     let mut tiles = Vec::new();

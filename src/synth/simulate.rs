@@ -14,7 +14,8 @@ use crate::capture::{CaptureError, CaptureWriter, Kind};
 use crate::color::rgb_to_yuv;
 use crate::directions::{Direction, DirectionSet};
 use crate::formats::dfmf::FactorizedBtf;
-use crate::formats::image::{Image, Scalar};
+use crate::formats::image::Image;
+use crate::formats::Scalar;
 
 /// What is photographed.
 pub enum Subject<'a> {
@@ -235,7 +236,7 @@ pub fn simulate_file(
     progress: &mut dyn FnMut(usize),
 ) -> Result<PathBuf, SimulateError> {
     use crate::formats::{sniff, FileKind};
-    crate::output::check_not_input(out, &[material])?;
+    crate::inputs::check_not_input(out, &[material])?;
     if configs.is_empty() {
         return Err(CaptureError::Manifest {
             path: out.display().to_string(),

@@ -6,7 +6,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use btfgpu::directions::DirectionSet;
-use btfgpu::formats::dfmf::{Channel, FactorizedBtf, Scalar};
+use btfgpu::formats::dfmf::{Channel, FactorizedBtf};
+use btfgpu::formats::Scalar;
 use rand::{Rng, SeedableRng};
 
 /// A seeded RNG.

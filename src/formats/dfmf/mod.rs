@@ -51,7 +51,7 @@ pub const SIGNATURE: &[u8; 9] = b"!DFMF08FC";
 /// Byte length of the fixed part of the common header (size, version, texts, ppmm, rgb).
 const FIXED_HEADER_BYTES: u64 = 4 + 4 + 3 * 80 + 4 + 12;
 
-pub use super::Scalar;
+use super::Scalar;
 
 /// Errors reading or writing a DFMF file.
 #[derive(Debug, Error)]

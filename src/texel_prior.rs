@@ -1,7 +1,8 @@
 //! A per-texel prior mean: an analytic model of the capture (the per-texel Ward fit of
 //! [`crate::fit`]) projected onto the class basis, so that the fit shrinks each texel's
 //! coefficients toward what that model predicts instead of toward zero
-//! (`docs/method.md#ward-prior`).
+//! (`docs/method.md#ward-prior`). Above both `solve` (the shared inverse it reuses) and
+//! `eval` (the [`Appearance`] it projects), so it is a module of its own.
 //!
 //! With `P` (k x texels) the model's coefficients, the MAP solution
 //! `min |W^1/2 (A c - b)|^2 + lambda^2 |c - p_t|^2` is `c = M b + (I - M A) p_t`: the
@@ -10,9 +11,9 @@
 
 use faer::{Mat, Par};
 
-use super::{Lambda, Sampling, SolveError};
 use crate::basis::Basis;
 use crate::eval::Appearance;
+use crate::solve::{Lambda, Sampling, SolveError};
 
 /// The coefficients (per channel, k x texels) of an appearance model's values at every
 /// basis row, encoded in color model 11: the MAP estimate under the fit's own prior,
@@ -139,7 +140,8 @@ pub fn add_texel_prior(
 mod tests {
     use super::*;
     use crate::directions::Interpolation;
-    use crate::formats::dfmf::{Channel, FactorizedBtf, Scalar};
+    use crate::formats::dfmf::{Channel, FactorizedBtf};
+    use crate::formats::Scalar;
     use rand::{Rng, SeedableRng};
 
     /// The benchmark's random basis on the UBO2014 directions, sampled as a `tac7-30`
