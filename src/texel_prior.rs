@@ -71,15 +71,8 @@ pub fn appearance_prior(
     let mut out = sums;
     for (c, p) in out.iter_mut().enumerate() {
         let u = basis.channels[c].u.as_ref();
-        let mut g = u.transpose() * u;
-        for j in 0..g.nrows() {
-            g[(j, j)] += lambda.of(c) * lambda.of(c);
-        }
-        let llt = g.llt(faer::Side::Lower).map_err(|_| SolveError::Singular {
-            channel: crate::basis::CHANNEL_NAMES[c],
-            samples: u.nrows(),
-            rank: u.ncols(),
-        })?;
+        let llt =
+            crate::solve::regularized_llt(u, None, lambda.of(c), crate::basis::CHANNEL_NAMES[c])?;
         use faer::linalg::solvers::Solve;
         *p = llt.solve(p.as_ref());
     }

@@ -94,18 +94,8 @@ impl Basis {
             path: name.to_string(),
             message,
         };
-        let (_, metadata) =
-            SafeTensors::read_metadata(bytes).map_err(|e| bad(format!("safetensors: {e}")))?;
-        let st = SafeTensors::deserialize(bytes).map_err(|e| bad(format!("safetensors: {e}")))?;
-        let meta = metadata
-            .metadata()
-            .clone()
-            .ok_or_else(|| bad("no metadata".into()))?;
-        let get = |k: &str| {
-            meta.get(k)
-                .cloned()
-                .ok_or_else(|| bad(format!("metadata '{k}' is missing")))
-        };
+        let (st, meta) = open_safetensors(bytes, name)?;
+        let get = |k: &str| metadata_value(&meta, k, name);
         if get("format")? != BASIS_FORMAT {
             return Err(bad(format!("metadata format is not {BASIS_FORMAT:?}")));
         }
@@ -213,4 +203,36 @@ impl Basis {
             materials,
         })
     }
+}
+
+/// Opens safetensors bytes (a basis or a partial-basis file) with their string metadata;
+/// `name` names the file in errors. The one reader of both files' headers.
+pub(super) fn open_safetensors<'a>(
+    bytes: &'a [u8],
+    name: &str,
+) -> Result<(SafeTensors<'a>, HashMap<String, String>), BasisError> {
+    let bad = |message: String| BasisError::Format {
+        path: name.to_string(),
+        message,
+    };
+    let (_, metadata) =
+        SafeTensors::read_metadata(bytes).map_err(|e| bad(format!("safetensors: {e}")))?;
+    let st = SafeTensors::deserialize(bytes).map_err(|e| bad(format!("safetensors: {e}")))?;
+    let meta = metadata
+        .metadata()
+        .clone()
+        .ok_or_else(|| bad("no metadata".into()))?;
+    Ok((st, meta))
+}
+
+/// The metadata value under `k`, or an error naming the file and the key.
+pub(super) fn metadata_value(
+    meta: &HashMap<String, String>,
+    k: &str,
+    name: &str,
+) -> Result<String, BasisError> {
+    meta.get(k).cloned().ok_or_else(|| BasisError::Format {
+        path: name.to_string(),
+        message: format!("metadata '{k}' is missing"),
+    })
 }

@@ -14,7 +14,7 @@ use std::collections::HashMap;
 use std::path::Path;
 
 use faer::Mat;
-use safetensors::tensor::{Dtype, SafeTensors, TensorView};
+use safetensors::tensor::{Dtype, TensorView};
 
 use super::{BasisError, BasisLearner, MaterialMean, Reference, CHANNEL_NAMES};
 use crate::directions::DirectionSet;
@@ -117,18 +117,8 @@ impl BasisLearner {
             path: name.to_string(),
             message,
         };
-        let (_, md) =
-            SafeTensors::read_metadata(bytes).map_err(|e| bad(format!("safetensors: {e}")))?;
-        let st = SafeTensors::deserialize(bytes).map_err(|e| bad(format!("safetensors: {e}")))?;
-        let meta = md
-            .metadata()
-            .clone()
-            .ok_or_else(|| bad("no metadata".into()))?;
-        let get = |k: &str| {
-            meta.get(k)
-                .cloned()
-                .ok_or_else(|| bad(format!("metadata '{k}' is missing")))
-        };
+        let (st, meta) = super::file::open_safetensors(bytes, name)?;
+        let get = |k: &str| super::file::metadata_value(&meta, k, name);
         if get("format")? != PARTIAL_FORMAT {
             return Err(bad(format!(
                 "not a partial basis (metadata format is not {PARTIAL_FORMAT:?}; a full basis cannot be merged, its materials' blocks are gone)"

@@ -11,16 +11,14 @@ use super::*;
 use btfgpu::capture::{Capture, DenseLayout, Kind};
 use btfgpu::compress::{cap_components, CompressParams};
 use btfgpu::formats::dfmf::FactorizedBtf;
-use btfgpu::formats::image::{write_rgb, Image};
 use btfgpu::inputs::check_not_input;
 use btfgpu::output::check_target;
-use btfgpu::render;
 
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Info(a) => info(&a),
-        Command::Render(a) => render_cmd(&a),
+        Command::Render(a) => super::render::render_cmd(&a),
         Command::Compress(a) => compress_cmd(&a),
         Command::Basis(a) => basis_cmd(&a),
         Command::Reconstruct(a) => reconstruct_cmd(&a),
@@ -29,17 +27,20 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Compare(a) => compare_cmd(&a),
         Command::Capture(a) => capture_cmd(&a),
         Command::FitWard(a) => super::fit_ward::fit_ward_cmd(&a),
-        Command::Bench(a) => bench_cmd(&a),
+        Command::Bench(a) => super::bench::bench_cmd(&a),
         Command::Example(a) => example_cmd(&a),
         Command::Demo(a) => demo_cmd(&a),
         Command::Design(a) => design_cmd(&a),
         Command::Merge(a) => merge_cmd(&a),
-        Command::Calibrate(a) => calibrate_cmd(&a),
+        Command::Calibrate(a) => super::calibrate::calibrate_cmd(&a),
     }
 }
 
 /// Prints a summary as text or as one JSON object.
-fn print_summary<T: serde::Serialize + std::fmt::Display>(s: &T, json: bool) -> Result<()> {
+pub(super) fn print_summary<T: serde::Serialize + std::fmt::Display>(
+    s: &T,
+    json: bool,
+) -> Result<()> {
     if json {
         println!("{}", serde_json::to_string_pretty(s)?);
     } else {
@@ -49,7 +50,7 @@ fn print_summary<T: serde::Serialize + std::fmt::Display>(s: &T, json: bool) -> 
 }
 
 /// Refuses an output that is an input or not a regular file, before any work.
-fn check_output(out: &Path, inputs: &[&Path]) -> Result<()> {
+pub(super) fn check_output(out: &Path, inputs: &[&Path]) -> Result<()> {
     check_target(out)?;
     check_not_input(out, inputs)?;
     Ok(())
@@ -227,124 +228,6 @@ fn capture_cmd(a: &CaptureArgs) -> Result<()> {
         mono,
         configs.len() - mono
     );
-    Ok(())
-}
-
-fn calibrate_cmd(a: &CalibrateArgs) -> Result<()> {
-    use btfgpu::calibrate::{calibrate, markdown, Member, Scanner, Settings};
-    use btfgpu::capture::device::Device;
-    let mut inputs: Vec<&Path> = a.training.iter().map(|p| p.as_path()).collect();
-    for d in &a.device {
-        if Device::preset(d).is_none() {
-            inputs.push(Path::new(d));
-        }
-    }
-    if let Some(out) = &a.out {
-        check_output(out, &inputs)?;
-    }
-    if let Some((i, j)) = btfgpu::output::first_duplicate(&a.training) {
-        bail!(
-            "--training {} is the same file as {} (or a copy of it): each material is reconstructed against a basis of the others, not of a copy of itself",
-            a.training[j].display(),
-            a.training[i].display()
-        );
-    }
-    if a.training.len() < 2 {
-        bail!(
-            "--training {}: each material is reconstructed with a basis of the others, so calibrating needs at least 2",
-            a.training[0].display()
-        );
-    }
-    if a.rank == 0 {
-        bail!("--rank must be at least 1");
-    }
-    if a.pairs == 0 {
-        bail!("--pairs must be at least 1");
-    }
-    btfgpu::synth::simulate::Noise::shot(a.photons, 0)
-        .map_err(|e| anyhow::anyhow!("--photons: {e}"))?;
-    let scanners = a
-        .device
-        .iter()
-        .map(|d| {
-            Ok(Scanner {
-                name: d.clone(),
-                configs: Device::by_name_or_file(d)?.configurations(),
-            })
-        })
-        .collect::<Result<Vec<_>>>()?;
-    let names: Vec<String> = a
-        .training
-        .iter()
-        .map(|p| {
-            p.file_stem().map_or_else(
-                || p.display().to_string(),
-                |s| s.to_string_lossy().into_owned(),
-            )
-        })
-        .collect();
-    let btfs = a
-        .training
-        .iter()
-        .map(|p| FactorizedBtf::read(p))
-        .collect::<Result<Vec<_>, _>>()?;
-    let members: Vec<Member> = names
-        .iter()
-        .zip(&btfs)
-        .map(|(name, btf)| Member {
-            name,
-            btf,
-            material: None,
-        })
-        .collect();
-    let settings = Settings {
-        photons: a.photons,
-        seed: a.seed,
-        pairs: a.pairs,
-        ranks: btfgpu::basis::Ranks([a.rank; 3]),
-        backend: a.backend,
-    };
-    // The simulated captures go to a scratch folder, removed at the end, on error and on
-    // Ctrl-C.
-    let scratch = btfgpu::output::PartialDir::create(
-        &std::env::temp_dir().join(format!("btfgpu-calibrate-{}", std::process::id())),
-    )?;
-    let pb = bar(0, "calibrate");
-    let cal = calibrate(
-        &members,
-        &scanners,
-        &settings,
-        scratch.path(),
-        &mut follow(&pb),
-    )?;
-    pb.finish_and_clear();
-    drop(scratch);
-    let json = serde_json::to_string_pretty(&serde_json::json!({
-        "format": "btfgpu-calibration",
-        "version": 1,
-        "photons": a.photons,
-        "seed": a.seed,
-        "pairs": a.pairs,
-        "rank": a.rank,
-        "calibrations": cal,
-    }))?;
-    if let Some(out) = &a.out {
-        btfgpu::output::write_text_atomically(out, &json)?;
-    }
-    if a.json {
-        println!("{json}");
-    } else {
-        print!("{}", markdown(&cal));
-        for c in &cal {
-            println!(
-                "{}: reconstruct with {} (relative RMSE {:.4} over {} training materials, each left out)",
-                c.scanner,
-                c.rule().flags(),
-                c.scores[c.chosen].rel_rmse,
-                c.materials.len()
-            );
-        }
-    }
     Ok(())
 }
 
@@ -706,156 +589,6 @@ fn prov_texels(capture: &Path) -> u64 {
         .unwrap_or(0)
 }
 
-/// `render FIT`: a Ward fit folder (`fit-ward`) at any view and light, exactly (the model
-/// is analytic: no stored directions to snap to), or as a contact sheet.
-fn render_ward(a: &RenderArgs) -> Result<()> {
-    if a.image.is_some() {
-        bail!(
-            "{} is a Ward fit folder, not a capture: --image does not apply (give --view and --light)",
-            a.input.display()
-        );
-    }
-    let fit = btfgpu::fit::WardFit::load(&a.input)?;
-    if let Some((nv, nl)) = a.sheet {
-        check_sheet(nv, nl, fit.width, fit.height)?;
-        let view_phi = a.view.map_or(0.0, |d| d.to_degrees().1);
-        let light_theta = a.light.map_or(45.0, |d| d.to_degrees().0);
-        let pairs = render::sheet_pairs(nv, nl, view_phi, light_theta);
-        let images: Vec<Image> = pairs.iter().map(|&(v, l)| fit.render(v, l)).collect();
-        let gap = (fit.width.max(fit.height) / 16).max(1);
-        write_rgb(
-            &a.out,
-            &btfgpu::formats::image::grid(&images, nl, gap),
-            a.exposure,
-        )?;
-        eprintln!(
-            "{nv} x {nl} sheet of the {} fit: rows view zenith 0 to 75 degrees at azimuth {view_phi:.1}, columns light azimuth 0 to {:.1} at zenith {light_theta:.1} -> {}",
-            fit.model,
-            360.0 * (nl - 1) as f64 / nl as f64,
-            a.out.display()
-        );
-        return Ok(());
-    }
-    let (Some(view), Some(light)) = (a.view, a.light) else {
-        bail!("rendering a Ward fit needs --view THETA,PHI and --light THETA,PHI (or --sheet VIEWSxLIGHTS)");
-    };
-    write_rgb(&a.out, &fit.render(view, light), a.exposure)?;
-    let (vt, vp) = view.to_degrees();
-    let (lt, lp) = light.to_degrees();
-    eprintln!(
-        "{} fit at view ({vt:.2}, {vp:.2}), light ({lt:.2}, {lp:.2}) -> {}",
-        fit.model,
-        a.out.display()
-    );
-    Ok(())
-}
-
-/// Refuses a contact sheet of `nv x nl` images of `w x h` texels larger than
-/// [`btfgpu::limits::MAX_FIGURE_PIXELS`], before anything is decoded.
-fn check_sheet(nv: usize, nl: usize, w: usize, h: usize) -> Result<()> {
-    let gap = (w.max(h) / 16).max(1) as u64;
-    let (w, h) = (w as u64, h as u64);
-    let (sw, sh) = (nl as u64 * (w + gap), nv as u64 * (h + gap));
-    let max = btfgpu::limits::MAX_FIGURE_PIXELS;
-    if sw.saturating_mul(sh) > max {
-        bail!(
-            "--sheet {nv}x{nl} of {w} x {h} images makes a {sw} x {sh} image ({} pixels), more than the {max} a figure may have; give fewer views or lights",
-            sw.saturating_mul(sh)
-        );
-    }
-    Ok(())
-}
-
-fn render_cmd(a: &RenderArgs) -> Result<()> {
-    btfgpu::formats::image::OutputKind::of(&a.out)?;
-    if std::fs::metadata(&a.input).is_err() {
-        bail!(
-            "{}: no such file or folder (render takes a .btf, a capture folder or a Ward fit folder)",
-            a.input.display()
-        );
-    }
-    check_output(&a.out, &[&a.input])?;
-    if a.input.is_dir() && a.input.join(btfgpu::fit::file::DESCRIPTION).is_file() {
-        return render_ward(a);
-    }
-    if a.input.is_dir() {
-        let Some(i) = a.image else {
-            bail!("{} is a capture folder: give --image N", a.input.display());
-        };
-        let cap = Capture::open(&a.input)?;
-        if i >= cap.len() {
-            bail!(
-                "--image {i}: {} has {} images (0 to {})",
-                a.input.display(),
-                cap.len(),
-                cap.len() - 1
-            );
-        }
-        let ci = cap.load(i)?;
-        let rgb = btfgpu::formats::image::to_rgb(&ci.image);
-        write_rgb(&a.out, &rgb, a.exposure)?;
-        let (vt, vp) = ci.entry.view.to_degrees();
-        let (lt, lp) = ci.entry.light.to_degrees();
-        eprintln!(
-            "image {i} ({}, view {vt:.2},{vp:.2}, light {lt:.2},{lp:.2}) -> {}",
-            ci.entry.file,
-            a.out.display()
-        );
-        return Ok(());
-    }
-    let rule = if a.interpolate {
-        btfgpu::directions::Interpolation::Barycentric
-    } else {
-        btfgpu::directions::Interpolation::Nearest
-    };
-    if let Some((nv, nl)) = a.sheet {
-        let btf = FactorizedBtf::read(&a.input)?;
-        check_sheet(nv, nl, btf.width, btf.height)?;
-        let view_phi = a.view.map_or(0.0, |d| d.to_degrees().1);
-        let light_theta = a.light.map_or(45.0, |d| d.to_degrees().0);
-        let pairs = render::sheet_pairs(nv, nl, view_phi, light_theta);
-        let (images, on) = render::decode_many(&btf, &pairs, rule, a.backend)
-            .with_context(|| format!("decoding {}", a.input.display()))?;
-        let gap = (btf.width.max(btf.height) / 16).max(1);
-        write_rgb(
-            &a.out,
-            &btfgpu::formats::image::grid(&images, nl, gap),
-            a.exposure,
-        )?;
-        eprintln!(
-            "{nv} x {nl} sheet: rows view zenith 0 to 75 degrees at azimuth {view_phi:.1}, columns light azimuth 0 to {:.1} at zenith {light_theta:.1}, {}, decoded on {on} -> {}",
-            360.0 * (nl - 1) as f64 / nl as f64,
-            if a.interpolate { "interpolated" } else { "nearest stored directions" },
-            a.out.display()
-        );
-        return Ok(());
-    }
-    let (Some(view), Some(light)) = (a.view, a.light) else {
-        bail!("rendering a .btf needs --view THETA,PHI and --light THETA,PHI (or --sheet VIEWSxLIGHTS)");
-    };
-    let btf = FactorizedBtf::read(&a.input)?;
-    let (image, on): (Image, String) = render::decode_rgb_on(&btf, view, light, rule, a.backend)
-        .with_context(|| format!("decoding {}", a.input.display()))?;
-    write_rgb(&a.out, &image, a.exposure)?;
-    if a.interpolate {
-        let (vt, vp) = view.to_degrees();
-        let (lt, lp) = light.to_degrees();
-        eprintln!(
-            "view ({vt:.2}, {vp:.2}), light ({lt:.2}, {lp:.2}), interpolated between the stored directions, decoded on {on} -> {}",
-            a.out.display()
-        );
-    } else {
-        let (v, l) = btfgpu::formats::decode::nearest_pair(&btf, view, light);
-        let (vt, vp) = btf.views.get(v).to_degrees();
-        let (lt, lp) = btf.lights.get(l).to_degrees();
-        eprintln!(
-            "view {v} ({vt:.2}, {vp:.2}), light {l} ({lt:.2}, {lp:.2}), decoded on {on} -> {}",
-            a.out.display()
-        );
-    }
-    Ok(())
-}
-
 fn compress_cmd(a: &CompressArgs) -> Result<()> {
     if a.components == 0 {
         bail!("--components must be at least 1");
@@ -959,213 +692,5 @@ fn demo_cmd(a: &DemoArgs) -> Result<()> {
         a.out.display(),
         start.elapsed().as_secs_f64()
     );
-    Ok(())
-}
-
-fn bench_fidelity(a: &BenchArgs) -> Result<()> {
-    use btfgpu::bench::fidelity;
-    let classes = match a.class {
-        super::FidelityClass::Leather => vec![Class::Leather],
-        super::FidelityClass::Fabric => vec![Class::Fabric],
-        super::FidelityClass::All => vec![Class::Leather, Class::Fabric],
-    };
-    let mut config = if a.quick {
-        fidelity::FidelityConfig::quick(classes)
-    } else {
-        fidelity::FidelityConfig::full(classes)
-    };
-    if a.cpu_only {
-        config.backend = btfgpu::reconstruct::Backend::Cpu;
-    }
-    config.seed = a.fidelity_seed;
-    let methods: Vec<String> = if a.methods.is_empty() {
-        fidelity::DEFAULT_METHODS.map(String::from).to_vec()
-    } else {
-        a.methods.clone()
-    };
-    config = config
-        .with_methods(&methods)
-        .map_err(|e| anyhow::anyhow!("--methods: {e}"))?;
-    let mut pb = StagedBar::new();
-    if a.curve {
-        // Sides and component counts: the class's, halved twice.
-        let (sides, comps): (Vec<usize>, Vec<usize>) = if a.quick {
-            (vec![6, 12], vec![4, 8])
-        } else {
-            (vec![16, 32, 64], vec![8, 16, 32])
-        };
-        let points = fidelity::prior_curve(&config, &sides, &comps, &a.work, &mut |s, d, t| {
-            pb.update(s, d, t)
-        })?;
-        pb.finish();
-        let md = fidelity::curve_markdown(&points);
-        return write_fidelity(a, "fidelity-curve", &points, &md, |p| {
-            btfgpu::figure::prior_curve_plot(&points, p)
-        });
-    }
-    let report = fidelity::run(&config, &a.work, &mut |stage, done, total| {
-        pb.update(stage, done, total)
-    })?;
-    pb.finish();
-    let md = fidelity::markdown(&report);
-    write_fidelity(a, "fidelity", &report, &md, |p| {
-        btfgpu::figure::fidelity_plot(&report, p)
-    })
-}
-
-/// Writes `STEM.json`, `STEM.md` and the figure `STEM.png` into the work folder (each
-/// atomically) and prints the JSON (`--json`) or the Markdown.
-fn write_fidelity<T: serde::Serialize>(
-    a: &BenchArgs,
-    stem: &str,
-    value: &T,
-    md: &str,
-    draw: impl FnOnce(&std::path::Path) -> Result<(), btfgpu::figure::FigureError>,
-) -> Result<()> {
-    let json = serde_json::to_string_pretty(value)?;
-    let [jp, mp, pp] = ["json", "md", "png"].map(|e| a.work.join(format!("{stem}.{e}")));
-    btfgpu::output::write_text_atomically(&jp, &json)?;
-    btfgpu::output::write_text_atomically(&mp, md)?;
-    draw(&pp)?;
-    if a.json {
-        println!("{json}");
-    } else {
-        print!("{md}");
-        eprintln!(
-            "wrote {}, {} and {}",
-            jp.display(),
-            mp.display(),
-            pp.display()
-        );
-    }
-    Ok(())
-}
-
-fn bench_cmd(a: &BenchArgs) -> Result<()> {
-    use btfgpu::bench::Stage;
-    let stages = match a.stage {
-        BenchStage::Fidelity => return bench_fidelity(a),
-        BenchStage::Scaling => return bench_scaling(a),
-        BenchStage::Tune => return bench_tune(a),
-        BenchStage::All => Stage::ALL.to_vec(),
-        BenchStage::Basis => vec![Stage::Basis],
-        BenchStage::Gather => vec![Stage::Gather],
-        BenchStage::Matmul => vec![Stage::Matmul],
-        BenchStage::Reconstruct => vec![Stage::Reconstruct],
-        BenchStage::Decode => vec![Stage::Decode],
-        BenchStage::Synth => vec![Stage::Synth],
-    };
-    let cfg = btfgpu::bench::Config {
-        stages,
-        texels: a.texels.clone(),
-        rank: a.rank,
-        device: a.device.clone(),
-        runs: a.runs,
-        materials: a.materials,
-        components: a.components,
-        work: a.work.clone(),
-        cpu_only: a.cpu_only,
-    };
-    let report = btfgpu::bench::run(&cfg, &mut |m: &str| eprintln!("bench: {m}"))?;
-    if a.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        print!("{report}");
-    }
-    Ok(())
-}
-
-/// `bench scaling`: reconstruction time against texels and rank, as JSON and a plot.
-fn bench_scaling(a: &BenchArgs) -> Result<()> {
-    let mut progress = |m: &str| eprintln!("bench: {m}");
-    let d = btfgpu::bench::scaling::Sweep::default();
-    let sweep = btfgpu::bench::scaling::Sweep {
-        sides: a.texels.clone().unwrap_or(d.sides),
-        ranks: a.ranks.clone().unwrap_or(d.ranks),
-        rank: a.rank.unwrap_or(d.rank),
-        device: a.device.clone(),
-        runs: a.runs.min(d.runs).max(1),
-        cpu_only: a.cpu_only,
-        ..d
-    };
-    if sweep.sides.contains(&0) || sweep.ranks.contains(&0) || sweep.rank == 0 {
-        anyhow::bail!("bench scaling: --texels, --ranks and --rank must be positive");
-    }
-    // The sizes and the work folder before the sweep, not after it.
-    btfgpu::bench::scaling::check(&sweep)?;
-    btfgpu::output::work_folder(&a.work)?;
-    let s = btfgpu::bench::scaling::run(&sweep, &mut progress)?;
-    btfgpu::bench::scaling::write(&s, &a.work)?;
-    btfgpu::figure::scaling_plot(&s, &a.work.join("scaling.png"))?;
-    if a.json {
-        println!("{}", serde_json::to_string_pretty(&s)?);
-    } else {
-        println!(
-            "{:<7} {:<6} {:<5} {:>10} {:>9}",
-            "texels", "rank", "path", "seconds", "GFLOP/s"
-        );
-        for p in s.by_texels.iter().chain(&s.by_rank) {
-            println!(
-                "{:<7} {:<6} {:<5} {:>10.3} {:>9.1}",
-                format!("{0}^2", p.side),
-                p.rank,
-                p.path,
-                p.seconds,
-                p.gflops
-            );
-        }
-        println!(
-            "wrote {} and {}",
-            a.work.join("scaling.json").display(),
-            a.work.join("scaling.png").display()
-        );
-    }
-    Ok(())
-}
-
-/// `bench tune`: times the multiply kernels that fit the adapter and caches the fastest.
-fn bench_tune(a: &BenchArgs) -> Result<()> {
-    let d = btfgpu::gpu::tune::TuneShape::default();
-    let shape = btfgpu::gpu::tune::TuneShape {
-        k: a.rank.unwrap_or(d.k),
-        texels: a
-            .texels
-            .as_ref()
-            .and_then(|t| t.first())
-            .map_or(d.texels, |s| s * s),
-        ..d
-    };
-    eprintln!(
-        "bench: tune: timing the multiply kernels at k {} x n {} x {} texels",
-        shape.k, shape.n, shape.texels
-    );
-    let (choice, adapter) = btfgpu::bench::tune(shape, true)?;
-    if a.json {
-        println!(
-            "{}",
-            serde_json::json!({
-                "adapter": adapter,
-                "kernel": choice.kernel.name(),
-                "measured": choice.measured,
-                "cache": choice.cache.as_ref().and_then(|c| c.as_ref().ok()),
-                "cache_error": choice.cache.as_ref().and_then(|c| c.as_ref().err()),
-            })
-        );
-    } else {
-        println!("multiply kernels on {adapter}:");
-        for (k, g) in &choice.measured {
-            let mark = if *k == choice.kernel.name() {
-                "  <- fastest"
-            } else {
-                ""
-            };
-            println!("  {k:<20} {g:8.1} GFLOP/s{mark}");
-        }
-        match &choice.cache {
-            Some(Ok(p)) => println!("cached in {}", p.display()),
-            Some(Err(why)) => println!("not cached: {why}"),
-            None => println!("not cached: nothing was timed"),
-        }
-    }
     Ok(())
 }

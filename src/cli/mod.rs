@@ -2,12 +2,17 @@
 //! library call ([`commands`]); progress bars and resource reports are in [`progress`].
 //! Errors are `anyhow` here only, printed by `main` as `btfgpu: <chain>`.
 
+mod bench;
+mod calibrate;
 mod commands;
 mod figures;
 mod fit_ward;
+mod parse;
 mod progress;
+mod render;
 
-use btfgpu::limits::MAX_LAMBDA;
+use parse::*;
+
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
@@ -15,7 +20,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use btfgpu::directions::{Direction, Interpolation};
 use btfgpu::formats::Scalar;
 use btfgpu::reconstruct::Backend;
-use btfgpu::solve::{AutoLambda, Lambda, LambdaSetting};
+use btfgpu::solve::{Lambda, LambdaSetting};
 use btfgpu::synth::Class;
 
 pub use commands::run;
@@ -223,19 +228,6 @@ pub struct LambdaArg {
     pub lambda: LambdaSetting,
 }
 
-fn parse_lambda_setting(s: &str) -> Result<LambdaSetting, String> {
-    if s.trim().eq_ignore_ascii_case("auto") {
-        return Ok(LambdaSetting::Auto(AutoLambda::default()));
-    }
-    if s.trim().eq_ignore_ascii_case("auto-min") {
-        return Ok(LambdaSetting::Auto(AutoLambda {
-            minimum: true,
-            ..AutoLambda::default()
-        }));
-    }
-    parse_lambda(s).map(LambdaSetting::Given)
-}
-
 /// How capture directions map onto the basis directions.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum SamplingValue {
@@ -268,28 +260,6 @@ impl SamplingArg {
     }
 }
 
-fn parse_anchor(s: &str) -> Result<f64, String> {
-    let k: f64 = s
-        .parse()
-        .map_err(|_| format!("'{s}' is not a number (the anchors' weight, in [0, 1))"))?;
-    if !(0.0..1.0).contains(&k) {
-        return Err(format!("the anchors' weight must lie in [0, 1), got {s}"));
-    }
-    Ok(k)
-}
-
-fn parse_prior(s: &str) -> Result<btfgpu::solve::Prior, String> {
-    btfgpu::solve::Prior::from_name(s).ok_or_else(|| {
-        let names: Vec<&str> = btfgpu::solve::Prior::ALL.iter().map(|p| p.name()).collect();
-        format!("unknown prior '{s}' (one of: {})", names.join(", "))
-    })
-}
-
-fn parse_weighting(s: &str) -> Result<btfgpu::solve::Weighting, String> {
-    btfgpu::solve::Weighting::from_name(s)
-        .ok_or_else(|| format!("{s:?} is not one of uniform, luminance, luminance2"))
-}
-
 #[derive(Debug, Args)]
 pub struct SynthArgs {
     /// The class.
@@ -319,17 +289,6 @@ pub struct SynthArgs {
     pub out: PathBuf,
     #[command(flatten)]
     pub precision: PrecisionArg,
-}
-
-fn parse_size(s: &str) -> Result<(usize, usize), String> {
-    let (w, h) = s
-        .split_once(['x', 'X'])
-        .ok_or_else(|| format!("expected WxH, got {s:?}"))?;
-    let p = |x: &str| match x.trim().parse::<usize>() {
-        Ok(v) if v > 0 && v <= 1 << 14 => Ok(v),
-        _ => Err(format!("size {x:?} is not an integer in 1..=16384")),
-    };
-    Ok((p(w)?, p(h)?))
 }
 
 /// Noise of simulated photographs.
@@ -436,26 +395,6 @@ pub struct CompareArgs {
     pub json: bool,
 }
 
-fn parse_error_scale(s: &str) -> Result<f32, String> {
-    match s.trim().parse::<f32>() {
-        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
-        _ => Err(format!(
-            "the error scale must be a positive finite number, got {s:?}"
-        )),
-    }
-}
-
-fn parse_pair(s: &str) -> Result<(Direction, Direction), String> {
-    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
-    let [vt, vp, lt, lp] = parts[..] else {
-        return Err(format!("expected VT,VP,LT,LP in degrees, got {s:?}"));
-    };
-    Ok((
-        parse_angles(&format!("{vt},{vp}"))?,
-        parse_angles(&format!("{lt},{lp}"))?,
-    ))
-}
-
 /// `--pairs`: all, or a count.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum PairsArg {
@@ -463,16 +402,6 @@ pub enum PairsArg {
     All,
     /// This many seeded pairs.
     Count(usize),
-}
-
-fn parse_pairs(s: &str) -> Result<PairsArg, String> {
-    if s.trim().eq_ignore_ascii_case("all") {
-        return Ok(PairsArg::All);
-    }
-    match s.trim().parse::<usize>() {
-        Ok(n) if n > 0 => Ok(PairsArg::Count(n)),
-        _ => Err(format!("expected `all` or a positive count, got {s:?}")),
-    }
 }
 
 /// What `bench` measures.
@@ -642,39 +571,6 @@ pub struct ReconstructArgs {
     pub verbose: VerboseArg,
 }
 
-fn parse_lambda(s: &str) -> Result<Lambda, String> {
-    let num = |x: &str| -> Result<f64, String> {
-        let v: f64 = x
-            .trim()
-            .parse()
-            .map_err(|_| format!("lambda {x:?} is not a number"))?;
-        if !v.is_finite() || v < 0.0 {
-            return Err(format!("lambda must be finite and >= 0, got {x}"));
-        }
-        if v > MAX_LAMBDA {
-            return Err(format!(
-                "lambda {x} is too large (at most {MAX_LAMBDA:e}: its square must stay finite)"
-            ));
-        }
-        Ok(v)
-    };
-    let parts: Vec<&str> = s.split(',').collect();
-    match parts[..] {
-        [l] => {
-            let l = num(l)?;
-            Ok(Lambda {
-                luminance: l,
-                color: l,
-            })
-        }
-        [ly, lc] => Ok(Lambda {
-            luminance: num(ly)?,
-            color: num(lc)?,
-        }),
-        _ => Err(format!("expected LY,LC, got {s:?}")),
-    }
-}
-
 #[derive(Debug, Args)]
 pub struct BasisArgs {
     /// Output basis file (safetensors).
@@ -698,24 +594,6 @@ pub struct BasisArgs {
     pub exclude: Vec<String>,
     #[command(flatten)]
     pub verbose: VerboseArg,
-}
-
-fn parse_ranks(s: &str) -> Result<btfgpu::basis::Ranks, String> {
-    let parse = |x: &str| -> Result<usize, String> {
-        match x.trim().parse::<usize>() {
-            Ok(0) | Err(_) => Err(format!("rank {x:?} is not a positive integer")),
-            Ok(k) => Ok(k),
-        }
-    };
-    let parts: Vec<&str> = s.split(',').collect();
-    match parts[..] {
-        [k] => Ok(btfgpu::basis::Ranks([parse(k)?; 3])),
-        [ky, kc] => {
-            let kc = parse(kc)?;
-            Ok(btfgpu::basis::Ranks([parse(ky)?, kc, kc]))
-        }
-        _ => Err(format!("expected K or KY,KC, got {s:?}")),
-    }
 }
 
 #[derive(Debug, Args)]
@@ -761,26 +639,6 @@ pub struct RenderArgs {
     pub backend: Backend,
 }
 
-fn parse_sheet(s: &str) -> Result<(usize, usize), String> {
-    let (a, b) = s
-        .split_once(['x', 'X'])
-        .ok_or_else(|| format!("sheet {s:?} is not VIEWSxLIGHTS (e.g. 4x6)"))?;
-    let n = |x: &str| match x.trim().parse::<usize>() {
-        Ok(v) if (1..=64).contains(&v) => Ok(v),
-        _ => Err(format!("sheet {s:?}: {x:?} is not a count in 1..=64")),
-    };
-    Ok((n(a)?, n(b)?))
-}
-
-fn parse_exposure(s: &str) -> Result<f32, String> {
-    match s.trim().parse::<f32>() {
-        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
-        _ => Err(format!(
-            "exposure must be a positive finite number, got {s:?}"
-        )),
-    }
-}
-
 #[derive(Debug, Args)]
 pub struct CompressArgs {
     /// The dense capture folder (every view-light pair present).
@@ -817,25 +675,6 @@ pub struct ExampleArgs {
     /// Components per channel (capped by the data's rank).
     #[arg(long, default_value_t = 24)]
     pub components: usize,
-}
-
-fn parse_angles(s: &str) -> Result<Direction, String> {
-    let parts: Vec<&str> = s.split(',').map(str::trim).collect();
-    let [t, p] = parts[..] else {
-        return Err(format!("expected THETA,PHI in degrees, got {s:?}"));
-    };
-    let t: f64 = t
-        .parse()
-        .map_err(|_| format!("theta {t:?} is not a number"))?;
-    let p: f64 = p
-        .parse()
-        .map_err(|_| format!("phi {p:?} is not a number"))?;
-    if !(0.0..=90.0).contains(&t) || !p.is_finite() {
-        return Err(format!(
-            "direction ({t}, {p}) is not in the upper hemisphere (theta 0..=90)"
-        ));
-    }
-    Ok(Direction::from_degrees(t, p))
 }
 
 #[cfg(test)]

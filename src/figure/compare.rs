@@ -474,162 +474,152 @@ pub fn compare(
             }
         })
         .collect();
-    let mut buf = vec![255u8; width as usize * height as usize * 3];
-    {
-        let mut draw = || -> Result<(), String> {
-            let root = BitMapBackend::with_buffer(&mut buf, (width, height)).into_drawing_area();
-            root.fill(&WHITE).map_err(draw_err)?;
-            let names: Vec<&str> = candidates.iter().map(|c| c.0).collect();
-            text(
-                &root,
-                &fit(
-                    &root,
-                    &format!(
-                        "{} vs {} ({} x {} texels)",
-                        options.reference_name,
-                        names.join(", "),
-                        w,
-                        h
-                    ),
-                    width - 20,
-                    15,
+    png_figure(out, (width, height), |root| {
+        let names: Vec<&str> = candidates.iter().map(|c| c.0).collect();
+        text(
+            root,
+            &fit(
+                root,
+                &format!(
+                    "{} vs {} ({} x {} texels)",
+                    options.reference_name,
+                    names.join(", "),
+                    w,
+                    h
                 ),
-                (10, 10),
+                width - 20,
                 15,
-            )?;
-            // Column headers.
-            let hy = (title_h + 2) as i32;
+            ),
+            (10, 10),
+            15,
+        )?;
+        // Column headers.
+        let hy = (title_h + 2) as i32;
+        text(
+            root,
+            &fit(root, &options.reference_name, tw, 12),
+            (col_x(0) as i32, hy),
+            12,
+        )?;
+        for (i, name) in names.iter().enumerate() {
+            let i = i as u32;
             text(
-                &root,
-                &fit(&root, &options.reference_name, tw, 12),
-                (col_x(0) as i32, hy),
+                root,
+                &fit(root, name, tw, 12),
+                (col_x(1 + 2 * i) as i32, hy),
                 12,
             )?;
-            for (i, name) in names.iter().enumerate() {
-                let i = i as u32;
-                text(
-                    &root,
-                    &fit(&root, name, tw, 12),
-                    (col_x(1 + 2 * i) as i32, hy),
-                    12,
-                )?;
-                text(
-                    &root,
-                    &fit(&root, &format!("error: {name}"), tw, 12),
-                    (col_x(2 + 2 * i) as i32, hy),
-                    12,
-                )?;
+            text(
+                root,
+                &fit(root, &format!("error: {name}"), tw, 12),
+                (col_x(2 + 2 * i) as i32, hy),
+                12,
+            )?;
+        }
+        for (p, row) in rows.iter().enumerate() {
+            let y = grid_top + p as u32 * row_h;
+            let pr = &pair_reports[p];
+            let label = [
+                format!("view {:.1}°, {:.1}°", pr.view[0], pr.view[1]),
+                format!("light {:.1}°, {:.1}°", pr.light[0], pr.light[1]),
+                format!("exposure {:.3}", pr.exposure),
+            ];
+            for (j, s) in label.iter().enumerate() {
+                text(root, s, (10, (y + 4 + 18 * j as u32) as i32), 13)?;
             }
-            for (p, row) in rows.iter().enumerate() {
-                let y = grid_top + p as u32 * row_h;
-                let pr = &pair_reports[p];
-                let label = [
-                    format!("view {:.1}°, {:.1}°", pr.view[0], pr.view[1]),
-                    format!("light {:.1}°, {:.1}°", pr.light[0], pr.light[1]),
-                    format!("exposure {:.3}", pr.exposure),
-                ];
-                for (j, s) in label.iter().enumerate() {
-                    text(&root, s, (10, (y + 4 + 18 * j as u32) as i32), 13)?;
-                }
+            bitmap(
+                root,
+                (col_x(0), y),
+                (tw, th),
+                tone_bytes(&row.reference, w, h, k, row.exposure),
+            )?;
+            for (i, (img, err)) in row.candidates.iter().zip(&row.errors).enumerate() {
+                let m = &per_pair[i][p];
+                let (cx, ex) = (col_x(1 + 2 * i as u32), col_x(2 + 2 * i as u32));
                 bitmap(
-                    &root,
-                    (col_x(0), y),
+                    root,
+                    (cx, y),
                     (tw, th),
-                    tone_bytes(&row.reference, w, h, k, row.exposure),
+                    tone_bytes(img, w, h, k, row.exposure),
                 )?;
-                for (i, (img, err)) in row.candidates.iter().zip(&row.errors).enumerate() {
-                    let m = &per_pair[i][p];
-                    let (cx, ex) = (col_x(1 + 2 * i as u32), col_x(2 + 2 * i as u32));
-                    bitmap(
-                        &root,
-                        (cx, y),
-                        (tw, th),
-                        tone_bytes(img, w, h, k, row.exposure),
-                    )?;
-                    bitmap(
-                        &root,
-                        (ex, y),
-                        (tw, th),
-                        upscale(w, h, k, |x, yy| viridis(err[yy * w + x], scale)),
-                    )?;
-                    let ty = (y + th + 3) as i32;
-                    text(
-                        &root,
-                        &format!("rel RMSE {:.4}", m.rel_rmse),
-                        (cx as i32, ty),
-                        12,
-                    )?;
-                    text(
-                        &root,
-                        &format!("PSNR {} dB", psnr_text(m.psnr_db)),
-                        (cx as i32, ty + 16),
-                        12,
-                    )?;
-                    text(
-                        &root,
-                        &format!("max error {:.3}", m.max_error),
-                        (ex as i32, ty),
-                        12,
-                    )?;
-                }
-            }
-            // Overall metrics.
-            let my = grid_top + grid_h;
-            for (i, (name, m)) in names.iter().zip(&overall).enumerate() {
+                bitmap(
+                    root,
+                    (ex, y),
+                    (tw, th),
+                    upscale(w, h, k, |x, yy| viridis(err[yy * w + x], scale)),
+                )?;
+                let ty = (y + th + 3) as i32;
                 text(
-                    &root,
-                    &fit(
-                        &root,
-                        &format!("{name}: {}", overall_text(m)),
-                        width - 20,
-                        13,
-                    ),
-                    (10, (my + 20 * i as u32) as i32),
-                    13,
+                    root,
+                    &format!("rel RMSE {:.4}", m.rel_rmse),
+                    (cx as i32, ty),
+                    12,
+                )?;
+                text(
+                    root,
+                    &format!("PSNR {} dB", psnr_text(m.psnr_db)),
+                    (cx as i32, ty + 16),
+                    12,
+                )?;
+                text(
+                    root,
+                    &format!("max error {:.3}", m.max_error),
+                    (ex as i32, ty),
+                    12,
                 )?;
             }
-            // The colorbar.
-            let by = my + metrics_h;
-            let bar = root.clone().shrink((10, by), (width.min(700) - 20, bar_h));
-            let mut chart = ChartBuilder::on(&bar)
-                .margin_left(10)
-                .margin_right(30)
-                .x_label_area_size(36)
-                .build_cartesian_2d(0.0..scale, 0.0..1.0)
-                .map_err(draw_err)?;
-            chart
-                .configure_mesh()
-                .disable_mesh()
-                .disable_y_axis()
-                .x_labels(6)
-                .label_style((FAMILY, 11))
-                .x_desc("|Y cand - Y ref| / mean Y ref of the row (viridis; clipped at the top)")
-                .axis_desc_style((FAMILY, 12))
-                .draw()
-                .map_err(draw_err)?;
-            let steps = 128;
-            chart
-                .draw_series((0..steps).map(|s| {
-                    let a = scale * s as f64 / steps as f64;
-                    let b = scale * (s + 1) as f64 / steps as f64;
-                    let c = viridis((a + b) / 2.0, scale);
-                    Rectangle::new([(a, 0.0), (b, 1.0)], RGBColor(c[0], c[1], c[2]).filled())
-                }))
-                .map_err(draw_err)?;
-            // Lambda curves.
-            for (j, (name, choice)) in lambda_curves.iter().enumerate() {
-                let y = by + bar_h + gap + j as u32 * (CURVE_PANEL.1 + gap);
-                let area = root.clone().shrink((gap, y), CURVE_PANEL);
-                draw_choice(&area, name, choice)?;
-            }
-            root.present().map_err(draw_err)
-        };
-        draw().map_err(|message| FigureError::Draw {
-            path: out.display().to_string(),
-            message,
-        })?;
-    }
-    encode_png(out, (width, height), buf)?;
+        }
+        // Overall metrics.
+        let my = grid_top + grid_h;
+        for (i, (name, m)) in names.iter().zip(&overall).enumerate() {
+            text(
+                root,
+                &fit(
+                    root,
+                    &format!("{name}: {}", overall_text(m)),
+                    width - 20,
+                    13,
+                ),
+                (10, (my + 20 * i as u32) as i32),
+                13,
+            )?;
+        }
+        // The colorbar.
+        let by = my + metrics_h;
+        let bar = root.clone().shrink((10, by), (width.min(700) - 20, bar_h));
+        let mut chart = ChartBuilder::on(&bar)
+            .margin_left(10)
+            .margin_right(30)
+            .x_label_area_size(36)
+            .build_cartesian_2d(0.0..scale, 0.0..1.0)
+            .map_err(draw_err)?;
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .disable_y_axis()
+            .x_labels(6)
+            .label_style((FAMILY, 11))
+            .x_desc("|Y cand - Y ref| / mean Y ref of the row (viridis; clipped at the top)")
+            .axis_desc_style((FAMILY, 12))
+            .draw()
+            .map_err(draw_err)?;
+        let steps = 128;
+        chart
+            .draw_series((0..steps).map(|s| {
+                let a = scale * s as f64 / steps as f64;
+                let b = scale * (s + 1) as f64 / steps as f64;
+                let c = viridis((a + b) / 2.0, scale);
+                Rectangle::new([(a, 0.0), (b, 1.0)], RGBColor(c[0], c[1], c[2]).filled())
+            }))
+            .map_err(draw_err)?;
+        // Lambda curves.
+        for (j, (name, choice)) in lambda_curves.iter().enumerate() {
+            let y = by + bar_h + gap + j as u32 * (CURVE_PANEL.1 + gap);
+            let area = root.clone().shrink((gap, y), CURVE_PANEL);
+            draw_choice(&area, name, choice)?;
+        }
+        Ok(())
+    })?;
     Ok(CompareReport {
         out: out.display().to_string(),
         width,

@@ -229,15 +229,8 @@ pub fn prior_curve_plot(points: &[CurvePoint], out: &Path) -> Result<(), FigureE
                         .map_err(draw_err)?;
                 }
             }
-            chart
-                .configure_series_labels()
-                // Between the reconstruction's lines (above) and the oracle's.
-                .position(SeriesLabelPosition::MiddleRight)
-                .background_style(WHITE.mix(0.8))
-                .border_style(BLACK)
-                .label_font((FAMILY, 11))
-                .draw()
-                .map_err(draw_err)?;
+            // Between the reconstruction's lines (above) and the oracle's.
+            super::legend(&mut chart, SeriesLabelPosition::MiddleRight)?;
         }
         Ok(())
     })

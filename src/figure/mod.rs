@@ -284,6 +284,22 @@ fn fit(area: &Area<'_>, s: &str, px: u32, size: u32) -> String {
 
 /// Draws a `w` x `h` figure on a white canvas with `draw` and writes it to `out` (PNG,
 /// atomically); a drawing error names `out`. Every figure here starts this way.
+/// The legend of a chart's labelled series, in the figures' one style (white box at 80%,
+/// black border, 11 px text) at `position`.
+fn legend<'a, CT: plotters::coord::CoordTranslate>(
+    chart: &mut ChartContext<'a, BitMapBackend<'a>, CT>,
+    position: SeriesLabelPosition,
+) -> Result<(), String> {
+    chart
+        .configure_series_labels()
+        .position(position)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .label_font((FAMILY, 11))
+        .draw()
+        .map_err(draw_err)
+}
+
 fn png_figure(
     out: &Path,
     (w, h): (u32, u32),

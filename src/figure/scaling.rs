@@ -103,12 +103,5 @@ fn panel(
             .draw_series(line.iter().map(|&p| Circle::new(p, 3, color.filled())))
             .map_err(draw_err)?;
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font((FAMILY, 11))
-        .draw()
-        .map_err(draw_err)
+    super::legend(&mut chart, SeriesLabelPosition::UpperLeft)
 }

@@ -77,18 +77,7 @@ pub fn confidence(
         let l = lambda.of(c);
         let su = sampling.design_all(u, c);
         let n = su.nrows();
-        let mut g = super::gram(su.as_ref(), su.as_ref());
-        for j in 0..k {
-            g[(j, j)] += l * l;
-        }
-        let ginv = g
-            .llt(faer::Side::Lower)
-            .map_err(|_| SolveError::Singular {
-                channel: name,
-                samples: n,
-                rank: k,
-            })?
-            .inverse();
+        let ginv = super::regularized_llt(su.as_ref(), None, l, name)?.inverse();
         // diag(U G^-1 U^T), row by row.
         let ug = u * &ginv;
         let quad: Vec<f64> = (0..rows)

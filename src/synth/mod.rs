@@ -7,6 +7,7 @@
 //! matrix (18 GB for 256 x 256 texels) is never held.
 
 pub mod material;
+mod shade;
 pub mod simulate;
 
 pub use material::{Class, Material, MaterialSpec, Params};
