@@ -141,7 +141,7 @@ pub fn available_memory_bytes() -> Option<u64> {
 
 /// A job too large for this machine, found before anything was allocated.
 #[derive(Debug, thiserror::Error)]
-#[error("{what} needs about {need:.1} GiB of {kind}, but only {have:.1} GiB are available; use a smaller size")]
+#[error("{what} needs about {need:.1} GiB of {kind}, but only {have:.1} GiB are available; ask for less (a smaller size, count or rank)")]
 pub struct TooLarge {
     /// The job.
     pub what: String,

@@ -235,24 +235,7 @@ pub struct StreamedReconstruction {
 /// Warnings about a capture and its sampling: no rgb images (no color), and images listed
 /// twice (their samples count twice).
 pub fn warnings(capture: &Capture, sampling: &Sampling) -> Vec<String> {
-    let mut w = Vec::new();
-    // The first few pairs by name, then one count: a manifest may list thousands.
-    const NAMED: usize = 5;
-    let twice = capture.manifest.duplicate_files();
-    for &(a, b) in twice.iter().take(NAMED) {
-        w.push(format!(
-            "{}: images {a} and {b} are the same file '{}': its samples count twice",
-            capture.dir.join(crate::capture::MANIFEST).display(),
-            capture.manifest.images[a].file
-        ));
-    }
-    if twice.len() > NAMED {
-        w.push(format!(
-            "{}: {} more images repeat an earlier image's file (only the first {NAMED} are named)",
-            capture.dir.join(crate::capture::MANIFEST).display(),
-            twice.len() - NAMED
-        ));
-    }
+    let mut w = capture.repeated_file_warnings();
     if sampling.len(1) == 0 {
         w.push(
             "the capture has no rgb images: the color channels U and V have no samples and are reconstructed as zero (a gray BTF)"

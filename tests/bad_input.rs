@@ -747,6 +747,25 @@ fn case_12_inputs_that_were_accepted_silently() {
         err.contains("warning") && err.contains("same file"),
         "{err}"
     );
+    // fit-ward warns the same way (its fit weighs the repeated image's samples twice too).
+    let fit = root.join("fit");
+    let o = btfgpu(&[
+        "fit-ward",
+        "--capture",
+        s(&f.capture),
+        "--out",
+        s(&fit),
+        "--model",
+        "lambert",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("warning")
+            && err.contains("same file")
+            && err.contains("count more than once"),
+        "{err}"
+    );
     // A uint32 EXR channel.
     {
         use exr::prelude::*;
@@ -1098,6 +1117,21 @@ fn case_15_class_6_messages_name_the_cause() {
         &["nosuch-directions.json"],
     );
     assert_eq!(err.matches("No such file").count(), 1, "{err}");
+    // `dense:` without a set says what it needs (it used to print a file named '').
+    let err = btfgpu_fails(
+        &[
+            "capture",
+            "--material",
+            s(&small_btf(&root, "m3.btf", 7)),
+            "--device",
+            "dense:",
+            "--out",
+            s(&root.join("c3")),
+        ],
+        &["device 'dense:'", "needs a direction set", "dense:ubo2014"],
+    );
+    assert!(!err.contains("''"), "{err}");
+    assert!(!root.join("c3").exists());
     // A capture folder given as the reference of `eval`.
     btfgpu_fails(
         &[

@@ -313,6 +313,34 @@ pub(crate) fn in_hemisphere(a: Direction) -> bool {
 }
 
 impl Capture {
+    /// Warnings for images that repeat an earlier image's file (their samples count more
+    /// than once in any fit): the first few pairs by name, then one count, since a manifest
+    /// may list thousands. Printed by `reconstruct` and `fit-ward`.
+    pub fn repeated_file_warnings(&self) -> Vec<String> {
+        const NAMED: usize = 5;
+        let manifest = self.dir.join(MANIFEST);
+        let twice = self.manifest.duplicate_files();
+        let mut w: Vec<String> = twice
+            .iter()
+            .take(NAMED)
+            .map(|&(a, b)| {
+                format!(
+                    "{}: images {a} and {b} are the same file '{}': its samples count more than once",
+                    manifest.display(),
+                    self.manifest.images[a].file
+                )
+            })
+            .collect();
+        if twice.len() > NAMED {
+            w.push(format!(
+                "{}: {} more images repeat an earlier image's file (only the first {NAMED} are named)",
+                manifest.display(),
+                twice.len() - NAMED
+            ));
+        }
+        w
+    }
+
     /// Opens a capture folder and checks its manifest (format, version, sizes, directions,
     /// that every image and mask file exists).
     pub fn open(dir: &Path) -> Result<Self, CaptureError> {

@@ -75,6 +75,9 @@ pub fn fit_ward_cmd(a: &FitWardArgs) -> Result<()> {
     btfgpu::inputs::check_not_input(&a.out, &[&a.capture])?;
     btfgpu::fit::file::check_output(&a.out)?;
     let cap = Capture::open(&a.capture)?;
+    for w in cap.repeated_file_warnings() {
+        eprintln!("warning: {w}");
+    }
     let model = a.model.model();
     let pb = bar(
         (cap.manifest.width * cap.manifest.height) as u64,

@@ -59,6 +59,10 @@ impl Noise {
 /// `ubo2003` or a file).
 pub fn configurations(device: &str) -> Result<Vec<Configuration>, CaptureError> {
     match device.strip_prefix("dense:") {
+        Some("") => Err(CaptureError::Device {
+            name: device.to_string(),
+            message: "a dense capture needs a direction set: dense:ubo2014, dense:ubo2003 or dense:FILE.json".into(),
+        }),
         Some(set) => Ok(dense_configurations(&DirectionSet::by_name_or_file(set)?)),
         None => Ok(crate::capture::device::Device::by_name_or_file(device)?.configurations()),
     }
