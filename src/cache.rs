@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 /// The cache folder (see the module docs), if one can be named.
-pub fn cache_dir() -> Option<PathBuf> {
+pub(crate) fn cache_dir() -> Option<PathBuf> {
     let var = |k: &str| {
         std::env::var_os(k)
             .filter(|v| !v.is_empty())
@@ -79,7 +79,7 @@ fn read_digests(dir: &Path) -> DigestFile {
 }
 
 /// Hex SHA-256 of bytes.
-pub fn sha256_hex(bytes: &[u8]) -> String {
+pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
     use sha2::Digest;
     sha2::Sha256::digest(bytes)
         .iter()
@@ -91,7 +91,7 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 /// [`FileDigest::sha256`]: the digest cache is used only when the identity is the same
 /// before and after the read, so a file changed meanwhile is never stored under a wrong hash.
 #[derive(Debug, Clone)]
-pub struct FileDigest {
+pub(crate) struct FileDigest {
     dir: Option<PathBuf>,
     id: Option<String>,
 }
@@ -102,12 +102,12 @@ const SETTLE: std::time::Duration = std::time::Duration::from_secs(2);
 
 impl FileDigest {
     /// The identity of `path` now, with the digest cache in [`cache_dir`].
-    pub fn before_read(path: &Path) -> Self {
+    pub(crate) fn before_read(path: &Path) -> Self {
         Self::in_dir(cache_dir(), path)
     }
 
     /// The same with the cache in `dir` (`None`: no cache).
-    pub fn in_dir(dir: Option<PathBuf>, path: &Path) -> Self {
+    pub(crate) fn in_dir(dir: Option<PathBuf>, path: &Path) -> Self {
         let id = dir.as_ref().and_then(|_| identity(path));
         Self { dir, id }
     }

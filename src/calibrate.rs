@@ -164,14 +164,15 @@ pub enum CalibrateError {
     #[error("calibrate: {0}")]
     Settings(String),
     /// A step failed (which, and why).
-    #[error("calibrate, {step} ({material}): {message}")]
+    #[error("calibrate, {step} ({material})")]
     Step {
         /// The step.
         step: &'static str,
         /// The material it was on.
         material: String,
         /// What went wrong.
-        message: String,
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
 }
 
@@ -218,27 +219,27 @@ pub fn calibrate(
     for (i, m) in members.iter().enumerate() {
         let step = |step: &'static str| {
             let material = m.name.to_string();
-            move |e: &dyn std::fmt::Display| CalibrateError::Step {
+            move |e: Box<dyn std::error::Error + Send + Sync>| CalibrateError::Step {
                 step,
                 material: material.clone(),
-                message: e.to_string(),
+                source: e,
             }
         };
         let mut learner = BasisLearner::new(faer::Par::rayon(0));
         for (_, other) in members.iter().enumerate().filter(|&(j, _)| j != i) {
             learner
                 .add(other.name, other.btf)
-                .map_err(|e| step("basis")(&e))?;
+                .map_err(|e| step("basis")(e.into()))?;
         }
         let (basis, _) = learner
             .finish(settings.ranks)
-            .map_err(|e| step("basis")(&e))?;
+            .map_err(|e| step("basis")(e.into()))?;
         let truth: &dyn Appearance = match m.material {
             Some(mat) => mat,
             None => m.btf,
         };
         let rendered =
-            Rendered::new(truth, &views, &lights, pairs).map_err(|e| step("scoring")(&e))?;
+            Rendered::new(truth, &views, &lights, pairs).map_err(|e| step("scoring")(e.into()))?;
         for (s, scanner) in scanners.iter().enumerate() {
             let dir = scratch.join(format!("calibrate-{i}-{s}"));
             let seed = settings
@@ -250,8 +251,8 @@ pub fn calibrate(
                 None => Subject::Btf(m.btf),
             };
             simulate(&subject, &scanner.configs, noise, &dir, &mut |_| {})
-                .map_err(|e| step("capture")(&e))?;
-            let capture = Capture::open(&dir).map_err(|e| step("capture")(&e))?;
+                .map_err(|e| step("capture")(e.into()))?;
+            let capture = Capture::open(&dir).map_err(|e| step("capture")(e.into()))?;
             for (r, rule) in RULES.iter().enumerate() {
                 let rec = reconstruct_capture(
                     &basis,
@@ -259,7 +260,7 @@ pub fn calibrate(
                     &rule.options(settings.backend),
                     &mut |_| {},
                 )
-                .map_err(|e| step("reconstruct")(&e))?;
+                .map_err(|e| step("reconstruct")(e.into()))?;
                 let metrics = crate::eval::compare_images_with(
                     &rendered,
                     &rec.btf,
@@ -269,12 +270,12 @@ pub fn calibrate(
                     no_flip,
                     &mut |_, _| {},
                 )
-                .map_err(|e| step("scoring")(&e))?;
+                .map_err(|e| step("scoring")(e.into()))?;
                 logs[s][r][i] = metrics.rel_rmse.max(1e-12).ln();
                 done += 1;
                 progress(done, total);
             }
-            std::fs::remove_dir_all(&dir).map_err(|e| step("scratch")(&e))?;
+            std::fs::remove_dir_all(&dir).map_err(|e| step("scratch")(e.into()))?;
         }
     }
     Ok(scanners

@@ -28,17 +28,17 @@ pub const EPS: f64 = 1e-5;
 pub const Y_MIN: f64 = 1e-6;
 
 /// The color model number of this transform in DFMF files.
-pub const COLOR_MODEL_LOG_YUV: u32 = 11;
+pub(crate) const COLOR_MODEL_LOG_YUV: u32 = 11;
 
 /// The readers' YUV -> RGB coefficients: `R = Y + KR_V V`, `G = Y - KG_U U - KG_V V`,
 /// `B = Y + KB_U U` (also substituted into `shaders/gather.wgsl`).
-pub const KR_V: f64 = 1.13983;
+pub(crate) const KR_V: f64 = 1.13983;
 /// See [`KR_V`].
-pub const KG_U: f64 = 0.39465;
+pub(crate) const KG_U: f64 = 0.39465;
 /// See [`KR_V`].
-pub const KG_V: f64 = 0.5806;
+pub(crate) const KG_V: f64 = 0.5806;
 /// See [`KR_V`].
-pub const KB_U: f64 = 2.03211;
+pub(crate) const KB_U: f64 = 2.03211;
 
 /// Linear RGB -> linear (Y, U, V), the exact inverse of the readers' YUV -> RGB matrix.
 pub fn rgb_to_yuv([r, g, b]: [f64; 3]) -> [f64; 3] {
@@ -51,7 +51,7 @@ pub fn rgb_to_yuv([r, g, b]: [f64; 3]) -> [f64; 3] {
 }
 
 /// Linear (Y, U, V) -> linear RGB, the readers' matrix.
-pub fn yuv_to_rgb([y, u, v]: [f64; 3]) -> [f64; 3] {
+pub(crate) fn yuv_to_rgb([y, u, v]: [f64; 3]) -> [f64; 3] {
     [y + KR_V * v, y - KG_U * u - KG_V * v, y + KB_U * u]
 }
 
@@ -70,7 +70,7 @@ pub fn encode(rgb: [f64; 3]) -> Option<[f64; 3]> {
 
 /// Encodes a luminance-only measurement: channel 0 of color model 11 (`log(Y + EPS)`),
 /// with the same policy as [`encode`].
-pub fn encode_luminance(y: f64) -> Option<f64> {
+pub(crate) fn encode_luminance(y: f64) -> Option<f64> {
     if !y.is_finite() {
         return None;
     }
@@ -80,7 +80,7 @@ pub fn encode_luminance(y: f64) -> Option<f64> {
 /// Luminance of linear RGB in f32, as the GPU gather computes it (`shaders/gather.wgsl`):
 /// the first row of [`rgb_to_yuv`].
 #[inline(always)]
-pub fn luminance_f32(r: f32, g: f32, b: f32) -> f32 {
+pub(crate) fn luminance_f32(r: f32, g: f32, b: f32) -> f32 {
     let a = (KG_U / KB_U) as f32;
     let c = (KG_V / KR_V) as f32;
     (g + a * b + c * r) / (1.0 + a + c)
@@ -92,7 +92,7 @@ pub fn luminance_f32(r: f32, g: f32, b: f32) -> f32 {
 /// Cephes `logf` polynomial in `m - 1` (S. L. Moshier, Cephes Math Library, `logf.c`).
 /// Within 2.5e-7 of the exact value (relative, or absolute below 1; `tests` below).
 #[inline(always)]
-pub fn ln_f32(x: f32) -> f32 {
+pub(crate) fn ln_f32(x: f32) -> f32 {
     let bits = x.to_bits();
     let mut e = ((bits >> 23) & 0xff) as i32 - 126;
     // The mantissa scaled into [0.5, 1).
@@ -129,7 +129,7 @@ pub fn decode([c0, c1, c2]: [f64; 3]) -> [f64; 3] {
 }
 
 /// Decodes in f32 arithmetic, as the C++ reader does.
-pub fn decode_f32([c0, c1, c2]: [f32; 3]) -> [f32; 3] {
+pub(crate) fn decode_f32([c0, c1, c2]: [f32; 3]) -> [f32; 3] {
     let eps = EPS as f32;
     let y = c0.exp() - eps;
     let u = c1 * y + eps;

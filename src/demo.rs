@@ -13,7 +13,7 @@
 //! folder.
 
 use crate::limits::{MAX_DEMO_COMPONENTS, MAX_DEMO_MATERIALS, MAX_DEMO_SIZE};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 use serde::Serialize;
@@ -23,7 +23,7 @@ use crate::basis::{BasisLearner, Ranks};
 use crate::capture::device::Device;
 use crate::capture::Capture;
 use crate::compress::CompressParams;
-use crate::directions::{DirectionSet, Interpolation};
+use crate::directions::{DirectionSet, SamplingRule};
 use crate::eval::{compare_images, projection, ImageMetrics, Pairs};
 use crate::formats::Scalar;
 use crate::reconstruct::{reconstruct_capture, Backend, Options};
@@ -53,7 +53,7 @@ pub struct DemoSettings {
     /// Where the per-texel solve runs.
     pub backend: Backend,
     /// How the capture's directions map onto the basis directions.
-    pub sampling: Interpolation,
+    pub sampling: SamplingRule,
 }
 
 impl Default for DemoSettings {
@@ -68,7 +68,7 @@ impl Default for DemoSettings {
             pairs: 4000,
             seed: 1,
             backend: Backend::Auto,
-            sampling: Interpolation::default(),
+            sampling: SamplingRule::default(),
         }
     }
 }
@@ -80,20 +80,25 @@ pub enum DemoError {
     #[error("{0}")]
     Settings(String),
     /// A stage failed.
-    #[error("{stage}: {message}")]
+    #[error("{stage}")]
     Stage {
+        /// The stage.
         stage: &'static str,
-        message: String,
+        /// Its error.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
     /// The output folder is refused or cannot be written.
     #[error(transparent)]
     Output(#[from] crate::output::OutputError),
 }
 
-fn stage<E: std::fmt::Display>(stage: &'static str) -> impl FnOnce(E) -> DemoError {
+fn stage<E: std::error::Error + Send + Sync + 'static>(
+    stage: &'static str,
+) -> impl FnOnce(E) -> DemoError {
     move |e| DemoError::Stage {
         stage,
-        message: e.to_string(),
+        source: Box::new(e),
     }
 }
 
@@ -497,9 +502,4 @@ pub fn markdown(r: &DemoReport) -> String {
         s.push_str(&format!("| {k} | {v:.1} |\n"));
     }
     s
-}
-
-/// The folder a demo writes by default.
-pub fn default_out() -> PathBuf {
-    PathBuf::from("btfgpu-demo")
 }

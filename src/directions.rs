@@ -9,7 +9,7 @@
 
 pub mod interpolate;
 
-pub use interpolate::{Interpolation, Interpolator, Weights};
+pub use interpolate::{Interpolator, SamplingRule, Weights};
 
 use std::path::Path;
 
@@ -69,7 +69,7 @@ impl Direction {
 
     /// The device direction as seen by a sample on a turntable rotated by `angle` radians:
     /// azimuth `a` becomes `a - angle` (`docs/directions.md#turntable-rule`), normalised to `[0, 2 pi)`.
-    pub fn rotated_by_turntable(self, angle: f64) -> Self {
+    pub(crate) fn rotated_by_turntable(self, angle: f64) -> Self {
         let phi = (self.phi - angle).rem_euclid(std::f64::consts::TAU);
         Self {
             theta: self.theta,
@@ -83,11 +83,6 @@ impl Direction {
         // acos is ill-conditioned near 1; atan2 of |cross| and dot is not.
         let c = self.to_vec().cross(other.to_vec()).length();
         c.atan2(d)
-    }
-
-    /// True when the direction lies in the closed upper hemisphere.
-    pub fn is_in_hemisphere(self) -> bool {
-        self.theta.is_finite() && self.phi.is_finite() && self.to_vec().z >= -1e-9
     }
 }
 
@@ -105,13 +100,13 @@ pub mod degrees {
     }
 
     /// Writes `d` in degrees.
-    pub fn serialize<S: Serializer>(d: &Direction, s: S) -> Result<S::Ok, S::Error> {
+    pub(crate) fn serialize<S: Serializer>(d: &Direction, s: S) -> Result<S::Ok, S::Error> {
         let (theta, phi) = d.to_degrees();
         Degrees { theta, phi }.serialize(s)
     }
 
     /// Reads degrees into a direction.
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Direction, D::Error> {
+    pub(crate) fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Direction, D::Error> {
         let x = Degrees::deserialize(d)?;
         Ok(Direction::from_degrees(x.theta, x.phi))
     }
@@ -122,7 +117,7 @@ pub mod degrees {
         use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
         /// Writes the list in degrees.
-        pub fn serialize<S: Serializer>(v: &[Direction], s: S) -> Result<S::Ok, S::Error> {
+        pub(crate) fn serialize<S: Serializer>(v: &[Direction], s: S) -> Result<S::Ok, S::Error> {
             v.iter()
                 .map(|d| {
                     let (theta, phi) = d.to_degrees();
@@ -133,7 +128,9 @@ pub mod degrees {
         }
 
         /// Reads a list in degrees.
-        pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<Direction>, D::Error> {
+        pub(crate) fn deserialize<'de, D: Deserializer<'de>>(
+            d: D,
+        ) -> Result<Vec<Direction>, D::Error> {
             Ok(Vec::<Degrees>::deserialize(d)?
                 .into_iter()
                 .map(|x| Direction::from_degrees(x.theta, x.phi))
@@ -178,7 +175,7 @@ pub struct DirectionSet {
 }
 
 /// Rings of the UBO2014 sampling: (zenith degrees, azimuth count, azimuth offset degrees).
-pub const UBO2014_RINGS: [(f64, usize, f64); 10] = [
+pub(crate) const UBO2014_RINGS: [(f64, usize, f64); 10] = [
     (0.0, 1, 0.0),
     (11.0, 6, 15.0),
     (23.5, 12, 0.0),
@@ -192,7 +189,7 @@ pub const UBO2014_RINGS: [(f64, usize, f64); 10] = [
 ];
 
 /// Rings of the UBO2003 sampling (81 directions; ring layout unverified, `docs/directions.md#ubo2003-rings`).
-pub const UBO2003_RINGS: [(f64, usize, f64); 6] = [
+pub(crate) const UBO2003_RINGS: [(f64, usize, f64); 6] = [
     (0.0, 1, 0.0),
     (15.0, 6, 0.0),
     (30.0, 12, 0.0),
@@ -220,7 +217,7 @@ impl DirectionSet {
 
     /// A set from rings of (zenith degrees, azimuth count, azimuth offset degrees), listed
     /// from the pole outwards, azimuths evenly spaced within a ring.
-    pub fn from_rings(rings: &[(f64, usize, f64)]) -> Self {
+    pub(crate) fn from_rings(rings: &[(f64, usize, f64)]) -> Self {
         let mut dirs = Vec::new();
         for &(zenith, count, offset) in rings {
             for i in 0..count {
@@ -251,7 +248,7 @@ impl DirectionSet {
     }
 
     /// Reads a JSON list of `[theta_deg, phi_deg]` pairs.
-    pub fn read_json(path: &Path) -> Result<Self, DirectionsError> {
+    pub(crate) fn read_json(path: &Path) -> Result<Self, DirectionsError> {
         let p = path.display().to_string();
         let text = std::fs::read_to_string(path).map_err(|source| DirectionsError::Io {
             path: p.clone(),
@@ -313,21 +310,6 @@ impl DirectionSet {
             }
         }
         best
-    }
-
-    /// Largest angular distance between matching entries of two sets of the same length,
-    /// `None` when the lengths differ.
-    pub fn max_deviation(&self, other: &DirectionSet) -> Option<f64> {
-        if self.len() != other.len() {
-            return None;
-        }
-        Some(
-            self.dirs
-                .iter()
-                .zip(&other.dirs)
-                .map(|(a, b)| a.angle_to(*b))
-                .fold(0.0, f64::max),
-        )
     }
 }
 

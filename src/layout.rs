@@ -12,7 +12,7 @@ const TILE: usize = 8;
 
 /// The `rows x cols` matrix of a row-major buffer (`data[i * cols + j]` is entry `(i, j)`),
 /// each entry through `f`.
-pub fn mat_from_row_major<T: Copy>(
+pub(crate) fn mat_from_row_major<T: Copy>(
     rows: usize,
     cols: usize,
     data: &[T],
@@ -35,7 +35,7 @@ pub fn mat_from_row_major<T: Copy>(
 }
 
 /// The entries of `m` row-major (`out[i * ncols + j]` is entry `(i, j)`), each through `f`.
-pub fn row_major_of<T: Copy + Default>(m: MatRef<'_, T>, f: impl Fn(T) -> f64) -> Vec<f64> {
+pub(crate) fn row_major_of<T: Copy + Default>(m: MatRef<'_, T>, f: impl Fn(T) -> f64) -> Vec<f64> {
     let (rows, cols) = (m.nrows(), m.ncols());
     let mut out = vec![0.0; rows * cols];
     for i0 in (0..rows).step_by(TILE) {

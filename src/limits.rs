@@ -109,7 +109,7 @@ pub struct OverBound {
 
 /// `value` against the bound `max`; `name` is what the user set (a flag with its
 /// meaning), `why` an optional reason or remedy.
-pub fn at_most<T: PartialOrd + std::fmt::Display>(
+pub(crate) fn at_most<T: PartialOrd + std::fmt::Display>(
     name: &str,
     value: T,
     max: T,
@@ -132,7 +132,7 @@ pub fn at_most<T: PartialOrd + std::fmt::Display>(
 }
 
 /// Memory the system can still give this process (Linux `MemAvailable`), if known.
-pub fn available_memory_bytes() -> Option<u64> {
+pub(crate) fn available_memory_bytes() -> Option<u64> {
     let info = std::fs::read_to_string("/proc/meminfo").ok()?;
     let line = info.lines().find(|l| l.starts_with("MemAvailable:"))?;
     let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
@@ -172,7 +172,7 @@ pub fn check_memory(what: &str, bytes: u64) -> Result<(), TooLarge> {
 
 /// Free space (bytes) of the file system holding `dir`, if known (`std` has no
 /// `statvfs`, so this asks POSIX `df -Pk`).
-pub fn available_disk_bytes(dir: &Path) -> Option<u64> {
+pub(crate) fn available_disk_bytes(dir: &Path) -> Option<u64> {
     let out = std::process::Command::new("df")
         .arg("-Pk")
         .arg(dir)

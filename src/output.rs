@@ -5,9 +5,9 @@
 //! - [`check_target`] refuses an output that exists and is not a regular file (a device
 //!   node, FIFO, symlink or folder is never replaced), and [`crate::inputs::check_not_input`] refuses an
 //!   output that is one of the command's inputs or lies inside an input folder.
-//! - [`PartialFile`] and [`PartialDir`] are the temporary beside the target
+//! - `PartialFile` and [`PartialDir`] are the temporary beside the target
 //!   (`.btfgpu-partial-*`), renamed into place only when complete. They are registered
-//!   while they live, so an interrupt handler can remove them ([`remove_partials`]); on an
+//!   while they live, so an interrupt handler can remove them (`remove_partials`); on an
 //!   error they are removed by their destructors.
 //! - A replaced file keeps its mode; a new one gets the mode the umask gives (the
 //!   temporary is created with `0o666` and the process umask applied).
@@ -19,7 +19,7 @@ use std::sync::Mutex;
 use thiserror::Error;
 
 /// The prefix of every temporary output.
-pub const PARTIAL_PREFIX: &str = ".btfgpu-partial-";
+pub(crate) const PARTIAL_PREFIX: &str = ".btfgpu-partial-";
 
 /// Why an output cannot be written.
 #[derive(Debug, Error)]
@@ -55,7 +55,7 @@ impl OutputError {
 
 /// An I/O error's text without the "(os error N)" suffix the path already makes
 /// redundant.
-pub fn io_message(e: &std::io::Error) -> String {
+pub(crate) fn io_message(e: &std::io::Error) -> String {
     let s = e.to_string();
     match s.find(" (os error") {
         Some(i) => s[..i].to_string(),
@@ -234,15 +234,6 @@ fn remove_all(list: &[PathBuf]) -> usize {
     n
 }
 
-/// Removes every temporary output still in progress. Returns how many were removed.
-pub fn remove_partials() -> usize {
-    let list = match PARTIALS.lock() {
-        Ok(mut v) => std::mem::take(&mut *v),
-        Err(_) => return 0,
-    };
-    remove_all(&list)
-}
-
 /// For an interrupt handler: removes every temporary output in progress and exits with
 /// `code`, holding the registry's lock throughout, so no thread can start a new temporary
 /// (it blocks registering it) between the cleanup and the exit.
@@ -264,7 +255,7 @@ fn parent_of(path: &Path) -> &Path {
 
 /// A temporary file beside its target, renamed over the target by [`PartialFile::commit`]
 /// and removed when dropped uncommitted.
-pub struct PartialFile {
+pub(crate) struct PartialFile {
     /// `None` once committed.
     file: Option<tempfile::NamedTempFile>,
     target: PathBuf,
@@ -293,7 +284,7 @@ impl PartialFile {
     }
 
     /// The open temporary file.
-    pub fn file_mut(&mut self) -> &mut std::fs::File {
+    pub(crate) fn file_mut(&mut self) -> &mut std::fs::File {
         self.file
             .as_mut()
             .expect("live until committed")
@@ -333,7 +324,7 @@ impl Drop for PartialFile {
     }
 }
 
-/// Writes a file through `f` into a [`PartialFile`], then commits it. On error the
+/// Writes a file through `f` into a `PartialFile`, then commits it. On error the
 /// temporary is removed and the target is untouched.
 pub fn write_atomically<E>(
     path: &Path,

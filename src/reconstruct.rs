@@ -3,15 +3,15 @@
 //!
 //! [`crate::solve`] states the problem (sampling, shared inverse, CPU reference, flagged
 //! texels) and [`crate::gpu`] runs it as WGSL kernels; this module picks the backend
-//! ([`Backend`]) and drives either through one interface, [`ChunkSolver`], which the faer
-//! path ([`CpuSolver`]) and [`crate::gpu::Reconstructor`] implement.
+//! ([`Backend`]) and drives either through one interface, `ChunkSolver`, which the faer
+//! path (`CpuSolver`) and [`crate::gpu::Reconstructor`] implement.
 
 use rayon::prelude::*;
 use thiserror::Error;
 
 use crate::basis::Basis;
 use crate::capture::Capture;
-use crate::directions::Interpolation;
+use crate::directions::SamplingRule;
 
 mod provenance;
 mod sidecar;
@@ -23,7 +23,7 @@ use crate::formats::Scalar;
 use crate::gpu::{AdapterChoice, GpuContext, GpuError, Reconstructor};
 use crate::solve::{
     choose_lambda, to_btf, ChunkSink, Coefficients, FlaggedCounts, Lambda, LambdaChoice,
-    LambdaSetting, Sampling, SolveError, Stack,
+    LambdaSetting, SampleMap, SolveError, Stack,
 };
 pub use provenance::{
     reconstruct_files, sidecar_path, BasisProvenance, CaptureProvenance, LambdaProvenance,
@@ -31,7 +31,7 @@ pub use provenance::{
 };
 pub use sidecar::{curve_from_sidecar, sidecar_curve};
 use solver::*;
-pub use solver::{Block, ChunkSolver, CpuSolver, Solved};
+pub(crate) use solver::{Block, ChunkSolver, CpuSolver};
 pub use tile::{merge_tiles, MergeReport, Tile, TileProvenance};
 
 /// Errors of a reconstruction run.
@@ -67,7 +67,7 @@ pub enum ReconstructError {
 }
 
 /// Texels gathered at a time by the CPU path.
-pub const CPU_CHUNK_TEXELS: usize = 4096;
+pub(crate) const CPU_CHUNK_TEXELS: usize = 4096;
 
 /// Where the per-texel work runs (also the command line's `--backend`, whose values are
 /// these names in lowercase).
@@ -108,12 +108,12 @@ pub struct Options {
     pub lambda: LambdaSetting,
     /// How capture directions map onto the basis directions (default: barycentric
     /// interpolation, `docs/method.md#interpolated-sampling`).
-    pub sampling: Interpolation,
+    pub sampling: SamplingRule,
     /// Where the per-texel work runs.
     pub backend: Backend,
     /// Scalar type of the written factors.
     pub scalar: Scalar,
-    /// Also compute the confidence map ([`crate::solve::confidence`]) into the report.
+    /// Also compute the confidence map ([`crate::solve::confidence`](mod@crate::solve::confidence)) into the report.
     pub confidence: bool,
     /// Reconstruct only this texel tile (a block of whole rows); the weights and the
     /// confidence map still come from the whole capture.
@@ -129,7 +129,7 @@ pub struct Options {
     pub weighting: crate::solve::Weighting,
     /// What the fit shrinks toward ([`crate::solve::Prior`]).
     pub prior: crate::solve::Prior,
-    /// The tap anchors' weight `kappa` in `[0, 1)` ([`Sampling::spread_gram`]; 0: none).
+    /// The tap anchors' weight `kappa` in `[0, 1)` ([`SampleMap::spread_gram`]; 0: none).
     pub anchor: f64,
 }
 
@@ -137,7 +137,7 @@ impl Default for Options {
     fn default() -> Self {
         Self {
             lambda: LambdaSetting::Auto(crate::solve::AutoLambda::default()),
-            sampling: Interpolation::default(),
+            sampling: SamplingRule::default(),
             backend: Backend::Auto,
             scalar: Scalar::F16,
             confidence: false,
@@ -216,7 +216,7 @@ pub struct StreamedReconstruction {
     /// Why `Auto` fell back to the CPU, if it did.
     pub notice: Option<String>,
     /// The sample mapping.
-    pub sampling: Sampling,
+    pub sampling: SampleMap,
     /// What the user should know about the result (e.g. no color samples).
     pub warnings: Vec<String>,
     /// The weights used.
@@ -234,7 +234,7 @@ pub struct StreamedReconstruction {
 
 /// Warnings about a capture and its sampling: no rgb images (no color), and images listed
 /// twice (their samples count twice).
-pub fn warnings(capture: &Capture, sampling: &Sampling) -> Vec<String> {
+pub fn warnings(capture: &Capture, sampling: &SampleMap) -> Vec<String> {
     let mut w = capture.repeated_file_warnings();
     if sampling.len(1) == 0 {
         w.push(
@@ -251,7 +251,7 @@ pub fn resolve_lambda(
     setting: LambdaSetting,
     basis: &Basis,
     stack: &Stack,
-    sampling: &Sampling,
+    sampling: &SampleMap,
 ) -> Result<(Lambda, Option<LambdaChoice>), ReconstructError> {
     match setting {
         LambdaSetting::Given(l) => {
@@ -306,7 +306,7 @@ fn make_solver<'a>(
 fn run(
     basis: &Basis,
     capture: &Capture,
-    sampling: &Sampling,
+    sampling: &SampleMap,
     lambda: Lambda,
     rows: std::ops::Range<usize>,
     options: &Options,
@@ -412,7 +412,7 @@ struct Prepared {
     rows: std::ops::Range<usize>,
     /// The tile, when one was asked for.
     tile: Option<Tile>,
-    sampling: Sampling,
+    sampling: SampleMap,
     lambda: Lambda,
     lambda_choice: Option<LambdaChoice>,
     confidence: Option<crate::solve::Confidence>,
@@ -437,7 +437,7 @@ fn prepare(
         seconds.push((name.to_string(), t.elapsed().as_secs_f64()));
         *t = std::time::Instant::now();
     };
-    let mut sampling = Sampling::with_rule(&capture.manifest.images, basis, options.sampling)?;
+    let mut sampling = SampleMap::with_rule(&capture.manifest.images, basis, options.sampling)?;
     sampling.set_prior(basis, options.prior)?;
     sampling.anchor = options.anchor;
     lap("sampling", &mut t);
@@ -527,7 +527,7 @@ impl Prepared {
 /// third, so host memory holds two blocks of images and a few chunks, whatever the
 /// capture's size, and reading, solving and writing overlap. The file appears only when
 /// complete.
-pub fn reconstruct_capture_to_file(
+pub(crate) fn reconstruct_capture_to_file(
     basis: &Basis,
     capture: &Capture,
     options: &Options,

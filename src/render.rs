@@ -5,7 +5,7 @@
 use thiserror::Error;
 
 use crate::color;
-use crate::directions::{Direction, Interpolation};
+use crate::directions::{Direction, SamplingRule};
 use crate::formats::decode::{decode_rgb_at, interpolated_rows, DecodeError};
 use crate::formats::dfmf::FactorizedBtf;
 use crate::formats::image::Image;
@@ -28,7 +28,7 @@ pub fn decode_rgb_on(
     btf: &FactorizedBtf,
     view: Direction,
     light: Direction,
-    rule: Interpolation,
+    rule: SamplingRule,
     backend: crate::reconstruct::Backend,
 ) -> Result<(Image, String), RenderError> {
     let (mut images, on) = decode_many(btf, &[(view, light)], rule, backend)?;
@@ -39,7 +39,7 @@ pub fn decode_rgb_on(
 pub fn decode_many(
     btf: &FactorizedBtf,
     pairs: &[(Direction, Direction)],
-    rule: Interpolation,
+    rule: SamplingRule,
     backend: crate::reconstruct::Backend,
 ) -> Result<(Vec<Image>, String), RenderError> {
     let (ctx, _cpu_because) = backend.context()?;

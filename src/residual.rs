@@ -15,14 +15,14 @@
 //!
 //! This module owns:
 //!
-//! - [`carrier`]: the carrier value of a fitted texel;
-//! - [`training_residual`]: a training material's residual against its Ward fit, over
+//! - `carrier`: the carrier value of a fitted texel;
+//! - `training_residual`: a training material's residual against its Ward fit, over
 //!   every row of its direction sets, truncated to a few components, as a factorized BTF
 //!   the [`crate::basis::BasisLearner`] takes like any material;
-//! - [`residual_capture`]: a capture whose values are the residuals of another against
+//! - `residual_capture`: a capture whose values are the residuals of another against
 //!   its Ward fit, which [`crate::reconstruct::reconstruct_capture`] solves like any
 //!   capture (the residual basis in place of the class basis);
-//! - [`WardResidual`]: the sum, as an [`Appearance`].
+//! - `WardResidual`: the sum, as an [`Appearance`].
 
 use std::path::Path;
 
@@ -47,7 +47,7 @@ pub const CARRIER_FLOOR: f64 = 0.01;
 
 /// Errors of the residual model.
 #[derive(Debug, thiserror::Error)]
-pub enum ResidualError {
+pub(crate) enum ResidualError {
     /// The BTF, fit and texel list do not belong together.
     #[error("residual model: {0}")]
     Shape(String),
@@ -61,7 +61,7 @@ pub enum ResidualError {
 
 /// The carrier of a fitted texel at unit view `v` and light `l` (sample frame): linear
 /// RGB, the light's cosine included, as captured.
-pub fn carrier(p: &WardParams, v: DVec3, l: DVec3) -> [f64; 3] {
+pub(crate) fn carrier(p: &WardParams, v: DVec3, l: DVec3) -> [f64; 3] {
     let w = p.eval(v, l);
     let mean = p.diffuse.iter().map(|&d| d as f64).sum::<f64>() / 3.0;
     let albedo = if mean > 0.0 { mean } else { 1.0 };
@@ -81,7 +81,7 @@ fn carrier_encoded(p: &WardParams, v: DVec3, l: DVec3) -> [f64; 3] {
 /// per channel to its `components` leading singular directions. The result is a
 /// factorized BTF of `texels.len()` x 1 texels (its values are residuals, not colors;
 /// only [`crate::basis::BasisLearner::add`] should take it).
-pub fn training_residual(
+pub(crate) fn training_residual(
     btf: &FactorizedBtf,
     fit: &WardFit,
     texels: &[usize],
@@ -191,7 +191,7 @@ fn truncate(r: faer::MatRef<'_, f64>, k: usize, channel: usize) -> Result<Channe
 /// color model 11 encoding is `encode(value) - encode(carrier)` (mono images: the
 /// luminance channel alone). The fit must be of the whole capture. Masked captures are
 /// refused (their masks would have to travel too).
-pub fn residual_capture(
+pub(crate) fn residual_capture(
     capture: &Capture,
     fit: &WardFit,
     out: &Path,
@@ -236,7 +236,7 @@ pub fn residual_capture(
     Ok(Capture::open(&dir)?)
 }
 
-/// The residual image's values for one image (see [`residual_capture`]).
+/// The residual image's values for one image (see `residual_capture`).
 fn residual_values(img: &Image, kind: Kind, fit: &WardFit, v: DVec3, l: DVec3) -> Vec<f32> {
     let ch = img.channels;
     let mut out = vec![0f32; img.data.len()];
@@ -265,7 +265,7 @@ fn residual_values(img: &Image, kind: Kind, fit: &WardFit, v: DVec3, l: DVec3) -
 
 /// The model: a Ward fit's carrier plus a reconstructed residual BTF (of the same
 /// texels), evaluated at the residual's nearest stored view and light.
-pub struct WardResidual<'a> {
+pub(crate) struct WardResidual<'a> {
     /// The per-texel fit (the carrier).
     pub fit: &'a WardFit,
     /// The residual's coefficients on the residual basis, as a BTF.
@@ -314,7 +314,7 @@ impl Appearance for WardResidual<'_> {
 /// One model inside the directions a capture covers and another outside them: a view-light
 /// pair is covered when its view zenith is at most `max_view` and its light zenith at most
 /// `max_light` (radians; a capture's largest, [`coverage`]).
-pub struct CoverageBlend<'a> {
+pub(crate) struct CoverageBlend<'a> {
     /// The model where the capture measures (the reconstruction).
     pub inside: &'a dyn Appearance,
     /// The model where it does not (the Ward fit and its residual).

@@ -13,14 +13,14 @@ use faer::{Mat, Par};
 
 use crate::basis::Basis;
 use crate::eval::Appearance;
-use crate::solve::{Lambda, Sampling, SolveError};
+use crate::solve::{Lambda, SampleMap, SolveError};
 
 /// The coefficients (per channel, k x texels) of an appearance model's values at every
 /// basis row, encoded in color model 11: the MAP estimate under the fit's own prior,
 /// `(U^T U + lambda^2 I)^-1 U^T w_t`, of each texel's encoded ABRDF `w_t` taken as dense
 /// measurements (the plain projection puts large weights on basis vectors the class
 /// barely uses wherever the model leaves the class's span).
-pub fn appearance_prior(
+pub(crate) fn appearance_prior(
     basis: &Basis,
     model: &dyn Appearance,
     lambda: Lambda,
@@ -38,7 +38,7 @@ pub fn appearance_prior(
         .try_fold(zero, |mut acc, v| -> Result<_, SolveError> {
             let images = model
                 .render_view(basis.views.get(v), &lights)
-                .map_err(|e| SolveError::Model(e.to_string()))?;
+                .map_err(|e| SolveError::Model(Box::new(e)))?;
             let mut enc = [0, 1, 2].map(|_| Mat::<f64>::zeros(nl, texels));
             for (l, img) in images.iter().enumerate() {
                 for (t, p) in img.iter().enumerate() {
@@ -81,9 +81,9 @@ pub fn appearance_prior(
 
 /// The per-texel prior's term `(I - M A) p_t` (per channel, k x n) to add to
 /// coefficients solved with the zero prior (`M b`) for texels `t0..t0 + n`.
-pub fn texel_prior_terms(
+pub(crate) fn texel_prior_terms(
     basis: &Basis,
-    sampling: &Sampling,
+    sampling: &SampleMap,
     lambda: Lambda,
     prior: &[Mat<f64>; 3],
     t0: usize,
@@ -109,9 +109,9 @@ pub fn texel_prior_terms(
 }
 
 /// Adds [`texel_prior_terms`] for every texel to a BTF solved with the zero prior.
-pub fn add_texel_prior(
+pub(crate) fn add_texel_prior(
     basis: &Basis,
-    sampling: &Sampling,
+    sampling: &SampleMap,
     lambda: Lambda,
     prior: &[Mat<f64>; 3],
     btf: &mut crate::formats::dfmf::FactorizedBtf,
@@ -132,18 +132,18 @@ pub fn add_texel_prior(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::directions::Interpolation;
+    use crate::directions::SamplingRule;
     use crate::formats::dfmf::{Channel, FactorizedBtf};
     use crate::formats::Scalar;
     use rand::{Rng, SeedableRng};
 
     /// The benchmark's random basis on the UBO2014 directions, sampled as a `tac7-30`
     /// capture would be.
-    fn basis_and_sampling(k: usize) -> (Basis, Sampling) {
+    fn basis_and_sampling(k: usize) -> (Basis, SampleMap) {
         let basis = crate::fixtures::random_basis(k);
         let entries = crate::fixtures::device_layout("tac7-30").expect("a preset");
         let s =
-            Sampling::with_rule(&entries, &basis, Interpolation::Barycentric).expect("sampling");
+            SampleMap::with_rule(&entries, &basis, SamplingRule::Interpolated).expect("sampling");
         (basis, s)
     }
 

@@ -40,7 +40,7 @@ fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
 
 /// [`exp`], with fused multiply-adds when `FMA` (same bound).
 #[inline(always)]
-pub fn exp_with<const FMA: bool>(x: f64) -> f64 {
+pub(crate) fn exp_with<const FMA: bool>(x: f64) -> f64 {
     const LOG2E: f64 = std::f64::consts::LOG2_E;
     // Not clamp: f64::max returns the other operand for NaN, and this must not branch.
     #[allow(clippy::manual_clamp)]
@@ -86,7 +86,7 @@ pub fn ln(x: f64) -> f64 {
 
 /// [`ln`], with fused multiply-adds when `FMA` (same bound).
 #[inline(always)]
-pub fn ln_with<const FMA: bool>(x: f64) -> f64 {
+pub(crate) fn ln_with<const FMA: bool>(x: f64) -> f64 {
     // As printed in e_log.c (more digits than an f64 holds).
     #[allow(clippy::excessive_precision)]
     const LG: [f64; 7] = [
@@ -125,7 +125,7 @@ pub fn ln_with<const FMA: bool>(x: f64) -> f64 {
 /// the detection: a load and a test).
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-pub fn avx2_fma() -> bool {
+pub(crate) fn avx2_fma() -> bool {
     std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
 }
 

@@ -5,7 +5,7 @@
 //!
 //! with `h = l + v` unnormalised, `h_n = h.n` and `tan^2(theta_h) = (h.h - h_n^2) / h_n^2`.
 //! Written once here for the example material, the synthetic classes and the fits
-//! ([`crate::fit`], which also takes the lobe's derivatives, [`lobe_and_gradient`]).
+//! ([`crate::fit`], which also takes the lobe's derivatives, `lobe_and_gradient`).
 
 use glam::DVec3;
 
@@ -27,7 +27,7 @@ pub fn lobe(l: DVec3, v: DVec3, n: DVec3, alpha: f64) -> f64 {
 /// is taken as a free vector (the lobe depends on it through `h.n` only, and `n` is
 /// expected to be unit length when it is evaluated). All zero when either direction is
 /// below the surface, as in [`lobe`].
-pub fn lobe_and_gradient(l: DVec3, v: DVec3, n: DVec3, alpha: f64) -> (f64, DVec3, f64) {
+pub(crate) fn lobe_and_gradient(l: DVec3, v: DVec3, n: DVec3, alpha: f64) -> (f64, DVec3, f64) {
     if l.dot(n) <= 0.0 || v.dot(n) <= 0.0 {
         return (0.0, DVec3::ZERO, 0.0);
     }

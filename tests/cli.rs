@@ -50,6 +50,26 @@ fn edit_manifest(dir: &Path, f: impl FnOnce(&mut Manifest)) {
     std::fs::write(&p, serde_json::to_string(&m).unwrap()).unwrap();
 }
 
+/// The RGB pixels of a PNG.
+fn png_pixels(path: &Path) -> image::RgbImage {
+    image::open(path).unwrap().to_rgb8()
+}
+
+/// Capture image `i` tone-mapped at exposure 1 by the library (what `render --image i`
+/// must write).
+fn capture_png(root: &Path, cap: &Path, i: usize) -> image::RgbImage {
+    let ci = btfgpu::capture::Capture::open(cap)
+        .unwrap()
+        .load(i)
+        .unwrap();
+    let path = root.join(format!("expect-{i}.png"));
+    let rgb = btfgpu::formats::image::to_rgb(&ci.image);
+    btfgpu::formats::image::write_rgb(&path, &rgb, 1.0).unwrap();
+    let img = png_pixels(&path);
+    assert_eq!(img.dimensions(), (W as u32, H as u32));
+    img
+}
+
 /// Runs `compress` on a broken capture and checks the failure and that no output exists.
 fn compress_fails(root: &Path, cap: &Path, needles: &[&str]) {
     let out = root.join("out.btf");
@@ -68,10 +88,12 @@ fn good_capture_compresses_and_renders() {
     let cap = good_capture(&root);
     let out = root.join("out.btf");
     btfgpu_ok(&["compress", s(&cap), "-c", "2", "--out", s(&out)]);
-    assert!(out.is_file());
+    let btf = btfgpu::formats::dfmf::FactorizedBtf::read(&out).unwrap();
+    assert_eq!((btf.width, btf.height, btf.rows()), (W, H, 4));
+    assert!(btf.channels.iter().all(|c| (1..=2).contains(&c.components)));
     let png = root.join("img.png");
     btfgpu_ok(&["render", s(&cap), "--image", "3", "--out", s(&png)]);
-    assert!(png.is_file());
+    assert_eq!(png_pixels(&png), capture_png(&root, &cap, 3));
     let v: serde_json::Value =
         serde_json::from_str(&btfgpu_ok(&["info", s(&cap), "--json"])).unwrap();
     assert_eq!(
@@ -363,7 +385,7 @@ fn inputs_confined_an_output_that_is_a_linked_capture_image_is_refused() {
     // The link works as an input...
     let ok = root.join("ok.png");
     btfgpu_ok(&["render", s(&cap), "--image", "1", "--out", s(&ok)]);
-    assert!(ok.is_file());
+    assert_eq!(png_pixels(&ok), capture_png(&root, &cap, 1));
     // ... and its target is refused as an output, by every command that reads a capture.
     for args in [
         vec!["render", s(&cap), "--image", "0", "--out", s(&outside)],

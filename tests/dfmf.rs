@@ -251,7 +251,18 @@ fn ubo2014_layout_file_with_info_and_render() {
         "--out",
         s(&png),
     ]);
-    assert!(png.is_file());
+    // The nearest pair (both at the pole), tone-mapped at exposure 1.
+    let (v, l) = btfgpu::formats::decode::nearest_pair(
+        &btf,
+        btfgpu::directions::Direction::new(0.0, 0.0),
+        btfgpu::directions::Direction::new(0.0, 0.0),
+    );
+    let expect = dir.join("expect.png");
+    let rgb = btfgpu::formats::decode::decode_rgb(&btf, v, l).unwrap();
+    btfgpu::formats::image::write_rgb(&expect, &rgb, 1.0).unwrap();
+    let got = image::open(&png).unwrap().to_rgb8();
+    assert_eq!(got.dimensions(), (6, 4));
+    assert_eq!(got, image::open(&expect).unwrap().to_rgb8());
 }
 
 #[test]

@@ -8,15 +8,17 @@ mod common;
 
 use btfgpu::basis::{Basis, BasisChannel};
 use btfgpu::capture::{Entry, Kind};
-use btfgpu::directions::{Direction, DirectionSet, Interpolation};
+use btfgpu::directions::{Direction, DirectionSet, SamplingRule};
 use btfgpu::formats::Scalar;
 use btfgpu::gpu::gather::{GatherBuffers, GatherKernel, GatherParams, FLAG_C, FLAG_Y};
-use btfgpu::gpu::matmul::{pack_a, Kernel, MatmulKernel, MatmulParams, Tile, WgTile, DEFAULT_TILE};
+use btfgpu::gpu::matmul::{
+    pack_a, Kernel, MatmulKernel, MatmulParams, RegisterTile, WorkgroupTile, DEFAULT_REGISTER_TILE,
+};
 use btfgpu::gpu::{
     output_buffer, read_buffer, storage_buffer, AdapterChoice, GpuContext, Reconstructor,
     ReconstructorOptions,
 };
-use btfgpu::solve::{gather, reconstruct_cpu, Lambda, Prior, Sampling, Stack};
+use btfgpu::solve::{gather, reconstruct_cpu, Lambda, Prior, SampleMap, Stack};
 use common::*;
 use faer::linalg::solvers::Solve;
 use faer::Mat;
@@ -123,20 +125,20 @@ fn matmul_kernels_match_cpu(ctx: &GpuContext, kernels: &[Kernel], seed: u64) {
 fn matmul_register_kernels_match_cpu_for_uneven_shapes() {
     let ctx = context();
     let mut kernels = [
-        DEFAULT_TILE,
-        Tile {
+        DEFAULT_REGISTER_TILE,
+        RegisterTile {
             workgroup: 64,
             rows: 4,
             cols: 1,
             unroll: 1,
         },
-        Tile {
+        RegisterTile {
             workgroup: 32,
             rows: 8,
             cols: 4,
             unroll: 4,
         },
-        Tile {
+        RegisterTile {
             workgroup: 16,
             rows: 12,
             cols: 3,
@@ -169,7 +171,7 @@ fn matmul_workgroup_kernels_match_cpu_for_uneven_shapes() {
         !kernels.is_empty(),
         "a discrete GPU gets workgroup-memory kernels"
     );
-    kernels.push(Kernel::Workgroup(WgTile {
+    kernels.push(Kernel::Workgroup(WorkgroupTile {
         wx: 3,
         wy: 5,
         tm4: 2,
@@ -193,7 +195,7 @@ fn matmul_texture_kernels_match_cpu_for_uneven_shapes() {
         (8, 12, 2, 3, false),
     ] {
         let k = Kernel::Texture {
-            tile: Tile {
+            tile: RegisterTile {
                 workgroup,
                 rows,
                 cols,
@@ -222,7 +224,7 @@ fn reconstructor_with_a_pinned_tiled_kernel_matches_cpu() {
         color: 0.2,
     };
     let p = problem(2049, [9, 5, 6], 40, 51, 0.01);
-    let sampling = Sampling::new(&p.entries, &p.basis).unwrap();
+    let sampling = SampleMap::new(&p.entries, &p.basis).unwrap();
     let (cpu, cc) = reconstruct_cpu(&p.basis, &p.stack, &sampling, lambda, 300).unwrap();
     let target = btfgpu::gpu::matmul::Target::of(&ctx.device);
     for kernel in btfgpu::gpu::tune::candidates(wgpu::DeviceType::DiscreteGpu, &ctx.device.limits())
@@ -247,7 +249,7 @@ fn reconstructor_with_a_pinned_tiled_kernel_matches_cpu() {
         compare_coefficients(&gpu, &cpu, &format!("kernel {kernel}"));
     }
     // A pinned kernel over the device's limits is an error, not a device fault.
-    let huge = Kernel::Workgroup(WgTile {
+    let huge = Kernel::Workgroup(WorkgroupTile {
         wx: 64,
         wy: 64,
         tm4: 1,
@@ -394,7 +396,7 @@ fn gather_matches_cpu_gather() {
     let kernel = GatherKernel::new(dev);
     for (texels, seed) in [(1usize, 1u64), (63, 2), (4097, 3)] {
         let p = problem(texels, [4, 3, 3], 30, seed, 0.01);
-        let sampling = Sampling::new(&p.entries, &p.basis).unwrap();
+        let sampling = SampleMap::new(&p.entries, &p.basis).unwrap();
         let (sy, sc, _) = btfgpu::gpu::gather::sample_tables(&p.stack, &sampling).unwrap();
         let planes: Vec<f32> = p
             .stack
@@ -501,7 +503,7 @@ fn reconstruction_matches_cpu_reference_including_chunks() {
         (2500, 512, 15),
     ] {
         let p = problem(texels, [9, 5, 6], 48, seed, 0.0);
-        let sampling = Sampling::new(&p.entries, &p.basis).unwrap();
+        let sampling = SampleMap::new(&p.entries, &p.basis).unwrap();
         let opts = ReconstructorOptions {
             max_chunk_texels: max_chunk,
             poison_outputs: true,
@@ -532,7 +534,7 @@ fn reconstruction_matches_cpu_reference_including_chunks() {
 /// (A^T b + lambda^2 m)`. Also the count of valid samples.
 fn own_solution(
     p: &Problem,
-    sampling: &Sampling,
+    sampling: &SampleMap,
     c: usize,
     t: usize,
     lambda: f64,
@@ -591,7 +593,7 @@ fn class_mean_prior_is_the_map_solution_on_both_backends() {
         e.light = Direction::new(e.light.theta + 1f64.to_radians(), e.light.phi - 0.04);
     }
     let mut sampling =
-        Sampling::with_rule(&p.entries, &p.basis, Interpolation::Barycentric).unwrap();
+        SampleMap::with_rule(&p.entries, &p.basis, SamplingRule::Interpolated).unwrap();
     let e = sampling.set_prior(&p.basis, Prior::Mean).unwrap_err();
     assert!(e.to_string().contains("no class mean"), "{e}");
     let mut r = rng(72);
@@ -677,9 +679,9 @@ fn masked_and_empty_texels_match_per_texel_solve() {
         e.view = Direction::new(e.view.theta + 2f64.to_radians(), e.view.phi + 0.05);
         e.light = Direction::new(e.light.theta + 1f64.to_radians(), e.light.phi - 0.04);
     }
-    for rule in [Interpolation::Nearest, Interpolation::Barycentric] {
-        let sampling = Sampling::with_rule(&p.entries, &p.basis, rule).unwrap();
-        if rule == Interpolation::Barycentric {
+    for rule in [SamplingRule::Nearest, SamplingRule::Interpolated] {
+        let sampling = SampleMap::with_rule(&p.entries, &p.basis, rule).unwrap();
+        if rule == SamplingRule::Interpolated {
             assert!(sampling.taps.iter().any(|t| t.len() > 1), "{rule:?}");
         }
         let opts = ReconstructorOptions {
@@ -720,7 +722,7 @@ fn coefficients_left_on_the_device() {
         color: 0.3,
     };
     let p = problem(130, [5, 4, 4], 24, 31, 0.02);
-    let sampling = Sampling::new(&p.entries, &p.basis).unwrap();
+    let sampling = SampleMap::new(&p.entries, &p.basis).unwrap();
     let rec = Reconstructor::new(&ctx.device, &ctx.queue, &p.basis);
     let gc = rec
         .reconstruct_to_buffers(&p.stack, &sampling, lambda)
@@ -758,8 +760,8 @@ fn every_shader_validates_with_naga() {
         ),
     ];
     for tile in [
-        DEFAULT_TILE,
-        Tile {
+        DEFAULT_REGISTER_TILE,
+        RegisterTile {
             workgroup: 32,
             rows: 16,
             cols: 1,
@@ -851,7 +853,7 @@ fn decode_matches_cpu_nearest_and_interpolated() {
                     Direction::from_degrees(r.random::<f64>() * 80.0, r.random::<f64>() * 360.0),
                 )
             };
-            for rule in [Interpolation::Nearest, Interpolation::Barycentric] {
+            for rule in [SamplingRule::Nearest, SamplingRule::Interpolated] {
                 let cpu = decode_rgb_at(&btf, view, light, rule).unwrap();
                 let rows = interpolated_rows(&btf, view, light, rule);
                 let gpu = kernel
@@ -864,7 +866,7 @@ fn decode_matches_cpu_nearest_and_interpolated() {
                 // At a stored pair the interpolated image is the stored image.
                 let (vi, li) = (set.nearest(view).unwrap().0, set.nearest(light).unwrap().0);
                 let stored = decode_rgb(&btf, vi, li).unwrap();
-                let at = decode_rgb_at(&btf, view, light, Interpolation::Barycentric).unwrap();
+                let at = decode_rgb_at(&btf, view, light, SamplingRule::Interpolated).unwrap();
                 assert_eq!(stored.data, at.data, "interpolated at a stored pair");
             }
         }
@@ -876,8 +878,8 @@ fn decode_matches_cpu_nearest_and_interpolated() {
         }
         let view = Direction::from_degrees(33.0, 41.0);
         let light = Direction::from_degrees(52.0, 200.0);
-        let a = decode_rgb_at(&btf, view, light, Interpolation::Nearest).unwrap();
-        let b = decode_rgb_at(&btf, view, light, Interpolation::Barycentric).unwrap();
+        let a = decode_rgb_at(&btf, view, light, SamplingRule::Nearest).unwrap();
+        let b = decode_rgb_at(&btf, view, light, SamplingRule::Interpolated).unwrap();
         assert_ne!(a.data, b.data);
     }
 }
@@ -900,16 +902,16 @@ fn decode_respects_a_small_dispatch_limit() {
         Direction::from_degrees(20.0, 10.0),
         Direction::from_degrees(40.0, 100.0),
     );
-    let rows = interpolated_rows(&btf, view, light, Interpolation::Barycentric);
+    let rows = interpolated_rows(&btf, view, light, SamplingRule::Interpolated);
     let gpu = kernel
         .decode(&device, &queue, &factors, &rows, true)
         .unwrap();
-    let cpu = decode_rgb_at(&btf, view, light, Interpolation::Barycentric).unwrap();
+    let cpu = decode_rgb_at(&btf, view, light, SamplingRule::Interpolated).unwrap();
     assert!(rel_rms32(&gpu, &cpu.data) <= 1e-5);
     // Beyond 4 x 4 workgroups: a clear error, no panic.
     let big = random_btf(&set, &set, 40, 30, [1, 1, 1], Scalar::F32, 10);
     let f = DecodeFactors::upload(&device, &big).unwrap();
-    let rows = interpolated_rows(&big, view, light, Interpolation::Nearest);
+    let rows = interpolated_rows(&big, view, light, SamplingRule::Nearest);
     let err = kernel
         .decode(&device, &queue, &f, &rows, false)
         .unwrap_err();
@@ -951,7 +953,7 @@ fn reconstructor_runs_under_webgpu_default_and_small_dispatch_limits() {
     ] {
         let (device, queue) = device_with(limits);
         let p = problem(1001, [9, 5, 6], 40, 31, 0.02);
-        let sampling = Sampling::new(&p.entries, &p.basis).unwrap();
+        let sampling = SampleMap::new(&p.entries, &p.basis).unwrap();
         let opts = ReconstructorOptions {
             poison_outputs: true,
             ..Default::default()
@@ -984,7 +986,7 @@ fn owned_reconstructor_records_into_the_callers_encoder_from_gpu_planes() {
     };
     let texels = 1031; // not a multiple of any tile
     let p = problem(texels, [7, 5, 6], 30, 41, 0.02);
-    let sampling = Sampling::new(&p.entries, &p.basis).unwrap();
+    let sampling = SampleMap::new(&p.entries, &p.basis).unwrap();
     let (cpu, counts) = reconstruct_cpu(&p.basis, &p.stack, &sampling, lambda, 256).unwrap();
     assert!(
         counts[0].partial > 0,
@@ -1164,7 +1166,7 @@ fn surface_matches_cpu_decode_at_random_texels_views_and_lights() {
             .evaluate(&device, &queue, &material, &queries, true)
             .unwrap();
         for (q, ((view, light, t), got)) in cases.iter().zip(&gpu).enumerate() {
-            let cpu = decode_rgb_at(&btf, *view, *light, Interpolation::Barycentric).unwrap();
+            let cpu = decode_rgb_at(&btf, *view, *light, SamplingRule::Interpolated).unwrap();
             let want = &cpu.data[3 * t..3 * t + 3];
             for c in 0..3 {
                 let (g, e) = (got[c] as f64, want[c] as f64);

@@ -10,7 +10,7 @@ use btfgpu::basis::{BasisLearner, Ranks};
 use btfgpu::capture::device::Device;
 use btfgpu::capture::Capture;
 use btfgpu::compress::CompressParams;
-use btfgpu::directions::{DirectionSet, Interpolation};
+use btfgpu::directions::{DirectionSet, SamplingRule};
 use btfgpu::eval::{compare_images_with, MetricOptions, Pairs, Rendered};
 use btfgpu::formats::Scalar;
 use btfgpu::reconstruct::{reconstruct_capture, Backend, Options};
@@ -53,7 +53,7 @@ fn check_class(class: Class, held_out_seed: u64) {
     // (relative RMSE only: FLIP would cost more than the reconstruction).
     let reference = Rendered::new(&truth, &set, &set, pairs).unwrap();
     let rmse_only = MetricOptions { flip: false };
-    let error_with = |setting: LambdaSetting, sampling: Interpolation| -> (f64, Lambda) {
+    let error_with = |setting: LambdaSetting, sampling: SamplingRule| -> (f64, Lambda) {
         let options = Options {
             lambda: setting,
             sampling,
@@ -85,7 +85,7 @@ fn check_class(class: Class, held_out_seed: u64) {
     let grid: Vec<f64> = (0..7)
         .map(|i| top * 10f64.powf(-4.5 + 0.75 * i as f64))
         .collect();
-    let best_of = |sampling: Interpolation| {
+    let best_of = |sampling: SamplingRule| {
         let mut best = (f64::INFINITY, 0.0, 0.0);
         for &ly in &grid {
             for &lc in &grid {
@@ -109,14 +109,14 @@ fn check_class(class: Class, held_out_seed: u64) {
     let best = best_of(Options::default().sampling);
     // Interpolated sampling against the paper's nearest mapping, each at its own best
     // weights.
-    let nearest = best_of(Interpolation::Nearest);
+    let nearest = best_of(SamplingRule::Nearest);
     eprintln!(
         "{}: best rel RMSE interpolated {:.4}, nearest {:.4}",
         class.name(),
         best.0,
         nearest.0
     );
-    assert_eq!(Options::default().sampling, Interpolation::Barycentric);
+    assert_eq!(Options::default().sampling, SamplingRule::Interpolated);
     assert!(
         best.0 < nearest.0,
         "{}: interpolated sampling's best error {} is not below nearest's {}",

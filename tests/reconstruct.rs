@@ -180,7 +180,7 @@ fn span_member_is_recovered_on_both_backends() {
             .unwrap()
             .to_string()
     };
-    assert_eq!(sampling_of(&dir.join("cpu.btf")), "barycentric");
+    assert_eq!(sampling_of(&dir.join("cpu.btf")), "interpolated");
     let nearest = dir.join("nearest.btf");
     btfgpu_ok(&[
         "reconstruct",
@@ -238,12 +238,23 @@ fn auto_backend_falls_back_with_a_notice_or_names_a_hardware_gpu() {
     );
 }
 
-#[test]
-fn bad_inputs() {
-    let dir = scratch("reconstruct-bad");
-    let su = setup(&dir, 5);
-    let out = dir.join("out.btf");
-    let run = |basis: &Path, cap: &Path, extra: &[&str], needles: &[&str]| {
+/// One bad-input case of `reconstruct`: its own scratch folder, basis and capture (cases
+/// edit copies, never a shared manifest), and the output it must not leave behind.
+struct BadCase {
+    dir: PathBuf,
+    su: Setup,
+    out: PathBuf,
+}
+
+impl BadCase {
+    fn new(name: &str) -> Self {
+        let dir = scratch(&format!("reconstruct-bad-{name}"));
+        let su = setup(&dir, 5);
+        let out = dir.join("out.btf");
+        BadCase { dir, su, out }
+    }
+
+    fn args<'a>(&'a self, basis: &'a Path, cap: &'a Path, extra: &[&'a str]) -> Vec<&'a str> {
         let mut args = vec![
             "reconstruct",
             "--basis",
@@ -251,42 +262,60 @@ fn bad_inputs() {
             "--capture",
             s(cap),
             "--out",
-            s(&out),
-            "--backend",
-            "cpu",
+            s(&self.out),
         ];
         args.extend_from_slice(extra);
-        btfgpu_fails(&args, needles);
-        assert!(!out.exists());
-    };
-    // A pinned kernel no device runs (a workgroup of 256 as one subgroup; subgroups are 8
-    // wide on lavapipe, at most 128 on GPUs), and a bad name.
-    let gpu_args = |kernel: &'static str| {
-        vec![
-            "reconstruct",
-            "--basis",
-            s(&su.basis_path),
-            "--capture",
-            s(&su.capture),
-            "--out",
-            s(&out),
-            "--backend",
-            "gpu",
-            "--kernel",
-            kernel,
-        ]
-    };
-    btfgpu_fails(
-        &gpu_args("tex-256x32x2-sg"),
-        &["tex-256x32x2-sg", "subgroups"],
+        args
+    }
+
+    /// `reconstruct` on the CPU fails with every needle in its message, writing nothing.
+    fn fails(&self, basis: &Path, cap: &Path, needles: &[&str]) {
+        btfgpu_fails(&self.args(basis, cap, &["--backend", "cpu"]), needles);
+        assert!(!self.out.exists());
+    }
+
+    /// `reconstruct` with `extra` is a usage error (clap's exit status 2) whose message
+    /// holds every needle, writing nothing.
+    fn usage_error(&self, extra: &[&str], needles: &[&str]) {
+        let o = btfgpu(&self.args(&self.su.basis_path, &self.su.capture, extra));
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{extra:?}: {err}");
+        for n in needles {
+            assert!(err.contains(n), "{extra:?}: no '{n}' in: {err}");
+        }
+        assert!(!self.out.exists());
+    }
+}
+
+/// A pinned kernel no device runs (a workgroup of 256 as one subgroup; subgroups are 8
+/// wide on lavapipe, at most 128 on GPUs).
+#[test]
+fn bad_input_kernel_no_device_runs() {
+    let c = BadCase::new("kernel-device");
+    let args = c.args(
+        &c.su.basis_path,
+        &c.su.capture,
+        &["--backend", "gpu", "--kernel", "tex-256x32x2-sg"],
     );
-    // A bad name is a usage error (clap's exit status 2).
-    let bad = common::btfgpu(&gpu_args("tex-8x30x2"));
-    assert_eq!(bad.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&bad.stderr).contains("not a kernel name"));
-    assert!(!out.exists());
-    // Issue 19, class 3 (hangs): names the parser used to accept and a driver then
-    // compiled forever are refused as usage errors, before any device is opened.
+    btfgpu_fails(&args, &["tex-256x32x2-sg", "subgroups"]);
+    assert!(!c.out.exists());
+}
+
+/// A kernel name that is no kernel is a usage error.
+#[test]
+fn bad_input_kernel_name() {
+    let c = BadCase::new("kernel-name");
+    c.usage_error(
+        &["--backend", "gpu", "--kernel", "tex-8x30x2"],
+        &["not a kernel name"],
+    );
+}
+
+/// Issue 19, class 3 (hangs): names the parser used to accept and a driver then compiled
+/// forever are refused as usage errors, before any device is opened.
+#[test]
+fn bad_input_kernel_outside_the_generator() {
+    let c = BadCase::new("kernel-bounds");
     for (name, needle) in [
         ("tex-8x16x64", "1024 asked"),
         ("reg-8x32x8", "256 asked"),
@@ -294,133 +323,130 @@ fn bad_inputs() {
         ("wg-16x16-64x8-k8", "512 asked"),
         ("wg-64x64-4x4-k8", "4096 asked"),
     ] {
-        let bad = common::btfgpu(&gpu_args(name));
-        let err = String::from_utf8_lossy(&bad.stderr);
-        assert_eq!(bad.status.code(), Some(2), "{name}: {err}");
-        assert!(
-            err.contains("outside what btfgpu generates") && err.contains(needle),
-            "{name}: {err}"
+        c.usage_error(
+            &["--backend", "gpu", "--kernel", name],
+            &["outside what btfgpu generates", needle],
         );
-        assert!(!out.exists());
     }
-    // Issue 19, class 5 (false claims): a capture whose views all lie on one zenith ring
-    // cannot cross-validate lambda over rings; it used to report two rings and use 1,1.
-    let one_ring = dir.join("one-ring");
+}
+
+/// Issue 19, class 5 (false claims): a capture whose views all lie on one zenith ring
+/// cannot cross-validate lambda over rings; it used to report two rings and use 1,1.
+#[test]
+fn bad_input_views_on_one_ring() {
+    let c = BadCase::new("one-ring");
+    let one_ring = c.dir.join("one-ring");
     // Every view at the pole (the basis has it; other rings of this small basis are sparse).
-    copy_capture(&su.capture, &one_ring, |m| {
+    copy_capture(&c.su.capture, &one_ring, |m| {
         for e in &mut m.images {
             e.view = btfgpu::directions::Direction::from_degrees(0.0, 0.0);
         }
     });
-    run(
-        &su.basis_path,
+    c.fails(
+        &c.su.basis_path,
         &one_ring,
-        &[],
         &["one view-zenith ring", "give --lambda LY,LC"],
     );
-    // The same for one weight (second round): the views on several rings, but every rgb
-    // image on one; the color curve would be empty and the color lambda a silent 1.
-    let rgb_ring = dir.join("rgb-one-ring");
-    copy_capture(&su.capture, &rgb_ring, |m| {
+}
+
+/// The same for one weight: the views on several rings, but every rgb image on one; the
+/// color curve would be empty and the color lambda a silent 1.
+#[test]
+fn bad_input_rgb_views_on_one_ring() {
+    let c = BadCase::new("rgb-one-ring");
+    let rgb_ring = c.dir.join("rgb-one-ring");
+    copy_capture(&c.su.capture, &rgb_ring, |m| {
         for e in &mut m.images {
             if e.kind == btfgpu::capture::Kind::Rgb {
                 e.view = btfgpu::directions::Direction::from_degrees(0.0, 0.0);
             }
         }
     });
-    run(
-        &su.basis_path,
+    c.fails(
+        &c.su.basis_path,
         &rgb_ring,
-        &[],
         &[
             "color samples lie on 1 view-zenith ring",
             "color lambda cannot be cross-validated",
             "give --lambda LY,LC",
         ],
     );
-    // A basis whose directions cannot cover the capture: only the pole and the 11-degree
-    // ring, while the capture reaches 23.5 degrees.
-    let mut small = Basis::load(&su.basis_path).unwrap();
+}
+
+/// A basis whose directions cannot cover the capture: only the pole and the 11-degree
+/// ring, while the capture reaches 23.5 degrees.
+#[test]
+fn bad_input_basis_does_not_cover_the_capture() {
+    let c = BadCase::new("small-basis");
+    let mut small = Basis::load(&c.su.basis_path).unwrap();
     small.views = DirectionSet::new(small.views.as_slice()[..7].to_vec());
     small.lights = DirectionSet::new(small.lights.as_slice()[..7].to_vec());
     for ch in &mut small.channels {
         ch.u = ch.u.subrows(0, 49).to_owned();
     }
-    let small_path = dir.join("small.basis");
+    let small_path = c.dir.join("small.basis");
     small.save(&small_path).unwrap();
-    run(
+    c.fails(
         &small_path,
-        &su.capture,
-        &[],
+        &c.su.capture,
         &["the basis's direction set does not cover this capture"],
     );
-    // A capture direction outside the hemisphere.
-    let m = su.capture.join("manifest.json");
-    let text = std::fs::read_to_string(&m).unwrap();
-    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
-    v["images"][3]["view"]["theta"] = serde_json::json!(100.0);
-    std::fs::write(&m, v.to_string()).unwrap();
-    run(
-        &su.basis_path,
-        &su.capture,
-        &[],
-        &["not in the sample hemisphere"],
-    );
-    std::fs::write(&m, &text).unwrap();
-    // Mismatched image size.
+}
+
+/// A capture direction outside the hemisphere.
+#[test]
+fn bad_input_direction_outside_the_hemisphere() {
+    let c = BadCase::new("hemisphere");
+    let bad = c.dir.join("below");
+    copy_capture(&c.su.capture, &bad, |m| {
+        let phi = m.images[3].view.phi;
+        m.images[3].view = btfgpu::directions::Direction::new(100f64.to_radians(), phi);
+    });
+    c.fails(&c.su.basis_path, &bad, &["not in the sample hemisphere"]);
+}
+
+/// An image of another size than the manifest says, named in the message.
+#[test]
+fn bad_input_image_of_the_wrong_size() {
+    let c = BadCase::new("image-size");
+    let bad = c.dir.join("wide");
+    let mut first = None;
+    copy_capture(&c.su.capture, &bad, |m| {
+        first = Some((m.images[0].file.clone(), m.images[0].kind));
+    });
+    let (first, kind) = first.unwrap();
+    let (channels, names): (usize, &[&str]) = match kind {
+        Kind::Rgb => (3, &["R", "G", "B"]),
+        Kind::Mono => (1, &["Y"]),
+    };
     let img = Image {
         width: W + 2,
         height: H,
-        channels: 1,
-        data: vec![0.5; (W + 2) * H],
+        channels,
+        data: vec![0.5; (W + 2) * H * channels],
     };
-    let first = v["images"][0]["file"].as_str().unwrap().to_string();
-    let kind = v["images"][0]["kind"].as_str().unwrap().to_string();
-    let names: &[&str] = if kind == "rgb" {
-        &["R", "G", "B"]
-    } else {
-        &["Y"]
-    };
-    let img = if kind == "rgb" {
-        Image {
-            channels: 3,
-            data: vec![0.5; (W + 2) * H * 3],
-            ..img
-        }
-    } else {
-        img
-    };
-    btfgpu::formats::image::write_exr(&su.capture.join(&first), &img, names, Scalar::F32).unwrap();
-    run(
-        &su.basis_path,
-        &su.capture,
-        &[],
-        &[&first, "the manifest says 9x7"],
-    );
-    // Not a basis.
-    let not_basis = dir.join("x.basis");
+    btfgpu::formats::image::write_exr(&bad.join(&first), &img, names, Scalar::F32).unwrap();
+    c.fails(&c.su.basis_path, &bad, &[&first, "the manifest says 9x7"]);
+}
+
+/// A file that is no basis.
+#[test]
+fn bad_input_not_a_basis() {
+    let c = BadCase::new("not-basis");
+    let not_basis = c.dir.join("x.basis");
     std::fs::write(&not_basis, b"garbage").unwrap();
-    run(
+    c.fails(
         &not_basis,
-        &su.capture,
-        &[],
+        &c.su.capture,
         &["x.basis", "not a btfgpu basis"],
     );
-    // Negative lambda: a command-line error (exit 2) that says why.
-    let o = btfgpu(&[
-        "reconstruct",
-        "--basis",
-        s(&su.basis_path),
-        "--capture",
-        s(&su.capture),
-        "--out",
-        s(&out),
-        "--lambda",
-        "-1,5",
-    ]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("lambda must be finite and >= 0"));
-    assert!(!out.exists());
+}
+
+/// A negative lambda: a command-line error that says why.
+#[test]
+fn bad_input_negative_lambda() {
+    let c = BadCase::new("lambda");
+    c.usage_error(&["--lambda", "-1,5"], &["lambda must be finite and >= 0"]);
 }
 
 #[test]
@@ -580,6 +606,34 @@ fn tiles_merge_into_the_one_shot_file_bitwise() {
             &["full.btf", "not a tile"],
         );
         assert!(!out.exists());
+        // A tile written before the rule was named `interpolated` (its sidecar says
+        // `barycentric`) is the same reconstruction; a tile of another rule is not.
+        let side_path = btfgpu::reconstruct::sidecar_path(&tiles[1]);
+        let side_text = std::fs::read_to_string(&side_path).unwrap();
+        let mut side: serde_json::Value = serde_json::from_str(&side_text).unwrap();
+        assert_eq!(side["sampling"]["method"], "interpolated");
+        for (method, merges) in [("barycentric", true), ("nearest", false)] {
+            side["sampling"]["method"] = serde_json::json!(method);
+            std::fs::write(&side_path, serde_json::to_string_pretty(&side).unwrap()).unwrap();
+            let args = [
+                "merge",
+                "--out",
+                s(&out),
+                s(&tiles[0]),
+                s(&tiles[1]),
+                s(&tiles[2]),
+            ];
+            if merges {
+                btfgpu_ok(&args);
+                assert_eq!(std::fs::read(&full).unwrap(), std::fs::read(&out).unwrap());
+                std::fs::remove_file(&out).unwrap();
+                let _ = std::fs::remove_file(btfgpu::reconstruct::sidecar_path(&out));
+            } else {
+                btfgpu_fails(&args, &["its sampling differs"]);
+                assert!(!out.exists());
+            }
+        }
+        std::fs::write(&side_path, &side_text).unwrap();
     }
     // Tiles from different backends merge, with a warning, and the sidecar says so.
     let mixed = dir.join("mixed-backends.btf");
@@ -920,16 +974,16 @@ fn weighted_fit_is_the_weighted_normal_equations_on_both_backends() {
 /// image sits on a stored direction (as here), so the choice is unchanged.
 #[test]
 fn lambda_cross_validation_variants() {
-    use btfgpu::solve::{choose_lambda, AutoLambda, Sampling};
+    use btfgpu::solve::{choose_lambda, AutoLambda, SampleMap};
     let dir = scratch("reconstruct-cv-variants");
     let su = setup(&dir, 8);
     let basis = Basis::load(&su.basis_path).unwrap();
     let capture = btfgpu::capture::Capture::open(&su.capture).unwrap();
     let stack = btfgpu::reconstruct::load_stack(&capture).unwrap();
-    let sampling = Sampling::with_rule(
+    let sampling = SampleMap::with_rule(
         &capture.manifest.images,
         &basis,
-        btfgpu::directions::Interpolation::Barycentric,
+        btfgpu::directions::SamplingRule::Interpolated,
     )
     .unwrap();
     let base = choose_lambda(&basis, &stack, &sampling, &AutoLambda::default()).unwrap();
@@ -1009,15 +1063,15 @@ fn lambda_cross_validation_variants() {
 /// sample) they add nothing.
 #[test]
 fn tap_anchors_are_the_augmented_least_squares() {
-    use btfgpu::solve::Sampling;
+    use btfgpu::solve::SampleMap;
     let dir = scratch("reconstruct-anchors");
     let su = setup(&dir, 9);
     let basis = Basis::load(&su.basis_path).unwrap();
     let capture = btfgpu::capture::Capture::open(&su.capture).unwrap();
-    let mut sampling = Sampling::with_rule(
+    let mut sampling = SampleMap::with_rule(
         &capture.manifest.images,
         &basis,
-        btfgpu::directions::Interpolation::Nearest,
+        btfgpu::directions::SamplingRule::Nearest,
     )
     .unwrap();
     let u = basis.channels[0].u.as_ref();

@@ -8,7 +8,7 @@ use btfgpu::basis::{BasisLearner, Ranks};
 use btfgpu::capture::device::{Configuration, Device};
 use btfgpu::capture::Capture;
 use btfgpu::compress::CompressParams;
-use btfgpu::directions::{DirectionSet, Interpolation};
+use btfgpu::directions::{DirectionSet, SamplingRule};
 use btfgpu::formats::Scalar;
 use btfgpu::reconstruct::{reconstruct_capture, Backend, Options};
 use btfgpu::solve::Lambda;
@@ -60,9 +60,9 @@ fn capture_at_basis_directions_is_the_same_under_every_rule() {
         .unwrap();
         let capture = Capture::open(&cap_dir).unwrap();
         let factors: Vec<Vec<Vec<f64>>> = [
-            Interpolation::Nearest,
-            Interpolation::Barycentric,
-            Interpolation::InverseDistance { k: 3 },
+            SamplingRule::Nearest,
+            SamplingRule::Interpolated,
+            SamplingRule::InverseDistance { k: 3 },
         ]
         .into_iter()
         .map(|sampling| {

@@ -29,11 +29,11 @@ use std::time::Instant;
 
 use btfgpu::basis::Basis;
 use btfgpu::capture::Capture;
-use btfgpu::directions::Interpolation;
+use btfgpu::directions::SamplingRule;
 use btfgpu::formats::dfmf::FactorizedBtf;
 use btfgpu::formats::Scalar;
 use btfgpu::gpu::Reconstructor;
-use btfgpu::solve::{AutoLambda, Lambda, LambdaSetting, Sampling};
+use btfgpu::solve::{AutoLambda, Lambda, LambdaSetting, SampleMap};
 use winit::application::ApplicationHandler;
 use winit::event::{ElementState, MouseButton, WindowEvent};
 use winit::event_loop::{ActiveEventLoop, ControlFlow, EventLoop};
@@ -262,7 +262,7 @@ fn reconstruct_on(
 ) -> Result<FactorizedBtf, String> {
     let t = Instant::now();
     let dir = capture.dir.display().to_string();
-    let sampling = Sampling::with_rule(&capture.manifest.images, basis, Interpolation::default())
+    let sampling = SampleMap::with_rule(&capture.manifest.images, basis, SamplingRule::default())
         .map_err(|e| format!("{dir}: {e}"))?;
     let stack = btfgpu::reconstruct::load_stack(capture).map_err(|e| format!("{dir}: {e}"))?;
     let (lambda, _) = btfgpu::reconstruct::resolve_lambda(setting, basis, &stack, &sampling)

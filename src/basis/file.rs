@@ -19,9 +19,9 @@ use safetensors::tensor::{Dtype, SafeTensors, TensorView};
 use super::{Basis, BasisChannel, BasisError, CHANNEL_NAMES};
 
 /// The `format` metadata value.
-pub const BASIS_FORMAT: &str = "btfgpu-basis";
+pub(crate) const BASIS_FORMAT: &str = "btfgpu-basis";
 /// The `version` metadata value.
-pub const BASIS_VERSION: &str = "1";
+pub(crate) const BASIS_VERSION: &str = "1";
 
 impl Basis {
     /// Serialises into safetensors bytes.

@@ -21,8 +21,7 @@
 mod file;
 mod partial;
 
-pub use file::{BASIS_FORMAT, BASIS_VERSION};
-pub use partial::PARTIAL_FORMAT;
+pub(crate) use file::{BASIS_FORMAT, BASIS_VERSION};
 
 use faer::{Mat, Par};
 use thiserror::Error;
@@ -39,13 +38,13 @@ pub(crate) fn f64_values(data: &[u8]) -> Vec<f64> {
 }
 
 /// Channel names of color model 11, in order.
-pub const CHANNEL_NAMES: [&str; 3] = ["Y", "U", "V"];
+pub(crate) const CHANNEL_NAMES: [&str; 3] = ["Y", "U", "V"];
 
 /// Default rank per channel (the paper's choice).
-pub const DEFAULT_RANK: usize = 512;
+pub(crate) const DEFAULT_RANK: usize = 512;
 
 /// Largest angle (radians) by which two materials' directions may differ.
-pub const DIRECTION_TOLERANCE: f64 = 1e-6;
+pub(crate) const DIRECTION_TOLERANCE: f64 = 1e-6;
 
 /// Errors learning, reading or writing a basis.
 #[derive(Debug, Error)]
@@ -268,7 +267,7 @@ impl BasisLearner {
     }
 
     /// Adds a material: checks its color model and directions, then keeps `U_m F` per
-    /// channel ([`gram_factor`]).
+    /// channel (`gram_factor`).
     pub fn add(&mut self, name: &str, btf: &FactorizedBtf) -> Result<(), BasisError> {
         if btf.color_model != COLOR_MODEL_LOG_YUV || btf.channels.len() != 3 {
             return Err(BasisError::ColorModel {

@@ -29,11 +29,11 @@ fn plausible(x: f64) -> bool {
 const IMPLAUSIBLE: &str = "a non-finite value or one beyond 1e100 (a damaged file)";
 
 /// The `format` metadata of a partial.
-pub const PARTIAL_FORMAT: &str = "btfgpu-basis-partial";
+pub(crate) const PARTIAL_FORMAT: &str = "btfgpu-basis-partial";
 
 impl BasisLearner {
     /// The materials added so far as a partial basis (safetensors bytes).
-    pub fn to_partial_bytes(&self) -> Result<Vec<u8>, BasisError> {
+    pub(crate) fn to_partial_bytes(&self) -> Result<Vec<u8>, BasisError> {
         let Some(first) = &self.first else {
             return Err(BasisError::Empty);
         };
@@ -89,7 +89,7 @@ impl BasisLearner {
     }
 
     /// Writes the materials added so far as a partial basis, atomically.
-    pub fn save_partial(&self, path: &Path) -> Result<(), BasisError> {
+    pub(crate) fn save_partial(&self, path: &Path) -> Result<(), BasisError> {
         let bytes = self.to_partial_bytes()?;
         crate::output::write_atomically(path, |w| {
             use std::io::Write;
@@ -102,7 +102,7 @@ impl BasisLearner {
 
     /// Folds in a partial basis file: its materials' blocks, after the same checks as
     /// [`BasisLearner::add`] (directions), and no material twice.
-    pub fn add_partial(&mut self, path: &Path) -> Result<(), BasisError> {
+    pub(crate) fn add_partial(&mut self, path: &Path) -> Result<(), BasisError> {
         let p = path.display().to_string();
         let bytes = std::fs::read(path).map_err(|source| BasisError::Io {
             path: p.clone(),
@@ -112,7 +112,7 @@ impl BasisLearner {
     }
 
     /// [`BasisLearner::add_partial`] from bytes; `name` is used in errors.
-    pub fn add_partial_bytes(&mut self, bytes: &[u8], name: &str) -> Result<(), BasisError> {
+    pub(crate) fn add_partial_bytes(&mut self, bytes: &[u8], name: &str) -> Result<(), BasisError> {
         let bad = |message: String| BasisError::Format {
             path: name.to_string(),
             message,

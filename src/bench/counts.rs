@@ -89,7 +89,7 @@ pub fn synth(t: usize, rows: usize, c: usize) -> Work {
 
 /// The lower bound on a stage's time on a machine with `peak_gflops` and `gbps`: the
 /// larger of its compute and its memory time.
-pub fn bound_seconds(w: Work, peak_gflops: f64, gbps: f64) -> f64 {
+pub(crate) fn bound_seconds(w: Work, peak_gflops: f64, gbps: f64) -> f64 {
     let compute = w.flops.map_or(0.0, |f| f / (peak_gflops * 1e9));
     compute.max(w.bytes / (gbps * 1e9))
 }

@@ -16,7 +16,7 @@ use crate::reconstruct::{reconstruct_capture_to_file, Backend};
 
 /// Settings of the reconstruction benchmark.
 #[derive(Clone, Debug)]
-pub struct ReconstructBench {
+pub(crate) struct ReconstructBench {
     /// Texels per side.
     pub size: usize,
     /// Basis rank per channel.
@@ -29,7 +29,7 @@ pub struct ReconstructBench {
 
 /// Writes a random basis on the UBO2014 directions and a random capture of `device`,
 /// unless they exist.
-pub fn prepare(b: &ReconstructBench) -> Result<(PathBuf, PathBuf), Box<dyn std::error::Error>> {
+pub fn prepare(b: &ReconstructBench) -> Result<(PathBuf, PathBuf), super::BenchError> {
     crate::output::work_folder(&b.work)?;
     let basis_path = b.work.join(format!("random-k{}.basis", b.rank));
     if !basis_path.is_file() {
@@ -63,7 +63,7 @@ pub fn prepare(b: &ReconstructBench) -> Result<(PathBuf, PathBuf), Box<dyn std::
 
 /// The reconstruction methods `bench reconstruct` times side by side.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Method {
+pub(crate) enum Method {
     /// The paper's: nearest basis directions, the paper's lambda given, zero prior.
     Paper,
     /// `reconstruct`'s defaults: automatic lambda, interpolated sampling.
@@ -92,7 +92,7 @@ impl Method {
         match self {
             Method::Paper => crate::reconstruct::Options {
                 lambda: crate::solve::PAPER_LAMBDA.into(),
-                sampling: crate::directions::Interpolation::Nearest,
+                sampling: crate::directions::SamplingRule::Nearest,
                 ..base
             },
             Method::Default => base,
@@ -102,13 +102,13 @@ impl Method {
 
 /// One reconstruction end to end, files included: loads the basis and capture, solves
 /// with `method` on `backend`, writes `out`; (seconds, backend description).
-pub fn end_to_end(
+pub(crate) fn end_to_end(
     basis: &Path,
     capture: &Path,
     out: &Path,
     backend: Backend,
     method: Method,
-) -> Result<(f64, String), Box<dyn std::error::Error>> {
+) -> Result<(f64, String), super::BenchError> {
     let t = Instant::now();
     let basis = Basis::load(basis)?;
     let cap = Capture::open(capture)?;

@@ -23,8 +23,9 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-pub use counts::Work;
-pub use data::{end_to_end, prepare, Method, ReconstructBench};
+pub(crate) use counts::Work;
+pub(crate) use data::{end_to_end, prepare};
+pub(crate) use data::{Method, ReconstructBench};
 pub use stages::tune;
 
 /// A benchmarked stage.
@@ -55,6 +56,18 @@ impl Stage {
         Stage::Reconstruct,
         Stage::Decode,
     ];
+
+    /// What the stage measures, in a line (`btfgpu bench --help`).
+    pub fn describe(self) -> &'static str {
+        match self {
+            Stage::Basis => "Learning a class basis from random materials (CPU)",
+            Stage::Gather => "The gather of a capture's samples (GPU kernel and CPU)",
+            Stage::Matmul => "The batched multiply (WGSL and faer f32 GEMM)",
+            Stage::Reconstruct => "A capture to a .btf end to end, files included: the paper's method (nearest, lambda given) and the defaults (automatic lambda, interpolated), side by side (CPU and GPU)",
+            Stage::Decode => "One image decoded from factors (GPU kernel and CPU)",
+            Stage::Synth => "A synthetic leather rendered and compressed (CPU)",
+        }
+    }
 
     /// The stage's name on the command line.
     pub fn name(self) -> &'static str {
@@ -127,7 +140,7 @@ pub struct Timing {
 
 impl Timing {
     /// The spread: (max - min) / 2, seconds.
-    pub fn spread_s(&self) -> f64 {
+    pub(crate) fn spread_s(&self) -> f64 {
         (self.max_s - self.min_s) / 2.0
     }
 
@@ -202,7 +215,7 @@ pub struct Row {
     /// The multiply kernel (matmul and reconstruct GPU rows).
     pub kernel: Option<String>,
     /// Reconstruct rows of the default method: their median over the paper's method's on
-    /// the same path and size (the cost of the defaults; [`Method`]).
+    /// the same path and size (the cost of the defaults; `Method`).
     pub vs_paper: Option<f64>,
 }
 
@@ -304,15 +317,33 @@ pub enum BenchError {
     /// A device preset or file, or a capture.
     #[error(transparent)]
     Capture(#[from] crate::capture::CaptureError),
-    /// Anything else on the way (files, solves, formats).
-    #[error("{0}")]
-    Other(String),
-}
-
-impl From<Box<dyn std::error::Error>> for BenchError {
-    fn from(e: Box<dyn std::error::Error>) -> Self {
-        BenchError::Other(e.to_string())
-    }
+    /// A work folder, a JSON file or an output.
+    #[error(transparent)]
+    Output(#[from] crate::output::OutputError),
+    /// A basis could not be learned, read or written.
+    #[error(transparent)]
+    Basis(#[from] crate::basis::BasisError),
+    /// A reconstruction problem (sampling, solve).
+    #[error(transparent)]
+    Solve(#[from] crate::solve::SolveError),
+    /// A whole reconstruction.
+    #[error(transparent)]
+    Reconstruct(#[from] crate::reconstruct::ReconstructError),
+    /// A synthetic material.
+    #[error(transparent)]
+    Synth(#[from] crate::synth::SynthError),
+    /// A streaming compression (synthesis writes through it).
+    #[error(transparent)]
+    Compress(#[from] crate::compress::CompressError),
+    /// A decode of a `.btf`.
+    #[error(transparent)]
+    Decode(#[from] crate::formats::decode::DecodeError),
+    /// A `.btf` file.
+    #[error(transparent)]
+    Dfmf(#[from] crate::formats::dfmf::DfmfError),
+    /// Waiting for the GPU failed.
+    #[error("GPU poll")]
+    Poll(#[from] wgpu::PollError),
 }
 
 /// Texels per side and ranks against [`MAX_BENCH_SIDE`] and [`MAX_BENCH_RANK`] (every stage, and

@@ -10,7 +10,7 @@ use serde::Serialize;
 use super::{counts, BenchError};
 use crate::capture::Kind;
 use crate::gpu::{AdapterChoice, GpuContext, Reconstructor};
-use crate::solve::{reconstruct_cpu, Sampling, PAPER_LAMBDA};
+use crate::solve::{reconstruct_cpu, SampleMap, PAPER_LAMBDA};
 
 /// One point of a curve.
 #[derive(Clone, Debug, Serialize)]
@@ -97,8 +97,7 @@ pub fn run(s: &Sweep, progress: &mut dyn FnMut(&str)) -> Result<Scaling, BenchEr
     };
     let mut point = |side: usize, rank: usize| -> Result<Vec<Point>, BenchError> {
         let basis = crate::fixtures::random_basis(rank);
-        let sampling =
-            Sampling::new(&entries, &basis).map_err(|e| BenchError::Other(e.to_string()))?;
+        let sampling = SampleMap::new(&entries, &basis).map_err(BenchError::from)?;
         let stack = super::stages::random_stack(&entries, side * side);
         let flops = counts::reconstruct(side * side, 0, ny, nc, [rank; 3])
             .flops
@@ -125,7 +124,7 @@ pub fn run(s: &Sweep, progress: &mut dyn FnMut(&str)) -> Result<Scaling, BenchEr
                 crate::reconstruct::CPU_CHUNK_TEXELS,
             )
             .map(|_| ())
-            .map_err(|e| BenchError::Other(e.to_string()))
+            .map_err(BenchError::from)
         })?;
         out.push(Point {
             side,
@@ -175,7 +174,6 @@ pub fn run(s: &Sweep, progress: &mut dyn FnMut(&str)) -> Result<Scaling, BenchEr
 /// Writes `scaling.json` into `dir` (atomically), creating the folder; the caller
 /// draws the plot (`figure::scaling_plot`), so the harness only measures.
 pub fn write(s: &Scaling, dir: &Path) -> Result<(), BenchError> {
-    crate::output::work_folder(dir).map_err(|e| BenchError::Other(e.to_string()))?;
-    crate::output::write_json(&dir.join("scaling.json"), s)
-        .map_err(|e| BenchError::Other(e.to_string()))
+    crate::output::work_folder(dir).map_err(BenchError::from)?;
+    crate::output::write_json(&dir.join("scaling.json"), s).map_err(BenchError::from)
 }

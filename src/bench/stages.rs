@@ -10,7 +10,7 @@ use rayon::prelude::*;
 use super::{counts, measure, wall, BenchError, Config, Roofline, Row, Stage, Timing};
 use crate::basis::{BasisLearner, Ranks};
 use crate::capture::{Entry, Kind};
-use crate::directions::{Direction, DirectionSet, Interpolation};
+use crate::directions::{Direction, DirectionSet, SamplingRule};
 use crate::fixtures::{device_layout, random_basis, random_values, rng};
 use crate::formats::dfmf::{Channel, FactorizedBtf};
 use crate::formats::Scalar;
@@ -19,7 +19,7 @@ use crate::gpu::gather::{sample_tables, GatherBuffers, GatherKernel, GatherParam
 use crate::gpu::matmul::{MatmulKernel, Operands};
 use crate::gpu::{output_buffer, read_buffer, storage_buffer, AdapterChoice, GpuContext};
 use crate::reconstruct::Backend;
-use crate::solve::{Sampling, Stack};
+use crate::solve::{SampleMap, Stack};
 
 /// The machine's faer f32 GEMM peak (best of 5 at 2048^3) and memory copy bandwidth
 /// (best of 5 copies of 256 MiB, counting the bytes read and written).
@@ -130,7 +130,7 @@ impl GpuBench {
         let t = Instant::now();
         queue.submit([enc.finish()]);
         dev.poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| BenchError::Other(format!("GPU poll: {e}")))?;
+            .map_err(BenchError::from)?;
         let wall = t.elapsed().as_secs_f64();
         match &self.timer {
             Some((_, resolve)) => {
@@ -251,8 +251,8 @@ pub(super) fn run_stage(
         Stage::Gather => {
             let entries = device_layout(&cfg.device)?;
             let basis = random_basis(1);
-            let sampling = Sampling::with_rule(&entries, &basis, Interpolation::Nearest)
-                .map_err(|e| BenchError::Other(e.to_string()))?;
+            let sampling = SampleMap::with_rule(&entries, &basis, SamplingRule::Nearest)
+                .map_err(BenchError::from)?;
             for side in sides(cfg, 64) {
                 let t = side * side;
                 let stack = random_stack(&entries, t);
@@ -304,9 +304,9 @@ pub(super) fn run_stage(
                                 &btf,
                                 view,
                                 light,
-                                Interpolation::Barycentric,
+                                SamplingRule::Interpolated,
                             )
-                            .map_err(|e| BenchError::Other(e.to_string()))?,
+                            .map_err(BenchError::from)?,
                         );
                         Ok(())
                     })
@@ -321,7 +321,7 @@ pub(super) fn run_stage(
                         &btf,
                         view,
                         light,
-                        Interpolation::Barycentric,
+                        SamplingRule::Interpolated,
                     );
                     let flat: Vec<f32> = r.iter().flatten().map(|&x| x as f32).collect();
                     let rows_buf = storage_buffer(dev, "bench decode rows", &flat);
@@ -424,13 +424,9 @@ pub(super) fn run_stage(
                     wall(|| {
                         let mut l = BasisLearner::new(Par::rayon(0));
                         for (i, b) in materials.iter().enumerate() {
-                            l.add(&format!("m{i}"), b)
-                                .map_err(|e| BenchError::Other(e.to_string()))?;
+                            l.add(&format!("m{i}"), b).map_err(BenchError::from)?;
                         }
-                        std::hint::black_box(
-                            l.finish(Ranks([k; 3]))
-                                .map_err(|e| BenchError::Other(e.to_string()))?,
-                        );
+                        std::hint::black_box(l.finish(Ranks([k; 3])).map_err(BenchError::from)?);
                         Ok(())
                     })
                 })?;
@@ -459,7 +455,7 @@ pub(super) fn run_stage(
                     wall(|| {
                         std::hint::black_box(
                             crate::synth::synthesize(&material, &set, &set, &params, &mut |_| {})
-                                .map_err(|e| BenchError::Other(e.to_string()))?,
+                                .map_err(BenchError::from)?,
                         );
                         Ok(())
                     })
@@ -525,7 +521,7 @@ fn gpu_gather(
     cfg: &Config,
     g: &GpuBench,
     stack: &Stack,
-    sampling: &Sampling,
+    sampling: &SampleMap,
 ) -> Result<Timing, BenchError> {
     let dev = &g.ctx.device;
     let t = stack.texels;

@@ -11,7 +11,7 @@ use super::{CaptureError, Kind};
 use crate::directions::Direction;
 
 /// The `format` value of device files.
-pub const DEVICE_FORMAT: &str = "btfgpu-device";
+pub(crate) const DEVICE_FORMAT: &str = "btfgpu-device";
 
 /// An LED.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]

@@ -35,7 +35,7 @@ use crate::formats::Scalar;
 /// The manifest's file name inside a capture folder.
 pub const MANIFEST: &str = "manifest.json";
 /// The manifest's `format` value.
-pub const FORMAT: &str = "btfgpu-capture";
+pub(crate) const FORMAT: &str = "btfgpu-capture";
 
 /// Errors reading or writing a capture.
 #[derive(Debug, Error)]
@@ -59,6 +59,9 @@ pub enum CaptureError {
     /// An image file failed to decode.
     #[error(transparent)]
     Image(#[from] ImageError),
+    /// A `.btf` image to write into a capture could not be decoded.
+    #[error(transparent)]
+    Decode(#[from] crate::formats::decode::DecodeError),
     /// An image's size differs from the manifest's.
     #[error("{path}: image is {found_w}x{found_h}, the manifest says {width}x{height}")]
     Size {
@@ -175,7 +178,7 @@ impl Manifest {
     }
 
     /// Pairs of entries that name the same image file (each pair once, by first index).
-    pub fn duplicate_files(&self) -> Vec<(usize, usize)> {
+    pub(crate) fn duplicate_files(&self) -> Vec<(usize, usize)> {
         let mut first = std::collections::HashMap::new();
         let mut out = Vec::new();
         for (i, e) in self.images.iter().enumerate() {
@@ -603,7 +606,7 @@ impl CaptureWriter {
     }
 
     /// Adds an image under a given file name.
-    pub fn add_named(
+    pub(crate) fn add_named(
         &mut self,
         file: &str,
         kind: Kind,

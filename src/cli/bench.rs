@@ -92,12 +92,7 @@ pub(super) fn bench_cmd(a: &BenchArgs) -> Result<()> {
         BenchStage::Scaling => return bench_scaling(a),
         BenchStage::Tune => return bench_tune(a),
         BenchStage::All => Stage::ALL.to_vec(),
-        BenchStage::Basis => vec![Stage::Basis],
-        BenchStage::Gather => vec![Stage::Gather],
-        BenchStage::Matmul => vec![Stage::Matmul],
-        BenchStage::Reconstruct => vec![Stage::Reconstruct],
-        BenchStage::Decode => vec![Stage::Decode],
-        BenchStage::Synth => vec![Stage::Synth],
+        BenchStage::Stage(s) => vec![s],
     };
     let cfg = btfgpu::bench::Config {
         stages,

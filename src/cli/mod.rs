@@ -17,7 +17,7 @@ use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
-use btfgpu::directions::{Direction, Interpolation};
+use btfgpu::directions::{Direction, SamplingRule};
 use btfgpu::formats::Scalar;
 use btfgpu::reconstruct::Backend;
 use btfgpu::solve::{Lambda, LambdaSetting};
@@ -233,7 +233,7 @@ pub struct LambdaArg {
 pub enum SamplingValue {
     /// Each image at its nearest basis view and light (the paper's mapping).
     Nearest,
-    /// Barycentric weights over the triangulated view and light hemispheres.
+    /// Interpolated: barycentric weights over the triangulated view and light hemispheres.
     #[value(alias = "barycentric")]
     Interpolated,
     /// Inverse squared angular distance over the 3 nearest views and lights.
@@ -251,11 +251,11 @@ pub struct SamplingArg {
 
 impl SamplingArg {
     /// The library's rule.
-    pub fn rule(self) -> Interpolation {
+    pub fn rule(self) -> SamplingRule {
         match self.sampling {
-            SamplingValue::Nearest => Interpolation::Nearest,
-            SamplingValue::Interpolated => Interpolation::Barycentric,
-            SamplingValue::Idw => Interpolation::InverseDistance { k: 3 },
+            SamplingValue::Nearest => SamplingRule::Nearest,
+            SamplingValue::Interpolated => SamplingRule::Interpolated,
+            SamplingValue::Idw => SamplingRule::InverseDistance { k: 3 },
         }
     }
 }
@@ -404,31 +404,55 @@ pub enum PairsArg {
     Count(usize),
 }
 
-/// What `bench` measures.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+/// What `bench` measures: every stage, one of the library's stages
+/// ([`btfgpu::bench::Stage`], named and described there), or one of the three harnesses
+/// with outputs of their own.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BenchStage {
-    /// Every stage below (not `scaling`).
+    /// Every stage (not `scaling`).
     All,
-    /// Learning a class basis from random materials (CPU).
-    Basis,
-    /// The gather of a capture's samples (GPU kernel and CPU).
-    Gather,
-    /// The batched multiply (WGSL and faer f32 GEMM).
-    Matmul,
-    /// A capture to a .btf end to end, files included: the paper's method (nearest, lambda given) and the defaults (automatic lambda, interpolated), side by side (CPU and GPU).
-    Reconstruct,
-    /// One image decoded from factors (GPU kernel and CPU).
-    Decode,
-    /// A synthetic leather rendered and compressed (CPU).
-    Synth,
+    /// One stage of the pipeline.
+    Stage(btfgpu::bench::Stage),
     /// Reconstruction time against texels and rank: JSON and a PNG plot.
     Scaling,
-    /// Time every multiply kernel that fits the adapter and cache the fastest (the choice
-    /// the reconstruction then uses on this adapter and driver).
+    /// Time every multiply kernel that fits the adapter and cache the fastest.
     Tune,
-    /// Image-space fidelity on held-out synthetic materials: the BTF reconstruction
-    /// against the Ward baseline, the simpler fits and the basis's oracle, both presets.
+    /// Image-space fidelity on held-out synthetic materials.
     Fidelity,
+}
+
+impl ValueEnum for BenchStage {
+    fn value_variants<'a>() -> &'a [Self] {
+        use btfgpu::bench::Stage;
+        &[
+            BenchStage::All,
+            BenchStage::Stage(Stage::Basis),
+            BenchStage::Stage(Stage::Gather),
+            BenchStage::Stage(Stage::Matmul),
+            BenchStage::Stage(Stage::Reconstruct),
+            BenchStage::Stage(Stage::Decode),
+            BenchStage::Stage(Stage::Synth),
+            BenchStage::Scaling,
+            BenchStage::Tune,
+            BenchStage::Fidelity,
+        ]
+    }
+
+    fn to_possible_value(&self) -> Option<clap::builder::PossibleValue> {
+        use clap::builder::PossibleValue;
+        Some(match self {
+            BenchStage::All => PossibleValue::new("all").help("Every stage below (not `scaling`)"),
+            BenchStage::Stage(s) => PossibleValue::new(s.name()).help(s.describe()),
+            BenchStage::Scaling => PossibleValue::new("scaling")
+                .help("Reconstruction time against texels and rank: JSON and a PNG plot"),
+            BenchStage::Tune => PossibleValue::new("tune").help(
+                "Time every multiply kernel that fits the adapter and cache the fastest (the choice the reconstruction then uses on this adapter and driver)",
+            ),
+            BenchStage::Fidelity => PossibleValue::new("fidelity").help(
+                "Image-space fidelity on held-out synthetic materials: the BTF reconstruction against the Ward baseline, the simpler fits and the basis's oracle, both presets",
+            ),
+        })
+    }
 }
 
 /// The classes of `bench fidelity`.

@@ -19,25 +19,14 @@ fn render_ward(a: &RenderArgs) -> Result<()> {
         );
     }
     let fit = btfgpu::fit::WardFit::load(&a.input)?;
-    if let Some((nv, nl)) = a.sheet {
-        check_sheet(nv, nl, fit.width, fit.height)?;
-        let view_phi = a.view.map_or(0.0, |d| d.to_degrees().1);
-        let light_theta = a.light.map_or(45.0, |d| d.to_degrees().0);
-        let pairs = btfgpu::render::sheet_pairs(nv, nl, view_phi, light_theta);
-        let images: Vec<Image> = pairs.iter().map(|&(v, l)| fit.render(v, l)).collect();
-        let gap = (fit.width.max(fit.height) / 16).max(1);
-        write_rgb(
-            &a.out,
-            &btfgpu::formats::image::grid(&images, nl, gap),
-            a.exposure,
-        )?;
-        eprintln!(
-            "{nv} x {nl} sheet of the {} fit: rows view zenith 0 to 75 degrees at azimuth {view_phi:.1}, columns light azimuth 0 to {:.1} at zenith {light_theta:.1} -> {}",
-            fit.model,
-            360.0 * (nl - 1) as f64 / nl as f64,
-            a.out.display()
-        );
-        return Ok(());
+    if let Some(sheet) = a.sheet {
+        let what = format!("sheet of the {} fit", fit.model);
+        return write_sheet(a, sheet, (fit.width, fit.height), &what, |pairs| {
+            Ok((
+                pairs.iter().map(|&(v, l)| fit.render(v, l)).collect(),
+                String::new(),
+            ))
+        });
     }
     let (Some(view), Some(light)) = (a.view, a.light) else {
         bail!("rendering a Ward fit needs --view THETA,PHI and --light THETA,PHI (or --sheet VIEWSxLIGHTS)");
@@ -48,6 +37,37 @@ fn render_ward(a: &RenderArgs) -> Result<()> {
     eprintln!(
         "{} fit at view ({vt:.2}, {vp:.2}), light ({lt:.2}, {lp:.2}) -> {}",
         fit.model,
+        a.out.display()
+    );
+    Ok(())
+}
+
+/// Writes `render --sheet VIEWSxLIGHTS` of an input of `size` texels: rows view zenith 0
+/// to 75 degrees at `--view`'s azimuth (default 0), columns light azimuths around the
+/// circle at `--light`'s zenith (default 45), each image from `images` (one per pair, in
+/// [`btfgpu::render::sheet_pairs`] order, with a note for the message), then says what it
+/// wrote.
+fn write_sheet(
+    a: &RenderArgs,
+    (nv, nl): (usize, usize),
+    (width, height): (usize, usize),
+    what: &str,
+    images: impl FnOnce(&[(Direction, Direction)]) -> Result<(Vec<Image>, String)>,
+) -> Result<()> {
+    check_sheet(nv, nl, width, height)?;
+    let view_phi = a.view.map_or(0.0, |d| d.to_degrees().1);
+    let light_theta = a.light.map_or(45.0, |d| d.to_degrees().0);
+    let pairs = btfgpu::render::sheet_pairs(nv, nl, view_phi, light_theta);
+    let (images, note) = images(&pairs)?;
+    let gap = (width.max(height) / 16).max(1);
+    write_rgb(
+        &a.out,
+        &btfgpu::formats::image::grid(&images, nl, gap),
+        a.exposure,
+    )?;
+    eprintln!(
+        "{nv} x {nl} {what}: rows view zenith 0 to 75 degrees at azimuth {view_phi:.1}, columns light azimuth 0 to {:.1} at zenith {light_theta:.1}{note} -> {}",
+        360.0 * (nl - 1) as f64 / nl as f64,
         a.out.display()
     );
     Ok(())
@@ -107,31 +127,22 @@ pub(super) fn render_cmd(a: &RenderArgs) -> Result<()> {
         return Ok(());
     }
     let rule = if a.interpolate {
-        btfgpu::directions::Interpolation::Barycentric
+        btfgpu::directions::SamplingRule::Interpolated
     } else {
-        btfgpu::directions::Interpolation::Nearest
+        btfgpu::directions::SamplingRule::Nearest
     };
-    if let Some((nv, nl)) = a.sheet {
+    if let Some(sheet) = a.sheet {
         let btf = FactorizedBtf::read(&a.input)?;
-        check_sheet(nv, nl, btf.width, btf.height)?;
-        let view_phi = a.view.map_or(0.0, |d| d.to_degrees().1);
-        let light_theta = a.light.map_or(45.0, |d| d.to_degrees().0);
-        let pairs = btfgpu::render::sheet_pairs(nv, nl, view_phi, light_theta);
-        let (images, on) = btfgpu::render::decode_many(&btf, &pairs, rule, a.backend)
-            .with_context(|| format!("decoding {}", a.input.display()))?;
-        let gap = (btf.width.max(btf.height) / 16).max(1);
-        write_rgb(
-            &a.out,
-            &btfgpu::formats::image::grid(&images, nl, gap),
-            a.exposure,
-        )?;
-        eprintln!(
-            "{nv} x {nl} sheet: rows view zenith 0 to 75 degrees at azimuth {view_phi:.1}, columns light azimuth 0 to {:.1} at zenith {light_theta:.1}, {}, decoded on {on} -> {}",
-            360.0 * (nl - 1) as f64 / nl as f64,
-            if a.interpolate { "interpolated" } else { "nearest stored directions" },
-            a.out.display()
-        );
-        return Ok(());
+        let sampling = if a.interpolate {
+            "interpolated"
+        } else {
+            "nearest stored directions"
+        };
+        return write_sheet(a, sheet, (btf.width, btf.height), "sheet", |pairs| {
+            let (images, on) = btfgpu::render::decode_many(&btf, pairs, rule, a.backend)
+                .with_context(|| format!("decoding {}", a.input.display()))?;
+            Ok((images, format!(", {sampling}, decoded on {on}")))
+        });
     }
     let (Some(view), Some(light)) = (a.view, a.light) else {
         bail!("rendering a .btf needs --view THETA,PHI and --light THETA,PHI (or --sheet VIEWSxLIGHTS)");

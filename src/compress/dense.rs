@@ -119,13 +119,7 @@ pub fn write_dense_from_btf(
         (chunk_start..chunk_end)
             .into_par_iter()
             .try_for_each(|row| {
-                let img =
-                    crate::formats::decode::decode_rgb(btf, row / nl, row % nl).map_err(|e| {
-                        CaptureError::Manifest {
-                            path: dir.display().to_string(),
-                            message: e.to_string(),
-                        }
-                    })?;
+                let img = crate::formats::decode::decode_rgb(btf, row / nl, row % nl)?;
                 w.write_file(&dense_file_name(row), Kind::Rgb, &img)
             })?;
         for row in chunk_start..chunk_end {

@@ -45,6 +45,12 @@ pub enum CompressError {
     /// Parameters that cannot work.
     #[error("invalid compression parameters: {0}")]
     Params(String),
+    /// A parameter over its bound.
+    #[error("invalid compression parameters")]
+    Bound(#[from] crate::limits::OverBound),
+    /// The working set would not fit in memory.
+    #[error(transparent)]
+    TooLarge(#[from] crate::limits::TooLarge),
 }
 
 /// A dense matrix delivered in blocks of rows, several channels at once.
@@ -68,7 +74,7 @@ pub trait RowSource {
 
 /// Writes encoded rows (one `[c0, c1, c2]` per texel) into the three channel blocks of
 /// [`RowSource::fill`]: row `i` of the slice becomes row `i` of each block.
-pub fn scatter_rows(rows: &[Vec<[f64; 3]>], out: &mut [MatMut<'_, f64>]) {
+pub(crate) fn scatter_rows(rows: &[Vec<[f64; 3]>], out: &mut [MatMut<'_, f64>]) {
     for (i, r) in rows.iter().enumerate() {
         for (k, m) in out.iter_mut().enumerate() {
             for (t, c) in r.iter().enumerate() {
@@ -86,7 +92,7 @@ pub struct CompressParams {
     /// Extra working rank during streaming (improves accuracy when the data's rank is
     /// above `components`).
     pub oversample: usize,
-    /// Rows folded in per step; 0 picks [`auto_block_rows`] of the working rank.
+    /// Rows folded in per step; 0 picks `auto_block_rows` of the working rank.
     pub block_rows: usize,
     /// Scalar type of the written factors.
     pub scalar: Scalar,
@@ -120,7 +126,12 @@ pub fn cap_components(components: usize, rows: usize, cols: usize) -> (usize, bo
 /// buffers of `cols x (k + b)` f64 (the right factor beside a block of rows, one read by
 /// the step and one written by it and by the source), and the left factor and its update
 /// (`rows x k` f64, twice).
-pub fn estimate_memory(params: &CompressParams, rows: usize, cols: usize, channels: usize) -> u64 {
+pub(crate) fn estimate_memory(
+    params: &CompressParams,
+    rows: usize,
+    cols: usize,
+    channels: usize,
+) -> u64 {
     let k = (params.components + params.oversample) as u64;
     let b = match params.block_rows {
         0 => auto_block_rows(k as usize),
@@ -134,12 +145,12 @@ pub fn estimate_memory(params: &CompressParams, rows: usize, cols: usize, channe
 /// Rows per step for working rank `k`: a step costs about `texels * (k + b)^2` flops for
 /// `b` rows, least per row near `b = k`; larger blocks keep the matrix products efficient
 /// and amortise the left-factor update (measured with `btfgpu example`).
-pub fn auto_block_rows(k: usize) -> usize {
+pub(crate) fn auto_block_rows(k: usize) -> usize {
     (2 * k).max(BLOCK_ROWS_MIN)
 }
 
 /// Smallest automatic block.
-pub const BLOCK_ROWS_MIN: usize = 96;
+pub(crate) const BLOCK_ROWS_MIN: usize = 96;
 
 /// A rank-k factorization of the rows seen so far.
 ///
@@ -148,9 +159,8 @@ pub const BLOCK_ROWS_MIN: usize = 96;
 /// the Gram matrix of the whole buffer and the buffer times the small rotation. Two such
 /// buffers alternate: a step reads one and writes the new right factor into the other,
 /// whose block columns the source fills meanwhile.
-pub struct IncrementalSvd {
+pub(crate) struct IncrementalSvd {
     k_max: usize,
-    b_max: usize,
     u: Mat<f64>,
     s: Vec<f64>,
     bufs: [Mat<f64>; 2],
@@ -170,16 +180,11 @@ struct Step<'a> {
 }
 
 impl IncrementalSvd {
-    /// An empty factorization of matrices with `cols` columns, keeping rank `k_max`.
-    pub fn new(cols: usize, k_max: usize) -> Self {
-        Self::with_block_rows(cols, k_max, 0)
-    }
-
-    /// As [`IncrementalSvd::new`], with room for blocks of up to `b_max` rows.
+    /// An empty factorization of matrices with `cols` columns, keeping rank `k_max`, with
+    /// room for blocks of up to `b_max` rows.
     fn with_block_rows(cols: usize, k_max: usize, b_max: usize) -> Self {
         Self {
             k_max,
-            b_max,
             u: Mat::zeros(0, 0),
             s: Vec::new(),
             bufs: [
@@ -190,9 +195,45 @@ impl IncrementalSvd {
         }
     }
 
+    #[cfg(test)]
+    /// An empty factorization of matrices with `cols` columns, keeping rank `k_max`.
+    fn new(cols: usize, k_max: usize) -> Self {
+        Self::with_block_rows(cols, k_max, 0)
+    }
+
+    #[cfg(test)]
     /// Rows folded in so far.
-    pub fn rows(&self) -> usize {
+    fn rows(&self) -> usize {
         self.u.nrows()
+    }
+
+    #[cfg(test)]
+    /// Folds in a block of rows (`b` x cols).
+    fn push(
+        &mut self,
+        block: MatRef<'_, f64>,
+        par: Par,
+    ) -> Result<(), faer::linalg::evd::EvdError> {
+        let b = block.nrows();
+        assert_eq!(block.ncols(), self.bufs[0].nrows(), "block width");
+        if b == 0 {
+            return Ok(());
+        }
+        if b > self.bufs[0].ncols() - self.k_max {
+            // Grow the buffers, keeping the right factor.
+            let mut grown = Self::with_block_rows(self.bufs[0].nrows(), self.k_max, b);
+            grown.bufs[0]
+                .as_mut()
+                .subcols_mut(0, self.s.len())
+                .copy_from(self.w());
+            grown.u = std::mem::replace(&mut self.u, Mat::zeros(0, 0));
+            grown.s = std::mem::take(&mut self.s);
+            *self = grown;
+        }
+        self.block_mut(b).copy_from(block);
+        fold_all(vec![self.split(0).0], b, par)?;
+        self.cur = 1 - self.cur;
+        Ok(())
     }
 
     /// The current right factor `W` (texels x k, orthonormal columns).
@@ -226,37 +267,9 @@ impl IncrementalSvd {
         (step, block.subcols_mut(0, b).transpose_mut())
     }
 
-    /// Folds in a block of rows (`b` x cols).
-    pub fn push(
-        &mut self,
-        block: MatRef<'_, f64>,
-        par: Par,
-    ) -> Result<(), faer::linalg::evd::EvdError> {
-        let b = block.nrows();
-        assert_eq!(block.ncols(), self.bufs[0].nrows(), "block width");
-        if b == 0 {
-            return Ok(());
-        }
-        if b > self.b_max {
-            // Grow the buffers, keeping the right factor.
-            let mut grown = Self::with_block_rows(self.bufs[0].nrows(), self.k_max, b);
-            grown.bufs[0]
-                .as_mut()
-                .subcols_mut(0, self.s.len())
-                .copy_from(self.w());
-            grown.u = std::mem::replace(&mut self.u, Mat::zeros(0, 0));
-            grown.s = std::mem::take(&mut self.s);
-            *self = grown;
-        }
-        self.block_mut(b).copy_from(block);
-        fold_all(vec![self.split(0).0], b, par)?;
-        self.cur = 1 - self.cur;
-        Ok(())
-    }
-
     /// The leading `c` components as a DFMF channel (`U`, `SxV = W diag(s)`), padded with
     /// zero components when the data had lower rank.
-    pub fn to_channel(&self, c: usize, scalar: Scalar) -> Channel {
+    pub(crate) fn to_channel(&self, c: usize, scalar: Scalar) -> Channel {
         let rows = self.u.nrows();
         let w = self.w();
         let cols = w.nrows();
@@ -282,11 +295,6 @@ impl IncrementalSvd {
             u,
             sxv,
         }
-    }
-
-    /// Singular values kept so far.
-    pub fn singular_values(&self) -> &[f64] {
-        &self.s
     }
 }
 
@@ -515,14 +523,12 @@ pub fn compress(
         ("oversampling (--oversample)", params.oversample),
         ("rows per block (--block-rows)", params.block_rows),
     ] {
-        crate::limits::at_most(what, n, MAX_WORKING_RANK, "")
-            .map_err(|e| CompressError::Params(e.to_string()))?;
+        crate::limits::at_most(what, n, MAX_WORKING_RANK, "")?;
     }
     crate::limits::check_memory(
         "compressing this capture",
         estimate_memory(params, rows, cols, nch),
-    )
-    .map_err(|e| CompressError::Params(e.to_string()))?;
+    )?;
     let k_max = params.components + params.oversample;
     let block_rows = match params.block_rows {
         0 => auto_block_rows(k_max),

@@ -14,20 +14,20 @@ struct Rows {
 pub(super) fn sampling_of(
     basis: &Basis,
     configs: &[Configuration],
-    rule: Interpolation,
-) -> Result<Sampling, SolveError> {
+    rule: SamplingRule,
+) -> Result<SampleMap, SolveError> {
     let entries: Vec<Entry> = configs
         .iter()
         .enumerate()
         .map(|(i, c)| c.entry(format!("configuration {i}")))
         .collect();
-    Sampling::with_rule(&entries, basis, rule)
+    SampleMap::with_rule(&entries, basis, rule)
 }
 
 fn rows_of(
     basis: &Basis,
     configs: &[Configuration],
-    rule: Interpolation,
+    rule: SamplingRule,
 ) -> Result<Rows, SolveError> {
     let s = sampling_of(basis, configs, rule)?;
     let mut rows: [Vec<Vec<f64>>; 3] = [vec![], vec![], vec![]];
@@ -145,11 +145,11 @@ pub(super) fn expected_of(v: [f64; 3]) -> ExpectedError {
 
 /// The expected error of a set of configurations under the class model (exact, from the
 /// normal equations; [`ExpectedError`]).
-pub fn expected_error(
+pub(crate) fn expected_error(
     basis: &Basis,
     configs: &[Configuration],
     lambda: Lambda,
-    rule: Interpolation,
+    rule: SamplingRule,
 ) -> Result<ExpectedError, DesignError> {
     lambda.check()?;
     let rows = rows_of(basis, configs, rule)?;

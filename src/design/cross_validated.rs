@@ -232,7 +232,7 @@ pub(super) fn folds(
     materials: &[(String, FactorizedBtf)],
     sets: &[&[Configuration]],
     lambda: Lambda,
-    rule: Interpolation,
+    rule: SamplingRule,
 ) -> Result<Vec<Folds>, DesignError> {
     use crate::basis::{BasisLearner, Ranks};
     if materials.len() < 2 {
@@ -288,13 +288,15 @@ pub(super) fn folds(
             let mut l = BasisLearner::new(Par::Seq);
             for (i, (name, btf)) in materials.iter().enumerate() {
                 if i != f {
-                    l.add(name, btf).map_err(|e| {
-                        DesignError::Settings(format!("training material {name}: {e}"))
+                    l.add(name, btf).map_err(|source| DesignError::Basis {
+                        what: format!("training material {name}"),
+                        source,
                     })?;
                 }
             }
-            let (b, _) = l.finish(ranks).map_err(|e| {
-                DesignError::Settings(format!("the fold basis without {}: {e}", materials[f].0))
+            let (b, _) = l.finish(ranks).map_err(|source| DesignError::Basis {
+                what: format!("the fold basis without {}", materials[f].0),
+                source,
             })?;
             let btf = &materials[f].1;
             let texels = btf.texels();

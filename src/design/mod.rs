@@ -6,7 +6,7 @@
 //! class model each configuration adds one row `a = S U` (interpolated sampling, as the
 //! reconstruction uses) to the Y channel, and an rgb one also to U and V. A set of
 //! configurations leaves each channel the posterior covariance
-//! `sigma^2 (A^T A + lambda^2 I)^-1` ([`crate::solve::confidence`]), and the expected
+//! `sigma^2 (A^T A + lambda^2 I)^-1` ([`crate::solve::confidence`](mod@crate::solve::confidence)), and the expected
 //! squared error of the reconstruction, summed over every view-light row, is
 //! `sigma^2 trace(U (A^T A + lambda^2 I)^-1 U^T)`. The design is greedy A-optimal: starting
 //! from the prior alone it adds, one at a time, the unused candidate with the largest
@@ -35,14 +35,14 @@ use thiserror::Error;
 use crate::basis::Basis;
 use crate::capture::device::{Configuration, Device};
 use crate::capture::{Entry, Kind};
-use crate::directions::{Direction, Interpolation};
+use crate::directions::{Direction, SamplingRule};
 use crate::formats::dfmf::FactorizedBtf;
-use crate::solve::{Lambda, Sampling, SolveError};
+use crate::solve::{Lambda, SampleMap, SolveError};
 
 mod a_optimal;
 mod cross_validated;
 
-pub use a_optimal::expected_error;
+pub(crate) use a_optimal::expected_error;
 use a_optimal::{greedy_a_optimal, sampling_of};
 pub use cross_validated::CV_TEXELS;
 use cross_validated::{cross_validated_error, folds, greedy_cross_validated, Folds};
@@ -65,6 +65,15 @@ pub enum DesignError {
     /// The output is refused or failed.
     #[error(transparent)]
     Output(#[from] crate::output::OutputError),
+    /// A fold's basis (cross-validated design) could not be learned.
+    #[error("{what}")]
+    Basis {
+        /// Which material or fold.
+        what: String,
+        /// Why.
+        #[source]
+        source: crate::basis::BasisError,
+    },
 }
 
 /// Settings of [`design`].
@@ -75,7 +84,7 @@ pub struct DesignOptions {
     /// The Tikhonov weights the reconstruction will use.
     pub lambda: Lambda,
     /// The sampling the reconstruction will use.
-    pub sampling: Interpolation,
+    pub sampling: SamplingRule,
     /// Finer turntable step, degrees, over the device's range (0: its own angles only).
     pub turntable_step_deg: f64,
     /// Cost of an rgb image (a mono one costs 1).
@@ -90,7 +99,7 @@ impl Default for DesignOptions {
                 luminance: 100.0,
                 color: 10.0,
             },
-            sampling: Interpolation::default(),
+            sampling: SamplingRule::default(),
             turntable_step_deg: 5.0,
             rgb_cost: 1.0,
         }
@@ -166,7 +175,7 @@ pub struct Design {
     /// The weights it was designed for.
     pub lambda: [f64; 2],
     /// The sampling it was designed for.
-    pub sampling: Interpolation,
+    pub sampling: SamplingRule,
     /// The budget and the cost of an rgb image.
     pub budget: f64,
     /// Cost of an rgb image.
@@ -305,7 +314,7 @@ fn turntable_steps(device: &Device, step: f64) -> Option<(f64, f64)> {
 
 /// Turntable angles: the device's own and, with `step` > 0, every `step` degrees over
 /// their range; sorted, duplicates (within 1e-9) removed.
-pub fn turntable_angles(device: &Device, step: f64) -> Vec<f64> {
+pub(crate) fn turntable_angles(device: &Device, step: f64) -> Vec<f64> {
     let mut a = device.turntable.clone();
     if let Some((lo, n)) = turntable_steps(device, step) {
         a.extend((0..=n as usize).map(|i| lo + step * i as f64));
@@ -338,7 +347,7 @@ pub fn candidates(device: &Device, step: f64) -> Vec<PlannedImage> {
 
 /// The candidates of a device ([`candidates`]) whose directions the basis covers (within
 /// the reconstruction's mapping limit; it refuses the others).
-pub fn usable_candidates(basis: &Basis, device: &Device, step: f64) -> Vec<PlannedImage> {
+pub(crate) fn usable_candidates(basis: &Basis, device: &Device, step: f64) -> Vec<PlannedImage> {
     let within = |d: Direction, set: &crate::directions::DirectionSet| {
         set.nearest(d)
             .is_some_and(|(_, a)| a.to_degrees() <= crate::directions::MAX_MAPPING_DEGREES)
@@ -358,7 +367,7 @@ pub fn thinned(configs: &[Configuration], n: usize) -> Vec<Configuration> {
 }
 
 /// The indices of [`thinned`].
-pub fn thinned_indices(len: usize, n: usize) -> Vec<usize> {
+pub(crate) fn thinned_indices(len: usize, n: usize) -> Vec<usize> {
     (0..n.min(len)).map(|i| i * len / n).collect()
 }
 
@@ -371,7 +380,7 @@ pub fn random_subset(configs: &[Configuration], n: usize, seed: u64) -> Vec<Conf
 }
 
 /// The indices of [`random_subset`]: a seeded shuffle of `0..len`, its first `n`.
-pub fn random_indices(len: usize, n: usize, seed: u64) -> Vec<usize> {
+pub(crate) fn random_indices(len: usize, n: usize, seed: u64) -> Vec<usize> {
     let mut r = rand::rngs::StdRng::seed_from_u64(seed);
     let mut c: Vec<usize> = (0..len).collect();
     c.shuffle(&mut r);

@@ -2,14 +2,14 @@
 //! stored directions becomes a weighted combination of its neighbours.
 //!
 //! Three rules (`docs/directions.md#interpolation`):
-//! - [`Interpolation::Nearest`]: the nearest stored direction, weight 1.
-//! - [`Interpolation::Barycentric`]: the hemisphere's directions are projected to the disk
+//! - [`SamplingRule::Nearest`]: the nearest stored direction, weight 1.
+//! - [`SamplingRule::Interpolated`] (barycentric): the hemisphere's directions are projected to the disk
 //!   by the azimuthal equidistant map `(theta cos phi, theta sin phi)` (the rings of a
 //!   measured set become concentric circles), Delaunay-triangulated there, and a direction
 //!   gets the barycentric weights of its projection in the triangle that holds it. Beyond
 //!   the outermost ring (outside the triangulation's hull) it gets the weights of the
 //!   nearest point on the hull, a linear blend of two neighbours.
-//! - [`Interpolation::InverseDistance`]: the `k` nearest directions by angle, weighted by
+//! - [`SamplingRule::InverseDistance`]: the `k` nearest directions by angle, weighted by
 //!   `1 / angle^2`.
 //!
 //! Every rule returns weights that are non-negative and sum to 1, and a direction that is
@@ -31,12 +31,15 @@ const DROP_WEIGHT: f64 = 1e-12;
 /// How a direction between stored ones is mapped onto them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
-pub enum Interpolation {
+pub enum SamplingRule {
     /// The nearest stored direction (the paper's mapping).
     Nearest,
-    /// Barycentric weights on the triangulated hemisphere.
+    /// Interpolated between the stored directions: barycentric weights on the
+    /// triangulated hemisphere (`interpolated` on the command line and in files; files
+    /// written before the rename say `barycentric`, which still reads).
     #[default]
-    Barycentric,
+    #[serde(alias = "barycentric")]
+    Interpolated,
     /// Inverse squared angular distance over the `k` nearest.
     InverseDistance {
         /// Neighbours blended.
@@ -44,13 +47,14 @@ pub enum Interpolation {
     },
 }
 
-impl Interpolation {
-    /// Short name (`nearest`, `barycentric`, `idw-K`).
+impl SamplingRule {
+    /// Short name (`nearest`, `interpolated`, `idw-K`), as the command line and the
+    /// reconstruct sidecar spell it.
     pub fn name(self) -> String {
         match self {
-            Interpolation::Nearest => "nearest".into(),
-            Interpolation::Barycentric => "barycentric".into(),
-            Interpolation::InverseDistance { k } => format!("idw-{k}"),
+            SamplingRule::Nearest => "nearest".into(),
+            SamplingRule::Interpolated => "interpolated".into(),
+            SamplingRule::InverseDistance { k } => format!("idw-{k}"),
         }
     }
 }
@@ -63,7 +67,7 @@ pub type Weights = Vec<(usize, f64)>;
 #[derive(Clone, Debug)]
 pub struct Interpolator {
     set: DirectionSet,
-    rule: Interpolation,
+    rule: SamplingRule,
     points: Vec<DVec2>,
     triangles: Vec<[usize; 3]>,
     hull: Vec<usize>,
@@ -71,7 +75,7 @@ pub struct Interpolator {
 
 /// The azimuthal equidistant projection `(theta cos phi, theta sin phi)` that the
 /// barycentric rule triangulates in.
-pub fn project(d: Direction) -> DVec2 {
+pub(crate) fn project(d: Direction) -> DVec2 {
     DVec2::new(d.theta * d.phi.cos(), d.theta * d.phi.sin())
 }
 
@@ -79,10 +83,10 @@ impl Interpolator {
     /// An interpolator over `set` with `rule`. A set whose projected directions are all
     /// collinear (fewer than three, say) has no triangulation: the barycentric rule then
     /// falls back to blending the nearest two.
-    pub fn new(set: &DirectionSet, rule: Interpolation) -> Self {
+    pub fn new(set: &DirectionSet, rule: SamplingRule) -> Self {
         let points: Vec<DVec2> = set.as_slice().iter().map(|&d| project(d)).collect();
         let (mut triangles, mut hull) = (Vec::new(), Vec::new());
-        if rule == Interpolation::Barycentric && points.len() >= 3 {
+        if rule == SamplingRule::Interpolated && points.len() >= 3 {
             let pts: Vec<delaunator::Point> = points
                 .iter()
                 .map(|p| delaunator::Point { x: p.x, y: p.y })
@@ -105,11 +109,11 @@ impl Interpolator {
     }
 
     /// The rule.
-    pub fn rule(&self) -> Interpolation {
+    pub fn rule(&self) -> SamplingRule {
         self.rule
     }
 
-    /// The set's directions in the projection ([`project`]), in set order.
+    /// The set's directions in the projection (`project`), in set order.
     pub fn points(&self) -> &[DVec2] {
         &self.points
     }
@@ -117,13 +121,13 @@ impl Interpolator {
     /// The Delaunay triangles of the projected directions (indices into the set), in the
     /// order [`Interpolator::weights`] searches them; empty unless the rule is barycentric
     /// and the set has a triangulation.
-    pub fn triangles(&self) -> &[[usize; 3]] {
+    pub(crate) fn triangles(&self) -> &[[usize; 3]] {
         &self.triangles
     }
 
     /// The triangulation's convex hull, counter-clockwise (indices into the set); a
     /// direction outside it gets the weights of the nearest point on one of its edges.
-    pub fn hull(&self) -> &[usize] {
+    pub(crate) fn hull(&self) -> &[usize] {
         &self.hull
     }
 
@@ -136,9 +140,9 @@ impl Interpolator {
             return vec![(nearest, 1.0)];
         }
         let w = match self.rule {
-            Interpolation::Nearest => vec![(nearest, 1.0)],
-            Interpolation::InverseDistance { k } => self.inverse_distance(d, k.max(1)),
-            Interpolation::Barycentric => self
+            SamplingRule::Nearest => vec![(nearest, 1.0)],
+            SamplingRule::InverseDistance { k } => self.inverse_distance(d, k.max(1)),
+            SamplingRule::Interpolated => self
                 .barycentric(project(d))
                 .unwrap_or_else(|| self.inverse_distance(d, 2)),
         };
@@ -223,11 +227,11 @@ fn normalise(w: Weights) -> Weights {
 mod tests {
     use super::*;
 
-    fn rules() -> [Interpolation; 3] {
+    fn rules() -> [SamplingRule; 3] {
         [
-            Interpolation::Nearest,
-            Interpolation::Barycentric,
-            Interpolation::InverseDistance { k: 4 },
+            SamplingRule::Nearest,
+            SamplingRule::Interpolated,
+            SamplingRule::InverseDistance { k: 4 },
         ]
     }
 
@@ -245,7 +249,7 @@ mod tests {
     #[test]
     fn weights_are_a_partition_of_unity_that_reproduces_the_projection() {
         let set = DirectionSet::ubo2014();
-        let ip = Interpolator::new(&set, Interpolation::Barycentric);
+        let ip = Interpolator::new(&set, SamplingRule::Interpolated);
         let mut state = 7u64;
         let mut next = || {
             state = state
@@ -275,7 +279,7 @@ mod tests {
     #[test]
     fn inverse_distance_prefers_the_nearer() {
         let set = DirectionSet::ubo2014();
-        let ip = Interpolator::new(&set, Interpolation::InverseDistance { k: 3 });
+        let ip = Interpolator::new(&set, SamplingRule::InverseDistance { k: 3 });
         let d = Direction::from_degrees(1.0, 0.0);
         let w = ip.weights(d);
         assert_eq!(w.len(), 3);

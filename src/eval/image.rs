@@ -51,8 +51,7 @@ impl Appearance for FactorizedBtf {
             .iter()
             .map(|&l| {
                 let (v, li) = crate::formats::decode::nearest_pair(self, view, l);
-                let img = crate::formats::decode::decode_rgb(self, v, li)
-                    .map_err(|e| EvalError::Shape(e.to_string()))?;
+                let img = crate::formats::decode::decode_rgb(self, v, li)?;
                 Ok(img
                     .data
                     .chunks_exact(3)
@@ -227,12 +226,12 @@ pub struct ImageMetrics {
 }
 
 /// Width of the zenith rings of the table, degrees.
-pub const ZENITH_RING: f64 = 15.0;
+pub(crate) const ZENITH_RING: f64 = 15.0;
 /// Pairs SSIM is computed on.
-pub const SSIM_PAIRS: usize = 8;
+pub(crate) const SSIM_PAIRS: usize = 8;
 
 /// The pairs of `views` x `lights` asked for, grouped by view (view, light indices).
-pub fn select_pairs(
+pub(crate) fn select_pairs(
     views: &DirectionSet,
     lights: &DirectionSet,
     pairs: Pairs,

@@ -32,6 +32,18 @@ pub enum EvalError {
     /// The basis could not be read.
     #[error(transparent)]
     Basis(#[from] crate::basis::BasisError),
+    /// A file's kind could not be told (it could not be opened).
+    #[error(transparent)]
+    Open(#[from] crate::output::OutputError),
+    /// A material JSON could not be read.
+    #[error(transparent)]
+    Material(#[from] crate::synth::SynthError),
+    /// A Ward fit folder could not be read.
+    #[error(transparent)]
+    Ward(#[from] crate::fit::FitError),
+    /// A `.btf` image could not be decoded.
+    #[error(transparent)]
+    Decode(#[from] crate::formats::decode::DecodeError),
 }
 
 /// Relative Frobenius errors per channel of color model 11 (Y, U, V), with the two
@@ -159,11 +171,10 @@ impl Subject {
         size: Option<(usize, usize)>,
     ) -> Result<Self, EvalError> {
         use crate::formats::{sniff, FileKind};
-        match sniff(path).map_err(|e| EvalError::Shape(e.to_string()))? {
+        match sniff(path)? {
             FileKind::Dfmf => Ok(Subject::Btf(Box::new(FactorizedBtf::read(path)?))),
             FileKind::Json => {
-                let spec = crate::synth::MaterialSpec::load(path)
-                    .map_err(|e| EvalError::Shape(e.to_string()))?;
+                let spec = crate::synth::MaterialSpec::load(path)?;
                 if let Some((cw, ch)) = size.filter(|&s| s != (spec.width, spec.height)) {
                     return Err(EvalError::Shape(format!(
                         "{}: texel sizes differ: {} x {} (reference) vs {cw} x {ch} (candidate)",
@@ -185,9 +196,7 @@ impl Subject {
                     path.display()
                 )))
             }
-            FileKind::Folder => Ok(Subject::Ward(
-                crate::fit::WardFit::load(path).map_err(|e| EvalError::Shape(e.to_string()))?,
-            )),
+            FileKind::Folder => Ok(Subject::Ward(crate::fit::WardFit::load(path)?)),
             _ => Err(EvalError::Shape(format!(
                 "{}: not a DFMF .btf, a btfgpu material JSON or a Ward fit folder",
                 path.display()
@@ -377,7 +386,7 @@ fn check(a: &FactorizedBtf, b: &FactorizedBtf) -> Result<(), EvalError> {
 
 /// Refuses two (views, lights) direction sets that differ in length or in any entry
 /// (directions stored as f32 radians: equal sets agree far below 1e-5 rad).
-pub fn same_directions(
+pub(crate) fn same_directions(
     a: (&DirectionSet, &DirectionSet),
     b: (&DirectionSet, &DirectionSet),
 ) -> Result<(), EvalError> {

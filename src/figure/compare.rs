@@ -8,7 +8,7 @@ use super::*;
 /// Settings of [`compare`].
 #[derive(Clone, Debug)]
 pub struct CompareOptions {
-    /// The rows' view-light pairs; empty: [`default_pairs`] of the direction sets. Given
+    /// The rows' view-light pairs; empty: `default_pairs` of the direction sets. Given
     /// pairs are moved to the nearest stored directions when a set is known.
     pub pairs: Vec<(Direction, Direction)>,
     /// The pairs of each candidate's overall metrics ([`compare_images`]).
@@ -165,7 +165,10 @@ fn snap(set: &DirectionSet, d: Direction) -> Direction {
 /// azimuth 90 degrees from the view's), and a grazing view (zenith 75, or the set's
 /// nearest) with the light in its specular direction; each snapped to the nearest stored
 /// direction, duplicates dropped.
-pub fn default_pairs(views: &DirectionSet, lights: &DirectionSet) -> Vec<(Direction, Direction)> {
+pub(crate) fn default_pairs(
+    views: &DirectionSet,
+    lights: &DirectionSet,
+) -> Vec<(Direction, Direction)> {
     let mirror = |v: Direction| Direction::new(v.theta, v.phi + std::f64::consts::PI);
     let mut out: Vec<(Direction, Direction)> = Vec::new();
     for (vt, side) in [(0.0, false), (45.0, true), (75.0, false)] {

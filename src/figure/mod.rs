@@ -10,11 +10,11 @@
 //!
 //! # The comparison figure
 //!
-//! One row per view-light pair (chosen by [`default_pairs`] from the direction sets, or
+//! One row per view-light pair (chosen by `default_pairs` from the direction sets, or
 //! given), columns: the reference, then per candidate its image and its error image.
 //!
 //! - **Tone mapping**: linear RGB times the row's exposure, clamped to `[0, 1]`,
-//!   sRGB-encoded ([`crate::formats::image::srgb_encode`], as `btfgpu render` writes PNGs).
+//!   sRGB-encoded (`crate::formats::image::srgb_encode`, as `btfgpu render` writes PNGs).
 //!   The exposure is one per row, for the reference and all candidates alike:
 //!   `0.85 / (99th percentile of the reference's luminance)` unless given.
 //! - **Error images**: per texel `|Y_cand - Y_ref| / mean(Y_ref)`, the luminance error
@@ -126,8 +126,8 @@ pub use fidelity::{fidelity_plot, prior_curve_plot};
 pub use scaling::scaling_plot;
 
 pub use compare::{
-    compare, default_pairs, zero_error_rgb, CandidateReport, CompareOptions, CompareReport,
-    PairMetrics, PairReport, Panel,
+    compare, zero_error_rgb, CandidateReport, CompareOptions, CompareReport, PairMetrics,
+    PairReport, Panel,
 };
 pub use confidence::confidence_map;
 pub use curve::lambda_curve;
@@ -402,7 +402,7 @@ mod tests {
     #[test]
     fn figure_default_pairs_are_near_normal_side_and_grazing() {
         let set = DirectionSet::ubo2014();
-        let p = default_pairs(&set, &set);
+        let p = compare::default_pairs(&set, &set);
         assert_eq!(p.len(), 3);
         assert!(p[0].0.theta.to_degrees() < 1.0);
         assert!((p[1].0.theta.to_degrees() - 45.0).abs() < 8.0);

@@ -34,11 +34,12 @@ use crate::formats::Scalar;
 /// The description's file name inside a fit folder.
 pub const DESCRIPTION: &str = "ward.json";
 /// The description's `format` value.
-pub const FORMAT: &str = "btfgpu-ward";
+pub(crate) const FORMAT: &str = "btfgpu-ward";
 /// The description's `version`.
-pub const VERSION: u32 = 1;
+pub(crate) const VERSION: u32 = 1;
 /// The model as the description states it.
-pub const FORMULA: &str = "value_c = (rho_d_c / pi + rho_s * lobe(l, v, n, alpha)) * max(n.l, 0) \
+pub(crate) const FORMULA: &str =
+    "value_c = (rho_d_c / pi + rho_s * lobe(l, v, n, alpha)) * max(n.l, 0) \
 for linear RGB channel c, the light's cosine included; mono images hold the luminance Y = w.rgb, \
 w about (0.299, 0.587, 0.114) (btfgpu::color::rgb_to_yuv); lobe = (h.h) / (pi alpha^2 (h.n)^4) * \
 exp(-tan^2(theta_h) / alpha^2), h = l + v unnormalised, tan^2(theta_h) = (h.h - (h.n)^2) / \

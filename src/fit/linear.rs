@@ -53,7 +53,7 @@ fn luminance_weights() -> [f64; 3] {
 /// Fits the listed texels (row-major indices into the capture's images) of a capture: a
 /// [`WardFit`] of `texels.len()` x 1 texels in the order given, or of the capture's own
 /// size when `texels` lists every texel in order.
-pub fn fit_linear(capture: &Capture, texels: &[usize]) -> Result<WardFit, FitError> {
+pub(crate) fn fit_linear(capture: &Capture, texels: &[usize]) -> Result<WardFit, FitError> {
     let (w, h) = (capture.manifest.width, capture.manifest.height);
     let all = w * h;
     if let Some(bad) = texels.iter().find(|&&t| t >= all) {

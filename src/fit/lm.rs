@@ -29,7 +29,7 @@ pub trait Problem<const N: usize> {
 
 /// Forward-difference Jacobian of a problem (step `sqrt(eps) * max(|p_k|, 1e-3)`); `r`
 /// receives the residuals at `p`.
-pub fn forward_difference<const N: usize, P: Problem<N> + ?Sized>(
+pub(crate) fn forward_difference<const N: usize, P: Problem<N> + ?Sized>(
     problem: &P,
     p: &[f64; N],
     r: &mut Vec<f64>,
@@ -137,7 +137,7 @@ impl<const N: usize> Options<N> {
     }
 
     /// `p` clamped into the bounds.
-    pub fn project(&self, p: &[f64; N]) -> [f64; N] {
+    pub(crate) fn project(&self, p: &[f64; N]) -> [f64; N] {
         let mut q = *p;
         for k in 0..N {
             q[k] = q[k].clamp(self.lower[k], self.upper[k]);
@@ -161,7 +161,7 @@ pub enum Stop {
     Iterations,
 }
 
-/// The result of [`minimize`].
+/// The result of `minimize`.
 #[derive(Clone, Copy, Debug)]
 pub struct Report<const N: usize> {
     /// The parameters reached.
@@ -176,7 +176,7 @@ pub struct Report<const N: usize> {
 
 /// Buffers reused across minimisations (one per thread).
 #[derive(Default)]
-pub struct Workspace<const N: usize> {
+pub(crate) struct Workspace<const N: usize> {
     r: Vec<f64>,
     trial: Vec<f64>,
     j: Vec<[f64; N]>,
@@ -184,7 +184,7 @@ pub struct Workspace<const N: usize> {
 
 /// Solves `m x = b` for a symmetric positive definite `m` (Cholesky); `None` when `m` is
 /// not positive definite.
-pub fn cholesky_solve<const N: usize>(m: &[[f64; N]; N], b: &[f64; N]) -> Option<[f64; N]> {
+pub(crate) fn cholesky_solve<const N: usize>(m: &[[f64; N]; N], b: &[f64; N]) -> Option<[f64; N]> {
     let mut l = [[0.0; N]; N];
     for i in 0..N {
         for j in 0..=i {
@@ -222,7 +222,7 @@ pub fn cholesky_solve<const N: usize>(m: &[[f64; N]; N], b: &[f64; N]) -> Option
 }
 
 /// Minimises `1/2 sum rho(r_i(p))` from `start` (projected onto the bounds first).
-pub fn minimize<const N: usize, P: Problem<N> + ?Sized>(
+pub(crate) fn minimize<const N: usize, P: Problem<N> + ?Sized>(
     problem: &P,
     start: &[f64; N],
     opts: &Options<N>,

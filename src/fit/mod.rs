@@ -11,7 +11,7 @@
 //! - [`WardFit::eval_rgb`] and [`WardFit::render`]: the fitted model at any view and
 //!   light; [`WardFit::sample_error`]: its error against a capture's samples.
 //! - [`WardFit::save`] and [`WardFit::load`]: a folder of EXR parameter maps and
-//!   `ward.json` ([`file`]), written atomically through [`crate::output::PartialDir`].
+//!   `ward.json` ([`file`](mod@file)), written atomically through [`crate::output::PartialDir`].
 //! - [`lm`]: the small Levenberg-Marquardt solver (fixed-size arrays, box bounds, robust
 //!   loss); `texel` (private): the per-texel problem, its analytic Jacobian and starts.
 //!
@@ -48,7 +48,7 @@
 //!   (least squares against the lobe's shape) and the diffuse again without it; each start
 //!   takes one iteration and the best continues (100 at most, until the cost falls by
 //!   less than a relative 1e-5 per step). The normal starts at `z`.
-//! - **Jacobian**: analytic ([`crate::ward::lobe_and_gradient`]).
+//! - **Jacobian**: analytic (`crate::ward::lobe_and_gradient`).
 //!
 //! The per-texel residual [`WardFit::rms`] is the relative RMS error of the linear values,
 //! `sqrt(sum (m - y)^2 / sum y^2)` over the texel's valid values.
@@ -97,10 +97,9 @@ use crate::formats::image::{Image, ImageError};
 use crate::output::OutputError;
 use crate::solve::{SolveError, Stack};
 
-pub use texel::{
-    ALPHA_MAX, ALPHA_MIN, ALPHA_STARTS, DEFAULT_ALPHA_MIN, HUBER_DELTA, LOG_EPS_FRACTION,
-    SELECTION_FOLDS, SPECULAR_MAX, TILT_MAX,
-};
+pub use texel::SELECTION_FOLDS;
+pub(crate) use texel::SPECULAR_MAX;
+pub use texel::{ALPHA_MAX, ALPHA_MIN, DEFAULT_ALPHA_MIN};
 
 /// Errors of fitting, saving or loading a Ward fit.
 #[derive(Debug, Error)]
@@ -180,7 +179,7 @@ impl FitModel {
     }
 
     /// Whether a texel's normal may differ from `z`.
-    pub fn fits_normal(self) -> bool {
+    pub(crate) fn fits_normal(self) -> bool {
         matches!(self, FitModel::Ward | FitModel::Auto)
     }
 }
@@ -380,7 +379,7 @@ pub fn fit_capture_with(
 /// than `width * height`) of a capture: a [`WardFit`] of `texels.len()` x 1 texels, in
 /// the order given. For what needs fits of many texels but not of all (the training
 /// residuals of [`crate::residual`]).
-pub fn fit_capture_texels(
+pub(crate) fn fit_capture_texels(
     capture: &Capture,
     model: FitModel,
     options: &FitOptions,
@@ -629,7 +628,7 @@ impl WardFit {
         })
     }
 
-    /// Writes the fit as a folder (see [`file`]), atomically.
+    /// Writes the fit as a folder (see [`file`](mod@file)), atomically.
     pub fn save(&self, dir: &Path) -> Result<(), FitError> {
         file::save(self, dir)
     }

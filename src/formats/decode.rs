@@ -7,7 +7,7 @@
 use thiserror::Error;
 
 use crate::color;
-use crate::directions::{Direction, Interpolation, Interpolator};
+use crate::directions::{Direction, Interpolator, SamplingRule};
 use crate::formats::dfmf::FactorizedBtf;
 use crate::formats::image::Image;
 
@@ -67,13 +67,13 @@ pub fn decode_rgb(btf: &FactorizedBtf, view: usize, light: usize) -> Result<Imag
 
 /// Per channel, the basis row of the image at (view, light): the stored rows around the
 /// pair blended with the interpolation weights of the view and of the light
-/// ([`crate::directions::interpolate`]; `Interpolation::Nearest` gives the nearest
+/// ([`crate::directions::interpolate`]; `SamplingRule::Nearest` gives the nearest
 /// stored row itself). A pair at stored directions gets its own row exactly.
 pub fn interpolated_rows(
     btf: &FactorizedBtf,
     view: Direction,
     light: Direction,
-    rule: Interpolation,
+    rule: SamplingRule,
 ) -> Vec<Vec<f64>> {
     let wv = Interpolator::new(&btf.views, rule).weights(view);
     let wl = Interpolator::new(&btf.lights, rule).weights(light);
@@ -105,7 +105,7 @@ pub fn decode_rgb_at(
     btf: &FactorizedBtf,
     view: Direction,
     light: Direction,
-    rule: Interpolation,
+    rule: SamplingRule,
 ) -> Result<Image, DecodeError> {
     if btf.channels.len() != 3 {
         return Err(DecodeError::Channels(btf.channels.len()));

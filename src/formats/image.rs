@@ -107,7 +107,7 @@ pub fn read_exr_channels(path: &Path, names: &[&str]) -> std::result::Result<Ima
 }
 
 /// Reads a one-channel EXR mask (any channel name).
-pub fn read_exr_mask(path: &Path) -> std::result::Result<Image, ImageError> {
+pub(crate) fn read_exr_mask(path: &Path) -> std::result::Result<Image, ImageError> {
     let file = ExrRows::open(path)?;
     let (w, h) = (file.width, file.height);
     let rows: Vec<usize> = (0..h).collect();
@@ -170,7 +170,7 @@ pub fn write_exr(
 }
 
 /// sRGB transfer function of a linear value in `[0, 1]`.
-pub fn srgb_encode(x: f32) -> f32 {
+pub(crate) fn srgb_encode(x: f32) -> f32 {
     let x = x.clamp(0.0, 1.0);
     if x <= 0.003_130_8 {
         12.92 * x
@@ -180,7 +180,11 @@ pub fn srgb_encode(x: f32) -> f32 {
 }
 
 /// Writes linear RGB (3 channels) as an 8-bit sRGB PNG, scaled by `exposure`, atomically.
-pub fn write_png(path: &Path, image: &Image, exposure: f32) -> std::result::Result<(), ImageError> {
+pub(crate) fn write_png(
+    path: &Path,
+    image: &Image,
+    exposure: f32,
+) -> std::result::Result<(), ImageError> {
     assert_eq!(image.channels, 3, "PNG output takes RGB");
     let bytes: Vec<u8> = image
         .data
@@ -290,7 +294,7 @@ impl ExrRows {
 
     /// The listed rows (strictly increasing) of a validity mask, checked as
     /// [`read_exr_mask`] checks a whole one: exactly one channel (any name) and no NaN.
-    pub fn read_mask(self, rows: &[usize]) -> std::result::Result<Vec<f32>, ImageError> {
+    pub(crate) fn read_mask(self, rows: &[usize]) -> std::result::Result<Vec<f32>, ImageError> {
         let names = self.channel_names();
         let (p, w) = (self.path.display().to_string(), self.width.max(1));
         if names.len() != 1 {

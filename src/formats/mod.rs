@@ -43,7 +43,7 @@ impl Scalar {
     }
 
     /// From the `scalar_size` byte.
-    pub fn from_size(size: u8) -> Option<Self> {
+    pub(crate) fn from_size(size: u8) -> Option<Self> {
         match size {
             2 => Some(Scalar::F16),
             4 => Some(Scalar::F32),

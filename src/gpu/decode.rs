@@ -14,12 +14,12 @@ use super::GpuError;
 use crate::formats::dfmf::FactorizedBtf;
 
 /// Invocations per workgroup (one texel each).
-pub const WORKGROUP: u32 = 64;
+pub(crate) const WORKGROUP: u32 = 64;
 
 /// The shader's uniform block.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-pub struct DecodeParams {
+pub(crate) struct DecodeParams {
     /// Texels.
     pub texels: u32,
     /// Texels per row of the 2-D dispatch (a multiple of the workgroup size).

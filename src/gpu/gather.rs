@@ -6,7 +6,7 @@
 use bytemuck::{Pod, Zeroable};
 
 /// Invocations per workgroup (one texel each).
-pub const WORKGROUP: u32 = 64;
+pub(crate) const WORKGROUP: u32 = 64;
 
 /// The shader's uniform block.
 #[repr(C)]
@@ -109,10 +109,10 @@ impl GatherKernel {
 /// The gather's sample tables for a stack: per Y sample its plane (| 1 << 31 for rgb), per
 /// U/V sample its R plane, and the total plane count. Planes are numbered image by image:
 /// one for a mono image, three (R, G, B) for an rgb one. An error, not a panic, when the
-/// sampling was made for another stack ([`sample_tables_for`]).
+/// sampling was made for another stack (`sample_tables_for`).
 pub fn sample_tables(
     stack: &crate::solve::Stack,
-    sampling: &crate::solve::Sampling,
+    sampling: &crate::solve::SampleMap,
 ) -> Result<(Vec<u32>, Vec<u32>, usize), super::GpuError> {
     let kinds: Vec<_> = stack.images.iter().map(|(k, _)| *k).collect();
     sample_tables_for(&kinds, sampling)
@@ -120,9 +120,9 @@ pub fn sample_tables(
 
 /// [`sample_tables`] for a capture whose images have `kinds` (in order); an error when
 /// the sampling uses an image the list does not have, or an rgb sample of a mono image.
-pub fn sample_tables_for(
+pub(crate) fn sample_tables_for(
     kinds: &[crate::capture::Kind],
-    sampling: &crate::solve::Sampling,
+    sampling: &crate::solve::SampleMap,
 ) -> Result<(Vec<u32>, Vec<u32>, usize), super::GpuError> {
     use crate::capture::Kind;
     let mut plane_of_image = Vec::with_capacity(kinds.len());
@@ -159,16 +159,16 @@ pub fn sample_tables_for(
 #[cfg(test)]
 mod tests {
     use crate::capture::Kind;
-    use crate::directions::Interpolation;
-    use crate::solve::{Prior, Sampling, Weighting};
+    use crate::directions::SamplingRule;
+    use crate::solve::{Prior, SampleMap, Weighting};
 
-    fn sampling(y: Vec<usize>, c: Vec<usize>) -> Sampling {
-        Sampling {
+    fn sampling(y: Vec<usize>, c: Vec<usize>) -> SampleMap {
+        SampleMap {
             rows: [vec![0; y.len()], vec![0; c.len()], vec![0; c.len()]],
             images: [y, c.clone(), c],
             pairs: vec![],
             taps: vec![],
-            rule: Interpolation::Nearest,
+            rule: SamplingRule::Nearest,
             max_distance_deg: 0.0,
             image_weights: vec![],
             weighting: Weighting::default(),

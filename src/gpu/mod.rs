@@ -31,8 +31,8 @@ pub enum GpuError {
     #[error("GPU error while {what}: {message}")]
     Wgpu { what: String, message: String },
     /// Mapping a buffer for readback failed.
-    #[error("GPU readback failed: {0}")]
-    Readback(String),
+    #[error("GPU readback failed")]
+    Readback(#[source] Box<dyn std::error::Error + Send + Sync>),
     /// A problem too large for the device's limits.
     #[error("{0}")]
     Limits(String),
@@ -74,7 +74,10 @@ impl GpuContext {
     /// [`GpuContext::new`], also enabling those of `wanted` the adapter has (the
     /// benchmarks ask for timestamp queries this way; `device.features()` says which
     /// were granted).
-    pub fn with_features(choice: AdapterChoice, wanted: wgpu::Features) -> Result<Self, GpuError> {
+    pub(crate) fn with_features(
+        choice: AdapterChoice,
+        wanted: wgpu::Features,
+    ) -> Result<Self, GpuError> {
         let instance =
             wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
         let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
@@ -123,7 +126,7 @@ impl GpuContext {
 }
 
 /// The largest storage binding the device allows, in bytes.
-pub fn binding_limit(device: &wgpu::Device) -> u64 {
+pub(crate) fn binding_limit(device: &wgpu::Device) -> u64 {
     let l = device.limits();
     l.max_storage_buffer_binding_size.min(l.max_buffer_size)
 }
@@ -212,14 +215,14 @@ pub fn read_buffer<T: bytemuck::Pod>(
     });
     device
         .poll(wgpu::PollType::wait_indefinitely())
-        .map_err(|e| GpuError::Readback(e.to_string()))?;
+        .map_err(|e| GpuError::Readback(Box::new(e)))?;
     rx.recv()
-        .map_err(|e| GpuError::Readback(e.to_string()))?
-        .map_err(|e| GpuError::Readback(e.to_string()))?;
+        .map_err(|e| GpuError::Readback(Box::new(e)))?
+        .map_err(|e| GpuError::Readback(Box::new(e)))?;
     let out = {
         let view = slice
             .get_mapped_range()
-            .map_err(|e| GpuError::Readback(e.to_string()))?;
+            .map_err(|e| GpuError::Readback(Box::new(e)))?;
         bytemuck::cast_slice::<u8, T>(&view[..count * std::mem::size_of::<T>()]).to_vec()
     };
     staging.unmap();

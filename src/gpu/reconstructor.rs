@@ -40,7 +40,7 @@ use super::{output_buffer, read_buffer, storage_buffer, GpuError};
 use crate::basis::Basis;
 use crate::capture::Kind;
 use crate::solve::{
-    solve_flagged, ChunkSink, Coefficients, FlaggedCounts, Lambda, Sampling, Stack,
+    solve_flagged, ChunkSink, Coefficients, FlaggedCounts, Lambda, SampleMap, Stack,
 };
 
 /// Settings of the GPU path.
@@ -87,14 +87,6 @@ pub struct GpuProblem {
 }
 
 impl GpuProblem {
-    /// Per channel, the prior's constant (`m - M A m`, [`Sampling::inverse_and_shift`]) under
-    /// the class-mean prior: the kernels compute `M b`, and the host adds it after the
-    /// readback ([`Reconstructor::reconstruct_prepared`], [`Reconstructor::solve_flagged`]);
-    /// a caller of [`Reconstructor::encode`] adds it itself.
-    pub fn shifts(&self) -> &[Option<Vec<f32>>; 3] {
-        &self.shifts
-    }
-
     /// Image planes the input buffer holds per texel: one per mono image and three (R, G,
     /// B) per rgb image, in the capture's image order.
     pub fn planes(&self) -> usize {
@@ -304,7 +296,7 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
     pub fn prepare(
         &self,
         kinds: &[Kind],
-        sampling: &Sampling,
+        sampling: &SampleMap,
         lambda: Lambda,
     ) -> Result<GpuProblem, GpuError> {
         lambda.check()?;
@@ -351,7 +343,7 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
     pub fn prepare_stack(
         &self,
         stack: &Stack,
-        sampling: &Sampling,
+        sampling: &SampleMap,
         lambda: Lambda,
     ) -> Result<GpuProblem, GpuError> {
         let kinds: Vec<Kind> = stack.images.iter().map(|(k, _)| *k).collect();
@@ -487,7 +479,7 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
         &self,
         problem: &GpuProblem,
         stack: &Stack,
-        sampling: &Sampling,
+        sampling: &SampleMap,
         lambda: Lambda,
         out: &GpuOutputs,
         t0: usize,

@@ -5,7 +5,7 @@
 //! so a fragment shader can shade every pixel with its own local directions. The weights
 //! are the CPU's barycentric interpolation ([`crate::directions::Interpolator`], up to
 //! 3 view x 3 light rows), found through a grid over the projected hemisphere, so a pixel
-//! equals [`crate::formats::decode::decode_rgb_at`] with [`Interpolation::Barycentric`] at its
+//! equals [`crate::formats::decode::decode_rgb_at`] with [`SamplingRule::Interpolated`] at its
 //! texel, view and light (up to f32 rounding). [`SurfaceProbe`] runs that same function
 //! at a list of queries in a compute pass (tests, picking).
 //!
@@ -19,7 +19,7 @@ use bytemuck::{Pod, Zeroable};
 use glam::DVec2;
 
 use super::GpuError;
-use crate::directions::{DirectionSet, Interpolation, Interpolator};
+use crate::directions::{DirectionSet, Interpolator, SamplingRule};
 use crate::formats::dfmf::FactorizedBtf;
 
 /// The block between these markers in `shaders/surface.wgsl` is repeated per channel.
@@ -32,7 +32,7 @@ const NONE: u32 = u32::MAX;
 /// The material's uniform block (`{P}_Params`, 32 bytes).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Pod, Zeroable)]
-pub struct SurfaceParams {
+pub(crate) struct SurfaceParams {
     /// Texels per row.
     pub width: u32,
     /// Texel rows.
@@ -109,7 +109,7 @@ fn segment_distance(a: DVec2, b: DVec2, p: DVec2) -> f64 {
 
 impl SetTables {
     fn new(set: &DirectionSet) -> Self {
-        let ip = Interpolator::new(set, Interpolation::Barycentric);
+        let ip = Interpolator::new(set, SamplingRule::Interpolated);
         let points: Vec<DVec2> = ip.points().to_vec();
         let count = points.len() as u32;
         let extent = std::f64::consts::FRAC_PI_2 * 1.001;
@@ -214,7 +214,7 @@ impl SetTables {
 }
 
 /// The tables of a BTF's view and light sets in the layout of `shaders/surface.wgsl`.
-pub fn direction_tables(views: &DirectionSet, lights: &DirectionSet) -> Vec<u32> {
+pub(crate) fn direction_tables(views: &DirectionSet, lights: &DirectionSet) -> Vec<u32> {
     let sets = [SetTables::new(views), SetTables::new(lights)];
     let mut out = vec![0u32; 16];
     for (s, t) in sets.iter().enumerate() {

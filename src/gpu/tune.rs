@@ -24,13 +24,13 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use super::matmul::{
-    Kernel, MatmulKernel, Operands, Target, Tile, WgTile, DEFAULT_TILE, TEXTURE_DEFAULT,
-    TEXTURE_SUBGROUP_DEFAULT,
+    Kernel, MatmulKernel, Operands, RegisterTile, Target, WorkgroupTile, DEFAULT_REGISTER_TILE,
+    TEXTURE_DEFAULT, TEXTURE_SUBGROUP_DEFAULT,
 };
 use super::GpuError;
 
 /// The multiply kernels worth trying on an adapter of `device_type` with `limits` and no
-/// subgroups, best guess first; only kernels that fit the limits ([`candidates_for`]).
+/// subgroups, best guess first; only kernels that fit the limits (`candidates_for`).
 pub fn candidates(device_type: wgpu::DeviceType, limits: &wgpu::Limits) -> Vec<Kernel> {
     candidates_for(&Target::without_subgroups(device_type, limits))
 }
@@ -38,12 +38,12 @@ pub fn candidates(device_type: wgpu::DeviceType, limits: &wgpu::Limits) -> Vec<K
 /// The multiply kernels worth trying on a target, best guess first; only kernels
 /// [`Kernel::usable`] there. A CPU driver gets one: the first usable of [`cpu_kernels`]
 /// (a tuning run on a CPU costs more than it could find).
-pub fn candidates_for(target: &Target) -> Vec<Kernel> {
+pub(crate) fn candidates_for(target: &Target) -> Vec<Kernel> {
     if target.device_type == wgpu::DeviceType::Cpu {
         return cpu_kernels(target).into_iter().take(1).collect();
     }
     let wg = |wx, wy, tm4, tn, bk| {
-        Kernel::Workgroup(WgTile {
+        Kernel::Workgroup(WorkgroupTile {
             wx,
             wy,
             tm4,
@@ -64,13 +64,13 @@ pub fn candidates_for(target: &Target) -> Vec<Kernel> {
         wg(16, 16, 2, 2, 16),
         // 64 invocations (for adapters limited to small workgroups), 32 x 256.
         wg(16, 4, 2, 4, 8),
-        Kernel::Register(Tile {
+        Kernel::Register(RegisterTile {
             workgroup: 64,
             rows: 8,
             cols: 2,
             unroll: 1,
         }),
-        Kernel::Register(DEFAULT_TILE),
+        Kernel::Register(DEFAULT_REGISTER_TILE),
     ];
     list.into_iter().filter(|k| k.usable(target)).collect()
 }
@@ -87,7 +87,7 @@ pub fn cpu_kernels(target: &Target) -> Vec<Kernel> {
 
 /// Every kernel `bench` and `bench tune` time on a target: its candidates, and on a CPU
 /// driver all of [`cpu_kernels`].
-pub fn kernels_to_time(target: &Target) -> Vec<Kernel> {
+pub(crate) fn kernels_to_time(target: &Target) -> Vec<Kernel> {
     let mut list = candidates_for(target);
     if target.device_type == wgpu::DeviceType::Cpu {
         for k in cpu_kernels(target) {
@@ -99,14 +99,8 @@ pub fn kernels_to_time(target: &Target) -> Vec<Kernel> {
     list
 }
 
-/// The kernel used without tuning: the first candidate (the register kernel when none
-/// fits, which needs 8 invocations and no workgroup memory).
-pub fn default_kernel(device_type: wgpu::DeviceType, limits: &wgpu::Limits) -> Kernel {
-    default_kernel_for(&Target::without_subgroups(device_type, limits))
-}
-
-/// [`default_kernel`] for a target.
-pub fn default_kernel_for(target: &Target) -> Kernel {
+/// The kernel used without tuning on a target: the first candidate (the register kernel when none fits, which needs 8 invocations and no workgroup memory).
+pub(crate) fn default_kernel_for(target: &Target) -> Kernel {
     candidates_for(target)
         .first()
         .copied()
@@ -156,7 +150,7 @@ pub fn adapter_key(info: &wgpu::AdapterInfo) -> String {
     )
 }
 
-pub use crate::cache::cache_dir;
+pub(crate) use crate::cache::cache_dir;
 
 /// One adapter's entry in the cache.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -193,7 +187,7 @@ pub fn read_cache() -> BTreeMap<String, CacheEntry> {
 
 /// Stores an entry (atomically: a temporary file renamed over the cache). Errors are
 /// returned for the caller to report; they never stop a reconstruction.
-pub fn write_cache(key: &str, entry: CacheEntry) -> Result<PathBuf, String> {
+pub(crate) fn write_cache(key: &str, entry: CacheEntry) -> Result<PathBuf, String> {
     let dir = cache_dir().ok_or("no cache folder (set BTFGPU_CACHE_DIR)")?;
     crate::output::work_folder(&dir).map_err(|e| e.to_string())?;
     let path = dir.join("kernels.json");
@@ -233,7 +227,7 @@ impl Default for TuneShape {
 /// Times each kernel on a multiply of `shape`: one warm-up, best of three, wall clock
 /// from submit to completion. Returns (kernel, GFLOP/s) in the given order and the shape
 /// in words.
-pub fn time_kernels(
+pub(crate) fn time_kernels(
     device: &wgpu::Device,
     queue: &wgpu::Queue,
     kernels: &[Kernel],
@@ -256,7 +250,7 @@ pub fn time_kernels(
                 queue.submit([enc.finish()]);
                 device
                     .poll(wgpu::PollType::wait_indefinitely())
-                    .map_err(|e| GpuError::Readback(e.to_string()))?;
+                    .map_err(|e| GpuError::Readback(Box::new(e)))?;
                 if run > 0 {
                     best = best.min(t.elapsed().as_secs_f64());
                 }
@@ -268,7 +262,7 @@ pub fn time_kernels(
 }
 
 /// Chooses the multiply kernel for a device: `pin` if given (it must fit the limits), the
-/// only candidate, the cached winner, or the winner of [`time_kernels`] (then cached).
+/// only candidate, the cached winner, or the winner of `time_kernels` (then cached).
 pub fn choose(
     device: &wgpu::Device,
     queue: &wgpu::Queue,
@@ -375,7 +369,10 @@ mod tests {
             subgroup_min,
         };
         assert_eq!(candidates(wgpu::DeviceType::Cpu, &l), vec![TEXTURE_DEFAULT]);
-        assert_eq!(default_kernel(wgpu::DeviceType::Cpu, &l), TEXTURE_DEFAULT);
+        assert_eq!(
+            default_kernel_for(&Target::without_subgroups(wgpu::DeviceType::Cpu, &l)),
+            TEXTURE_DEFAULT
+        );
         // Subgroups of 8 (lavapipe's): the subgroup kernel; narrower ones cannot hold
         // its workgroup of 8.
         assert_eq!(
@@ -454,7 +451,10 @@ mod tests {
             ..small
         };
         assert!(matches!(
-            default_kernel(wgpu::DeviceType::DiscreteGpu, &tiny),
+            default_kernel_for(&Target::without_subgroups(
+                wgpu::DeviceType::DiscreteGpu,
+                &tiny
+            )),
             Kernel::Register(_)
         ));
     }
@@ -465,7 +465,7 @@ mod tests {
         for k in candidates(wgpu::DeviceType::DiscreteGpu, &l)
             .into_iter()
             .chain([
-                Kernel::Register(Tile {
+                Kernel::Register(RegisterTile {
                     workgroup: 8,
                     rows: 16,
                     cols: 4,
@@ -474,7 +474,7 @@ mod tests {
                 TEXTURE_DEFAULT,
                 TEXTURE_SUBGROUP_DEFAULT,
                 Kernel::Texture {
-                    tile: Tile {
+                    tile: RegisterTile {
                         workgroup: 4,
                         rows: 8,
                         cols: 3,
@@ -511,7 +511,7 @@ mod tests {
 
     #[test]
     fn tiled_kernel_memory_and_coverage() {
-        let w = WgTile {
+        let w = WorkgroupTile {
             wx: 16,
             wy: 16,
             tm4: 2,

@@ -83,7 +83,7 @@ pub struct LambdaProvenance {
 /// The sampling of a [`Provenance`].
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct SamplingProvenance {
-    /// `nearest` (each image at its nearest basis view and light), `barycentric` or
+    /// `nearest` (each image at its nearest basis view and light), `interpolated` or
     /// `idw-K` (a weighted combination of neighbouring basis rows).
     pub method: String,
     /// Y samples.

@@ -1,12 +1,12 @@
-//! The chunk solvers the streaming is written against: [`ChunkSolver`], the faer
-//! reference ([`CpuSolver`]) and the GPU one, each solving a block of texel rows chunk by
+//! The chunk solvers the streaming is written against: `ChunkSolver`, the faer
+//! reference (`CpuSolver`) and the GPU one, each solving a block of texel rows chunk by
 //! chunk and handing the coefficients to a sink.
 
 use super::*;
 
 /// One row block of a capture, loaded: the output texel of its first texel and its
 /// images' planes (the block's texels only).
-pub struct Block {
+pub(crate) struct Block {
     /// Index, in the reconstructed output, of the block's first texel.
     pub t0: usize,
     /// The block's images.
@@ -17,7 +17,7 @@ pub struct Block {
 /// coefficients (k x n per channel, flagged texels solved, texel indices of the output) to
 /// a sink. The shared part of the problem (the inverses) is made once for all blocks. The
 /// faer path and the GPU path implement it, so the streaming above them is written once.
-pub trait ChunkSolver {
+pub(crate) trait ChunkSolver {
     /// What runs: "cpu (faer)" or the adapter's description.
     fn describe(&self) -> String;
 
@@ -25,7 +25,7 @@ pub trait ChunkSolver {
     /// `progress(texels_done)`.
     fn solve_blocks(
         &self,
-        sampling: &Sampling,
+        sampling: &SampleMap,
         lambda: Lambda,
         blocks: &mut dyn Iterator<Item = Result<Block, ReconstructError>>,
         progress: &mut dyn FnMut(usize),
@@ -34,7 +34,7 @@ pub trait ChunkSolver {
 }
 
 /// What [`ChunkSolver::solve_blocks`] did.
-pub struct Solved {
+pub(crate) struct Solved {
     /// Texels solved on their own, per channel.
     pub counts: [FlaggedCounts; 3],
     /// Where the solve's time went, seconds: the CPU path's inverse, gather, multiply and
@@ -50,8 +50,8 @@ pub(super) fn add_counts(total: &mut [FlaggedCounts; 3], block: [FlaggedCounts; 
     }
 }
 
-/// The faer reference as a [`ChunkSolver`].
-pub struct CpuSolver<'a> {
+/// The faer reference as a `ChunkSolver`.
+pub(crate) struct CpuSolver<'a> {
     /// The class basis.
     pub basis: &'a Basis,
     /// Texels gathered at a time.
@@ -65,7 +65,7 @@ impl ChunkSolver for CpuSolver<'_> {
 
     fn solve_blocks(
         &self,
-        sampling: &Sampling,
+        sampling: &SampleMap,
         lambda: Lambda,
         blocks: &mut dyn Iterator<Item = Result<Block, ReconstructError>>,
         progress: &mut dyn FnMut(usize),
@@ -108,7 +108,7 @@ impl ChunkSolver for GpuSolver<'_> {
 
     fn solve_blocks(
         &self,
-        sampling: &Sampling,
+        sampling: &SampleMap,
         lambda: Lambda,
         blocks: &mut dyn Iterator<Item = Result<Block, ReconstructError>>,
         progress: &mut dyn FnMut(usize),

@@ -166,7 +166,11 @@ fn parse_tile(bytes: &[u8], path: &Path, side: &Path) -> Result<TileFile, Recons
         lambda: [bits(&v["lambda"]["luminance"]), bits(&v["lambda"]["color"])],
         sampling: format!(
             "{}, weights {}, prior {}, anchors {:e}",
-            v["sampling"]["method"].as_str().unwrap_or_default(),
+            // Tiles written before the rule was named `interpolated` say `barycentric`.
+            match v["sampling"]["method"].as_str().unwrap_or_default() {
+                "barycentric" => "interpolated",
+                m => m,
+            },
             v["sampling"]["weights"].as_str().unwrap_or("uniform"),
             v["sampling"]["prior"].as_str().unwrap_or("zero"),
             v["sampling"]["anchor"].as_f64().unwrap_or(0.0)

@@ -17,7 +17,7 @@ pub fn to_btf(
 
 /// The reconstructed BTF's layout without its factors (empty `U` and `SxV`), for
 /// [`crate::formats::dfmf::StreamWriter::create_with_u`] with the basis's `U`.
-pub fn btf_skeleton(
+pub(crate) fn btf_skeleton(
     basis: &Basis,
     width: usize,
     height: usize,

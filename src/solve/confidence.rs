@@ -19,7 +19,7 @@ use faer::Mat;
 use serde::Serialize;
 
 use super::lambda::{measurements, sample_texels};
-use super::{Lambda, Sampling, SolveError, Stack};
+use super::{Lambda, SampleMap, SolveError, Stack};
 use crate::basis::{Basis, CHANNEL_NAMES};
 
 /// Texels whose residuals estimate the noise level.
@@ -65,7 +65,7 @@ pub struct Confidence {
 pub fn confidence(
     basis: &Basis,
     stack: &Stack,
-    sampling: &Sampling,
+    sampling: &SampleMap,
     lambda: Lambda,
 ) -> Result<Confidence, SolveError> {
     lambda.check()?;
@@ -122,7 +122,7 @@ fn noise_level(
     ginv: &Mat<f64>,
     lambda: f64,
     stack: &Stack,
-    sampling: &Sampling,
+    sampling: &SampleMap,
     c: usize,
     texels: &[usize],
 ) -> Option<f64> {

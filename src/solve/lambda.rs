@@ -40,7 +40,7 @@ use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use serde::Serialize;
 
-use super::{encoded, Lambda, Sampling, SolveError, Stack};
+use super::{encoded, Lambda, SampleMap, SolveError, Stack};
 use crate::basis::Basis;
 
 /// Settings of the automatic choice.
@@ -144,7 +144,7 @@ fn ser_lambda<S: serde::Serializer>(l: &Lambda, s: S) -> Result<S::Ok, S::Error>
 /// channel is valid, drawn from the whole stack.
 pub(crate) fn sample_texels(
     stack: &Stack,
-    sampling: &Sampling,
+    sampling: &SampleMap,
     count: usize,
     seed: u64,
 ) -> Vec<usize> {
@@ -171,7 +171,7 @@ pub(crate) fn sample_texels(
 /// The encoded samples of channel `c` at `texels` (samples x texels; NaN where invalid).
 pub(crate) fn measurements(
     stack: &Stack,
-    sampling: &Sampling,
+    sampling: &SampleMap,
     c: usize,
     texels: &[usize],
 ) -> Mat<f64> {
@@ -211,9 +211,9 @@ impl Fold {
 }
 
 /// `root_w`: per sample, the square root of its weight in the fit
-/// ([`Sampling::weights`]); the training rows are weighted, the held-out ones scored as
+/// ([`SampleMap::weights`]); the training rows are weighted, the held-out ones scored as
 /// they are. `offsets`: the prior's value at each sample (`A m`,
-/// [`Sampling::prior_values`]), `None` under the zero prior.
+/// [`SampleMap::prior_values`]), `None` under the zero prior.
 ///
 /// The Tikhonov solution `(A^T A + lambda^2 I)^-1 A^T b` for every lambda from one
 /// symmetric eigendecomposition (f64) of the smaller Gram matrix of `A = A_train`
@@ -403,7 +403,7 @@ fn fold_error(f: &Fold, lambda: f64, texels: usize) -> (f64, usize) {
 pub fn choose_lambda(
     basis: &Basis,
     stack: &Stack,
-    sampling: &Sampling,
+    sampling: &SampleMap,
     opts: &AutoLambda,
 ) -> Result<LambdaChoice, SolveError> {
     let texels = sample_texels(stack, sampling, opts.texels, opts.seed);

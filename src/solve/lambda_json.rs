@@ -13,7 +13,7 @@ impl LambdaChoice {
     /// A [`LambdaChoice`] from its JSON (as `--lambda-curve` and the provenance sidecar's
     /// `lambda.choice` write it); values outside `0..=MAX_CURVE_VALUE` are an error. The
     /// reader of what [`Serialize`] writes, so the two live together.
-    pub fn from_json(v: &serde_json::Value) -> Result<LambdaChoice, String> {
+    pub(crate) fn from_json(v: &serde_json::Value) -> Result<LambdaChoice, String> {
         let lambda = v["lambda"]
             .as_array()
             .filter(|a| a.len() == 2)

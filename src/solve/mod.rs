@@ -1,10 +1,10 @@
 //! Reconstruction (paper section 3.3): from a sparse capture and a class basis to the
 //! coefficients of every texel, per channel of color model 11.
 //!
-//! - [`Sampling`]: each capture image's view and light map separately to the nearest basis
+//! - [`SampleMap`]: each capture image's view and light map separately to the nearest basis
 //!   view and light; mono images feed channel Y, rgb images Y, U and V. Images that map to
 //!   the same basis pair are all kept as rows.
-//! - [`shared_inverse`]: `M = ((SU)^T SU + lambda^2 I)^-1 (SU)^T` (k x n_s), f64, Cholesky.
+//! - `shared_inverse`: `M = ((SU)^T SU + lambda^2 I)^-1 (SU)^T` (k x n_s), f64, Cholesky.
 //! - [`Stack`] and [`gather`]: the capture's images and the per-texel measurement matrix
 //!   `SB` (n_s x texels), color-transformed (log Y; U/Y, V/Y), with the texels whose
 //!   samples are not all valid (masked or non-finite) flagged; dark pixels follow the
@@ -26,10 +26,11 @@ mod sampling;
 
 pub mod confidence;
 
-pub use btf::{btf_skeleton, to_btf};
+pub(crate) use btf::btf_skeleton;
+pub use btf::to_btf;
 pub use confidence::{confidence, ChannelConfidence, Confidence};
 pub use lambda::{choose_lambda, AutoLambda, Curve, CurvePoint, LambdaChoice, LambdaSetting};
-pub use sampling::{Prior, Sampling, Weighting};
+pub use sampling::{Prior, SampleMap, Weighting, WEIGHT_RANGE};
 
 use std::collections::HashMap;
 
@@ -39,8 +40,8 @@ use thiserror::Error;
 use crate::basis::Basis;
 use crate::capture::{CaptureImage, Entry, Kind};
 
-pub use crate::directions::MAX_MAPPING_DEGREES;
-use crate::directions::{Interpolation, Interpolator, Weights};
+pub(crate) use crate::directions::MAX_MAPPING_DEGREES;
+use crate::directions::{Interpolator, SamplingRule, Weights};
 
 /// Errors of the reconstruction.
 #[derive(Debug, Error)]
@@ -54,6 +55,16 @@ pub enum SolveError {
         theta: f64,
         phi: f64,
         distance: f64,
+    },
+    /// The basis has no view or no light direction (a `Basis` built by hand).
+    #[error(
+        "the basis has {views} view and {lights} light directions: it needs at least one of each"
+    )]
+    EmptyBasis {
+        /// Its view directions.
+        views: usize,
+        /// Its light directions.
+        lights: usize,
     },
     /// A regularisation weight is negative or not finite.
     #[error("lambda must be finite and >= 0, got {0}")]
@@ -88,8 +99,8 @@ pub enum SolveError {
     #[error("the basis stores no class mean (it was written before btfgpu stored one): relearn it with `btfgpu basis`, or use --prior zero")]
     NoClassMean,
     /// The appearance model of a per-texel prior could not be evaluated.
-    #[error("the prior's appearance model: {0}")]
-    Model(String),
+    #[error("the prior's appearance model")]
+    Model(#[source] Box<dyn std::error::Error + Send + Sync>),
     /// Image sizes do not agree.
     #[error("image {index} is {found} texels, expected {expected}")]
     Size {
@@ -111,7 +122,7 @@ pub struct Lambda {
 
 /// The paper's lambda for UBO2014-scale data (luminance 5000, color 100; paper section
 /// 4, `docs/method.md`). The useful range depends on the data's scale.
-pub const PAPER_LAMBDA: Lambda = Lambda {
+pub(crate) const PAPER_LAMBDA: Lambda = Lambda {
     luminance: 5000.0,
     color: 100.0,
 };
@@ -191,19 +202,9 @@ pub(crate) fn regularized_llt(
     })
 }
 
-/// `M = ((SU)^T SU + lambda^2 I)^-1 (SU)^T` (k x n) for the design matrix `su` (n x k,
-/// [`Sampling::design`]), f64.
-pub fn shared_inverse(
-    su: MatRef<'_, f64>,
-    lambda: f64,
-    channel: &'static str,
-) -> Result<Mat<f64>, SolveError> {
-    shared_inverse_with(su, None, lambda, channel)
-}
-
-/// [`shared_inverse`] with `extra` (k x k, symmetric positive semi-definite) added to the
+/// `shared_inverse` with `extra` (k x k, symmetric positive semi-definite) added to the
 /// normal equations: `M = ((SU)^T SU + P + lambda^2 I)^-1 (SU)^T`.
-pub fn shared_inverse_with(
+pub(crate) fn shared_inverse_with(
     su: MatRef<'_, f64>,
     extra: Option<MatRef<'_, f64>>,
     lambda: f64,
@@ -300,7 +301,7 @@ fn encode_row(stack: &Stack, img: usize, c: usize, t0: usize, t1: usize) -> (Vec
 /// invalid flags per texel.
 fn encode_rows(
     stack: &Stack,
-    sampling: &Sampling,
+    sampling: &SampleMap,
     c: usize,
     t0: usize,
     t1: usize,
@@ -328,9 +329,9 @@ fn encode_rows(
 /// texels have an invalid sample. The encoding of [`encoded`] in f32 arithmetic, as the GPU
 /// gather computes it (`shaders/gather.wgsl`); samples are encoded in parallel, each in
 /// one branch-free pass over its plane.
-pub fn gather_transposed(
+pub(crate) fn gather_transposed(
     stack: &Stack,
-    sampling: &Sampling,
+    sampling: &SampleMap,
     c: usize,
     t0: usize,
     t1: usize,
@@ -342,9 +343,9 @@ pub fn gather_transposed(
 
 /// [`gather_transposed`] into a buffer kept by the caller (resized to fit; every entry is
 /// written), so a chunk loop allocates it once.
-pub fn gather_transposed_into(
+pub(crate) fn gather_transposed_into(
     stack: &Stack,
-    sampling: &Sampling,
+    sampling: &SampleMap,
     c: usize,
     t0: usize,
     t1: usize,
@@ -417,7 +418,7 @@ fn encode_column(stack: &Stack, img: usize, c: usize, t0: usize, col: &mut [f32]
 /// entries 0) and which texels have an invalid sample.
 pub fn gather(
     stack: &Stack,
-    sampling: &Sampling,
+    sampling: &SampleMap,
     c: usize,
     t0: usize,
     t1: usize,
@@ -428,7 +429,7 @@ pub fn gather(
 }
 
 /// Coefficients of one channel: k x texels, f32 (what the GPU computes).
-pub type Coefficients = Mat<f32>;
+pub(crate) type Coefficients = Mat<f32>;
 
 /// Counts of texels that needed their own solve.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -446,7 +447,7 @@ pub struct FlaggedCounts {
 pub fn solve_flagged(
     basis_u: MatRef<'_, f64>,
     stack: &Stack,
-    sampling: &Sampling,
+    sampling: &SampleMap,
     c: usize,
     lambda: f64,
     flagged: &[usize],
@@ -495,7 +496,7 @@ pub fn solve_flagged(
 
 /// Receives the coefficients of texels `t0..t0 + n` (k x n per channel) as they are
 /// computed; its error type is the caller's (a file writer's, say).
-pub type ChunkSink<'a, E> = dyn FnMut(usize, [Coefficients; 3]) -> Result<(), E> + 'a;
+pub(crate) type ChunkSink<'a, E> = dyn FnMut(usize, [Coefficients; 3]) -> Result<(), E> + 'a;
 
 impl std::ops::AddAssign for FlaggedCounts {
     fn add_assign(&mut self, o: Self) {
@@ -506,10 +507,10 @@ impl std::ops::AddAssign for FlaggedCounts {
 
 /// The faer reference, chunk by chunk: `chunk` texels are gathered, multiplied and their
 /// flagged texels solved, then handed to `sink`.
-pub fn reconstruct_cpu_chunks<E: From<SolveError>>(
+pub(crate) fn reconstruct_cpu_chunks<E: From<SolveError>>(
     basis: &Basis,
     stack: &Stack,
-    sampling: &Sampling,
+    sampling: &SampleMap,
     lambda: Lambda,
     chunk: usize,
     sink: &mut ChunkSink<'_, E>,
@@ -520,12 +521,12 @@ pub fn reconstruct_cpu_chunks<E: From<SolveError>>(
 /// The part of the CPU solve shared by every texel: the three shared inverses
 /// `((SU)^T SU + lambda^2 I)^-1 (SU)^T` (f64, stored f32). Made once per capture, then
 /// applied to any number of stacks (row blocks of one capture, say).
-pub struct CpuProblem<'a> {
+pub(crate) struct CpuProblem<'a> {
     basis: &'a Basis,
-    sampling: &'a Sampling,
+    sampling: &'a SampleMap,
     lambda: Lambda,
     inverses: Vec<Mat<f32>>,
-    /// Per channel, the prior's constant ([`Sampling::inverse_and_shift`]), if any.
+    /// Per channel, the prior's constant ([`SampleMap::inverse_and_shift`]), if any.
     shifts: Vec<Option<Vec<f32>>>,
     /// Seconds: making the inverses, then gather, multiply and flagged texels summed over
     /// every chunk solved so far.
@@ -536,7 +537,7 @@ impl<'a> CpuProblem<'a> {
     /// Checks the weights and computes the shared inverses.
     pub fn new(
         basis: &'a Basis,
-        sampling: &'a Sampling,
+        sampling: &'a SampleMap,
         lambda: Lambda,
     ) -> Result<Self, SolveError> {
         let start = std::time::Instant::now();
@@ -581,7 +582,7 @@ impl<'a> CpuProblem<'a> {
 
     /// Solves every texel of `stack`, `chunk` texels at a time, into `sink` (texel indices
     /// are the stack's own).
-    pub fn solve_chunks<E: From<SolveError>>(
+    pub(crate) fn solve_chunks<E: From<SolveError>>(
         &self,
         stack: &Stack,
         chunk: usize,
@@ -642,7 +643,7 @@ impl<'a> CpuProblem<'a> {
 }
 
 /// Adds the prior's constant `d` (k) to every column of `coef` (k x texels).
-pub fn add_shift(coef: &mut Coefficients, d: &[f32]) {
+pub(crate) fn add_shift(coef: &mut Coefficients, d: &[f32]) {
     for t in 0..coef.ncols() {
         for (j, &x) in d.iter().enumerate() {
             coef[(j, t)] += x;
@@ -651,7 +652,7 @@ pub fn add_shift(coef: &mut Coefficients, d: &[f32]) {
 }
 
 /// Collects chunks into whole coefficient matrices (k x texels per channel).
-pub fn assemble<E>(
+pub(crate) fn assemble<E>(
     ranks: [usize; 3],
     texels: usize,
     run: impl FnOnce(&mut ChunkSink<'_, E>) -> Result<[FlaggedCounts; 3], E>,
@@ -671,7 +672,7 @@ pub fn assemble<E>(
 pub fn reconstruct_cpu(
     basis: &Basis,
     stack: &Stack,
-    sampling: &Sampling,
+    sampling: &SampleMap,
     lambda: Lambda,
     chunk: usize,
 ) -> Result<([Coefficients; 3], [FlaggedCounts; 3]), SolveError> {

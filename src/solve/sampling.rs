@@ -1,12 +1,12 @@
 //! Which basis rows and which capture image each sample of each channel uses
-//! ([`Sampling`]), the per-image weights ([`Weighting`]) and what the fit shrinks toward
+//! ([`SampleMap`]), the per-image weights ([`Weighting`]) and what the fit shrinks toward
 //! ([`Prior`]).
 
 use super::*;
 
 /// Which basis rows and which capture image each sample of each channel uses.
 #[derive(Clone, Debug, PartialEq)]
-pub struct Sampling {
+pub struct SampleMap {
     /// Per channel (Y, U, V): the basis row nearest to each sample's directions.
     pub rows: [Vec<usize>; 3],
     /// Per channel: the capture image of each sample.
@@ -18,21 +18,21 @@ pub struct Sampling {
     /// of `SU` is `sum_j w_j U[row_j]`.
     pub taps: Vec<Weights>,
     /// How capture directions were mapped onto the basis directions.
-    pub rule: Interpolation,
+    pub rule: SamplingRule,
     /// Largest distance from a capture direction to its nearest basis direction over all
     /// images, degrees.
     pub max_distance_deg: f64,
     /// Per image: its weight in the least-squares fit (1 for every image unless
-    /// [`Sampling::weigh`] set them).
+    /// [`SampleMap::weigh`] set them).
     pub image_weights: Vec<f64>,
-    /// The rule that set [`Sampling::image_weights`].
+    /// The rule that set [`SampleMap::image_weights`].
     pub weighting: Weighting,
-    /// What the fit shrinks the coefficients toward ([`Sampling::set_prior`]).
+    /// What the fit shrinks the coefficients toward ([`SampleMap::set_prior`]).
     pub prior: Prior,
     /// Per channel, the prior mean `m` (k) under [`Prior::Mean`]; `None` under
     /// [`Prior::Zero`].
     pub prior_mean: Option<[Vec<f64>; 3]>,
-    /// The weight `kappa` of the tap anchors (0: none; [`Sampling::spread_gram`],
+    /// The weight `kappa` of the tap anchors (0: none; [`SampleMap::spread_gram`],
     /// `docs/method.md#tap-anchors`).
     pub anchor: f64,
 }
@@ -129,11 +129,11 @@ impl Weighting {
 /// The bounds of an image weight relative to the median image's.
 pub const WEIGHT_RANGE: (f64, f64) = (1e-3, 1e3);
 
-impl Sampling {
+impl SampleMap {
     /// Maps every capture image to the nearest basis view and light (the paper's
     /// sampling).
     pub fn new(entries: &[Entry], basis: &Basis) -> Result<Self, SolveError> {
-        Self::with_rule(entries, basis, Interpolation::Nearest)
+        Self::with_rule(entries, basis, SamplingRule::Nearest)
     }
 
     /// Maps every capture image onto the basis directions with `rule`: the view and the
@@ -144,15 +144,21 @@ impl Sampling {
     pub fn with_rule(
         entries: &[Entry],
         basis: &Basis,
-        rule: Interpolation,
+        rule: SamplingRule,
     ) -> Result<Self, SolveError> {
         let (views, lights) = (&basis.views, &basis.lights);
+        if views.is_empty() || lights.is_empty() {
+            return Err(SolveError::EmptyBasis {
+                views: views.len(),
+                lights: lights.len(),
+            });
+        }
         let nl = lights.len();
         let (view_ip, light_ip) = (
             Interpolator::new(views, rule),
             Interpolator::new(lights, rule),
         );
-        let mut s = Sampling {
+        let mut s = SampleMap {
             rows: [Vec::new(), Vec::new(), Vec::new()],
             images: [Vec::new(), Vec::new(), Vec::new()],
             pairs: Vec::with_capacity(entries.len()),
@@ -172,7 +178,10 @@ impl Sampling {
                     .into_iter()
                     .enumerate()
             {
-                let (j, dist) = dirs.nearest(angles).expect("non-empty basis");
+                let (j, dist) = dirs.nearest(angles).ok_or(SolveError::EmptyBasis {
+                    views: views.len(),
+                    lights: lights.len(),
+                })?;
                 let deg = dist.to_degrees();
                 if deg > MAX_MAPPING_DEGREES {
                     return Err(SolveError::Unmatched {
@@ -258,7 +267,7 @@ impl Sampling {
 
     /// The shared inverse of channel `c` over its samples `samples` (all when `None`):
     /// `M = ((SU)^T W SU + lambda^2 I)^-1 (SU)^T W` with `W` the samples' weights, so
-    /// the coefficients are `M b` (f64, Cholesky; [`shared_inverse`] of the weighted
+    /// the coefficients are `M b` (f64, Cholesky; `shared_inverse` of the weighted
     /// design, its columns scaled back).
     pub fn inverse(
         &self,
@@ -271,10 +280,10 @@ impl Sampling {
             .map(|(m, _)| m)
     }
 
-    /// [`Sampling::inverse`] and, under the class-mean prior, the constant `m - M A m`
+    /// [`SampleMap::inverse`] and, under the class-mean prior, the constant `m - M A m`
     /// (k) the prior adds to the coefficients `M b` over the same samples (`None` under
     /// the zero prior); the design `A` is built once for both.
-    pub fn inverse_and_shift(
+    pub(crate) fn inverse_and_shift(
         &self,
         basis_u: MatRef<'_, f64>,
         c: usize,
@@ -348,7 +357,7 @@ impl Sampling {
     /// spread around their blend; the anchors' right-hand side is `epsilon A^T W b`, a
     /// multiple of the data's own) and, after dividing by `1 + epsilon`,
     /// `P = kappa sum_s ...` with `kappa = epsilon / (1 + epsilon)` in `[0, 1)`
-    /// ([`Sampling::anchor`]). Zero under nearest sampling (one tap per sample).
+    /// ([`SampleMap::anchor`]). Zero under nearest sampling (one tap per sample).
     pub fn spread_gram(&self, basis_u: MatRef<'_, f64>, c: usize, samples: &[usize]) -> Mat<f64> {
         let k = basis_u.ncols();
         let kappa = self.anchor;
@@ -390,8 +399,37 @@ impl Sampling {
     }
 
     /// `SU` of channel `c` over all its samples.
-    pub fn design_all(&self, basis_u: MatRef<'_, f64>, c: usize) -> Mat<f64> {
+    pub(crate) fn design_all(&self, basis_u: MatRef<'_, f64>, c: usize) -> Mat<f64> {
         let all: Vec<usize> = (0..self.len(c)).collect();
         self.design(basis_u, c, &all)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::directions::DirectionSet;
+
+    /// A basis built by hand with no views (or no lights) is refused, not a panic.
+    #[test]
+    fn empty_basis_directions_are_an_error() {
+        let entries = crate::fixtures::device_layout("tac7-30").unwrap();
+        for (no_views, no_lights) in [(true, false), (false, true), (true, true)] {
+            let mut basis = crate::fixtures::random_basis(4);
+            if no_views {
+                basis.views = DirectionSet::new(Vec::new());
+            }
+            if no_lights {
+                basis.lights = DirectionSet::new(Vec::new());
+            }
+            for rule in [SamplingRule::Nearest, SamplingRule::Interpolated] {
+                let e = SampleMap::with_rule(&entries, &basis, rule).unwrap_err();
+                assert!(
+                    matches!(e, SolveError::EmptyBasis { .. }),
+                    "{no_views} {no_lights} {rule:?}: {e}"
+                );
+                assert!(e.to_string().contains("at least one of each"), "{e}");
+            }
+        }
     }
 }

@@ -31,11 +31,11 @@ use serde::{Deserialize, Serialize};
 /// Azimuths of the precomputed horizon maps.
 pub const HORIZON_AZIMUTHS: usize = 32;
 /// Farthest distance (texels) a horizon looks.
-pub const HORIZON_REACH: usize = 24;
+pub(crate) const HORIZON_REACH: usize = 24;
 /// Steps of the parallax ray march.
-pub const MARCH_STEPS: usize = 24;
+pub(crate) const MARCH_STEPS: usize = 24;
 /// Smallest value rendered.
-pub const FLOOR: f64 = 1e-4;
+pub(crate) const FLOOR: f64 = 1e-4;
 
 /// A material class (also the command line's `--class`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -230,7 +230,7 @@ pub struct Material {
 
 /// What one view sees at each texel: the hit point's interpolated maps, and the terms of
 /// the shading that do not depend on the light, one array per term (for
-/// [`Material::shade_encoded`]).
+/// `Material::shade_encoded`).
 pub struct ViewSamples {
     view: DVec3,
     samples: Vec<(TexelMaps, [f32; HORIZON_AZIMUTHS])>,
@@ -567,7 +567,13 @@ impl Material {
     /// texels `t0..t0 + n` for a view and a light, into `out[c][..n]`, on one thread:
     /// the same model, from the view's precomputed terms, in loops that vectorize (the
     /// branch-free [`crate::vmath`] `exp` and `ln`, AVX2 where the CPU has it).
-    pub fn shade_encoded(&self, vs: &ViewSamples, t0: usize, light: DVec3, out: [&mut [f64]; 3]) {
+    pub(crate) fn shade_encoded(
+        &self,
+        vs: &ViewSamples,
+        t0: usize,
+        light: DVec3,
+        out: [&mut [f64]; 3],
+    ) {
         let lt = self.light_terms(vs, light);
         #[cfg(target_arch = "x86_64")]
         if crate::vmath::avx2_fma() {

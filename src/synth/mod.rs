@@ -22,7 +22,7 @@ use crate::formats::dfmf::FactorizedBtf;
 const TEXEL_CHUNK: usize = 1024;
 
 /// A material as a row source: rows `view * lights + light`, color model 11.
-pub struct SynthSource<'a> {
+pub(crate) struct SynthSource<'a> {
     material: &'a Material,
     views: &'a DirectionSet,
     lights: &'a DirectionSet,
@@ -227,7 +227,8 @@ pub struct ClassSummary {
 }
 
 /// Lights of the preview grid: (zenith, azimuth) degrees, seen from above.
-pub const GRID_LIGHTS: [(f64, f64); 4] = [(0.0, 0.0), (60.0, 0.0), (60.0, 120.0), (75.0, 240.0)];
+pub(crate) const GRID_LIGHTS: [(f64, f64); 4] =
+    [(0.0, 0.0), (60.0, 0.0), (60.0, 120.0), (75.0, 240.0)];
 
 /// Writes a class into `out` (which must not exist or be an empty folder): everything
 /// goes into a temporary folder renamed into place at the end, so an error or an

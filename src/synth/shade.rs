@@ -127,7 +127,7 @@ pub(super) fn shade_encoded_wide(
     shade_encoded_slice::<true>(terms, t0, lt, out)
 }
 
-/// The body of [`Material::shade_encoded`]: [`Material::shade`]'s model rewritten in the
+/// The body of `Material::shade_encoded`: [`Material::shade`]'s model rewritten in the
 /// (Y, U, V) basis, which is linear, so the gray terms (specular, floor) only touch Y.
 #[inline(always)]
 pub(super) fn shade_encoded_slice<const FMA: bool>(

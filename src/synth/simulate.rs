@@ -190,12 +190,7 @@ pub fn simulate(
                         });
                     }
                 }
-                let img = crate::formats::decode::decode_rgb(b, v, l).map_err(|e| {
-                    CaptureError::Manifest {
-                        path: out.display().to_string(),
-                        message: e.to_string(),
-                    }
-                })?;
+                let img = crate::formats::decode::decode_rgb(b, v, l)?;
                 for (p, px) in rgb.iter_mut().zip(img.data.chunks_exact(3)) {
                     *p = [px[0] as f64, px[1] as f64, px[2] as f64];
                 }

@@ -85,7 +85,7 @@ pub(super) fn setup(
         count: config.pairs,
         seed: config.seed,
     };
-    crate::output::work_folder(work).map_err(|e| FidelityError::Config(e.to_string()))?;
+    crate::output::work_folder(work).map_err(stage("work folder"))?;
     let scratch =
         crate::output::PartialDir::create(&work.join(scratch)).map_err(stage("scratch"))?;
     Ok((DirectionSet::ubo2014(), pairs, scratch))

@@ -66,19 +66,19 @@ pub struct Variant {
     /// Its name in [`METHODS`].
     pub name: &'static str,
     /// Direction mapping.
-    pub sampling: Interpolation,
+    pub sampling: SamplingRule,
     /// Sample weights.
     pub weighting: Weighting,
     /// Prior.
     pub prior: Prior,
     /// Shrink toward the capture's own Ward fit (`ward`) projected onto the basis instead
-    /// ([`crate::texel_prior`]).
+    /// (`crate::texel_prior`).
     pub ward_prior: bool,
 }
 
 pub(super) const fn variant(
     name: &'static str,
-    sampling: Interpolation,
+    sampling: SamplingRule,
     weighting: Weighting,
     prior: Prior,
     (light_folds, score_rows): (bool, bool),
@@ -101,11 +101,11 @@ pub(super) const CV: (bool, bool) = (false, false);
 /// The tap anchors' weight of the `btf-anchor` variants.
 pub(super) const ANCHOR: f64 = 0.25;
 
-pub(super) const BARY: Interpolation = Interpolation::Barycentric;
+pub(super) const BARY: SamplingRule = SamplingRule::Interpolated;
 pub(super) const UNIFORM: Weighting = Weighting::Uniform;
 pub(super) const LUM: Weighting = Weighting::Luminance;
 pub(super) const LUM2: Weighting = Weighting::LuminanceSquared;
-pub(super) const NEAREST: Interpolation = Interpolation::Nearest;
+pub(super) const NEAREST: SamplingRule = SamplingRule::Nearest;
 
 /// The reconstruction variants, the first [`METHODS`].
 pub const VARIANTS: [Variant; 15] = [
@@ -153,7 +153,7 @@ pub const CALIBRATION_RULES: [&str; 4] = [
 
 /// Seeded view-light pairs each calibration reconstruction is scored at (relative RMSE
 /// only: the choice has to be cheap next to the benchmark).
-pub const CALIBRATION_PAIRS: usize = crate::calibrate::DEFAULT_PAIRS;
+pub(crate) const CALIBRATION_PAIRS: usize = crate::calibrate::DEFAULT_PAIRS;
 
 /// The reconstruction options of a variant.
 pub(super) fn options_of(v: &Variant, backend: Backend) -> Options {

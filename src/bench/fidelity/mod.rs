@@ -20,10 +20,10 @@
 //! - `btf-cv-lights`, `btf-cv-rows`, `btf-cv-min` (each also `-w-lum`): other lambda
 //!   rules: light-zenith folds too, scoring at the stored rows, the curve's minimum
 //!   instead of the one-standard-error rule ([`crate::solve::AutoLambda`]);
-//! - `btf-anchor`, `btf-anchor-min`: tap anchors ([`crate::solve::Sampling::spread_gram`],
+//! - `btf-anchor`, `btf-anchor-min`: tap anchors ([`crate::solve::SampleMap::spread_gram`],
 //!   weight 0.25), with the one-standard-error rule or the curve's minimum;
 //! - `btf-ward`: the capture's Ward fit projected onto the basis as each texel's prior
-//!   mean ([`crate::texel_prior`]);
+//!   mean (`crate::texel_prior`);
 //! - `btf-residual`: the capture's Ward fit plus a reconstruction on a basis of the
 //!   training materials' residuals against their own Ward fits ([`crate::residual`]);
 //! - `btf-blend`: `btf` where the capture covers the view and light zeniths, `btf-residual`
@@ -46,7 +46,7 @@
 //! Nothing here is tuned on the materials it scores: the basis never contains the
 //! held-out material, and every method runs with its defaults.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use serde::Serialize;
 
@@ -54,7 +54,7 @@ use crate::basis::{BasisLearner, Ranks};
 use crate::capture::device::Device;
 use crate::capture::Capture;
 use crate::compress::CompressParams;
-use crate::directions::{DirectionSet, Interpolation};
+use crate::directions::{DirectionSet, SamplingRule};
 use crate::eval::{compare_images, projection, Appearance, Pairs, Rendered};
 use crate::fit::{fit_capture, FitModel, WardFit};
 use crate::formats::dfmf::FactorizedBtf;
@@ -71,11 +71,13 @@ mod methods;
 mod report;
 
 use cache::*;
-pub use curve::{curve_markdown, cut, prior_curve, CurvePoint};
+pub(crate) use curve::CurvePoint;
+pub use curve::{curve_markdown, cut, prior_curve};
+pub(crate) use methods::Calibration;
+pub use methods::Variant;
+pub use methods::VARIANTS;
 use methods::*;
-pub use methods::{
-    Calibration, Variant, CALIBRATION_PAIRS, CALIBRATION_RULES, DEFAULT_METHODS, METHODS, VARIANTS,
-};
+pub use methods::{CALIBRATION_RULES, DEFAULT_METHODS, METHODS};
 pub use report::markdown;
 use report::*;
 
@@ -287,17 +289,22 @@ pub enum FidelityError {
     #[error("bench fidelity: {0}")]
     Config(String),
     /// A stage failed.
-    #[error("bench fidelity, {stage}: {message}")]
+    #[error("bench fidelity, {stage}")]
     Stage {
+        /// The stage.
         stage: &'static str,
-        message: String,
+        /// Its error.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
 }
 
-fn stage<E: std::fmt::Display>(stage: &'static str) -> impl FnOnce(E) -> FidelityError {
+fn stage<E: std::error::Error + Send + Sync + 'static>(
+    stage: &'static str,
+) -> impl FnOnce(E) -> FidelityError {
     move |e| FidelityError::Stage {
         stage,
-        message: e.to_string(),
+        source: Box::new(e),
     }
 }
 
@@ -547,8 +554,7 @@ fn capture_of(
     let configs = Device::preset(preset)
         .expect("a built-in preset")
         .configurations();
-    let noise =
-        Noise::shot(config.photons, seed).map_err(|e| FidelityError::Config(e.to_string()))?;
+    let noise = Noise::shot(config.photons, seed).map_err(FidelityError::Config)?;
     simulate(
         &Subject::Material(material),
         &configs,
@@ -578,7 +584,7 @@ fn training_texels(texels: usize) -> Vec<usize> {
 /// Most texels of a training material fitted for the residual basis: the per-texel Ward
 /// fit is the slow part (about 9 ms a texel for `auto`), and the residual's leading
 /// directions settle long before every texel is in.
-pub const RESIDUAL_TEXELS: usize = 512;
+pub(crate) const RESIDUAL_TEXELS: usize = 512;
 
 /// The residual basis for held-out material `h` under preset `p`: learned from every
 /// other material's residual against the Ward fit of its own simulated capture (the same
@@ -631,11 +637,6 @@ fn residual_basis(
         .finish(Ranks([config.rank; 3]))
         .map_err(stage("residual basis"))?;
     Ok(basis)
-}
-
-/// The default work folder of the benchmark's cache.
-pub fn default_work() -> PathBuf {
-    PathBuf::from("btfgpu-bench")
 }
 
 #[cfg(test)]

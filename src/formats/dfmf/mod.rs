@@ -46,7 +46,7 @@ use thiserror::Error;
 use crate::directions::{Direction, DirectionSet};
 
 /// The signature every DFMF file starts with.
-pub const SIGNATURE: &[u8; 9] = b"!DFMF08FC";
+pub(crate) const SIGNATURE: &[u8; 9] = b"!DFMF08FC";
 
 /// Byte length of the fixed part of the common header (size, version, texts, ppmm, rgb).
 const FIXED_HEADER_BYTES: u64 = 4 + 4 + 3 * 80 + 4 + 12;
@@ -141,7 +141,7 @@ pub fn text80(s: &str) -> [u8; 80] {
 }
 
 /// The text of an 80-byte field up to its first NUL (lossy UTF-8).
-pub fn text80_str(t: &[u8; 80]) -> String {
+pub(crate) fn text80_str(t: &[u8; 80]) -> String {
     let end = t.iter().position(|&c| c == 0).unwrap_or(80);
     String::from_utf8_lossy(&t[..end]).into_owned()
 }
@@ -307,7 +307,7 @@ impl FactorizedBtf {
     }
 
     /// The largest component count over the channels (the file's `components` field).
-    pub fn max_components(&self) -> usize {
+    pub(crate) fn max_components(&self) -> usize {
         self.channels
             .iter()
             .map(|c| c.components)
@@ -384,7 +384,7 @@ impl FactorizedBtf {
 
     /// Decodes channel values at one view-light pair into `out` (texels x channels,
     /// image order), before any color transform.
-    pub fn channel_values(&self, view: usize, light: usize) -> Vec<[f64; 3]> {
+    pub(crate) fn channel_values(&self, view: usize, light: usize) -> Vec<[f64; 3]> {
         let row = view * self.lights.len() + light;
         (0..self.texels())
             .map(|t| {

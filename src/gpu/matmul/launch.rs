@@ -16,7 +16,7 @@ pub struct MatmulKernel {
 
 impl MatmulKernel {
     /// Compiles the register kernel for a tile.
-    pub fn new(device: &wgpu::Device, tile: Tile) -> Self {
+    pub fn new(device: &wgpu::Device, tile: RegisterTile) -> Self {
         Self::with_kernel(device, Kernel::Register(tile))
     }
 
@@ -221,7 +221,7 @@ fn linear_texture(
 
 /// Deterministic operands of a `k x n` times `n x 4 t4` multiply on a device (the
 /// benchmarks' and the tuner's input; the values only keep the arithmetic finite).
-pub struct Operands {
+pub(crate) struct Operands {
     /// A^T, packed ([`pack_a`]).
     pub a: wgpu::Buffer,
     /// B, n x t4 vec4.

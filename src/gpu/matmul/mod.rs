@@ -18,13 +18,15 @@ use bytemuck::{Pod, Zeroable};
 mod launch;
 mod wgsl;
 
-pub use launch::{pack_a, MatmulKernel, Operands};
-pub use wgsl::{kernel_source, source, texture_source, tiled_source, TILED_DEFAULT};
+pub(crate) use launch::Operands;
+pub use launch::{pack_a, MatmulKernel};
+pub(crate) use wgsl::kernel_source;
+pub use wgsl::{source, texture_source, tiled_source, TILED_DEFAULT};
 
 /// The register tile of one invocation: `rows` rows of A (a multiple of 4) by `cols` vec4
 /// columns of B, `workgroup` invocations per workgroup.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub struct Tile {
+pub struct RegisterTile {
     /// Invocations per workgroup.
     pub workgroup: u32,
     /// Output rows per invocation (multiple of 4).
@@ -39,24 +41,19 @@ pub struct Tile {
 /// reconstruct`, README): a workgroup of 8 is one 256-bit SIMD batch there; 32 x 4 vec4
 /// accumulators amortise the per-sample loads; larger tiles gain nothing, unrolling the
 /// sample loop gains nothing.
-pub const DEFAULT_TILE: Tile = Tile {
+pub const DEFAULT_REGISTER_TILE: RegisterTile = RegisterTile {
     workgroup: 8,
     rows: 32,
     cols: 4,
     unroll: 1,
 };
 
-impl Tile {
-    /// Texels covered by one workgroup along x.
-    pub fn texels_per_workgroup(&self) -> u32 {
-        self.workgroup * self.cols * 4
-    }
-}
+impl RegisterTile {}
 
 /// The workgroup-memory tile of `shaders/matmul_tiled.wgsl`: `wx x wy` invocations, each
 /// computing `4 * tm4` rows by `tn` vec4 columns; `bk` samples staged per step.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub struct WgTile {
+pub struct WorkgroupTile {
     /// Invocations along the columns.
     pub wx: u32,
     /// Invocations along the rows.
@@ -69,14 +66,14 @@ pub struct WgTile {
     pub bk: u32,
 }
 
-impl WgTile {
+impl WorkgroupTile {
     /// Invocations per workgroup.
     pub fn invocations(&self) -> u32 {
         self.wx * self.wy
     }
 
     /// Workgroup memory in bytes (both staged tiles).
-    pub fn workgroup_bytes(&self) -> u32 {
+    pub(crate) fn workgroup_bytes(&self) -> u32 {
         16 * self.bk * (self.wy * self.tm4 + self.wx * self.tn)
     }
 }
@@ -85,9 +82,9 @@ impl WgTile {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Kernel {
     /// `shaders/matmul.wgsl` with a register tile.
-    Register(Tile),
+    Register(RegisterTile),
     /// `shaders/matmul_tiled.wgsl` with a workgroup-memory tile.
-    Workgroup(WgTile),
+    Workgroup(WorkgroupTile),
     /// `shaders/matmul_texture.wgsl`: a register tile whose operands the launcher copies
     /// into read-only `rgba32float` storage textures ([`TEXTURE_WIDTH`] texels a row,
     /// row-major), so every load is a texel fetch. On llvmpipe a storage-buffer load at
@@ -100,7 +97,7 @@ pub enum Kernel {
     /// the workgroup ([`Kernel::usable`]).
     Texture {
         /// The register tile (its `unroll` as in [`Kernel::Register`]).
-        tile: Tile,
+        tile: RegisterTile,
         /// A's rows shared through subgroup broadcasts.
         subgroup: bool,
     },
@@ -114,7 +111,7 @@ pub const TEXTURE_WIDTH: u32 = 4096;
 /// one 256-bit SIMD batch and one subgroup there; 32 rows x 2 vec4 columns each, A's 32
 /// rows one fetch per sample).
 pub const TEXTURE_SUBGROUP_DEFAULT: Kernel = Kernel::Texture {
-    tile: Tile {
+    tile: RegisterTile {
         workgroup: 8,
         rows: 32,
         cols: 2,
@@ -125,7 +122,7 @@ pub const TEXTURE_SUBGROUP_DEFAULT: Kernel = Kernel::Texture {
 
 /// The texture kernel without subgroups, the fastest measured on lavapipe.
 pub const TEXTURE_DEFAULT: Kernel = Kernel::Texture {
-    tile: Tile {
+    tile: RegisterTile {
         workgroup: 8,
         rows: 16,
         cols: 4,
@@ -161,7 +158,7 @@ impl Target {
     }
 
     /// A target without subgroups.
-    pub fn without_subgroups(device_type: wgpu::DeviceType, limits: &wgpu::Limits) -> Self {
+    pub(crate) fn without_subgroups(device_type: wgpu::DeviceType, limits: &wgpu::Limits) -> Self {
         Self {
             device_type,
             limits: limits.clone(),
@@ -172,10 +169,10 @@ impl Target {
 
 impl Kernel {
     /// The default register kernel.
-    pub const DEFAULT: Kernel = Kernel::Register(DEFAULT_TILE);
+    pub const DEFAULT: Kernel = Kernel::Register(DEFAULT_REGISTER_TILE);
 
     /// Output rows one workgroup covers (a multiple of 4).
-    pub fn rows_per_workgroup(&self) -> u32 {
+    pub(crate) fn rows_per_workgroup(&self) -> u32 {
         match self {
             Kernel::Register(t) | Kernel::Texture { tile: t, .. } => t.rows,
             Kernel::Workgroup(w) => 4 * w.wy * w.tm4,
@@ -183,7 +180,7 @@ impl Kernel {
     }
 
     /// vec4 columns (4 texels each) one workgroup covers.
-    pub fn vec4_cols_per_workgroup(&self) -> u32 {
+    pub(crate) fn vec4_cols_per_workgroup(&self) -> u32 {
         match self {
             Kernel::Register(t) | Kernel::Texture { tile: t, .. } => t.workgroup * t.cols,
             Kernel::Workgroup(w) => w.wx * w.tn,
@@ -191,7 +188,7 @@ impl Kernel {
     }
 
     /// Texels one workgroup covers.
-    pub fn texels_per_workgroup(&self) -> u32 {
+    pub(crate) fn texels_per_workgroup(&self) -> u32 {
         4 * self.vec4_cols_per_workgroup()
     }
 
@@ -204,7 +201,7 @@ impl Kernel {
     }
 
     /// Workgroup memory in bytes.
-    pub fn workgroup_bytes(&self) -> u32 {
+    pub(crate) fn workgroup_bytes(&self) -> u32 {
         match self {
             Kernel::Register(_) | Kernel::Texture { .. } => 0,
             Kernel::Workgroup(w) => w.workgroup_bytes(),
@@ -277,7 +274,7 @@ impl Kernel {
     /// The most vec4 elements one operand of the kernel may hold (`None`: only the
     /// binding limit): the texture kernel's operands are textures of [`TEXTURE_WIDTH`]
     /// texels a row and at most `max_texture_dimension_2d` rows.
-    pub fn max_operand_vec4(&self, l: &wgpu::Limits) -> Option<u64> {
+    pub(crate) fn max_operand_vec4(&self, l: &wgpu::Limits) -> Option<u64> {
         match self {
             Kernel::Texture { .. } => {
                 Some(TEXTURE_WIDTH as u64 * l.max_texture_dimension_2d as u64)
@@ -367,7 +364,7 @@ impl Kernel {
                 None => (rest, 1),
             };
             match nums(dims)?[..] {
-                [workgroup, rows, cols] => Kernel::Register(Tile {
+                [workgroup, rows, cols] => Kernel::Register(RegisterTile {
                     workgroup,
                     rows,
                     cols,
@@ -385,7 +382,7 @@ impl Kernel {
                 .and_then(|x| x.parse::<u32>().ok())
                 .ok_or_else(bad)?;
             match (&nums(w)?[..], &nums(t)?[..]) {
-                (&[wx, wy], &[rows, tn]) if rows % 4 == 0 => Kernel::Workgroup(WgTile {
+                (&[wx, wy], &[rows, tn]) if rows % 4 == 0 => Kernel::Workgroup(WorkgroupTile {
                     wx,
                     wy,
                     tm4: rows / 4,

@@ -7,7 +7,7 @@ use super::*;
 /// The tiled kernel's default: 16 x 16 invocations of 4 rows x 4 vec4 columns each (a
 /// block of 64 rows x 256 texels), 8 samples per step (10 KiB of workgroup memory, within
 /// the WebGPU default of 16 KiB).
-pub const TILED_DEFAULT: WgTile = WgTile {
+pub const TILED_DEFAULT: WorkgroupTile = WorkgroupTile {
     wx: 16,
     wy: 16,
     tm4: 1,
@@ -17,7 +17,7 @@ pub const TILED_DEFAULT: WgTile = WgTile {
 
 /// The WGSL source of the tiled kernel: constants substituted, the accumulators and the
 /// inner step generated as named variables.
-pub fn tiled_source(t: WgTile) -> String {
+pub fn tiled_source(t: WorkgroupTile) -> String {
     assert!(t.wx > 0 && t.wy > 0 && t.tm4 > 0 && t.tn > 0 && t.bk > 0);
     let mut decls = String::new();
     for q in 0..t.tm4 {
@@ -80,7 +80,7 @@ pub fn tiled_source(t: WgTile) -> String {
 }
 
 /// The WGSL source of a kernel.
-pub fn kernel_source(k: Kernel) -> String {
+pub(crate) fn kernel_source(k: Kernel) -> String {
     match k {
         Kernel::Register(t) => source(t),
         Kernel::Workgroup(w) => tiled_source(w),
@@ -90,7 +90,7 @@ pub fn kernel_source(k: Kernel) -> String {
 
 /// The WGSL source for a tile: constants substituted and the R x C block unrolled into
 /// named accumulators (WGSL has no register arrays; a private array would live in memory).
-pub fn source(tile: Tile) -> String {
+pub fn source(tile: RegisterTile) -> String {
     register_blocks(
         include_str!("../../../shaders/matmul.wgsl"),
         tile,
@@ -100,7 +100,7 @@ pub fn source(tile: Tile) -> String {
 }
 
 /// The WGSL source of the texture kernel for a tile, A shared through the subgroup or not.
-pub fn texture_source(tile: Tile, subgroup: bool) -> String {
+pub fn texture_source(tile: RegisterTile, subgroup: bool) -> String {
     let wg = tile.workgroup;
     let fetch_a = move |o: u32, q: u32| {
         if subgroup {
@@ -157,7 +157,7 @@ pub(super) enum RowLoad {
 /// sample offset `o`, `load_a(o, q)` row group `q` of A.
 pub(super) fn register_blocks(
     template: &str,
-    tile: Tile,
+    tile: RegisterTile,
     load_b: &dyn Fn(u32, u32) -> String,
     load_a: &dyn Fn(u32, u32) -> RowLoad,
 ) -> String {

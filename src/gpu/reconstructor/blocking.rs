@@ -8,7 +8,7 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
     /// Texels per chunk for this problem: every binding within the device's limit, every
     /// dispatch within its per-dimension workgroup limit, a multiple of the multiply's
     /// workgroup width.
-    pub fn chunk_texels(&self, planes: usize, sampling: &Sampling) -> Result<usize, GpuError> {
+    pub fn chunk_texels(&self, planes: usize, sampling: &SampleMap) -> Result<usize, GpuError> {
         let limit = crate::gpu::binding_limit(&self.device);
         let kmax = (0..3).map(|c| self.rank(c)).max().unwrap_or(1);
         let widest = planes
@@ -83,7 +83,7 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
     pub(super) fn solve_flagged_channel(
         &self,
         stack: &Stack,
-        sampling: &Sampling,
+        sampling: &SampleMap,
         lambda: Lambda,
         c: usize,
         flagged: &[usize],
@@ -106,10 +106,10 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
     /// Reconstructs all texels chunk by chunk, handing each chunk's coefficients (k x n per
     /// channel, flagged texels already solved) to `sink`; `progress(texels_done)`. Blocks
     /// on each chunk's readback.
-    pub fn reconstruct_chunks<E: From<GpuError>>(
+    pub(crate) fn reconstruct_chunks<E: From<GpuError>>(
         &self,
         stack: &Stack,
-        sampling: &Sampling,
+        sampling: &SampleMap,
         lambda: Lambda,
         progress: &mut dyn FnMut(usize),
         sink: &mut ChunkSink<'_, E>,
@@ -121,11 +121,11 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
     /// [`Reconstructor::reconstruct_chunks`] for a problem already prepared (its shared
     /// inverses uploaded): the stacks of one capture's row blocks share one problem.
     /// `sampling` and `lambda` must be the ones `problem` was prepared with.
-    pub fn reconstruct_prepared<E: From<GpuError>>(
+    pub(crate) fn reconstruct_prepared<E: From<GpuError>>(
         &self,
         problem: &GpuProblem,
         stack: &Stack,
-        sampling: &Sampling,
+        sampling: &SampleMap,
         lambda: Lambda,
         progress: &mut dyn FnMut(usize),
         sink: &mut ChunkSink<'_, E>,
@@ -188,7 +188,7 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
     pub fn reconstruct(
         &self,
         stack: &Stack,
-        sampling: &Sampling,
+        sampling: &SampleMap,
         lambda: Lambda,
         progress: &mut dyn FnMut(usize),
     ) -> Result<([Coefficients; 3], [FlaggedCounts; 3]), GpuError> {
@@ -204,7 +204,7 @@ impl<B: Borrow<Basis>> Reconstructor<B> {
     pub fn reconstruct_to_buffers(
         &self,
         stack: &Stack,
-        sampling: &Sampling,
+        sampling: &SampleMap,
         lambda: Lambda,
     ) -> Result<GpuCoefficients, GpuError> {
         let problem = self.prepare_stack(stack, sampling, lambda)?;
