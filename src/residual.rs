@@ -26,7 +26,7 @@
 
 use std::path::Path;
 
-use faer::{Mat, Par};
+use faer::Mat;
 use glam::DVec3;
 use rayon::prelude::*;
 
@@ -150,16 +150,7 @@ pub(crate) fn training_residual(
 fn truncate(r: faer::MatRef<'_, f64>, k: usize, channel: usize) -> Result<Channel, ResidualError> {
     let n = r.ncols();
     let k = k.clamp(1, n);
-    let mut g = Mat::<f64>::zeros(n, n);
-    faer::linalg::matmul::matmul(
-        g.as_mut(),
-        faer::Accum::Replace,
-        r.transpose(),
-        r,
-        1.0,
-        Par::rayon(0),
-    );
-    let evd = g
+    let evd = crate::solve::gram(r, r)
         .self_adjoint_eigen(faer::Side::Lower)
         .map_err(|_| ResidualError::Eigen(crate::basis::CHANNEL_NAMES[channel]))?;
     let s = evd.S().column_vector();

@@ -221,7 +221,15 @@ fn design_and_capture_plan_on_the_command_line() {
     );
     let cv = btfgpu::design::Design::load(&cv_plan).unwrap();
     let c = cv.cross_validated.unwrap();
-    assert!(c.design.total < c.preset_all.total * 10.0 && c.design.total > 0.0);
+    // The greedy minimises this very error: it beats as many of the device's own
+    // configurations, evenly thinned or drawn at random (the median of the seeds).
+    let thinned = c.preset_thinned.as_ref().unwrap().total;
+    let random = c.preset_random_median.as_ref().unwrap().total;
+    assert!(
+        c.design.total > 0.0 && c.design.total < thinned && c.design.total < random,
+        "design {} vs thinned {thinned}, random median {random}",
+        c.design.total
+    );
     // One training material cannot be left out against the others; the same material
     // twice (issue 19, class 5; here through another spelling of its path) would be left
     // out against a copy of itself.

@@ -75,6 +75,42 @@ fn a_material_json_reference_scores_its_compressed_btf_and_the_oracle_is_better(
     assert_eq!(v["reference_kind"], "material");
     let flip_self = v["image"]["flip"].as_f64().unwrap();
     assert!(flip_self > 0.0 && flip_self < 1.0, "{v}");
+    // The same material kept at 24 components is closer on both measures (measured: rel.
+    // RMSE 0.274 at 6, 0.189 at 24; FLIP 0.084 and 0.049).
+    let class24 = root.join("class24");
+    btfgpu_ok(&[
+        "synth",
+        "--class",
+        "leather",
+        "--count",
+        "1",
+        "--size",
+        "12x12",
+        "--directions",
+        "ubo2003",
+        "--components",
+        "24",
+        "--out",
+        s(&class24),
+    ]);
+    let v24: serde_json::Value = serde_json::from_str(&btfgpu_ok(&[
+        "eval",
+        "--reference",
+        s(&json),
+        "--candidate",
+        s(&class24.join("leather-01.btf")),
+        "--pairs",
+        "300",
+        "--json",
+    ]))
+    .unwrap();
+    let e24 = v24["image"]["rel_rmse"].as_f64().unwrap();
+    let flip24 = v24["image"]["flip"].as_f64().unwrap();
+    assert!(e24 > 0.0 && e24 < 0.8 * e, "{e24} vs {e} at 6 components");
+    assert!(
+        flip24 < 0.8 * flip_self,
+        "{flip24} vs {flip_self} at 6 components"
+    );
     // The oracle: another material's BTF projected onto a basis of the class.
     let basis = root.join("c.basis");
     btfgpu_ok(&[

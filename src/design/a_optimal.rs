@@ -66,15 +66,7 @@ impl Channel {
     fn prior(basis: &Basis, c: usize, lambda: f64) -> Self {
         let u = basis.channels[c].u.as_ref();
         let k = u.ncols();
-        let mut w = Mat::<f64>::zeros(k, k);
-        faer::linalg::matmul::matmul(
-            w.as_mut(),
-            faer::Accum::Replace,
-            u.transpose(),
-            u,
-            1.0,
-            Par::rayon(0),
-        );
+        let w = crate::solve::gram(u, u);
         let l2 = (lambda * lambda).max(1e-300);
         Self {
             sigma: Mat::from_fn(k, k, |i, j| if i == j { 1.0 / l2 } else { 0.0 }),

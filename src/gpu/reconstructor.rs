@@ -87,6 +87,14 @@ pub struct GpuProblem {
 }
 
 impl GpuProblem {
+    /// Per channel, the prior's constant (`m - M A m`) under the class-mean prior: the
+    /// kernels compute `M b`, and the host adds it after the readback
+    /// (`Reconstructor::reconstruct_prepared`, [`Reconstructor::solve_flagged`]); a
+    /// caller of [`Reconstructor::encode`] adds it itself.
+    pub fn shifts(&self) -> &[Option<Vec<f32>>; 3] {
+        &self.shifts
+    }
+
     /// Image planes the input buffer holds per texel: one per mono image and three (R, G,
     /// B) per rgb image, in the capture's image order.
     pub fn planes(&self) -> usize {
