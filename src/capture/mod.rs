@@ -18,8 +18,10 @@
 
 mod dense;
 pub mod device;
+mod memory;
 
 pub use dense::DenseLayout;
+pub use memory::MemoryImage;
 
 use crate::limits::{MAX_IMAGES, MAX_TEXELS};
 use std::collections::HashMap;
@@ -196,6 +198,18 @@ impl Manifest {
             message,
         };
         let manifest: Manifest = serde_json::from_slice(bytes).map_err(|e| bad(e.to_string()))?;
+        manifest.check(path)?;
+        Ok(manifest)
+    }
+
+    /// The checks of [`Manifest::parse`] on a manifest already in memory (format,
+    /// version, sizes, image count, confined paths, directions); `path` names it in errors.
+    pub fn check(&self, path: &str) -> Result<(), CaptureError> {
+        let bad = |message: String| CaptureError::Manifest {
+            path: path.to_string(),
+            message,
+        };
+        let manifest = self;
         if manifest.format != FORMAT {
             return Err(bad(format!(
                 "format is {:?}, expected {FORMAT:?}",
@@ -250,7 +264,7 @@ impl Manifest {
                 }
             }
         }
-        Ok(manifest)
+        Ok(())
     }
 }
 
@@ -298,10 +312,13 @@ pub struct CaptureImage {
 /// A capture folder with its parsed manifest.
 #[derive(Clone, Debug)]
 pub struct Capture {
-    /// The folder.
+    /// The folder (for an in-memory capture, [`Capture::from_memory`], the name its
+    /// errors show).
     pub dir: PathBuf,
     /// The manifest.
     pub manifest: Manifest,
+    /// The images of an in-memory capture (`None`: read from `dir`).
+    memory: Option<std::sync::Arc<memory::Memory>>,
 }
 
 /// Whether a direction lies in the sample hemisphere as manifests (and capture plans,
@@ -367,6 +384,7 @@ impl Capture {
         let capture = Self {
             dir: dir.to_path_buf(),
             manifest,
+            memory: None,
         };
         // The first image's header against the manifest's size, before anyone sizes
         // buffers from the manifest (every image is checked again when read).
@@ -383,6 +401,9 @@ impl Capture {
     pub fn digest(&self) -> Result<String, CaptureError> {
         use sha2::Digest;
         use std::io::Read;
+        if let Some(m) = &self.memory {
+            return Ok(m.digest(&self.manifest));
+        }
         let io = |p: &Path| {
             let p = p.to_path_buf();
             move |source| CaptureError::Io {
@@ -429,6 +450,9 @@ impl Capture {
     /// Loads image `i`, checking its channels, size and that every pixel is finite
     /// (masked-out pixels may be anything).
     pub fn load(&self, i: usize) -> Result<CaptureImage, CaptureError> {
+        if let Some(m) = &self.memory {
+            return m.load(self.entry(i)?, i);
+        }
         let entry = self.entry(i)?.clone();
         let path = self.dir.join(&entry.file);
         let image = image::read_exr_channels(&path, entry.kind.channel_names())?;
@@ -483,6 +507,9 @@ impl Capture {
         rows: &[usize],
     ) -> Result<(Kind, Vec<Vec<f32>>), CaptureError> {
         let entry = self.entry(i)?;
+        if let Some(m) = &self.memory {
+            return m.load_rows(entry.kind, i, self.manifest.width, rows);
+        }
         let path = self.dir.join(&entry.file);
         let file = image::ExrRows::open(&path)?;
         self.check_dims(&path, file.width, file.height)?;
