@@ -163,7 +163,9 @@ fn f32_array<'py>(what: &str, obj: &Bound<'py, PyAny>) -> PyResult<(Vec<f32>, Ve
             "{what}: the array is not C-contiguous (use numpy.ascontiguousarray)"
         )));
     }
-    let ro = arr.try_readonly().map_err(|e| bad(format!("{what}: {e}")))?;
+    let ro = arr
+        .try_readonly()
+        .map_err(|e| bad(format!("{what}: {e}")))?;
     let data = ro
         .as_slice()
         .map_err(|e| bad(format!("{what}: {e}")))?
@@ -188,9 +190,7 @@ fn directions_arg(what: &str, obj: &Bound<'_, PyAny>) -> PyResult<Vec<Direction>
                 )));
             };
             if !(t.is_finite() && p.is_finite()) {
-                return Err(bad(format!(
-                    "{what}[{i}]: ({t}, {p}) is not finite"
-                )));
+                return Err(bad(format!("{what}[{i}]: ({t}, {p}) is not finite")));
             }
             Ok(Direction::new(t, p))
         })
@@ -201,7 +201,7 @@ fn direction_arg(what: &str, obj: &Bound<'_, PyAny>) -> PyResult<Direction> {
     let (t, p): (f64, f64) = obj
         .extract()
         .map_err(|_| bad(format!("{what}: expected (theta, phi) in radians")))?;
-    if !(t.is_finite() && p.is_finite()) || !(0.0..=std::f64::consts::FRAC_PI_2 + 1e-12).contains(&t)
+    if !(t.is_finite() && p.is_finite() && (0.0..=std::f64::consts::FRAC_PI_2 + 1e-12).contains(&t))
     {
         return Err(bad(format!(
             "{what}: ({t}, {p}) is not in the upper hemisphere (theta in 0..=pi/2 radians)"
@@ -225,7 +225,9 @@ fn directions_out<'py>(py: Python<'py>, set: &DirectionSet) -> PyResult<Bound<'p
 /// An image as an `(h, w, c)` float32 array, without copying its pixels.
 fn image_out<'py>(py: Python<'py>, img: Image) -> PyResult<Bound<'py, PyAny>> {
     let (h, w, c) = (img.height, img.width, img.channels);
-    Ok(PyArray1::from_vec(py, img.data).reshape([h, w, c])?.into_any())
+    Ok(PyArray1::from_vec(py, img.data)
+        .reshape([h, w, c])?
+        .into_any())
 }
 
 /// Row-major f64 values as an `(rows, cols)` float32 array.
@@ -281,9 +283,7 @@ fn scalar_arg(s: &str) -> PyResult<Scalar> {
         "f16" => Ok(Scalar::F16),
         "f32" => Ok(Scalar::F32),
         "f64" => Ok(Scalar::F64),
-        _ => Err(bad(format!(
-            "precision {s:?} is not one of f16, f32, f64"
-        ))),
+        _ => Err(bad(format!("precision {s:?} is not one of f16, f32, f64"))),
     }
 }
 
@@ -398,9 +398,8 @@ impl Btf {
                 Some(s) => s[c].clone(),
                 None => vec![0.0; k],
             };
-            let round = |v: &[f32]| -> Vec<f64> {
-                v.iter().map(|&x| scalar.round(f64::from(x))).collect()
-            };
+            let round =
+                |v: &[f32]| -> Vec<f64> { v.iter().map(|&x| scalar.round(f64::from(x))).collect() };
             out.push(Channel {
                 scalar,
                 components: k,
@@ -478,7 +477,12 @@ impl Btf {
 
     /// The image at stored view `view` and light `light` (indices) as linear RGB,
     /// `(height, width, 3)` float32, row 0 at the top.
-    fn decode<'py>(&self, py: Python<'py>, view: usize, light: usize) -> PyResult<Bound<'py, PyAny>> {
+    fn decode<'py>(
+        &self,
+        py: Python<'py>,
+        view: usize,
+        light: usize,
+    ) -> PyResult<Bound<'py, PyAny>> {
         let btf = self.inner.clone();
         let img = py
             .detach(|| btfgpu::formats::decode::decode_rgb(&btf, view, light))
@@ -530,7 +534,11 @@ impl Btf {
     }
 
     /// The singular values of a channel (index or name), float64.
-    fn sigma<'py>(&self, py: Python<'py>, channel: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+    fn sigma<'py>(
+        &self,
+        py: Python<'py>,
+        channel: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
         let c = self.channel_index(channel)?;
         Ok(PyArray1::from_vec(py, self.inner.channels[c].sigma.clone()).into_any())
     }
@@ -695,7 +703,11 @@ impl PyBasis {
     }
 
     /// Singular values of a channel, float64.
-    fn sigma<'py>(&self, py: Python<'py>, channel: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+    fn sigma<'py>(
+        &self,
+        py: Python<'py>,
+        channel: &Bound<'py, PyAny>,
+    ) -> PyResult<Bound<'py, PyAny>> {
         let ch = &self.inner.channels[basis_channel(channel)?];
         Ok(PyArray1::from_vec(py, ch.sigma.clone()).into_any())
     }
@@ -708,9 +720,10 @@ impl PyBasis {
         channel: &Bound<'py, PyAny>,
     ) -> PyResult<Option<Bound<'py, PyAny>>> {
         let ch = &self.inner.channels[basis_channel(channel)?];
-        Ok(ch.mean.as_ref().map(|m| {
-            PyArray1::from_vec(py, m.iter().map(|&x| x as f32).collect()).into_any()
-        }))
+        Ok(ch
+            .mean
+            .as_ref()
+            .map(|m| PyArray1::from_vec(py, m.iter().map(|&x| x as f32).collect()).into_any()))
     }
 
     fn __repr__(&self) -> String {
@@ -754,7 +767,9 @@ impl PyCapture {
     #[staticmethod]
     fn open(py: Python<'_>, folder: &Bound<'_, PyAny>) -> PyResult<Self> {
         let p = path_arg(folder, "folder")?;
-        let c = py.detach(|| Capture::open(&p)).map_err(|e| lib_err(py, &e))?;
+        let c = py
+            .detach(|| Capture::open(&p))
+            .map_err(|e| lib_err(py, &e))?;
         Ok(Self { inner: Arc::new(c) })
     }
 
@@ -948,7 +963,9 @@ impl PyCapture {
         i: usize,
     ) -> PyResult<(Bound<'py, PyAny>, Option<Bound<'py, PyAny>>)> {
         let c = self.inner.clone();
-        let img = py.detach(|| c.load(i)).map_err(|e| lib_err_as(py, &e, true))?;
+        let img = py
+            .detach(|| c.load(i))
+            .map_err(|e| lib_err_as(py, &e, true))?;
         let (w, h) = (img.image.width, img.image.height);
         let mask = match img.mask {
             Some(m) => Some(PyArray1::from_vec(py, m).reshape([h, w])?.into_any()),
@@ -971,7 +988,9 @@ impl PyCapture {
 
 fn mask_arg(what: &str, obj: &Bound<'_, PyAny>, h: usize, w: usize) -> PyResult<Vec<bool>> {
     let arr = obj.cast::<PyArrayDyn<bool>>().map_err(|_| {
-        bad(format!("{what}: expected a numpy bool array of shape ({h}, {w})"))
+        bad(format!(
+            "{what}: expected a numpy bool array of shape ({h}, {w})"
+        ))
     })?;
     if arr.shape() != [h, w] {
         return Err(bad(format!(
@@ -984,7 +1003,9 @@ fn mask_arg(what: &str, obj: &Bound<'_, PyAny>, h: usize, w: usize) -> PyResult<
             "{what}: the array is not C-contiguous (use numpy.ascontiguousarray)"
         )));
     }
-    let ro = arr.try_readonly().map_err(|e| bad(format!("{what}: {e}")))?;
+    let ro = arr
+        .try_readonly()
+        .map_err(|e| bad(format!("{what}: {e}")))?;
     Ok(ro
         .as_slice()
         .map_err(|e| bad(format!("{what}: {e}")))?
