@@ -7,7 +7,8 @@
 #   CARGO_TARGET_DIR    cargo's target folder (default: the root's target/, so that the
 #                       extension reuses the dependencies `cargo test` compiled)
 #
-# The venv gets maturin, numpy (< 2, as btf-extractor's build needs), pytest, and
+# The venv gets maturin, numpy (< 2, as btf-extractor's build needs), pytest, matplotlib
+# (the example's test) and
 # btf-extractor 1.7.0 (the public DFMF reader, for the interop test), built the way
 # tests/interop.rs builds target/interop-venv. The extension is built with the dev
 # profile (`maturin develop`): the root's profiles make its dependencies the optimised
@@ -25,14 +26,14 @@ venv="${BTFGPU_PYTHON_VENV:-$root/target/python-venv}"
 py="$venv/bin/python"
 ready() {
     [ -x "$py" ] && [ -x "$venv/bin/maturin" ] &&
-        "$py" -c 'import numpy, pytest, btf_extractor' >/dev/null 2>&1
+        "$py" -c 'import numpy, pytest, btf_extractor, matplotlib' >/dev/null 2>&1
 }
 if ! ready; then
     echo "python/test.sh: making the venv $venv" >&2
     rm -rf "$venv"
     python3 -m venv "$venv"
     "$py" -m pip install -q "numpy<2" "cython==0.29.37" setuptools wheel poetry-core \
-        "maturin>=1.5,<2" pytest
+        "maturin>=1.5,<2" pytest matplotlib
     "$py" -m pip install -q --no-build-isolation "btf-extractor==1.7.0"
 fi
 

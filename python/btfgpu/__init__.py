@@ -27,10 +27,37 @@ from ._btfgpu import (
     __version__,
     evaluate,
     fit_ward,
-    reconstruct,
     simulate,
     synth,
 )
+from ._btfgpu import reconstruct as _reconstruct
+
+
+def reconstruct(basis, capture, lam="auto", sampling="interpolated", backend="auto",
+                confidence=False, precision="f16", weights="uniform", prior="zero",
+                anchor=0.0, block_mib=256, progress=None):
+    """Reconstructs ``capture`` with the class ``basis`` as ``btfgpu reconstruct`` does
+    (the same options, defaults and result, bit for bit on the same backend) and returns
+    ``(btf, report)``.
+
+    ``lam``: ``"auto"`` (cross-validated), ``"auto-min"``, a number (both weights) or
+    ``(luminance, color)``. ``sampling``: ``"interpolated"``, ``"nearest"`` or ``"idw"``.
+    ``backend``: ``"auto"`` (a hardware GPU, else the CPU), ``"gpu"`` (any adapter) or
+    ``"cpu"`` (faer). ``confidence``: also the confidence map, in the report.
+    ``precision``: ``"f16"`` or ``"f32"`` factors. ``weights``: ``"uniform"``,
+    ``"luminance"``, ``"luminance2"``. ``prior``: ``"zero"`` or ``"mean"``. ``anchor``:
+    the tap anchors' weight in [0, 1). ``progress(done, total)``: texels solved.
+
+    The report is a dict: ``lambda`` (``luminance``, ``color``), ``lambda_choice`` (the
+    automatic choice with its cross-validation ``curves``, or None), ``seconds`` per
+    stage, ``backend``, ``notice``, ``warnings``, ``flagged`` texels per channel,
+    ``sampling``, ``blocks`` and ``confidence`` (or None). The GIL is released during the
+    call; Ctrl-C raises ``KeyboardInterrupt``.
+    """
+    return _reconstruct(basis, capture, lam=lam, sampling=sampling, backend=backend,
+                        confidence=confidence, precision=precision, weights=weights,
+                        prior=prior, anchor=anchor, block_mib=block_mib, progress=progress)
+
 
 __all__ = [
     "Basis",

@@ -167,3 +167,19 @@ def test_arrays_outlive_the_reconstruction(basis_path, capture_path):
     for a, b in zip([img, u, sxv], copies):
         np.testing.assert_array_equal(a, b)
     assert np.all(np.isfinite(img))
+
+
+def test_the_gpu_backend_agrees_with_the_cpu(basis_path, capture_path):
+    """On whatever Vulkan adapter is present (Mesa lavapipe in CI, which scripts/test.sh
+    installs): f32 on the GPU against faer's f64, so close, not bitwise."""
+    basis = btfgpu.Basis.open(basis_path)
+    cap = btfgpu.Capture.open(capture_path)
+    cpu, _ = btfgpu.reconstruct(basis, cap, lam=(100.0, 10.0), backend="cpu", precision="f32")
+    gpu, report = btfgpu.reconstruct(basis, cap, lam=(100.0, 10.0), backend="gpu",
+                                     precision="f32")
+    assert report["backend"] != "cpu (faer)"
+    for c in range(3):
+        a, b = cpu.factors(c)[1], gpu.factors(c)[1]
+        scale = float(np.abs(a).max())
+        np.testing.assert_allclose(b, a, atol=2e-3 * scale, rtol=0)
+    np.testing.assert_allclose(gpu.decode(3, 5), cpu.decode(3, 5), rtol=1e-2, atol=1e-4)
