@@ -37,10 +37,15 @@ if ! ready; then
     "$py" -m pip install -q --no-build-isolation "btf-extractor==1.7.0"
 fi
 
-# The command line, for the tests that compare with it (built by `cargo test` already;
-# this only checks it is up to date).
-cargo build --bin btfgpu
-export BTFGPU_CLI="${BTFGPU_CLI:-$CARGO_TARGET_DIR/debug/btfgpu}"
+# The command line, for the tests that compare with it: BTFGPU_CLI when set
+# (scripts/test.sh passes the one `cargo test` built), else built here (after `cargo
+# test` that rebuilds btfgpu: a plain build's features differ from the test build's).
+if [ -z "${BTFGPU_CLI:-}" ]; then
+    cargo build --bin btfgpu
+    export BTFGPU_CLI="$CARGO_TARGET_DIR/debug/btfgpu"
+fi
+[ -x "$BTFGPU_CLI" ] || { echo "python/test.sh: no btfgpu command line at $BTFGPU_CLI" >&2; exit 1; }
+export BTFGPU_CLI
 
 # Build and install the package (the extension and btfgpu/) into the venv.
 (
