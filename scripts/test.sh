@@ -6,7 +6,8 @@
 #   - xvfb (xvfb-run) for the viewer example's test (tests/viewer.rs),
 # installing them through apt when it can (as root, or with password-less sudo) and saying
 # exactly what to install when it cannot. Then it checks that the library builds without
-# the CLI's crates, and runs `cargo test`. Extra arguments go to `cargo test`.
+# the CLI's crates, runs `cargo test`, then the Python package's tests (python/test.sh).
+# Extra arguments go to `cargo test`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -58,3 +59,9 @@ fi
 cargo check --lib --no-default-features
 
 cargo test "$@"
+
+# The Python package (python/): a venv in target/python-venv (reused), the extension
+# built by maturin against the dependencies `cargo test` just compiled (the same
+# features and profiles: python/INTEGRATION.md), then pytest on python/tests. The
+# command line it compares with is the one `cargo test` built.
+BTFGPU_CLI="${CARGO_TARGET_DIR:-$PWD/target}/debug/btfgpu" python/test.sh
