@@ -5,38 +5,11 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use clap::ValueEnum;
 
 use btfgpu::capture::Capture;
 use btfgpu::fit::{fit_capture_with, FitModel, FitOptions, WardFit, ALPHA_MIN, DEFAULT_ALPHA_MIN};
 
 use super::progress::{bar, report_resources};
-
-/// Which model `fit-ward` fits.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-pub enum FitModelArg {
-    /// Diffuse RGB, specular strength, roughness and a normal per texel.
-    Ward,
-    /// The Ward fit with the normal fixed to the surface's z.
-    WardNoNormal,
-    /// Diffuse only (no lobe, normal z).
-    Lambert,
-    /// Per texel the best of the three on held-out images (4-fold cross-validation over
-    /// the capture's images): never worse than Lambert where Ward overfits.
-    Auto,
-}
-
-impl FitModelArg {
-    /// The library's model.
-    pub fn model(self) -> FitModel {
-        match self {
-            FitModelArg::Ward => FitModel::Ward,
-            FitModelArg::WardNoNormal => FitModel::WardNoNormal,
-            FitModelArg::Lambert => FitModel::Lambert,
-            FitModelArg::Auto => FitModel::Auto,
-        }
-    }
-}
 
 #[derive(Debug, clap::Args)]
 pub struct FitWardArgs {
@@ -48,8 +21,8 @@ pub struct FitWardArgs {
     pub out: PathBuf,
     /// The model fitted (`auto`: per texel whichever of lambert, ward-no-normal and ward
     /// predicts held-out images best).
-    #[arg(long, value_enum, default_value_t = FitModelArg::Auto)]
-    pub model: FitModelArg,
+    #[arg(long, value_enum, default_value_t = FitModel::Auto)]
+    pub model: FitModel,
     /// Smallest roughness fitted (0.01 to 1). The scanner's directions are tens of
     /// degrees apart; 0.05 keeps texels from fitting lobes that spike between them.
     #[arg(long, default_value_t = DEFAULT_ALPHA_MIN, value_name = "ALPHA")]
@@ -78,7 +51,7 @@ pub fn fit_ward_cmd(a: &FitWardArgs) -> Result<()> {
     for w in cap.repeated_file_warnings() {
         eprintln!("warning: {w}");
     }
-    let model = a.model.model();
+    let model = a.model;
     let pb = bar(
         (cap.manifest.width * cap.manifest.height) as u64,
         "fit-ward",

@@ -137,19 +137,26 @@ pub enum FitError {
     Options(String),
 }
 
-/// Which model is fitted.
+/// Which model is fitted (also `fit-ward --model`, whose values are [`FitModel::name`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 pub enum FitModel {
-    /// Diffuse, specular, roughness and normal.
+    /// Diffuse RGB, specular strength, roughness and a normal per texel.
     Ward,
-    /// Diffuse, specular and roughness; the normal fixed to `z`.
+    /// The Ward fit with the normal fixed to the surface's z.
     WardNoNormal,
-    /// Diffuse only (`rho_s = 0`, normal `z`).
+    /// Diffuse only (no lobe, `rho_s = 0`, normal z).
     Lambert,
     /// Per texel, whichever of [`FitModel::Lambert`], [`FitModel::WardNoNormal`] and
     /// [`FitModel::Ward`] predicts the texel's held-out values best (a
     /// [`SELECTION_FOLDS`]-fold cross-validation over the capture's images, see the module
     /// documentation): the baseline a careful vendor fit gives.
+    #[cfg_attr(
+        feature = "cli",
+        value(
+            help = "Per texel the best of the three on held-out images (4-fold cross-validation over the capture's images): never worse than Lambert where Ward overfits"
+        )
+    )]
     Auto,
 }
 
