@@ -577,3 +577,185 @@ fn calibrate_chooses_the_rule_with_the_lowest_geometric_mean() {
     );
     assert_eq!(std::fs::read(&files[1]).unwrap(), before);
 }
+
+/// `reconstruct --calibration CAL.json [--scanner NAME]` reconstructs with the rule the file
+/// chose for the scanner: bitwise what the rule's own flags give, and not the defaults'
+/// result; a file of several scanners needs `--scanner`, an unknown scanner and a bad file
+/// are refused naming the file, `--lambda` / `--weights` beside it are a usage error, and
+/// an output over the calibration file is refused.
+#[test]
+fn reconstruct_takes_the_rule_a_calibration_chose() {
+    use btfgpu::calibrate::file::{to_json, Recorded};
+    use btfgpu::calibrate::{Calibration, RuleScore, RULES};
+    let root = scratch("cli-reconstruct-calibration");
+    let class = root.join("class");
+    btfgpu_ok(&[
+        "synth",
+        "--class",
+        "leather",
+        "--count",
+        "3",
+        "--size",
+        "7x5",
+        "--directions",
+        "ubo2014",
+        "--components",
+        "3",
+        "--out",
+        s(&class),
+    ]);
+    let file = |i: usize| class.join(format!("leather-0{i}.btf"));
+    let basis = root.join("class.basis");
+    btfgpu_ok(&[
+        "basis",
+        "--out",
+        s(&basis),
+        s(&file(1)),
+        s(&file(2)),
+        "--rank",
+        "6",
+    ]);
+    let cap = root.join("cap");
+    btfgpu_ok(&[
+        "capture",
+        "--material",
+        s(&file(3)),
+        "--device",
+        "tac7-30",
+        "--out",
+        s(&cap),
+        "--noise",
+        "shot",
+        "--photons",
+        "500",
+    ]);
+    // tac7-30 chose the curve's minimum with luminance weights, tac7-45 the defaults.
+    let calibration = |scanner: &str, chosen: usize| Calibration {
+        scanner: scanner.into(),
+        materials: vec!["leather-01".into(), "leather-02".into()],
+        scores: RULES
+            .iter()
+            .map(|r| RuleScore {
+                rule: *r,
+                flags: r.flags(),
+                rel_rmse: 0.2,
+                per_material: vec![0.2, 0.2],
+            })
+            .collect(),
+        chosen,
+    };
+    assert_eq!(RULES[3].name, "btf-cv-min-w-lum");
+    let recorded = Recorded {
+        photons: 2000.0,
+        seed: 1,
+        pairs: 500,
+        rank: 6,
+    };
+    let cal = root.join("cal.json");
+    std::fs::write(
+        &cal,
+        to_json(
+            &[calibration("tac7-30", 3), calibration("tac7-45", 0)],
+            &recorded,
+        ),
+    )
+    .unwrap();
+    let run = |out: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "reconstruct",
+            "--basis",
+            s(&basis),
+            "--capture",
+            s(&cap),
+            "--out",
+            s(out),
+            "--backend",
+            "cpu",
+        ];
+        args.extend_from_slice(extra);
+        btfgpu(&args)
+    };
+    let calibrated = root.join("calibrated.btf");
+    let o = run(
+        &calibrated,
+        &["--calibration", s(&cal), "--scanner", "tac7-30"],
+    );
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("(tac7-30): --lambda auto-min --weights luminance"),
+        "{err}"
+    );
+    let flagged = root.join("flagged.btf");
+    let o = run(
+        &flagged,
+        &["--lambda", "auto-min", "--weights", "luminance"],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let defaults = root.join("defaults.btf");
+    assert!(run(&defaults, &[]).status.success());
+    let bytes = |p: &Path| std::fs::read(p).unwrap();
+    assert_eq!(bytes(&calibrated), bytes(&flagged), "the rule's own flags");
+    assert_ne!(bytes(&calibrated), bytes(&defaults), "the defaults");
+    // The other scanner's rule is the defaults.
+    let other = root.join("other.btf");
+    assert!(
+        run(&other, &["--calibration", s(&cal), "--scanner", "tac7-45"])
+            .status
+            .success()
+    );
+    assert_eq!(bytes(&other), bytes(&defaults));
+    // Refusals.
+    let fails = |out: &str, extra: &[&str], needles: &[&str]| {
+        let o = run(&root.join(out), extra);
+        let err = String::from_utf8_lossy(&o.stderr).into_owned();
+        assert_eq!(o.status.code(), Some(1), "{extra:?}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+        for n in needles {
+            assert!(err.contains(n), "{extra:?}: expected {n:?} in: {err}");
+        }
+        assert!(!root.join(out).exists(), "{extra:?}: {out} written");
+    };
+    fails(
+        "a.btf",
+        &["--calibration", s(&cal)],
+        &[
+            "cal.json",
+            "several scanners (tac7-30, tac7-45)",
+            "--scanner",
+        ],
+    );
+    fails(
+        "b.btf",
+        &["--calibration", s(&cal), "--scanner", "tac7-60"],
+        &["cal.json", "no calibration for the scanner \"tac7-60\""],
+    );
+    let broken = root.join("broken.json");
+    std::fs::write(&broken, "{\"format\": \"btfgpu-calibration\"").unwrap();
+    fails(
+        "c.btf",
+        &["--calibration", s(&broken)],
+        &["broken.json", "not a btfgpu-calibration file"],
+    );
+    fails(
+        "d.btf",
+        &["--calibration", s(&root.join("missing.json"))],
+        &["missing.json"],
+    );
+    let before = bytes(&cal);
+    let o = run(&cal, &["--calibration", s(&cal), "--scanner", "tac7-30"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("would overwrite the input"), "{err}");
+    assert_eq!(bytes(&cal), before);
+    // Usage errors (clap's exit status 2).
+    for extra in [
+        &["--calibration", s(&cal), "--lambda", "3"][..],
+        &["--calibration", s(&cal), "--weights", "luminance"][..],
+        &["--scanner", "tac7-30"][..],
+    ] {
+        let o = run(&root.join("e.btf"), extra);
+        assert_eq!(o.status.code(), Some(2), "{extra:?}");
+        assert!(!root.join("e.btf").exists());
+    }
+}

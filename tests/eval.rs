@@ -150,7 +150,28 @@ fn a_material_json_reference_scores_its_compressed_btf_and_the_oracle_is_better(
         flip_other > flip_self && flip_other < 1.0,
         "{flip_other} vs {flip_self}"
     );
-    assert!(!v["image"]["by_zenith"].as_array().unwrap().is_empty());
+    // The zenith table: its cells' pairs add up to the pairs evaluated, and their
+    // pair-weighted FLIP to the overall FLIP.
+    let cells = v["image"]["by_zenith"].as_array().unwrap();
+    assert!(cells.len() > 1, "{cells:?}");
+    let pairs: u64 = cells.iter().map(|c| c["pairs"].as_u64().unwrap()).sum();
+    assert_eq!(pairs, v["image"]["pairs"].as_u64().unwrap());
+    let weighted: f64 = cells
+        .iter()
+        .map(|c| c["flip"].as_f64().unwrap() * c["pairs"].as_f64().unwrap())
+        .sum::<f64>()
+        / pairs as f64;
+    assert!(
+        (weighted - flip_other).abs() <= 1e-9 * flip_other,
+        "{weighted} vs {flip_other}"
+    );
+    let spread = cells
+        .iter()
+        .map(|c| c["flip"].as_f64().unwrap())
+        .fold((f64::INFINITY, 0.0f64), |(lo, hi), x| {
+            (lo.min(x), hi.max(x))
+        });
+    assert!(spread.0 < spread.1, "cells differ: {spread:?}");
 }
 
 #[test]

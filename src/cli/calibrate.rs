@@ -99,15 +99,15 @@ pub(super) fn calibrate_cmd(a: &CalibrateArgs) -> Result<()> {
     )?;
     pb.finish_and_clear();
     drop(scratch);
-    let json = serde_json::to_string_pretty(&serde_json::json!({
-        "format": "btfgpu-calibration",
-        "version": 1,
-        "photons": a.photons,
-        "seed": a.seed,
-        "pairs": a.pairs,
-        "rank": a.rank,
-        "calibrations": cal,
-    }))?;
+    let json = btfgpu::calibrate::file::to_json(
+        &cal,
+        &btfgpu::calibrate::file::Recorded {
+            photons: a.photons,
+            seed: a.seed,
+            pairs: a.pairs,
+            rank: a.rank,
+        },
+    );
     if let Some(out) = &a.out {
         btfgpu::output::write_text_atomically(out, &json)?;
     }

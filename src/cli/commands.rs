@@ -421,6 +421,24 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
         confidence_format(c)?;
         check_output(c, &[&a.basis, &a.capture, &a.out, &sidecar_path(&a.out)])?;
     }
+    let (lambda, weighting) = match &a.calibration {
+        None => (a.lambda.lambda, a.weights),
+        Some(cal) => {
+            for (_, p) in &outputs {
+                check_not_input(p, &[cal])?;
+            }
+            use btfgpu::calibrate::file;
+            let chosen = file::open(cal)?;
+            let c = file::rule_for(cal, &chosen, a.scanner.as_deref())?;
+            eprintln!(
+                "calibration {} ({}): {}",
+                cal.display(),
+                c.scanner,
+                c.rule.flags()
+            );
+            (c.rule.lambda(), c.rule.weighting)
+        }
+    };
     let pb = bar(prov_texels(&a.capture), "reconstruct");
     let curves = super::figures::CurveOutputs {
         json: a.lambda_curve.clone(),
@@ -431,7 +449,7 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
         &a.capture,
         &a.out,
         &btfgpu::reconstruct::Options {
-            lambda: a.lambda.lambda,
+            lambda,
             sampling: a.sampling.rule(),
             backend,
             scalar: a.precision.precision,
@@ -439,7 +457,7 @@ fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
             tile: a.tile,
             kernel: a.kernel,
             block_bytes: (a.block_mib as usize) << 20,
-            weighting: a.weights,
+            weighting,
             prior: a.prior,
             anchor: a.anchor,
         },

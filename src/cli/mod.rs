@@ -563,6 +563,14 @@ pub struct ReconstructArgs {
     /// or `luminance2` (its square: the linear-domain error).
     #[arg(long, value_name = "RULE", default_value = "uniform", value_parser = parse_weighting)]
     pub weights: btfgpu::solve::Weighting,
+    /// Take `--lambda` and `--weights` from a calibration file (`btfgpu calibrate --out`):
+    /// the rule it chose for this capture's scanner.
+    #[arg(long, value_name = "CAL.json", conflicts_with_all = ["lambda", "weights"])]
+    pub calibration: Option<PathBuf>,
+    /// With `--calibration`: the scanner (the `--device` value it was calibrated for) whose
+    /// rule to take, when the file holds several.
+    #[arg(long, value_name = "NAME", requires = "calibration")]
+    pub scanner: Option<String>,
     /// What the fit shrinks the coefficients toward where the data say little: `zero`
     /// (the paper's Tikhonov fit) or `mean` (the class mean the basis stores: the MAP fit
     /// under a prior centred on the training materials).

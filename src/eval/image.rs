@@ -200,6 +200,9 @@ pub struct ZenithCell {
     pub pairs: usize,
     /// Relative RMSE of the cell.
     pub rel_rmse: f64,
+    /// Mean FLIP of the cell's pairs (`None` when FLIP was not asked for): the pairs'
+    /// count-weighted mean over the cells is [`ImageMetrics::flip`].
+    pub flip: Option<f64>,
 }
 
 /// Image-space metrics of a candidate against a reference.
@@ -363,14 +366,15 @@ pub fn compare_images_with(
         refsq: f64,
         tone_err: f64,
         n: usize,
-        cells: Vec<(f64, f64, usize)>,
+        /// Per zenith cell: squared error, squared reference, pairs, FLIP sum.
+        cells: Vec<(f64, f64, usize, f64)>,
         ssim: Vec<f64>,
         flip: f64,
     }
     let mut done = 0;
     let total = list.len();
     let mut acc = Acc {
-        cells: vec![(0.0, 0.0, 0); rings * rings],
+        cells: vec![(0.0, 0.0, 0, 0.0); rings * rings],
         ..Acc::default()
     };
     // Views in parallel batches, so progress can be reported between them.
@@ -383,7 +387,7 @@ pub fn compare_images_with(
                 let r = reference.render_view(view, &ldirs)?;
                 let c = candidate.render_view(view, &ldirs)?;
                 let mut a = Acc {
-                    cells: vec![(0.0, 0.0, 0); rings * rings],
+                    cells: vec![(0.0, 0.0, 0, 0.0); rings * rings],
                     ..Acc::default()
                 };
                 for (k, &(l, pos)) in ls.iter().enumerate() {
@@ -397,9 +401,12 @@ pub fn compare_images_with(
                             a.tone_err += td * td;
                         }
                     }
-                    if metrics.flip {
-                        a.flip += flip_mean(&r[k], &c[k], w, h);
-                    }
+                    let flip = if metrics.flip {
+                        flip_mean(&r[k], &c[k], w, h)
+                    } else {
+                        0.0
+                    };
+                    a.flip += flip;
                     a.err += e;
                     a.refsq += rs;
                     a.n += w * h * 3;
@@ -407,6 +414,7 @@ pub fn compare_images_with(
                     cell.0 += e;
                     cell.1 += rs;
                     cell.2 += 1;
+                    cell.3 += flip;
                     if ssim_at.contains(&pos) {
                         let s = image_compare::gray_similarity_structure(
                             &image_compare::Algorithm::MSSIMSimple,
@@ -432,6 +440,7 @@ pub fn compare_images_with(
                 x.0 += y.0;
                 x.1 += y.1;
                 x.2 += y.2;
+                x.3 += y.3;
             }
         }
         done += batch.iter().map(|(_, ls)| ls.len()).sum::<usize>();
@@ -444,7 +453,7 @@ pub fn compare_images_with(
     let by_zenith = (0..rings * rings)
         .filter(|&i| acc.cells[i].2 > 0)
         .map(|i| {
-            let (e, r, k) = acc.cells[i];
+            let (e, r, k, fl) = acc.cells[i];
             let (vr, lr) = (i / rings, i % rings);
             let range = |x: usize| [x as f64 * ZENITH_RING, (x + 1) as f64 * ZENITH_RING];
             ZenithCell {
@@ -452,6 +461,7 @@ pub fn compare_images_with(
                 light_zenith: range(lr),
                 pairs: k,
                 rel_rmse: (e / r.max(1e-300)).sqrt(),
+                flip: metrics.flip.then(|| fl / k as f64),
             }
         })
         .collect();

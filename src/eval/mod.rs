@@ -115,17 +115,24 @@ impl std::fmt::Display for EvalReport {
         }
         write!(
             f,
-            "\n  relative RMSE by view zenith (rows) x light zenith (columns):"
+            "\n  relative RMSE{} by view zenith x light zenith:",
+            if self.image.flip.is_some() {
+                " and FLIP"
+            } else {
+                ""
+            }
         )?;
         for c in &self.image.by_zenith {
             write!(
                 f,
-                "\n    view {:>4.1}-{:<4.1} light {:>4.1}-{:<4.1}: {:.4} ({} pairs)",
+                "\n    view {:>4.1}-{:<4.1} light {:>4.1}-{:<4.1}: {:.4}{} ({} pairs)",
                 c.view_zenith[0],
                 c.view_zenith[1],
                 c.light_zenith[0],
                 c.light_zenith[1],
                 c.rel_rmse,
+                c.flip
+                    .map_or_else(String::new, |x| format!("  FLIP {x:.4}")),
                 c.pairs
             )?;
         }

@@ -10,7 +10,8 @@
 //! training materials, and scored against itself at seeded view-light pairs (relative RMSE
 //! in linear RGB). The rule with the lowest geometric mean over the materials wins (a
 //! geometric mean, so that no one material's scale rules the choice). Every rule is a set
-//! of `reconstruct` flags ([`Rule::flags`]).
+//! of `reconstruct` flags ([`Rule::flags`]); [`mod@file`] writes the choice to a file that
+//! `reconstruct --calibration` reads back.
 
 use std::path::Path;
 
@@ -25,6 +26,8 @@ use crate::formats::dfmf::FactorizedBtf;
 use crate::reconstruct::{reconstruct_capture, Backend, Options};
 use crate::solve::{AutoLambda, LambdaSetting, Weighting};
 use crate::synth::simulate::{simulate, Noise, Subject};
+
+pub mod file;
 use crate::synth::Material;
 
 /// A reconstruction rule: the automatic lambda's rule and the sample weights.
@@ -67,14 +70,19 @@ impl Rule {
     /// The reconstruction options of the rule (every other option its default).
     pub fn options(&self, backend: Backend) -> Options {
         Options {
-            lambda: LambdaSetting::Auto(AutoLambda {
-                minimum: self.minimum,
-                ..Default::default()
-            }),
+            lambda: self.lambda(),
             weighting: self.weighting,
             backend,
             ..Options::default()
         }
+    }
+
+    /// The rule's lambda setting (`--lambda auto` or `auto-min`).
+    pub fn lambda(&self) -> LambdaSetting {
+        LambdaSetting::Auto(AutoLambda {
+            minimum: self.minimum,
+            ..Default::default()
+        })
     }
 
     /// The `reconstruct` flags that select it.
