@@ -230,6 +230,16 @@ pub struct ImageMetrics {
 
 /// Width of the zenith rings of the table, degrees.
 pub(crate) const ZENITH_RING: f64 = 15.0;
+/// The zenith ring of the table that `theta` (radians) falls in, of `rings`: ring `i` is
+/// `[i, i + 1) * ZENITH_RING` degrees. A direction on a ring's edge (UBO2014 has rings at
+/// 15, 30, 45, 60 and 75 degrees) belongs to the ring above it whether its zenith is exact
+/// or went through `f32` on its way (a `.btf` file stores directions in `f32`, a
+/// quarter-ulp error of about 1e-5 degrees), so a table does not depend on where the
+/// candidate's directions came from.
+pub(crate) fn zenith_ring(theta: f64, rings: usize) -> usize {
+    ((theta.to_degrees() / ZENITH_RING + 1e-6).floor().max(0.0) as usize).min(rings - 1)
+}
+
 /// Pairs SSIM is computed on.
 pub(crate) const SSIM_PAIRS: usize = 8;
 
@@ -358,7 +368,7 @@ pub fn compare_images_with(
         .map(|i| i * (list.len() - 1) / (SSIM_PAIRS.min(list.len()) - 1).max(1))
         .collect();
     let rings = (90.0 / ZENITH_RING).ceil() as usize;
-    let ring = |d: Direction| ((d.theta.to_degrees() / ZENITH_RING) as usize).min(rings - 1);
+    let ring = |d: Direction| zenith_ring(d.theta, rings);
     let by_view = group_by_view(&list);
     #[derive(Default, Clone)]
     struct Acc {
@@ -475,4 +485,46 @@ pub fn compare_images_with(
         flip: metrics.flip.then(|| acc.flip / list.len() as f64),
         by_zenith,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every UBO2014 ring falls in the same table ring whether its zenith is exact or
+    /// went through `f32` (as in a `.btf` file), including the rings on the table's edges.
+    #[test]
+    fn zenith_rings_do_not_depend_on_f32_rounding() {
+        let rings = (90.0 / ZENITH_RING).ceil() as usize;
+        let set = DirectionSet::ubo2014();
+        let mut on_edge = 0;
+        for i in 0..set.len() {
+            let exact = set.get(i).theta;
+            let deg = exact.to_degrees();
+            let q = deg / ZENITH_RING;
+            let expected = if (q - q.round()).abs() < 1e-9 {
+                q.round() as usize
+            } else {
+                q.floor() as usize
+            }
+            .min(rings - 1);
+            let rounded = exact as f32 as f64;
+            let below = f64::from_bits(exact.to_bits().saturating_sub(64));
+            for theta in [exact, rounded, below] {
+                assert_eq!(
+                    zenith_ring(theta, rings),
+                    expected,
+                    "{deg} degrees as {theta}"
+                );
+            }
+            on_edge += usize::from((q - q.round()).abs() < 1e-9 && q.round() > 0.0);
+        }
+        assert!(
+            on_edge > 0,
+            "no UBO2014 ring on a table edge: the test tests nothing"
+        );
+        assert_eq!(zenith_ring(0.0, rings), 0);
+        assert_eq!(zenith_ring(90f64.to_radians(), rings), rings - 1);
+        assert_eq!(zenith_ring(14.9f64.to_radians(), rings), 0);
+    }
 }
