@@ -1,7 +1,7 @@
 //! One function per command: checked settings -> one library call -> printed summary.
 //! No format, math or file policy lives here; that is the library's.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
@@ -21,7 +21,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Render(a) => super::render::render_cmd(&a),
         Command::Compress(a) => compress_cmd(&a),
         Command::Basis(a) => basis_cmd(&a),
-        Command::Reconstruct(a) => reconstruct_cmd(&a),
+        Command::Reconstruct(a) => super::reconstruct::reconstruct_cmd(&a),
         Command::Synth(a) => synth_cmd(&a),
         Command::Eval(a) => eval_cmd(&a),
         Command::Compare(a) => compare_cmd(&a),
@@ -360,208 +360,6 @@ fn design_cmd(a: &DesignArgs) -> Result<()> {
     Ok(())
 }
 
-/// The confidence map's format, from its extension.
-fn confidence_format(path: &Path) -> Result<&'static str> {
-    match path.extension().and_then(|e| e.to_str()) {
-        Some(e) if e.eq_ignore_ascii_case("json") => Ok("json"),
-        Some(e) if e.eq_ignore_ascii_case("png") => Ok("png"),
-        _ => bail!(
-            "--confidence {}: the file name must end in .json or .png",
-            path.display()
-        ),
-    }
-}
-
-/// Refuses two outputs of one command that name the same file (one would overwrite the
-/// other): `outputs` are (flag, path) pairs.
-fn distinct_outputs(outputs: &[(&str, &Path)]) -> Result<()> {
-    // The same file through another spelling: an absolute path with its folder resolved.
-    let key = |p: &Path| -> PathBuf {
-        let abs = std::path::absolute(p).unwrap_or_else(|_| p.to_path_buf());
-        match (abs.parent(), abs.file_name()) {
-            (Some(dir), Some(name)) => dir
-                .canonicalize()
-                .map(|d| d.join(name))
-                .unwrap_or_else(|_| abs.clone()),
-            _ => abs,
-        }
-    };
-    for (i, (fa, pa)) in outputs.iter().enumerate() {
-        for (fb, pb) in &outputs[..i] {
-            if key(pa) == key(pb) {
-                bail!(
-                    "{fb} {} and {fa} {} name the same file: give each output its own path",
-                    pb.display(),
-                    pa.display()
-                );
-            }
-        }
-    }
-    Ok(())
-}
-
-fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
-    use super::figures::reconstruct_files_with_curves;
-    use btfgpu::reconstruct::sidecar_path;
-    let start = Instant::now();
-    let backend = a.backend;
-    let sidecar = sidecar_path(&a.out);
-    let mut outputs: Vec<(&str, &Path)> = vec![("--out", &a.out), ("its sidecar", &sidecar)];
-    for (flag, p) in [
-        ("--confidence", &a.confidence),
-        ("--lambda-curve", &a.lambda_curve),
-        ("--lambda-plot", &a.lambda_plot),
-    ] {
-        if let Some(p) = p {
-            outputs.push((flag, p));
-        }
-    }
-    distinct_outputs(&outputs)?;
-    if let Some(c) = &a.confidence {
-        confidence_format(c)?;
-        check_output(c, &[&a.basis, &a.capture, &a.out, &sidecar_path(&a.out)])?;
-    }
-    let (lambda, weighting) = match &a.calibration {
-        None => (a.lambda.lambda, a.weights),
-        Some(cal) => {
-            for (_, p) in &outputs {
-                check_not_input(p, &[cal])?;
-            }
-            use btfgpu::calibrate::file;
-            let chosen = file::open(cal)?;
-            let c = file::rule_for(cal, &chosen, a.scanner.as_deref())?;
-            eprintln!(
-                "calibration {} ({}): {}",
-                cal.display(),
-                c.scanner,
-                c.rule.flags()
-            );
-            (c.rule.lambda(), c.rule.weighting)
-        }
-    };
-    let pb = bar(prov_texels(&a.capture), "reconstruct");
-    let curves = super::figures::CurveOutputs {
-        json: a.lambda_curve.clone(),
-        plot: a.lambda_plot.clone(),
-    };
-    let (rec, prov, curve_files) = reconstruct_files_with_curves(
-        &a.basis,
-        &a.capture,
-        &a.out,
-        &btfgpu::reconstruct::Options {
-            lambda,
-            sampling: a.sampling.rule(),
-            backend,
-            scalar: a.precision.precision,
-            confidence: a.confidence.is_some(),
-            tile: a.tile,
-            kernel: a.kernel,
-            block_bytes: (a.block_mib as usize) << 20,
-            weighting,
-            prior: a.prior,
-            anchor: a.anchor,
-        },
-        &curves,
-        &mut |d| pb.set_position(d as u64),
-    )
-    .with_context(|| {
-        format!(
-            "reconstructing {} with {}",
-            a.capture.display(),
-            a.basis.display()
-        )
-    })?;
-    pb.finish_and_clear();
-    if let Some(n) = &rec.notice {
-        eprintln!("notice: {n}");
-    }
-    for w in &rec.warnings {
-        eprintln!("warning: {w}");
-    }
-    match &rec.lambda_choice {
-        Some(choice) => {
-            eprintln!(
-                "lambda (auto: cross-validation over {} view-zenith rings, {} rule, {} texels): luminance {:.4e}, color {:.4e}",
-                choice.folds, choice.rule, choice.texels, rec.lambda.luminance, rec.lambda.color
-            );
-            if a.verbose.verbose {
-                for c in &choice.curves {
-                    eprintln!(
-                        "  {} curve (lambda: held-out mean squared error):",
-                        c.weight
-                    );
-                    for p in &c.points {
-                        let mark = if p.lambda == c.chosen {
-                            "  <- chosen"
-                        } else {
-                            ""
-                        };
-                        eprintln!("    {:>12.4e}: {:.6e}{mark}", p.lambda, p.error);
-                    }
-                }
-            }
-        }
-        None => eprintln!(
-            "lambda (given): luminance {}, color {}",
-            rec.lambda.luminance, rec.lambda.color
-        ),
-    }
-    let s = &rec.sampling;
-    eprintln!(
-        "{}: {} images ({} Y samples, {} color samples), {} sampling, every direction within {:.2} degrees of a basis direction; backend: {}",
-        a.capture.display(),
-        prov.capture.images,
-        s.len(0),
-        s.len(1),
-        s.rule.name(),
-        s.max_distance_deg,
-        rec.backend
-    );
-    if let Some(t) = &rec.tile {
-        eprintln!(
-            "tile {}/{}: texel rows {}..{} of {}",
-            t.index, t.count, t.rows[0], t.rows[1], t.height
-        );
-    }
-    let f = &rec.flagged;
-    if f.iter().any(|c| c.partial + c.empty > 0) {
-        eprintln!(
-            "warning: texels with missing samples, solved on their own: Y {}, color {}; with no valid sample (zero coefficients): Y {}, color {}",
-            f[0].partial, f[1].partial, f[0].empty, f[1].empty
-        );
-    }
-    if let (Some(path), Some(conf)) = (&a.confidence, &rec.confidence) {
-        match confidence_format(path)? {
-            "png" => btfgpu::figure::confidence_map(conf, path)?,
-            _ => conf.write_json(path)?,
-        }
-        eprintln!("wrote the confidence map {}", path.display());
-    }
-    eprintln!(
-        "wrote {} and {} in {:.2} s",
-        a.out.display(),
-        sidecar_path(&a.out).display(),
-        start.elapsed().as_secs_f64()
-    );
-    for f in &curve_files {
-        eprintln!("wrote {}", f.display());
-    }
-    if a.verbose.verbose {
-        let stages: Vec<String> = rec
-            .seconds
-            .iter()
-            .map(|(k, v)| format!("{k} {v:.2} s"))
-            .collect();
-        eprintln!(
-            "where the time went ({} row blocks; load and write overlap the solve): {}",
-            rec.blocks,
-            stages.join(", ")
-        );
-        report_resources(start);
-    }
-    Ok(())
-}
-
 fn compare_cmd(a: &CompareArgs) -> Result<()> {
     use super::figures::compare_files;
     use btfgpu::eval::Pairs;
@@ -598,13 +396,6 @@ fn compare_cmd(a: &CompareArgs) -> Result<()> {
         println!("{report}");
     }
     Ok(())
-}
-
-/// Texels of a capture for the progress bar (0 when unreadable: the run reports why).
-fn prov_texels(capture: &Path) -> u64 {
-    Capture::open(capture)
-        .map(|c| (c.manifest.width * c.manifest.height) as u64)
-        .unwrap_or(0)
 }
 
 fn compress_cmd(a: &CompressArgs) -> Result<()> {

@@ -1,5 +1,7 @@
 //! The `btfgpu` command line: argument definitions and parsing only. Each command is one
-//! library call ([`commands`]); progress bars and resource reports are in [`progress`].
+//! library call ([`commands`]; the larger commands, `reconstruct`, `fit-ward`, `bench`,
+//! `render` and `calibrate`, each in its own file with its own arguments where they are
+//! long); progress bars and resource reports are in [`progress`].
 //! Errors are `anyhow` here only, printed by `main` as `btfgpu: <chain>`.
 
 mod bench;
@@ -9,6 +11,7 @@ mod figures;
 mod fit_ward;
 mod parse;
 mod progress;
+mod reconstruct;
 mod render;
 
 use parse::*;
@@ -45,7 +48,7 @@ pub enum Command {
     /// Learn a class basis from DFMF .btf files (per-material SVD, eigenspace merging).
     Basis(BasisArgs),
     /// Reconstruct a full BTF from a sparse capture and a class basis (Tikhonov, per texel).
-    Reconstruct(ReconstructArgs),
+    Reconstruct(reconstruct::ReconstructArgs),
     /// Synthesize a class of measured-like materials (height field, parallax, shadows,
     /// inter-reflection), each as a DFMF .btf and its parameters as JSON.
     Synth(SynthArgs),
@@ -527,80 +530,6 @@ pub struct BenchArgs {
     /// components (`tac7-30` captures; `fidelity-curve.{json,md,png}` in the work folder).
     #[arg(long)]
     pub curve: bool,
-}
-
-#[derive(Debug, Args)]
-pub struct ReconstructArgs {
-    /// The class basis (from `btfgpu basis`).
-    #[arg(long)]
-    pub basis: PathBuf,
-    /// The capture folder.
-    #[arg(long)]
-    pub capture: PathBuf,
-    /// Output .btf file.
-    #[arg(long)]
-    pub out: PathBuf,
-    #[command(flatten)]
-    pub lambda: LambdaArg,
-    #[command(flatten)]
-    pub sampling: SamplingArg,
-    /// Reconstruct only texel tile I of N (0-based; blocks of whole texel rows). Tiles of
-    /// one capture get the same lambda (given, or chosen from rows spread over the whole
-    /// capture); `btfgpu merge` joins them.
-    #[arg(long, value_name = "I/N", value_parser = btfgpu::reconstruct::Tile::parse)]
-    pub tile: Option<btfgpu::reconstruct::Tile>,
-    /// Pin the GPU multiply kernel by name (e.g. `tex-8x32x2-sg`, `reg-8x32x4`, `wg-16x16-4x4-k8`;
-    /// default: the adapter's choice, tuned on first use and cached, see `btfgpu bench
-    /// tune`). Tiles of one job on different machines should pin the same kernel.
-    #[arg(long, value_name = "NAME", value_parser = btfgpu::gpu::matmul::Kernel::parse)]
-    pub kernel: Option<btfgpu::gpu::matmul::Kernel>,
-    /// MiB of images read and solved at a time: the capture is streamed in blocks of
-    /// texel rows, so peak memory is about two blocks whatever the capture's size.
-    #[arg(long, value_name = "MIB", default_value_t = 256, value_parser = clap::value_parser!(u64).range(1..=1 << 20))]
-    pub block_mib: u64,
-    /// How the samples weigh in the fit: `uniform` (the paper), `luminance` (each image by
-    /// its mean luminance over the median image's: inverse shot-noise variance in log Y)
-    /// or `luminance2` (its square: the linear-domain error).
-    #[arg(long, value_name = "RULE", default_value = "uniform", value_parser = parse_weighting)]
-    pub weights: btfgpu::solve::Weighting,
-    /// Take `--lambda` and `--weights` from a calibration file (`btfgpu calibrate --out`):
-    /// the rule it chose for this capture's scanner.
-    #[arg(long, value_name = "CAL.json", conflicts_with_all = ["lambda", "weights"])]
-    pub calibration: Option<PathBuf>,
-    /// With `--calibration`: the scanner (the `--device` value it was calibrated for) whose
-    /// rule to take, when the file holds several.
-    #[arg(long, value_name = "NAME", requires = "calibration")]
-    pub scanner: Option<String>,
-    /// What the fit shrinks the coefficients toward where the data say little: `zero`
-    /// (the paper's Tikhonov fit) or `mean` (the class mean the basis stores: the MAP fit
-    /// under a prior centred on the training materials).
-    #[arg(long, value_name = "PRIOR", default_value = "zero", value_parser = parse_prior)]
-    pub prior: btfgpu::solve::Prior,
-    /// Tap anchors' weight in [0, 1): under interpolated sampling each basis row a
-    /// sample blends is also pulled toward the sample's value, so the fit cannot split a
-    /// blend between an outer row that overshoots and an inner one that undershoots
-    /// (`docs/method.md#tap-anchors`); 0 turns them off.
-    #[arg(long, value_name = "K", default_value_t = 0.0, value_parser = parse_anchor, allow_hyphen_values = true)]
-    pub anchor: f64,
-    /// Also write the confidence map: the predicted error of every view-light row, from
-    /// the Tikhonov posterior, as JSON (`.json`) or a view x light heat map (`.png`).
-    #[arg(long, value_name = "OUT.png|OUT.json")]
-    pub confidence: Option<PathBuf>,
-    /// Where the per-texel work runs.
-    #[arg(long, value_enum, default_value_t = Backend::Auto)]
-    pub backend: Backend,
-    #[command(flatten)]
-    pub precision: PrecisionArg,
-    /// Also write the automatic lambda's cross-validation curve as JSON (needs `--lambda
-    /// auto`).
-    #[arg(long)]
-    pub lambda_curve: Option<PathBuf>,
-    /// Also plot the automatic lambda's curve as a PNG: error against lambda per weight,
-    /// log axes, the chosen value marked (needs `--lambda auto`).
-    #[arg(long)]
-    pub lambda_plot: Option<PathBuf>,
-    #[command(flatten)]
-    pub verbose: VerboseArg,
 }
 
 #[derive(Debug, Args)]

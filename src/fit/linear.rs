@@ -10,7 +10,14 @@
 //! specular strength refits the diffuse alone, a negative albedo channel becomes 0.
 //! It costs four 4 x 4 normal equations per texel and roughness, so a 256 x 256 capture
 //! fits in about a second.
+//!
+//! [`fit_linear_normals`] adds a normal per texel the same closed-form way: photometric
+//! stereo on the texel's luminance (weighted least squares for `rho n` over the lit
+//! images, refitted once without the samples far above it, which are the highlights;
+//! the tilt capped at [`MAX_TILT_DEG`]), then the grid fit above at that normal and at
+//! `z`, whichever leaves the smaller weighted residual.
 
+use glam::DVec3;
 use rayon::prelude::*;
 
 use super::{load_stack, FitError, FitModel, WardFit, WardParams, ALPHA_MAX, SPECULAR_MAX};
@@ -20,26 +27,45 @@ use crate::solve::Stack;
 /// The roughness values tried per texel.
 pub const ALPHA_GRID: [f64; 5] = [0.05, 0.1, 0.2, 0.35, 0.6];
 
-/// The geometry of one image: the diffuse factor `max(l.z, 0) / pi` and the specular
-/// factor `lobe(l, v, z, alpha) max(l.z, 0)` for each roughness of the grid.
+/// The largest tilt of a photometric-stereo normal from `z`, degrees: beyond it the
+/// estimate is pulled back to this tilt (the scanner's lights reach 70 degrees, and a
+/// steeper estimate rests on the few lights on one side).
+pub const MAX_TILT_DEG: f64 = 50.0;
+
+/// The geometry of one image at a normal `n`: the diffuse factor `max(n.l, 0) / pi` and
+/// the specular factor `lobe(l, v, n, alpha) max(n.l, 0)` for each roughness of the grid.
 struct Factors {
     diffuse: f64,
     specular: [f64; ALPHA_GRID.len()],
 }
 
-fn factors(entries: &[crate::capture::Entry]) -> Vec<Factors> {
-    let z = glam::DVec3::Z;
+/// Each image's unit view and light (sample frame).
+fn directions(entries: &[crate::capture::Entry]) -> Vec<(DVec3, DVec3)> {
     entries
         .iter()
-        .map(|e| {
-            let (v, l) = (e.view.to_vec(), e.light.to_vec());
-            let nl = l.z.max(0.0);
+        .map(|e| (e.view.to_vec(), e.light.to_vec()))
+        .collect()
+}
+
+fn factors_at(dirs: &[(DVec3, DVec3)], n: DVec3) -> Vec<Factors> {
+    dirs.iter()
+        .map(|&(v, l)| {
+            let nl = n.dot(l).max(0.0);
             Factors {
                 diffuse: nl / std::f64::consts::PI,
-                specular: ALPHA_GRID.map(|a| crate::ward::lobe(l, v, z, a) * nl),
+                specular: if nl > 0.0 {
+                    ALPHA_GRID.map(|a| crate::ward::lobe(l, v, n, a) * nl)
+                } else {
+                    [0.0; ALPHA_GRID.len()]
+                },
             }
         })
         .collect()
+}
+
+#[cfg(test)]
+fn factors(entries: &[crate::capture::Entry]) -> Vec<Factors> {
+    factors_at(&directions(entries), DVec3::Z)
 }
 
 /// The luminance weights of R, G and B (the first row of [`crate::color::rgb_to_yuv`]).
@@ -54,6 +80,20 @@ fn luminance_weights() -> [f64; 3] {
 /// [`WardFit`] of `texels.len()` x 1 texels in the order given, or of the capture's own
 /// size when `texels` lists every texel in order.
 pub(crate) fn fit_linear(capture: &Capture, texels: &[usize]) -> Result<WardFit, FitError> {
+    fit_closed_form(capture, texels, false)
+}
+
+/// [`fit_linear`] with a normal per texel from photometric stereo (module documentation):
+/// the texel keeps `z` where that fits its samples better.
+pub(crate) fn fit_linear_normals(capture: &Capture, texels: &[usize]) -> Result<WardFit, FitError> {
+    fit_closed_form(capture, texels, true)
+}
+
+fn fit_closed_form(
+    capture: &Capture,
+    texels: &[usize],
+    normals: bool,
+) -> Result<WardFit, FitError> {
     let (w, h) = (capture.manifest.width, capture.manifest.height);
     let all = w * h;
     if let Some(bad) = texels.iter().find(|&&t| t >= all) {
@@ -62,23 +102,52 @@ pub(crate) fn fit_linear(capture: &Capture, texels: &[usize]) -> Result<WardFit,
         )));
     }
     let stack = load_stack(capture)?;
-    let geo = factors(&capture.manifest.images);
+    let dirs = directions(&capture.manifest.images);
+    let geo = factors_at(&dirs, DVec3::Z);
     let lum = luminance_weights();
     let fitted: Vec<(WardParams, f32, bool)> = texels
         .par_iter()
-        .map(|&t| fit_texel(&stack, &geo, lum, t))
+        .map(|&t| {
+            let flat = fit_texel(&stack, &geo, lum, t);
+            if !normals || flat.2 {
+                return flat;
+            }
+            let Some(n) = stereo_normal(&stack, &dirs, lum, t) else {
+                return flat;
+            };
+            let tilted = fit_texel(&stack, &factors_at(&dirs, n), lum, t);
+            if tilted.3 < flat.3 {
+                let mut p = tilted.0;
+                p.normal = n.as_vec3().to_array();
+                (p, tilted.1, false, tilted.3)
+            } else {
+                flat
+            }
+        })
+        .map(|f| (f.0, f.1, f.2))
         .collect();
     let whole = texels.len() == all && texels.iter().enumerate().all(|(i, &t)| i == t);
     let (width, height) = if whole { (w, h) } else { (texels.len(), 1) };
     let empty_texels = fitted.iter().filter(|f| f.2).count();
     let mut selected = [0usize; 3];
     for f in fitted.iter().filter(|f| !f.2) {
-        selected[if f.0.specular > 0.0 { 1 } else { 0 }] += 1;
+        let tilted = f.0.normal != [0.0, 0.0, 1.0];
+        selected[if tilted {
+            2
+        } else if f.0.specular > 0.0 {
+            1
+        } else {
+            0
+        }] += 1;
     }
     Ok(WardFit {
         width,
         height,
-        model: FitModel::WardNoNormal,
+        model: if normals {
+            FitModel::Ward
+        } else {
+            FitModel::WardNoNormal
+        },
         texels: fitted.iter().map(|f| f.0).collect(),
         rms: fitted.iter().map(|f| f.1).collect(),
         empty_texels,
@@ -88,9 +157,69 @@ pub(crate) fn fit_linear(capture: &Capture, texels: &[usize]) -> Result<WardFit,
     })
 }
 
+/// The photometric-stereo normal of texel `t`: `b = rho n` by least squares on the
+/// luminance of the images lit from above (each sample weighted by `1 / (y + m)^2` as in
+/// the grid fit), refitted once without the samples more than 1.5 times (plus a tenth of
+/// the mean) above the first fit, which are the highlights a diffuse model cannot carry;
+/// the tilt capped at [`MAX_TILT_DEG`]. `None` when fewer than 4 samples remain or the
+/// system is singular or points below the surface.
+fn stereo_normal(stack: &Stack, dirs: &[(DVec3, DVec3)], lum: [f64; 3], t: usize) -> Option<DVec3> {
+    let mut samples: Vec<(DVec3, f64)> = Vec::with_capacity(stack.images.len());
+    for (i, (kind, planes)) in stack.images.iter().enumerate() {
+        let l = dirs[i].1;
+        if l.z <= 0.0 {
+            continue;
+        }
+        let y = match kind {
+            Kind::Mono => planes[0][t] as f64,
+            Kind::Rgb => (0..3).map(|c| lum[c] * planes[c][t] as f64).sum(),
+        };
+        if y.is_finite() {
+            samples.push((l, y));
+        }
+    }
+    let m =
+        (samples.iter().map(|s| s.1.abs()).sum::<f64>() / samples.len().max(1) as f64).max(1e-12);
+    let solve3 = |keep: &dyn Fn(DVec3, f64) -> bool| -> Option<DVec3> {
+        let (mut n, mut b, mut count) = (glam::DMat3::ZERO, DVec3::ZERO, 0usize);
+        for &(l, y) in &samples {
+            if !keep(l, y) {
+                continue;
+            }
+            let w = 1.0 / (y.max(0.0) + m).powi(2);
+            n += glam::DMat3::from_cols(l * l.x, l * l.y, l * l.z) * w;
+            b += l * (w * y);
+            count += 1;
+        }
+        let trace = n.x_axis.x + n.y_axis.y + n.z_axis.z;
+        if count < 4 || n.determinant().abs() <= 1e-12 * trace.powi(3) {
+            return None;
+        }
+        Some(n.inverse() * b)
+    };
+    let first = solve3(&|_, _| true)?;
+    let b = solve3(&|l, y| y <= 1.5 * first.dot(l).max(0.0) + 0.1 * m).unwrap_or(first);
+    if !b.is_finite() || b.z <= 0.0 {
+        return None;
+    }
+    let n = b.normalize();
+    let max_tilt = MAX_TILT_DEG.to_radians();
+    let tilt = n.z.clamp(-1.0, 1.0).acos();
+    if tilt <= max_tilt {
+        return Some(n);
+    }
+    let xy = DVec3::new(n.x, n.y, 0.0).normalize();
+    Some(xy * max_tilt.sin() + DVec3::Z * max_tilt.cos())
+}
+
 /// One texel: the best roughness of the grid by weighted residual; (parameters, relative
-/// RMS error of the linear values, no valid sample).
-fn fit_texel(stack: &Stack, geo: &[Factors], lum: [f64; 3], t: usize) -> (WardParams, f32, bool) {
+/// RMS error of the linear values, no valid sample, weighted residual).
+fn fit_texel(
+    stack: &Stack,
+    geo: &[Factors],
+    lum: [f64; 3],
+    t: usize,
+) -> (WardParams, f32, bool, f64) {
     // The valid samples: (image, design row without the specular factor, value).
     let mut rows: Vec<(usize, [f64; 3], f64)> = Vec::with_capacity(stack.images.len() * 3);
     for (i, (kind, planes)) in stack.images.iter().enumerate() {
@@ -112,7 +241,7 @@ fn fit_texel(stack: &Stack, geo: &[Factors], lum: [f64; 3], t: usize) -> (WardPa
         }
     }
     if rows.is_empty() {
-        return (WardParams::EMPTY, 0.0, true);
+        return (WardParams::EMPTY, 0.0, true, f64::INFINITY);
     }
     let mean = rows.iter().map(|r| r.2.abs()).sum::<f64>() / rows.len() as f64;
     let m = mean.max(1e-12);
@@ -145,7 +274,7 @@ fn fit_texel(stack: &Stack, geo: &[Factors], lum: [f64; 3], t: usize) -> (WardPa
             best = Some((cost, x, g));
         }
     }
-    let (_, x, g) = best.expect("the grid is not empty");
+    let (cost, x, g) = best.expect("the grid is not empty");
     let sse: f64 = rows
         .iter()
         .map(|&(i, d, y)| {
@@ -164,7 +293,7 @@ fn fit_texel(stack: &Stack, geo: &[Factors], lum: [f64; 3], t: usize) -> (WardPa
         normal: [0.0, 0.0, 1.0],
     };
     let rms = if yy > 0.0 { (sse / yy).sqrt() } else { 0.0 };
-    (params, rms as f32, false)
+    (params, rms as f32, false, cost)
 }
 
 /// The least-squares solution of `n x = b` with `x >= 0` enforced the simple way: a
@@ -273,7 +402,7 @@ mod tests {
             .collect();
         let stack = Stack { texels: 2, images };
         for (t, want) in truth.iter().enumerate() {
-            let (got, rms, empty) = fit_texel(&stack, &geo, lum, t);
+            let (got, rms, empty, _) = fit_texel(&stack, &geo, lum, t);
             assert!(!empty);
             assert!(rms < 1e-5, "texel {t}: rms {rms}");
             for k in 0..3 {
@@ -287,6 +416,99 @@ mod tests {
                 assert_eq!(got.alpha, want.alpha, "{t}: {got:?}");
             }
         }
+    }
+
+    /// A tilted texel: photometric stereo finds its normal (exactly for a diffuse one,
+    /// within a few degrees beside a highlight), the fit keeps it because it explains the
+    /// samples better than `z`, and a flat texel keeps `z`'s fit.
+    #[test]
+    fn photometric_stereo_finds_a_tilted_normal() {
+        let configs = crate::capture::device::Device::preset("tac7-30")
+            .unwrap()
+            .configurations();
+        let entries: Vec<_> = configs.iter().map(|c| c.entry("x.exr".into())).collect();
+        let dirs = directions(&entries);
+        let tilt = |deg: f64, az: f64| {
+            let (t, a) = (deg.to_radians(), az.to_radians());
+            DVec3::new(t.sin() * a.cos(), t.sin() * a.sin(), t.cos())
+        };
+        let truth = [
+            (tilt(20.0, 30.0), 0.0, 1.0),
+            (tilt(15.0, 200.0), 0.2, 5.0),
+            (DVec3::Z, 0.2, 5.0),
+        ];
+        let truth: Vec<WardParams> = truth
+            .iter()
+            .map(|&(n, s, _)| WardParams {
+                diffuse: [0.4, 0.3, 0.2],
+                specular: s as f32,
+                alpha: 0.2,
+                normal: n.as_vec3().to_array(),
+            })
+            .collect();
+        let lum = luminance_weights();
+        let images = configs
+            .iter()
+            .map(|c| {
+                let (v, l) = (c.view.to_vec(), c.light.to_vec());
+                let rgb: Vec<[f64; 3]> = truth.iter().map(|p| p.eval(v, l)).collect();
+                let planes = match c.kind {
+                    Kind::Mono => vec![rgb
+                        .iter()
+                        .map(|x| (lum[0] * x[0] + lum[1] * x[1] + lum[2] * x[2]) as f32)
+                        .collect()],
+                    Kind::Rgb => (0..3)
+                        .map(|k| rgb.iter().map(|x| x[k] as f32).collect())
+                        .collect(),
+                };
+                (c.kind, planes)
+            })
+            .collect();
+        let stack = Stack {
+            texels: truth.len(),
+            images,
+        };
+        let angle = |a: DVec3, b: DVec3| a.dot(b).clamp(-1.0, 1.0).acos().to_degrees();
+        let want = |t: usize| DVec3::from_array(truth[t].normal.map(f64::from));
+        let diffuse = stereo_normal(&stack, &dirs, lum, 0).expect("a normal");
+        assert!(angle(diffuse, want(0)) < 0.01, "{diffuse}");
+        let glossy = stereo_normal(&stack, &dirs, lum, 1).expect("a normal");
+        assert!(angle(glossy, want(1)) < 5.0, "{glossy} against {}", want(1));
+        let flat = fit_texel(&stack, &factors_at(&dirs, DVec3::Z), lum, 1);
+        let tilted = fit_texel(&stack, &factors_at(&dirs, glossy), lum, 1);
+        assert!(tilted.3 < flat.3, "{} against {}", tilted.3, flat.3);
+        let level = stereo_normal(&stack, &dirs, lum, 2).expect("a normal");
+        assert!(angle(level, DVec3::Z) < 5.0, "{level}");
+    }
+
+    /// A tilt beyond the cap comes back at the cap, in the same azimuth.
+    #[test]
+    fn steep_normals_are_capped() {
+        let configs = crate::capture::device::Device::preset("tac7-30")
+            .unwrap()
+            .configurations();
+        let entries: Vec<_> = configs.iter().map(|c| c.entry("x.exr".into())).collect();
+        let dirs = directions(&entries);
+        // A pure linear field rho (n . l) with n tilted 70 degrees (negative values where
+        // n . l < 0 kept, so the least-squares estimate is exact).
+        let t = 70f64.to_radians();
+        let n = DVec3::new(t.sin(), 0.0, t.cos());
+        let images = dirs
+            .iter()
+            .zip(&configs)
+            .map(|(&(_, l), c)| {
+                let y = (0.5 * n.dot(l)) as f32;
+                match c.kind {
+                    Kind::Mono => (c.kind, vec![vec![y]]),
+                    Kind::Rgb => (c.kind, vec![vec![y]; 3]),
+                }
+            })
+            .collect();
+        let stack = Stack { texels: 1, images };
+        let got = stereo_normal(&stack, &dirs, luminance_weights(), 0).expect("a normal");
+        let tilt = got.z.acos().to_degrees();
+        assert!((tilt - MAX_TILT_DEG).abs() < 1e-6, "{got}");
+        assert!(got.y.abs() < 1e-9 && got.x > 0.0, "{got}");
     }
 
     #[test]

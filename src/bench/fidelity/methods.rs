@@ -6,7 +6,7 @@ use super::*;
 
 /// The methods scored, in table order: the reconstruction variants ([`VARIANTS`]), then
 /// the baselines.
-pub const METHODS: [&str; 25] = [
+pub const METHODS: [&str; 26] = [
     "btf",
     "btf-nearest",
     "btf-w-lum",
@@ -26,6 +26,7 @@ pub const METHODS: [&str; 25] = [
     "btf-blend",
     "btf-residual-linear",
     "btf-blend-linear",
+    "btf-residual-normals",
     "btf-split",
     "btf-calibrated",
     "ward",

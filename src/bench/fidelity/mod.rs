@@ -31,6 +31,8 @@
 //! - `btf-residual-linear`, `btf-blend-linear`: the same with the closed-form carrier of
 //!   [`crate::fit::linear`] (normal `z`, roughness from a grid) for the training materials
 //!   and the capture;
+//! - `btf-residual-normals`: the same with the closed-form carrier with a
+//!   photometric-stereo normal per texel ([`crate::fit::linear`]);
 //! - `btf-split`: `btf-cv-min` where the capture covers the view and light zeniths, `btf`
 //!   outside (the curve's minimum where the data are, the larger lambda elsewhere);
 //! - `btf-calibrated`: the rule of [`CALIBRATION_RULES`] that reconstructs the class's own
@@ -405,6 +407,13 @@ pub fn run(
                         crate::fit::linear::fit_linear(&capture, &all).map_err(stage("linear fit"))
                     })
                     .transpose()?;
+                let normals_fit = wanted("btf-residual-normals")
+                    .then(|| {
+                        let all: Vec<usize> = (0..config.size * config.size).collect();
+                        crate::fit::linear::fit_linear_normals(&capture, &all)
+                            .map_err(stage("linear fit"))
+                    })
+                    .transpose()?;
                 let mut residual = |carrier: Carrier, fit: &WardFit| {
                     let basis =
                         residual_basis(config, &c, h, p, carrier, &mut training, scratch.path())?;
@@ -429,6 +438,10 @@ pub fn run(
                     Some(f) => Some(residual(Carrier::Linear, f)?),
                     None => None,
                 };
+                let res_normals = match &normals_fit {
+                    Some(f) => Some(residual(Carrier::LinearNormals, f)?),
+                    None => None,
+                };
                 let hybrids = [
                     res_ward.as_ref().map(|r| WardResidual {
                         fit: &ward,
@@ -437,6 +450,10 @@ pub fn run(
                     res_linear
                         .as_ref()
                         .zip(linear_fit.as_ref())
+                        .map(|(r, fit)| WardResidual { fit, residual: r }),
+                    res_normals
+                        .as_ref()
+                        .zip(normals_fit.as_ref())
                         .map(|(r, fit)| WardResidual { fit, residual: r }),
                 ];
                 let reach = crate::residual::coverage(&capture);
@@ -450,10 +467,13 @@ pub fn run(
                 let blends = [
                     ("btf-blend", &hybrids[0]),
                     ("btf-blend-linear", &hybrids[1]),
+                    // No blend of the normals carrier: the blends never beat their parts.
+                    ("", &hybrids[2]),
                 ]
                 .map(|(name, hybrid)| {
                     let outside = hybrid.as_ref().map(|x| x as &dyn Appearance);
-                    coverage_blend(wanted(name), variant_btf("btf"), outside, reach)
+                    let asked = !name.is_empty() && wanted(name);
+                    coverage_blend(asked, variant_btf("btf"), outside, reach)
                 });
                 let mut candidates: Vec<&dyn Appearance> =
                     btfs.iter().map(|b| b as &dyn Appearance).collect();
@@ -567,11 +587,12 @@ fn capture_of(
 }
 
 /// The per-texel model a residual is taken against: the baseline's Ward fit, or the
-/// closed-form fit of [`crate::fit::linear`].
+/// closed-form fit of [`crate::fit::linear`] (normal `z`, or a photometric-stereo normal).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 enum Carrier {
     Ward,
     Linear,
+    LinearNormals,
 }
 
 /// Texels of a training material whose residual enters the residual basis: every one up
@@ -617,6 +638,7 @@ fn residual_basis(
                     &mut |_, _| {},
                 ),
                 Carrier::Linear => crate::fit::linear::fit_linear(&capture, &texels),
+                Carrier::LinearNormals => crate::fit::linear::fit_linear_normals(&capture, &texels),
             }
             .map_err(stage("residual training fit"))?;
             std::fs::remove_dir_all(&dir).map_err(stage("scratch"))?;
@@ -670,6 +692,7 @@ mod tests {
                 "btf-blend",
                 "btf-residual-linear",
                 "btf-blend-linear",
+                "btf-residual-normals",
                 "btf-split",
                 "btf-calibrated",
                 "ward",
