@@ -14,8 +14,10 @@
 //! [`fit_linear_normals`] adds a normal per texel the same closed-form way: photometric
 //! stereo on the texel's luminance (weighted least squares for `rho n` over the lit
 //! images, refitted once without the samples far above it, which are the highlights;
-//! the tilt capped at [`MAX_TILT_DEG`]), then the grid fit above at that normal and at
-//! `z`, whichever leaves the smaller weighted residual.
+//! optionally averaged over the texel's neighbours, so that the normals of noisy samples
+//! do not vary texel to texel more than the surface does; the tilt capped at
+//! [`MAX_TILT_DEG`]), then the grid fit above at that normal and at `z`, whichever leaves
+//! the smaller weighted residual.
 
 use glam::DVec3;
 use rayon::prelude::*;
@@ -80,19 +82,25 @@ fn luminance_weights() -> [f64; 3] {
 /// [`WardFit`] of `texels.len()` x 1 texels in the order given, or of the capture's own
 /// size when `texels` lists every texel in order.
 pub(crate) fn fit_linear(capture: &Capture, texels: &[usize]) -> Result<WardFit, FitError> {
-    fit_closed_form(capture, texels, false)
+    fit_closed_form(capture, texels, None)
 }
 
-/// [`fit_linear`] with a normal per texel from photometric stereo (module documentation):
-/// the texel keeps `z` where that fits its samples better.
-pub(crate) fn fit_linear_normals(capture: &Capture, texels: &[usize]) -> Result<WardFit, FitError> {
-    fit_closed_form(capture, texels, true)
+/// [`fit_linear`] with a normal per texel from photometric stereo (module documentation),
+/// the estimates `rho n` averaged over the `(2 radius + 1)^2` texels around each texel
+/// (clipped at the image's edges; 0: each texel its own) before they are normalized: the
+/// texel keeps `z` where that fits its samples better.
+pub(crate) fn fit_linear_normals(
+    capture: &Capture,
+    texels: &[usize],
+    radius: usize,
+) -> Result<WardFit, FitError> {
+    fit_closed_form(capture, texels, Some(radius))
 }
 
 fn fit_closed_form(
     capture: &Capture,
     texels: &[usize],
-    normals: bool,
+    normals: Option<usize>,
 ) -> Result<WardFit, FitError> {
     let (w, h) = (capture.manifest.width, capture.manifest.height);
     let all = w * h;
@@ -105,16 +113,17 @@ fn fit_closed_form(
     let dirs = directions(&capture.manifest.images);
     let geo = factors_at(&dirs, DVec3::Z);
     let lum = luminance_weights();
+    let field = normals.map(|radius| normal_field(&stack, &dirs, lum, w, h, radius));
     let fitted: Vec<(WardParams, f32, bool)> = texels
         .par_iter()
         .map(|&t| {
             let flat = fit_texel(&stack, &geo, lum, t);
-            if !normals || flat.2 {
-                return flat;
-            }
-            let Some(n) = stereo_normal(&stack, &dirs, lum, t) else {
+            let Some(n) = field.as_ref().and_then(|f| f[t]) else {
                 return flat;
             };
+            if flat.2 {
+                return flat;
+            }
             let tilted = fit_texel(&stack, &factors_at(&dirs, n), lum, t);
             if tilted.3 < flat.3 {
                 let mut p = tilted.0;
@@ -143,7 +152,7 @@ fn fit_closed_form(
     Ok(WardFit {
         width,
         height,
-        model: if normals {
+        model: if normals.is_some() {
             FitModel::Ward
         } else {
             FitModel::WardNoNormal
@@ -157,13 +166,76 @@ fn fit_closed_form(
     })
 }
 
-/// The photometric-stereo normal of texel `t`: `b = rho n` by least squares on the
+/// The normal of every texel of a `w` x `h` capture: the photometric-stereo estimates
+/// `rho n` ([`stereo_estimate`]) summed over the window of `radius` texels around it, then
+/// normalized and capped ([`capped`]); `None` where no estimate in the window is usable.
+fn normal_field(
+    stack: &Stack,
+    dirs: &[(DVec3, DVec3)],
+    lum: [f64; 3],
+    w: usize,
+    h: usize,
+    radius: usize,
+) -> Vec<Option<DVec3>> {
+    let estimates: Vec<Option<DVec3>> = (0..w * h)
+        .into_par_iter()
+        .map(|t| stereo_estimate(stack, dirs, lum, t))
+        .collect();
+    (0..w * h)
+        .into_par_iter()
+        .map(|t| {
+            let (x, y) = (t % w, t / w);
+            let mut sum = DVec3::ZERO;
+            let mut any = false;
+            for yy in y.saturating_sub(radius)..(y + radius + 1).min(h) {
+                for xx in x.saturating_sub(radius)..(x + radius + 1).min(w) {
+                    if let Some(b) = estimates[yy * w + xx] {
+                        sum += b;
+                        any = true;
+                    }
+                }
+            }
+            if any {
+                capped(sum)
+            } else {
+                None
+            }
+        })
+        .collect()
+}
+
+/// The unit normal along `b` with its tilt from `z` capped at [`MAX_TILT_DEG`] (same
+/// azimuth); `None` for a `b` that is not finite or points below the surface.
+fn capped(b: DVec3) -> Option<DVec3> {
+    if !b.is_finite() || b.z <= 0.0 {
+        return None;
+    }
+    let n = b.normalize();
+    let max_tilt = MAX_TILT_DEG.to_radians();
+    if n.z.clamp(-1.0, 1.0).acos() <= max_tilt {
+        return Some(n);
+    }
+    let xy = DVec3::new(n.x, n.y, 0.0).normalize();
+    Some(xy * max_tilt.sin() + DVec3::Z * max_tilt.cos())
+}
+
+/// The photometric-stereo normal of texel `t` alone: [`stereo_estimate`], [`capped`].
+#[cfg(test)]
+fn stereo_normal(stack: &Stack, dirs: &[(DVec3, DVec3)], lum: [f64; 3], t: usize) -> Option<DVec3> {
+    stereo_estimate(stack, dirs, lum, t).and_then(capped)
+}
+
+/// The photometric-stereo estimate of texel `t`: `b = rho n` by least squares on the
 /// luminance of the images lit from above (each sample weighted by `1 / (y + m)^2` as in
 /// the grid fit), refitted once without the samples more than 1.5 times (plus a tenth of
-/// the mean) above the first fit, which are the highlights a diffuse model cannot carry;
-/// the tilt capped at [`MAX_TILT_DEG`]. `None` when fewer than 4 samples remain or the
-/// system is singular or points below the surface.
-fn stereo_normal(stack: &Stack, dirs: &[(DVec3, DVec3)], lum: [f64; 3], t: usize) -> Option<DVec3> {
+/// the mean) above the first fit, which are the highlights a diffuse model cannot carry.
+/// `None` when fewer than 4 samples remain or the system is singular.
+fn stereo_estimate(
+    stack: &Stack,
+    dirs: &[(DVec3, DVec3)],
+    lum: [f64; 3],
+    t: usize,
+) -> Option<DVec3> {
     let mut samples: Vec<(DVec3, f64)> = Vec::with_capacity(stack.images.len());
     for (i, (kind, planes)) in stack.images.iter().enumerate() {
         let l = dirs[i].1;
@@ -198,18 +270,7 @@ fn stereo_normal(stack: &Stack, dirs: &[(DVec3, DVec3)], lum: [f64; 3], t: usize
         Some(n.inverse() * b)
     };
     let first = solve3(&|_, _| true)?;
-    let b = solve3(&|l, y| y <= 1.5 * first.dot(l).max(0.0) + 0.1 * m).unwrap_or(first);
-    if !b.is_finite() || b.z <= 0.0 {
-        return None;
-    }
-    let n = b.normalize();
-    let max_tilt = MAX_TILT_DEG.to_radians();
-    let tilt = n.z.clamp(-1.0, 1.0).acos();
-    if tilt <= max_tilt {
-        return Some(n);
-    }
-    let xy = DVec3::new(n.x, n.y, 0.0).normalize();
-    Some(xy * max_tilt.sin() + DVec3::Z * max_tilt.cos())
+    Some(solve3(&|l, y| y <= 1.5 * first.dot(l).max(0.0) + 0.1 * m).unwrap_or(first))
 }
 
 /// One texel: the best roughness of the grid by weighted residual; (parameters, relative
@@ -509,6 +570,47 @@ mod tests {
         let tilt = got.z.acos().to_degrees();
         assert!((tilt - MAX_TILT_DEG).abs() < 1e-6, "{got}");
         assert!(got.y.abs() < 1e-9 && got.x > 0.0, "{got}");
+    }
+
+    /// The field's window: alone, each texel keeps its own normal; over a radius of 1,
+    /// the middle of tilts +20, 0 and -20 degrees (equal albedo) is `z` and an end is the
+    /// bisector of itself and its neighbour, 10 degrees.
+    #[test]
+    fn the_normal_field_averages_over_the_window() {
+        let configs = crate::capture::device::Device::preset("tac7-30")
+            .unwrap()
+            .configurations();
+        let entries: Vec<_> = configs.iter().map(|c| c.entry("x.exr".into())).collect();
+        let dirs = directions(&entries);
+        let tilt = |deg: f64| {
+            let t = deg.to_radians();
+            DVec3::new(t.sin(), 0.0, t.cos())
+        };
+        let normals = [tilt(20.0), tilt(0.0), tilt(-20.0)];
+        let images = dirs
+            .iter()
+            .zip(&configs)
+            .map(|(&(_, l), c)| {
+                let row: Vec<f32> = normals.iter().map(|n| (0.5 * n.dot(l)) as f32).collect();
+                match c.kind {
+                    Kind::Mono => (c.kind, vec![row]),
+                    Kind::Rgb => (c.kind, vec![row.clone(), row.clone(), row]),
+                }
+            })
+            .collect();
+        let stack = Stack { texels: 3, images };
+        let lum = luminance_weights();
+        let angle = |a: DVec3, b: DVec3| a.dot(b).clamp(-1.0, 1.0).acos().to_degrees();
+        let alone = normal_field(&stack, &dirs, lum, 3, 1, 0);
+        for (got, want) in alone.iter().zip(&normals) {
+            let got = got.expect("a normal");
+            assert!(angle(got, *want) < 1e-3, "{got} against {want}");
+        }
+        let window = normal_field(&stack, &dirs, lum, 3, 1, 1);
+        let middle = window[1].expect("a normal");
+        assert!(angle(middle, DVec3::Z) < 1e-3, "{middle}");
+        let end = window[0].expect("a normal");
+        assert!(angle(end, tilt(10.0)) < 1e-3, "{end}");
     }
 
     #[test]

@@ -6,7 +6,7 @@ use super::*;
 
 /// The methods scored, in table order: the reconstruction variants ([`VARIANTS`]), then
 /// the baselines.
-pub const METHODS: [&str; 26] = [
+pub const METHODS: [&str; 28] = [
     "btf",
     "btf-nearest",
     "btf-w-lum",
@@ -27,6 +27,8 @@ pub const METHODS: [&str; 26] = [
     "btf-residual-linear",
     "btf-blend-linear",
     "btf-residual-normals",
+    "btf-residual-smooth",
+    "btf-residual-smooth2",
     "btf-split",
     "btf-calibrated",
     "ward",

@@ -31,8 +31,9 @@
 //! - `btf-residual-linear`, `btf-blend-linear`: the same with the closed-form carrier of
 //!   [`crate::fit::linear`] (normal `z`, roughness from a grid) for the training materials
 //!   and the capture;
-//! - `btf-residual-normals`: the same with the closed-form carrier with a
-//!   photometric-stereo normal per texel ([`crate::fit::linear`]);
+//! - `btf-residual-normals`, `btf-residual-smooth`, `btf-residual-smooth2`: the same with
+//!   the closed-form carrier with a photometric-stereo normal per texel
+//!   ([`crate::fit::linear`]), each texel's own or averaged over 3 x 3 or 5 x 5 texels;
 //! - `btf-split`: `btf-cv-min` where the capture covers the view and light zeniths, `btf`
 //!   outside (the curve's minimum where the data are, the larger lambda elsewhere);
 //! - `btf-calibrated`: the rule of [`CALIBRATION_RULES`] that reconstructs the class's own
@@ -401,19 +402,21 @@ pub fn run(
                         Ok(btf)
                     })
                     .collect::<Result<Vec<_>, FidelityError>>()?;
-                let linear_fit = wanted("btf-residual-linear")
-                    .then(|| {
-                        let all: Vec<usize> = (0..config.size * config.size).collect();
-                        crate::fit::linear::fit_linear(&capture, &all).map_err(stage("linear fit"))
+                let all: Vec<usize> = (0..config.size * config.size).collect();
+                let fits = RESIDUALS
+                    .iter()
+                    .map(|&(name, _, carrier)| match carrier {
+                        Carrier::Ward => Ok(None),
+                        _ if !wanted(name) => Ok(None),
+                        _ => carrier_fit(&capture, carrier, &all)
+                            .map(Some)
+                            .map_err(stage("carrier fit")),
                     })
-                    .transpose()?;
-                let normals_fit = wanted("btf-residual-normals")
-                    .then(|| {
-                        let all: Vec<usize> = (0..config.size * config.size).collect();
-                        crate::fit::linear::fit_linear_normals(&capture, &all)
-                            .map_err(stage("linear fit"))
-                    })
-                    .transpose()?;
+                    .collect::<Result<Vec<Option<WardFit>>, FidelityError>>()?;
+                let fit_of = |k: usize| match RESIDUALS[k].2 {
+                    Carrier::Ward => Some(&ward),
+                    _ => fits[k].as_ref(),
+                };
                 let mut residual = |carrier: Carrier, fit: &WardFit| {
                     let basis =
                         residual_basis(config, &c, h, p, carrier, &mut training, scratch.path())?;
@@ -431,31 +434,20 @@ pub fn run(
                     std::fs::remove_dir_all(&dir).map_err(stage("scratch"))?;
                     Ok::<_, FidelityError>(r.btf)
                 };
-                let res_ward = wanted("btf-residual")
-                    .then(|| residual(Carrier::Ward, &ward))
-                    .transpose()?;
-                let res_linear = match &linear_fit {
-                    Some(f) => Some(residual(Carrier::Linear, f)?),
-                    None => None,
-                };
-                let res_normals = match &normals_fit {
-                    Some(f) => Some(residual(Carrier::LinearNormals, f)?),
-                    None => None,
-                };
-                let hybrids = [
-                    res_ward.as_ref().map(|r| WardResidual {
-                        fit: &ward,
-                        residual: r,
-                    }),
-                    res_linear
-                        .as_ref()
-                        .zip(linear_fit.as_ref())
-                        .map(|(r, fit)| WardResidual { fit, residual: r }),
-                    res_normals
-                        .as_ref()
-                        .zip(normals_fit.as_ref())
-                        .map(|(r, fit)| WardResidual { fit, residual: r }),
-                ];
+                let mut residuals = Vec::with_capacity(RESIDUALS.len());
+                for (k, &(name, _, carrier)) in RESIDUALS.iter().enumerate() {
+                    residuals.push(match fit_of(k) {
+                        Some(fit) if wanted(name) => Some(residual(carrier, fit)?),
+                        _ => None,
+                    });
+                }
+                let hybrids: Vec<Option<WardResidual>> = (0..RESIDUALS.len())
+                    .map(|k| {
+                        let fit = fit_of(k)?;
+                        let residual = residuals[k].as_ref()?;
+                        Some(WardResidual { fit, residual })
+                    })
+                    .collect();
                 let reach = crate::residual::coverage(&capture);
                 let variant_btf = |name: &str| {
                     VARIANTS
@@ -464,17 +456,15 @@ pub fn run(
                         .position(|v| v.name == name)
                         .map(|i| &btfs[i] as &dyn Appearance)
                 };
-                let blends = [
-                    ("btf-blend", &hybrids[0]),
-                    ("btf-blend-linear", &hybrids[1]),
-                    // No blend of the normals carrier: the blends never beat their parts.
-                    ("", &hybrids[2]),
-                ]
-                .map(|(name, hybrid)| {
-                    let outside = hybrid.as_ref().map(|x| x as &dyn Appearance);
-                    let asked = !name.is_empty() && wanted(name);
-                    coverage_blend(asked, variant_btf("btf"), outside, reach)
-                });
+                let blends: Vec<_> = RESIDUALS
+                    .iter()
+                    .zip(&hybrids)
+                    .map(|(&(_, blend, _), hybrid)| {
+                        let outside = hybrid.as_ref().map(|x| x as &dyn Appearance);
+                        let asked = !blend.is_empty() && wanted(blend);
+                        coverage_blend(asked, variant_btf("btf"), outside, reach)
+                    })
+                    .collect();
                 let mut candidates: Vec<&dyn Appearance> =
                     btfs.iter().map(|b| b as &dyn Appearance).collect();
                 for (hybrid, blend) in hybrids.iter().zip(&blends) {
@@ -587,12 +577,45 @@ fn capture_of(
 }
 
 /// The per-texel model a residual is taken against: the baseline's Ward fit, or the
-/// closed-form fit of [`crate::fit::linear`] (normal `z`, or a photometric-stereo normal).
+/// closed-form fit of [`crate::fit::linear`] (normal `z`, or a photometric-stereo normal
+/// averaged over a window of this radius in texels).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 enum Carrier {
     Ward,
     Linear,
-    LinearNormals,
+    LinearNormals(usize),
+}
+
+/// The residual models, in [`METHODS`] order: (method, its coverage blend with the
+/// default or "" for none, carrier). The blends of the later carriers were not added: the
+/// two blends measured never beat their parts.
+const RESIDUALS: [(&str, &str, Carrier); 5] = [
+    ("btf-residual", "btf-blend", Carrier::Ward),
+    ("btf-residual-linear", "btf-blend-linear", Carrier::Linear),
+    ("btf-residual-normals", "", Carrier::LinearNormals(0)),
+    ("btf-residual-smooth", "", Carrier::LinearNormals(1)),
+    ("btf-residual-smooth2", "", Carrier::LinearNormals(2)),
+];
+
+/// The fit of a capture's texels `texels` under a carrier.
+fn carrier_fit(
+    capture: &Capture,
+    carrier: Carrier,
+    texels: &[usize],
+) -> Result<WardFit, crate::fit::FitError> {
+    match carrier {
+        Carrier::Ward => crate::fit::fit_capture_texels(
+            capture,
+            FitModel::Auto,
+            &crate::fit::FitOptions::default(),
+            texels,
+            &mut |_, _| {},
+        ),
+        Carrier::Linear => crate::fit::linear::fit_linear(capture, texels),
+        Carrier::LinearNormals(radius) => {
+            crate::fit::linear::fit_linear_normals(capture, texels, radius)
+        }
+    }
 }
 
 /// Texels of a training material whose residual enters the residual basis: every one up
@@ -629,18 +652,8 @@ fn residual_basis(
             let what = "residual training capture";
             let capture = capture_of(config, &c.materials[i], preset, seed, &dir, what)?;
             let texels = training_texels(config.size * config.size);
-            let fit = match carrier {
-                Carrier::Ward => crate::fit::fit_capture_texels(
-                    &capture,
-                    FitModel::Auto,
-                    &crate::fit::FitOptions::default(),
-                    &texels,
-                    &mut |_, _| {},
-                ),
-                Carrier::Linear => crate::fit::linear::fit_linear(&capture, &texels),
-                Carrier::LinearNormals => crate::fit::linear::fit_linear_normals(&capture, &texels),
-            }
-            .map_err(stage("residual training fit"))?;
+            let fit =
+                carrier_fit(&capture, carrier, &texels).map_err(stage("residual training fit"))?;
             std::fs::remove_dir_all(&dir).map_err(stage("scratch"))?;
             let r = crate::residual::training_residual(
                 &c.btfs[i],
@@ -693,6 +706,8 @@ mod tests {
                 "btf-residual-linear",
                 "btf-blend-linear",
                 "btf-residual-normals",
+                "btf-residual-smooth",
+                "btf-residual-smooth2",
                 "btf-split",
                 "btf-calibrated",
                 "ward",
