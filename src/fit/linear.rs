@@ -420,6 +420,32 @@ fn solve(n: &[[f64; 4]; 4], b: &[f64; 4], k: usize) -> [f64; 4] {
 mod tests {
     use super::*;
 
+    /// Each configuration's image of `truth`'s texels (Ward values; a mono image their
+    /// luminance), as the fit's stack holds them.
+    fn rendered(
+        configs: &[crate::capture::device::Configuration],
+        truth: &[WardParams],
+    ) -> Vec<(Kind, Vec<Vec<f32>>)> {
+        let lum = luminance_weights();
+        configs
+            .iter()
+            .map(|c| {
+                let (v, l) = (c.view.to_vec(), c.light.to_vec());
+                let rgb: Vec<[f64; 3]> = truth.iter().map(|p| p.eval(v, l)).collect();
+                let planes = match c.kind {
+                    Kind::Mono => vec![rgb
+                        .iter()
+                        .map(|x| (lum[0] * x[0] + lum[1] * x[1] + lum[2] * x[2]) as f32)
+                        .collect()],
+                    Kind::Rgb => (0..3)
+                        .map(|k| rgb.iter().map(|x| x[k] as f32).collect())
+                        .collect(),
+                };
+                (c.kind, planes)
+            })
+            .collect()
+    }
+
     /// Ward values with the normal z and a roughness of the grid are recovered exactly,
     /// from mono and rgb images together; a texel without a lobe gets none.
     #[test]
@@ -444,23 +470,7 @@ mod tests {
             },
         ];
         let lum = luminance_weights();
-        let images = configs
-            .iter()
-            .map(|c| {
-                let (v, l) = (c.view.to_vec(), c.light.to_vec());
-                let rgb: Vec<[f64; 3]> = truth.iter().map(|p| p.eval(v, l)).collect();
-                let planes = match c.kind {
-                    Kind::Mono => vec![rgb
-                        .iter()
-                        .map(|x| (lum[0] * x[0] + lum[1] * x[1] + lum[2] * x[2]) as f32)
-                        .collect()],
-                    Kind::Rgb => (0..3)
-                        .map(|k| rgb.iter().map(|x| x[k] as f32).collect())
-                        .collect(),
-                };
-                (c.kind, planes)
-            })
-            .collect();
+        let images = rendered(&configs, &truth);
         let stack = Stack { texels: 2, images };
         for (t, want) in truth.iter().enumerate() {
             let (got, rms, empty, _) = fit_texel(&stack, &geo, lum, t);
@@ -508,23 +518,7 @@ mod tests {
             })
             .collect();
         let lum = luminance_weights();
-        let images = configs
-            .iter()
-            .map(|c| {
-                let (v, l) = (c.view.to_vec(), c.light.to_vec());
-                let rgb: Vec<[f64; 3]> = truth.iter().map(|p| p.eval(v, l)).collect();
-                let planes = match c.kind {
-                    Kind::Mono => vec![rgb
-                        .iter()
-                        .map(|x| (lum[0] * x[0] + lum[1] * x[1] + lum[2] * x[2]) as f32)
-                        .collect()],
-                    Kind::Rgb => (0..3)
-                        .map(|k| rgb.iter().map(|x| x[k] as f32).collect())
-                        .collect(),
-                };
-                (c.kind, planes)
-            })
-            .collect();
+        let images = rendered(&configs, &truth);
         let stack = Stack {
             texels: truth.len(),
             images,
