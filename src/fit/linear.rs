@@ -490,8 +490,9 @@ mod tests {
     }
 
     /// A tilted texel: photometric stereo finds its normal (exactly for a diffuse one,
-    /// within a few degrees beside a highlight), the fit keeps it because it explains the
-    /// samples better than `z`, and a flat texel keeps `z`'s fit.
+    /// within a few degrees beside a highlight), and the grid fit at that normal explains
+    /// the samples better than at `z`; a level glossy texel's estimate stays within a few
+    /// degrees of `z` (its highlights trimmed).
     #[test]
     fn photometric_stereo_finds_a_tilted_normal() {
         let configs = crate::capture::device::Device::preset("tac7-30")
