@@ -55,5 +55,6 @@ pub(crate) fn random_basis(rank: usize) -> Basis {
         lights: set,
         channels,
         materials: vec!["random".into()],
+        residual: None,
     }
 }

@@ -183,13 +183,13 @@ fn same_bytes(a: &Path, b: &Path) -> bool {
 
 static PARTIALS: Mutex<Vec<PathBuf>> = Mutex::new(Vec::new());
 
-fn register(path: &Path) {
+pub(crate) fn register(path: &Path) {
     if let Ok(mut v) = PARTIALS.lock() {
         v.push(path.to_path_buf());
     }
 }
 
-fn unregister(path: &Path) {
+pub(crate) fn unregister(path: &Path) {
     if let Ok(mut v) = PARTIALS.lock() {
         v.retain(|p| p != path);
     }

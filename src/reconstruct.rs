@@ -64,6 +64,9 @@ pub enum ReconstructError {
     /// A provenance sidecar that cannot be read back.
     #[error("{path}: {message}")]
     Sidecar { path: String, message: String },
+    /// The carrier model ([`crate::residual`]) failed.
+    #[error(transparent)]
+    Residual(#[from] crate::residual::ResidualError),
 }
 
 /// Texels gathered at a time by the CPU path.
@@ -131,6 +134,9 @@ pub struct Options {
     pub prior: crate::solve::Prior,
     /// The tap anchors' weight `kappa` in `[0, 1)` ([`SampleMap::spread_gram`]; 0: none).
     pub anchor: f64,
+    /// Under [`crate::solve::Prior::Carrier`]: the carrier's components per channel in the
+    /// written BTF ([`crate::residual`]'s factors).
+    pub carrier_rank: usize,
 }
 
 impl Default for Options {
@@ -147,6 +153,7 @@ impl Default for Options {
             weighting: crate::solve::Weighting::default(),
             prior: crate::solve::Prior::default(),
             anchor: 0.0,
+            carrier_rank: crate::residual::DEFAULT_CARRIER_RANK,
         }
     }
 }
@@ -534,6 +541,21 @@ pub(crate) fn reconstruct_capture_to_file(
     out: &std::path::Path,
     progress: &mut dyn FnMut(usize),
 ) -> Result<StreamedReconstruction, ReconstructError> {
+    check_basis_kind(basis, options.prior)?;
+    if options.prior == crate::solve::Prior::Carrier {
+        let r = carrier(basis, capture, options, progress)?;
+        let k: u64 = r.btf.channels.iter().map(|c| c.components as u64).sum();
+        let bytes =
+            (basis.rows() as u64 + r.btf.texels() as u64) * k * options.scalar.size() as u64;
+        crate::limits::check_disk("the reconstruction's .btf", out, bytes)?;
+        let t = std::time::Instant::now();
+        r.btf.write(out)?;
+        let mut report = r.report;
+        report
+            .seconds
+            .push(("write".into(), t.elapsed().as_secs_f64()));
+        return Ok(report);
+    }
     let p = prepare(basis, capture, options)?;
     // The file's factors: U (rows x k) and the coefficients (texels x k), per channel.
     let k: u64 = basis.channels.iter().map(|c| c.rank() as u64).sum();
@@ -606,7 +628,82 @@ pub(crate) fn reconstruct_capture_to_file(
 
 /// Reconstructs a capture with a basis: maps the images to the basis directions, reads
 /// them a row block at a time, solves every texel, and returns the BTF in memory.
+///
+/// Under [`crate::solve::Prior::Carrier`] (with a residual basis, `basis --residual`) this
+/// is the carrier model ([`crate::residual::reconstruct_carrier`]): the BTF holds the
+/// residual basis and the carrier's factors side by side, and the report's stages start
+/// with the carrier's.
 pub fn reconstruct_capture(
+    basis: &Basis,
+    capture: &Capture,
+    options: &Options,
+    progress: &mut dyn FnMut(usize),
+) -> Result<Reconstruction, ReconstructError> {
+    check_basis_kind(basis, options.prior)?;
+    if options.prior == crate::solve::Prior::Carrier {
+        return carrier(basis, capture, options, progress);
+    }
+    solve_capture(basis, capture, options, progress)
+}
+
+/// The carrier model's reconstruction as a [`Reconstruction`]: its stages before the
+/// residual solve's, the prior reported as the carrier.
+fn carrier(
+    basis: &Basis,
+    capture: &Capture,
+    options: &Options,
+    progress: &mut dyn FnMut(usize),
+) -> Result<Reconstruction, ReconstructError> {
+    let texels = capture.manifest.width * capture.manifest.height;
+    let r = crate::residual::reconstruct_carrier(
+        basis,
+        capture,
+        options,
+        crate::residual::reconstruct::CarrierRank(options.carrier_rank),
+        &mut |stage| {
+            if stage == "carrier factors" {
+                progress(texels)
+            }
+        },
+    )?;
+    let mut report = r.report;
+    let solve = std::mem::take(&mut report.seconds);
+    report.seconds = r
+        .seconds
+        .into_iter()
+        .flat_map(|(name, s)| {
+            if name == "residual solve" {
+                solve.clone()
+            } else {
+                vec![(name, s)]
+            }
+        })
+        .collect();
+    report.sampling.prior = crate::solve::Prior::Carrier;
+    Ok(Reconstruction { btf: r.btf, report })
+}
+
+/// Refuses a basis that does not go with the prior: a residual basis reconstructs only
+/// under [`crate::solve::Prior::Carrier`], a class basis never does.
+fn check_basis_kind(basis: &Basis, prior: crate::solve::Prior) -> Result<(), ReconstructError> {
+    use crate::solve::Prior;
+    match (&basis.residual, prior) {
+        (Some(_), Prior::Zero | Prior::Mean) => Err(SolveError::BasisKind(format!(
+            "the basis is a residual basis (`basis --residual`): it reconstructs only with the carrier prior (--prior carrier or auto), not --prior {}",
+            prior.name()
+        ))
+        .into()),
+        (None, Prior::Carrier) => Err(SolveError::BasisKind(
+            "--prior carrier needs a residual basis: learn one with `btfgpu basis --residual --device DEVICE`, or reconstruct this class basis with --prior zero".into(),
+        )
+        .into()),
+        _ => Ok(()),
+    }
+}
+
+/// [`reconstruct_capture`] on the shared-inverse solver alone (no check of the basis's
+/// kind: the carrier model solves its residual capture here).
+pub(crate) fn solve_capture(
     basis: &Basis,
     capture: &Capture,
     options: &Options,

@@ -37,6 +37,7 @@ fn basis_on(set: &DirectionSet, u: impl Fn(usize, usize) -> f64) -> Basis {
             mean: None,
         }),
         materials: vec!["m".into()],
+        residual: None,
     }
 }
 

@@ -349,6 +349,7 @@ fn problem(
         lights: lights.clone(),
         channels,
         materials: vec![],
+        residual: None,
     };
     let mut entries = Vec::new();
     let mut imgs = Vec::new();

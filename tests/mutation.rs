@@ -367,6 +367,7 @@ fn small_basis(views: usize, lights: usize, ks: [usize; 3], seed: u64) -> Basis 
         materials: (0..(seed as usize % 3 + 1))
             .map(|i| format!("material-{i}"))
             .collect(),
+        residual: None,
     }
 }
 

@@ -77,6 +77,7 @@ fn setup_with(dir: &Path, seed: u64, gain: &dyn Fn(usize) -> f64) -> Setup {
         lights: set.clone(),
         channels,
         materials: vec!["synthetic".into()],
+        residual: None,
     };
     let basis_path = dir.join("class.basis");
     basis.save(&basis_path).unwrap();

@@ -177,6 +177,7 @@ fn setup(dir: &Path, seed: u64) -> (Basis, Capture) {
         lights: set.clone(),
         channels,
         materials: vec!["random".into()],
+        residual: None,
     };
     let bpath = dir.join("class.basis");
     basis.save(&bpath).unwrap();

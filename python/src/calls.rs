@@ -126,8 +126,9 @@ pub(crate) fn reconstruct<'py>(
             ))
         })?,
         prior: Prior::from_name(prior)
-            .ok_or_else(|| bad(format!("prior: {prior:?} is not one of zero, mean")))?,
+            .ok_or_else(|| bad(format!("prior: {prior:?} is not one of zero, mean, carrier")))?,
         anchor,
+        carrier_rank: btfgpu::residual::DEFAULT_CARRIER_RANK,
     };
     let (b, c) = (basis.inner.clone(), capture.inner.clone());
     let total = c.manifest.width * c.manifest.height;

@@ -7,7 +7,9 @@
 //! | `mean_Y`, `mean_U`, `mean_V` | f64 | (k,) | the class mean as coefficients (optional: absent in bases written before it) |
 //!
 //! Metadata: `format = "btfgpu-basis"`, `version = "1"`, `color_model = "11"`, `views` and
-//! `lights` (JSON lists of `[theta, phi]` radians), `materials` (JSON list of file stems).
+//! `lights` (JSON lists of `[theta, phi]` radians), `materials` (JSON list of file stems),
+//! and for a residual basis `residual` (JSON: [`crate::residual::ResidualSpec`], the
+//! carrier and capture simulation its training residuals were taken with).
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -60,6 +62,12 @@ impl Basis {
             ),
         ]
         .into_iter()
+        .chain(self.residual.as_ref().map(|r| {
+            (
+                "residual",
+                serde_json::to_string(r).expect("residual spec serialises"),
+            )
+        }))
         .map(|(k, v)| (k.to_string(), v))
         .collect();
         safetensors::tensor::serialize(owned.iter().map(|(n, ..)| n.clone()).zip(views), Some(meta))
@@ -76,6 +84,52 @@ impl Basis {
                 source,
             })
         })
+    }
+
+    /// The residual spec of a basis file (`None`: a class basis), from its header alone
+    /// (the file is not read whole nor checked beyond its metadata).
+    pub fn residual_of_file(
+        path: &Path,
+    ) -> Result<Option<crate::residual::ResidualSpec>, BasisError> {
+        use std::io::Read;
+        let p = path.display().to_string();
+        let io = |source| BasisError::Io {
+            path: p.clone(),
+            source,
+        };
+        let bad = |message: String| BasisError::Format {
+            path: p.clone(),
+            message,
+        };
+        let mut f = std::fs::File::open(path).map_err(io)?;
+        let mut len = [0u8; 8];
+        f.read_exact(&mut len).map_err(io)?;
+        let n = u64::from_le_bytes(len);
+        // safetensors caps its header at 100 MB.
+        if n > 100_000_000 {
+            return Err(bad(format!("safetensors header of {n} bytes")));
+        }
+        let mut header = vec![0u8; n as usize];
+        f.read_exact(&mut header).map_err(io)?;
+        let json: serde_json::Value =
+            serde_json::from_slice(&header).map_err(|e| bad(format!("safetensors header: {e}")))?;
+        let meta = json.get("__metadata__");
+        if meta.and_then(|m| m.get("format")).and_then(|f| f.as_str()) != Some(BASIS_FORMAT) {
+            return Err(bad(format!("metadata format is not {BASIS_FORMAT:?}")));
+        }
+        match meta
+            .and_then(|m| m.get("residual"))
+            .and_then(|r| r.as_str())
+        {
+            None => Ok(None),
+            Some(r) => {
+                let spec: crate::residual::ResidualSpec = serde_json::from_str(r)
+                    .map_err(|e| bad(format!("metadata 'residual': {e}")))?;
+                spec.check()
+                    .map_err(|e| bad(format!("metadata 'residual': {e}")))?;
+                Ok(Some(spec))
+            }
+        }
     }
 
     /// Reads a basis file.
@@ -129,6 +183,16 @@ impl Basis {
         }
         let materials: Vec<String> = serde_json::from_str(&get("materials")?)
             .map_err(|e| bad(format!("metadata 'materials': {e}")))?;
+        let residual = meta
+            .get("residual")
+            .map(|r| {
+                let spec: crate::residual::ResidualSpec = serde_json::from_str(r)
+                    .map_err(|e| bad(format!("metadata 'residual': {e}")))?;
+                spec.check()
+                    .map_err(|e| bad(format!("metadata 'residual': {e}")))?;
+                Ok::<_, BasisError>(spec)
+            })
+            .transpose()?;
         let rows = views.len() * lights.len();
         let mut channels = Vec::with_capacity(3);
         for cname in CHANNEL_NAMES {
@@ -201,6 +265,7 @@ impl Basis {
             lights: DirectionSet::from_pairs(&lights),
             channels: channels.try_into().expect("three channels"),
             materials,
+            residual,
         })
     }
 }

@@ -149,6 +149,10 @@ pub struct Basis {
     pub channels: [BasisChannel; 3],
     /// File stem names of the materials it was learned from.
     pub materials: Vec<String>,
+    /// `Some` for a residual basis (`basis --residual`): learned from the training
+    /// materials' residuals against their carriers, and reconstructed with one
+    /// ([`crate::residual`]); `None` for a class basis.
+    pub residual: Option<crate::residual::ResidualSpec>,
 }
 
 impl Basis {
@@ -346,6 +350,13 @@ impl BasisLearner {
         Ok(())
     }
 
+    /// Names the material added last `name` in the basis (errors named its file).
+    pub(crate) fn rename_last(&mut self, name: &str) {
+        if let Some(n) = self.names.last_mut() {
+            *n = name.to_string();
+        }
+    }
+
     /// Merges everything added into the class basis, truncated to `ranks` (capped to the
     /// rank the data support; each cap is returned).
     pub fn finish(self, ranks: Ranks) -> Result<(Basis, Vec<RankCap>), BasisError> {
@@ -428,6 +439,7 @@ impl BasisLearner {
                 lights,
                 channels,
                 materials: self.names,
+                residual: None,
             },
             caps,
         ))
@@ -509,11 +521,13 @@ pub fn merge_partials(
 }
 
 /// Reads and folds the chosen files into a learner (each file once).
-fn fold_files(
+/// The files a basis is learned from, with their stems: `files` less the stems in
+/// `exclude` (each of which must name one), refused when one file comes twice or none is
+/// left.
+pub(crate) fn chosen_files(
     files: &[std::path::PathBuf],
     exclude: &[String],
-    progress: &mut dyn FnMut(&str, usize, usize),
-) -> Result<BasisLearner, BasisError> {
+) -> Result<Vec<(std::path::PathBuf, String)>, BasisError> {
     let stem = |p: &std::path::Path| {
         p.file_stem()
             .map(|s| s.to_string_lossy().into_owned())
@@ -535,23 +549,31 @@ fn fold_files(
             first: files[i].display().to_string(),
         });
     }
-    let chosen: Vec<(&std::path::PathBuf, &String)> = files
+    let chosen: Vec<(std::path::PathBuf, String)> = files
         .iter()
-        .zip(&stems)
+        .cloned()
+        .zip(stems)
         .filter(|(_, s)| !exclude.contains(s))
         .collect();
     if chosen.is_empty() {
         return Err(BasisError::Empty);
     }
+    Ok(chosen)
+}
+
+fn fold_files(
+    files: &[std::path::PathBuf],
+    exclude: &[String],
+    progress: &mut dyn FnMut(&str, usize, usize),
+) -> Result<BasisLearner, BasisError> {
+    let chosen = chosen_files(files, exclude)?;
     let mut learner = BasisLearner::new(Par::rayon(0));
     for (i, (path, name)) in chosen.iter().enumerate() {
         progress(name, i, chosen.len());
         let btf = FactorizedBtf::read(path)?;
         // Errors name the file; the basis names the material by its stem.
         learner.add(&path.display().to_string(), &btf)?;
-        if let Some(n) = learner.names.last_mut() {
-            *n = name.to_string();
-        }
+        learner.rename_last(name);
     }
     progress("", chosen.len(), chosen.len());
     Ok(learner)

@@ -94,7 +94,9 @@ fn basis_cmd(a: &BasisArgs) -> Result<()> {
         );
         return Ok(());
     }
-    let learned = if a.merge.is_empty() {
+    let learned = if a.residual {
+        residual_basis(a, &mut follow)?
+    } else if a.merge.is_empty() {
         btfgpu::basis::learn_files(&a.files, &a.exclude, a.rank, &mut follow)?
     } else {
         if !a.exclude.is_empty() {
@@ -118,8 +120,19 @@ fn basis_cmd(a: &BasisArgs) -> Result<()> {
         .iter()
         .map(|c| c.rank().to_string())
         .collect();
+    let kind = match &basis.residual {
+        Some(r) => format!(
+            "residual basis (carrier {} over {} x {} texels, captures by {} with {} photons)",
+            r.carrier,
+            2 * r.radius + 1,
+            2 * r.radius + 1,
+            r.device,
+            r.photons
+        ),
+        None => "class basis".into(),
+    };
     eprintln!(
-        "wrote {}: {} materials, {} rows, ranks Y,U,V = {}",
+        "wrote {} ({kind}): {} materials, {} rows, ranks Y,U,V = {}",
         a.out.display(),
         basis.materials.len(),
         basis.rows(),
@@ -129,6 +142,30 @@ fn basis_cmd(a: &BasisArgs) -> Result<()> {
         report_resources(start);
     }
     Ok(())
+}
+
+/// `basis --residual`: the residual basis of the files ([`btfgpu::residual::learn`]).
+fn residual_basis(
+    a: &BasisArgs,
+    follow: &mut dyn FnMut(&str, usize, usize),
+) -> Result<btfgpu::basis::Learned> {
+    use btfgpu::capture::device::Device;
+    use btfgpu::residual::{learn::ResidualLearner, ResidualSpec};
+    let device = a.device.clone().unwrap_or_else(|| "tac7-30".into());
+    let configs = Device::by_name_or_file(&device)?.configurations();
+    let spec = ResidualSpec {
+        carrier: btfgpu::residual::LINEAR_NORMALS.into(),
+        radius: a.radius.unwrap_or(btfgpu::residual::DEFAULT_RADIUS),
+        device,
+        photons: a.photons.unwrap_or(2000.0),
+        seed: a.seed.unwrap_or(1),
+        components: btfgpu::residual::learn::TRAINING_COMPONENTS,
+    };
+    let scratch = a.out.parent().filter(|p| !p.as_os_str().is_empty());
+    let mut learner = ResidualLearner::new(spec, configs, scratch)?;
+    learner.add_files(&a.files, &a.exclude, follow)?;
+    let (basis, caps) = learner.finish(a.rank)?;
+    Ok(btfgpu::basis::Learned { basis, caps })
 }
 
 fn eval_cmd(a: &EvalArgs) -> Result<()> {

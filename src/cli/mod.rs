@@ -553,6 +553,28 @@ pub struct BasisArgs {
     /// Leave out the material with this file stem (leave-one-out studies).
     #[arg(long)]
     pub exclude: Vec<String>,
+    /// Learn a residual basis instead, for the carrier reconstruction (`reconstruct
+    /// --prior carrier`, the default with such a basis): each material is captured in
+    /// simulation by --device, its per-texel carrier is fitted to that capture, and the
+    /// basis is learned from the materials' residuals against their carriers
+    /// (`docs/method.md#ward-residual`).
+    #[arg(long, conflicts_with_all = ["partial", "merge"])]
+    pub residual: bool,
+    /// With --residual: the device the captures will come from (tac7-30, tac7-45 or a
+    /// device JSON file) [default: tac7-30].
+    #[arg(long, requires = "residual")]
+    pub device: Option<String>,
+    /// With --residual: shot-noise photons per unit of reflectance of the simulated
+    /// captures (0: exact values) [default: 2000].
+    #[arg(long, requires = "residual", allow_hyphen_values = true)]
+    pub photons: Option<f64>,
+    /// With --residual: the simulated captures' noise seed [default: 1].
+    #[arg(long, requires = "residual")]
+    pub seed: Option<u64>,
+    /// With --residual: the carrier's normals are averaged over (2 R + 1)^2 texels
+    /// [default: 2].
+    #[arg(long, value_name = "R", requires = "residual")]
+    pub radius: Option<usize>,
     #[command(flatten)]
     pub verbose: VerboseArg,
 }

@@ -38,6 +38,20 @@ pub(super) fn parse_prior(s: &str) -> Result<btfgpu::solve::Prior, String> {
     })
 }
 
+/// `--prior`: a prior, or `auto` (`None`: the basis decides).
+#[derive(Clone, Copy, Debug)]
+pub struct PriorArg(pub Option<btfgpu::solve::Prior>);
+
+/// `--prior`: a prior's name, or `auto`.
+pub(super) fn parse_prior_arg(s: &str) -> Result<PriorArg, String> {
+    if s == "auto" {
+        return Ok(PriorArg(None));
+    }
+    parse_prior(s)
+        .map(|p| PriorArg(Some(p)))
+        .map_err(|e| e.replace(" (one of: ", " (auto or one of: "))
+}
+
 pub(super) fn parse_weighting(s: &str) -> Result<btfgpu::solve::Weighting, String> {
     btfgpu::solve::Weighting::from_name(s)
         .ok_or_else(|| format!("{s:?} is not one of uniform, luminance, luminance2"))

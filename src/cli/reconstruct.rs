@@ -55,11 +55,17 @@ pub struct ReconstructArgs {
     /// rule to take, when the file holds several.
     #[arg(long, value_name = "NAME", requires = "calibration")]
     pub scanner: Option<String>,
-    /// What the fit shrinks the coefficients toward where the data say little: `zero`
-    /// (the paper's Tikhonov fit) or `mean` (the class mean the basis stores: the MAP fit
-    /// under a prior centred on the training materials).
-    #[arg(long, value_name = "PRIOR", default_value = "zero", value_parser = parse_prior)]
-    pub prior: btfgpu::solve::Prior,
+    /// What the fit shrinks the result toward where the data say little: `carrier` (the
+    /// capture's own per-texel carrier fit, with the class's residuals on top: needs a
+    /// residual basis, `basis --residual`), `zero` (the paper's Tikhonov fit), `mean` (the
+    /// class mean the basis stores: the MAP fit under a prior centred on the training
+    /// materials), or `auto`: `carrier` for a residual basis, `zero` for a class basis.
+    #[arg(long, value_name = "PRIOR", default_value = "auto", value_parser = parse_prior_arg)]
+    pub prior: PriorArg,
+    /// With the carrier prior: the carrier's components per channel in the written BTF
+    /// (appended to the residual basis's).
+    #[arg(long, value_name = "K", default_value_t = btfgpu::residual::DEFAULT_CARRIER_RANK, value_parser = clap::builder::TypedValueParser::map(clap::value_parser!(u64).range(1..=1024), |k| k as usize))]
+    pub carrier_rank: usize,
     /// Tap anchors' weight in [0, 1): under interpolated sampling each basis row a
     /// sample blends is also pulled toward the sample's value, so the fit cannot split a
     /// blend between an outer row that overshoots and an inner one that undershoots
@@ -166,6 +172,13 @@ pub(super) fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
             (c.rule.lambda(), c.rule.weighting)
         }
     };
+    let prior = match a.prior.0 {
+        Some(p) => p,
+        None => match btfgpu::basis::Basis::residual_of_file(&a.basis)? {
+            Some(_) => btfgpu::solve::Prior::Carrier,
+            None => btfgpu::solve::Prior::Zero,
+        },
+    };
     let pb = bar(prov_texels(&a.capture), "reconstruct");
     let curves = super::figures::CurveOutputs {
         json: a.lambda_curve.clone(),
@@ -185,8 +198,9 @@ pub(super) fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
             kernel: a.kernel,
             block_bytes: (a.block_mib as usize) << 20,
             weighting,
-            prior: a.prior,
+            prior,
             anchor: a.anchor,
+            carrier_rank: a.carrier_rank,
         },
         &curves,
         &mut |d| pb.set_position(d as u64),

@@ -98,6 +98,14 @@ pub enum SolveError {
     /// `--prior mean` with a basis that stores no class mean.
     #[error("the basis stores no class mean (it was written before btfgpu stored one): relearn it with `btfgpu basis`, or use --prior zero")]
     NoClassMean,
+    /// The carrier prior asked of the solver itself (it is the residual model's,
+    /// [`crate::reconstruct::reconstruct_capture`] dispatches it).
+    #[error("the carrier prior is solved by the residual model, not by the shared-inverse solver")]
+    CarrierPrior,
+    /// A residual basis asked to reconstruct a capture directly, or a class basis under
+    /// the carrier prior.
+    #[error("{0}")]
+    BasisKind(String),
     /// The appearance model of a per-texel prior could not be evaluated.
     #[error("the prior's appearance model")]
     Model(#[source] Box<dyn std::error::Error + Send + Sync>),

@@ -54,17 +54,22 @@ pub enum Prior {
     Zero,
     /// Toward the class mean stored in the basis.
     Mean,
+    /// Toward the capture's own per-texel carrier fit, with a residual basis
+    /// (`basis --residual`): the carrier model of [`crate::residual`], whose residual
+    /// solve is a [`Prior::Zero`] fit on the residual basis.
+    Carrier,
 }
 
 impl Prior {
     /// Every prior.
-    pub const ALL: [Prior; 2] = [Prior::Zero, Prior::Mean];
+    pub const ALL: [Prior; 3] = [Prior::Zero, Prior::Mean, Prior::Carrier];
 
     /// The name on the command line and in the sidecar.
     pub fn name(self) -> &'static str {
         match self {
             Prior::Zero => "zero",
             Prior::Mean => "mean",
+            Prior::Carrier => "carrier",
         }
     }
 
@@ -337,6 +342,9 @@ impl SampleMap {
     pub fn set_prior(&mut self, basis: &Basis, prior: Prior) -> Result<(), SolveError> {
         self.prior_mean = match prior {
             Prior::Zero => None,
+            // The carrier model solves its residual as a zero-prior fit
+            // (`crate::residual::reconstruct_carrier`); the solver never sees it.
+            Prior::Carrier => return Err(SolveError::CarrierPrior),
             Prior::Mean => {
                 let means: Option<Vec<Vec<f64>>> =
                     basis.channels.iter().map(|c| c.mean.clone()).collect();

@@ -6,7 +6,7 @@ use super::*;
 
 /// The methods scored, in table order: the reconstruction variants ([`VARIANTS`]), then
 /// the baselines.
-pub const METHODS: [&str; 28] = [
+pub const METHODS: [&str; 31] = [
     "btf",
     "btf-nearest",
     "btf-w-lum",
@@ -29,6 +29,9 @@ pub const METHODS: [&str; 28] = [
     "btf-residual-normals",
     "btf-residual-smooth",
     "btf-residual-smooth2",
+    "btf-carrier",
+    "btf-carrier-32",
+    "btf-carrier-128",
     "btf-split",
     "btf-calibrated",
     "ward",

@@ -34,6 +34,10 @@
 //! - `btf-residual-normals`, `btf-residual-smooth`, `btf-residual-smooth2`: the same with
 //!   the closed-form carrier with a photometric-stereo normal per texel
 //!   ([`crate::fit::linear`]), each texel's own or averaged over 3 x 3 or 5 x 5 texels;
+//! - `btf-carrier` (also `-32`, `-128`): the product's carrier reconstruction
+//!   (`reconstruct --prior carrier`, [`crate::residual::reconstruct_carrier`]) with a
+//!   residual basis learned as `basis --residual` learns it from the training BTFs,
+//!   written as one DFMF BTF with 64 (32, 128) carrier components per channel;
 //! - `btf-split`: `btf-cv-min` where the capture covers the view and light zeniths, `btf`
 //!   outside (the curve's minimum where the data are, the larger lambda elsewhere);
 //! - `btf-calibrated`: the rule of [`CALIBRATION_RULES`] that reconstructs the class's own
@@ -339,6 +343,7 @@ pub fn run(
         // The training materials' residuals against their own Ward fits, per (material,
         // preset and carrier), computed when first needed.
         let mut training = std::collections::HashMap::new();
+        let mut product_training = std::collections::HashMap::new();
         for h in n - config.held_out..n {
             let mut learner = BasisLearner::new(faer::Par::rayon(0));
             for i in (0..n).filter(|&i| i != h) {
@@ -471,6 +476,27 @@ pub fn run(
                     candidates.extend(hybrid.as_ref().map(|x| x as &dyn Appearance));
                     candidates.extend(blend.as_ref().map(|x| x as &dyn Appearance));
                 }
+                let carriers = CARRIER_RANKS
+                    .iter()
+                    .filter(|(name, _)| wanted(name))
+                    .map(|&(_, rank)| {
+                        let basis = product_basis(config, &c, h, p, &mut product_training)?;
+                        let options = Options {
+                            backend: config.backend,
+                            ..Options::default()
+                        };
+                        crate::residual::reconstruct_carrier(
+                            &basis,
+                            &capture,
+                            &options,
+                            crate::residual::reconstruct::CarrierRank(rank),
+                            &mut |_| {},
+                        )
+                        .map(|r| r.btf)
+                        .map_err(stage("carrier reconstruction"))
+                    })
+                    .collect::<Result<Vec<_>, FidelityError>>()?;
+                candidates.extend(carriers.iter().map(|b| b as &dyn Appearance));
                 let split = coverage_blend(
                     wanted("btf-split"),
                     variant_btf("btf-cv-min"),
@@ -597,6 +623,57 @@ const RESIDUALS: [(&str, &str, Carrier); 5] = [
     ("btf-residual-smooth2", "", Carrier::LinearNormals(2)),
 ];
 
+/// The product's carrier reconstructions, in [`METHODS`] order: (method, carrier rank).
+const CARRIER_RANKS: [(&str, usize); 3] = [
+    (
+        "btf-carrier",
+        crate::residual::factors::DEFAULT_CARRIER_RANK,
+    ),
+    ("btf-carrier-32", 32),
+    ("btf-carrier-128", 128),
+];
+
+/// The residual basis of the product (`basis --residual` with preset `p`'s device and
+/// the benchmark's noise) for held-out material `h`, from every other material's BTF;
+/// each training residual is made once per preset (`cache`).
+fn product_basis(
+    config: &FidelityConfig,
+    c: &CachedClass,
+    h: usize,
+    p: usize,
+    cache: &mut std::collections::HashMap<(usize, usize), FactorizedBtf>,
+) -> Result<crate::basis::Basis, FidelityError> {
+    let preset = PRESETS[p];
+    let spec = crate::residual::ResidualSpec {
+        carrier: crate::residual::LINEAR_NORMALS.into(),
+        radius: crate::residual::DEFAULT_RADIUS,
+        device: preset.into(),
+        photons: config.photons,
+        seed: config.seed + 70_000 + p as u64,
+        components: 2 * config.components,
+    };
+    let configs = Device::preset(preset)
+        .expect("a built-in preset")
+        .configurations();
+    let mut learner = crate::residual::learn::ResidualLearner::new(spec, configs, None)
+        .map_err(stage("residual basis"))?;
+    for i in (0..config.materials).filter(|&i| i != h) {
+        if let std::collections::hash_map::Entry::Vacant(slot) = cache.entry((i, p)) {
+            let r = learner
+                .residual_of(&c.names[i], &c.btfs[i], 100 * i as u64)
+                .map_err(stage("residual training"))?;
+            slot.insert(r);
+        }
+        learner
+            .add_residual(&c.names[i], &cache[&(i, p)])
+            .map_err(stage("residual basis"))?;
+    }
+    let (basis, _) = learner
+        .finish(Ranks([config.rank; 3]))
+        .map_err(stage("residual basis"))?;
+    Ok(basis)
+}
+
 /// The fit of a capture's texels `texels` under a carrier.
 fn carrier_fit(
     capture: &Capture,
@@ -708,6 +785,9 @@ mod tests {
                 "btf-residual-normals",
                 "btf-residual-smooth",
                 "btf-residual-smooth2",
+                "btf-carrier",
+                "btf-carrier-32",
+                "btf-carrier-128",
                 "btf-split",
                 "btf-calibrated",
                 "ward",

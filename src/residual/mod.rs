@@ -22,7 +22,19 @@
 //! - `residual_capture`: a capture whose values are the residuals of another against
 //!   its Ward fit, which [`crate::reconstruct::reconstruct_capture`] solves like any
 //!   capture (the residual basis in place of the class basis);
-//! - `WardResidual`: the sum, as an [`Appearance`].
+//! - `WardResidual`: the sum, as an [`Appearance`];
+//! - the product path: [`ResidualSpec`] (what a residual basis was learned with),
+//!   [`learn`] (a residual basis from training BTFs, `basis --residual`), [`factors`]
+//!   (the carrier as DFMF factors) and [`reconstruct`] (`reconstruct --prior carrier`:
+//!   carrier fit, residual solve and one `.btf`).
+
+pub(crate) mod factors;
+pub mod learn;
+pub mod reconstruct;
+
+pub use factors::DEFAULT_CARRIER_RANK;
+pub use learn::learn_residual_basis;
+pub use reconstruct::{reconstruct_carrier, CarrierReconstruction};
 
 use std::path::Path;
 
@@ -30,6 +42,7 @@ use faer::Mat;
 use glam::DVec3;
 use rayon::prelude::*;
 
+use crate::capture::MemoryImage;
 use crate::capture::{Capture, CaptureError, CaptureWriter, Kind};
 use crate::color::{decode, encode, encode_luminance, EPS, Y_MIN};
 use crate::directions::Direction;
@@ -45,15 +58,70 @@ use crate::formats::Scalar;
 /// logarithm of 0 would make the residual there as large as the clamp of the color model.
 pub const CARRIER_FLOOR: f64 = 0.01;
 
+/// What a residual basis was learned with (stored in the basis file): the carrier of its
+/// training residuals and the simulated captures they were fitted on. A capture
+/// reconstructed with the basis should come from the same device.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ResidualSpec {
+    /// The carrier model: `"linear-normals"`, the closed-form fit of
+    /// [`crate::fit::linear`] with photometric-stereo normals.
+    pub carrier: String,
+    /// The normals' window radius in texels (`(2 radius + 1)^2` texels).
+    pub radius: usize,
+    /// The device the training captures were simulated with (a preset name or a file).
+    pub device: String,
+    /// Their shot noise, photons per unit of reflectance (0: exact values).
+    pub photons: f64,
+    /// Their noise seed.
+    pub seed: u64,
+    /// Components each training residual was truncated to.
+    pub components: usize,
+}
+
+/// The only carrier model of a residual basis so far.
+pub const LINEAR_NORMALS: &str = "linear-normals";
+
+/// The normals' window radius of the product's carrier (5 x 5 texels: `docs/method.md`,
+/// chosen on the development set).
+pub const DEFAULT_RADIUS: usize = 2;
+
+/// Most window radius accepted.
+pub const MAX_RADIUS: usize = 16;
+
+impl ResidualSpec {
+    /// Checks the values a file could hold.
+    pub fn check(&self) -> Result<(), String> {
+        if self.carrier != LINEAR_NORMALS {
+            return Err(format!(
+                "carrier {:?} is not known ({LINEAR_NORMALS:?} is)",
+                self.carrier
+            ));
+        }
+        if self.radius > MAX_RADIUS {
+            return Err(format!("radius {} is over {MAX_RADIUS}", self.radius));
+        }
+        if !(self.photons.is_finite() && self.photons >= 0.0) {
+            return Err(format!("photons {} must be finite and >= 0", self.photons));
+        }
+        if self.components == 0 {
+            return Err("components must be at least 1".into());
+        }
+        Ok(())
+    }
+}
+
 /// Errors of the residual model.
 #[derive(Debug, thiserror::Error)]
-pub(crate) enum ResidualError {
+pub enum ResidualError {
     /// The BTF, fit and texel list do not belong together.
     #[error("residual model: {0}")]
     Shape(String),
     /// A capture could not be read or written.
     #[error(transparent)]
     Capture(#[from] CaptureError),
+    /// The carrier could not be fitted.
+    #[error(transparent)]
+    Fit(Box<crate::fit::FitError>),
     /// The eigendecomposition of a residual's Gram matrix failed.
     #[error("residual model: the eigendecomposition of channel {0}'s residual failed")]
     Eigen(&'static str),
@@ -225,6 +293,42 @@ pub(crate) fn residual_capture(
     }
     let dir = writer.finish()?;
     Ok(Capture::open(&dir)?)
+}
+
+/// [`residual_capture`] held in memory ([`Capture::from_memory`]): the same images,
+/// masks kept, nothing written.
+pub(crate) fn residual_in_memory(
+    capture: &Capture,
+    fit: &WardFit,
+) -> Result<Capture, ResidualError> {
+    let (w, h) = (capture.manifest.width, capture.manifest.height);
+    if (fit.width, fit.height) != (w, h) {
+        return Err(ResidualError::Shape(format!(
+            "a fit of {} x {} texels for a capture of {w} x {h}",
+            fit.width, fit.height
+        )));
+    }
+    let images = (0..capture.len())
+        .into_par_iter()
+        .map(|i| -> Result<MemoryImage, ResidualError> {
+            let img = capture.load(i)?;
+            let (v, l) = (img.entry.view.to_vec(), img.entry.light.to_vec());
+            let data = residual_values(&img.image, img.entry.kind, fit, v, l);
+            Ok(MemoryImage {
+                kind: img.entry.kind,
+                view: img.entry.view,
+                light: img.entry.light,
+                image: Image {
+                    width: w,
+                    height: h,
+                    channels: img.image.channels,
+                    data,
+                },
+                mask: img.mask,
+            })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    Ok(Capture::from_memory(&capture.dir, w, h, images)?)
 }
 
 /// The residual image's values for one image (see `residual_capture`).

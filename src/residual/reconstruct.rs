@@ -1,0 +1,107 @@
+//! The carrier reconstruction (`btfgpu reconstruct --prior carrier`,
+//! `docs/method.md#ward-residual`): the capture's carrier is fitted per texel (the
+//! closed-form fit of [`crate::fit::linear`] with photometric-stereo normals averaged over
+//! the basis's window), the capture's residual against it is solved on the residual basis
+//! by the same shared-inverse solver as any capture (CPU or GPU, automatic lambda), and
+//! the carrier's low-rank factors ([`super::factors`]) are appended to the result, so the
+//! output is one ordinary DFMF `.btf`.
+
+use std::time::Instant;
+
+use super::factors::{carrier_factors, join, DEFAULT_CARRIER_RANK};
+use super::{residual_in_memory, ResidualError, LINEAR_NORMALS};
+use crate::basis::Basis;
+use crate::capture::Capture;
+use crate::fit::WardFit;
+use crate::formats::dfmf::FactorizedBtf;
+use crate::reconstruct::{solve_capture, Options, ReconstructError, StreamedReconstruction};
+
+/// The result of [`reconstruct_carrier`].
+pub struct CarrierReconstruction {
+    /// The BTF: the residual basis and the carrier's factors side by side per channel.
+    pub btf: FactorizedBtf,
+    /// The carrier fitted to the capture.
+    pub fit: WardFit,
+    /// The residual solve's report (its lambda, sampling, backend, flagged texels).
+    pub report: StreamedReconstruction,
+    /// Seconds per stage: carrier fit, residual images, the residual solve, carrier
+    /// factors.
+    pub seconds: Vec<(String, f64)>,
+}
+
+/// Components of the carrier per channel ([`super::factors`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct CarrierRank(pub usize);
+
+impl Default for CarrierRank {
+    fn default() -> Self {
+        CarrierRank(DEFAULT_CARRIER_RANK)
+    }
+}
+
+/// Reconstructs a capture with a residual basis (`basis --residual`): carrier fit,
+/// residual solve with `options` (its prior is the residual's: zero, that is the
+/// carrier), carrier factors; `progress(stage)` names each stage as it starts.
+pub fn reconstruct_carrier(
+    basis: &Basis,
+    capture: &Capture,
+    options: &Options,
+    rank: CarrierRank,
+    progress: &mut dyn FnMut(&str),
+) -> Result<CarrierReconstruction, ReconstructError> {
+    let Some(spec) = &basis.residual else {
+        return Err(crate::solve::SolveError::BasisKind(
+            "the carrier reconstruction needs a residual basis: learn one with `btfgpu basis --residual --device DEVICE`".into(),
+        )
+        .into());
+    };
+    if spec.carrier != LINEAR_NORMALS {
+        return Err(ReconstructError::Residual(ResidualError::Shape(format!(
+            "the basis's carrier {:?} is not known",
+            spec.carrier
+        ))));
+    }
+    if options.tile.is_some() {
+        return Err(ReconstructError::Residual(ResidualError::Shape(
+            "--tile is not supported with the carrier prior (the carrier's normals need the texels around each tile's edge)".into(),
+        )));
+    }
+    let mut seconds = Vec::new();
+    let mut t = Instant::now();
+    let mut lap = |name: &str, seconds: &mut Vec<(String, f64)>| {
+        seconds.push((name.to_string(), t.elapsed().as_secs_f64()));
+        t = Instant::now();
+    };
+    progress("carrier fit");
+    let all: Vec<usize> = (0..capture.manifest.width * capture.manifest.height).collect();
+    let fit = crate::fit::linear::fit_linear_normals(capture, &all, spec.radius)
+        .map_err(|e| ReconstructError::Residual(ResidualError::Fit(Box::new(e))))?;
+    lap("carrier fit", &mut seconds);
+    progress("residual images");
+    let rcap = residual_in_memory(capture, &fit)?;
+    lap("residual images", &mut seconds);
+    progress("residual solve");
+    let options = Options {
+        prior: crate::solve::Prior::Zero,
+        ..*options
+    };
+    let r = solve_capture(basis, &rcap, &options, &mut |_| {})?;
+    drop(rcap);
+    lap("residual solve", &mut seconds);
+    progress("carrier factors");
+    let factors = carrier_factors(&fit, &basis.views, &basis.lights, rank.0)?;
+    let mut btf = join(r.btf, factors)?;
+    for ch in &mut btf.channels {
+        let s = ch.scalar;
+        ch.u.iter_mut()
+            .chain(ch.sxv.iter_mut())
+            .for_each(|x| *x = s.round(*x));
+    }
+    lap("carrier factors", &mut seconds);
+    Ok(CarrierReconstruction {
+        btf,
+        fit,
+        report: r.report,
+        seconds,
+    })
+}

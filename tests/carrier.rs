@@ -1,0 +1,294 @@
+//! The carrier reconstruction (`basis --residual`, `reconstruct --prior carrier`): a
+//! residual basis learned from BTFs through simulated captures, the basis file's spec,
+//! the prior checks, the GPU path against the CPU path (lavapipe in CI), and the CLI.
+
+mod common;
+
+use std::path::Path;
+
+use btfgpu::basis::{Basis, Ranks};
+use btfgpu::capture::device::Device;
+use btfgpu::capture::Capture;
+use btfgpu::directions::DirectionSet;
+use btfgpu::formats::dfmf::FactorizedBtf;
+use btfgpu::formats::Scalar;
+use btfgpu::reconstruct::{reconstruct_capture, Backend, Options};
+use btfgpu::residual::learn::ResidualLearner;
+use btfgpu::residual::{ResidualSpec, LINEAR_NORMALS};
+use btfgpu::solve::{Lambda, LambdaSetting, Prior};
+use btfgpu::synth::simulate::{simulate, Noise, Subject};
+use common::*;
+
+fn spec() -> ResidualSpec {
+    ResidualSpec {
+        carrier: LINEAR_NORMALS.into(),
+        radius: 1,
+        device: "tac7-30".into(),
+        photons: 0.0,
+        seed: 5,
+        components: 6,
+    }
+}
+
+/// Random UBO2014 BTFs of `w` x `h` texels (seeded).
+fn materials(n: usize, w: usize, h: usize, seed: u64) -> Vec<FactorizedBtf> {
+    let set = DirectionSet::ubo2014();
+    (0..n)
+        .map(|i| random_btf(&set, &set, w, h, [4, 3, 3], Scalar::F32, seed + i as u64))
+        .collect()
+}
+
+fn configs() -> Vec<btfgpu::capture::device::Configuration> {
+    Device::preset("tac7-30").unwrap().configurations()
+}
+
+/// A residual basis of three random materials.
+fn residual_basis() -> Basis {
+    let m = materials(3, 9, 7, 40);
+    let named: Vec<(String, &FactorizedBtf)> = m
+        .iter()
+        .enumerate()
+        .map(|(i, b)| (format!("m{i}"), b))
+        .collect();
+    let mut learner = ResidualLearner::new(spec(), configs(), None).unwrap();
+    for (name, b) in &named {
+        learner.add(name, b).unwrap();
+    }
+    learner.finish(Ranks([5, 4, 4])).unwrap().0
+}
+
+/// A tac7-30 capture of a fresh random material of 13 x 11 texels, in `dir`.
+fn capture(dir: &Path) -> Capture {
+    let b = &materials(1, 13, 11, 99)[0];
+    let out = dir.join("capture");
+    simulate(&Subject::Btf(b), &configs(), Noise::None, &out, &mut |_| {}).unwrap();
+    Capture::open(&out).unwrap()
+}
+
+fn options(backend: Backend) -> Options {
+    Options {
+        lambda: LambdaSetting::Given(Lambda {
+            luminance: 2.0,
+            color: 1.5,
+        }),
+        backend,
+        scalar: Scalar::F32,
+        prior: Prior::Carrier,
+        carrier_rank: 7,
+        ..Options::default()
+    }
+}
+
+#[test]
+fn a_residual_basis_records_its_spec_and_survives_the_file() {
+    let basis = residual_basis();
+    assert_eq!(basis.residual.as_ref(), Some(&spec()));
+    assert_eq!(basis.materials, ["m0", "m1", "m2"]);
+    assert!(basis
+        .channels
+        .iter()
+        .all(|c| c.rank() >= 1 && c.rank() <= 5));
+    let dir = scratch("carrier-basis-file");
+    let path = dir.join("res.basis");
+    basis.save(&path).unwrap();
+    let back = Basis::load(&path).unwrap();
+    assert_eq!(back.residual, basis.residual);
+    assert_eq!(back.materials, basis.materials);
+    assert!((0..3).all(|c| back.channels[c].rank() == basis.channels[c].rank()));
+    assert_eq!(Basis::residual_of_file(&path).unwrap(), Some(spec()));
+    // A class basis has none.
+    let class = Basis::learn(&materials(2, 4, 4, 7), Ranks([3, 2, 2])).unwrap();
+    let cpath = dir.join("class.basis");
+    class.save(&cpath).unwrap();
+    assert_eq!(Basis::residual_of_file(&cpath).unwrap(), None);
+    // A spec the reader does not know is refused, naming the file and the key.
+    let mut bad = basis.clone();
+    bad.residual = Some(ResidualSpec {
+        carrier: "phong".into(),
+        ..spec()
+    });
+    let bpath = dir.join("bad.basis");
+    bad.save(&bpath).unwrap();
+    for e in [
+        Basis::load(&bpath).unwrap_err().to_string(),
+        Basis::residual_of_file(&bpath).unwrap_err().to_string(),
+    ] {
+        assert!(
+            e.contains("bad.basis") && e.contains("'residual'") && e.contains("phong"),
+            "{e}"
+        );
+    }
+}
+
+#[test]
+fn the_carrier_reconstruction_on_the_gpu_matches_the_cpu() {
+    let basis = residual_basis();
+    let dir = scratch("carrier-gpu");
+    let cap = capture(&dir);
+    let cpu = reconstruct_capture(&basis, &cap, &options(Backend::Cpu), &mut |_| {}).unwrap();
+    let gpu = reconstruct_capture(&basis, &cap, &options(Backend::Gpu), &mut |_| {}).unwrap();
+    assert!(
+        gpu.report.backend != cpu.report.backend,
+        "{}",
+        gpu.report.backend
+    );
+    assert_eq!(cpu.report.sampling.prior, Prior::Carrier);
+    let rows = basis.rows();
+    let texels = 13 * 11;
+    for c in 0..3 {
+        let (a, b) = (&cpu.btf.channels[c], &gpu.btf.channels[c]);
+        // The residual basis's components, then the carrier's 7.
+        assert_eq!(a.components, basis.channels[c].rank() + 7);
+        assert_eq!(b.components, a.components);
+        let (mut worst, mut scale) = (0.0f64, 0.0f64);
+        for r in (0..rows).step_by(17) {
+            for t in 0..texels {
+                let (x, y) = (a.value(r, t), b.value(r, t));
+                assert!(y.is_finite(), "channel {c} row {r} texel {t}: {y}");
+                worst = worst.max((x - y).abs());
+                scale = scale.max(x.abs());
+            }
+        }
+        assert!(
+            worst <= 1e-4 * scale.max(1.0),
+            "channel {c}: {worst} of {scale}"
+        );
+    }
+    // The carrier part alone (lambda huge: the residual shrinks to zero) differs from the
+    // whole: the residual solve contributes.
+    let shrunk = Options {
+        lambda: LambdaSetting::Given(Lambda {
+            luminance: 1e9,
+            color: 1e9,
+        }),
+        ..options(Backend::Cpu)
+    };
+    let carrier = reconstruct_capture(&basis, &cap, &shrunk, &mut |_| {}).unwrap();
+    let d: f64 = (0..texels)
+        .map(|t| (carrier.btf.channels[0].value(100, t) - cpu.btf.channels[0].value(100, t)).abs())
+        .sum();
+    assert!(d > 1e-6, "{d}");
+}
+
+#[test]
+fn a_basis_of_the_wrong_kind_for_the_prior_is_refused() {
+    let basis = residual_basis();
+    let dir = scratch("carrier-kinds");
+    let cap = capture(&dir);
+    for prior in [Prior::Zero, Prior::Mean] {
+        let o = Options {
+            prior,
+            ..options(Backend::Cpu)
+        };
+        let e = reconstruct_capture(&basis, &cap, &o, &mut |_| {})
+            .err()
+            .expect("refused")
+            .to_string();
+        assert!(
+            e.contains("residual basis") && e.contains(prior.name()),
+            "{e}"
+        );
+    }
+    let class = Basis::learn(&materials(2, 4, 4, 7), Ranks([3, 2, 2])).unwrap();
+    let e = reconstruct_capture(&class, &cap, &options(Backend::Cpu), &mut |_| {})
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("--prior carrier needs a residual basis"), "{e}");
+    let tiled = Options {
+        tile: Some(btfgpu::reconstruct::Tile::parse("0/2").unwrap()),
+        ..options(Backend::Cpu)
+    };
+    let e = reconstruct_capture(&basis, &cap, &tiled, &mut |_| {})
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("--tile"), "{e}");
+}
+
+#[test]
+fn the_cli_learns_a_residual_basis_and_reconstructs_with_it_by_default() {
+    let dir = scratch("carrier-cli");
+    let m = materials(3, 6, 5, 70);
+    let mut files = Vec::new();
+    for (i, b) in m.iter().enumerate() {
+        let p = dir.join(format!("leather-{i}.btf"));
+        b.write(&p).unwrap();
+        files.push(p.display().to_string());
+    }
+    let basis = dir.join("res.basis").display().to_string();
+    let mut args = vec![
+        "basis",
+        "--residual",
+        "--rank",
+        "4",
+        "--photons",
+        "0",
+        "--out",
+        &basis,
+    ];
+    args.extend(files.iter().map(|s| s.as_str()));
+    let out = btfgpu(&args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains(
+            "residual basis (carrier linear-normals over 5 x 5 texels, captures by tac7-30"
+        ),
+        "{err}"
+    );
+    // No scratch captures are left beside the output.
+    let left: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+    let cap = capture(&dir);
+    let capdir = cap.dir.display().to_string();
+    let out = dir.join("r.btf").display().to_string();
+    btfgpu_ok(&[
+        "reconstruct",
+        "--basis",
+        &basis,
+        "--capture",
+        &capdir,
+        "--out",
+        &out,
+    ]);
+    let sidecar: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(format!("{out}.json")).unwrap()).unwrap();
+    assert_eq!(sidecar["sampling"]["prior"], "carrier", "{sidecar}");
+    let btf = FactorizedBtf::read(Path::new(&out)).unwrap();
+    let b = Basis::load(Path::new(&basis)).unwrap();
+    assert!(btf.channels[0].components > b.channels[0].rank());
+    // The paper's prior with a residual basis, and --residual without files, are refused.
+    let out2 = dir.join("r2.btf").display().to_string();
+    btfgpu_fails(
+        &[
+            "reconstruct",
+            "--basis",
+            &basis,
+            "--capture",
+            &capdir,
+            "--out",
+            &out2,
+            "--prior",
+            "zero",
+        ],
+        &["residual basis", "--prior zero"],
+    );
+    assert!(!Path::new(&out2).exists());
+    btfgpu_fails(
+        &[
+            "basis",
+            "--residual",
+            "--device",
+            "no-such-device",
+            "--out",
+            &out2,
+            &files[0],
+        ],
+        &["no-such-device"],
+    );
+}
