@@ -35,6 +35,21 @@ pub fn prepare(b: &ReconstructBench) -> Result<(PathBuf, PathBuf), super::BenchE
     if !basis_path.is_file() {
         crate::fixtures::random_basis(b.rank).save(&basis_path)?;
     }
+    // The same basis marked as a residual basis, for the carrier reconstruction (its cost
+    // does not depend on what the basis holds).
+    let residual_path = residual_basis_path(&basis_path);
+    if !residual_path.is_file() {
+        let mut basis = crate::fixtures::random_basis(b.rank);
+        basis.residual = Some(crate::residual::ResidualSpec {
+            carrier: crate::residual::LINEAR_NORMALS.into(),
+            radius: crate::residual::DEFAULT_RADIUS,
+            device: b.device.clone(),
+            photons: 2000.0,
+            seed: 1,
+            components: crate::residual::learn::TRAINING_COMPONENTS,
+        });
+        basis.save(&residual_path)?;
+    }
     let cap = b.work.join(format!("{}-{}", b.device, b.size));
     if !cap.join(crate::capture::MANIFEST).is_file() {
         let _ = std::fs::remove_dir_all(&cap);
@@ -61,24 +76,34 @@ pub fn prepare(b: &ReconstructBench) -> Result<(PathBuf, PathBuf), super::BenchE
     Ok((basis_path, cap))
 }
 
+/// The residual twin of the random basis at `basis` ([`prepare`] writes both).
+pub(crate) fn residual_basis_path(basis: &Path) -> PathBuf {
+    basis.with_extension("residual.basis")
+}
+
 /// The reconstruction methods `bench reconstruct` times side by side.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum Method {
     /// The paper's: nearest basis directions, the paper's lambda given, zero prior.
     Paper,
-    /// `reconstruct`'s defaults: automatic lambda, interpolated sampling.
+    /// `reconstruct`'s defaults with a class basis: automatic lambda, interpolated
+    /// sampling.
     Default,
+    /// `reconstruct`'s defaults with a residual basis: the carrier reconstruction
+    /// ([`crate::residual::reconstruct_carrier`]), the residual basis of the same rank.
+    Carrier,
 }
 
 impl Method {
-    /// Both, paper first.
-    pub const ALL: [Method; 2] = [Method::Paper, Method::Default];
+    /// All, paper first.
+    pub const ALL: [Method; 3] = [Method::Paper, Method::Default, Method::Carrier];
 
     /// In words, for the table.
     pub fn describe(self) -> &'static str {
         match self {
             Method::Paper => "paper's method (nearest, lambda given)",
             Method::Default => "default (automatic lambda, interpolated)",
+            Method::Carrier => "carrier (residual basis; carrier fit, automatic lambda, interpolated, 64 carrier components)",
         }
     }
 
@@ -96,6 +121,10 @@ impl Method {
                 ..base
             },
             Method::Default => base,
+            Method::Carrier => crate::reconstruct::Options {
+                prior: crate::solve::Prior::Carrier,
+                ..base
+            },
         }
     }
 }
@@ -110,7 +139,10 @@ pub(crate) fn end_to_end(
     method: Method,
 ) -> Result<(f64, String), super::BenchError> {
     let t = Instant::now();
-    let basis = Basis::load(basis)?;
+    let basis = match method {
+        Method::Carrier => Basis::load(&residual_basis_path(basis))?,
+        _ => Basis::load(basis)?,
+    };
     let cap = Capture::open(capture)?;
     let options = method.options(backend);
     let rec = reconstruct_capture_to_file(&basis, &cap, &options, out, &mut |_| {})?;

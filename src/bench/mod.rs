@@ -563,9 +563,14 @@ impl fmt::Display for Report {
         }
         writeln!(f)?;
         for row in self.rows.iter().filter(|r| r.vs_paper.is_some()) {
+            let which = if row.shape.contains("carrier") {
+                "the carrier reconstruction"
+            } else {
+                "the default"
+            };
             writeln!(
                 f,
-                "reconstruct, {}: the default costs {:.2}x the paper's method ({} against {}, {})",
+                "reconstruct, {}: {which} costs {:.2}x the paper's method ({} against {}, {})",
                 row.path,
                 row.vs_paper.unwrap_or(f64::NAN),
                 si_time(row.timing.median_s),

@@ -376,7 +376,7 @@ pub(super) fn run_stage(
                         }
                         match method {
                             super::Method::Paper => paper_median = Some(row.timing.median_s),
-                            super::Method::Default => {
+                            super::Method::Default | super::Method::Carrier => {
                                 row.vs_paper = paper_median.map(|p| row.timing.median_s / p)
                             }
                         }
