@@ -405,3 +405,48 @@ fn fidelity_cli_refuses_an_unknown_method() {
     );
     assert!(!dir.path().join("w").exists());
 }
+
+/// `bench reconstruct` times the paper's method, the default and the carrier
+/// reconstruction side by side on the same capture, each later one with its ratio to the
+/// paper's method; the carrier's residual basis is written beside the class basis.
+#[test]
+fn bench_reconstruct_times_the_carrier_beside_the_paper_and_the_default() {
+    let dir = tempfile::tempdir().unwrap();
+    let work = dir.path().join("w");
+    let out = bin()
+        .args([
+            "bench",
+            "reconstruct",
+            "--cpu-only",
+            "--texels",
+            "9",
+            "--rank",
+            "5",
+            "--runs",
+            "1",
+            "--json",
+            "--work",
+        ])
+        .arg(&work)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let rows = v["rows"].as_array().unwrap();
+    let shapes: Vec<&str> = rows.iter().map(|r| r["shape"].as_str().unwrap()).collect();
+    assert_eq!(rows.len(), 3, "{shapes:?}");
+    assert!(shapes[0].contains("paper's method"), "{shapes:?}");
+    assert!(shapes[1].contains("default"), "{shapes:?}");
+    assert!(shapes[2].contains("carrier"), "{shapes:?}");
+    assert!(rows[0]["vs_paper"].is_null());
+    for r in &rows[1..] {
+        let ratio = r["vs_paper"].as_f64().unwrap();
+        let t = r["timing"]["median_s"].as_f64().unwrap();
+        let paper = rows[0]["timing"]["median_s"].as_f64().unwrap();
+        assert!((ratio - t / paper).abs() < 1e-9 * ratio.max(1.0), "{r}");
+    }
+    let basis =
+        btfgpu::basis::Basis::residual_of_file(&work.join("random-k5.residual.basis")).unwrap();
+    assert!(basis.is_some());
+}

@@ -34,7 +34,7 @@ from ._btfgpu import reconstruct as _reconstruct
 
 
 def reconstruct(basis, capture, lam="auto", sampling="interpolated", backend="auto",
-                confidence=False, precision="f16", weights="uniform", prior="zero",
+                confidence=False, precision="f16", weights="uniform", prior="auto",
                 anchor=0.0, block_mib=256, progress=None):
     """Reconstructs ``capture`` with the class ``basis`` as ``btfgpu reconstruct`` does
     (the same options, defaults and result, bit for bit on the same backend) and returns
@@ -45,7 +45,9 @@ def reconstruct(basis, capture, lam="auto", sampling="interpolated", backend="au
     ``backend``: ``"auto"`` (a hardware GPU, else the CPU), ``"gpu"`` (any adapter) or
     ``"cpu"`` (faer). ``confidence``: also the confidence map, in the report.
     ``precision``: ``"f16"`` or ``"f32"`` factors. ``weights``: ``"uniform"``,
-    ``"luminance"``, ``"luminance2"``. ``prior``: ``"zero"`` or ``"mean"``. ``anchor``:
+    ``"luminance"``, ``"luminance2"``. ``prior``: ``"auto"`` (``"carrier"`` for a
+    residual basis, ``btfgpu basis --residual``, else ``"zero"``), ``"carrier"``,
+    ``"zero"`` or ``"mean"``. ``anchor``:
     the tap anchors' weight in [0, 1). ``progress(done, total)``: texels solved.
 
     The report is a dict: ``lambda`` (``luminance``, ``color``), ``lambda_choice`` (the

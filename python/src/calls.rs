@@ -78,7 +78,7 @@ pub(crate) fn backend_arg(s: &str) -> PyResult<Backend> {
 /// Reconstructs a capture with a class basis, as `btfgpu reconstruct` does (the same
 /// options and defaults), into a Btf in memory; returns `(btf, report)`.
 #[pyfunction]
-#[pyo3(signature = (basis, capture, lam=None, sampling="interpolated", backend="auto", confidence=false, precision="f16", weights="uniform", prior="zero", anchor=0.0, block_mib=256, progress=None))]
+#[pyo3(signature = (basis, capture, lam=None, sampling="interpolated", backend="auto", confidence=false, precision="f16", weights="uniform", prior="auto", anchor=0.0, block_mib=256, progress=None))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn reconstruct<'py>(
     py: Python<'py>,
@@ -125,8 +125,15 @@ pub(crate) fn reconstruct<'py>(
                 "weights: {weights:?} is not one of uniform, luminance, luminance2"
             ))
         })?,
-        prior: Prior::from_name(prior)
-            .ok_or_else(|| bad(format!("prior: {prior:?} is not one of zero, mean, carrier")))?,
+        prior: match prior {
+            "auto" if basis.inner.residual.is_some() => Prior::Carrier,
+            "auto" => Prior::Zero,
+            _ => Prior::from_name(prior).ok_or_else(|| {
+                bad(format!(
+                    "prior: {prior:?} is not one of auto, zero, mean, carrier"
+                ))
+            })?,
+        },
         anchor,
         carrier_rank: btfgpu::residual::DEFAULT_CARRIER_RANK,
     };
