@@ -191,6 +191,8 @@ pub struct BasisSummary {
     pub materials: Vec<String>,
     /// The channels.
     pub channels: Vec<BasisChannelSummary>,
+    /// A residual basis's spec (`basis --residual`); `None` for a class basis.
+    pub residual: Option<crate::residual::ResidualSpec>,
 }
 
 impl BasisSummary {
@@ -215,6 +217,7 @@ impl BasisSummary {
                     sigma_last: c.sigma.last().copied(),
                 })
                 .collect(),
+            residual: basis.residual.clone(),
         }
     }
 }
@@ -233,6 +236,20 @@ impl fmt::Display for BasisSummary {
             self.views, self.lights, self.rows
         )?;
         writeln!(f, "color model     11 (log Y, U/Y, V/Y)")?;
+        match &self.residual {
+            Some(r) => writeln!(
+                f,
+                "kind            residual basis: carrier {} (normals over {} x {} texels), training captures by {} ({} photons, seed {}), residuals of {} components",
+                r.carrier,
+                2 * r.radius + 1,
+                2 * r.radius + 1,
+                r.device,
+                r.photons,
+                r.seed,
+                r.components
+            )?,
+            None => writeln!(f, "kind            class basis")?,
+        }
         write!(f, "materials       {}", self.materials.join(", "))?;
         for c in &self.channels {
             write!(

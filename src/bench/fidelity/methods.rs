@@ -6,7 +6,7 @@ use super::*;
 
 /// The methods scored, in table order: the reconstruction variants ([`VARIANTS`]), then
 /// the baselines.
-pub const METHODS: [&str; 31] = [
+pub const METHODS: [&str; 33] = [
     "btf",
     "btf-nearest",
     "btf-w-lum",
@@ -32,6 +32,8 @@ pub const METHODS: [&str; 31] = [
     "btf-carrier",
     "btf-carrier-32",
     "btf-carrier-128",
+    "btf-carrier-7x7",
+    "btf-carrier-9x9",
     "btf-split",
     "btf-calibrated",
     "ward",

@@ -38,6 +38,8 @@
 //!   (`reconstruct --prior carrier`, [`crate::residual::reconstruct_carrier`]) with a
 //!   residual basis learned as `basis --residual` learns it from the training BTFs,
 //!   written as one DFMF BTF with 64 (32, 128) carrier components per channel;
+//!   `btf-carrier-7x7`, `btf-carrier-9x9`: its normals averaged over 7 x 7 or 9 x 9 texels
+//!   instead of 5 x 5;
 //! - `btf-split`: `btf-cv-min` where the capture covers the view and light zeniths, `btf`
 //!   outside (the curve's minimum where the data are, the larger lambda elsewhere);
 //! - `btf-calibrated`: the rule of [`CALIBRATION_RULES`] that reconstructs the class's own
@@ -67,7 +69,7 @@ use crate::fit::{fit_capture, FitModel, WardFit};
 use crate::formats::dfmf::FactorizedBtf;
 use crate::formats::Scalar;
 use crate::reconstruct::{reconstruct_capture, Backend, Options};
-use crate::residual::{CoverageBlend, WardResidual};
+use crate::residual::{CoverageBlend, WardResidual, DEFAULT_CARRIER_RANK, DEFAULT_RADIUS};
 use crate::solve::{Prior, Weighting};
 use crate::synth::simulate::{simulate, Noise, Subject};
 use crate::synth::{synthesize, Class, Material, MaterialSpec};
@@ -478,9 +480,9 @@ pub fn run(
                 }
                 let carriers = CARRIER_RANKS
                     .iter()
-                    .filter(|(name, _)| wanted(name))
-                    .map(|&(_, rank)| {
-                        let basis = product_basis(config, &c, h, p, &mut product_training)?;
+                    .filter(|(name, ..)| wanted(name))
+                    .map(|&(_, rank, radius)| {
+                        let basis = product_basis(config, &c, h, p, radius, &mut product_training)?;
                         let options = Options {
                             backend: config.backend,
                             ..Options::default()
@@ -623,30 +625,32 @@ const RESIDUALS: [(&str, &str, Carrier); 5] = [
     ("btf-residual-smooth2", "", Carrier::LinearNormals(2)),
 ];
 
-/// The product's carrier reconstructions, in [`METHODS`] order: (method, carrier rank).
-const CARRIER_RANKS: [(&str, usize); 3] = [
-    (
-        "btf-carrier",
-        crate::residual::factors::DEFAULT_CARRIER_RANK,
-    ),
-    ("btf-carrier-32", 32),
-    ("btf-carrier-128", 128),
+/// The product's carrier reconstructions, in [`METHODS`] order: (method, carrier rank,
+/// the normals' window radius).
+const CARRIER_RANKS: [(&str, usize, usize); 5] = [
+    ("btf-carrier", DEFAULT_CARRIER_RANK, DEFAULT_RADIUS),
+    ("btf-carrier-32", 32, DEFAULT_RADIUS),
+    ("btf-carrier-128", 128, DEFAULT_RADIUS),
+    ("btf-carrier-7x7", DEFAULT_CARRIER_RANK, 3),
+    ("btf-carrier-9x9", DEFAULT_CARRIER_RANK, 4),
 ];
 
-/// The residual basis of the product (`basis --residual` with preset `p`'s device and
-/// the benchmark's noise) for held-out material `h`, from every other material's BTF;
-/// each training residual is made once per preset (`cache`).
+/// The residual basis of the product (`basis --residual` with preset `p`'s device, the
+/// benchmark's noise and the normals' window `radius`) for held-out material `h`, from
+/// every other material's BTF; each training residual is made once per preset and radius
+/// (`cache`).
 fn product_basis(
     config: &FidelityConfig,
     c: &CachedClass,
     h: usize,
     p: usize,
-    cache: &mut std::collections::HashMap<(usize, usize), FactorizedBtf>,
+    radius: usize,
+    cache: &mut std::collections::HashMap<(usize, usize, usize), FactorizedBtf>,
 ) -> Result<crate::basis::Basis, FidelityError> {
     let preset = PRESETS[p];
     let spec = crate::residual::ResidualSpec {
         carrier: crate::residual::LINEAR_NORMALS.into(),
-        radius: crate::residual::DEFAULT_RADIUS,
+        radius,
         device: preset.into(),
         photons: config.photons,
         seed: config.seed + 70_000 + p as u64,
@@ -658,14 +662,14 @@ fn product_basis(
     let mut learner = crate::residual::learn::ResidualLearner::new(spec, configs, None)
         .map_err(stage("residual basis"))?;
     for i in (0..config.materials).filter(|&i| i != h) {
-        if let std::collections::hash_map::Entry::Vacant(slot) = cache.entry((i, p)) {
+        if let std::collections::hash_map::Entry::Vacant(slot) = cache.entry((i, p, radius)) {
             let r = learner
                 .residual_of(&c.names[i], &c.btfs[i], 100 * i as u64)
                 .map_err(stage("residual training"))?;
             slot.insert(r);
         }
         learner
-            .add_residual(&c.names[i], &cache[&(i, p)])
+            .add_residual(&c.names[i], &cache[&(i, p, radius)])
             .map_err(stage("residual basis"))?;
     }
     let (basis, _) = learner
@@ -788,6 +792,8 @@ mod tests {
                 "btf-carrier",
                 "btf-carrier-32",
                 "btf-carrier-128",
+                "btf-carrier-7x7",
+                "btf-carrier-9x9",
                 "btf-split",
                 "btf-calibrated",
                 "ward",
