@@ -543,11 +543,16 @@ pub(crate) fn reconstruct_capture_to_file(
 ) -> Result<StreamedReconstruction, ReconstructError> {
     check_basis_kind(basis, options.prior)?;
     if options.prior == crate::solve::Prior::Carrier {
-        let r = carrier(basis, capture, options, progress)?;
-        let k: u64 = r.btf.channels.iter().map(|c| c.components as u64).sum();
-        let bytes =
-            (basis.rows() as u64 + r.btf.texels() as u64) * k * options.scalar.size() as u64;
+        // The file's size at most (the carrier may keep fewer components), checked first.
+        let k: u64 = basis
+            .channels
+            .iter()
+            .map(|c| (c.rank() + options.carrier_rank) as u64)
+            .sum();
+        let texels = (capture.manifest.width * capture.manifest.height) as u64;
+        let bytes = (basis.rows() as u64 + texels) * k * options.scalar.size() as u64;
         crate::limits::check_disk("the reconstruction's .btf", out, bytes)?;
+        let r = carrier(basis, capture, options, progress)?;
         let t = std::time::Instant::now();
         r.btf.write(out)?;
         let mut report = r.report;
