@@ -18,7 +18,8 @@ use crate::synth::simulate::{simulate, Noise, Subject};
 
 /// Most texels of a training material whose residual enters the basis (an even stride
 /// over the image): the residual's leading directions settle long before every texel is
-/// in, and the texels' rows are all evaluated.
+/// in, every row of each is evaluated, and the benchmark's per-texel Ward carrier
+/// (`btf-residual`, about 9 ms a texel) is fitted at these alone.
 pub const TRAINING_TEXELS: usize = 512;
 
 /// Components each training residual is truncated to by default (the benchmark's

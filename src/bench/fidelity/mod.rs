@@ -699,18 +699,6 @@ fn carrier_fit(
     }
 }
 
-/// Texels of a training material whose residual enters the residual basis: every one up
-/// to [`RESIDUAL_TEXELS`], else an even stride over the image.
-fn training_texels(texels: usize) -> Vec<usize> {
-    let stride = texels.div_ceil(RESIDUAL_TEXELS).max(1);
-    (0..texels).step_by(stride).collect()
-}
-
-/// Most texels of a training material fitted for the residual basis: the per-texel Ward
-/// fit is the slow part (about 9 ms a texel for `auto`), and the residual's leading
-/// directions settle long before every texel is in.
-pub(crate) const RESIDUAL_TEXELS: usize = 512;
-
 /// The residual basis for held-out material `h` under preset `p`: learned from every
 /// other material's residual against the Ward fit of its own simulated capture (the same
 /// preset and noise model; a seed no held-out capture uses), with the class basis's rank.
@@ -732,7 +720,7 @@ fn residual_basis(
             let seed = config.seed + 50_000 + 100 * i as u64 + p as u64;
             let what = "residual training capture";
             let capture = capture_of(config, &c.materials[i], preset, seed, &dir, what)?;
-            let texels = training_texels(config.size * config.size);
+            let texels = crate::residual::learn::training_texels(config.size * config.size);
             let fit =
                 carrier_fit(&capture, carrier, &texels).map_err(stage("residual training fit"))?;
             std::fs::remove_dir_all(&dir).map_err(stage("scratch"))?;
