@@ -102,15 +102,21 @@ impl Basis {
             message,
         };
         let mut f = std::fs::File::open(path).map_err(io)?;
+        let short = |e: std::io::Error| match e.kind() {
+            std::io::ErrorKind::UnexpectedEof => {
+                bad("safetensors: the file ends inside its header".into())
+            }
+            _ => io(e),
+        };
         let mut len = [0u8; 8];
-        f.read_exact(&mut len).map_err(io)?;
+        f.read_exact(&mut len).map_err(short)?;
         let n = u64::from_le_bytes(len);
         // safetensors caps its header at 100 MB.
         if n > 100_000_000 {
             return Err(bad(format!("safetensors header of {n} bytes")));
         }
         let mut header = vec![0u8; n as usize];
-        f.read_exact(&mut header).map_err(io)?;
+        f.read_exact(&mut header).map_err(short)?;
         let json: serde_json::Value =
             serde_json::from_slice(&header).map_err(|e| bad(format!("safetensors header: {e}")))?;
         let meta = json.get("__metadata__");

@@ -172,11 +172,14 @@ pub(super) fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
             (c.rule.lambda(), c.rule.weighting)
         }
     };
+    // `auto`: the basis's header decides; an unreadable basis is reported by the
+    // reconstruction itself, in its usual order (outputs, then the basis, then the
+    // capture).
     let prior = match a.prior.0 {
         Some(p) => p,
-        None => match btfgpu::basis::Basis::residual_of_file(&a.basis)? {
-            Some(_) => btfgpu::solve::Prior::Carrier,
-            None => btfgpu::solve::Prior::Zero,
+        None => match btfgpu::basis::Basis::residual_of_file(&a.basis) {
+            Ok(Some(_)) => btfgpu::solve::Prior::Carrier,
+            _ => btfgpu::solve::Prior::Zero,
         },
     };
     let pb = bar(prov_texels(&a.capture), "reconstruct");
