@@ -255,13 +255,7 @@ pub(crate) fn residual_capture(
     fit: &WardFit,
     out: &Path,
 ) -> Result<Capture, ResidualError> {
-    let (w, h) = (capture.manifest.width, capture.manifest.height);
-    if (fit.width, fit.height) != (w, h) {
-        return Err(ResidualError::Shape(format!(
-            "a fit of {} x {} texels for a capture of {w} x {h}",
-            fit.width, fit.height
-        )));
-    }
+    let (w, h) = fit_size(capture, fit)?;
     if let Some(e) = capture.manifest.images.iter().find(|e| e.mask.is_some()) {
         return Err(ResidualError::Shape(format!(
             "{}: image {} has a mask; the residual model takes unmasked captures",
@@ -295,12 +289,8 @@ pub(crate) fn residual_capture(
     Ok(Capture::open(&dir)?)
 }
 
-/// [`residual_capture`] held in memory ([`Capture::from_memory`]): the same images,
-/// masks kept, nothing written.
-pub(crate) fn residual_in_memory(
-    capture: &Capture,
-    fit: &WardFit,
-) -> Result<Capture, ResidualError> {
+/// The capture's size, refused unless the fit is of the whole capture.
+fn fit_size(capture: &Capture, fit: &WardFit) -> Result<(usize, usize), ResidualError> {
     let (w, h) = (capture.manifest.width, capture.manifest.height);
     if (fit.width, fit.height) != (w, h) {
         return Err(ResidualError::Shape(format!(
@@ -308,6 +298,16 @@ pub(crate) fn residual_in_memory(
             fit.width, fit.height
         )));
     }
+    Ok((w, h))
+}
+
+/// [`residual_capture`] held in memory ([`Capture::from_memory`]): the same images,
+/// masks kept, nothing written.
+pub(crate) fn residual_in_memory(
+    capture: &Capture,
+    fit: &WardFit,
+) -> Result<Capture, ResidualError> {
+    let (w, h) = fit_size(capture, fit)?;
     let images = (0..capture.len())
         .into_par_iter()
         .map(|i| -> Result<MemoryImage, ResidualError> {
