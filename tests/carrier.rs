@@ -14,7 +14,7 @@ use btfgpu::formats::dfmf::FactorizedBtf;
 use btfgpu::formats::Scalar;
 use btfgpu::reconstruct::{reconstruct_capture, Backend, Options};
 use btfgpu::residual::learn::ResidualLearner;
-use btfgpu::residual::{ResidualSpec, LINEAR_NORMALS};
+use btfgpu::residual::{ResidualSpec, LINEAR_NORMALS, WARD_REFINED};
 use btfgpu::solve::{Lambda, LambdaSetting, Prior};
 use btfgpu::synth::simulate::{simulate, Noise, Subject};
 use common::*;
@@ -44,13 +44,18 @@ fn configs() -> Vec<btfgpu::capture::device::Configuration> {
 
 /// A residual basis of three random materials.
 fn residual_basis() -> Basis {
+    residual_basis_of(spec())
+}
+
+/// A residual basis of three random materials, learned with `spec`.
+fn residual_basis_of(spec: ResidualSpec) -> Basis {
     let m = materials(3, 9, 7, 40);
     let named: Vec<(String, &FactorizedBtf)> = m
         .iter()
         .enumerate()
         .map(|(i, b)| (format!("m{i}"), b))
         .collect();
-    let mut learner = ResidualLearner::new(spec(), configs(), None).unwrap();
+    let mut learner = ResidualLearner::new(spec, configs(), None).unwrap();
     for (name, b) in &named {
         learner.add(name, b).unwrap();
     }
@@ -170,6 +175,52 @@ fn the_carrier_reconstruction_on_the_gpu_matches_the_cpu() {
     assert!(d > 1e-6, "{d}");
 }
 
+/// The refined carrier (`ward-refined`): the basis records it, its training residuals
+/// differ from the closed form's, and the reconstruction fits it (most normals moved
+/// from the closed form's) where a closed-form basis fits the closed form.
+#[test]
+fn the_refined_carrier_is_learned_and_fitted_as_its_basis_says() {
+    let refined_spec = ResidualSpec {
+        carrier: WARD_REFINED.into(),
+        ..spec()
+    };
+    let refined = residual_basis_of(refined_spec.clone());
+    let linear = residual_basis();
+    assert_eq!(refined.residual.as_ref(), Some(&refined_spec));
+    let d: f64 = (0..refined.rows())
+        .step_by(13)
+        .map(|r| (refined.channels[0].u[(r, 0)] - linear.channels[0].u[(r, 0)]).abs())
+        .sum();
+    assert!(d > 1e-6, "the two carriers' bases are the same: {d}");
+    let dir = scratch("carrier-refined");
+    let cap = capture(&dir);
+    let rank = btfgpu::residual::reconstruct::CarrierRank(7);
+    let opts = options(Backend::Cpu);
+    let of = |basis: &Basis| {
+        btfgpu::residual::reconstruct_carrier(basis, &cap, &opts, rank, &mut |_| {})
+            .unwrap()
+            .fit
+    };
+    let (fr, fl) = (of(&refined), of(&linear));
+    // The closed form's normals are z or the window's average, whose neighbours share
+    // most of it; the refined normals are each texel's own.
+    let angle = |a: [f32; 3], b: [f32; 3]| {
+        let d: f32 = (0..3).map(|k| a[k] * b[k]).sum();
+        d.clamp(-1.0, 1.0).acos().to_degrees()
+    };
+    let moved = fr
+        .texels
+        .iter()
+        .zip(&fl.texels)
+        .filter(|(r, l)| angle(r.normal, l.normal) > 0.1)
+        .count();
+    assert!(
+        moved * 2 > fr.texels.len(),
+        "{moved} of {}",
+        fr.texels.len()
+    );
+}
+
 #[test]
 fn a_basis_of_the_wrong_kind_for_the_prior_is_refused() {
     let basis = residual_basis();
@@ -279,6 +330,49 @@ fn the_cli_learns_a_residual_basis_and_reconstructs_with_it_by_default() {
             "zero",
         ],
         &["residual basis", "--prior zero"],
+    );
+    assert!(!Path::new(&out2).exists());
+    // The refined carrier by name; an unknown one is refused.
+    let refined = dir.join("refined.basis").display().to_string();
+    let mut args = vec![
+        "basis",
+        "--residual",
+        "--carrier",
+        "ward-refined",
+        "--rank",
+        "4",
+        "--photons",
+        "0",
+        "--out",
+        &refined,
+    ];
+    args.extend(files.iter().map(|s| s.as_str()));
+    let out = btfgpu(&args);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("carrier ward-refined over 5 x 5 texels"),
+        "{err}"
+    );
+    let info = btfgpu_ok(&["info", &refined]);
+    assert!(
+        info.contains("residual basis: carrier ward-refined"),
+        "{info}"
+    );
+    let bad = btfgpu(&[
+        "basis",
+        "--residual",
+        "--carrier",
+        "phong",
+        "--out",
+        &out2,
+        &files[0],
+    ]);
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert_eq!(bad.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("phong") && err.contains("ward-refined"),
+        "{err}"
     );
     assert!(!Path::new(&out2).exists());
     btfgpu_fails(

@@ -154,7 +154,10 @@ fn residual_basis(
     let device = a.device.clone().unwrap_or_else(|| "tac7-30".into());
     let configs = Device::by_name_or_file(&device)?.configurations();
     let spec = ResidualSpec {
-        carrier: btfgpu::residual::LINEAR_NORMALS.into(),
+        carrier: a
+            .carrier
+            .clone()
+            .unwrap_or_else(|| btfgpu::residual::LINEAR_NORMALS.into()),
         radius: a.radius.unwrap_or(btfgpu::residual::DEFAULT_RADIUS),
         device,
         photons: a.photons.unwrap_or(2000.0),

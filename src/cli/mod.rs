@@ -575,6 +575,11 @@ pub struct BasisArgs {
     /// [default: 2].
     #[arg(long, value_name = "R", requires = "residual")]
     pub radius: Option<usize>,
+    /// With --residual: the carrier model, `linear-normals` (closed form) or
+    /// `ward-refined` (the closed form, then a few Levenberg-Marquardt steps of the Ward fit
+    /// per texel) [default: linear-normals].
+    #[arg(long, requires = "residual", value_parser = clap::builder::PossibleValuesParser::new(btfgpu::residual::CARRIERS))]
+    pub carrier: Option<String>,
     #[command(flatten)]
     pub verbose: VerboseArg,
 }

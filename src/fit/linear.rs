@@ -22,7 +22,10 @@
 use glam::DVec3;
 use rayon::prelude::*;
 
-use super::{load_stack, FitError, FitModel, WardFit, WardParams, ALPHA_MAX, SPECULAR_MAX};
+use super::texel::TILT_MAX;
+use super::{
+    load_stack, FitError, FitModel, WardFit, WardParams, ALPHA_MAX, DEFAULT_ALPHA_MIN, SPECULAR_MAX,
+};
 use crate::capture::{Capture, Kind};
 use crate::solve::Stack;
 
@@ -97,34 +100,109 @@ pub(crate) fn fit_linear_normals(
     fit_closed_form(capture, texels, Some(radius))
 }
 
-fn fit_closed_form(
+/// [`fit_linear_normals`] refined per texel by at most `iterations` Levenberg-Marquardt
+/// steps of the Ward fit ([`crate::fit`]'s loss, normal free, roughness from
+/// [`DEFAULT_ALPHA_MIN`]), started from the closed-form solution: normals and lobes as
+/// accurate as the nonlinear fit's where the samples determine them, at a fraction of its
+/// cost (one start, a few steps).
+pub(crate) fn fit_refined(
     capture: &Capture,
     texels: &[usize],
-    normals: Option<usize>,
+    radius: usize,
+    iterations: usize,
 ) -> Result<WardFit, FitError> {
-    let (w, h) = (capture.manifest.width, capture.manifest.height);
-    let all = w * h;
+    let stack = load_texels(capture, texels)?;
+    let mut fit = fit_closed_form_from(capture, &stack, texels, Some(radius))?;
+    let geom = super::geometry(capture);
+    let alpha_min = DEFAULT_ALPHA_MIN;
+    fit.texels
+        .par_iter_mut()
+        .zip(fit.rms.par_iter_mut())
+        .zip(texels.par_iter())
+        .for_each_init(
+            || (Vec::new(), super::lm::Workspace::default()),
+            |(obs, ws), ((p, r), &t)| {
+                super::observations(&stack, t, obs);
+                if obs.is_empty() {
+                    return;
+                }
+                let n = p.normal.map(f64::from);
+                let tilt = |c: f64| (c / n[2].max(1e-6)).clamp(-TILT_MAX, TILT_MAX);
+                let start = [
+                    p.diffuse[0] as f64,
+                    p.diffuse[1] as f64,
+                    p.diffuse[2] as f64,
+                    p.specular as f64,
+                    (p.alpha as f64).clamp(alpha_min, ALPHA_MAX),
+                    tilt(n[0]),
+                    tilt(n[1]),
+                ];
+                let (x, err) = super::texel::refine(&geom, obs, &start, alpha_min, iterations, ws);
+                *p = super::to_params(&x, FitModel::Ward);
+                *r = err as f32;
+            },
+        );
+    fit.model = FitModel::Ward;
+    fit.alpha_min = alpha_min;
+    let mut selected = [0usize; 3];
+    for (p, r) in fit.texels.iter().zip(&fit.rms) {
+        if *p != WardParams::EMPTY || *r > 0.0 {
+            selected[if p.normal != [0.0, 0.0, 1.0] {
+                2
+            } else if p.specular > 0.0 {
+                1
+            } else {
+                0
+            }] += 1;
+        }
+    }
+    fit.selected = selected;
+    Ok(fit)
+}
+
+/// The capture's images, checked against the texel list first.
+fn load_texels(capture: &Capture, texels: &[usize]) -> Result<Stack, FitError> {
+    let all = capture.manifest.width * capture.manifest.height;
     if let Some(bad) = texels.iter().find(|&&t| t >= all) {
         return Err(FitError::Options(format!(
             "texel {bad} is outside the capture's {all} texels"
         )));
     }
-    let stack = load_stack(capture)?;
+    load_stack(capture)
+}
+
+fn fit_closed_form(
+    capture: &Capture,
+    texels: &[usize],
+    normals: Option<usize>,
+) -> Result<WardFit, FitError> {
+    let stack = load_texels(capture, texels)?;
+    fit_closed_form_from(capture, &stack, texels, normals)
+}
+
+fn fit_closed_form_from(
+    capture: &Capture,
+    stack: &Stack,
+    texels: &[usize],
+    normals: Option<usize>,
+) -> Result<WardFit, FitError> {
+    let (w, h) = (capture.manifest.width, capture.manifest.height);
+    let all = w * h;
     let dirs = directions(&capture.manifest.images);
     let geo = factors_at(&dirs, DVec3::Z);
     let lum = luminance_weights();
-    let field = normals.map(|radius| normal_field(&stack, &dirs, lum, w, h, radius));
+    let field = normals.map(|radius| normal_field(stack, &dirs, lum, w, h, radius));
     let fitted: Vec<(WardParams, f32, bool)> = texels
         .par_iter()
         .map(|&t| {
-            let flat = fit_texel(&stack, &geo, lum, t);
+            let flat = fit_texel(stack, &geo, lum, t);
             let Some(n) = field.as_ref().and_then(|f| f[t]) else {
                 return flat;
             };
             if flat.2 {
                 return flat;
             }
-            let tilted = fit_texel(&stack, &factors_at(&dirs, n), lum, t);
+            let tilted = fit_texel(stack, &factors_at(&dirs, n), lum, t);
             if tilted.3 < flat.3 {
                 let mut p = tilted.0;
                 p.normal = n.as_vec3().to_array();
@@ -535,6 +613,99 @@ mod tests {
         assert!(tilted.3 < flat.3, "{} against {}", tilted.3, flat.3);
         let level = stereo_normal(&stack, &dirs, lum, 2).expect("a normal");
         assert!(angle(level, DVec3::Z) < 5.0, "{level}");
+    }
+
+    /// The refined fit of a Ward-rendered capture (a glossy texel tilted 15 degrees, a
+    /// level glossy one, a tilted diffuse one, as a capture on disk): the closed form's
+    /// start misses the glossy texel's roughness (0.15 is not on the grid) and normal, three
+    /// nonlinear steps recover them, and fifty recover every texel.
+    #[test]
+    fn refinement_moves_the_closed_form_start_to_the_ward_fit() {
+        let configs = crate::capture::device::Device::preset("tac7-30")
+            .unwrap()
+            .configurations();
+        let tilt = |deg: f64, az: f64| {
+            let (t, a) = (deg.to_radians(), az.to_radians());
+            DVec3::new(t.sin() * a.cos(), t.sin() * a.sin(), t.cos())
+        };
+        let truth: Vec<WardParams> = [
+            (tilt(15.0, 200.0), 0.3, 0.15),
+            (DVec3::Z, 0.2, 0.25),
+            (tilt(20.0, 30.0), 0.0, 1.0),
+        ]
+        .iter()
+        .map(|&(n, s, a)| WardParams {
+            diffuse: [0.4, 0.3, 0.2],
+            specular: s as f32,
+            alpha: a as f32,
+            normal: n.as_vec3().to_array(),
+        })
+        .collect();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("cap");
+        let mut writer =
+            crate::capture::CaptureWriter::new(&path, 3, 1, crate::formats::Scalar::F32).unwrap();
+        for (c, (kind, planes)) in configs.iter().zip(rendered(&configs, &truth)) {
+            let channels = planes.len();
+            let data = (0..truth.len())
+                .flat_map(|t| planes.iter().map(move |p| p[t]))
+                .collect();
+            let img = crate::formats::image::Image {
+                width: 3,
+                height: 1,
+                channels,
+                data,
+            };
+            writer.add(kind, c.view, c.light, &img).unwrap();
+        }
+        writer.finish().unwrap();
+        let capture = Capture::open(&path).unwrap();
+        let texels = [0, 1, 2];
+        let start = fit_linear_normals(&capture, &texels, 0).unwrap();
+        let few = fit_refined(&capture, &texels, 0, 3).unwrap();
+        let many = fit_refined(&capture, &texels, 0, 50).unwrap();
+        let normal = |p: &WardParams| DVec3::from_array(p.normal.map(f64::from));
+        let angle = |a: DVec3, b: DVec3| a.dot(b).clamp(-1.0, 1.0).acos().to_degrees();
+        let miss = |fit: &WardFit, t: usize| angle(normal(&fit.texels[t]), normal(&truth[t]));
+        // The closed form misses the glossy texel's roughness (not on its grid) and
+        // normal; three steps recover them.
+        assert!(miss(&start, 0) > 0.5, "{:?}", start.texels[0]);
+        assert!(
+            (start.texels[0].alpha - 0.15).abs() > 0.04,
+            "{:?}",
+            start.texels[0]
+        );
+        assert!(miss(&few, 0) < 0.1, "{:?}", few.texels[0]);
+        assert!(
+            (few.texels[0].alpha - 0.15).abs() < 0.001,
+            "{:?}",
+            few.texels[0]
+        );
+        assert!(
+            (few.texels[0].specular - 0.3).abs() < 0.001,
+            "{:?}",
+            few.texels[0]
+        );
+        for (t, want) in truth.iter().enumerate() {
+            let got = &many.texels[t];
+            assert!(miss(&many, t) < 0.5, "texel {t}: {got:?}");
+            assert!(many.rms[t] < 0.01, "texel {t}: rms {}", many.rms[t]);
+            for k in 0..3 {
+                let d = (got.diffuse[k] - want.diffuse[k]).abs();
+                assert!(d < 0.01, "texel {t}: {got:?}");
+            }
+        }
+        assert!(
+            (many.texels[0].alpha - 0.15).abs() < 0.01,
+            "{:?}",
+            many.texels[0]
+        );
+        assert!(
+            (many.texels[1].alpha - 0.25).abs() < 0.01,
+            "{:?}",
+            many.texels[1]
+        );
+        assert_eq!(many.model, FitModel::Ward);
     }
 
     /// A tilt beyond the cap comes back at the cap, in the same azimuth.

@@ -414,6 +414,26 @@ pub(crate) fn fit(
     (p, relative_rms(&t, &p))
 }
 
+/// Refines a start of the Ward model (with normal) by at most `iterations`
+/// Levenberg-Marquardt steps of the full fit's loss; the parameters and their relative RMS
+/// error as [`fit`]'s. For a start that is already close (the closed-form fit of
+/// [`super::linear`]), a few steps move the normal and lobe where the full fit's many
+/// starts and iterations would, at a fraction of the cost. `obs` must not be empty.
+pub(crate) fn refine(
+    geometry: &[Geometry],
+    obs: &[Obs],
+    start: &[f64; N],
+    alpha_min: f64,
+    iterations: usize,
+    ws: &mut lm::Workspace<N>,
+) -> ([f64; N], f64) {
+    let t = Texel::new(geometry, obs, log_eps(obs), FitModel::Ward);
+    let mut opts = options(FitModel::Ward, Loss::Huber(HUBER_DELTA), alpha_min);
+    opts.max_iterations = iterations.max(1);
+    let p = lm::minimize(&t, start, &opts, ws).params;
+    (p, relative_rms(&t, &p))
+}
+
 /// Folds of the held-out model choice ([`FitModel::Auto`](crate::fit::FitModel::Auto)).
 pub const SELECTION_FOLDS: usize = 4;
 

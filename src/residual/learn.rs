@@ -158,11 +158,12 @@ impl ResidualLearner {
             .map_err(capture_err)?;
         let capture = Capture::open(&dir).map_err(capture_err)?;
         let texels = training_texels(btf.texels());
-        let fit = crate::fit::linear::fit_linear_normals(&capture, &texels, self.spec.radius)
-            .map_err(|source| LearnError::Fit {
+        let fit = super::fit_carrier(&capture, &texels, &self.spec).map_err(|source| {
+            LearnError::Fit {
                 name: name.to_string(),
                 source,
-            })?;
+            }
+        })?;
         drop(capture);
         std::fs::remove_dir_all(&dir).map_err(LearnError::Scratch)?;
         training_residual(btf, &fit, &texels, self.spec.components).map_err(|source| {

@@ -63,8 +63,8 @@ pub const CARRIER_FLOOR: f64 = 0.01;
 /// reconstructed with the basis should come from the same device.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ResidualSpec {
-    /// The carrier model: `"linear-normals"`, the closed-form fit of
-    /// [`crate::fit::linear`] with photometric-stereo normals.
+    /// The carrier model, one of [`CARRIERS`]: [`LINEAR_NORMALS`] (closed form) or
+    /// [`WARD_REFINED`] (closed form, then a few nonlinear steps).
     pub carrier: String,
     /// The normals' window radius in texels (`(2 radius + 1)^2` texels).
     pub radius: usize,
@@ -78,8 +78,35 @@ pub struct ResidualSpec {
     pub components: usize,
 }
 
-/// The only carrier model of a residual basis so far.
+/// The closed-form carrier: the fit of [`crate::fit::linear`] with photometric-stereo
+/// normals averaged over the window.
 pub const LINEAR_NORMALS: &str = "linear-normals";
+
+/// The refined carrier: [`LINEAR_NORMALS`] as the start of [`REFINE_ITERATIONS`]
+/// Levenberg-Marquardt steps of the Ward fit per texel (normal, lobe and albedo free;
+/// `docs/method.md#the-refined-carrier`).
+pub const WARD_REFINED: &str = "ward-refined";
+
+/// The carrier models a residual basis may name.
+pub const CARRIERS: [&str; 2] = [LINEAR_NORMALS, WARD_REFINED];
+
+/// Levenberg-Marquardt steps of [`WARD_REFINED`] (on a development leather the third
+/// step gives most of what the full nonlinear fit gives: `docs/method.md`).
+pub const REFINE_ITERATIONS: usize = 3;
+
+/// The carrier of `spec` fitted to the listed texels of a capture (row-major indices; all
+/// of them, in order, for a fit of the capture's size).
+pub(crate) fn fit_carrier(
+    capture: &Capture,
+    texels: &[usize],
+    spec: &ResidualSpec,
+) -> Result<WardFit, crate::fit::FitError> {
+    if spec.carrier == WARD_REFINED {
+        crate::fit::linear::fit_refined(capture, texels, spec.radius, REFINE_ITERATIONS)
+    } else {
+        crate::fit::linear::fit_linear_normals(capture, texels, spec.radius)
+    }
+}
 
 /// The normals' window radius of the product's carrier (5 x 5 texels: `docs/method.md`,
 /// chosen on the development set).
@@ -91,10 +118,11 @@ pub const MAX_RADIUS: usize = 16;
 impl ResidualSpec {
     /// Checks the values a file could hold.
     pub fn check(&self) -> Result<(), String> {
-        if self.carrier != LINEAR_NORMALS {
+        if !CARRIERS.contains(&self.carrier.as_str()) {
             return Err(format!(
-                "carrier {:?} is not known ({LINEAR_NORMALS:?} is)",
-                self.carrier
+                "carrier {:?} is not known ({} are)",
+                self.carrier,
+                CARRIERS.map(|c| format!("{c:?}")).join(", ")
             ));
         }
         if self.radius > MAX_RADIUS {

@@ -9,7 +9,7 @@
 use std::time::Instant;
 
 use super::factors::{carrier_factors, join, DEFAULT_CARRIER_RANK};
-use super::{residual_in_memory, ResidualError, LINEAR_NORMALS};
+use super::{residual_in_memory, ResidualError, CARRIERS};
 use crate::basis::Basis;
 use crate::capture::Capture;
 use crate::fit::WardFit;
@@ -55,7 +55,7 @@ pub fn reconstruct_carrier(
         )
         .into());
     };
-    if spec.carrier != LINEAR_NORMALS {
+    if !CARRIERS.contains(&spec.carrier.as_str()) {
         return Err(ReconstructError::Residual(ResidualError::Shape(format!(
             "the basis's carrier {:?} is not known",
             spec.carrier
@@ -74,7 +74,7 @@ pub fn reconstruct_carrier(
     };
     progress("carrier fit");
     let all: Vec<usize> = (0..capture.manifest.width * capture.manifest.height).collect();
-    let fit = crate::fit::linear::fit_linear_normals(capture, &all, spec.radius)
+    let fit = super::fit_carrier(capture, &all, spec)
         .map_err(|e| ReconstructError::Residual(ResidualError::Fit(Box::new(e))))?;
     lap("carrier fit", &mut seconds);
     progress("residual images");

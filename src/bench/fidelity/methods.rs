@@ -6,7 +6,7 @@ use super::*;
 
 /// The methods scored, in table order: the reconstruction variants ([`VARIANTS`]), then
 /// the baselines.
-pub const METHODS: [&str; 33] = [
+pub const METHODS: [&str; 34] = [
     "btf",
     "btf-nearest",
     "btf-w-lum",
@@ -34,6 +34,7 @@ pub const METHODS: [&str; 33] = [
     "btf-carrier-128",
     "btf-carrier-7x7",
     "btf-carrier-9x9",
+    "btf-carrier-lm",
     "btf-split",
     "btf-calibrated",
     "ward",

@@ -39,7 +39,9 @@
 //!   residual basis learned as `basis --residual` learns it from the training BTFs,
 //!   written as one DFMF BTF with 64 (32, 128) carrier components per channel;
 //!   `btf-carrier-7x7`, `btf-carrier-9x9`: its normals averaged over 7 x 7 or 9 x 9 texels
-//!   instead of 5 x 5;
+//!   instead of 5 x 5; `btf-carrier-lm`: the refined carrier (`basis --residual --carrier
+//!   ward-refined`, [`crate::residual::WARD_REFINED`]: the closed-form fit, then a few
+//!   nonlinear steps per texel);
 //! - `btf-split`: `btf-cv-min` where the capture covers the view and light zeniths, `btf`
 //!   outside (the curve's minimum where the data are, the larger lambda elsewhere);
 //! - `btf-calibrated`: the rule of [`CALIBRATION_RULES`] that reconstructs the class's own
@@ -69,7 +71,9 @@ use crate::fit::{fit_capture, FitModel, WardFit};
 use crate::formats::dfmf::FactorizedBtf;
 use crate::formats::Scalar;
 use crate::reconstruct::{reconstruct_capture, Backend, Options};
-use crate::residual::{CoverageBlend, WardResidual, DEFAULT_CARRIER_RANK, DEFAULT_RADIUS};
+use crate::residual::{
+    CoverageBlend, WardResidual, DEFAULT_CARRIER_RANK, DEFAULT_RADIUS, LINEAR_NORMALS, WARD_REFINED,
+};
 use crate::solve::{Prior, Weighting};
 use crate::synth::simulate::{simulate, Noise, Subject};
 use crate::synth::{synthesize, Class, Material, MaterialSpec};
@@ -481,8 +485,15 @@ pub fn run(
                 let carriers = CARRIER_RANKS
                     .iter()
                     .filter(|(name, ..)| wanted(name))
-                    .map(|&(_, rank, radius)| {
-                        let basis = product_basis(config, &c, h, p, radius, &mut product_training)?;
+                    .map(|&(_, rank, radius, carrier)| {
+                        let basis = product_basis(
+                            config,
+                            &c,
+                            h,
+                            p,
+                            (radius, carrier),
+                            &mut product_training,
+                        )?;
                         let options = Options {
                             backend: config.backend,
                             ..Options::default()
@@ -627,12 +638,23 @@ const RESIDUALS: [(&str, &str, Carrier); 5] = [
 
 /// The product's carrier reconstructions, in [`METHODS`] order: (method, carrier rank,
 /// the normals' window radius).
-const CARRIER_RANKS: [(&str, usize, usize); 5] = [
-    ("btf-carrier", DEFAULT_CARRIER_RANK, DEFAULT_RADIUS),
-    ("btf-carrier-32", 32, DEFAULT_RADIUS),
-    ("btf-carrier-128", 128, DEFAULT_RADIUS),
-    ("btf-carrier-7x7", DEFAULT_CARRIER_RANK, 3),
-    ("btf-carrier-9x9", DEFAULT_CARRIER_RANK, 4),
+const CARRIER_RANKS: [(&str, usize, usize, &str); 6] = [
+    (
+        "btf-carrier",
+        DEFAULT_CARRIER_RANK,
+        DEFAULT_RADIUS,
+        LINEAR_NORMALS,
+    ),
+    ("btf-carrier-32", 32, DEFAULT_RADIUS, LINEAR_NORMALS),
+    ("btf-carrier-128", 128, DEFAULT_RADIUS, LINEAR_NORMALS),
+    ("btf-carrier-7x7", DEFAULT_CARRIER_RANK, 3, LINEAR_NORMALS),
+    ("btf-carrier-9x9", DEFAULT_CARRIER_RANK, 4, LINEAR_NORMALS),
+    (
+        "btf-carrier-lm",
+        DEFAULT_CARRIER_RANK,
+        DEFAULT_RADIUS,
+        WARD_REFINED,
+    ),
 ];
 
 /// The residual basis of the product (`basis --residual` with preset `p`'s device, the
@@ -644,12 +666,12 @@ fn product_basis(
     c: &CachedClass,
     h: usize,
     p: usize,
-    radius: usize,
-    cache: &mut std::collections::HashMap<(usize, usize, usize), FactorizedBtf>,
+    (radius, carrier): (usize, &'static str),
+    cache: &mut std::collections::HashMap<(usize, usize, usize, &'static str), FactorizedBtf>,
 ) -> Result<crate::basis::Basis, FidelityError> {
     let preset = PRESETS[p];
     let spec = crate::residual::ResidualSpec {
-        carrier: crate::residual::LINEAR_NORMALS.into(),
+        carrier: carrier.into(),
         radius,
         device: preset.into(),
         photons: config.photons,
@@ -662,14 +684,16 @@ fn product_basis(
     let mut learner = crate::residual::learn::ResidualLearner::new(spec, configs, None)
         .map_err(stage("residual basis"))?;
     for i in (0..config.materials).filter(|&i| i != h) {
-        if let std::collections::hash_map::Entry::Vacant(slot) = cache.entry((i, p, radius)) {
+        if let std::collections::hash_map::Entry::Vacant(slot) =
+            cache.entry((i, p, radius, carrier))
+        {
             let r = learner
                 .residual_of(&c.names[i], &c.btfs[i], 100 * i as u64)
                 .map_err(stage("residual training"))?;
             slot.insert(r);
         }
         learner
-            .add_residual(&c.names[i], &cache[&(i, p, radius)])
+            .add_residual(&c.names[i], &cache[&(i, p, radius, carrier)])
             .map_err(stage("residual basis"))?;
     }
     let (basis, _) = learner
@@ -782,6 +806,7 @@ mod tests {
                 "btf-carrier-128",
                 "btf-carrier-7x7",
                 "btf-carrier-9x9",
+                "btf-carrier-lm",
                 "btf-split",
                 "btf-calibrated",
                 "ward",
