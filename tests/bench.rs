@@ -407,8 +407,9 @@ fn fidelity_cli_refuses_an_unknown_method() {
 }
 
 /// `bench reconstruct` times the paper's method, the default and the carrier
-/// reconstruction side by side on the same capture, each later one with its ratio to the
-/// paper's method; the carrier's residual basis is written beside the class basis.
+/// reconstructions (closed-form and refined carrier) side by side on the same capture,
+/// each later one with its ratio to the paper's method; the carriers' residual bases are
+/// written beside the class basis.
 #[test]
 fn bench_reconstruct_times_the_carrier_beside_the_paper_and_the_default() {
     let dir = tempfile::tempdir().unwrap();
@@ -435,10 +436,11 @@ fn bench_reconstruct_times_the_carrier_beside_the_paper_and_the_default() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let rows = v["rows"].as_array().unwrap();
     let shapes: Vec<&str> = rows.iter().map(|r| r["shape"].as_str().unwrap()).collect();
-    assert_eq!(rows.len(), 3, "{shapes:?}");
+    assert_eq!(rows.len(), 4, "{shapes:?}");
     assert!(shapes[0].contains("paper's method"), "{shapes:?}");
     assert!(shapes[1].contains("default"), "{shapes:?}");
     assert!(shapes[2].contains("carrier"), "{shapes:?}");
+    assert!(shapes[3].contains("refined carrier"), "{shapes:?}");
     assert!(rows[0]["vs_paper"].is_null());
     for r in &rows[1..] {
         let ratio = r["vs_paper"].as_f64().unwrap();
@@ -448,5 +450,8 @@ fn bench_reconstruct_times_the_carrier_beside_the_paper_and_the_default() {
     }
     let basis =
         btfgpu::basis::Basis::residual_of_file(&work.join("random-k5.residual.basis")).unwrap();
-    assert!(basis.is_some());
+    assert_eq!(basis.unwrap().carrier, btfgpu::residual::LINEAR_NORMALS);
+    let refined =
+        btfgpu::basis::Basis::residual_of_file(&work.join("random-k5.refined.basis")).unwrap();
+    assert_eq!(refined.unwrap().carrier, btfgpu::residual::WARD_REFINED);
 }

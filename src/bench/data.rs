@@ -37,18 +37,28 @@ pub fn prepare(b: &ReconstructBench) -> Result<(PathBuf, PathBuf), super::BenchE
     }
     // The same basis marked as a residual basis, for the carrier reconstruction (its cost
     // does not depend on what the basis holds).
-    let residual_path = residual_basis_path(&basis_path);
-    if !residual_path.is_file() {
-        let mut basis = crate::fixtures::random_basis(b.rank);
-        basis.residual = Some(crate::residual::ResidualSpec {
-            carrier: crate::residual::LINEAR_NORMALS.into(),
-            radius: crate::residual::DEFAULT_RADIUS,
-            device: b.device.clone(),
-            photons: 2000.0,
-            seed: 1,
-            components: crate::residual::learn::TRAINING_COMPONENTS,
-        });
-        basis.save(&residual_path)?;
+    for (path, carrier) in [
+        (
+            residual_basis_path(&basis_path),
+            crate::residual::LINEAR_NORMALS,
+        ),
+        (
+            refined_basis_path(&basis_path),
+            crate::residual::WARD_REFINED,
+        ),
+    ] {
+        if !path.is_file() {
+            let mut basis = crate::fixtures::random_basis(b.rank);
+            basis.residual = Some(crate::residual::ResidualSpec {
+                carrier: carrier.into(),
+                radius: crate::residual::DEFAULT_RADIUS,
+                device: b.device.clone(),
+                photons: 2000.0,
+                seed: 1,
+                components: crate::residual::learn::TRAINING_COMPONENTS,
+            });
+            basis.save(&path)?;
+        }
     }
     let cap = b.work.join(format!("{}-{}", b.device, b.size));
     if !cap.join(crate::capture::MANIFEST).is_file() {
@@ -81,6 +91,11 @@ pub(crate) fn residual_basis_path(basis: &Path) -> PathBuf {
     basis.with_extension("residual.basis")
 }
 
+/// The refined-carrier twin of the random basis at `basis` ([`prepare`] writes it).
+pub(crate) fn refined_basis_path(basis: &Path) -> PathBuf {
+    basis.with_extension("refined.basis")
+}
+
 /// The reconstruction methods `bench reconstruct` times side by side.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum Method {
@@ -92,11 +107,18 @@ pub(crate) enum Method {
     /// `reconstruct`'s defaults with a residual basis: the carrier reconstruction
     /// ([`crate::residual::reconstruct_carrier`]), the residual basis of the same rank.
     Carrier,
+    /// The same with the refined carrier ([`crate::residual::WARD_REFINED`]).
+    Refined,
 }
 
 impl Method {
     /// All, paper first.
-    pub const ALL: [Method; 3] = [Method::Paper, Method::Default, Method::Carrier];
+    pub const ALL: [Method; 4] = [
+        Method::Paper,
+        Method::Default,
+        Method::Carrier,
+        Method::Refined,
+    ];
 
     /// In words, for the table.
     pub fn describe(self) -> &'static str {
@@ -104,6 +126,7 @@ impl Method {
             Method::Paper => "paper's method (nearest, lambda given)",
             Method::Default => "default (automatic lambda, interpolated)",
             Method::Carrier => "carrier (residual basis; carrier fit, automatic lambda, interpolated, 64 carrier components)",
+            Method::Refined => "refined carrier (residual basis; closed-form fit and 3 nonlinear steps, automatic lambda, interpolated, 64 carrier components)",
         }
     }
 
@@ -121,7 +144,7 @@ impl Method {
                 ..base
             },
             Method::Default => base,
-            Method::Carrier => crate::reconstruct::Options {
+            Method::Carrier | Method::Refined => crate::reconstruct::Options {
                 prior: crate::solve::Prior::Carrier,
                 ..base
             },
@@ -141,6 +164,7 @@ pub(crate) fn end_to_end(
     let t = Instant::now();
     let basis = match method {
         Method::Carrier => Basis::load(&residual_basis_path(basis))?,
+        Method::Refined => Basis::load(&refined_basis_path(basis))?,
         _ => Basis::load(basis)?,
     };
     let cap = Capture::open(capture)?;

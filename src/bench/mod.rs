@@ -563,7 +563,9 @@ impl fmt::Display for Report {
         }
         writeln!(f)?;
         for row in self.rows.iter().filter(|r| r.vs_paper.is_some()) {
-            let which = if row.shape.contains("carrier") {
+            let which = if row.shape.contains("refined carrier") {
+                "the refined carrier reconstruction"
+            } else if row.shape.contains("carrier") {
                 "the carrier reconstruction"
             } else {
                 "the default"

@@ -376,7 +376,9 @@ pub(super) fn run_stage(
                         }
                         match method {
                             super::Method::Paper => paper_median = Some(row.timing.median_s),
-                            super::Method::Default | super::Method::Carrier => {
+                            super::Method::Default
+                            | super::Method::Carrier
+                            | super::Method::Refined => {
                                 row.vs_paper = paper_median.map(|p| row.timing.median_s / p)
                             }
                         }
