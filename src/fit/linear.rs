@@ -18,6 +18,12 @@
 //! do not vary texel to texel more than the surface does; the tilt capped at
 //! [`MAX_TILT_DEG`]), then the grid fit above at that normal and at `z`, whichever leaves
 //! the smaller weighted residual.
+//!
+//! [`fit_refined`] starts the Ward fit of [`crate::fit`] (log-domain Huber loss, normal,
+//! lobe and albedo free) from that closed-form solution and takes a few
+//! Levenberg-Marquardt steps per texel: the normals and lobes the nonlinear fit finds, at
+//! a fraction of its cost (one start instead of three, a few steps instead of up to 100;
+//! `docs/method.md#the-refined-carrier`).
 
 use glam::DVec3;
 use rayon::prelude::*;
