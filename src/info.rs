@@ -237,17 +237,7 @@ impl fmt::Display for BasisSummary {
         )?;
         writeln!(f, "color model     11 (log Y, U/Y, V/Y)")?;
         match &self.residual {
-            Some(r) => writeln!(
-                f,
-                "kind            residual basis: carrier {} (normals over {} x {} texels), training captures by {} ({} photons, seed {}), residuals of {} components",
-                r.carrier,
-                2 * r.radius + 1,
-                2 * r.radius + 1,
-                r.device,
-                r.photons,
-                r.seed,
-                r.components
-            )?,
+            Some(r) => writeln!(f, "kind            residual basis: {r}")?,
             None => writeln!(f, "kind            class basis")?,
         }
         write!(f, "materials       {}", self.materials.join(", "))?;

@@ -284,7 +284,7 @@ fn the_cli_learns_a_residual_basis_and_reconstructs_with_it_by_default() {
     assert!(out.status.success(), "{err}");
     assert!(
         err.contains(
-            "residual basis (carrier linear-normals over 5 x 5 texels, captures by tac7-30"
+            "(residual basis: carrier linear-normals (normals over 5 x 5 texels), training captures by tac7-30 (0 photons"
         ),
         "{err}"
     );
@@ -332,6 +332,32 @@ fn the_cli_learns_a_residual_basis_and_reconstructs_with_it_by_default() {
         &["residual basis", "--prior zero"],
     );
     assert!(!Path::new(&out2).exists());
+    // What needs a class basis refuses a residual one, naming the file, and writes nothing.
+    let plan = dir.join("plan.json").display().to_string();
+    btfgpu_fails(
+        &[
+            "design", "--basis", &basis, "--device", "tac7-45", "--budget", "40", "--out", &plan,
+        ],
+        &[
+            "res.basis",
+            "residual basis",
+            "capture design",
+            "class basis",
+        ],
+    );
+    assert!(!Path::new(&plan).exists());
+    btfgpu_fails(
+        &[
+            "eval",
+            "--reference",
+            &files[0],
+            "--candidate",
+            &files[1],
+            "--basis",
+            &basis,
+        ],
+        &["res.basis", "residual basis", "eval --basis", "class basis"],
+    );
     // The refined carrier by name; an unknown one is refused.
     let refined = dir.join("refined.basis").display().to_string();
     let mut args = vec![
@@ -351,7 +377,7 @@ fn the_cli_learns_a_residual_basis_and_reconstructs_with_it_by_default() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
     assert!(
-        err.contains("carrier ward-refined over 5 x 5 texels"),
+        err.contains("carrier ward-refined (normals over 5 x 5 texels)"),
         "{err}"
     );
     let info = btfgpu_ok(&["info", &refined]);

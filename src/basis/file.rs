@@ -148,6 +148,20 @@ impl Basis {
         Self::from_bytes(&bytes, &p)
     }
 
+    /// [`Basis::load`], refusing a residual basis ([`Basis::residual`]): for what needs a
+    /// class basis (`purpose`, named in the error: a design, a projection).
+    pub fn load_class(path: &Path, purpose: &'static str) -> Result<Basis, BasisError> {
+        let basis = Self::load(path)?;
+        match &basis.residual {
+            Some(r) => Err(BasisError::ResidualBasis {
+                path: path.display().to_string(),
+                carrier: r.carrier.clone(),
+                purpose,
+            }),
+            None => Ok(basis),
+        }
+    }
+
     /// Parses safetensors bytes; `name` is used in errors.
     pub fn from_bytes(bytes: &[u8], name: &str) -> Result<Basis, BasisError> {
         let bad = |message: String| BasisError::Format {

@@ -106,6 +106,13 @@ pub enum BasisError {
     /// The output path is refused, or writing it failed.
     #[error(transparent)]
     Output(#[from] crate::output::OutputError),
+    /// A residual basis where only a class basis makes sense.
+    #[error("{path}: a residual basis (`btfgpu basis --residual`, carrier {carrier}); {purpose} needs a class basis (`btfgpu basis` without --residual)")]
+    ResidualBasis {
+        path: String,
+        carrier: String,
+        purpose: &'static str,
+    },
 }
 
 /// Requested ranks per channel (Y, U, V).

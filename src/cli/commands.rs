@@ -121,14 +121,7 @@ fn basis_cmd(a: &BasisArgs) -> Result<()> {
         .map(|c| c.rank().to_string())
         .collect();
     let kind = match &basis.residual {
-        Some(r) => format!(
-            "residual basis (carrier {} over {} x {} texels, captures by {} with {} photons)",
-            r.carrier,
-            2 * r.radius + 1,
-            2 * r.radius + 1,
-            r.device,
-            r.photons
-        ),
+        Some(r) => format!("residual basis: {r}"),
         None => "class basis".into(),
     };
     eprintln!(
@@ -300,7 +293,7 @@ fn design_cmd(a: &DesignArgs) -> Result<()> {
     inputs.extend(a.training.iter().map(|p| p.as_path()));
     check_output(&a.out, &inputs)?;
     let device = Device::by_name_or_file(&a.device)?;
-    let basis = btfgpu::basis::Basis::load(&a.basis)?;
+    let basis = btfgpu::basis::Basis::load_class(&a.basis, "a capture design")?;
     if let Some((i, j)) = btfgpu::output::first_duplicate(&a.training) {
         bail!(
             "--training {} is the same file as {} (or a copy of it): each material must be left out against the others, not against a copy of itself",

@@ -20,6 +20,9 @@ use crate::directions::DirectionSet;
 use crate::formats::dfmf::{Channel, FactorizedBtf};
 use crate::solve::gram;
 
+/// What `--basis` is for in an evaluation, as a residual basis's refusal names it.
+const PROJECTION: &str = "the projection onto the basis (`eval --basis`, the oracle)";
+
 /// Errors of the measures.
 #[derive(Debug, Error)]
 pub enum EvalError {
@@ -271,7 +274,7 @@ pub fn evaluate(
         let rel = |v: &[f64]| -> Vec<f64> { v.iter().zip(&norms).map(|(e, n)| e / n).collect() };
         let projection = match &opts.basis {
             Some(b) => {
-                let basis = loaded.insert(Basis::load(b)?);
+                let basis = loaded.insert(Basis::load_class(b, PROJECTION)?);
                 Some(rel(
                     &projection_errors(basis, rb).map_err(|e| basis_named(e, b, reference))?
                 ))
@@ -314,7 +317,7 @@ pub fn evaluate(
         (Some(b), Subject::Btf(rb)) => {
             let basis = match loaded.take() {
                 Some(basis) => basis,
-                None => Basis::load(b)?,
+                None => Basis::load_class(b, PROJECTION)?,
             };
             let p = projection(&basis, rb).map_err(|e| basis_named(e, b, reference))?;
             Some(compare_images(

@@ -115,6 +115,18 @@ pub const DEFAULT_RADIUS: usize = 2;
 /// Most window radius accepted.
 pub const MAX_RADIUS: usize = 16;
 
+impl std::fmt::Display for ResidualSpec {
+    /// One line, as `info` and `basis` print it.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let side = 2 * self.radius + 1;
+        write!(
+            f,
+            "carrier {} (normals over {side} x {side} texels), training captures by {} ({} photons, seed {}), residuals of {} components",
+            self.carrier, self.device, self.photons, self.seed, self.components
+        )
+    }
+}
+
 impl ResidualSpec {
     /// Checks the values a file could hold.
     pub fn check(&self) -> Result<(), String> {
