@@ -575,9 +575,10 @@ pub struct BasisArgs {
     /// [default: 2].
     #[arg(long, value_name = "R", requires = "residual")]
     pub radius: Option<usize>,
-    /// With --residual: the carrier model, `linear-normals` (closed form) or
-    /// `ward-refined` (the closed form, then a few Levenberg-Marquardt steps of the Ward fit
-    /// per texel) [default: linear-normals].
+    /// With --residual: the carrier model, `linear-normals` (closed form), `ward-refined`
+    /// (the closed form, then a few Levenberg-Marquardt steps of the Ward fit per texel) or
+    /// `ward-lobe` (the same with the normals held at the closed form's) [default:
+    /// linear-normals].
     #[arg(long, requires = "residual", value_parser = clap::builder::PossibleValuesParser::new(btfgpu::residual::CARRIERS))]
     pub carrier: Option<String>,
     #[command(flatten)]

@@ -107,8 +107,9 @@ pub(crate) fn fit_linear_normals(
 }
 
 /// [`fit_linear_normals`] refined per texel by at most `iterations` Levenberg-Marquardt
-/// steps of the Ward fit ([`crate::fit`]'s loss, normal free, roughness from
-/// [`DEFAULT_ALPHA_MIN`]), started from the closed-form solution: normals and lobes as
+/// steps of the Ward fit ([`crate::fit`]'s loss, roughness from [`DEFAULT_ALPHA_MIN`]; the
+/// normal free with `free_normal`, else held at the closed form's), started from the
+/// closed-form solution: normals and lobes as
 /// accurate as the nonlinear fit's where the samples determine them, at a fraction of its
 /// cost (one start, a few steps).
 pub(crate) fn fit_refined(
@@ -116,7 +117,13 @@ pub(crate) fn fit_refined(
     texels: &[usize],
     radius: usize,
     iterations: usize,
+    free_normal: bool,
 ) -> Result<WardFit, FitError> {
+    let model = if free_normal {
+        FitModel::Ward
+    } else {
+        FitModel::WardNoNormal
+    };
     let stack = load_texels(capture, texels)?;
     let mut fit = fit_closed_form_from(capture, &stack, texels, Some(radius))?;
     let geom = super::geometry(capture);
@@ -143,8 +150,9 @@ pub(crate) fn fit_refined(
                     tilt(n[0]),
                     tilt(n[1]),
                 ];
-                let (x, err) = super::texel::refine(&geom, obs, &start, alpha_min, iterations, ws);
-                *p = super::to_params(&x, FitModel::Ward);
+                let (x, err) =
+                    super::texel::refine(&geom, obs, &start, model, alpha_min, iterations, ws);
+                *p = super::to_params(&x, model);
                 *r = err as f32;
             },
         );
@@ -624,7 +632,8 @@ mod tests {
     /// The refined fit of a Ward-rendered capture (a glossy texel tilted 15 degrees, a
     /// level glossy one, a tilted diffuse one, as a capture on disk): the closed form's
     /// start misses the glossy texel's roughness (0.15 is not on the grid) and normal, three
-    /// nonlinear steps recover them, and fifty recover every texel.
+    /// nonlinear steps recover them, and fifty recover every texel; with the normal held,
+    /// the normals stay the closed form's and the roughness moves toward the truth.
     #[test]
     fn refinement_moves_the_closed_form_start_to_the_ward_fit() {
         let configs = crate::capture::device::Device::preset("tac7-30")
@@ -668,8 +677,8 @@ mod tests {
         let capture = Capture::open(&path).unwrap();
         let texels = [0, 1, 2];
         let start = fit_linear_normals(&capture, &texels, 0).unwrap();
-        let few = fit_refined(&capture, &texels, 0, 3).unwrap();
-        let many = fit_refined(&capture, &texels, 0, 50).unwrap();
+        let few = fit_refined(&capture, &texels, 0, 3, true).unwrap();
+        let many = fit_refined(&capture, &texels, 0, 50, true).unwrap();
         let normal = |p: &WardParams| DVec3::from_array(p.normal.map(f64::from));
         let angle = |a: DVec3, b: DVec3| a.dot(b).clamp(-1.0, 1.0).acos().to_degrees();
         let miss = |fit: &WardFit, t: usize| angle(normal(&fit.texels[t]), normal(&truth[t]));
@@ -712,6 +721,19 @@ mod tests {
             many.texels[1]
         );
         assert_eq!(many.model, FitModel::Ward);
+        // With the normal held: the closed form's normals exactly, the roughness refined
+        // toward the truth's as far as that normal allows.
+        let held = fit_refined(&capture, &texels, 0, 3, false).unwrap();
+        for t in 0..truth.len() {
+            let (a, b) = (normal(&held.texels[t]), normal(&start.texels[t]));
+            assert!(angle(a, b) < 0.05, "texel {t}: {a} against {b}");
+        }
+        assert!(
+            (held.texels[0].alpha - 0.15).abs() < (start.texels[0].alpha - 0.15).abs(),
+            "{:?} against {:?}",
+            held.texels[0],
+            start.texels[0]
+        );
     }
 
     /// A tilt beyond the cap comes back at the cap, in the same azimuth.

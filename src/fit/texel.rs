@@ -414,8 +414,9 @@ pub(crate) fn fit(
     (p, relative_rms(&t, &p))
 }
 
-/// Refines a start of the Ward model (with normal) by at most `iterations`
-/// Levenberg-Marquardt steps of the full fit's loss; the parameters and their relative RMS
+/// Refines a start of the Ward model by at most `iterations` Levenberg-Marquardt steps of
+/// the full fit's loss (`model` [`FitModel::Ward`]: the normal free;
+/// [`FitModel::WardNoNormal`]: held at the start's tilt); the parameters and their relative RMS
 /// error as [`fit`]'s. For a start that is already close (the closed-form fit of
 /// [`super::linear`]), a few steps move the normal and lobe where the full fit's many
 /// starts and iterations would, at a fraction of the cost. `obs` must not be empty.
@@ -423,12 +424,13 @@ pub(crate) fn refine(
     geometry: &[Geometry],
     obs: &[Obs],
     start: &[f64; N],
+    model: FitModel,
     alpha_min: f64,
     iterations: usize,
     ws: &mut lm::Workspace<N>,
 ) -> ([f64; N], f64) {
-    let t = Texel::new(geometry, obs, log_eps(obs), FitModel::Ward);
-    let mut opts = options(FitModel::Ward, Loss::Huber(HUBER_DELTA), alpha_min);
+    let t = Texel::new(geometry, obs, log_eps(obs), model);
+    let mut opts = options(model, Loss::Huber(HUBER_DELTA), alpha_min);
     opts.max_iterations = iterations.max(1);
     let p = lm::minimize(&t, start, &opts, ws).params;
     (p, relative_rms(&t, &p))

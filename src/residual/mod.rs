@@ -87,8 +87,12 @@ pub const LINEAR_NORMALS: &str = "linear-normals";
 /// `docs/method.md#the-refined-carrier`).
 pub const WARD_REFINED: &str = "ward-refined";
 
+/// The lobe-refined carrier: [`WARD_REFINED`] with the normal held at the closed form's
+/// (albedo, specular strength and roughness refined; the normals stay smooth).
+pub const WARD_LOBE: &str = "ward-lobe";
+
 /// The carrier models a residual basis may name.
-pub const CARRIERS: [&str; 2] = [LINEAR_NORMALS, WARD_REFINED];
+pub const CARRIERS: [&str; 3] = [LINEAR_NORMALS, WARD_REFINED, WARD_LOBE];
 
 /// Levenberg-Marquardt steps of [`WARD_REFINED`] (on a development leather the third
 /// step gives most of what the full nonlinear fit gives: `docs/method.md`).
@@ -101,10 +105,19 @@ pub(crate) fn fit_carrier(
     texels: &[usize],
     spec: &ResidualSpec,
 ) -> Result<WardFit, crate::fit::FitError> {
-    if spec.carrier == WARD_REFINED {
-        crate::fit::linear::fit_refined(capture, texels, spec.radius, REFINE_ITERATIONS)
-    } else {
-        crate::fit::linear::fit_linear_normals(capture, texels, spec.radius)
+    let refined = |free_normal| {
+        crate::fit::linear::fit_refined(
+            capture,
+            texels,
+            spec.radius,
+            REFINE_ITERATIONS,
+            free_normal,
+        )
+    };
+    match spec.carrier.as_str() {
+        WARD_REFINED => refined(true),
+        WARD_LOBE => refined(false),
+        _ => crate::fit::linear::fit_linear_normals(capture, texels, spec.radius),
     }
 }
 

@@ -6,7 +6,7 @@ use super::*;
 
 /// The methods scored, in table order: the reconstruction variants ([`VARIANTS`]), then
 /// the baselines.
-pub const METHODS: [&str; 34] = [
+pub const METHODS: [&str; 35] = [
     "btf",
     "btf-nearest",
     "btf-w-lum",
@@ -35,6 +35,7 @@ pub const METHODS: [&str; 34] = [
     "btf-carrier-7x7",
     "btf-carrier-9x9",
     "btf-carrier-lm",
+    "btf-carrier-lobe",
     "btf-split",
     "btf-calibrated",
     "ward",

@@ -41,7 +41,8 @@
 //!   `btf-carrier-7x7`, `btf-carrier-9x9`: its normals averaged over 7 x 7 or 9 x 9 texels
 //!   instead of 5 x 5; `btf-carrier-lm`: the refined carrier (`basis --residual --carrier
 //!   ward-refined`, [`crate::residual::WARD_REFINED`]: the closed-form fit, then a few
-//!   nonlinear steps per texel);
+//!   nonlinear steps per texel); `btf-carrier-lobe`: the same with the normals held at
+//!   the closed form's ([`crate::residual::WARD_LOBE`]);
 //! - `btf-split`: `btf-cv-min` where the capture covers the view and light zeniths, `btf`
 //!   outside (the curve's minimum where the data are, the larger lambda elsewhere);
 //! - `btf-calibrated`: the rule of [`CALIBRATION_RULES`] that reconstructs the class's own
@@ -72,7 +73,8 @@ use crate::formats::dfmf::FactorizedBtf;
 use crate::formats::Scalar;
 use crate::reconstruct::{reconstruct_capture, Backend, Options};
 use crate::residual::{
-    CoverageBlend, WardResidual, DEFAULT_CARRIER_RANK, DEFAULT_RADIUS, LINEAR_NORMALS, WARD_REFINED,
+    CoverageBlend, WardResidual, DEFAULT_CARRIER_RANK, DEFAULT_RADIUS, LINEAR_NORMALS, WARD_LOBE,
+    WARD_REFINED,
 };
 use crate::solve::{Prior, Weighting};
 use crate::synth::simulate::{simulate, Noise, Subject};
@@ -638,7 +640,7 @@ const RESIDUALS: [(&str, &str, Carrier); 5] = [
 
 /// The product's carrier reconstructions, in [`METHODS`] order: (method, carrier rank,
 /// the normals' window radius).
-const CARRIER_RANKS: [(&str, usize, usize, &str); 6] = [
+const CARRIER_RANKS: [(&str, usize, usize, &str); 7] = [
     (
         "btf-carrier",
         DEFAULT_CARRIER_RANK,
@@ -654,6 +656,12 @@ const CARRIER_RANKS: [(&str, usize, usize, &str); 6] = [
         DEFAULT_CARRIER_RANK,
         DEFAULT_RADIUS,
         WARD_REFINED,
+    ),
+    (
+        "btf-carrier-lobe",
+        DEFAULT_CARRIER_RANK,
+        DEFAULT_RADIUS,
+        WARD_LOBE,
     ),
 ];
 
@@ -807,6 +815,7 @@ mod tests {
                 "btf-carrier-7x7",
                 "btf-carrier-9x9",
                 "btf-carrier-lm",
+                "btf-carrier-lobe",
                 "btf-split",
                 "btf-calibrated",
                 "ward",
