@@ -74,8 +74,24 @@ class Basis:
         progress: Progress = ...,
     ) -> "Basis": ...
     @staticmethod
+    def learn_residual(
+        paths: Sequence[PathLike],
+        rank: Union[int, Tuple[int, int]],
+        device: str = ...,
+        photons: float = ...,
+        seed: int = ...,
+        radius: int = ...,
+        carrier: str = ...,
+        exclude: Sequence[str] = ...,
+        progress: Progress = ...,
+    ) -> "Basis":
+        """A residual basis (``btfgpu basis --residual``) for the carrier reconstruction."""
+    @staticmethod
     def open(path: PathLike) -> "Basis": ...
     def save(self, path: PathLike) -> None: ...
+    @property
+    def residual(self) -> Optional[Dict[str, Any]]:
+        """What a residual basis was learned with; None for a class basis."""
     @property
     def views(self) -> F64: ...
     @property

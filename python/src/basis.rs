@@ -1,4 +1,4 @@
-//! `btfgpu.Basis`: a class basis learned, read, written, and its matrices.
+//! `btfgpu.Basis`: a class or residual basis learned, read, written, and its matrices.
 
 use btfgpu::basis::{Basis, Ranks};
 use numpy::{PyArray1, PyArrayMethods};
@@ -69,6 +69,73 @@ impl PyBasis {
         Ok(Self {
             inner: Arc::new(learned.basis),
         })
+    }
+
+    /// Learns a residual basis (`btfgpu basis --residual`) for the carrier reconstruction:
+    /// each file is captured in simulation by `device` (a preset or a device JSON file)
+    /// with `photons` of shot noise (0: exact values) seeded by `seed`, its `carrier`
+    /// (`"linear-normals"`, `"ward-refined"` or `"ward-lobe"`, normals over `(2 radius +
+    /// 1)^2` texels) fitted to that capture, and the basis learned from the residuals.
+    /// `reconstruct(prior="auto")` takes the carrier prior with it.
+    #[staticmethod]
+    #[pyo3(signature = (paths, rank, device="tac7-30".to_string(), photons=2000.0, seed=1, radius=btfgpu::residual::DEFAULT_RADIUS, carrier=btfgpu::residual::LINEAR_NORMALS.to_string(), exclude=Vec::new(), progress=None))]
+    #[allow(clippy::too_many_arguments)] // the keyword arguments of `basis --residual`
+    fn learn_residual(
+        py: Python<'_>,
+        paths: Vec<PathBuf>,
+        rank: &Bound<'_, PyAny>,
+        device: String,
+        photons: f64,
+        seed: u64,
+        radius: usize,
+        carrier: String,
+        exclude: Vec<String>,
+        progress: Option<Py<PyAny>>,
+    ) -> PyResult<Self> {
+        let ranks = ranks_arg(rank)?;
+        if paths.is_empty() {
+            return Err(bad("paths: no .btf files given"));
+        }
+        let spec = btfgpu::residual::ResidualSpec {
+            carrier,
+            radius,
+            device,
+            photons,
+            seed,
+            components: btfgpu::residual::learn::TRAINING_COMPONENTS,
+        };
+        spec.check().map_err(|e| bad(format!("residual basis: {e}")))?;
+        let learned = detached(py, progress, |t| {
+            btfgpu::residual::learn::learn_residual_files(
+                &paths,
+                &exclude,
+                spec,
+                ranks,
+                None,
+                &mut |_, d, n| t.tick(d, n),
+            )
+        })?
+        .map_err(|e| lib_err(py, &e))?;
+        Ok(Self {
+            inner: Arc::new(learned.basis),
+        })
+    }
+
+    /// What a residual basis was learned with (a dict: carrier, radius, device, photons,
+    /// seed, components); None for a class basis.
+    #[getter]
+    fn residual<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyAny>>> {
+        let Some(r) = &self.inner.residual else {
+            return Ok(None);
+        };
+        let d = pyo3::types::PyDict::new(py);
+        d.set_item("carrier", &r.carrier)?;
+        d.set_item("radius", r.radius)?;
+        d.set_item("device", &r.device)?;
+        d.set_item("photons", r.photons)?;
+        d.set_item("seed", r.seed)?;
+        d.set_item("components", r.components)?;
+        Ok(Some(d.into_any()))
     }
 
     /// Reads a basis file (safetensors).

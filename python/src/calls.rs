@@ -187,6 +187,7 @@ pub(crate) fn reconstruct<'py>(
     s.set_item("y_samples", r.sampling.len(0))?;
     s.set_item("color_samples", r.sampling.len(1))?;
     s.set_item("max_distance_deg", r.sampling.max_distance_deg)?;
+    s.set_item("prior", r.sampling.prior.name())?;
     d.set_item("sampling", s)?;
     d.set_item(
         "confidence",

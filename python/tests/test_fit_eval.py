@@ -61,3 +61,34 @@ def test_evaluate_equals_the_cli(tmp_path, klass, basis_path, capture_path, cli)
     again = btfgpu.evaluate(truth, btf, pairs=20, seed=4)
     assert again["image"] == ours["image"]
     assert ours["factor"] is not None
+
+
+def test_residual_basis_learn_and_reconstruct(tmp_path, klass, basis_path, capture_path):
+    folder, summary = klass
+    paths = [folder / f"{m}.btf" for m in summary["materials"]]
+    seen = []
+    b = btfgpu.Basis.learn_residual(paths[1:], rank=(6, 4), device="tac7-45", photons=0,
+                                    seed=4, progress=lambda d, n: seen.append((d, n)))
+    assert seen and seen[-1][0] == seen[-1][1] == 2
+    r = b.residual
+    assert r == {"carrier": "linear-normals", "radius": 2, "device": "tac7-45",
+                 "photons": 0.0, "seed": 4, "components": 64}
+    assert btfgpu.Basis.open(basis_path).residual is None
+    p = tmp_path / "res.basis"
+    b.save(p)
+    back = btfgpu.Basis.open(p)
+    assert back.residual == r and back.materials == b.materials
+    # The carrier prior by default: the written BTF carries the carrier's components
+    # beyond the residual basis's rank.
+    btf, report = btfgpu.reconstruct(back, btfgpu.Capture.open(capture_path), lam=(10.0, 10.0),
+                                   backend="cpu")
+    assert report["sampling"]["prior"] == "carrier"
+    u, _ = btf.factors("Y")
+    assert u.shape[1] > back.ranks[0]
+    # An unknown carrier is refused before any work.
+    try:
+        btfgpu.Basis.learn_residual(paths[1:], rank=4, carrier="phong")
+    except ValueError as e:
+        assert "phong" in str(e) and "ward-refined" in str(e)
+    else:
+        raise AssertionError("an unknown carrier was accepted")

@@ -142,26 +142,22 @@ fn residual_basis(
     a: &BasisArgs,
     follow: &mut dyn FnMut(&str, usize, usize),
 ) -> Result<btfgpu::basis::Learned> {
-    use btfgpu::capture::device::Device;
-    use btfgpu::residual::{learn::ResidualLearner, ResidualSpec};
-    let device = a.device.clone().unwrap_or_else(|| "tac7-30".into());
-    let configs = Device::by_name_or_file(&device)?.configurations();
+    use btfgpu::residual::ResidualSpec;
     let spec = ResidualSpec {
         carrier: a
             .carrier
             .clone()
             .unwrap_or_else(|| btfgpu::residual::LINEAR_NORMALS.into()),
         radius: a.radius.unwrap_or(btfgpu::residual::DEFAULT_RADIUS),
-        device,
+        device: a.device.clone().unwrap_or_else(|| "tac7-30".into()),
         photons: a.photons.unwrap_or(2000.0),
         seed: a.seed.unwrap_or(1),
         components: btfgpu::residual::learn::TRAINING_COMPONENTS,
     };
     let scratch = a.out.parent().filter(|p| !p.as_os_str().is_empty());
-    let mut learner = ResidualLearner::new(spec, configs, scratch)?;
-    learner.add_files(&a.files, &a.exclude, follow)?;
-    let (basis, caps) = learner.finish(a.rank)?;
-    Ok(btfgpu::basis::Learned { basis, caps })
+    Ok(btfgpu::residual::learn::learn_residual_files(
+        &a.files, &a.exclude, spec, a.rank, scratch, follow,
+    )?)
 }
 
 fn eval_cmd(a: &EvalArgs) -> Result<()> {

@@ -399,26 +399,41 @@ fn fit_texel(
     let mean = rows.iter().map(|r| r.2.abs()).sum::<f64>() / rows.len() as f64;
     let m = mean.max(1e-12);
     let yy: f64 = rows.iter().map(|r| r.2 * r.2).sum();
+    // Each sample's weight, and the diffuse block of the normal equations, which no
+    // roughness changes (summed in the same order as the full system would be).
+    let wgts: Vec<f64> = rows
+        .iter()
+        .map(|&(_, _, y)| 1.0 / (y.max(0.0) + m).powi(2))
+        .collect();
+    let mut n0 = [[0.0f64; 4]; 4];
+    let mut b0 = [0.0f64; 4];
+    for (&(_, d, y), &wgt) in rows.iter().zip(&wgts) {
+        for p in 0..3 {
+            b0[p] += wgt * d[p] * y;
+            for q in 0..3 {
+                n0[p][q] += wgt * d[p] * d[q];
+            }
+        }
+    }
     let mut best: Option<(f64, [f64; 4], usize)> = None;
     for g in 0..ALPHA_GRID.len() {
-        let mut n = [[0.0f64; 4]; 4];
-        let mut b = [0.0f64; 4];
-        for &(i, d, y) in &rows {
-            let wgt = 1.0 / (y.max(0.0) + m).powi(2);
+        let (mut n, mut b) = (n0, b0);
+        for (&(i, d, y), &wgt) in rows.iter().zip(&wgts) {
             let a = [d[0], d[1], d[2], geo[i].specular[g]];
-            for p in 0..4 {
-                b[p] += wgt * a[p] * y;
-                for q in 0..4 {
-                    n[p][q] += wgt * a[p] * a[q];
-                }
+            b[3] += wgt * a[3] * y;
+            for q in 0..4 {
+                n[3][q] += wgt * a[3] * a[q];
+            }
+            for p in 0..3 {
+                n[p][3] += wgt * a[p] * a[3];
             }
         }
         let x = clamped_solution(&n, &b);
         // The weighted residual of x: sum w (a.x - y)^2.
         let cost: f64 = rows
             .iter()
-            .map(|&(i, d, y)| {
-                let wgt = 1.0 / (y.max(0.0) + m).powi(2);
+            .zip(&wgts)
+            .map(|(&(i, d, y), &wgt)| {
                 let p = d[0] * x[0] + d[1] * x[1] + d[2] * x[2] + geo[i].specular[g] * x[3];
                 wgt * (p - y) * (p - y)
             })

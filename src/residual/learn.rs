@@ -204,6 +204,26 @@ pub(crate) fn training_texels(texels: usize) -> Vec<usize> {
     (0..texels).step_by(stride).collect()
 }
 
+/// A residual basis of `.btf` files (what `btfgpu basis --residual` learns): every file
+/// but those whose stem is in `exclude`, captured by the device `spec` names (a preset or
+/// a device file), with scratch captures under `scratch` (the system's temporary folder
+/// when `None`); `progress(stem, done, total)`.
+pub fn learn_residual_files(
+    files: &[std::path::PathBuf],
+    exclude: &[String],
+    spec: ResidualSpec,
+    ranks: Ranks,
+    scratch: Option<&Path>,
+    progress: &mut dyn FnMut(&str, usize, usize),
+) -> Result<crate::basis::Learned, LearnError> {
+    let device = crate::capture::device::Device::by_name_or_file(&spec.device)
+        .map_err(|e| LearnError::Spec(format!("device {}: {e}", spec.device)))?;
+    let mut learner = ResidualLearner::new(spec, device.configurations(), scratch)?;
+    learner.add_files(files, exclude, progress)?;
+    let (basis, caps) = learner.finish(ranks)?;
+    Ok(crate::basis::Learned { basis, caps })
+}
+
 /// A residual basis of named training BTFs ([`ResidualLearner`]).
 pub fn learn_residual_basis(
     materials: &[(&str, &FactorizedBtf)],
