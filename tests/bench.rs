@@ -407,7 +407,7 @@ fn fidelity_cli_refuses_an_unknown_method() {
 }
 
 /// `bench reconstruct` times the paper's method, the default and the carrier
-/// reconstructions (closed-form and refined carrier) side by side on the same capture,
+/// reconstructions (closed-form and lobe-refined carrier) side by side on the same capture,
 /// each later one with its ratio to the paper's method; the carriers' residual bases are
 /// written beside the class basis.
 #[test]
@@ -440,7 +440,7 @@ fn bench_reconstruct_times_the_carrier_beside_the_paper_and_the_default() {
     assert!(shapes[0].contains("paper's method"), "{shapes:?}");
     assert!(shapes[1].contains("default"), "{shapes:?}");
     assert!(shapes[2].contains("carrier"), "{shapes:?}");
-    assert!(shapes[3].contains("refined carrier"), "{shapes:?}");
+    assert!(shapes[3].contains("lobe-refined carrier"), "{shapes:?}");
     assert!(rows[0]["vs_paper"].is_null());
     for r in &rows[1..] {
         let ratio = r["vs_paper"].as_f64().unwrap();
@@ -451,7 +451,6 @@ fn bench_reconstruct_times_the_carrier_beside_the_paper_and_the_default() {
     let basis =
         btfgpu::basis::Basis::residual_of_file(&work.join("random-k5.residual.basis")).unwrap();
     assert_eq!(basis.unwrap().carrier, btfgpu::residual::LINEAR_NORMALS);
-    let refined =
-        btfgpu::basis::Basis::residual_of_file(&work.join("random-k5.refined.basis")).unwrap();
-    assert_eq!(refined.unwrap().carrier, btfgpu::residual::WARD_REFINED);
+    let lobe = btfgpu::basis::Basis::residual_of_file(&work.join("random-k5.lobe.basis")).unwrap();
+    assert_eq!(lobe.unwrap().carrier, btfgpu::residual::WARD_LOBE);
 }

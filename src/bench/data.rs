@@ -42,10 +42,7 @@ pub fn prepare(b: &ReconstructBench) -> Result<(PathBuf, PathBuf), super::BenchE
             residual_basis_path(&basis_path),
             crate::residual::LINEAR_NORMALS,
         ),
-        (
-            refined_basis_path(&basis_path),
-            crate::residual::WARD_REFINED,
-        ),
+        (lobe_basis_path(&basis_path), crate::residual::WARD_LOBE),
     ] {
         if !path.is_file() {
             let mut basis = crate::fixtures::random_basis(b.rank);
@@ -91,9 +88,9 @@ pub(crate) fn residual_basis_path(basis: &Path) -> PathBuf {
     basis.with_extension("residual.basis")
 }
 
-/// The refined-carrier twin of the random basis at `basis` ([`prepare`] writes it).
-pub(crate) fn refined_basis_path(basis: &Path) -> PathBuf {
-    basis.with_extension("refined.basis")
+/// The lobe-refined-carrier twin of the random basis at `basis` ([`prepare`] writes it).
+pub(crate) fn lobe_basis_path(basis: &Path) -> PathBuf {
+    basis.with_extension("lobe.basis")
 }
 
 /// The reconstruction methods `bench reconstruct` times side by side.
@@ -107,8 +104,8 @@ pub(crate) enum Method {
     /// `reconstruct`'s defaults with a residual basis: the carrier reconstruction
     /// ([`crate::residual::reconstruct_carrier`]), the residual basis of the same rank.
     Carrier,
-    /// The same with the refined carrier ([`crate::residual::WARD_REFINED`]).
-    Refined,
+    /// The same with the lobe-refined carrier ([`crate::residual::WARD_LOBE`]).
+    Lobe,
 }
 
 impl Method {
@@ -117,7 +114,7 @@ impl Method {
         Method::Paper,
         Method::Default,
         Method::Carrier,
-        Method::Refined,
+        Method::Lobe,
     ];
 
     /// In words, for the table.
@@ -126,7 +123,7 @@ impl Method {
             Method::Paper => "paper's method (nearest, lambda given)",
             Method::Default => "default (automatic lambda, interpolated)",
             Method::Carrier => "carrier (residual basis; carrier fit, automatic lambda, interpolated, 64 carrier components)",
-            Method::Refined => "refined carrier (residual basis; closed-form fit and 3 nonlinear steps, automatic lambda, interpolated, 64 carrier components)",
+            Method::Lobe => "lobe-refined carrier (residual basis; closed-form fit and 3 nonlinear steps with the normals held, automatic lambda, interpolated, 64 carrier components)",
         }
     }
 
@@ -144,7 +141,7 @@ impl Method {
                 ..base
             },
             Method::Default => base,
-            Method::Carrier | Method::Refined => crate::reconstruct::Options {
+            Method::Carrier | Method::Lobe => crate::reconstruct::Options {
                 prior: crate::solve::Prior::Carrier,
                 ..base
             },
@@ -164,7 +161,7 @@ pub(crate) fn end_to_end(
     let t = Instant::now();
     let basis = match method {
         Method::Carrier => Basis::load(&residual_basis_path(basis))?,
-        Method::Refined => Basis::load(&refined_basis_path(basis))?,
+        Method::Lobe => Basis::load(&lobe_basis_path(basis))?,
         _ => Basis::load(basis)?,
     };
     let cap = Capture::open(capture)?;

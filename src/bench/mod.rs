@@ -563,8 +563,8 @@ impl fmt::Display for Report {
         }
         writeln!(f)?;
         for row in self.rows.iter().filter(|r| r.vs_paper.is_some()) {
-            let which = if row.shape.contains("refined carrier") {
-                "the refined carrier reconstruction"
+            let which = if row.shape.contains("lobe-refined carrier") {
+                "the lobe-refined carrier reconstruction"
             } else if row.shape.contains("carrier") {
                 "the carrier reconstruction"
             } else {

@@ -378,7 +378,7 @@ pub(super) fn run_stage(
                             super::Method::Paper => paper_median = Some(row.timing.median_s),
                             super::Method::Default
                             | super::Method::Carrier
-                            | super::Method::Refined => {
+                            | super::Method::Lobe => {
                                 row.vs_paper = paper_median.map(|p| row.timing.median_s / p)
                             }
                         }
