@@ -284,7 +284,7 @@ fn the_cli_learns_a_residual_basis_and_reconstructs_with_it_by_default() {
     assert!(out.status.success(), "{err}");
     assert!(
         err.contains(
-            "(residual basis: carrier linear-normals (normals over 5 x 5 texels), training captures by tac7-30 (0 photons"
+            "(residual basis: carrier ward-lobe (normals over 5 x 5 texels), training captures by tac7-30 (0 photons"
         ),
         "{err}"
     );
@@ -296,7 +296,7 @@ fn the_cli_learns_a_residual_basis_and_reconstructs_with_it_by_default() {
         .collect();
     assert!(left.is_empty(), "{left:?}");
     let info = btfgpu_ok(&["info", &basis]);
-    assert!(info.contains("residual basis: carrier linear-normals (normals over 5 x 5 texels), training captures by tac7-30 (0 photons"), "{info}");
+    assert!(info.contains("residual basis: carrier ward-lobe (normals over 5 x 5 texels), training captures by tac7-30 (0 photons"), "{info}");
     let cap = capture(&dir);
     let capdir = cap.dir.display().to_string();
     let out = dir.join("r.btf").display().to_string();

@@ -74,11 +74,11 @@ impl PyBasis {
     /// Learns a residual basis (`btfgpu basis --residual`) for the carrier reconstruction:
     /// each file is captured in simulation by `device` (a preset or a device JSON file)
     /// with `photons` of shot noise (0: exact values) seeded by `seed`, its `carrier`
-    /// (`"linear-normals"`, `"ward-refined"` or `"ward-lobe"`, normals over `(2 radius +
+    /// (`"ward-lobe"` by default, `"linear-normals"` or `"ward-refined"`, normals over `(2 radius +
     /// 1)^2` texels) fitted to that capture, and the basis learned from the residuals.
     /// `reconstruct(prior="auto")` takes the carrier prior with it.
     #[staticmethod]
-    #[pyo3(signature = (paths, rank, device="tac7-30".to_string(), photons=2000.0, seed=1, radius=btfgpu::residual::DEFAULT_RADIUS, carrier=btfgpu::residual::LINEAR_NORMALS.to_string(), exclude=Vec::new(), progress=None))]
+    #[pyo3(signature = (paths, rank, device="tac7-30".to_string(), photons=2000.0, seed=1, radius=btfgpu::residual::DEFAULT_RADIUS, carrier=btfgpu::residual::DEFAULT_CARRIER.to_string(), exclude=Vec::new(), progress=None))]
     #[allow(clippy::too_many_arguments)] // the keyword arguments of `basis --residual`
     fn learn_residual(
         py: Python<'_>,

@@ -71,7 +71,7 @@ def test_residual_basis_learn_and_reconstruct(tmp_path, klass, basis_path, captu
                                     seed=4, progress=lambda d, n: seen.append((d, n)))
     assert seen and seen[-1][0] == seen[-1][1] == 2
     r = b.residual
-    assert r == {"carrier": "linear-normals", "radius": 2, "device": "tac7-45",
+    assert r == {"carrier": "ward-lobe", "radius": 2, "device": "tac7-45",
                  "photons": 0.0, "seed": 4, "components": 64}
     assert btfgpu.Basis.open(basis_path).residual is None
     p = tmp_path / "res.basis"

@@ -147,7 +147,7 @@ fn residual_basis(
         carrier: a
             .carrier
             .clone()
-            .unwrap_or_else(|| btfgpu::residual::LINEAR_NORMALS.into()),
+            .unwrap_or_else(|| btfgpu::residual::DEFAULT_CARRIER.into()),
         radius: a.radius.unwrap_or(btfgpu::residual::DEFAULT_RADIUS),
         device: a.device.clone().unwrap_or_else(|| "tac7-30".into()),
         photons: a.photons.unwrap_or(2000.0),

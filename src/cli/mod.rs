@@ -578,7 +578,7 @@ pub struct BasisArgs {
     /// With --residual: the carrier model, `linear-normals` (closed form), `ward-refined`
     /// (the closed form, then a few Levenberg-Marquardt steps of the Ward fit per texel) or
     /// `ward-lobe` (the same with the normals held at the closed form's) [default:
-    /// linear-normals].
+    /// ward-lobe].
     #[arg(long, requires = "residual", value_parser = clap::builder::PossibleValuesParser::new(btfgpu::residual::CARRIERS))]
     pub carrier: Option<String>,
     #[command(flatten)]

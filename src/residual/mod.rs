@@ -91,6 +91,10 @@ pub const WARD_REFINED: &str = "ward-refined";
 /// (albedo, specular strength and roughness refined; the normals stay smooth).
 pub const WARD_LOBE: &str = "ward-lobe";
 
+/// The carrier `basis --residual` learns with by default: [`WARD_LOBE`], the development
+/// set's winner, confirmed on the report set (`docs/method.md#the-lobe-refined-carrier`).
+pub const DEFAULT_CARRIER: &str = WARD_LOBE;
+
 /// The carrier models a residual basis may name.
 pub const CARRIERS: [&str; 3] = [LINEAR_NORMALS, WARD_REFINED, WARD_LOBE];
 
