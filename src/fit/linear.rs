@@ -19,7 +19,7 @@
 //! [`MAX_TILT_DEG`]), then the grid fit above at that normal and at `z`, whichever leaves
 //! the smaller weighted residual.
 //!
-//! [`fit_refined`] starts the Ward fit of [`crate::fit`] (log-domain Huber loss, normal,
+//! `fit_refined` starts the Ward fit of [`crate::fit`] (log-domain Huber loss, normal,
 //! lobe and albedo free) from that closed-form solution and takes a few
 //! Levenberg-Marquardt steps per texel: the normals and lobes the nonlinear fit finds, at
 //! a fraction of its cost (one start instead of three, a few steps instead of up to 100;

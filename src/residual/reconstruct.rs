@@ -1,7 +1,9 @@
 //! The carrier reconstruction (`btfgpu reconstruct --prior carrier`,
-//! `docs/method.md#ward-residual`): the capture's carrier is fitted per texel (the
-//! closed-form fit of [`crate::fit::linear`] with photometric-stereo normals averaged over
-//! the basis's window), the capture's residual against it is solved on the residual basis
+//! `docs/method.md#ward-residual`): the capture's carrier is fitted per texel (the carrier
+//! the basis names, `residual::fit_carrier`: the closed-form fit of [`crate::fit::linear`]
+//! with photometric-stereo normals averaged over the basis's window, refined by a few
+//! nonlinear steps unless it is `linear-normals`), the capture's residual against it is
+//! solved on the residual basis
 //! by the same shared-inverse solver as any capture (CPU or GPU, automatic lambda), and
 //! the carrier's low-rank factors ([`super::factors`]) are appended to the result, so the
 //! output is one ordinary DFMF `.btf`.
