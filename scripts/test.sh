@@ -5,8 +5,9 @@
 #   - python3 with venv and a C++ compiler for the btf-extractor interop test,
 #   - xvfb (xvfb-run) for the viewer example's test (tests/viewer.rs),
 # installing them through apt when it can (as root, or with password-less sudo) and saying
-# exactly what to install when it cannot. Then it checks that the library builds without
-# the CLI's crates, runs `cargo test`, then the Python package's tests (python/test.sh).
+# exactly what to install when it cannot. Then it checks that the library does not pull in
+# the CLI's crates, runs `cargo test`, then the Python package's tests (python/test.sh),
+# whose build is the library's without the `cli` feature.
 # Extra arguments go to `cargo test`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -49,14 +50,14 @@ if [ ${#need[@]} -gt 0 ]; then
 fi
 
 # The library without the CLI's crates: what a viewer depending on btfgpu with
-# `default-features = false` gets. Checked, not built: its dependencies' features differ
-# from the test build's (the CLI's and the viewer's crates unify others), so a build would
-# compile wgpu and faer a second time.
+# `default-features = false` gets. Its dependency tree is checked here; that it compiles
+# so is checked by the Python package's build below, which takes btfgpu exactly that way
+# (python/Cargo.toml) and reuses the dependencies `cargo test` compiled (a `cargo check
+# --no-default-features` of its own re-checks every dependency: 4 minutes on 2 cores).
 if cargo tree -e normal --no-default-features --prefix none | grep -E '^(clap|anyhow|indicatif|ctrlc) ' >&2; then
     echo "scripts/test.sh: the library pulls in CLI crates without the cli feature (above)" >&2
     exit 1
 fi
-cargo check --lib --no-default-features
 
 cargo test "$@"
 

@@ -227,16 +227,24 @@ fn fidelity_scores_every_method_and_caches_the_class() {
         backend: btfgpu::reconstruct::Backend::Cpu,
         ..FidelityConfig::quick(vec![Class::Fabric])
     };
+    // Every method on one preset (the other preset is the same code with other
+    // directions; the second run below covers both).
+    let one = config
+        .clone()
+        .with_presets(&["tac7-30".to_string()])
+        .unwrap();
+    assert_eq!(one.presets, ["tac7-30"]);
     let mut synth_calls = 0;
-    let a = fidelity::run(&config, dir.path(), &mut |stage, _, _| {
+    let a = fidelity::run(&one, dir.path(), &mut |stage, _, _| {
         synth_calls += usize::from(stage == "fabric")
     })
     .unwrap();
     assert!(synth_calls > 0);
-    assert_eq!(a.cases.len(), PRESETS.len());
-    assert_eq!(a.summary.len(), PRESETS.len() * METHODS.len());
+    assert_eq!(a.cases.len(), 1);
+    assert_eq!(a.summary.len(), METHODS.len());
     for case in &a.cases {
         assert_eq!(case.material, "fabric-04");
+        assert_eq!(case.preset, "tac7-30");
         let names: Vec<&str> = case.scores.iter().map(|s| s.method.as_str()).collect();
         assert_eq!(names, METHODS);
         let r = |m: &str| case.score(m).unwrap().rel_rmse;
@@ -251,7 +259,7 @@ fn fidelity_scores_every_method_and_caches_the_class() {
     // The calibration: per preset, from the training materials only (never the held-out
     // fabric-04), the rule with the lowest geometric mean, and `btf-calibrated` is that
     // rule's reconstruction of the held-out capture.
-    assert_eq!(a.calibration.len(), PRESETS.len());
+    assert_eq!(a.calibration.len(), 1);
     for (k, case) in a.calibration.iter().zip(&a.cases) {
         assert_eq!(k.preset, case.preset);
         assert_eq!(k.materials, ["fabric-01", "fabric-02", "fabric-03"]);
@@ -273,8 +281,9 @@ fn fidelity_scores_every_method_and_caches_the_class() {
             "{k:?} {case:?}"
         );
     }
-    // The second run, of a few methods: the cached class, only those methods (with the
-    // Ward baseline and the oracle), the same scores.
+    // The second run, of a few methods on both presets: the cached class, only those
+    // methods (with the Ward baseline and the oracle), the same scores on the preset both
+    // runs share.
     let mut again = 0;
     let few = config
         .clone()
@@ -286,6 +295,8 @@ fn fidelity_scores_every_method_and_caches_the_class() {
     .unwrap();
     assert_eq!(again, 0, "the class was synthesized again");
     assert_eq!(b.summary.len(), PRESETS.len() * 4);
+    let presets: Vec<&str> = b.cases.iter().map(|c| c.preset.as_str()).collect();
+    assert_eq!(presets, PRESETS);
     for (x, y) in a.cases.iter().zip(&b.cases) {
         let names: Vec<&str> = y.scores.iter().map(|s| s.method.as_str()).collect();
         assert_eq!(names, ["btf", "ward", "lambert", "oracle"]);
@@ -299,6 +310,11 @@ fn fidelity_scores_every_method_and_caches_the_class() {
         .with_methods(&["btf-nosuch".to_string()])
         .unwrap_err();
     assert!(e.contains("btf-nosuch") && e.contains("btf-w-lum"), "{e}");
+    let e = config
+        .clone()
+        .with_presets(&["tac7-99".to_string()])
+        .unwrap_err();
+    assert!(e.contains("tac7-99") && e.contains("tac7-45"), "{e}");
     let md = fidelity::markdown(&b);
     assert!(md.contains("| fabric | tac7-45 | ward |"), "{md}");
     // The figure: a PNG of the means.
@@ -380,8 +396,8 @@ fn fidelity_cli_names_a_bad_work_folder() {
     }
 }
 
-/// `bench fidelity --methods` with an unknown name is a clear error naming the known ones,
-/// before any work.
+/// `bench fidelity --methods` (and `--presets`) with an unknown name is a clear error naming
+/// the known ones, before any work.
 #[test]
 fn fidelity_cli_refuses_an_unknown_method() {
     let dir = tempfile::tempdir().unwrap();
@@ -401,6 +417,19 @@ fn fidelity_cli_refuses_an_unknown_method() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         err.contains("--methods") && err.contains("'nosuch'") && err.contains("btf-cv-rows"),
+        "{err}"
+    );
+    assert!(!dir.path().join("w").exists());
+    let out = bin()
+        .args(["bench", "fidelity", "--quick", "--presets", "tac7-30,tac9"])
+        .arg("--work")
+        .arg(dir.path().join("w"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--presets") && err.contains("'tac9'") && err.contains("tac7-45"),
         "{err}"
     );
     assert!(!dir.path().join("w").exists());

@@ -30,6 +30,11 @@ fn bench_fidelity(a: &BenchArgs) -> Result<()> {
     config = config
         .with_methods(&methods)
         .map_err(|e| anyhow::anyhow!("--methods: {e}"))?;
+    if !a.presets.is_empty() {
+        config = config
+            .with_presets(&a.presets)
+            .map_err(|e| anyhow::anyhow!("--presets: {e}"))?;
+    }
     let mut pb = StagedBar::new();
     if a.curve {
         // Sides and component counts: the class's, halved twice.

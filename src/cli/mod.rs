@@ -525,6 +525,15 @@ pub struct BenchArgs {
     /// the baselines (`bench::fidelity::DEFAULT_METHODS`).
     #[arg(long, value_delimiter = ',', value_name = "METHOD,...")]
     pub methods: Vec<String>,
+    /// `fidelity`: capture only with these presets (comma-separated; default both,
+    /// `tac7-30,tac7-45`).
+    #[arg(
+        long,
+        alias = "preset",
+        value_delimiter = ',',
+        value_name = "PRESET,..."
+    )]
+    pub presets: Vec<String>,
     /// `fidelity`: instead of the table, how the default reconstruction's held-out errors
     /// move with the prior's size: the training materials cut to fewer texels and
     /// components (`tac7-30` captures; `fidelity-curve.{json,md,png}` in the work folder).

@@ -227,7 +227,8 @@ pub(super) fn calibrate(
             material: Some(&c.materials[i]),
         })
         .collect();
-    let scanners: Vec<crate::calibrate::Scanner> = PRESETS
+    let scanners: Vec<crate::calibrate::Scanner> = config
+        .presets
         .iter()
         .map(|p| crate::calibrate::Scanner {
             name: p.to_string(),

@@ -125,6 +125,11 @@ pub struct FidelityConfig {
     pub backend: Backend,
     /// The methods scored, in [`METHODS`] order ([`FidelityConfig::with_methods`]).
     pub methods: Vec<&'static str>,
+    /// The capture presets, in [`PRESETS`] order ([`FidelityConfig::with_presets`]; by
+    /// default both). A preset's captures and scores do not depend on the others run
+    /// beside it, except `btf-calibrated`'s calibration noise, which is drawn per preset
+    /// in order.
+    pub presets: Vec<&'static str>,
 }
 
 impl FidelityConfig {
@@ -143,7 +148,25 @@ impl FidelityConfig {
             seed: 1,
             backend: Backend::Auto,
             methods: METHODS.to_vec(),
+            presets: PRESETS.to_vec(),
         }
+    }
+
+    /// Captures only with the presets `names` (of [`PRESETS`]); an unknown name is an
+    /// error naming the known ones.
+    pub fn with_presets(mut self, names: &[String]) -> Result<Self, String> {
+        if let Some(bad) = names.iter().find(|n| !PRESETS.contains(&n.as_str())) {
+            return Err(format!(
+                "unknown preset '{bad}' (one of: {})",
+                PRESETS.join(", ")
+            ));
+        }
+        self.presets = PRESETS
+            .iter()
+            .copied()
+            .filter(|p| names.iter().any(|n| n == p))
+            .collect();
+        Ok(self)
     }
 
     /// Scores only `names` of [`METHODS`] (`all`: every one), plus the Ward baseline and
@@ -193,6 +216,13 @@ impl FidelityConfig {
     fn check(&self) -> Result<(), String> {
         if self.classes.is_empty() {
             return Err("no class to benchmark".into());
+        }
+        if self.presets.is_empty() || self.presets.iter().any(|p| !PRESETS.contains(p)) {
+            return Err(format!(
+                "presets {:?}: one or more of {}",
+                self.presets,
+                PRESETS.join(", ")
+            ));
         }
         if self.held_out == 0 || self.materials < self.held_out + 2 {
             return Err(format!(
@@ -365,7 +395,12 @@ pub fn run(
             let oracle = projection(&basis, &c.btfs[h]).map_err(stage("oracle"))?;
             let truth = &c.materials[h];
             let rendered = Rendered::new(truth, &set, &set, pairs).map_err(stage("eval"))?;
-            for (p, preset) in PRESETS.iter().enumerate() {
+            // `p` indexes PRESETS (the seeds), `q` the presets run (the calibration).
+            let run_presets = PRESETS
+                .iter()
+                .enumerate()
+                .filter(|(_, x)| config.presets.contains(x));
+            for (q, (p, preset)) in run_presets.enumerate() {
                 let label = format!("{} {preset}", c.names[h]);
                 let cap_dir = scratch.path().join(format!("{}-{preset}", c.names[h]));
                 let seed = config.seed + 100 * h as u64 + p as u64;
@@ -520,7 +555,7 @@ pub fn run(
                 );
                 candidates.extend(split.as_ref().map(|x| x as &dyn Appearance));
                 let calibrated = chosen
-                    .get(p)
+                    .get(q)
                     .map(|v| {
                         reconstruct_capture(
                             &basis,
