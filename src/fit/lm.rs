@@ -238,14 +238,21 @@ pub(crate) fn minimize<const N: usize, P: Problem<N> + ?Sized>(
     let mut iterations = 1;
     let stop = loop {
         // The reweighted normal equations.
+        // Over the free parameters only: a fixed one's row and column are replaced below.
         let mut a = [[0.0; N]; N];
         let mut g = [0.0; N];
+        let (mut free, mut nf) = ([0usize; N], 0);
+        for k in (0..N).filter(|&k| opts.free[k]) {
+            free[nf] = k;
+            nf += 1;
+        }
+        let free = &free[..nf];
         for (row, &r) in ws.j.iter().zip(&ws.r) {
             let w = loss.weight(r);
-            for i in 0..N {
+            for (fi, &i) in free.iter().enumerate() {
                 let wi = w * row[i];
                 g[i] += wi * r;
-                for k in 0..=i {
+                for &k in &free[..=fi] {
                     a[i][k] += wi * row[k];
                 }
             }

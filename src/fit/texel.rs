@@ -102,6 +102,70 @@ pub(crate) struct Texel<'a> {
     lobe: bool,
     /// Whether the normal moves (derivatives in the tilt).
     tilt: bool,
+    /// With the normal held ([`Texel::fix_normal`]): its tilt and, per image, the shading
+    /// terms that do not depend on the parameters.
+    fixed: Option<([f64; 2], Vec<Fixed>)>,
+}
+
+/// One image's shading at a held normal `n`: `n.l` and the lobe's `alpha`-free parts
+/// (`lobe = h.h / (pi alpha^2 (h.n)^4) exp(-tan2 / alpha^2)`, computed as
+/// [`crate::ward::lobe`] does); `hh` is 0 where the lobe is (a direction below the
+/// surface).
+#[derive(Clone, Copy, Debug)]
+struct Fixed {
+    nl: f64,
+    hh: f64,
+    hn4: f64,
+    tan2: f64,
+}
+
+impl Fixed {
+    /// Below every horizon.
+    const ZERO: Fixed = Fixed {
+        nl: 0.0,
+        hh: 0.0,
+        hn4: 1.0,
+        tan2: 0.0,
+    };
+
+    fn new(g: &Geometry, n: DVec3) -> Self {
+        let nl = n.dot(g.l);
+        if nl <= 0.0 || g.v.dot(n) <= 0.0 {
+            return Self { nl, ..Self::ZERO };
+        }
+        let h = g.l + g.v;
+        let hn = h.dot(n);
+        let hh = h.length_squared();
+        Self {
+            nl,
+            hh,
+            hn4: hn.powi(4),
+            tan2: (hh - hn * hn).max(0.0) / (hn * hn),
+        }
+    }
+
+    /// The shading at roughness `alpha` (the lobe's derivative in alpha with `gradient`).
+    fn shade(&self, alpha: f64, lobe: bool, gradient: bool) -> Shading {
+        let (f, da) = if !(lobe && self.nl > 0.0 && self.hh > 0.0) {
+            (0.0, 0.0)
+        } else {
+            let a2 = alpha * alpha;
+            let f = self.hh / (PI * a2 * self.hn4) * (-self.tan2 / a2).exp();
+            let da = if gradient {
+                f * (-2.0 / alpha + 2.0 * self.tan2 / (a2 * alpha))
+            } else {
+                0.0
+            };
+            (f, da)
+        };
+        Shading {
+            nl: self.nl,
+            lobe: f,
+            dnl: [0.0; 2],
+            dlobe: [0.0; 2],
+            dlobe_alpha: da,
+        }
+    }
 }
 
 /// What a parameter vector gives at one image: the normal's cosine and the lobe.
@@ -157,7 +221,22 @@ impl<'a> Texel<'a> {
             targets,
             lobe: model != FitModel::Lambert,
             tilt: matches!(model, FitModel::Ward | FitModel::Auto),
+            fixed: None,
         }
+    }
+
+    /// The problem with the normal held at tilt `(tx, ty)` (a model whose tilt is not
+    /// free): the shading terms that do not depend on the parameters are computed once
+    /// per image instead of at every evaluation. Every `p` it is evaluated at must have
+    /// that tilt.
+    pub fn fix_normal(mut self, tx: f64, ty: f64) -> Self {
+        debug_assert!(!self.tilt, "the normal of a model with a free tilt");
+        let (n, _) = normal_of(tx, ty);
+        self.fixed = Some((
+            [tx, ty],
+            self.geometry.iter().map(|g| Fixed::new(g, n)).collect(),
+        ));
+        self
     }
 
     fn coefficients(&self, channel: u8) -> [f64; 3] {
@@ -217,6 +296,10 @@ impl<'a> Texel<'a> {
         let (n, len) = normal_of(p[TX], p[TX + 1]);
         let lobe = self.lobe && (p[S] != 0.0 || jac);
         let tilt = self.tilt && jac;
+        if let Some((t, fixed)) = &self.fixed {
+            debug_assert_eq!(*t, [p[TX], p[TX + 1]], "evaluated off the held normal");
+            return self.for_each_fixed(fixed, p, lobe, jac, f);
+        }
         let mut current: Option<(u32, Shading)> = None;
         let mut j = [0.0; N];
         for (k, o) in self.obs.iter().enumerate() {
@@ -227,6 +310,45 @@ impl<'a> Texel<'a> {
             let (_, sh) = current.as_ref().expect("set above");
             let m = self.value(o, p, sh, jac.then_some(&mut j));
             f(k, m, &j);
+        }
+    }
+
+    /// [`Texel::for_each`] with the normal held: the same values and gradients (the same
+    /// operations in the same order, [`Texel::value`] with [`Fixed::shade`]), in one loop
+    /// without the per-image shading records; the tilt's derivatives are zero.
+    fn for_each_fixed(
+        &self,
+        fixed: &[Fixed],
+        p: &[f64; N],
+        lobe: bool,
+        jac: bool,
+        mut f: impl FnMut(usize, f64, &[f64; N]),
+    ) {
+        let w = [0, 1, 2, LUMINANCE].map(|c| self.coefficients(c));
+        let diffuse = w.map(|w| (w[0] * p[0] + w[1] * p[1] + w[2] * p[2]) / PI);
+        let mut image = u32::MAX;
+        let mut sh = Fixed::ZERO.shade(p[ALPHA], false, false);
+        let mut j = [0.0; N];
+        for (k, o) in self.obs.iter().enumerate() {
+            if o.image != image {
+                image = o.image;
+                sh = fixed[image as usize].shade(p[ALPHA], lobe, jac);
+            }
+            if sh.nl <= 0.0 {
+                f(k, 0.0, &[0.0; N]);
+                continue;
+            }
+            let c = (o.channel as usize).min(3);
+            let v = diffuse[c] + p[S] * sh.lobe;
+            if jac {
+                let wc = &w[c];
+                for i in 0..3 {
+                    j[i] = wc[i] * sh.nl / PI;
+                }
+                j[S] = sh.lobe * sh.nl;
+                j[ALPHA] = p[S] * sh.dlobe_alpha * sh.nl;
+            }
+            f(k, v * sh.nl, &j);
         }
     }
 }
@@ -243,7 +365,11 @@ impl Problem<N> for Texel<'_> {
         j.clear();
         self.for_each(p, true, |_, m, dm| {
             let scale = self.derivative(m);
-            j.push(dm.map(|x| x * scale));
+            let mut row = *dm;
+            for x in &mut row {
+                *x *= scale;
+            }
+            j.push(row);
         });
     }
 }
@@ -380,6 +506,8 @@ pub(crate) fn fit(
     ws: &mut lm::Workspace<N>,
 ) -> ([f64; N], f64) {
     let t = Texel::new(geometry, obs, log_eps(obs), model);
+    // Every start has the tilt (0, 0).
+    let t = if t.tilt { t } else { t.fix_normal(0.0, 0.0) };
     let mut opts = options(model, Loss::Huber(HUBER_DELTA), alpha_min);
     let d0 = lambert_start(&t, &|_| 0.0);
     let best = if model == FitModel::Lambert {
@@ -429,10 +557,16 @@ pub(crate) fn refine(
     iterations: usize,
     ws: &mut lm::Workspace<N>,
 ) -> ([f64; N], f64) {
-    let t = Texel::new(geometry, obs, log_eps(obs), model);
     let mut opts = options(model, Loss::Huber(HUBER_DELTA), alpha_min);
     opts.max_iterations = iterations.max(1);
-    let p = lm::minimize(&t, start, &opts, ws).params;
+    let start = opts.project(start);
+    let t = Texel::new(geometry, obs, log_eps(obs), model);
+    let t = if t.tilt {
+        t
+    } else {
+        t.fix_normal(start[TX], start[TX + 1])
+    };
+    let p = lm::minimize(&t, &start, &opts, ws).params;
     (p, relative_rms(&t, &p))
 }
 
@@ -603,6 +737,76 @@ mod tests {
             }
             assert!(worst < 1e-4, "eps {eps}: worst relative difference {worst}");
         }
+    }
+
+    /// The held-normal evaluation ([`Texel::fix_normal`]) gives exactly the general one's
+    /// residuals and Jacobian (the tilt's columns aside, which a held normal has none of),
+    /// for a tilted normal (some images below its horizon) and for `z`, with and without
+    /// a lobe, and the refinement that uses it reaches the same parameters bit for bit.
+    #[test]
+    fn the_held_normal_evaluates_exactly_as_the_general_one() {
+        let g = geometry();
+        let obs: Vec<Obs> = (0..g.len())
+            .flat_map(|i| {
+                let chans: Vec<u8> = if i % 5 == 0 { vec![0, 1, 2] } else { vec![3] };
+                chans.into_iter().map(move |c| Obs {
+                    image: i as u32,
+                    channel: c,
+                    y: 0.04 + 0.013 * ((i * 7 + c as usize) % 11) as f64,
+                })
+            })
+            .collect();
+        let mut below = 0;
+        for (model, tilt) in [
+            (FitModel::WardNoNormal, [0.9, -0.6]),
+            (FitModel::WardNoNormal, [0.0, 0.0]),
+            (FitModel::Lambert, [0.0, 0.0]),
+        ] {
+            let general = Texel::new(&g, &obs, 1e-3, model);
+            let held = Texel::new(&g, &obs, 1e-3, model).fix_normal(tilt[0], tilt[1]);
+            below += g
+                .iter()
+                .filter(|x| normal_of(tilt[0], tilt[1]).0.dot(x.l) <= 0.0)
+                .count();
+            for p in [
+                [0.3, 0.2, 0.1, 0.15, 0.2, tilt[0], tilt[1]],
+                [0.05, 0.4, 0.2, 0.0, 0.07, tilt[0], tilt[1]],
+            ] {
+                let (mut a, mut b) = (vec![], vec![]);
+                general.residuals(&p, &mut a);
+                held.residuals(&p, &mut b);
+                assert_eq!(a, b, "{model:?} {p:?}");
+                let (mut ja, mut jb) = (vec![], vec![]);
+                general.jacobian(&p, &mut ja);
+                held.jacobian(&p, &mut jb);
+                assert_eq!(ja.len(), jb.len());
+                for (x, y) in ja.iter().zip(&jb) {
+                    assert_eq!(x[..TX], y[..TX], "{model:?} {p:?}");
+                }
+                assert!(ja.iter().any(|x| x[ALPHA] != 0.0) || p[S] == 0.0 || !general.lobe);
+            }
+        }
+        assert!(below > 0, "no image below the tilted horizon");
+        // The refinement (held normal) against the same minimisation on the general problem.
+        let start = [0.3, 0.2, 0.1, 0.15, 0.2, 0.4, -0.3];
+        let opts = {
+            let mut o = options(FitModel::WardNoNormal, Loss::Huber(HUBER_DELTA), 0.05);
+            o.max_iterations = 3;
+            o
+        };
+        let general = Texel::new(&g, &obs, log_eps(&obs), FitModel::WardNoNormal);
+        let expected = lm::minimize(&general, &start, &opts, &mut Default::default()).params;
+        let (p, _) = refine(
+            &g,
+            &obs,
+            &start,
+            FitModel::WardNoNormal,
+            0.05,
+            3,
+            &mut Default::default(),
+        );
+        assert_eq!(p, expected);
+        assert_ne!(p, start);
     }
 
     #[test]
