@@ -33,27 +33,19 @@ pub(crate) fn ranks_arg(rank: &Bound<'_, PyAny>) -> PyResult<Ranks> {
     Err(bad("rank: expected K or (KY, KC), positive integers"))
 }
 
-#[pymethods]
+/// What both learners check first: the rank argument and a non-empty file list.
+fn learn_args(paths: &[PathBuf], rank: &Bound<'_, PyAny>) -> PyResult<Ranks> {
+    let ranks = ranks_arg(rank)?;
+    if paths.is_empty() {
+        return Err(bad("paths: no .btf files given"));
+    }
+    Ok(ranks)
+}
+
 impl PyBasis {
-    /// Learns a class basis from `.btf` files (color model 11, one direction set); `rank`
-    /// is K or (KY, KC); `exclude` leaves out files by stem; `progress(done, total)`.
-    #[staticmethod]
-    #[pyo3(signature = (paths, rank, exclude=Vec::new(), progress=None))]
-    fn learn(
-        py: Python<'_>,
-        paths: Vec<PathBuf>,
-        rank: &Bound<'_, PyAny>,
-        exclude: Vec<String>,
-        progress: Option<Py<PyAny>>,
-    ) -> PyResult<Self> {
-        let ranks = ranks_arg(rank)?;
-        if paths.is_empty() {
-            return Err(bad("paths: no .btf files given"));
-        }
-        let learned = detached(py, progress, |t| {
-            btfgpu::basis::learn_files(&paths, &exclude, ranks, &mut |_, d, n| t.tick(d, n))
-        })?
-        .map_err(|e| lib_err(py, &e))?;
+    /// A learned basis, each channel whose requested rank the data do not support a
+    /// `UserWarning` (as `btfgpu basis` warns).
+    fn from_learned(py: Python<'_>, learned: btfgpu::basis::Learned) -> PyResult<Self> {
         for c in &learned.caps {
             let msg = format!(
                 "channel {}: rank {} requested, the data support {}; the basis has rank {}",
@@ -69,6 +61,28 @@ impl PyBasis {
         Ok(Self {
             inner: Arc::new(learned.basis),
         })
+    }
+}
+
+#[pymethods]
+impl PyBasis {
+    /// Learns a class basis from `.btf` files (color model 11, one direction set); `rank`
+    /// is K or (KY, KC); `exclude` leaves out files by stem; `progress(done, total)`.
+    #[staticmethod]
+    #[pyo3(signature = (paths, rank, exclude=Vec::new(), progress=None))]
+    fn learn(
+        py: Python<'_>,
+        paths: Vec<PathBuf>,
+        rank: &Bound<'_, PyAny>,
+        exclude: Vec<String>,
+        progress: Option<Py<PyAny>>,
+    ) -> PyResult<Self> {
+        let ranks = learn_args(&paths, rank)?;
+        let learned = detached(py, progress, |t| {
+            btfgpu::basis::learn_files(&paths, &exclude, ranks, &mut |_, d, n| t.tick(d, n))
+        })?
+        .map_err(|e| lib_err(py, &e))?;
+        Self::from_learned(py, learned)
     }
 
     /// Learns a residual basis (`btfgpu basis --residual`) for the carrier reconstruction:
@@ -92,10 +106,7 @@ impl PyBasis {
         exclude: Vec<String>,
         progress: Option<Py<PyAny>>,
     ) -> PyResult<Self> {
-        let ranks = ranks_arg(rank)?;
-        if paths.is_empty() {
-            return Err(bad("paths: no .btf files given"));
-        }
+        let ranks = learn_args(&paths, rank)?;
         let spec = btfgpu::residual::ResidualSpec {
             carrier,
             radius,
@@ -116,9 +127,7 @@ impl PyBasis {
             )
         })?
         .map_err(|e| lib_err(py, &e))?;
-        Ok(Self {
-            inner: Arc::new(learned.basis),
-        })
+        Self::from_learned(py, learned)
     }
 
     /// What a residual basis was learned with (a dict: carrier, radius, device, photons,

@@ -3,6 +3,7 @@ Basis.learn/open/save."""
 import json
 
 import numpy as np
+import pytest
 
 import btfgpu
 
@@ -67,8 +68,14 @@ def test_residual_basis_learn_and_reconstruct(tmp_path, klass, basis_path, captu
     folder, summary = klass
     paths = [folder / f"{m}.btf" for m in summary["materials"]]
     seen = []
-    b = btfgpu.Basis.learn_residual(paths[1:], rank=(6, 4), device="tac7-45", photons=0,
-                                    seed=4, progress=lambda d, n: seen.append((d, n)))
+    # A color rank beyond what the residuals hold is capped, with a warning per channel
+    # (as `Basis.learn` and `btfgpu basis` warn).
+    with pytest.warns(UserWarning, match="channel U: rank 100000 requested") as caught:
+        b = btfgpu.Basis.learn_residual(paths[1:], rank=(6, 100000), device="tac7-45",
+                                        photons=0, seed=4,
+                                        progress=lambda d, n: seen.append((d, n)))
+    assert sum("rank 100000 requested" in str(w.message) for w in caught) == 2
+    assert b.ranks[0] == 6 and b.ranks[1] < 100000
     assert seen and seen[-1][0] == seen[-1][1] == 2
     r = b.residual
     assert r == {"carrier": "ward-lobe", "radius": 2, "device": "tac7-45",

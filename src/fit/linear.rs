@@ -128,16 +128,19 @@ pub(crate) fn fit_refined(
     let mut fit = fit_closed_form_from(capture, &stack, texels, Some(radius))?;
     let geom = super::geometry(capture);
     let alpha_min = DEFAULT_ALPHA_MIN;
-    fit.texels
+    // Per texel whether it has no observation (the closed form's empty texels, left as
+    // they are).
+    let empty: Vec<bool> = fit
+        .texels
         .par_iter_mut()
         .zip(fit.rms.par_iter_mut())
         .zip(texels.par_iter())
-        .for_each_init(
+        .map_init(
             || (Vec::new(), super::lm::Workspace::default()),
             |(obs, ws), ((p, r), &t)| {
                 super::observations(&stack, t, obs);
                 if obs.is_empty() {
-                    return;
+                    return true;
                 }
                 let n = p.normal.map(f64::from);
                 let tilt = |c: f64| (c / n[2].max(1e-6)).clamp(-TILT_MAX, TILT_MAX);
@@ -154,24 +157,37 @@ pub(crate) fn fit_refined(
                     super::texel::refine(&geom, obs, &start, model, alpha_min, iterations, ws);
                 *p = super::to_params(&x, model);
                 *r = err as f32;
+                false
             },
-        );
+        )
+        .collect();
     fit.model = FitModel::Ward;
     fit.alpha_min = alpha_min;
-    let mut selected = [0usize; 3];
-    for (p, r) in fit.texels.iter().zip(&fit.rms) {
-        if *p != WardParams::EMPTY || *r > 0.0 {
-            selected[if p.normal != [0.0, 0.0, 1.0] {
-                2
-            } else if p.specular > 0.0 {
-                1
-            } else {
-                0
-            }] += 1;
-        }
-    }
-    fit.selected = selected;
+    fit.empty_texels = empty.iter().filter(|&&e| e).count();
+    fit.selected = kinds(
+        fit.texels
+            .iter()
+            .zip(&empty)
+            .filter(|(_, &e)| !e)
+            .map(|(p, _)| p),
+    );
     Ok(fit)
+}
+
+/// How many of `params` are diffuse only, carry a lobe with the normal `z`, and have a
+/// tilted normal ([`WardFit::selected`]'s three counts).
+fn kinds<'a>(params: impl Iterator<Item = &'a WardParams>) -> [usize; 3] {
+    let mut selected = [0usize; 3];
+    for p in params {
+        selected[if p.normal != [0.0, 0.0, 1.0] {
+            2
+        } else if p.specular > 0.0 {
+            1
+        } else {
+            0
+        }] += 1;
+    }
+    selected
 }
 
 /// The capture's images, checked against the texel list first.
@@ -230,17 +246,7 @@ fn fit_closed_form_from(
     let whole = texels.len() == all && texels.iter().enumerate().all(|(i, &t)| i == t);
     let (width, height) = if whole { (w, h) } else { (texels.len(), 1) };
     let empty_texels = fitted.iter().filter(|f| f.2).count();
-    let mut selected = [0usize; 3];
-    for f in fitted.iter().filter(|f| !f.2) {
-        let tilted = f.0.normal != [0.0, 0.0, 1.0];
-        selected[if tilted {
-            2
-        } else if f.0.specular > 0.0 {
-            1
-        } else {
-            0
-        }] += 1;
-    }
+    let selected = kinds(fitted.iter().filter(|f| !f.2).map(|f| &f.0));
     Ok(WardFit {
         width,
         height,

@@ -6,7 +6,7 @@ use super::*;
 
 /// The methods scored, in table order: the reconstruction variants ([`VARIANTS`]), then
 /// the baselines.
-pub const METHODS: [&str; 35] = [
+pub const METHODS: [&str; 37] = [
     "btf",
     "btf-nearest",
     "btf-w-lum",
@@ -36,6 +36,8 @@ pub const METHODS: [&str; 35] = [
     "btf-carrier-9x9",
     "btf-carrier-lm",
     "btf-carrier-lobe",
+    "btf-carrier-lobe-c16",
+    "btf-carrier-lobe-c1",
     "btf-split",
     "btf-calibrated",
     "ward",

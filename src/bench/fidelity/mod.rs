@@ -42,7 +42,10 @@
 //!   instead of 5 x 5; `btf-carrier-lm`: the refined carrier (`basis --residual --carrier
 //!   ward-refined`, [`crate::residual::WARD_REFINED`]: the closed-form fit, then a few
 //!   nonlinear steps per texel); `btf-carrier-lobe`: the same with the normals held at
-//!   the closed form's ([`crate::residual::WARD_LOBE`]);
+//!   the closed form's ([`crate::residual::WARD_LOBE`]); `btf-carrier-lobe-c16`,
+//!   `btf-carrier-lobe-c1`: that with a residual basis of rank 16 or 1 in the two color
+//!   channels (`basis --residual --rank K,16`): the residual's chroma, which the capture's
+//!   few rgb images determine poorly, mostly left to the carrier's;
 //! - `btf-split`: `btf-cv-min` where the capture covers the view and light zeniths, `btf`
 //!   outside (the curve's minimum where the data are, the larger lambda elsewhere);
 //! - `btf-calibrated`: the rule of [`CALIBRATION_RULES`] that reconstructs the class's own
@@ -521,14 +524,14 @@ pub fn run(
                 }
                 let carriers = CARRIER_RANKS
                     .iter()
-                    .filter(|(name, ..)| wanted(name))
-                    .map(|&(_, rank, radius, carrier)| {
+                    .filter(|m| wanted(m.0))
+                    .map(|&CarrierMethod(_, rank, radius, carrier, color_rank)| {
                         let basis = product_basis(
                             config,
                             &c,
                             h,
                             p,
-                            (radius, carrier),
+                            (radius, carrier, color_rank),
                             &mut product_training,
                         )?;
                         let options = Options {
@@ -673,30 +676,63 @@ const RESIDUALS: [(&str, &str, Carrier); 5] = [
     ("btf-residual-smooth2", "", Carrier::LinearNormals(2)),
 ];
 
-/// The product's carrier reconstructions, in [`METHODS`] order: (method, carrier rank,
-/// the normals' window radius).
-const CARRIER_RANKS: [(&str, usize, usize, &str); 7] = [
-    (
+/// One of the product's carrier reconstructions: method, carrier rank, the normals'
+/// window radius, the carrier, and the residual basis's rank of the two color channels
+/// (`None`: the benchmark's rank, as luminance).
+struct CarrierMethod(&'static str, usize, usize, &'static str, Option<usize>);
+
+/// The product's carrier reconstructions, in [`METHODS`] order.
+const CARRIER_RANKS: [CarrierMethod; 9] = [
+    CarrierMethod(
         "btf-carrier",
         DEFAULT_CARRIER_RANK,
         DEFAULT_RADIUS,
         LINEAR_NORMALS,
+        None,
     ),
-    ("btf-carrier-32", 32, DEFAULT_RADIUS, LINEAR_NORMALS),
-    ("btf-carrier-128", 128, DEFAULT_RADIUS, LINEAR_NORMALS),
-    ("btf-carrier-7x7", DEFAULT_CARRIER_RANK, 3, LINEAR_NORMALS),
-    ("btf-carrier-9x9", DEFAULT_CARRIER_RANK, 4, LINEAR_NORMALS),
-    (
+    CarrierMethod("btf-carrier-32", 32, DEFAULT_RADIUS, LINEAR_NORMALS, None),
+    CarrierMethod("btf-carrier-128", 128, DEFAULT_RADIUS, LINEAR_NORMALS, None),
+    CarrierMethod(
+        "btf-carrier-7x7",
+        DEFAULT_CARRIER_RANK,
+        3,
+        LINEAR_NORMALS,
+        None,
+    ),
+    CarrierMethod(
+        "btf-carrier-9x9",
+        DEFAULT_CARRIER_RANK,
+        4,
+        LINEAR_NORMALS,
+        None,
+    ),
+    CarrierMethod(
         "btf-carrier-lm",
         DEFAULT_CARRIER_RANK,
         DEFAULT_RADIUS,
         WARD_REFINED,
+        None,
     ),
-    (
+    CarrierMethod(
         "btf-carrier-lobe",
         DEFAULT_CARRIER_RANK,
         DEFAULT_RADIUS,
         WARD_LOBE,
+        None,
+    ),
+    CarrierMethod(
+        "btf-carrier-lobe-c16",
+        DEFAULT_CARRIER_RANK,
+        DEFAULT_RADIUS,
+        WARD_LOBE,
+        Some(16),
+    ),
+    CarrierMethod(
+        "btf-carrier-lobe-c1",
+        DEFAULT_CARRIER_RANK,
+        DEFAULT_RADIUS,
+        WARD_LOBE,
+        Some(1),
     ),
 ];
 
@@ -709,7 +745,7 @@ fn product_basis(
     c: &CachedClass,
     h: usize,
     p: usize,
-    (radius, carrier): (usize, &'static str),
+    (radius, carrier, color_rank): (usize, &'static str, Option<usize>),
     cache: &mut std::collections::HashMap<(usize, usize, usize, &'static str), FactorizedBtf>,
 ) -> Result<crate::basis::Basis, FidelityError> {
     let preset = PRESETS[p];
@@ -739,8 +775,9 @@ fn product_basis(
             .add_residual(&c.names[i], &cache[&(i, p, radius, carrier)])
             .map_err(stage("residual basis"))?;
     }
+    let kc = color_rank.unwrap_or(config.rank);
     let (basis, _) = learner
-        .finish(Ranks([config.rank; 3]))
+        .finish(Ranks([config.rank, kc, kc]))
         .map_err(stage("residual basis"))?;
     Ok(basis)
 }
@@ -851,6 +888,8 @@ mod tests {
                 "btf-carrier-9x9",
                 "btf-carrier-lm",
                 "btf-carrier-lobe",
+                "btf-carrier-lobe-c16",
+                "btf-carrier-lobe-c1",
                 "btf-split",
                 "btf-calibrated",
                 "ward",
