@@ -70,11 +70,12 @@ def test_residual_basis_learn_and_reconstruct(tmp_path, klass, basis_path, captu
     seen = []
     # A color rank beyond what the residuals hold is capped, with a warning per channel
     # (as `Basis.learn` and `btfgpu basis` warn).
-    with pytest.warns(UserWarning, match="channel U: rank 100000 requested") as caught:
+    with pytest.warns(UserWarning, match="rank 100000 requested") as caught:
         b = btfgpu.Basis.learn_residual(paths[1:], rank=(6, 100000), device="tac7-45",
                                         photons=0, seed=4,
                                         progress=lambda d, n: seen.append((d, n)))
-    assert sum("rank 100000 requested" in str(w.message) for w in caught) == 2
+    capped = sorted(str(w.message).split(":")[0] for w in caught)
+    assert capped == ["channel U", "channel V"], capped
     assert b.ranks[0] == 6 and b.ranks[1] < 100000
     assert seen and seen[-1][0] == seen[-1][1] == 2
     r = b.residual
