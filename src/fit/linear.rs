@@ -11,7 +11,7 @@
 //! It costs four 4 x 4 normal equations per texel and roughness, so a 256 x 256 capture
 //! fits in about a second.
 //!
-//! [`fit_linear_normals`] adds a normal per texel the same closed-form way: photometric
+//! `fit_linear_normals` adds a normal per texel the same closed-form way: photometric
 //! stereo on the texel's luminance (weighted least squares for `rho n` over the lit
 //! images, refitted once without the samples far above it, which are the highlights;
 //! optionally averaged over the texel's neighbours, so that the normals of noisy samples

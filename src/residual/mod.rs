@@ -24,7 +24,7 @@
 //!   capture (the residual basis in place of the class basis);
 //! - `WardResidual`: the sum, as an [`Appearance`];
 //! - the product path: [`ResidualSpec`] (what a residual basis was learned with),
-//!   [`learn`] (a residual basis from training BTFs, `basis --residual`), [`factors`]
+//!   [`learn`] (a residual basis from training BTFs, `basis --residual`), `factors`
 //!   (the carrier as DFMF factors) and [`reconstruct`] (`reconstruct --prior carrier`:
 //!   carrier fit, residual solve and one `.btf`).
 

@@ -5,7 +5,7 @@
 //! nonlinear steps unless it is `linear-normals`), the capture's residual against it is
 //! solved on the residual basis
 //! by the same shared-inverse solver as any capture (CPU or GPU, automatic lambda), and
-//! the carrier's low-rank factors ([`super::factors`]) are appended to the result, so the
+//! the carrier's low-rank factors (`residual::factors`) are appended to the result, so the
 //! output is one ordinary DFMF `.btf`.
 
 use std::time::Instant;
@@ -31,7 +31,7 @@ pub struct CarrierReconstruction {
     pub seconds: Vec<(String, f64)>,
 }
 
-/// Components of the carrier per channel ([`super::factors`]).
+/// Components of the carrier per channel (`residual::factors`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct CarrierRank(pub usize);
 
