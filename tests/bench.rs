@@ -317,6 +317,10 @@ fn fidelity_scores_every_method_and_caches_the_class() {
     assert!(e.contains("tac7-99") && e.contains("tac7-45"), "{e}");
     let md = fidelity::markdown(&b);
     assert!(md.contains("| fabric | tac7-45 | ward |"), "{md}");
+    assert!(md.contains("`tac7-30` and `tac7-45` captures"), "{md}");
+    let md_one = fidelity::markdown(&a);
+    assert!(md_one.contains("; `tac7-30` captures"), "{md_one}");
+    assert!(!md_one.contains("| tac7-45 |"), "{md_one}");
     // The figure: a PNG of the means.
     let png = dir.path().join("fidelity.png");
     btfgpu::figure::fidelity_plot(&b, &png).unwrap();

@@ -6,7 +6,7 @@ use super::*;
 
 /// The methods scored, in table order: the reconstruction variants ([`VARIANTS`]), then
 /// the baselines.
-pub const METHODS: [&str; 37] = [
+pub const METHODS: [&str; 40] = [
     "btf",
     "btf-nearest",
     "btf-w-lum",
@@ -38,6 +38,9 @@ pub const METHODS: [&str; 37] = [
     "btf-carrier-lobe",
     "btf-carrier-lobe-c16",
     "btf-carrier-lobe-c1",
+    "btf-carrier-lobe-3x3",
+    "btf-carrier-lobe-s3",
+    "btf-carrier-lobe-s3c",
     "btf-split",
     "btf-calibrated",
     "ward",

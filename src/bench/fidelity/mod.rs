@@ -45,7 +45,10 @@
 //!   the closed form's ([`crate::residual::WARD_LOBE`]); `btf-carrier-lobe-c16`,
 //!   `btf-carrier-lobe-c1`: that with a residual basis of rank 16 or 1 in the two color
 //!   channels (`basis --residual --rank K,16`): the residual's chroma, which the capture's
-//!   few rgb images determine poorly, mostly left to the carrier's;
+//!   few rgb images determine poorly, mostly left to the carrier's; `btf-carrier-lobe-3x3`:
+//!   the lobe-refined carrier with its normals averaged over 3 x 3 texels; `btf-carrier-lobe-s3`,
+//!   `btf-carrier-lobe-s3c`: the residual's coefficients (all channels, or the color
+//!   channels only) averaged over 3 x 3 texels after the solve;
 //! - `btf-split`: `btf-cv-min` where the capture covers the view and light zeniths, `btf`
 //!   outside (the curve's minimum where the data are, the larger lambda elsewhere);
 //! - `btf-calibrated`: the rule of [`CALIBRATION_RULES`] that reconstructs the class's own
@@ -525,29 +528,33 @@ pub fn run(
                 let carriers = CARRIER_RANKS
                     .iter()
                     .filter(|m| wanted(m.0))
-                    .map(|&CarrierMethod(_, rank, radius, carrier, color_rank)| {
-                        let basis = product_basis(
-                            config,
-                            &c,
-                            h,
-                            p,
-                            (radius, carrier, color_rank),
-                            &mut product_training,
-                        )?;
-                        let options = Options {
-                            backend: config.backend,
-                            ..Options::default()
-                        };
-                        crate::residual::reconstruct_carrier(
-                            &basis,
-                            &capture,
-                            &options,
-                            crate::residual::reconstruct::CarrierRank(rank),
-                            &mut |_| {},
-                        )
-                        .map(|r| r.btf)
-                        .map_err(stage("carrier reconstruction"))
-                    })
+                    .map(
+                        |&CarrierMethod(_, rank, radius, carrier, color_rank, smooth)| {
+                            let basis = product_basis(
+                                config,
+                                &c,
+                                h,
+                                p,
+                                (radius, carrier, color_rank),
+                                &mut product_training,
+                            )?;
+                            let options = Options {
+                                backend: config.backend,
+                                ..Options::default()
+                            };
+                            let mut btf = crate::residual::reconstruct_carrier(
+                                &basis,
+                                &capture,
+                                &options,
+                                crate::residual::reconstruct::CarrierRank(rank),
+                                &mut |_| {},
+                            )
+                            .map_err(stage("carrier reconstruction"))?
+                            .btf;
+                            smooth_residual(&mut btf, &basis, smooth);
+                            Ok(btf)
+                        },
+                    )
                     .collect::<Result<Vec<_>, FidelityError>>()?;
                 candidates.extend(carriers.iter().map(|b| b as &dyn Appearance));
                 let split = coverage_blend(
@@ -677,27 +684,83 @@ const RESIDUALS: [(&str, &str, Carrier); 5] = [
 ];
 
 /// One of the product's carrier reconstructions: method, carrier rank, the normals'
-/// window radius, the carrier, and the residual basis's rank of the two color channels
-/// (`None`: the benchmark's rank, as luminance).
-struct CarrierMethod(&'static str, usize, usize, &'static str, Option<usize>);
+/// window radius, the carrier, the residual basis's rank of the two color channels
+/// (`None`: the benchmark's rank, as luminance), and the channels whose residual
+/// coefficients are averaged over 3 x 3 texels after the solve ([`smooth_residual`]).
+struct CarrierMethod(
+    &'static str,
+    usize,
+    usize,
+    &'static str,
+    Option<usize>,
+    &'static [usize],
+);
+
+/// The residual's coefficients (each channel's first `rank` components, the residual
+/// basis's) of `channels` averaged over the 3 x 3 texels around each texel (clipped at
+/// the edges): less of the per-texel solve's texel-to-texel noise, less of its detail.
+fn smooth_residual(btf: &mut FactorizedBtf, basis: &crate::basis::Basis, channels: &[usize]) {
+    let (w, h) = (btf.width, btf.height);
+    for &ch in channels {
+        let k = basis.channels[ch].rank();
+        let c = &mut btf.channels[ch];
+        let n = c.components;
+        let old = c.sxv.clone();
+        for y in 0..h {
+            for x in 0..w {
+                let t = y * w + x;
+                let mut count = 0.0;
+                let mut sum = vec![0.0; k];
+                for yy in y.saturating_sub(1)..(y + 2).min(h) {
+                    for xx in x.saturating_sub(1)..(x + 2).min(w) {
+                        let u = yy * w + xx;
+                        for (s, v) in sum.iter_mut().zip(&old[u * n..u * n + k]) {
+                            *s += v;
+                        }
+                        count += 1.0;
+                    }
+                }
+                for (dst, s) in c.sxv[t * n..t * n + k].iter_mut().zip(&sum) {
+                    *dst = c.scalar.round(s / count);
+                }
+            }
+        }
+    }
+}
 
 /// The product's carrier reconstructions, in [`METHODS`] order.
-const CARRIER_RANKS: [CarrierMethod; 9] = [
+const CARRIER_RANKS: [CarrierMethod; 12] = [
     CarrierMethod(
         "btf-carrier",
         DEFAULT_CARRIER_RANK,
         DEFAULT_RADIUS,
         LINEAR_NORMALS,
         None,
+        &[],
     ),
-    CarrierMethod("btf-carrier-32", 32, DEFAULT_RADIUS, LINEAR_NORMALS, None),
-    CarrierMethod("btf-carrier-128", 128, DEFAULT_RADIUS, LINEAR_NORMALS, None),
+    CarrierMethod(
+        "btf-carrier-32",
+        32,
+        DEFAULT_RADIUS,
+        LINEAR_NORMALS,
+        None,
+        &[],
+    ),
+    CarrierMethod(
+        "btf-carrier-128",
+        128,
+        DEFAULT_RADIUS,
+        LINEAR_NORMALS,
+        None,
+        &[],
+    ),
     CarrierMethod(
         "btf-carrier-7x7",
         DEFAULT_CARRIER_RANK,
         3,
         LINEAR_NORMALS,
         None,
+        &[],
     ),
     CarrierMethod(
         "btf-carrier-9x9",
@@ -705,6 +768,7 @@ const CARRIER_RANKS: [CarrierMethod; 9] = [
         4,
         LINEAR_NORMALS,
         None,
+        &[],
     ),
     CarrierMethod(
         "btf-carrier-lm",
@@ -712,6 +776,7 @@ const CARRIER_RANKS: [CarrierMethod; 9] = [
         DEFAULT_RADIUS,
         WARD_REFINED,
         None,
+        &[],
     ),
     CarrierMethod(
         "btf-carrier-lobe",
@@ -719,6 +784,7 @@ const CARRIER_RANKS: [CarrierMethod; 9] = [
         DEFAULT_RADIUS,
         WARD_LOBE,
         None,
+        &[],
     ),
     CarrierMethod(
         "btf-carrier-lobe-c16",
@@ -726,6 +792,7 @@ const CARRIER_RANKS: [CarrierMethod; 9] = [
         DEFAULT_RADIUS,
         WARD_LOBE,
         Some(16),
+        &[],
     ),
     CarrierMethod(
         "btf-carrier-lobe-c1",
@@ -733,6 +800,31 @@ const CARRIER_RANKS: [CarrierMethod; 9] = [
         DEFAULT_RADIUS,
         WARD_LOBE,
         Some(1),
+        &[],
+    ),
+    CarrierMethod(
+        "btf-carrier-lobe-3x3",
+        DEFAULT_CARRIER_RANK,
+        1,
+        WARD_LOBE,
+        None,
+        &[],
+    ),
+    CarrierMethod(
+        "btf-carrier-lobe-s3",
+        DEFAULT_CARRIER_RANK,
+        DEFAULT_RADIUS,
+        WARD_LOBE,
+        None,
+        &[0, 1, 2],
+    ),
+    CarrierMethod(
+        "btf-carrier-lobe-s3c",
+        DEFAULT_CARRIER_RANK,
+        DEFAULT_RADIUS,
+        WARD_LOBE,
+        None,
+        &[1, 2],
     ),
 ];
 
@@ -890,6 +982,9 @@ mod tests {
                 "btf-carrier-lobe",
                 "btf-carrier-lobe-c16",
                 "btf-carrier-lobe-c1",
+                "btf-carrier-lobe-3x3",
+                "btf-carrier-lobe-s3",
+                "btf-carrier-lobe-s3c",
                 "btf-split",
                 "btf-calibrated",
                 "ward",

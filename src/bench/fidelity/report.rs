@@ -52,8 +52,21 @@ pub(super) fn summarize(config: &FidelityConfig, cases: &[Case]) -> Vec<Summary>
 pub fn markdown(r: &FidelityReport) -> String {
     let c = &r.config;
     let mut s = format!(
-        "Fidelity: {} materials per class of {} x {} texels ({} components), basis rank {} from the others, the last {} held out in turn; `tac7-30` and `tac7-45` captures with shot noise ({} photons); {} seeded UBO2014 view-light pairs against the exact model; {:.0} s.\n\n",
-        c.materials, c.size, c.size, c.components, c.rank, c.held_out, c.photons, c.pairs, r.seconds
+        "Fidelity: {} materials per class of {} x {} texels ({} components), basis rank {} from the others, the last {} held out in turn; {} captures with shot noise ({} photons); {} seeded UBO2014 view-light pairs against the exact model; {:.0} s.\n\n",
+        c.materials,
+        c.size,
+        c.size,
+        c.components,
+        c.rank,
+        c.held_out,
+        c.presets
+            .iter()
+            .map(|p| format!("`{p}`"))
+            .collect::<Vec<_>>()
+            .join(" and "),
+        c.photons,
+        c.pairs,
+        r.seconds
     );
     s.push_str("| class | preset | method | rel. RMSE | PSNR (dB) | SSIM | FLIP | RMSE / oracle | RMSE below ward |\n|---|---|---|---|---|---|---|---|---|\n");
     for m in &r.summary {
