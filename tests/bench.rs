@@ -405,38 +405,23 @@ fn fidelity_cli_names_a_bad_work_folder() {
 #[test]
 fn fidelity_cli_refuses_an_unknown_method() {
     let dir = tempfile::tempdir().unwrap();
-    let out = bin()
-        .args([
-            "bench",
-            "fidelity",
-            "--quick",
-            "--methods",
-            "btf,nosuch",
-            "--work",
-        ])
-        .arg(dir.path().join("w"))
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        err.contains("--methods") && err.contains("'nosuch'") && err.contains("btf-cv-rows"),
-        "{err}"
-    );
-    assert!(!dir.path().join("w").exists());
-    let out = bin()
-        .args(["bench", "fidelity", "--quick", "--presets", "tac7-30,tac9"])
-        .arg("--work")
-        .arg(dir.path().join("w"))
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        err.contains("--presets") && err.contains("'tac9'") && err.contains("tac7-45"),
-        "{err}"
-    );
-    assert!(!dir.path().join("w").exists());
+    for (flag, value, named, known) in [
+        ("--methods", "btf,nosuch", "'nosuch'", "btf-cv-rows"),
+        ("--presets", "tac7-30,tac9", "'tac9'", "tac7-45"),
+    ] {
+        let out = bin()
+            .args(["bench", "fidelity", "--quick", flag, value, "--work"])
+            .arg(dir.path().join("w"))
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{flag} {value}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains(flag) && err.contains(named) && err.contains(known),
+            "{err}"
+        );
+        assert!(!dir.path().join("w").exists());
+    }
 }
 
 /// `bench reconstruct` times the paper's method, the default and the carrier

@@ -702,19 +702,27 @@ mod tests {
             .collect()
     }
 
+    /// Observations of `images` images: every `rgb_every`-th an rgb image (three values),
+    /// the others mono (luminance); `y(image, channel)` the values.
+    fn observations(images: usize, rgb_every: usize, y: impl Fn(usize, u8) -> f64) -> Vec<Obs> {
+        let mut obs = Vec::new();
+        for i in 0..images {
+            let chans: &[u8] = if i % rgb_every == 0 { &[0, 1, 2] } else { &[3] };
+            for &c in chans {
+                obs.push(Obs {
+                    image: i as u32,
+                    channel: c,
+                    y: y(i, c),
+                });
+            }
+        }
+        obs
+    }
+
     #[test]
     fn analytic_jacobian_matches_forward_differences() {
         let g = geometry();
-        let obs: Vec<Obs> = (0..g.len())
-            .flat_map(|i| {
-                let chans: Vec<u8> = if i % 7 == 0 { vec![0, 1, 2] } else { vec![3] };
-                chans.into_iter().map(move |c| Obs {
-                    image: i as u32,
-                    channel: c,
-                    y: 0.05 + 0.01 * (i % 5) as f64,
-                })
-            })
-            .collect();
+        let obs = observations(g.len(), 7, |i, _| 0.05 + 0.01 * (i % 5) as f64);
         for eps in [1e-3, 1e-6] {
             let t = Texel::new(&g, &obs, eps, FitModel::Ward);
             let p = [0.3, 0.2, 0.1, 0.15, 0.2, 0.12, -0.08];
@@ -746,16 +754,9 @@ mod tests {
     #[test]
     fn the_held_normal_evaluates_exactly_as_the_general_one() {
         let g = geometry();
-        let obs: Vec<Obs> = (0..g.len())
-            .flat_map(|i| {
-                let chans: Vec<u8> = if i % 5 == 0 { vec![0, 1, 2] } else { vec![3] };
-                chans.into_iter().map(move |c| Obs {
-                    image: i as u32,
-                    channel: c,
-                    y: 0.04 + 0.013 * ((i * 7 + c as usize) % 11) as f64,
-                })
-            })
-            .collect();
+        let obs = observations(g.len(), 5, |i, c| {
+            0.04 + 0.013 * ((i * 7 + c as usize) % 11) as f64
+        });
         let mut below = 0;
         for (model, tilt) in [
             (FitModel::WardNoNormal, [0.9, -0.6]),

@@ -138,6 +138,17 @@ pub struct FidelityConfig {
     pub presets: Vec<&'static str>,
 }
 
+/// An error naming the first of `names` that is not one of `known` (and the known ones).
+fn known(what: &str, names: &[String], known: &[&str]) -> Result<(), String> {
+    match names.iter().find(|n| !known.contains(&n.as_str())) {
+        Some(bad) => Err(format!(
+            "unknown {what} '{bad}' (one of: {})",
+            known.join(", ")
+        )),
+        None => Ok(()),
+    }
+}
+
 impl FidelityConfig {
     /// The full benchmark: 12 materials of 64 x 64 texels with 32 components per class,
     /// basis rank 256, 3 held out, 2000 pairs.
@@ -161,12 +172,7 @@ impl FidelityConfig {
     /// Captures only with the presets `names` (of [`PRESETS`]); an unknown name is an
     /// error naming the known ones.
     pub fn with_presets(mut self, names: &[String]) -> Result<Self, String> {
-        if let Some(bad) = names.iter().find(|n| !PRESETS.contains(&n.as_str())) {
-            return Err(format!(
-                "unknown preset '{bad}' (one of: {})",
-                PRESETS.join(", ")
-            ));
-        }
+        known("preset", names, &PRESETS)?;
         self.presets = PRESETS
             .iter()
             .copied()
@@ -183,12 +189,7 @@ impl FidelityConfig {
             self.methods = METHODS.to_vec();
             return Ok(self);
         }
-        if let Some(bad) = names.iter().find(|n| !METHODS.contains(&n.as_str())) {
-            return Err(format!(
-                "unknown method '{bad}' (one of: {})",
-                METHODS.join(", ")
-            ));
-        }
+        known("method", names, &METHODS)?;
         self.methods = METHODS
             .iter()
             .copied()
