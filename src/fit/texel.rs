@@ -293,13 +293,13 @@ impl<'a> Texel<'a> {
     /// Calls `f(index, model value, gradient)` for every observation (the gradient only
     /// with `jac`).
     fn for_each(&self, p: &[f64; N], jac: bool, mut f: impl FnMut(usize, f64, &[f64; N])) {
-        let (n, len) = normal_of(p[TX], p[TX + 1]);
         let lobe = self.lobe && (p[S] != 0.0 || jac);
-        let tilt = self.tilt && jac;
         if let Some((t, fixed)) = &self.fixed {
             debug_assert_eq!(*t, [p[TX], p[TX + 1]], "evaluated off the held normal");
             return self.for_each_fixed(fixed, p, lobe, jac, f);
         }
+        let (n, len) = normal_of(p[TX], p[TX + 1]);
+        let tilt = self.tilt && jac;
         let mut current: Option<(u32, Shading)> = None;
         let mut j = [0.0; N];
         for (k, o) in self.obs.iter().enumerate() {
