@@ -9,18 +9,47 @@
 
 use glam::DVec3;
 
+/// The lobe's direction terms at a light `l`, view `v` and normal `n`: `h = l + v`, `h.n`,
+/// `h.h` and `tan^2(theta_h)`; they do not depend on the roughness, so a fit that holds
+/// the normal computes them once per direction.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Half {
+    h: DVec3,
+    hn: f64,
+    hh: f64,
+    tan2: f64,
+}
+
+impl Half {
+    /// The terms; `None` when either direction is below the surface (the lobe is 0 there).
+    pub(crate) fn new(l: DVec3, v: DVec3, n: DVec3) -> Option<Self> {
+        if l.dot(n) <= 0.0 || v.dot(n) <= 0.0 {
+            return None;
+        }
+        let h = l + v;
+        let hn = h.dot(n);
+        let hh = h.length_squared();
+        let tan2 = (hh - hn * hn).max(0.0) / (hn * hn);
+        Some(Self { h, hn, hh, tan2 })
+    }
+
+    /// The lobe at roughness `alpha`.
+    pub(crate) fn lobe(&self, alpha: f64) -> f64 {
+        let a2 = alpha * alpha;
+        self.hh / (std::f64::consts::PI * a2 * self.hn.powi(4)) * (-self.tan2 / a2).exp()
+    }
+
+    /// `d ln lobe / d alpha`.
+    pub(crate) fn dln_dalpha(&self, alpha: f64) -> f64 {
+        let a2 = alpha * alpha;
+        -2.0 / alpha + 2.0 * self.tan2 / (a2 * alpha)
+    }
+}
+
 /// The specular lobe per unit specular strength for unit light `l`, view `v` and normal
 /// `n`; 0 when either direction is below the surface.
 pub fn lobe(l: DVec3, v: DVec3, n: DVec3, alpha: f64) -> f64 {
-    if l.dot(n) <= 0.0 || v.dot(n) <= 0.0 {
-        return 0.0;
-    }
-    let h = l + v;
-    let hn = h.dot(n);
-    let hh = h.length_squared();
-    let tan2 = (hh - hn * hn).max(0.0) / (hn * hn);
-    let a2 = alpha * alpha;
-    hh / (std::f64::consts::PI * a2 * hn.powi(4)) * (-tan2 / a2).exp()
+    Half::new(l, v, n).map_or(0.0, |h| h.lobe(alpha))
 }
 
 /// The lobe and its derivatives: `(lobe, d lobe / d n, d lobe / d alpha)`, where `n`
@@ -28,19 +57,15 @@ pub fn lobe(l: DVec3, v: DVec3, n: DVec3, alpha: f64) -> f64 {
 /// expected to be unit length when it is evaluated). All zero when either direction is
 /// below the surface, as in [`lobe`].
 pub(crate) fn lobe_and_gradient(l: DVec3, v: DVec3, n: DVec3, alpha: f64) -> (f64, DVec3, f64) {
-    if l.dot(n) <= 0.0 || v.dot(n) <= 0.0 {
+    let Some(half) = Half::new(l, v, n) else {
         return (0.0, DVec3::ZERO, 0.0);
-    }
-    let h = l + v;
-    let hn = h.dot(n);
-    let hh = h.length_squared();
-    let tan2 = (hh - hn * hn).max(0.0) / (hn * hn);
+    };
+    let Half { h, hn, hh, .. } = half;
     let a2 = alpha * alpha;
-    let f = hh / (std::f64::consts::PI * a2 * hn.powi(4)) * (-tan2 / a2).exp();
+    let f = half.lobe(alpha);
     // ln f = ln(h.h) - ln(pi) - 2 ln(alpha) - 4 ln(h_n) + 1/alpha^2 - h.h / (h_n^2 alpha^2)
     let dln_dhn = -4.0 / hn + 2.0 * hh / (hn * hn * hn * a2);
-    let dln_dalpha = -2.0 / alpha + 2.0 * tan2 / (a2 * alpha);
-    (f, h * (f * dln_dhn), f * dln_dalpha)
+    (f, h * (f * dln_dhn), f * half.dln_dalpha(alpha))
 }
 
 #[cfg(test)]

@@ -236,17 +236,18 @@ pub(crate) fn minimize<const N: usize, P: Problem<N> + ?Sized>(
     let mut mu = -1.0;
     let mut nu = 2.0;
     let mut iterations = 1;
+    // The free parameters' indices: the normal equations are summed over them only (a
+    // fixed one's row and column are replaced below).
+    let (mut free, mut nf) = ([0usize; N], 0);
+    for k in (0..N).filter(|&k| opts.free[k]) {
+        free[nf] = k;
+        nf += 1;
+    }
+    let free = &free[..nf];
     let stop = loop {
         // The reweighted normal equations.
-        // Over the free parameters only: a fixed one's row and column are replaced below.
         let mut a = [[0.0; N]; N];
         let mut g = [0.0; N];
-        let (mut free, mut nf) = ([0usize; N], 0);
-        for k in (0..N).filter(|&k| opts.free[k]) {
-            free[nf] = k;
-            nf += 1;
-        }
-        let free = &free[..nf];
         for (row, &r) in ws.j.iter().zip(&ws.r) {
             let w = loss.weight(r);
             for (fi, &i) in free.iter().enumerate() {

@@ -107,56 +107,43 @@ pub(crate) struct Texel<'a> {
     fixed: Option<([f64; 2], Vec<Fixed>)>,
 }
 
-/// One image's shading at a held normal `n`: `n.l` and the lobe's `alpha`-free parts
-/// (`lobe = h.h / (pi alpha^2 (h.n)^4) exp(-tan2 / alpha^2)`, computed as
-/// [`crate::ward::lobe`] does); `hh` is 0 where the lobe is (a direction below the
-/// surface).
+/// One image's shading at a held normal `n`: `n.l` and the lobe's direction terms
+/// ([`crate::ward::Half`]; `None` where the lobe is 0, a direction below the surface).
 #[derive(Clone, Copy, Debug)]
 struct Fixed {
     nl: f64,
-    hh: f64,
-    hn4: f64,
-    tan2: f64,
+    half: Option<crate::ward::Half>,
 }
 
 impl Fixed {
     /// Below every horizon.
     const ZERO: Fixed = Fixed {
         nl: 0.0,
-        hh: 0.0,
-        hn4: 1.0,
-        tan2: 0.0,
+        half: None,
     };
 
     fn new(g: &Geometry, n: DVec3) -> Self {
-        let nl = n.dot(g.l);
-        if nl <= 0.0 || g.v.dot(n) <= 0.0 {
-            return Self { nl, ..Self::ZERO };
-        }
-        let h = g.l + g.v;
-        let hn = h.dot(n);
-        let hh = h.length_squared();
         Self {
-            nl,
-            hh,
-            hn4: hn.powi(4),
-            tan2: (hh - hn * hn).max(0.0) / (hn * hn),
+            nl: n.dot(g.l),
+            half: crate::ward::Half::new(g.l, g.v, n),
         }
     }
 
     /// The shading at roughness `alpha` (the lobe's derivative in alpha with `gradient`).
     fn shade(&self, alpha: f64, lobe: bool, gradient: bool) -> Shading {
-        let (f, da) = if !(lobe && self.nl > 0.0 && self.hh > 0.0) {
-            (0.0, 0.0)
-        } else {
-            let a2 = alpha * alpha;
-            let f = self.hh / (PI * a2 * self.hn4) * (-self.tan2 / a2).exp();
-            let da = if gradient {
-                f * (-2.0 / alpha + 2.0 * self.tan2 / (a2 * alpha))
-            } else {
-                0.0
-            };
-            (f, da)
+        let (f, da) = match self.half {
+            Some(half) if lobe && self.nl > 0.0 => {
+                let f = half.lobe(alpha);
+                (
+                    f,
+                    if gradient {
+                        f * half.dln_dalpha(alpha)
+                    } else {
+                        0.0
+                    },
+                )
+            }
+            _ => (0.0, 0.0),
         };
         Shading {
             nl: self.nl,
