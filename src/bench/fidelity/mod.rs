@@ -526,36 +526,27 @@ pub fn run(
                     candidates.extend(hybrid.as_ref().map(|x| x as &dyn Appearance));
                     candidates.extend(blend.as_ref().map(|x| x as &dyn Appearance));
                 }
-                let carriers = CARRIER_RANKS
+                let carriers = CARRIER_METHODS
                     .iter()
-                    .filter(|m| wanted(m.0))
-                    .map(
-                        |&CarrierMethod(_, rank, radius, carrier, color_rank, smooth)| {
-                            let basis = product_basis(
-                                config,
-                                &c,
-                                h,
-                                p,
-                                (radius, carrier, color_rank),
-                                &mut product_training,
-                            )?;
-                            let options = Options {
-                                backend: config.backend,
-                                ..Options::default()
-                            };
-                            let mut btf = crate::residual::reconstruct_carrier(
-                                &basis,
-                                &capture,
-                                &options,
-                                crate::residual::reconstruct::CarrierRank(rank),
-                                &mut |_| {},
-                            )
-                            .map_err(stage("carrier reconstruction"))?
-                            .btf;
-                            smooth_residual(&mut btf, &basis, smooth);
-                            Ok(btf)
-                        },
-                    )
+                    .filter(|m| wanted(m.name))
+                    .map(|m| {
+                        let basis = product_basis(config, &c, h, p, m, &mut product_training)?;
+                        let options = Options {
+                            backend: config.backend,
+                            ..Options::default()
+                        };
+                        let mut btf = crate::residual::reconstruct_carrier(
+                            &basis,
+                            &capture,
+                            &options,
+                            crate::residual::reconstruct::CarrierRank(m.rank),
+                            &mut |_| {},
+                        )
+                        .map_err(stage("carrier reconstruction"))?
+                        .btf;
+                        smooth_residual(&mut btf, &basis, m.smooth);
+                        Ok(btf)
+                    })
                     .collect::<Result<Vec<_>, FidelityError>>()?;
                 candidates.extend(carriers.iter().map(|b| b as &dyn Appearance));
                 let split = coverage_blend(
@@ -684,18 +675,38 @@ const RESIDUALS: [(&str, &str, Carrier); 5] = [
     ("btf-residual-smooth2", "", Carrier::LinearNormals(2)),
 ];
 
-/// One of the product's carrier reconstructions: method, carrier rank, the normals'
-/// window radius, the carrier, the residual basis's rank of the two color channels
-/// (`None`: the benchmark's rank, as luminance), and the channels whose residual
-/// coefficients are averaged over 3 x 3 texels after the solve ([`smooth_residual`]).
-struct CarrierMethod(
-    &'static str,
-    usize,
-    usize,
-    &'static str,
-    Option<usize>,
-    &'static [usize],
-);
+/// One of the product's carrier reconstructions.
+struct CarrierMethod {
+    /// The method's name in [`METHODS`].
+    name: &'static str,
+    /// Carrier components per channel in the written BTF.
+    rank: usize,
+    /// The normals' window radius.
+    radius: usize,
+    /// The carrier ([`crate::residual::CARRIERS`]).
+    carrier: &'static str,
+    /// The residual basis's rank of the two color channels (`None`: the benchmark's rank,
+    /// as luminance).
+    color_rank: Option<usize>,
+    /// The channels whose residual coefficients are averaged over 3 x 3 texels after the
+    /// solve ([`smooth_residual`]).
+    smooth: &'static [usize],
+}
+
+impl CarrierMethod {
+    /// `carrier` with the product's other settings: 64 carrier components, normals over
+    /// 5 x 5 texels, the full color rank, no smoothing.
+    const fn product(name: &'static str, carrier: &'static str) -> Self {
+        Self {
+            name,
+            rank: DEFAULT_CARRIER_RANK,
+            radius: DEFAULT_RADIUS,
+            carrier,
+            color_rank: None,
+            smooth: &[],
+        }
+    }
+}
 
 /// The residual's coefficients (each channel's first `rank` components, the residual
 /// basis's) of `channels` averaged over the 3 x 3 texels around each texel (clipped at
@@ -730,118 +741,62 @@ fn smooth_residual(btf: &mut FactorizedBtf, basis: &crate::basis::Basis, channel
 }
 
 /// The product's carrier reconstructions, in [`METHODS`] order.
-const CARRIER_RANKS: [CarrierMethod; 12] = [
-    CarrierMethod(
-        "btf-carrier",
-        DEFAULT_CARRIER_RANK,
-        DEFAULT_RADIUS,
-        LINEAR_NORMALS,
-        None,
-        &[],
-    ),
-    CarrierMethod(
-        "btf-carrier-32",
-        32,
-        DEFAULT_RADIUS,
-        LINEAR_NORMALS,
-        None,
-        &[],
-    ),
-    CarrierMethod(
-        "btf-carrier-128",
-        128,
-        DEFAULT_RADIUS,
-        LINEAR_NORMALS,
-        None,
-        &[],
-    ),
-    CarrierMethod(
-        "btf-carrier-7x7",
-        DEFAULT_CARRIER_RANK,
-        3,
-        LINEAR_NORMALS,
-        None,
-        &[],
-    ),
-    CarrierMethod(
-        "btf-carrier-9x9",
-        DEFAULT_CARRIER_RANK,
-        4,
-        LINEAR_NORMALS,
-        None,
-        &[],
-    ),
-    CarrierMethod(
-        "btf-carrier-lm",
-        DEFAULT_CARRIER_RANK,
-        DEFAULT_RADIUS,
-        WARD_REFINED,
-        None,
-        &[],
-    ),
-    CarrierMethod(
-        "btf-carrier-lobe",
-        DEFAULT_CARRIER_RANK,
-        DEFAULT_RADIUS,
-        WARD_LOBE,
-        None,
-        &[],
-    ),
-    CarrierMethod(
-        "btf-carrier-lobe-c16",
-        DEFAULT_CARRIER_RANK,
-        DEFAULT_RADIUS,
-        WARD_LOBE,
-        Some(16),
-        &[],
-    ),
-    CarrierMethod(
-        "btf-carrier-lobe-c1",
-        DEFAULT_CARRIER_RANK,
-        DEFAULT_RADIUS,
-        WARD_LOBE,
-        Some(1),
-        &[],
-    ),
-    CarrierMethod(
-        "btf-carrier-lobe-3x3",
-        DEFAULT_CARRIER_RANK,
-        1,
-        WARD_LOBE,
-        None,
-        &[],
-    ),
-    CarrierMethod(
-        "btf-carrier-lobe-s3",
-        DEFAULT_CARRIER_RANK,
-        DEFAULT_RADIUS,
-        WARD_LOBE,
-        None,
-        &[0, 1, 2],
-    ),
-    CarrierMethod(
-        "btf-carrier-lobe-s3c",
-        DEFAULT_CARRIER_RANK,
-        DEFAULT_RADIUS,
-        WARD_LOBE,
-        None,
-        &[1, 2],
-    ),
+const CARRIER_METHODS: [CarrierMethod; 12] = [
+    CarrierMethod::product("btf-carrier", LINEAR_NORMALS),
+    CarrierMethod {
+        rank: 32,
+        ..CarrierMethod::product("btf-carrier-32", LINEAR_NORMALS)
+    },
+    CarrierMethod {
+        rank: 128,
+        ..CarrierMethod::product("btf-carrier-128", LINEAR_NORMALS)
+    },
+    CarrierMethod {
+        radius: 3,
+        ..CarrierMethod::product("btf-carrier-7x7", LINEAR_NORMALS)
+    },
+    CarrierMethod {
+        radius: 4,
+        ..CarrierMethod::product("btf-carrier-9x9", LINEAR_NORMALS)
+    },
+    CarrierMethod::product("btf-carrier-lm", WARD_REFINED),
+    CarrierMethod::product("btf-carrier-lobe", WARD_LOBE),
+    CarrierMethod {
+        color_rank: Some(16),
+        ..CarrierMethod::product("btf-carrier-lobe-c16", WARD_LOBE)
+    },
+    CarrierMethod {
+        color_rank: Some(1),
+        ..CarrierMethod::product("btf-carrier-lobe-c1", WARD_LOBE)
+    },
+    CarrierMethod {
+        radius: 1,
+        ..CarrierMethod::product("btf-carrier-lobe-3x3", WARD_LOBE)
+    },
+    CarrierMethod {
+        smooth: &[0, 1, 2],
+        ..CarrierMethod::product("btf-carrier-lobe-s3", WARD_LOBE)
+    },
+    CarrierMethod {
+        smooth: &[1, 2],
+        ..CarrierMethod::product("btf-carrier-lobe-s3c", WARD_LOBE)
+    },
 ];
 
 /// The residual basis of the product (`basis --residual` with preset `p`'s device, the
-/// benchmark's noise and the normals' window `radius`) for held-out material `h`, from
-/// every other material's BTF; each training residual is made once per preset and radius
-/// (`cache`).
+/// benchmark's noise and the method's carrier, normals' window and color rank) for
+/// held-out material `h`, from every other material's BTF; each training residual is made
+/// once per preset, radius and carrier (`cache`).
 fn product_basis(
     config: &FidelityConfig,
     c: &CachedClass,
     h: usize,
     p: usize,
-    (radius, carrier, color_rank): (usize, &'static str, Option<usize>),
+    method: &CarrierMethod,
     cache: &mut std::collections::HashMap<(usize, usize, usize, &'static str), FactorizedBtf>,
 ) -> Result<crate::basis::Basis, FidelityError> {
     let preset = PRESETS[p];
+    let (radius, carrier) = (method.radius, method.carrier);
     let spec = crate::residual::ResidualSpec {
         carrier: carrier.into(),
         radius,
@@ -868,7 +823,7 @@ fn product_basis(
             .add_residual(&c.names[i], &cache[&(i, p, radius, carrier)])
             .map_err(stage("residual basis"))?;
     }
-    let kc = color_rank.unwrap_or(config.rank);
+    let kc = method.color_rank.unwrap_or(config.rank);
     let (basis, _) = learner
         .finish(Ranks([config.rank, kc, kc]))
         .map_err(stage("residual basis"))?;
