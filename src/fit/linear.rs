@@ -106,27 +106,10 @@ pub(crate) fn fit_linear_normals(
     fit_closed_form(capture, texels, Some(radius))
 }
 
-/// What [`fit_refined`] does with the closed form's normal.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub(crate) enum Normal {
-    /// Held: albedo, specular strength and roughness refined.
-    Held,
-    /// Refined with the rest.
-    Free,
-    /// One of the two for the whole capture, whichever predicts held-out view rings of
-    /// sampled texels better ([`select_normal`]).
-    Selected,
-    /// Free, with this weight on its tilt's distance from the closed form's
-    /// ([`super::texel::refine_anchored`]).
-    Anchored(f64),
-}
-
-/// Texels sampled by [`select_normal`] (evenly spaced over the capture).
-pub(crate) const SELECTION_TEXELS: usize = 1024;
-
 /// [`fit_linear_normals`] refined per texel by at most `iterations` Levenberg-Marquardt
 /// steps of the Ward fit ([`crate::fit`]'s loss, roughness from [`DEFAULT_ALPHA_MIN`]; the
-/// normal as `normal` says), started from the closed-form solution: normals and lobes as
+/// normal free with `free_normal`, else held at the closed form's), started from the
+/// closed-form solution: normals and lobes as
 /// accurate as the nonlinear fit's where the samples determine them, at a fraction of its
 /// cost (one start, a few steps).
 pub(crate) fn fit_refined(
@@ -134,41 +117,17 @@ pub(crate) fn fit_refined(
     texels: &[usize],
     radius: usize,
     iterations: usize,
-    normal: Normal,
+    free_normal: bool,
 ) -> Result<WardFit, FitError> {
-    let stack = load_texels(capture, texels)?;
-    let mut fit = fit_closed_form_from(capture, &stack, texels, Some(radius))?;
-    let geom = super::geometry(capture);
-    let alpha_min = DEFAULT_ALPHA_MIN;
-    let start_of = |p: &WardParams| {
-        let n = p.normal.map(f64::from);
-        let tilt = |c: f64| (c / n[2].max(1e-6)).clamp(-TILT_MAX, TILT_MAX);
-        [
-            p.diffuse[0] as f64,
-            p.diffuse[1] as f64,
-            p.diffuse[2] as f64,
-            p.specular as f64,
-            (p.alpha as f64).clamp(alpha_min, ALPHA_MAX),
-            tilt(n[0]),
-            tilt(n[1]),
-        ]
-    };
-    let free = match normal {
-        Normal::Held => false,
-        Normal::Free | Normal::Anchored(_) => true,
-        Normal::Selected => {
-            let scores = select_normal(&stack, &geom, texels, &fit.texels, iterations, &start_of);
-            if std::env::var_os("BTFGPU_SELECT_SCORES").is_some() {
-                eprintln!("select: held {:.6e} free {:.6e}", scores[0], scores[1]);
-            }
-            scores[1] < scores[0]
-        }
-    };
-    let model = if free {
+    let model = if free_normal {
         FitModel::Ward
     } else {
         FitModel::WardNoNormal
     };
+    let stack = load_texels(capture, texels)?;
+    let mut fit = fit_closed_form_from(capture, &stack, texels, Some(radius))?;
+    let geom = super::geometry(capture);
+    let alpha_min = DEFAULT_ALPHA_MIN;
     // Per texel whether it has no observation (the closed form's empty texels, left as
     // they are).
     let empty: Vec<bool> = fit
@@ -183,13 +142,19 @@ pub(crate) fn fit_refined(
                 if obs.is_empty() {
                     return true;
                 }
-                let start = start_of(p);
-                let (x, err) = match normal {
-                    Normal::Anchored(weight) => super::texel::refine_anchored(
-                        &geom, obs, &start, alpha_min, iterations, weight, ws,
-                    ),
-                    _ => super::texel::refine(&geom, obs, &start, model, alpha_min, iterations, ws),
-                };
+                let n = p.normal.map(f64::from);
+                let tilt = |c: f64| (c / n[2].max(1e-6)).clamp(-TILT_MAX, TILT_MAX);
+                let start = [
+                    p.diffuse[0] as f64,
+                    p.diffuse[1] as f64,
+                    p.diffuse[2] as f64,
+                    p.specular as f64,
+                    (p.alpha as f64).clamp(alpha_min, ALPHA_MAX),
+                    tilt(n[0]),
+                    tilt(n[1]),
+                ];
+                let (x, err) =
+                    super::texel::refine(&geom, obs, &start, model, alpha_min, iterations, ws);
                 *p = super::to_params(&x, model);
                 *r = err as f32;
                 false
@@ -207,43 +172,6 @@ pub(crate) fn fit_refined(
             .map(|(p, _)| p),
     );
     Ok(fit)
-}
-
-/// The held-out scores `[normal held, normal free]` of the refinement over
-/// [`SELECTION_TEXELS`] texels spread evenly over `texels` (with their closed-form
-/// solutions `params`), summed ([`super::texel::normal_fold_scores`]).
-fn select_normal(
-    stack: &Stack,
-    geom: &[super::texel::Geometry],
-    texels: &[usize],
-    params: &[WardParams],
-    iterations: usize,
-    start_of: &(dyn Fn(&WardParams) -> [f64; super::texel::N] + Sync),
-) -> [f64; 2] {
-    let step = texels.len().div_ceil(SELECTION_TEXELS).max(1);
-    let picks: Vec<usize> = (0..texels.len()).step_by(step).collect();
-    let per: Vec<[f64; 2]> = picks
-        .par_iter()
-        .map_init(
-            || (Vec::new(), super::lm::Workspace::default()),
-            |(obs, ws), &i| {
-                super::observations(stack, texels[i], obs);
-                if obs.is_empty() {
-                    return [0.0; 2];
-                }
-                let start = start_of(&params[i]);
-                super::texel::normal_fold_scores(
-                    geom,
-                    obs,
-                    &start,
-                    DEFAULT_ALPHA_MIN,
-                    iterations,
-                    ws,
-                )
-            },
-        )
-        .collect();
-    per.iter().fold([0.0; 2], |a, s| [a[0] + s[0], a[1] + s[1]])
 }
 
 /// How many of `params` are diffuse only, carry a lobe with the normal `z`, and have a
@@ -770,8 +698,8 @@ mod tests {
         let capture = Capture::open(&path).unwrap();
         let texels = [0, 1, 2];
         let start = fit_linear_normals(&capture, &texels, 0).unwrap();
-        let few = fit_refined(&capture, &texels, 0, 3, Normal::Free).unwrap();
-        let many = fit_refined(&capture, &texels, 0, 50, Normal::Free).unwrap();
+        let few = fit_refined(&capture, &texels, 0, 3, true).unwrap();
+        let many = fit_refined(&capture, &texels, 0, 50, true).unwrap();
         let normal = |p: &WardParams| DVec3::from_array(p.normal.map(f64::from));
         let angle = |a: DVec3, b: DVec3| a.dot(b).clamp(-1.0, 1.0).acos().to_degrees();
         let miss = |fit: &WardFit, t: usize| angle(normal(&fit.texels[t]), normal(&truth[t]));
@@ -816,7 +744,7 @@ mod tests {
         assert_eq!(many.model, FitModel::Ward);
         // With the normal held: the closed form's normals exactly, the roughness refined
         // toward the truth's as far as that normal allows.
-        let held = fit_refined(&capture, &texels, 0, 3, Normal::Held).unwrap();
+        let held = fit_refined(&capture, &texels, 0, 3, false).unwrap();
         for t in 0..truth.len() {
             let (a, b) = (normal(&held.texels[t]), normal(&start.texels[t]));
             assert!(angle(a, b) < 0.05, "texel {t}: {a} against {b}");

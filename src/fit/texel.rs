@@ -557,59 +557,6 @@ pub(crate) fn refine(
     (p, relative_rms(&t, &p))
 }
 
-/// A texel's problem with its normal's tilt pulled toward `tilt`: two more residuals,
-/// `weight (p_tilt - tilt)`.
-struct Anchored<'a> {
-    texel: Texel<'a>,
-    tilt: [f64; 2],
-    weight: f64,
-}
-
-impl Problem<N> for Anchored<'_> {
-    fn residuals(&self, p: &[f64; N], r: &mut Vec<f64>) {
-        self.texel.residuals(p, r);
-        for k in 0..2 {
-            r.push(self.weight * (p[TX + k] - self.tilt[k]));
-        }
-    }
-
-    fn jacobian(&self, p: &[f64; N], j: &mut Vec<[f64; N]>) {
-        self.texel.jacobian(p, j);
-        for k in 0..2 {
-            let mut row = [0.0; N];
-            row[TX + k] = self.weight;
-            j.push(row);
-        }
-    }
-}
-
-/// [`refine`] with the normal free but anchored: `weight` times the tilt's distance from
-/// the start's is one more residual per tilt component (the Huber loss's quadratic part
-/// for moderate distances), so a texel's normal leaves the start's only as far as its
-/// samples pay for.
-pub(crate) fn refine_anchored(
-    geometry: &[Geometry],
-    obs: &[Obs],
-    start: &[f64; N],
-    alpha_min: f64,
-    iterations: usize,
-    weight: f64,
-    ws: &mut lm::Workspace<N>,
-) -> ([f64; N], f64) {
-    let model = FitModel::Ward;
-    let mut opts = options(model, Loss::Huber(HUBER_DELTA), alpha_min);
-    opts.max_iterations = iterations.max(1);
-    let start = opts.project(start);
-    let texel = Texel::new(geometry, obs, log_eps(obs), model);
-    let problem = Anchored {
-        texel,
-        tilt: [start[TX], start[TX + 1]],
-        weight,
-    };
-    let p = lm::minimize(&problem, &start, &opts, ws).params;
-    (p, relative_rms(&problem.texel, &p))
-}
-
 /// Folds of the held-out model choice ([`FitModel::Auto`](crate::fit::FitModel::Auto)).
 pub const SELECTION_FOLDS: usize = 4;
 
@@ -677,57 +624,6 @@ pub(crate) fn fold_scores(
                 .zip(&test)
                 .map(|(v, o)| (v - o.y) * (v - o.y))
                 .sum::<f64>();
-        }
-    }
-    scores
-}
-
-/// Held-out scores of one texel's two refinements of `start` ([`refine`] by at most
-/// `iterations` steps: `[normal held at the start's, normal free]`): each fold's values
-/// ([`folds`]) predicted by the refinement on the other folds, scored by the fit's loss
-/// and summed over the folds (folds with nothing to fit or to score count nothing).
-/// The choice of [`crate::residual::WARD_SELECT`] between the two for a whole capture.
-pub(crate) fn normal_fold_scores(
-    geometry: &[Geometry],
-    obs: &[Obs],
-    start: &[f64; N],
-    alpha_min: f64,
-    iterations: usize,
-    ws: &mut lm::Workspace<N>,
-) -> [f64; 2] {
-    let mut train = Vec::with_capacity(obs.len());
-    let mut test = Vec::with_capacity(obs.len());
-    let mut scores = [0.0f64; 2];
-    let mut values = Vec::new();
-    // Scored in the fit's own loss (log domain, Huber): every value by its relative
-    // error, a shadowed or inter-reflected one bounded.
-    let eps = log_eps(obs);
-    for f in 0..SELECTION_FOLDS {
-        train.clear();
-        test.clear();
-        for o in obs {
-            if geometry[o.image as usize].fold == f {
-                test.push(*o);
-            } else {
-                train.push(*o);
-            }
-        }
-        if test.is_empty() || train.is_empty() {
-            continue;
-        }
-        for (model, score) in [FitModel::WardNoNormal, FitModel::Ward]
-            .into_iter()
-            .zip(scores.iter_mut())
-        {
-            let (p, _) = refine(geometry, &train, start, model, alpha_min, iterations, ws);
-            let t = Texel::new(geometry, &test, eps, model);
-            let t = if t.tilt {
-                t
-            } else {
-                t.fix_normal(p[TX], p[TX + 1])
-            };
-            t.residuals(&p, &mut values);
-            *score += Loss::Huber(HUBER_DELTA).cost(&values);
         }
     }
     scores
@@ -899,30 +795,6 @@ mod tests {
         );
         assert_eq!(p, expected);
         assert_ne!(p, start);
-    }
-
-    /// The anchored refinement: with weight 0 the free refinement bit for bit; with a
-    /// large one the tilt stays at the start's while the lobe still moves; in between the
-    /// tilt moves less far than the free one's.
-    #[test]
-    fn the_anchor_holds_the_tilt_as_far_as_its_weight_says() {
-        let g = geometry();
-        let obs = observations(g.len(), 5, |i, c| {
-            0.04 + 0.013 * ((i * 7 + c as usize) % 11) as f64
-        });
-        let start = [0.3, 0.2, 0.1, 0.15, 0.2, 0.4, -0.3];
-        let mut ws = Default::default();
-        let (free, _) = refine(&g, &obs, &start, FitModel::Ward, 0.05, 3, &mut ws);
-        let (zero, _) = refine_anchored(&g, &obs, &start, 0.05, 3, 0.0, &mut ws);
-        assert_eq!(free, zero);
-        let moved = |p: &[f64; N]| (p[TX] - start[TX]).hypot(p[TX + 1] - start[TX + 1]);
-        assert!(moved(&free) > 1e-2, "{free:?}");
-        let (held, _) = refine_anchored(&g, &obs, &start, 0.05, 3, 1e6, &mut ws);
-        assert!(moved(&held) < 1e-6, "{held:?}");
-        assert_ne!(held[..TX], start[..TX]);
-        let (some, _) = refine_anchored(&g, &obs, &start, 0.05, 3, 10.0, &mut ws);
-        assert!(moved(&some) < moved(&free), "{some:?} against {free:?}");
-        assert!(moved(&some) > moved(&held), "{some:?} against {held:?}");
     }
 
     #[test]

@@ -91,25 +91,12 @@ pub const WARD_REFINED: &str = "ward-refined";
 /// (albedo, specular strength and roughness refined; the normals stay smooth).
 pub const WARD_LOBE: &str = "ward-lobe";
 
-/// The selecting carrier: per capture, [`WARD_LOBE`] or [`WARD_REFINED`], whichever
-/// predicts held-out view rings of a thousand sampled texels better
-/// (`docs/method.md#the-selecting-carrier`).
-pub const WARD_SELECT: &str = "ward-select";
-
 /// The carrier `basis --residual` learns with by default: [`WARD_LOBE`], the development
 /// set's winner, confirmed on the report set (`docs/method.md#the-lobe-refined-carrier`).
 pub const DEFAULT_CARRIER: &str = WARD_LOBE;
 
 /// The carrier models a residual basis may name.
-pub const CARRIERS: [&str; 7] = [
-    LINEAR_NORMALS,
-    WARD_REFINED,
-    WARD_LOBE,
-    WARD_SELECT,
-    "ward-anchored-3",
-    "ward-anchored-10",
-    "ward-anchored-30",
-];
+pub const CARRIERS: [&str; 3] = [LINEAR_NORMALS, WARD_REFINED, WARD_LOBE];
 
 /// Levenberg-Marquardt steps of [`WARD_REFINED`] (on a development leather the third
 /// step gives most of what the full nonlinear fit gives: `docs/method.md`).
@@ -122,18 +109,18 @@ pub(crate) fn fit_carrier(
     texels: &[usize],
     spec: &ResidualSpec,
 ) -> Result<WardFit, crate::fit::FitError> {
-    use crate::fit::linear::Normal;
-    let refined = |normal| {
-        crate::fit::linear::fit_refined(capture, texels, spec.radius, REFINE_ITERATIONS, normal)
+    let refined = |free_normal| {
+        crate::fit::linear::fit_refined(
+            capture,
+            texels,
+            spec.radius,
+            REFINE_ITERATIONS,
+            free_normal,
+        )
     };
     match spec.carrier.as_str() {
-        WARD_REFINED => refined(Normal::Free),
-        WARD_LOBE => refined(Normal::Held),
-        WARD_SELECT => refined(Normal::Selected),
-        s if s.starts_with("ward-anchored-") => {
-            let w: f64 = s["ward-anchored-".len()..].parse().unwrap_or(10.0);
-            refined(Normal::Anchored(w))
-        }
+        WARD_REFINED => refined(true),
+        WARD_LOBE => refined(false),
         _ => crate::fit::linear::fit_linear_normals(capture, texels, spec.radius),
     }
 }

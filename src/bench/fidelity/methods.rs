@@ -6,7 +6,7 @@ use super::*;
 
 /// The methods scored, in table order: the reconstruction variants ([`VARIANTS`]), then
 /// the baselines.
-pub const METHODS: [&str; 44] = [
+pub const METHODS: [&str; 40] = [
     "btf",
     "btf-nearest",
     "btf-w-lum",
@@ -41,10 +41,6 @@ pub const METHODS: [&str; 44] = [
     "btf-carrier-lobe-3x3",
     "btf-carrier-lobe-s3",
     "btf-carrier-lobe-s3c",
-    "btf-carrier-select",
-    "btf-carrier-anchor3",
-    "btf-carrier-anchor10",
-    "btf-carrier-anchor30",
     "btf-split",
     "btf-calibrated",
     "ward",

@@ -80,7 +80,7 @@ use crate::formats::Scalar;
 use crate::reconstruct::{reconstruct_capture, Backend, Options};
 use crate::residual::{
     CoverageBlend, WardResidual, DEFAULT_CARRIER_RANK, DEFAULT_RADIUS, LINEAR_NORMALS, WARD_LOBE,
-    WARD_REFINED, WARD_SELECT,
+    WARD_REFINED,
 };
 use crate::solve::{Prior, Weighting};
 use crate::synth::simulate::{simulate, Noise, Subject};
@@ -741,7 +741,7 @@ fn smooth_residual(btf: &mut FactorizedBtf, basis: &crate::basis::Basis, channel
 }
 
 /// The product's carrier reconstructions, in [`METHODS`] order.
-const CARRIER_METHODS: [CarrierMethod; 16] = [
+const CARRIER_METHODS: [CarrierMethod; 12] = [
     CarrierMethod::product("btf-carrier", LINEAR_NORMALS),
     CarrierMethod {
         rank: 32,
@@ -781,10 +781,6 @@ const CARRIER_METHODS: [CarrierMethod; 16] = [
         smooth: &[1, 2],
         ..CarrierMethod::product("btf-carrier-lobe-s3c", WARD_LOBE)
     },
-    CarrierMethod::product("btf-carrier-select", WARD_SELECT),
-    CarrierMethod::product("btf-carrier-anchor3", "ward-anchored-3"),
-    CarrierMethod::product("btf-carrier-anchor10", "ward-anchored-10"),
-    CarrierMethod::product("btf-carrier-anchor30", "ward-anchored-30"),
 ];
 
 /// The residual basis of the product (`basis --residual` with preset `p`'s device, the
@@ -945,10 +941,6 @@ mod tests {
                 "btf-carrier-lobe-3x3",
                 "btf-carrier-lobe-s3",
                 "btf-carrier-lobe-s3c",
-                "btf-carrier-select",
-                "btf-carrier-anchor3",
-                "btf-carrier-anchor10",
-                "btf-carrier-anchor30",
                 "btf-split",
                 "btf-calibrated",
                 "ward",
