@@ -312,6 +312,38 @@ fn the_cli_learns_a_residual_basis_and_reconstructs_with_it_by_default() {
     let sidecar: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(format!("{out}.json")).unwrap()).unwrap();
     assert_eq!(sidecar["sampling"]["prior"], "carrier", "{sidecar}");
+    // The residual's automatic lambda: half a standard error by default, the class
+    // basis's one standard error when asked for.
+    let choice = &sidecar["lambda"]["choice"];
+    assert_eq!(choice["rule"], "standard-errors", "{sidecar}");
+    assert_eq!(choice["standard_errors"], 0.5, "{sidecar}");
+    let out1 = dir.join("r1.btf").display().to_string();
+    btfgpu_ok(&[
+        "reconstruct",
+        "--basis",
+        &basis,
+        "--capture",
+        &capdir,
+        "--out",
+        &out1,
+        "--lambda",
+        "auto-1se",
+    ]);
+    let side1: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(format!("{out1}.json")).unwrap()).unwrap();
+    assert_eq!(
+        side1["lambda"]["choice"]["rule"], "one-standard-error",
+        "{side1}"
+    );
+    assert_eq!(side1["lambda"]["choice"]["standard_errors"], 1.0, "{side1}");
+    // The 1-SE rule's weights are never smaller than the half-SE rule's.
+    for w in 0..2 {
+        let (half, one) = (
+            choice["lambda"][w].as_f64().unwrap(),
+            side1["lambda"]["choice"]["lambda"][w].as_f64().unwrap(),
+        );
+        assert!(one >= half, "weight {w}: {one} against {half}");
+    }
     let btf = FactorizedBtf::read(Path::new(&out)).unwrap();
     let b = Basis::load(Path::new(&basis)).unwrap();
     assert!(btf.channels[0].components > b.channels[0].rank());

@@ -40,7 +40,7 @@ def reconstruct(basis, capture, lam="auto", sampling="interpolated", backend="au
     (the same options, defaults and result, bit for bit on the same backend) and returns
     ``(btf, report)``.
 
-    ``lam``: ``"auto"`` (cross-validated), ``"auto-min"``, a number (both weights) or
+    ``lam``: ``"auto"`` (cross-validated), ``"auto-min"``, ``"auto-1se"``, a number (both weights) or
     ``(luminance, color)``. ``sampling``: ``"interpolated"``, ``"nearest"`` or ``"idw"``.
     ``backend``: ``"auto"`` (a hardware GPU, else the CPU), ``"gpu"`` (any adapter) or
     ``"cpu"`` (faer). ``confidence``: also the confidence map, in the report.

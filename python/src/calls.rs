@@ -12,7 +12,8 @@ use std::sync::Arc;
 
 use crate::*;
 
-/// `lam`: "auto", "auto-min", a number or (luminance, color); the CLI's `--lambda`.
+/// `lam`: "auto", "auto-min", "auto-1se", a number or (luminance, color); the CLI's
+/// `--lambda`.
 pub(crate) fn lambda_arg(lam: &Bound<'_, PyAny>) -> PyResult<LambdaSetting> {
     if let Ok(s) = lam.extract::<String>() {
         let t = s.trim();
@@ -25,8 +26,14 @@ pub(crate) fn lambda_arg(lam: &Bound<'_, PyAny>) -> PyResult<LambdaSetting> {
                 ..AutoLambda::default()
             }));
         }
+        if t.eq_ignore_ascii_case("auto-1se") {
+            return Ok(LambdaSetting::Auto(AutoLambda {
+                standard_errors: Some(1.0),
+                ..AutoLambda::default()
+            }));
+        }
         return Err(bad(format!(
-            "lam: {s:?} is not \"auto\", \"auto-min\", a number or (luminance, color)"
+            "lam: {s:?} is not \"auto\", \"auto-min\", \"auto-1se\", a number or (luminance, color)"
         )));
     }
     let (ly, lc) = if let Ok(l) = lam.extract::<f64>() {
@@ -35,7 +42,7 @@ pub(crate) fn lambda_arg(lam: &Bound<'_, PyAny>) -> PyResult<LambdaSetting> {
         p
     } else {
         return Err(bad(
-            "lam: expected \"auto\", \"auto-min\", a number or (luminance, color)",
+            "lam: expected \"auto\", \"auto-min\", \"auto-1se\", a number or (luminance, color)",
         ));
     };
     for v in [ly, lc] {

@@ -226,7 +226,10 @@ pub struct LambdaArg {
     /// 5000,100; the useful range depends on the data's scale. `auto-min` takes the
     /// cross-validation curve's minimum instead of the one-standard-error rule's larger
     /// weights (better on the synthetic fabrics, worse on the leathers, whose grazing
-    /// pairs need the larger ones: `docs/method.md#variants-tried`).
+    /// pairs need the larger ones: `docs/method.md#variants-tried`). `auto` picks by the
+    /// one-standard-error rule for a class basis and, for the residual of a carrier
+    /// reconstruction, by half a standard error (`docs/method.md#the-residuals-lambda`);
+    /// `auto-1se` takes the one-standard-error rule for both.
     #[arg(long, value_parser = parse_lambda_setting, default_value = "auto", allow_hyphen_values = true)]
     pub lambda: LambdaSetting,
 }

@@ -18,6 +18,12 @@ pub(super) fn parse_lambda_setting(s: &str) -> Result<LambdaSetting, String> {
             ..AutoLambda::default()
         }));
     }
+    if s.trim().eq_ignore_ascii_case("auto-1se") {
+        return Ok(LambdaSetting::Auto(AutoLambda {
+            standard_errors: Some(1.0),
+            ..AutoLambda::default()
+        }));
+    }
     parse_lambda(s).map(LambdaSetting::Given)
 }
 

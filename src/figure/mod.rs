@@ -447,11 +447,31 @@ mod tests {
             texels: 64,
             seed: 9,
             rule: "minimum",
+            standard_errors: 0.0,
         };
         let v = serde_json::to_value(&choice).unwrap();
         let back = LambdaChoice::from_json(&v).unwrap();
         assert_eq!(back.curves[0], choice.curves[0]);
         assert_eq!(back.rule, "minimum");
+        assert_eq!(back.standard_errors, 0.0);
+        // A tolerance between the two rules reads back as written; a file of before the
+        // tolerance was written reads as its rule's.
+        let mut half = v.clone();
+        half["standard_errors"] = serde_json::json!(0.5);
+        half["rule"] = serde_json::json!("standard-errors");
+        let back = LambdaChoice::from_json(&half).unwrap();
+        assert_eq!((back.rule, back.standard_errors), ("standard-errors", 0.5));
+        let mut old = v.clone();
+        old.as_object_mut().unwrap().remove("standard_errors");
+        old["rule"] = serde_json::json!("one-standard-error");
+        let back = LambdaChoice::from_json(&old).unwrap();
+        assert_eq!(
+            (back.rule, back.standard_errors),
+            ("one-standard-error", 1.0)
+        );
+        let mut bad = v.clone();
+        bad["standard_errors"] = serde_json::json!(-1.0);
+        assert!(LambdaChoice::from_json(&bad).is_err());
         assert!(back.curves[1].error.is_nan());
         assert_eq!(back.lambda, choice.lambda);
         assert_eq!((back.folds, back.texels, back.seed), (4, 64, 9));

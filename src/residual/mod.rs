@@ -125,6 +125,13 @@ pub(crate) fn fit_carrier(
     }
 }
 
+/// The automatic lambda's tolerance, in standard errors, for the residual solve of a
+/// carrier reconstruction when none is asked for
+/// ([`crate::solve::AutoLambda::standard_errors`]): half the class basis's one standard
+/// error, so the residual keeps more of the texture the samples show
+/// (`docs/method.md#the-residuals-lambda`, chosen on two development seeds).
+pub const RESIDUAL_STANDARD_ERRORS: f64 = 0.5;
+
 /// The normals' window radius of the product's carrier (5 x 5 texels: `docs/method.md`,
 /// chosen on the development set).
 pub const DEFAULT_RADIUS: usize = 2;

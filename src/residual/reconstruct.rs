@@ -43,7 +43,8 @@ impl Default for CarrierRank {
 
 /// Reconstructs a capture with a residual basis (`basis --residual`): carrier fit,
 /// residual solve with `options` (its prior is the residual's: zero, that is the
-/// carrier), carrier factors; `progress(stage)` names each stage as it starts.
+/// carrier; an automatic lambda without a tolerance of its own takes
+/// [`super::RESIDUAL_STANDARD_ERRORS`]), carrier factors; `progress(stage)` names each stage as it starts.
 pub fn reconstruct_carrier(
     basis: &Basis,
     capture: &Capture,
@@ -83,8 +84,18 @@ pub fn reconstruct_carrier(
     let rcap = residual_in_memory(capture, &fit)?;
     lap("residual images", &mut seconds);
     progress("residual solve");
+    let lambda = match options.lambda {
+        crate::solve::LambdaSetting::Auto(a) => {
+            crate::solve::LambdaSetting::Auto(crate::solve::AutoLambda {
+                standard_errors: a.standard_errors.or(Some(super::RESIDUAL_STANDARD_ERRORS)),
+                ..a
+            })
+        }
+        given => given,
+    };
     let options = Options {
         prior: crate::solve::Prior::Zero,
+        lambda,
         ..*options
     };
     let r = solve_capture(basis, &rcap, &options, &mut |_| {})?;

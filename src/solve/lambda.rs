@@ -61,6 +61,23 @@ pub struct AutoLambda {
     pub score_rows: bool,
     /// Take the curve's minimum instead of the one-standard-error rule's larger lambda.
     pub minimum: bool,
+    /// The rule's tolerance in standard errors: the largest lambda whose score is within
+    /// this many standard errors of the minimum (0 is the minimum). `None`: the
+    /// reconstruction's own, 1 (the one-standard-error rule) for a class basis,
+    /// [`crate::residual::RESIDUAL_STANDARD_ERRORS`] for a carrier reconstruction's
+    /// residual.
+    pub standard_errors: Option<f64>,
+}
+
+impl AutoLambda {
+    /// The tolerance [`choose_lambda`] applies, in standard errors.
+    pub fn tolerance(&self) -> f64 {
+        if self.minimum {
+            0.0
+        } else {
+            self.standard_errors.unwrap_or(1.0)
+        }
+    }
 }
 
 impl Default for AutoLambda {
@@ -72,6 +89,7 @@ impl Default for AutoLambda {
             light_folds: false,
             score_rows: false,
             minimum: false,
+            standard_errors: None,
         }
     }
 }
@@ -130,9 +148,23 @@ pub struct LambdaChoice {
     pub texels: usize,
     /// Seed.
     pub seed: u64,
-    /// The rule that picked the weights from the curves: `one-standard-error` or
-    /// `minimum` ([`AutoLambda::minimum`]).
+    /// The rule that picked the weights from the curves: `one-standard-error`,
+    /// `minimum` ([`AutoLambda::minimum`]) or `standard-errors` (another tolerance,
+    /// [`LambdaChoice::standard_errors`]).
     pub rule: &'static str,
+    /// The rule's tolerance in standard errors ([`AutoLambda::tolerance`]).
+    pub standard_errors: f64,
+}
+
+/// The name of the rule of tolerance `k` ([`LambdaChoice::rule`]).
+pub(crate) fn rule_name(k: f64) -> &'static str {
+    if k == 0.0 {
+        "minimum"
+    } else if k == 1.0 {
+        "one-standard-error"
+    } else {
+        "standard-errors"
+    }
 }
 
 fn ser_lambda<S: serde::Serializer>(l: &Lambda, s: S) -> Result<S::Ok, S::Error> {
@@ -410,6 +442,7 @@ pub fn choose_lambda(
     if texels.is_empty() {
         return Err(SolveError::NoValidTexels);
     }
+    let tolerance = opts.tolerance();
     // Folds over distinct basis views: a held-out fold is whole views with all their
     // lights, as the directions the reconstruction must predict are (rows of one pair or
     // one view never straddle the split).
@@ -631,11 +664,9 @@ pub fn choose_lambda(
             let var = f.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (k - 1.0);
             let se = (var / k).sqrt();
             bound = min.error + se;
-            if let Some(p) = points
-                .iter()
-                .rev()
-                .find(|p| !opts.minimum && p.lambda >= min.lambda && p.error <= min.error + se)
-            {
+            if let Some(p) = points.iter().rev().find(|p| {
+                tolerance > 0.0 && p.lambda >= min.lambda && p.error <= min.error + tolerance * se
+            }) {
                 min = *p;
             }
         }
@@ -657,10 +688,7 @@ pub fn choose_lambda(
         folds: folds + light_rings.len(),
         texels: texels.len(),
         seed: opts.seed,
-        rule: if opts.minimum {
-            "minimum"
-        } else {
-            "one-standard-error"
-        },
+        rule: rule_name(tolerance),
+        standard_errors: tolerance,
     })
 }

@@ -69,6 +69,13 @@ impl LambdaChoice {
         if curves.iter().map(|c| c.points.len()).sum::<usize>() > MAX_CURVE_POINTS {
             return Err(format!("more than {MAX_CURVE_POINTS} curve points"));
         }
+        // Files from before the tolerance was written name their rule only.
+        let standard_errors = match v["standard_errors"].as_f64() {
+            Some(k) if k.is_finite() && (0.0..=MAX_CURVE_VALUE).contains(&k) => k,
+            Some(k) => return Err(format!("`standard_errors` is {k:e}, not a tolerance")),
+            None if v["rule"].as_str() == Some("minimum") => 0.0,
+            None => 1.0,
+        };
         Ok(LambdaChoice {
             lambda: Lambda {
                 luminance: json_f64(&lambda[0]),
@@ -78,11 +85,8 @@ impl LambdaChoice {
             folds: v["folds"].as_u64().unwrap_or(0) as usize,
             texels: v["texels"].as_u64().unwrap_or(0) as usize,
             seed: v["seed"].as_u64().unwrap_or(0),
-            rule: if v["rule"].as_str() == Some("minimum") {
-                "minimum"
-            } else {
-                "one-standard-error"
-            },
+            rule: super::lambda::rule_name(standard_errors),
+            standard_errors,
         })
     }
 }

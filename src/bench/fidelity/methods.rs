@@ -6,7 +6,7 @@ use super::*;
 
 /// The methods scored, in table order: the reconstruction variants ([`VARIANTS`]), then
 /// the baselines.
-pub const METHODS: [&str; 40] = [
+pub const METHODS: [&str; 45] = [
     "btf",
     "btf-nearest",
     "btf-w-lum",
@@ -41,6 +41,11 @@ pub const METHODS: [&str; 40] = [
     "btf-carrier-lobe-3x3",
     "btf-carrier-lobe-s3",
     "btf-carrier-lobe-s3c",
+    "btf-carrier-lobe-min",
+    "btf-carrier-lobe-cvl",
+    "btf-carrier-lobe-se05",
+    "btf-carrier-lobe-se025",
+    "btf-carrier-lobe-1se",
     "btf-split",
     "btf-calibrated",
     "ward",

@@ -48,7 +48,13 @@
 //!   few rgb images determine poorly, mostly left to the carrier's; `btf-carrier-lobe-3x3`:
 //!   the lobe-refined carrier with its normals averaged over 3 x 3 texels; `btf-carrier-lobe-s3`,
 //!   `btf-carrier-lobe-s3c`: the residual's coefficients (all channels, or the color
-//!   channels only) averaged over 3 x 3 texels after the solve;
+//!   channels only) averaged over 3 x 3 texels after the solve; `btf-carrier-lobe-min`,
+//!   `-se05`, `-se025`, `-1se`: the residual solve's automatic lambda by the curve's
+//!   minimum, or the largest within 0.5, 0.25 or 1 standard errors of it (the product
+//!   takes 0.5, [`crate::residual::RESIDUAL_STANDARD_ERRORS`]; 1 until stop 32);
+//!   `btf-carrier-lobe-cvl`: light-zenith folds beside the view-zenith ones. The carrier
+//!   variants share the product's other settings, the residual lambda's tolerance
+//!   included (variants measured before it changed were measured with 1);
 //! - `btf-split`: `btf-cv-min` where the capture covers the view and light zeniths, `btf`
 //!   outside (the curve's minimum where the data are, the larger lambda elsewhere);
 //! - `btf-calibrated`: the rule of [`CALIBRATION_RULES`] that reconstructs the class's own
@@ -533,6 +539,12 @@ pub fn run(
                         let basis = product_basis(config, &c, h, p, m, &mut product_training)?;
                         let options = Options {
                             backend: config.backend,
+                            lambda: crate::solve::LambdaSetting::Auto(crate::solve::AutoLambda {
+                                minimum: m.lambda.0,
+                                light_folds: m.lambda.1,
+                                standard_errors: m.standard_errors,
+                                ..Default::default()
+                            }),
                             ..Options::default()
                         };
                         let mut btf = crate::residual::reconstruct_carrier(
@@ -691,6 +703,14 @@ struct CarrierMethod {
     /// The channels whose residual coefficients are averaged over 3 x 3 texels after the
     /// solve ([`smooth_residual`]).
     smooth: &'static [usize],
+    /// The residual solve's automatic lambda: the curve's minimum instead of the
+    /// one-standard-error rule's larger weights ([`crate::solve::AutoLambda::minimum`]),
+    /// and light-zenith folds beside the view-zenith ones
+    /// ([`crate::solve::AutoLambda::light_folds`]).
+    lambda: (bool, bool),
+    /// The rule's tolerance in standard errors ([`crate::solve::AutoLambda::standard_errors`];
+    /// `None`: the product's, [`crate::residual::RESIDUAL_STANDARD_ERRORS`]).
+    standard_errors: Option<f64>,
 }
 
 impl CarrierMethod {
@@ -704,6 +724,8 @@ impl CarrierMethod {
             carrier,
             color_rank: None,
             smooth: &[],
+            lambda: (false, false),
+            standard_errors: None,
         }
     }
 }
@@ -741,7 +763,7 @@ fn smooth_residual(btf: &mut FactorizedBtf, basis: &crate::basis::Basis, channel
 }
 
 /// The product's carrier reconstructions, in [`METHODS`] order.
-const CARRIER_METHODS: [CarrierMethod; 12] = [
+const CARRIER_METHODS: [CarrierMethod; 17] = [
     CarrierMethod::product("btf-carrier", LINEAR_NORMALS),
     CarrierMethod {
         rank: 32,
@@ -780,6 +802,26 @@ const CARRIER_METHODS: [CarrierMethod; 12] = [
     CarrierMethod {
         smooth: &[1, 2],
         ..CarrierMethod::product("btf-carrier-lobe-s3c", WARD_LOBE)
+    },
+    CarrierMethod {
+        lambda: (true, false),
+        ..CarrierMethod::product("btf-carrier-lobe-min", WARD_LOBE)
+    },
+    CarrierMethod {
+        lambda: (false, true),
+        ..CarrierMethod::product("btf-carrier-lobe-cvl", WARD_LOBE)
+    },
+    CarrierMethod {
+        standard_errors: Some(0.5),
+        ..CarrierMethod::product("btf-carrier-lobe-se05", WARD_LOBE)
+    },
+    CarrierMethod {
+        standard_errors: Some(0.25),
+        ..CarrierMethod::product("btf-carrier-lobe-se025", WARD_LOBE)
+    },
+    CarrierMethod {
+        standard_errors: Some(1.0),
+        ..CarrierMethod::product("btf-carrier-lobe-1se", WARD_LOBE)
     },
 ];
 
@@ -941,6 +983,11 @@ mod tests {
                 "btf-carrier-lobe-3x3",
                 "btf-carrier-lobe-s3",
                 "btf-carrier-lobe-s3c",
+                "btf-carrier-lobe-min",
+                "btf-carrier-lobe-cvl",
+                "btf-carrier-lobe-se05",
+                "btf-carrier-lobe-se025",
+                "btf-carrier-lobe-1se",
                 "btf-split",
                 "btf-calibrated",
                 "ward",
