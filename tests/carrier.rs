@@ -343,6 +343,19 @@ fn the_cli_learns_a_residual_basis_and_reconstructs_with_it_by_default() {
             side1["lambda"]["choice"]["lambda"][w].as_f64().unwrap(),
         );
         assert!(one >= half, "weight {w}: {one} against {half}");
+        // The same curve (same capture, folds and texels), each rule's bound its own.
+        let (ch, c1) = (
+            &choice["curves"][w],
+            &side1["lambda"]["choice"]["curves"][w],
+        );
+        assert_eq!(ch["points"], c1["points"]);
+        assert!(
+            !ch["points"].as_array().unwrap().is_empty(),
+            "weight {w} has no curve"
+        );
+        let f = |c: &serde_json::Value, k: &str| c[k].as_f64().unwrap();
+        assert!(f(ch, "error") <= f(ch, "bound"), "{ch}");
+        assert!(f(ch, "bound") <= f(c1, "bound"), "{ch} against {c1}");
     }
     let btf = FactorizedBtf::read(Path::new(&out)).unwrap();
     let b = Basis::load(Path::new(&basis)).unwrap();

@@ -1,5 +1,5 @@
 //! The automatic lambda's cross-validation curve: one panel per weight (held-out error
-//! against lambda on log axes, the one-standard-error bound, the chosen value marked),
+//! against lambda on log axes, the rule's bound, the chosen value marked),
 //! drawn alone (`reconstruct --lambda-plot`, the demo's `lambda.png`) or as the
 //! comparison figure's curve panels.
 
@@ -62,7 +62,8 @@ fn draw_curve(area: &Area<'_>, c: &Curve, title: &str) -> Result<(), String> {
         .draw_series(pts.iter().map(|&p| Circle::new(p, 2, line.filled())))
         .map_err(draw_err)?;
     if c.bound.is_finite() && c.bound > y0 && c.bound < y1 {
-        // The one-standard-error bound the choice was made with.
+        // The bound the choice was made with (the rule's standard errors above the
+        // minimum).
         chart
             .draw_series(DashedLineSeries::new(
                 vec![(x0, c.bound), (x1, c.bound)],
@@ -117,7 +118,7 @@ pub(super) fn draw_choice(
 pub(super) const CURVE_PANEL: (u32, u32) = (760, 300);
 
 /// Writes the plot of a cross-validation curve (held-out error against lambda per weight,
-/// log axes, the chosen value marked, the one-standard-error bound dashed) as a PNG,
+/// log axes, the chosen value marked, the rule's bound dashed) as a PNG,
 /// atomically.
 pub fn lambda_curve(choice: &LambdaChoice, out: &Path) -> Result<(), FigureError> {
     let (w, h) = (CURVE_PANEL.0 + 20, CURVE_PANEL.1 + 50);

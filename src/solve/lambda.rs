@@ -70,12 +70,16 @@ pub struct AutoLambda {
 }
 
 impl AutoLambda {
-    /// The tolerance [`choose_lambda`] applies, in standard errors.
+    /// The tolerance [`choose_lambda`] applies, in standard errors: 0 with
+    /// [`AutoLambda::minimum`], else [`AutoLambda::standard_errors`] (1 when `None`, or
+    /// when it is not a finite number >= 0).
     pub fn tolerance(&self) -> f64 {
         if self.minimum {
             0.0
         } else {
-            self.standard_errors.unwrap_or(1.0)
+            self.standard_errors
+                .filter(|k| k.is_finite() && *k >= 0.0)
+                .unwrap_or(1.0)
         }
     }
 }
@@ -129,8 +133,9 @@ pub struct Curve {
     pub chosen: f64,
     /// Its error.
     pub error: f64,
-    /// The one-standard-error bound: the minimum's error plus one standard error over the
-    /// folds (the chosen lambda is the largest within it); NaN without a curve.
+    /// The rule's bound: the minimum's error plus [`LambdaChoice::standard_errors`]
+    /// standard errors over the folds (the chosen lambda is the largest within it); NaN
+    /// without a curve.
     pub bound: f64,
 }
 
@@ -663,7 +668,7 @@ pub fn choose_lambda(
             let mean = f.iter().sum::<f64>() / k;
             let var = f.iter().map(|x| (x - mean) * (x - mean)).sum::<f64>() / (k - 1.0);
             let se = (var / k).sqrt();
-            bound = min.error + se;
+            bound = min.error + tolerance * se;
             if let Some(p) = points.iter().rev().find(|p| {
                 tolerance > 0.0 && p.lambda >= min.lambda && p.error <= min.error + tolerance * se
             }) {
