@@ -137,6 +137,10 @@ pub struct Options {
     /// Under [`crate::solve::Prior::Carrier`]: the carrier's components per channel in the
     /// written BTF ([`crate::residual`]'s factors).
     pub carrier_rank: usize,
+    /// Under [`crate::solve::Prior::Carrier`] with the lobe-refined carrier: how much of the
+    /// free-normal carrier is mixed in by view zenith ([`crate::residual::NormalBlend`];
+    /// [`crate::residual::NormalBlend::OFF`]: none).
+    pub normal_blend: crate::residual::NormalBlend,
 }
 
 impl Default for Options {
@@ -154,6 +158,7 @@ impl Default for Options {
             prior: crate::solve::Prior::default(),
             anchor: 0.0,
             carrier_rank: crate::residual::DEFAULT_CARRIER_RANK,
+            normal_blend: crate::residual::DEFAULT_NORMAL_BLEND,
         }
     }
 }

@@ -221,6 +221,112 @@ fn the_refined_carrier_is_learned_and_fitted_as_its_basis_says() {
     );
 }
 
+/// The lobe-refined carrier mixes in its free-normal twin by view zenith
+/// (`NormalBlend`): the held fit and the residual solve are the same with or without it;
+/// at every row the file holds `(1 - w) (residual + held carrier) + w free carrier` in the
+/// color model (`w` the view's share: the full share toward the normal, none at grazing
+/// views), exactly when the carrier keeps every texel's component; an invalid share is
+/// refused.
+#[test]
+fn the_lobe_carrier_mixes_in_free_normals_toward_the_normal() {
+    use btfgpu::residual::{carrier_encoded, NormalBlend, DEFAULT_NORMAL_BLEND, WARD_LOBE};
+    let basis = residual_basis_of(ResidualSpec {
+        carrier: WARD_LOBE.into(),
+        ..spec()
+    });
+    let dir = scratch("carrier-free-normals");
+    let cap = capture(&dir);
+    let texels = cap.manifest.width * cap.manifest.height;
+    // As many carrier components as texels: the carrier factors are exact.
+    let rank = btfgpu::residual::reconstruct::CarrierRank(texels);
+    let run = |blend: NormalBlend| {
+        let o = Options {
+            normal_blend: blend,
+            ..options(Backend::Cpu)
+        };
+        btfgpu::residual::reconstruct_carrier(&basis, &cap, &o, rank, &mut |_| {}).unwrap()
+    };
+    let (mixed, held) = (run(DEFAULT_NORMAL_BLEND), run(NormalBlend::OFF));
+    assert!(held.free.is_none());
+    let free = mixed.free.as_ref().expect("a free-normal fit");
+    assert_eq!(mixed.fit, held.fit);
+    assert!(
+        free.texels
+            .iter()
+            .zip(&held.fit.texels)
+            .any(|(a, b)| a.normal != b.normal),
+        "the free normals are the held ones"
+    );
+    let (views, lights) = (&basis.views, &basis.lights);
+    let (mut worst, mut toward, mut grazing) = (0.0f64, 0usize, 0usize);
+    for v in 0..views.len() {
+        let w = DEFAULT_NORMAL_BLEND.at(views.get(v).theta);
+        if w > 0.0 {
+            toward += 1;
+        } else {
+            grazing += 1;
+        }
+        for l in (0..lights.len()).step_by(17) {
+            let r = v * lights.len() + l;
+            let (vd, ld) = (views.get(v).to_vec(), lights.get(l).to_vec());
+            for t in (0..texels).step_by(5) {
+                let f = carrier_encoded(&free.texels[t], vd, ld);
+                for (c, &fc) in f.iter().enumerate() {
+                    let (m, h) = (&mixed.btf.channels[c], &held.btf.channels[c]);
+                    let k = basis.channels[c].rank();
+                    // The residual part: the same solve, the rows scaled.
+                    let rm: f64 = (0..k)
+                        .map(|j| m.u[r * m.components + j] * m.sxv[t * m.components + j])
+                        .sum();
+                    let rh: f64 = (0..k)
+                        .map(|j| h.u[r * h.components + j] * h.sxv[t * h.components + j])
+                        .sum();
+                    worst = worst.max((rm - (1.0 - w) * rh).abs());
+                    let want = (1.0 - w) * h.value(r, t) + w * fc;
+                    worst = worst.max((m.value(r, t) - want).abs());
+                }
+            }
+        }
+    }
+    assert!(
+        toward > 0 && grazing > 0,
+        "{toward} views toward the normal, {grazing} grazing"
+    );
+    assert!(worst < 1e-3, "largest error {worst}");
+    let bad = Options {
+        normal_blend: NormalBlend {
+            weight: 1.5,
+            ..DEFAULT_NORMAL_BLEND
+        },
+        ..options(Backend::Cpu)
+    };
+    let e = btfgpu::residual::reconstruct_carrier(&basis, &cap, &bad, rank, &mut |_| {})
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("share"), "{e}");
+    // The CLI refuses it before reading anything (clap's usage error, exit 2).
+    for w in ["1.5", "-0.1", "half"] {
+        let out = btfgpu(&[
+            "reconstruct",
+            "--basis",
+            "x.basis",
+            "--capture",
+            "cap",
+            "--out",
+            "o.btf",
+            "--free-normals",
+            w,
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert!(
+            err.contains("--free-normals") && err.contains("share"),
+            "{err}"
+        );
+    }
+}
+
 #[test]
 fn a_basis_of_the_wrong_kind_for_the_prior_is_refused() {
     let basis = residual_basis();

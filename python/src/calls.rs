@@ -143,6 +143,7 @@ pub(crate) fn reconstruct<'py>(
         },
         anchor,
         carrier_rank: btfgpu::residual::DEFAULT_CARRIER_RANK,
+        normal_blend: btfgpu::residual::DEFAULT_NORMAL_BLEND,
     };
     let (b, c) = (basis.inner.clone(), capture.inner.clone());
     let total = c.manifest.width * c.manifest.height;

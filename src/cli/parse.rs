@@ -37,6 +37,18 @@ pub(super) fn parse_anchor(s: &str) -> Result<f64, String> {
     Ok(k)
 }
 
+pub(super) fn parse_share(s: &str) -> Result<f64, String> {
+    let k: f64 = s
+        .parse()
+        .map_err(|_| format!("'{s}' is not a number (the free normals' share, in [0, 1])"))?;
+    if !(0.0..=1.0).contains(&k) {
+        return Err(format!(
+            "the free normals' share must lie in [0, 1], got {s}"
+        ));
+    }
+    Ok(k)
+}
+
 pub(super) fn parse_prior(s: &str) -> Result<btfgpu::solve::Prior, String> {
     btfgpu::solve::Prior::from_name(s).ok_or_else(|| {
         let names: Vec<&str> = btfgpu::solve::Prior::ALL.iter().map(|p| p.name()).collect();

@@ -66,6 +66,12 @@ pub struct ReconstructArgs {
     /// (appended to the residual basis's).
     #[arg(long, value_name = "K", default_value_t = btfgpu::residual::DEFAULT_CARRIER_RANK, value_parser = clap::builder::TypedValueParser::map(clap::value_parser!(u64).range(1..=1024), |k| k as usize))]
     pub carrier_rank: usize,
+    /// With the carrier prior and the lobe-refined carrier: the share of the capture's
+    /// free-normal carrier (its per-texel normals) mixed into the held-normal one at view
+    /// zeniths below 56 degrees, where per-texel normals show in the highlights
+    /// (`docs/method.md#free-normals-toward-the-normal`); 0 turns it off.
+    #[arg(long, value_name = "W", default_value_t = btfgpu::residual::DEFAULT_NORMAL_BLEND.weight, value_parser = parse_share, allow_hyphen_values = true)]
+    pub free_normals: f64,
     /// Tap anchors' weight in [0, 1): under interpolated sampling each basis row a
     /// sample blends is also pulled toward the sample's value, so the fit cannot split a
     /// blend between an outer row that overshoots and an inner one that undershoots
@@ -204,6 +210,10 @@ pub(super) fn reconstruct_cmd(a: &ReconstructArgs) -> Result<()> {
             prior,
             anchor: a.anchor,
             carrier_rank: a.carrier_rank,
+            normal_blend: btfgpu::residual::NormalBlend {
+                weight: a.free_normals,
+                ..btfgpu::residual::DEFAULT_NORMAL_BLEND
+            },
         },
         &curves,
         &mut |d| pb.set_position(d as u64),

@@ -119,13 +119,47 @@ pub(crate) fn fit_refined(
     iterations: usize,
     free_normal: bool,
 ) -> Result<WardFit, FitError> {
+    let stack = load_texels(capture, texels)?;
+    let start = fit_closed_form_from(capture, &stack, texels, Some(radius))?;
+    Ok(refine_from(
+        capture,
+        &stack,
+        texels,
+        start,
+        iterations,
+        free_normal,
+    ))
+}
+
+/// [`fit_refined`] both ways from one closed-form start: the normal held (first) and free
+/// (second), bit for bit what two calls give, for the cost of one closed form.
+pub(crate) fn fit_refined_pair(
+    capture: &Capture,
+    texels: &[usize],
+    radius: usize,
+    iterations: usize,
+) -> Result<(WardFit, WardFit), FitError> {
+    let stack = load_texels(capture, texels)?;
+    let start = fit_closed_form_from(capture, &stack, texels, Some(radius))?;
+    let held = refine_from(capture, &stack, texels, start.clone(), iterations, false);
+    let free = refine_from(capture, &stack, texels, start, iterations, true);
+    Ok((held, free))
+}
+
+/// At most `iterations` Levenberg-Marquardt steps per texel from the closed-form `fit`.
+fn refine_from(
+    capture: &Capture,
+    stack: &Stack,
+    texels: &[usize],
+    mut fit: WardFit,
+    iterations: usize,
+    free_normal: bool,
+) -> WardFit {
     let model = if free_normal {
         FitModel::Ward
     } else {
         FitModel::WardNoNormal
     };
-    let stack = load_texels(capture, texels)?;
-    let mut fit = fit_closed_form_from(capture, &stack, texels, Some(radius))?;
     let geom = super::geometry(capture);
     let alpha_min = DEFAULT_ALPHA_MIN;
     // Per texel whether it has no observation (the closed form's empty texels, left as
@@ -138,7 +172,7 @@ pub(crate) fn fit_refined(
         .map_init(
             || (Vec::new(), super::lm::Workspace::default()),
             |(obs, ws), ((p, r), &t)| {
-                super::observations(&stack, t, obs);
+                super::observations(stack, t, obs);
                 if obs.is_empty() {
                     return true;
                 }
@@ -171,7 +205,7 @@ pub(crate) fn fit_refined(
             .filter(|(_, &e)| !e)
             .map(|(p, _)| p),
     );
-    Ok(fit)
+    fit
 }
 
 /// How many of `params` are diffuse only, carry a lobe with the normal `z`, and have a
@@ -755,6 +789,10 @@ mod tests {
             held.texels[0],
             start.texels[0]
         );
+        // Both ways from one start: bit for bit the two separate fits.
+        let (h, f) = fit_refined_pair(&capture, &texels, 0, 3).unwrap();
+        assert_eq!(h, held);
+        assert_eq!(f, few);
     }
 
     /// A tilt beyond the cap comes back at the cap, in the same azimuth.

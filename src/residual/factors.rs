@@ -18,6 +18,7 @@
 //! sum `U r_t + Q a_t` that the DFMF readers decode.
 
 use faer::{Mat, Par};
+use glam::DVec3;
 use rayon::prelude::*;
 
 use super::{carrier_encoded, ResidualError};
@@ -55,9 +56,53 @@ pub(crate) fn carrier_factors(
     lights: &DirectionSet,
     rank: usize,
 ) -> Result<[CarrierChannel; 3], ResidualError> {
+    factors_of(fit.texels.len(), views, lights, rank, &|t, _, v, l| {
+        carrier_encoded(&fit.texels[t], v, l)
+    })
+}
+
+/// The mixed carrier of [`super::NormalBlend`] as `rank` factors per channel: per view
+/// `v` and texel, `(1 - w_v) c_held + w_v c_free` in the color model (`weights`: `w_v`
+/// per view of `views`), the carriers of two fits of the same texels.
+pub(crate) fn blended_carrier_factors(
+    held: &WardFit,
+    free: &WardFit,
+    weights: &[f64],
+    views: &DirectionSet,
+    lights: &DirectionSet,
+    rank: usize,
+) -> Result<[CarrierChannel; 3], ResidualError> {
+    if free.texels.len() != held.texels.len() || weights.len() != views.len() {
+        return Err(ResidualError::Shape(format!(
+            "carriers of {} and {} texels with {} weights for {} views",
+            held.texels.len(),
+            free.texels.len(),
+            weights.len(),
+            views.len()
+        )));
+    }
+    factors_of(held.texels.len(), views, lights, rank, &|t, view, v, l| {
+        let a = carrier_encoded(&held.texels[t], v, l);
+        let w = weights[view];
+        if w <= 0.0 {
+            return a;
+        }
+        let b = carrier_encoded(&free.texels[t], v, l);
+        [0, 1, 2].map(|c| (1.0 - w) * a[c] + w * b[c])
+    })
+}
+
+/// The encoded carrier `carrier(texel, view index, view, light)` of `n` texels at the
+/// rows of `views` x `lights`, as `rank` factors per channel (module documentation).
+fn factors_of(
+    n: usize,
+    views: &DirectionSet,
+    lights: &DirectionSet,
+    rank: usize,
+    carrier: &(dyn Fn(usize, usize, DVec3, DVec3) -> [f64; 3] + Sync),
+) -> Result<[CarrierChannel; 3], ResidualError> {
     let (nv, nl) = (views.len(), lights.len());
     let rows = nv * nl;
-    let n = fit.texels.len();
     if n == 0 || rows == 0 {
         return Err(ResidualError::Shape("no texels or no directions".into()));
     }
@@ -66,7 +111,13 @@ pub(crate) fn carrier_factors(
     let s = sampled.len();
     let rank = rank.clamp(1, s.min(rows));
     let dirs: Vec<_> = (0..rows)
-        .map(|r| (views.get(r / nl).to_vec(), lights.get(r % nl).to_vec()))
+        .map(|r| {
+            (
+                r / nl,
+                views.get(r / nl).to_vec(),
+                lights.get(r % nl).to_vec(),
+            )
+        })
         .collect();
     // The sampled texels' carriers, rows x s per channel (column-major: a texel's column
     // is contiguous).
@@ -74,8 +125,8 @@ pub(crate) fn carrier_factors(
         .par_iter()
         .map(|&t| {
             let mut c = [vec![0.0; rows], vec![0.0; rows], vec![0.0; rows]];
-            for (r, &(v, l)) in dirs.iter().enumerate() {
-                let e = carrier_encoded(&fit.texels[t], v, l);
+            for (r, &(view, v, l)) in dirs.iter().enumerate() {
+                let e = carrier(t, view, v, l);
                 for ch in 0..3 {
                     c[ch][r] = e[ch];
                 }
@@ -127,8 +178,8 @@ pub(crate) fn carrier_factors(
             let t1 = (t0 + CHUNK).min(n);
             let mut e = [0, 1, 2].map(|_| Mat::<f64>::zeros(picked.len(), t1 - t0));
             for t in t0..t1 {
-                for (i, &(v, l)) in picked_dirs.iter().enumerate() {
-                    let x = carrier_encoded(&fit.texels[t], v, l);
+                for (i, &(view, v, l)) in picked_dirs.iter().enumerate() {
+                    let x = carrier(t, view, v, l);
                     for ch in 0..3 {
                         e[ch][(i, t - t0)] = x[ch];
                     }
@@ -371,5 +422,58 @@ mod tests {
                 .collect(),
         );
         assert!(matches!(join(other, f), Err(ResidualError::Shape(_))));
+    }
+
+    /// The mixed carrier: at a view of weight 0 the held carrier's values, at weight 1 the
+    /// free one's, between the mix in the color model; exact with as many components as
+    /// the two fits have kinds of texels together; mismatched inputs are refused.
+    #[test]
+    fn blended_factors_mix_the_two_carriers_by_view() {
+        let set = DirectionSet::new(DirectionSet::ubo2014().as_slice()[..15].to_vec());
+        // (Sampled every third texel, which meets every kind of `fit_of`.)
+        let n = 2 * 512 + 37;
+        let held = fit_of(n);
+        let mut free = fit_of(n);
+        for p in &mut free.texels {
+            if p.diffuse[0] > 0.0 {
+                p.normal = [-0.25, 0.1, (1.0f32 - 0.0725).sqrt()];
+            }
+        }
+        let weights: Vec<f64> = (0..set.len()).map(|v| [0.0, 0.5, 1.0][v % 3]).collect();
+        let f = blended_carrier_factors(&held, &free, &weights, &set, &set, 12).unwrap();
+        let mut worst = 0.0f64;
+        for r in 0..set.len() * set.len() {
+            let view = r / set.len();
+            let (v, l) = (set.get(view).to_vec(), set.get(r % set.len()).to_vec());
+            for t in (0..n).step_by(7).chain([511, 512, n - 1]) {
+                let a = carrier_encoded(&held.texels[t], v, l);
+                let b = carrier_encoded(&free.texels[t], v, l);
+                let w = weights[view];
+                for c in 0..3 {
+                    let want = (1.0 - w) * a[c] + w * b[c];
+                    let got: f64 = (0..f[c].sigma.len())
+                        .map(|j| f[c].u[(r, j)] * f[c].a[(j, t)])
+                        .sum();
+                    worst = worst.max((got - want).abs());
+                }
+            }
+        }
+        assert!(worst < 1e-8, "largest error {worst}");
+        // All weights 0: the held carrier's own factors.
+        let zero = vec![0.0; set.len()];
+        let f0 = blended_carrier_factors(&held, &free, &zero, &set, &set, 4).unwrap();
+        let g = carrier_factors(&held, &set, &set, 4).unwrap();
+        for c in 0..3 {
+            assert_eq!(f0[c].sigma, g[c].sigma);
+            assert_eq!(f0[c].a, g[c].a);
+        }
+        assert!(matches!(
+            blended_carrier_factors(&held, &free, &weights[1..], &set, &set, 4),
+            Err(ResidualError::Shape(_))
+        ));
+        assert!(matches!(
+            blended_carrier_factors(&held, &fit_of(n - 1), &weights, &set, &set, 4),
+            Err(ResidualError::Shape(_))
+        ));
     }
 }

@@ -132,6 +132,14 @@ pub(crate) fn fit_carrier(
 /// (`docs/method.md#the-residuals-lambda`, chosen on two development seeds).
 pub const RESIDUAL_STANDARD_ERRORS: f64 = 0.5;
 
+/// The product's [`NormalBlend`]: half the free-normal carrier at view zeniths below 56
+/// degrees (UBO2014's view rings up to 52.5), none above (`docs/method.md#free-normals-toward-the-normal`,
+/// chosen on two development seeds).
+pub const DEFAULT_NORMAL_BLEND: NormalBlend = NormalBlend {
+    weight: 0.5,
+    ramp: [56.0, 56.0],
+};
+
 /// The normals' window radius of the product's carrier (5 x 5 texels: `docs/method.md`,
 /// chosen on the development set).
 pub const DEFAULT_RADIUS: usize = 2;
@@ -202,8 +210,9 @@ pub(crate) fn carrier(p: &WardParams, v: DVec3, l: DVec3) -> [f64; 3] {
 }
 
 /// The carrier in color model 11 (below every light's horizon: the color model's
-/// clamp, as for a black measurement).
-fn carrier_encoded(p: &WardParams, v: DVec3, l: DVec3) -> [f64; 3] {
+/// clamp, as for a black measurement): what a carrier reconstruction's file holds for the
+/// texel, beside its residual.
+pub fn carrier_encoded(p: &WardParams, v: DVec3, l: DVec3) -> [f64; 3] {
     encode(carrier(p, v, l)).unwrap_or([(Y_MIN + EPS).ln(), 0.0, 0.0])
 }
 
@@ -523,6 +532,169 @@ impl Appearance for CoverageBlend<'_> {
     }
 }
 
+/// How much of the free-normal carrier a carrier reconstruction mixes into the held-normal
+/// one, by view zenith (`docs/method.md#free-normals-toward-the-normal`): the share is
+/// `weight` up to `ramp[0]` degrees of view zenith, 0 from `ramp[1]`, linear between. The
+/// mix is in the color model, so the written file holds it exactly
+/// ([`factors::blended_carrier_factors`], the residual's rows scaled by the rest).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NormalBlend {
+    /// The free-normal carrier's largest share, in `[0, 1]` (0: the held normals alone).
+    pub weight: f64,
+    /// View zenith in degrees where the share starts to fall and where it is gone.
+    pub ramp: [f64; 2],
+}
+
+impl NormalBlend {
+    /// No free normals: the lobe-refined carrier alone (the product until stop 33).
+    pub const OFF: NormalBlend = NormalBlend {
+        weight: 0.0,
+        ramp: [90.0, 90.0],
+    };
+
+    /// The free-normal carrier's share at view zenith `theta` (radians).
+    pub fn at(&self, theta: f64) -> f64 {
+        let [a, b] = self.ramp.map(f64::to_radians);
+        let w = if theta <= a + 1e-9 {
+            1.0
+        } else if theta >= b - 1e-9 {
+            0.0
+        } else {
+            (b - theta) / (b - a)
+        };
+        w * self.weight
+    }
+
+    /// Checks the values an option could hold.
+    pub fn check(&self) -> Result<(), String> {
+        let [a, b] = self.ramp;
+        if !(0.0..=1.0).contains(&self.weight) {
+            return Err(format!(
+                "the free normals' share {} is not in [0, 1]",
+                self.weight
+            ));
+        }
+        if !(a.is_finite() && b.is_finite() && 0.0 <= a && a <= b) {
+            return Err(format!(
+                "the free normals' view-zenith ramp [{a}, {b}] is not 0 <= start <= end"
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Two models mixed by the view's zenith in the color model (`encode`'s log luminance and
+/// chroma ratios, as a DFMF file holds a [`NormalBlend`]): `low` with the blend's share,
+/// `high` with the rest (`bench fidelity`'s view blends).
+pub(crate) struct ViewBlend<'a> {
+    /// The model toward the normal.
+    pub low: &'a dyn Appearance,
+    /// The model toward grazing views.
+    pub high: &'a dyn Appearance,
+    /// `low`'s share by view zenith.
+    pub blend: NormalBlend,
+}
+
+impl Appearance for ViewBlend<'_> {
+    fn size(&self) -> (usize, usize) {
+        self.high.size()
+    }
+
+    fn render_view(
+        &self,
+        view: Direction,
+        lights: &[Direction],
+    ) -> Result<Vec<Vec<[f32; 3]>>, EvalError> {
+        if self.low.size() != self.high.size() {
+            return Err(EvalError::Shape("the blended models differ in size".into()));
+        }
+        let w = self.blend.at(view.theta);
+        if w <= 0.0 {
+            return self.high.render_view(view, lights);
+        }
+        if w >= 1.0 {
+            return self.low.render_view(view, lights);
+        }
+        let a = self.low.render_view(view, lights)?;
+        let b = self.high.render_view(view, lights)?;
+        Ok(a.into_iter()
+            .zip(b)
+            .map(|(ia, ib)| {
+                ia.into_iter()
+                    .zip(ib)
+                    .map(|(pa, pb)| {
+                        let e = |p: [f32; 3]| encode(p.map(f64::from));
+                        match (e(pa), e(pb)) {
+                            (Some(ea), Some(eb)) => {
+                                let m = [0, 1, 2].map(|c| w * ea[c] + (1.0 - w) * eb[c]);
+                                decode(m).map(|x| x as f32)
+                            }
+                            _ => pb,
+                        }
+                    })
+                    .collect()
+            })
+            .collect())
+    }
+}
+
+/// A carrier reconstruction with part of its carrier swapped for another fit's by view
+/// zenith, in the color model: `encode(btf) + w (c_free - c_held)` (`bench fidelity`'s
+/// `btf-vb-swap-*`: the free-normal carrier toward the normal under the same residual).
+pub(crate) struct CarrierSwap<'a> {
+    /// The carrier reconstruction (residual and `held`'s carrier).
+    pub btf: &'a dyn Appearance,
+    /// Its carrier's fit.
+    pub held: &'a WardFit,
+    /// The fit swapped in.
+    pub free: &'a WardFit,
+    /// The swapped share by view zenith.
+    pub blend: NormalBlend,
+}
+
+impl Appearance for CarrierSwap<'_> {
+    fn size(&self) -> (usize, usize) {
+        self.btf.size()
+    }
+
+    fn render_view(
+        &self,
+        view: Direction,
+        lights: &[Direction],
+    ) -> Result<Vec<Vec<[f32; 3]>>, EvalError> {
+        let n = self.btf.size().0 * self.btf.size().1;
+        if self.held.texels.len() != n || self.free.texels.len() != n {
+            return Err(EvalError::Shape(
+                "the swapped carriers differ in size".into(),
+            ));
+        }
+        let w = self.blend.at(view.theta);
+        let images = self.btf.render_view(view, lights)?;
+        if w <= 0.0 {
+            return Ok(images);
+        }
+        let v = view.to_vec();
+        Ok(images
+            .into_iter()
+            .zip(lights)
+            .map(|(img, l)| {
+                let l = l.to_vec();
+                img.into_iter()
+                    .enumerate()
+                    .map(|(t, p)| match encode(p.map(f64::from)) {
+                        Some(e) => {
+                            let a = carrier_encoded(&self.held.texels[t], v, l);
+                            let b = carrier_encoded(&self.free.texels[t], v, l);
+                            decode([0, 1, 2].map(|c| e[c] + w * (b[c] - a[c]))).map(|x| x as f32)
+                        }
+                        None => p,
+                    })
+                    .collect()
+            })
+            .collect())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -533,6 +705,45 @@ mod tests {
             specular: 0.2,
             alpha: 0.2,
             normal: [0.3, 0.0, (1.0f32 - 0.09).sqrt()],
+        }
+    }
+
+    /// The share by view zenith: full up to the ramp's start, none from its end, linear
+    /// between; a step at one angle; off is 0 everywhere; bad values are refused.
+    #[test]
+    fn normal_blend_share_follows_its_ramp() {
+        let b = NormalBlend {
+            weight: 0.5,
+            ramp: [30.0, 60.0],
+        };
+        let at = |deg: f64| b.at(deg.to_radians());
+        assert_eq!(at(0.0), 0.5);
+        assert_eq!(at(30.0), 0.5);
+        assert!((at(45.0) - 0.25).abs() < 1e-12);
+        assert_eq!(at(60.0), 0.0);
+        assert_eq!(at(80.0), 0.0);
+        let d = DEFAULT_NORMAL_BLEND;
+        assert_eq!(d.at(52.5f64.to_radians()), d.weight);
+        assert_eq!(d.at(60.0f64.to_radians()), 0.0);
+        assert!(d.weight > 0.0 && d.check().is_ok());
+        assert!((0..90).all(|deg| NormalBlend::OFF.at((deg as f64).to_radians()) == 0.0));
+        for bad in [
+            NormalBlend { weight: 1.5, ..d },
+            NormalBlend { weight: -0.1, ..d },
+            NormalBlend {
+                weight: f64::NAN,
+                ..d
+            },
+            NormalBlend {
+                ramp: [60.0, 30.0],
+                ..d
+            },
+            NormalBlend {
+                ramp: [f64::NAN, 30.0],
+                ..d
+            },
+        ] {
+            assert!(bad.check().is_err(), "{bad:?}");
         }
     }
 

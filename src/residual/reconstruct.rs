@@ -10,8 +10,8 @@
 
 use std::time::Instant;
 
-use super::factors::{carrier_factors, join, DEFAULT_CARRIER_RANK};
-use super::{residual_in_memory, ResidualError, CARRIERS};
+use super::factors::{blended_carrier_factors, carrier_factors, join, DEFAULT_CARRIER_RANK};
+use super::{residual_in_memory, ResidualError, CARRIERS, REFINE_ITERATIONS, WARD_LOBE};
 use crate::basis::Basis;
 use crate::capture::Capture;
 use crate::fit::WardFit;
@@ -22,8 +22,11 @@ use crate::reconstruct::{solve_capture, Options, ReconstructError, StreamedRecon
 pub struct CarrierReconstruction {
     /// The BTF: the residual basis and the carrier's factors side by side per channel.
     pub btf: FactorizedBtf,
-    /// The carrier fitted to the capture.
+    /// The carrier fitted to the capture (the lobe-refined carrier's normals held).
     pub fit: WardFit,
+    /// The free-normal carrier mixed in toward the normal ([`super::NormalBlend`]), when
+    /// any was.
+    pub free: Option<WardFit>,
     /// The residual solve's report (its lambda, sampling, backend, flagged texels).
     pub report: StreamedReconstruction,
     /// Seconds per stage: carrier fit, residual images, the residual solve, carrier
@@ -75,10 +78,25 @@ pub fn reconstruct_carrier(
         seconds.push((name.to_string(), t.elapsed().as_secs_f64()));
         t = Instant::now();
     };
+    options
+        .normal_blend
+        .check()
+        .map_err(|e| ReconstructError::Residual(ResidualError::Shape(e)))?;
     progress("carrier fit");
     let all: Vec<usize> = (0..capture.manifest.width * capture.manifest.height).collect();
-    let fit = super::fit_carrier(capture, &all, spec)
-        .map_err(|e| ReconstructError::Residual(ResidualError::Fit(Box::new(e))))?;
+    let fit_error = |e| ReconstructError::Residual(ResidualError::Fit(Box::new(e)));
+    let blend = options.normal_blend;
+    let (fit, free) = if spec.carrier == WARD_LOBE && blend.weight > 0.0 {
+        let (held, free) =
+            crate::fit::linear::fit_refined_pair(capture, &all, spec.radius, REFINE_ITERATIONS)
+                .map_err(fit_error)?;
+        (held, Some(free))
+    } else {
+        (
+            super::fit_carrier(capture, &all, spec).map_err(fit_error)?,
+            None,
+        )
+    };
     lap("carrier fit", &mut seconds);
     progress("residual images");
     let rcap = residual_in_memory(capture, &fit)?;
@@ -98,11 +116,20 @@ pub fn reconstruct_carrier(
         lambda,
         ..*options
     };
-    let r = solve_capture(basis, &rcap, &options, &mut |_| {})?;
+    let mut r = solve_capture(basis, &rcap, &options, &mut |_| {})?;
     drop(rcap);
     lap("residual solve", &mut seconds);
     progress("carrier factors");
-    let factors = carrier_factors(&fit, &basis.views, &basis.lights, rank.0)?;
+    let factors = match &free {
+        Some(free) => {
+            let weights: Vec<f64> = (0..basis.views.len())
+                .map(|v| blend.at(basis.views.get(v).theta))
+                .collect();
+            scale_rows(&mut r.btf, &weights);
+            blended_carrier_factors(&fit, free, &weights, &basis.views, &basis.lights, rank.0)?
+        }
+        None => carrier_factors(&fit, &basis.views, &basis.lights, rank.0)?,
+    };
     let mut btf = join(r.btf, factors)?;
     for ch in &mut btf.channels {
         let s = ch.scalar;
@@ -114,7 +141,23 @@ pub fn reconstruct_carrier(
     Ok(CarrierReconstruction {
         btf,
         fit,
+        free,
         report: r.report,
         seconds,
     })
+}
+
+/// The residual's rows of view `v` times `1 - weights[v]` (the held-normal side's share of
+/// a [`super::NormalBlend`]).
+fn scale_rows(btf: &mut FactorizedBtf, weights: &[f64]) {
+    let nl = btf.lights.len();
+    for ch in &mut btf.channels {
+        let k = ch.components;
+        for (r, row) in ch.u.chunks_exact_mut(k.max(1)).enumerate() {
+            let s = 1.0 - weights[r / nl];
+            if s != 1.0 {
+                row.iter_mut().for_each(|x| *x *= s);
+            }
+        }
+    }
 }

@@ -6,7 +6,7 @@ use super::*;
 
 /// The methods scored, in table order: the reconstruction variants ([`VARIANTS`]), then
 /// the baselines.
-pub const METHODS: [&str; 45] = [
+pub const METHODS: [&str; 60] = [
     "btf",
     "btf-nearest",
     "btf-w-lum",
@@ -36,6 +36,7 @@ pub const METHODS: [&str; 45] = [
     "btf-carrier-9x9",
     "btf-carrier-lm",
     "btf-carrier-lobe",
+    "btf-carrier-lobe-held",
     "btf-carrier-lobe-c16",
     "btf-carrier-lobe-c1",
     "btf-carrier-lobe-3x3",
@@ -46,6 +47,20 @@ pub const METHODS: [&str; 45] = [
     "btf-carrier-lobe-se05",
     "btf-carrier-lobe-se025",
     "btf-carrier-lobe-1se",
+    "btf-vb-lm-56",
+    "btf-vb-lm-30-60",
+    "btf-vb-lm-45-75",
+    "btf-vb-lm-h56",
+    "btf-vb-free-56",
+    "btf-vb-free-30-60",
+    "btf-vb-lm-h90",
+    "btf-vb-free-h56",
+    "btf-vb-free-h90",
+    "btf-vb-free-h30-60",
+    "btf-vb-swap-56",
+    "btf-vb-swap-h56",
+    "btf-vb-swap-h30-60",
+    "btf-vb-ward-56",
     "btf-split",
     "btf-calibrated",
     "ward",

@@ -41,8 +41,11 @@
 //!   `btf-carrier-7x7`, `btf-carrier-9x9`: its normals averaged over 7 x 7 or 9 x 9 texels
 //!   instead of 5 x 5; `btf-carrier-lm`: the refined carrier (`basis --residual --carrier
 //!   ward-refined`, [`crate::residual::WARD_REFINED`]: the closed-form fit, then a few
-//!   nonlinear steps per texel); `btf-carrier-lobe`: the same with the normals held at
-//!   the closed form's ([`crate::residual::WARD_LOBE`]); `btf-carrier-lobe-c16`,
+//!   nonlinear steps per texel); `btf-carrier-lobe` (the product): the same with the
+//!   normals held at the closed form's ([`crate::residual::WARD_LOBE`]), and half the
+//!   free-normal carrier mixed in below 56 degrees of view zenith
+//!   ([`crate::residual::DEFAULT_NORMAL_BLEND`]); `btf-carrier-lobe-held`: without the
+//!   free normals (the product of stop 32); `btf-carrier-lobe-c16`,
 //!   `btf-carrier-lobe-c1`: that with a residual basis of rank 16 or 1 in the two color
 //!   channels (`basis --residual --rank K,16`): the residual's chroma, which the capture's
 //!   few rgb images determine poorly, mostly left to the carrier's; `btf-carrier-lobe-3x3`:
@@ -54,7 +57,14 @@
 //!   takes 0.5, [`crate::residual::RESIDUAL_STANDARD_ERRORS`]; 1 until stop 32);
 //!   `btf-carrier-lobe-cvl`: light-zenith folds beside the view-zenith ones. The carrier
 //!   variants share the product's other settings, the residual lambda's tolerance
-//!   included (variants measured before it changed were measured with 1);
+//!   included (variants measured before it changed were measured with 1), but not the
+//!   free normals (they are `btf-carrier-lobe-held`'s variants);
+//! - `btf-vb-*`: view blends, a model mixed into `btf-carrier-lobe-held` by view zenith in
+//!   the color model ([`crate::residual::ViewBlend`]): `lm` the refined carrier with its
+//!   own residual (`btf-carrier-lm`), `free` that carrier's fit alone, `ward` the Ward
+//!   baseline; `56` all of it below 56 degrees, `30-60` (`45-75`) all of it up to 30 (45)
+//!   degrees and none from 60 (75), linear between; `h` half of it (`h90`: half at every
+//!   view). The product is `btf-vb-free-h56` written into one file;
 //! - `btf-split`: `btf-cv-min` where the capture covers the view and light zeniths, `btf`
 //!   outside (the curve's minimum where the data are, the larger lambda elsewhere);
 //! - `btf-calibrated`: the rule of [`CALIBRATION_RULES`] that reconstructs the class's own
@@ -278,6 +288,9 @@ pub struct Score {
     pub ssim: f64,
     /// Mean FLIP (0 identical).
     pub flip: f64,
+    /// The same by view zenith x light zenith ring (`eval`'s zenith table: relative RMSE
+    /// and FLIP per cell), for finding where a method loses.
+    pub by_zenith: Vec<crate::eval::image::ZenithCell>,
 }
 
 /// One held-out material under one preset.
@@ -532,10 +545,15 @@ pub fn run(
                     candidates.extend(hybrid.as_ref().map(|x| x as &dyn Appearance));
                     candidates.extend(blend.as_ref().map(|x| x as &dyn Appearance));
                 }
+                let needed = |name: &str| {
+                    wanted(name) || VIEW_BLENDS.iter().any(|b| wanted(b.name) && b.uses(name))
+                };
                 let carriers = CARRIER_METHODS
                     .iter()
-                    .filter(|m| wanted(m.name))
                     .map(|m| {
+                        if !needed(m.name) {
+                            return Ok(None);
+                        }
                         let basis = product_basis(config, &c, h, p, m, &mut product_training)?;
                         let options = Options {
                             backend: config.backend,
@@ -545,22 +563,59 @@ pub fn run(
                                 standard_errors: m.standard_errors,
                                 ..Default::default()
                             }),
+                            normal_blend: m.normal_blend,
                             ..Options::default()
                         };
-                        let mut btf = crate::residual::reconstruct_carrier(
+                        let mut r = crate::residual::reconstruct_carrier(
                             &basis,
                             &capture,
                             &options,
                             crate::residual::reconstruct::CarrierRank(m.rank),
                             &mut |_| {},
                         )
-                        .map_err(stage("carrier reconstruction"))?
-                        .btf;
-                        smooth_residual(&mut btf, &basis, m.smooth);
-                        Ok(btf)
+                        .map_err(stage("carrier reconstruction"))?;
+                        smooth_residual(&mut r.btf, &basis, m.smooth);
+                        Ok(Some((r.btf, r.fit)))
                     })
                     .collect::<Result<Vec<_>, FidelityError>>()?;
-                candidates.extend(carriers.iter().map(|b| b as &dyn Appearance));
+                let carrier_of = |name: &str| {
+                    CARRIER_METHODS
+                        .iter()
+                        .position(|m| m.name == name)
+                        .and_then(|i| carriers[i].as_ref())
+                };
+                for (m, c) in CARRIER_METHODS.iter().zip(&carriers) {
+                    if let (true, Some((btf, _))) = (wanted(m.name), c) {
+                        candidates.push(btf as &dyn Appearance);
+                    }
+                }
+                let view_blends = VIEW_BLENDS
+                    .iter()
+                    .filter(|b| wanted(b.name))
+                    .map(|b| {
+                        let (high, held) = carrier_of(b.high).expect("computed above");
+                        let blend = crate::residual::NormalBlend {
+                            weight: b.scale,
+                            ramp: b.ramp,
+                        };
+                        let low: &dyn Appearance = match b.low {
+                            Partner::Carrier(name) => &carrier_of(name).expect("computed above").0,
+                            Partner::Fit(name) => &carrier_of(name).expect("computed above").1,
+                            Partner::Ward => &ward,
+                            Partner::Swap(name) => {
+                                return Box::new(crate::residual::CarrierSwap {
+                                    btf: high,
+                                    held,
+                                    free: &carrier_of(name).expect("computed above").1,
+                                    blend,
+                                }) as Box<dyn Appearance>
+                            }
+                        };
+                        Box::new(crate::residual::ViewBlend { low, high, blend })
+                            as Box<dyn Appearance>
+                    })
+                    .collect::<Vec<_>>();
+                candidates.extend(view_blends.iter().map(|b| b.as_ref()));
                 let split = coverage_blend(
                     wanted("btf-split"),
                     variant_btf("btf-cv-min"),
@@ -597,6 +652,7 @@ pub fn run(
                         psnr_db: m.psnr_db,
                         ssim: m.ssim,
                         flip: m.flip.unwrap_or(f64::NAN),
+                        by_zenith: m.by_zenith,
                     });
                     progress(&label, k + 1, methods.len());
                 }
@@ -711,11 +767,15 @@ struct CarrierMethod {
     /// The rule's tolerance in standard errors ([`crate::solve::AutoLambda::standard_errors`];
     /// `None`: the product's, [`crate::residual::RESIDUAL_STANDARD_ERRORS`]).
     standard_errors: Option<f64>,
+    /// The free-normal carrier mixed in toward the normal ([`crate::residual::NormalBlend`]).
+    normal_blend: crate::residual::NormalBlend,
 }
 
 impl CarrierMethod {
-    /// `carrier` with the product's other settings: 64 carrier components, normals over
-    /// 5 x 5 texels, the full color rank, no smoothing.
+    /// `carrier` with the product's other settings as they were before the free normals
+    /// (stop 32): 64 carrier components, normals over 5 x 5 texels, the full color rank,
+    /// no smoothing, no free-normal carrier mixed in (so the variants measured before it
+    /// keep their numbers).
     const fn product(name: &'static str, carrier: &'static str) -> Self {
         Self {
             name,
@@ -726,6 +786,7 @@ impl CarrierMethod {
             smooth: &[],
             lambda: (false, false),
             standard_errors: None,
+            normal_blend: crate::residual::NormalBlend::OFF,
         }
     }
 }
@@ -763,7 +824,7 @@ fn smooth_residual(btf: &mut FactorizedBtf, basis: &crate::basis::Basis, channel
 }
 
 /// The product's carrier reconstructions, in [`METHODS`] order.
-const CARRIER_METHODS: [CarrierMethod; 17] = [
+const CARRIER_METHODS: [CarrierMethod; 18] = [
     CarrierMethod::product("btf-carrier", LINEAR_NORMALS),
     CarrierMethod {
         rank: 32,
@@ -782,7 +843,11 @@ const CARRIER_METHODS: [CarrierMethod; 17] = [
         ..CarrierMethod::product("btf-carrier-9x9", LINEAR_NORMALS)
     },
     CarrierMethod::product("btf-carrier-lm", WARD_REFINED),
-    CarrierMethod::product("btf-carrier-lobe", WARD_LOBE),
+    CarrierMethod {
+        normal_blend: crate::residual::DEFAULT_NORMAL_BLEND,
+        ..CarrierMethod::product("btf-carrier-lobe", WARD_LOBE)
+    },
+    CarrierMethod::product("btf-carrier-lobe-held", WARD_LOBE),
     CarrierMethod {
         color_rank: Some(16),
         ..CarrierMethod::product("btf-carrier-lobe-c16", WARD_LOBE)
@@ -822,6 +887,144 @@ const CARRIER_METHODS: [CarrierMethod; 17] = [
     CarrierMethod {
         standard_errors: Some(1.0),
         ..CarrierMethod::product("btf-carrier-lobe-1se", WARD_LOBE)
+    },
+];
+
+/// What a view blend takes toward the normal: a carrier reconstruction (carrier and
+/// residual), the carrier fit of one alone, or the Ward baseline.
+#[derive(Clone, Copy, Debug)]
+enum Partner {
+    Carrier(&'static str),
+    Fit(&'static str),
+    Ward,
+    /// The fit of a carrier method swapped in for the high method's carrier, under its
+    /// residual ([`crate::residual::CarrierSwap`]).
+    Swap(&'static str),
+}
+
+/// A mix by view zenith ([`crate::residual::ViewBlend`]): `low` toward the normal, the
+/// carrier reconstruction `high` toward grazing views.
+struct ViewBlendMethod {
+    /// The method's name in [`METHODS`].
+    name: &'static str,
+    /// The model toward the normal.
+    low: Partner,
+    /// The carrier method toward grazing views.
+    high: &'static str,
+    /// `low`'s weight is `scale` up to `ramp[0]` degrees of view zenith, 0 from `ramp[1]`.
+    ramp: [f64; 2],
+    /// `low`'s largest weight.
+    scale: f64,
+}
+
+impl ViewBlendMethod {
+    /// Whether the blend needs carrier method `name`.
+    fn uses(&self, name: &str) -> bool {
+        self.high == name
+            || matches!(self.low, Partner::Carrier(n) | Partner::Fit(n) | Partner::Swap(n) if n == name)
+    }
+}
+
+/// The view blends, in [`METHODS`] order (UBO2014's view rings at 52.5 and 60 degrees lie
+/// on either side of 56).
+const VIEW_BLENDS: [ViewBlendMethod; 14] = [
+    ViewBlendMethod {
+        name: "btf-vb-lm-56",
+        low: Partner::Carrier("btf-carrier-lm"),
+        high: "btf-carrier-lobe-held",
+        ramp: [56.0, 56.0],
+        scale: 1.0,
+    },
+    ViewBlendMethod {
+        name: "btf-vb-lm-30-60",
+        low: Partner::Carrier("btf-carrier-lm"),
+        high: "btf-carrier-lobe-held",
+        ramp: [30.0, 60.0],
+        scale: 1.0,
+    },
+    ViewBlendMethod {
+        name: "btf-vb-lm-45-75",
+        low: Partner::Carrier("btf-carrier-lm"),
+        high: "btf-carrier-lobe-held",
+        ramp: [45.0, 75.0],
+        scale: 1.0,
+    },
+    ViewBlendMethod {
+        name: "btf-vb-lm-h56",
+        low: Partner::Carrier("btf-carrier-lm"),
+        high: "btf-carrier-lobe-held",
+        ramp: [56.0, 56.0],
+        scale: 0.5,
+    },
+    ViewBlendMethod {
+        name: "btf-vb-free-56",
+        low: Partner::Fit("btf-carrier-lm"),
+        high: "btf-carrier-lobe-held",
+        ramp: [56.0, 56.0],
+        scale: 1.0,
+    },
+    ViewBlendMethod {
+        name: "btf-vb-free-30-60",
+        low: Partner::Fit("btf-carrier-lm"),
+        high: "btf-carrier-lobe-held",
+        ramp: [30.0, 60.0],
+        scale: 1.0,
+    },
+    ViewBlendMethod {
+        name: "btf-vb-lm-h90",
+        low: Partner::Carrier("btf-carrier-lm"),
+        high: "btf-carrier-lobe-held",
+        ramp: [90.0, 90.0],
+        scale: 0.5,
+    },
+    ViewBlendMethod {
+        name: "btf-vb-free-h56",
+        low: Partner::Fit("btf-carrier-lm"),
+        high: "btf-carrier-lobe-held",
+        ramp: [56.0, 56.0],
+        scale: 0.5,
+    },
+    ViewBlendMethod {
+        name: "btf-vb-free-h90",
+        low: Partner::Fit("btf-carrier-lm"),
+        high: "btf-carrier-lobe-held",
+        ramp: [90.0, 90.0],
+        scale: 0.5,
+    },
+    ViewBlendMethod {
+        name: "btf-vb-free-h30-60",
+        low: Partner::Fit("btf-carrier-lm"),
+        high: "btf-carrier-lobe-held",
+        ramp: [30.0, 60.0],
+        scale: 0.5,
+    },
+    ViewBlendMethod {
+        name: "btf-vb-swap-56",
+        low: Partner::Swap("btf-carrier-lm"),
+        high: "btf-carrier-lobe-held",
+        ramp: [56.0, 56.0],
+        scale: 1.0,
+    },
+    ViewBlendMethod {
+        name: "btf-vb-swap-h56",
+        low: Partner::Swap("btf-carrier-lm"),
+        high: "btf-carrier-lobe-held",
+        ramp: [56.0, 56.0],
+        scale: 0.5,
+    },
+    ViewBlendMethod {
+        name: "btf-vb-swap-h30-60",
+        low: Partner::Swap("btf-carrier-lm"),
+        high: "btf-carrier-lobe-held",
+        ramp: [30.0, 60.0],
+        scale: 0.5,
+    },
+    ViewBlendMethod {
+        name: "btf-vb-ward-56",
+        low: Partner::Ward,
+        high: "btf-carrier-lobe-held",
+        ramp: [56.0, 56.0],
+        scale: 1.0,
     },
 ];
 
@@ -961,40 +1164,38 @@ mod tests {
             split.methods,
             ["btf", "btf-cv-min", "btf-split", "ward", "oracle"]
         );
-        assert_eq!(
-            &METHODS[VARIANTS.len()..],
-            &[
-                "btf-residual",
-                "btf-blend",
-                "btf-residual-linear",
-                "btf-blend-linear",
-                "btf-residual-normals",
-                "btf-residual-smooth",
-                "btf-residual-smooth2",
-                "btf-carrier",
-                "btf-carrier-32",
-                "btf-carrier-128",
-                "btf-carrier-7x7",
-                "btf-carrier-9x9",
-                "btf-carrier-lm",
-                "btf-carrier-lobe",
-                "btf-carrier-lobe-c16",
-                "btf-carrier-lobe-c1",
-                "btf-carrier-lobe-3x3",
-                "btf-carrier-lobe-s3",
-                "btf-carrier-lobe-s3c",
-                "btf-carrier-lobe-min",
-                "btf-carrier-lobe-cvl",
-                "btf-carrier-lobe-se05",
-                "btf-carrier-lobe-se025",
-                "btf-carrier-lobe-1se",
-                "btf-split",
-                "btf-calibrated",
-                "ward",
-                "ward-normals",
-                "lambert",
-                "oracle"
-            ]
-        );
+        // Then the residual models with their blends, the carrier reconstructions and the
+        // view blends in their tables' order (the candidates are pushed in that order).
+        let mut rest: Vec<&str> = RESIDUALS
+            .iter()
+            .flat_map(|&(m, blend, _)| [m, blend])
+            .filter(|m| !m.is_empty())
+            .collect();
+        rest.extend(CARRIER_METHODS.iter().map(|m| m.name));
+        rest.extend(VIEW_BLENDS.iter().map(|m| m.name));
+        rest.extend([
+            "btf-split",
+            "btf-calibrated",
+            "ward",
+            "ward-normals",
+            "lambert",
+            "oracle",
+        ]);
+        assert_eq!(&METHODS[VARIANTS.len()..], &rest[..]);
+        // A view blend's parts are carrier methods (or the Ward baseline), computed for it
+        // whether asked for or not.
+        for b in &VIEW_BLENDS {
+            assert!(
+                CARRIER_METHODS.iter().any(|m| m.name == b.high),
+                "{}",
+                b.name
+            );
+            assert!(
+                CARRIER_METHODS.iter().filter(|m| b.uses(m.name)).count()
+                    == if matches!(b.low, Partner::Ward) { 1 } else { 2 },
+                "{}",
+                b.name
+            );
+        }
     }
 }
