@@ -418,6 +418,11 @@ fn the_cli_learns_a_residual_basis_and_reconstructs_with_it_by_default() {
     let sidecar: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(format!("{out}.json")).unwrap()).unwrap();
     assert_eq!(sidecar["sampling"]["prior"], "carrier", "{sidecar}");
+    // The free normals' mix, as the reconstruction made it.
+    let free = &sidecar["sampling"]["free_normals"];
+    let d = btfgpu::residual::DEFAULT_NORMAL_BLEND;
+    assert_eq!(free["share"], d.weight, "{sidecar}");
+    assert_eq!(free["ramp_degrees"][1], d.ramp[1], "{sidecar}");
     // The residual's automatic lambda: half a standard error by default, the class
     // basis's one standard error when asked for.
     let choice = &sidecar["lambda"]["choice"];
@@ -442,6 +447,30 @@ fn the_cli_learns_a_residual_basis_and_reconstructs_with_it_by_default() {
         "{side1}"
     );
     assert_eq!(side1["lambda"]["choice"]["standard_errors"], 1.0, "{side1}");
+    assert_eq!(
+        side1["sampling"]["free_normals"]["share"], d.weight,
+        "{side1}"
+    );
+    let out0 = dir.join("r0.btf").display().to_string();
+    btfgpu_ok(&[
+        "reconstruct",
+        "--basis",
+        &basis,
+        "--capture",
+        &capdir,
+        "--out",
+        &out0,
+        "--free-normals",
+        "0",
+    ]);
+    let side0: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(format!("{out0}.json")).unwrap()).unwrap();
+    assert!(side0["sampling"]["free_normals"].is_null(), "{side0}");
+    assert_ne!(
+        std::fs::read(&out0).unwrap(),
+        std::fs::read(&out).unwrap(),
+        "the free normals changed nothing"
+    );
     // The 1-SE rule's weights are never smaller than the half-SE rule's.
     for w in 0..2 {
         let (half, one) = (

@@ -16,21 +16,8 @@ use crate::*;
 /// `--lambda`.
 pub(crate) fn lambda_arg(lam: &Bound<'_, PyAny>) -> PyResult<LambdaSetting> {
     if let Ok(s) = lam.extract::<String>() {
-        let t = s.trim();
-        if t.eq_ignore_ascii_case("auto") {
-            return Ok(LambdaSetting::Auto(AutoLambda::default()));
-        }
-        if t.eq_ignore_ascii_case("auto-min") {
-            return Ok(LambdaSetting::Auto(AutoLambda {
-                minimum: true,
-                ..AutoLambda::default()
-            }));
-        }
-        if t.eq_ignore_ascii_case("auto-1se") {
-            return Ok(LambdaSetting::Auto(AutoLambda {
-                standard_errors: Some(1.0),
-                ..AutoLambda::default()
-            }));
+        if let Some(a) = AutoLambda::from_name(&s) {
+            return Ok(LambdaSetting::Auto(a));
         }
         return Err(bad(format!(
             "lam: {s:?} is not \"auto\", \"auto-min\", \"auto-1se\", a number or (luminance, color)"

@@ -9,20 +9,8 @@ use btfgpu::solve::{AutoLambda, Lambda, LambdaSetting};
 use super::PairsArg;
 
 pub(super) fn parse_lambda_setting(s: &str) -> Result<LambdaSetting, String> {
-    if s.trim().eq_ignore_ascii_case("auto") {
-        return Ok(LambdaSetting::Auto(AutoLambda::default()));
-    }
-    if s.trim().eq_ignore_ascii_case("auto-min") {
-        return Ok(LambdaSetting::Auto(AutoLambda {
-            minimum: true,
-            ..AutoLambda::default()
-        }));
-    }
-    if s.trim().eq_ignore_ascii_case("auto-1se") {
-        return Ok(LambdaSetting::Auto(AutoLambda {
-            standard_errors: Some(1.0),
-            ..AutoLambda::default()
-        }));
+    if let Some(a) = AutoLambda::from_name(s) {
+        return Ok(LambdaSetting::Auto(a));
     }
     parse_lambda(s).map(LambdaSetting::Given)
 }

@@ -98,6 +98,19 @@ pub struct SamplingProvenance {
     pub prior: String,
     /// The tap anchors' weight ([`Options::anchor`]; 0: none).
     pub anchor: f64,
+    /// The free-normal carrier mixed in toward the normal ([`Options::normal_blend`]), when
+    /// the reconstruction mixed one in (the carrier prior with a lobe-refined carrier's
+    /// residual basis and a share above 0); `null` otherwise.
+    pub free_normals: Option<FreeNormalsProvenance>,
+}
+
+/// The free normals' mix of a carrier reconstruction ([`crate::residual::NormalBlend`]).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct FreeNormalsProvenance {
+    /// The free-normal carrier's share toward the normal.
+    pub share: f64,
+    /// View zenith, degrees, where the share starts to fall and where it is gone.
+    pub ramp_degrees: [f64; 2],
 }
 
 /// The sidecar's path for an output: `OUT.btf` -> `OUT.btf.json`.
@@ -206,6 +219,18 @@ pub fn reconstruct_files(
             weights: rec.sampling.weighting.name().to_string(),
             prior: rec.sampling.prior.name().to_string(),
             anchor: rec.sampling.anchor,
+            free_normals: {
+                let b = options.normal_blend;
+                let lobe = basis
+                    .residual
+                    .as_ref()
+                    .is_some_and(|r| r.carrier == crate::residual::WARD_LOBE);
+                (rec.sampling.prior == crate::solve::Prior::Carrier && lobe && b.weight > 0.0)
+                    .then_some(FreeNormalsProvenance {
+                        share: b.weight,
+                        ramp_degrees: b.ramp,
+                    })
+            },
         },
         backend: rec.backend.clone(),
         scalar_size: options.scalar.size(),

@@ -26,7 +26,10 @@
 //! - the product path: [`ResidualSpec`] (what a residual basis was learned with),
 //!   [`learn`] (a residual basis from training BTFs, `basis --residual`), `factors`
 //!   (the carrier as DFMF factors) and [`reconstruct`] (`reconstruct --prior carrier`:
-//!   carrier fit, residual solve and one `.btf`).
+//!   carrier fit, residual solve and one `.btf`), with [`NormalBlend`]: the free-normal
+//!   carrier mixed in toward the normal;
+//! - the view blends `bench fidelity` scores before a mix becomes a product
+//!   (`ViewBlend`, `CarrierSwap`).
 
 pub(crate) mod factors;
 pub mod learn;

@@ -6,7 +6,8 @@
 //! solved on the residual basis
 //! by the same shared-inverse solver as any capture (CPU or GPU, automatic lambda), and
 //! the carrier's low-rank factors (`residual::factors`) are appended to the result, so the
-//! output is one ordinary DFMF `.btf`.
+//! output is one ordinary DFMF `.btf`. The lobe-refined carrier mixes in its free-normal
+//! twin toward the normal (`residual::NormalBlend`, `docs/method.md#free-normals-toward-the-normal`).
 
 use std::time::Instant;
 
@@ -47,7 +48,11 @@ impl Default for CarrierRank {
 /// Reconstructs a capture with a residual basis (`basis --residual`): carrier fit,
 /// residual solve with `options` (its prior is the residual's: zero, that is the
 /// carrier; an automatic lambda without a tolerance of its own takes
-/// [`super::RESIDUAL_STANDARD_ERRORS`]), carrier factors; `progress(stage)` names each stage as it starts.
+/// [`super::RESIDUAL_STANDARD_ERRORS`]), carrier factors. With the lobe-refined carrier
+/// and a share in `options.normal_blend`, the same closed form is also refined with the
+/// normals free and mixed in by view zenith ([`super::NormalBlend`]: the residual's rows
+/// scaled by the rest of the share, the mixed carrier's factors). `progress(stage)` names
+/// each stage as it starts.
 pub fn reconstruct_carrier(
     basis: &Basis,
     capture: &Capture,

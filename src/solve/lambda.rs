@@ -70,6 +70,33 @@ pub struct AutoLambda {
 }
 
 impl AutoLambda {
+    /// The names the command line and the Python module give the automatic choices.
+    pub const NAMES: [&'static str; 3] = ["auto", "auto-min", "auto-1se"];
+
+    /// The automatic choice a name in [`AutoLambda::NAMES`] stands for (case and
+    /// surrounding blanks ignored): `auto` the default (for a carrier reconstruction's
+    /// residual, half a standard error), `auto-min` the curve's minimum, `auto-1se` one
+    /// standard error for every basis.
+    pub fn from_name(name: &str) -> Option<AutoLambda> {
+        let n = name.trim();
+        let named = |s: &str| n.eq_ignore_ascii_case(s);
+        if named("auto") {
+            Some(AutoLambda::default())
+        } else if named("auto-min") {
+            Some(AutoLambda {
+                minimum: true,
+                ..AutoLambda::default()
+            })
+        } else if named("auto-1se") {
+            Some(AutoLambda {
+                standard_errors: Some(1.0),
+                ..AutoLambda::default()
+            })
+        } else {
+            None
+        }
+    }
+
     /// The tolerance [`choose_lambda`] applies, in standard errors: 0 with
     /// [`AutoLambda::minimum`], else [`AutoLambda::standard_errors`] (1 when `None`, or
     /// when it is not a finite number >= 0).
@@ -696,4 +723,22 @@ pub fn choose_lambda(
         rule: rule_name(tolerance),
         standard_errors: tolerance,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Each name stands for its rule (case and blanks ignored); anything else is no name.
+    #[test]
+    fn automatic_choices_by_name() {
+        let [auto, min, one] = AutoLambda::NAMES.map(|n| AutoLambda::from_name(n).unwrap());
+        assert_eq!(auto, AutoLambda::default());
+        assert!(min.minimum && min.tolerance() == 0.0);
+        assert_eq!(one.standard_errors, Some(1.0));
+        assert_eq!(AutoLambda::from_name(" AUTO-1SE "), Some(one));
+        for bad in ["", "auto-", "automatic", "1.5", "auto-2se"] {
+            assert_eq!(AutoLambda::from_name(bad), None, "{bad:?}");
+        }
+    }
 }
