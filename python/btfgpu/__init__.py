@@ -35,7 +35,7 @@ from ._btfgpu import reconstruct as _reconstruct
 
 def reconstruct(basis, capture, lam="auto", sampling="interpolated", backend="auto",
                 confidence=False, precision="f16", weights="uniform", prior="auto",
-                anchor=0.0, block_mib=256, progress=None):
+                anchor=0.0, free_normals=0.5, block_mib=256, progress=None):
     """Reconstructs ``capture`` with the class ``basis`` as ``btfgpu reconstruct`` does
     (the same options, defaults and result, bit for bit on the same backend) and returns
     ``(btf, report)``.
@@ -48,7 +48,9 @@ def reconstruct(basis, capture, lam="auto", sampling="interpolated", backend="au
     ``"luminance"``, ``"luminance2"``. ``prior``: ``"auto"`` (``"carrier"`` for a
     residual basis, ``btfgpu basis --residual``, else ``"zero"``), ``"carrier"``,
     ``"zero"`` or ``"mean"``. ``anchor``:
-    the tap anchors' weight in [0, 1). ``progress(done, total)``: texels solved.
+    the tap anchors' weight in [0, 1). ``free_normals``: with the carrier prior and the
+    lobe-refined carrier, the share of the per-texel-normal carrier mixed in below 56
+    degrees of view zenith, in [0, 1] (0: none). ``progress(done, total)``: texels solved.
 
     The report is a dict: ``lambda`` (``luminance``, ``color``), ``lambda_choice`` (the
     automatic choice with its cross-validation ``curves``, or None), ``seconds`` per
@@ -58,7 +60,8 @@ def reconstruct(basis, capture, lam="auto", sampling="interpolated", backend="au
     """
     return _reconstruct(basis, capture, lam=lam, sampling=sampling, backend=backend,
                         confidence=confidence, precision=precision, weights=weights,
-                        prior=prior, anchor=anchor, block_mib=block_mib, progress=progress)
+                        prior=prior, anchor=anchor, free_normals=free_normals,
+                        block_mib=block_mib, progress=progress)
 
 
 __all__ = [

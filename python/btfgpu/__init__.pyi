@@ -147,6 +147,7 @@ def reconstruct(
     weights: str = ...,
     prior: str = ...,
     anchor: float = ...,
+    free_normals: float = ...,
     block_mib: int = ...,
     progress: Progress = ...,
 ) -> Tuple[Btf, Dict[str, Any]]: ...

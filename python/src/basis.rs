@@ -115,7 +115,8 @@ impl PyBasis {
             seed,
             components: btfgpu::residual::learn::TRAINING_COMPONENTS,
         };
-        spec.check().map_err(|e| bad(format!("residual basis: {e}")))?;
+        spec.check()
+            .map_err(|e| bad(format!("residual basis: {e}")))?;
         let learned = detached(py, progress, |t| {
             btfgpu::residual::learn::learn_residual_files(
                 &paths,

@@ -72,7 +72,7 @@ pub(crate) fn backend_arg(s: &str) -> PyResult<Backend> {
 /// Reconstructs a capture with a class basis, as `btfgpu reconstruct` does (the same
 /// options and defaults), into a Btf in memory; returns `(btf, report)`.
 #[pyfunction]
-#[pyo3(signature = (basis, capture, lam=None, sampling="interpolated", backend="auto", confidence=false, precision="f16", weights="uniform", prior="auto", anchor=0.0, block_mib=256, progress=None))]
+#[pyo3(signature = (basis, capture, lam=None, sampling="interpolated", backend="auto", confidence=false, precision="f16", weights="uniform", prior="auto", anchor=0.0, free_normals=btfgpu::residual::DEFAULT_NORMAL_BLEND.weight, block_mib=256, progress=None))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn reconstruct<'py>(
     py: Python<'py>,
@@ -86,6 +86,7 @@ pub(crate) fn reconstruct<'py>(
     weights: &str,
     prior: &str,
     anchor: f64,
+    free_normals: f64,
     block_mib: u64,
     progress: Option<Py<PyAny>>,
 ) -> PyResult<(Btf, Bound<'py, PyAny>)> {
@@ -102,6 +103,13 @@ pub(crate) fn reconstruct<'py>(
             "anchor: the anchors' weight must lie in [0, 1), got {anchor}"
         )));
     }
+    let normal_blend = btfgpu::residual::NormalBlend {
+        weight: free_normals,
+        ..btfgpu::residual::DEFAULT_NORMAL_BLEND
+    };
+    normal_blend
+        .check()
+        .map_err(|e| bad(format!("free_normals: {e}")))?;
     if !(1..=1 << 20).contains(&block_mib) {
         return Err(bad(format!("block_mib: {block_mib} is not in 1..=1048576")));
     }
@@ -130,7 +138,7 @@ pub(crate) fn reconstruct<'py>(
         },
         anchor,
         carrier_rank: btfgpu::residual::DEFAULT_CARRIER_RANK,
-        normal_blend: btfgpu::residual::DEFAULT_NORMAL_BLEND,
+        normal_blend,
     };
     let (b, c) = (basis.inner.clone(), capture.inner.clone());
     let total = c.manifest.width * c.manifest.height;

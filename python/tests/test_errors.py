@@ -73,6 +73,8 @@ def test_bad_arguments_are_value_errors(basis_path, capture_path):
         (dict(weights="heavy"), "weights"),
         (dict(prior="flat"), "prior"),
         (dict(anchor=1.0), "anchor"),
+        (dict(free_normals=1.5), "free_normals"),
+        (dict(free_normals=-0.5), "free_normals"),
     ]:
         with pytest.raises(ValueError, match=needle):
             btfgpu.reconstruct(basis, cap, **kwargs)

@@ -93,6 +93,11 @@ def test_residual_basis_learn_and_reconstruct(tmp_path, klass, basis_path, captu
     assert report["sampling"]["prior"] == "carrier"
     u, _ = btf.factors("Y")
     assert u.shape[1] > back.ranks[0]
+    # Without the free normals mixed in toward the normal the factors differ.
+    btf0, _ = btfgpu.reconstruct(back, btfgpu.Capture.open(capture_path), lam=(10.0, 10.0),
+                                 backend="cpu", free_normals=0.0)
+    u0, _ = btf0.factors("Y")
+    assert u0.shape == u.shape and not np.array_equal(u0, u)
     # An unknown carrier is refused before any work.
     try:
         btfgpu.Basis.learn_residual(paths[1:], rank=4, carrier="phong")
