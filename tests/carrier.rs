@@ -70,6 +70,22 @@ fn capture(dir: &Path) -> Capture {
     Capture::open(&out).unwrap()
 }
 
+/// `btfgpu reconstruct --basis basis --capture capture --out out EXTRA...`, then its sidecar.
+fn reconstruct_cli(basis: &str, capture: &str, out: &str, extra: &[&str]) -> serde_json::Value {
+    let mut args = vec![
+        "reconstruct",
+        "--basis",
+        basis,
+        "--capture",
+        capture,
+        "--out",
+        out,
+    ];
+    args.extend_from_slice(extra);
+    btfgpu_ok(&args);
+    serde_json::from_str(&std::fs::read_to_string(format!("{out}.json")).unwrap()).unwrap()
+}
+
 fn options(backend: Backend) -> Options {
     Options {
         lambda: LambdaSetting::Given(Lambda {
@@ -406,17 +422,7 @@ fn the_cli_learns_a_residual_basis_and_reconstructs_with_it_by_default() {
     let cap = capture(&dir);
     let capdir = cap.dir.display().to_string();
     let out = dir.join("r.btf").display().to_string();
-    btfgpu_ok(&[
-        "reconstruct",
-        "--basis",
-        &basis,
-        "--capture",
-        &capdir,
-        "--out",
-        &out,
-    ]);
-    let sidecar: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(format!("{out}.json")).unwrap()).unwrap();
+    let sidecar = reconstruct_cli(&basis, &capdir, &out, &[]);
     assert_eq!(sidecar["sampling"]["prior"], "carrier", "{sidecar}");
     // The free normals' mix, as the reconstruction made it.
     let free = &sidecar["sampling"]["free_normals"];
@@ -429,19 +435,7 @@ fn the_cli_learns_a_residual_basis_and_reconstructs_with_it_by_default() {
     assert_eq!(choice["rule"], "standard-errors", "{sidecar}");
     assert_eq!(choice["standard_errors"], 0.5, "{sidecar}");
     let out1 = dir.join("r1.btf").display().to_string();
-    btfgpu_ok(&[
-        "reconstruct",
-        "--basis",
-        &basis,
-        "--capture",
-        &capdir,
-        "--out",
-        &out1,
-        "--lambda",
-        "auto-1se",
-    ]);
-    let side1: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(format!("{out1}.json")).unwrap()).unwrap();
+    let side1 = reconstruct_cli(&basis, &capdir, &out1, &["--lambda", "auto-1se"]);
     assert_eq!(
         side1["lambda"]["choice"]["rule"], "one-standard-error",
         "{side1}"
@@ -452,19 +446,7 @@ fn the_cli_learns_a_residual_basis_and_reconstructs_with_it_by_default() {
         "{side1}"
     );
     let out0 = dir.join("r0.btf").display().to_string();
-    btfgpu_ok(&[
-        "reconstruct",
-        "--basis",
-        &basis,
-        "--capture",
-        &capdir,
-        "--out",
-        &out0,
-        "--free-normals",
-        "0",
-    ]);
-    let side0: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(format!("{out0}.json")).unwrap()).unwrap();
+    let side0 = reconstruct_cli(&basis, &capdir, &out0, &["--free-normals", "0"]);
     assert!(side0["sampling"]["free_normals"].is_null(), "{side0}");
     assert_ne!(
         std::fs::read(&out0).unwrap(),
