@@ -429,6 +429,7 @@ fn the_cli_learns_a_residual_basis_and_reconstructs_with_it_by_default() {
     let d = btfgpu::residual::DEFAULT_NORMAL_BLEND;
     assert_eq!(free["share"], d.weight, "{sidecar}");
     assert_eq!(free["ramp_degrees"][1], d.ramp[1], "{sidecar}");
+    assert_eq!(free["start"], d.start.name().as_str(), "{sidecar}");
     // The residual's automatic lambda: half a standard error by default, the class
     // basis's one standard error when asked for.
     let choice = &sidecar["lambda"]["choice"];

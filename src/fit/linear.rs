@@ -64,10 +64,11 @@ fn factors_at(dirs: &[(DVec3, DVec3)], n: DVec3) -> Vec<Factors> {
             let nl = n.dot(l).max(0.0);
             Factors {
                 diffuse: nl / std::f64::consts::PI,
-                specular: if nl > 0.0 {
-                    ALPHA_GRID.map(|a| crate::ward::lobe(l, v, n, a) * nl)
-                } else {
-                    [0.0; ALPHA_GRID.len()]
+                // The lobe's direction terms once for the whole grid (`ward::lobe` per
+                // roughness, the same values).
+                specular: match crate::ward::Half::new(l, v, n) {
+                    Some(half) if nl > 0.0 => ALPHA_GRID.map(|a| half.lobe(a) * nl),
+                    _ => [0.0; ALPHA_GRID.len()],
                 },
             }
         })
@@ -131,18 +132,27 @@ pub(crate) fn fit_refined(
     ))
 }
 
-/// [`fit_refined`] both ways from one closed-form start: the normal held (first) and free
-/// (second), bit for bit what two calls give, for the cost of one closed form.
+/// [`fit_refined`] with the normal held (first), and a refinement with the normal free
+/// (second): with `free_from_held` `None`, from the same closed-form start with the same
+/// steps, bit for bit what two [`fit_refined`] calls give, for the cost of one closed
+/// form; with `Some(k)`, `k` steps from the held refinement's result.
 pub(crate) fn fit_refined_pair(
     capture: &Capture,
     texels: &[usize],
     radius: usize,
     iterations: usize,
+    free_from_held: Option<usize>,
 ) -> Result<(WardFit, WardFit), FitError> {
     let stack = load_texels(capture, texels)?;
     let start = fit_closed_form_from(capture, &stack, texels, Some(radius))?;
-    let held = refine_from(capture, &stack, texels, start.clone(), iterations, false);
-    let free = refine_from(capture, &stack, texels, start, iterations, true);
+    let (held, free) = match free_from_held {
+        None => {
+            let held = refine_from(capture, &stack, texels, start.clone(), iterations, false);
+            let free = refine_from(capture, &stack, texels, start, iterations, true);
+            (held, free)
+        }
+        Some(k) => refine_pair_from(capture, &stack, texels, start, iterations, k),
+    };
     Ok((held, free))
 }
 
@@ -161,7 +171,6 @@ fn refine_from(
         FitModel::WardNoNormal
     };
     let geom = super::geometry(capture);
-    let alpha_min = DEFAULT_ALPHA_MIN;
     // Per texel whether it has no observation (the closed form's empty texels, left as
     // they are).
     let empty: Vec<bool> = fit
@@ -176,36 +185,111 @@ fn refine_from(
                 if obs.is_empty() {
                     return true;
                 }
-                let n = p.normal.map(f64::from);
-                let tilt = |c: f64| (c / n[2].max(1e-6)).clamp(-TILT_MAX, TILT_MAX);
-                let start = [
-                    p.diffuse[0] as f64,
-                    p.diffuse[1] as f64,
-                    p.diffuse[2] as f64,
-                    p.specular as f64,
-                    (p.alpha as f64).clamp(alpha_min, ALPHA_MAX),
-                    tilt(n[0]),
-                    tilt(n[1]),
-                ];
-                let (x, err) =
-                    super::texel::refine(&geom, obs, &start, model, alpha_min, iterations, ws);
+                let start = start_of(p);
+                let (x, err) = super::texel::refine(
+                    &geom,
+                    obs,
+                    &start,
+                    model,
+                    REFINE_ALPHA_MIN,
+                    iterations,
+                    ws,
+                );
                 *p = super::to_params(&x, model);
                 *r = err as f32;
                 false
             },
         )
         .collect();
+    refined(&mut fit, &empty);
+    fit
+}
+
+/// The roughness floor of the refinements.
+const REFINE_ALPHA_MIN: f64 = DEFAULT_ALPHA_MIN;
+
+/// The refinement's start from a fit's parameters (roughness clamped to the refinement's
+/// range, the normal as its tilt).
+fn start_of(p: &WardParams) -> [f64; super::texel::N] {
+    let n = p.normal.map(f64::from);
+    let tilt = |c: f64| (c / n[2].max(1e-6)).clamp(-TILT_MAX, TILT_MAX);
+    [
+        p.diffuse[0] as f64,
+        p.diffuse[1] as f64,
+        p.diffuse[2] as f64,
+        p.specular as f64,
+        (p.alpha as f64).clamp(REFINE_ALPHA_MIN, ALPHA_MAX),
+        tilt(n[0]),
+        tilt(n[1]),
+    ]
+}
+
+/// A refined fit's model, roughness floor and counts, `empty` per texel.
+fn refined(fit: &mut WardFit, empty: &[bool]) {
     fit.model = FitModel::Ward;
-    fit.alpha_min = alpha_min;
+    fit.alpha_min = REFINE_ALPHA_MIN;
     fit.empty_texels = empty.iter().filter(|&&e| e).count();
     fit.selected = kinds(
         fit.texels
             .iter()
-            .zip(&empty)
+            .zip(empty)
             .filter(|(_, &e)| !e)
             .map(|(p, _)| p),
     );
-    fit
+}
+
+/// [`refine_from`] with the normals held (`iterations` steps from `fit`), then with them
+/// free (`free_steps` from the held result, as a fit stores it): bit for bit the two
+/// calls in turn, each texel's observations gathered once
+/// ([`super::texel::refine_held_then_free`]).
+fn refine_pair_from(
+    capture: &Capture,
+    stack: &Stack,
+    texels: &[usize],
+    fit: WardFit,
+    iterations: usize,
+    free_steps: usize,
+) -> (WardFit, WardFit) {
+    let geom = super::geometry(capture);
+    let mut held = fit.clone();
+    let mut free = fit;
+    let restart =
+        |x: &[f64; super::texel::N]| start_of(&super::to_params(x, FitModel::WardNoNormal));
+    let empty: Vec<bool> = held
+        .texels
+        .par_iter_mut()
+        .zip(held.rms.par_iter_mut())
+        .zip(free.texels.par_iter_mut().zip(free.rms.par_iter_mut()))
+        .zip(texels.par_iter())
+        .map_init(
+            || (Vec::new(), super::lm::Workspace::default()),
+            |(obs, ws), (((ph, rh), (pf, rf)), &t)| {
+                super::observations(stack, t, obs);
+                if obs.is_empty() {
+                    return true;
+                }
+                let start = start_of(ph);
+                let [h, f] = super::texel::refine_held_then_free(
+                    &geom,
+                    obs,
+                    &start,
+                    REFINE_ALPHA_MIN,
+                    iterations,
+                    free_steps,
+                    &restart,
+                    ws,
+                );
+                *ph = super::to_params(&h.0, FitModel::WardNoNormal);
+                *rh = h.1 as f32;
+                *pf = super::to_params(&f.0, FitModel::Ward);
+                *rf = f.1 as f32;
+                false
+            },
+        )
+        .collect();
+    refined(&mut held, &empty);
+    refined(&mut free, &empty);
+    (held, free)
 }
 
 /// How many of `params` are diffuse only, carry a lobe with the normal `z`, and have a
@@ -790,9 +874,25 @@ mod tests {
             start.texels[0]
         );
         // Both ways from one start: bit for bit the two separate fits.
-        let (h, f) = fit_refined_pair(&capture, &texels, 0, 3).unwrap();
+        let (h, f) = fit_refined_pair(&capture, &texels, 0, 3, None).unwrap();
         assert_eq!(h, held);
         assert_eq!(f, few);
+        // The free refinement from the held one: the same held fit, the free steps taken
+        // from its result (bit for bit a refinement of it), and one step brings the
+        // glossy texel's normal closer to the truth than the held normal is.
+        let (h, f) = fit_refined_pair(&capture, &texels, 0, 3, Some(1)).unwrap();
+        assert_eq!(h, held);
+        let stack = load_texels(&capture, &texels).unwrap();
+        assert_eq!(
+            f,
+            refine_from(&capture, &stack, &texels, held.clone(), 1, true)
+        );
+        assert!(
+            miss(&f, 0) < 0.5 * miss(&held, 0),
+            "{} against {}",
+            miss(&f, 0),
+            miss(&held, 0)
+        );
     }
 
     /// A tilt beyond the cap comes back at the cap, in the same azimuth.

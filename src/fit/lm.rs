@@ -25,6 +25,13 @@ pub trait Problem<const N: usize> {
     fn jacobian(&self, p: &[f64; N], j: &mut Vec<[f64; N]>) {
         forward_difference(self, p, &mut Vec::new(), j);
     }
+
+    /// [`Problem::residuals`] and [`Problem::jacobian`] at `p`, exactly what the two give
+    /// (a problem that shares work between them overrides this; the default calls both).
+    fn residuals_and_jacobian(&self, p: &[f64; N], r: &mut Vec<f64>, j: &mut Vec<[f64; N]>) {
+        self.residuals(p, r);
+        self.jacobian(p, j);
+    }
 }
 
 /// Forward-difference Jacobian of a problem (step `sqrt(eps) * max(|p_k|, 1e-3)`); `r`
@@ -180,6 +187,7 @@ pub(crate) struct Workspace<const N: usize> {
     r: Vec<f64>,
     trial: Vec<f64>,
     j: Vec<[f64; N]>,
+    trial_j: Vec<[f64; N]>,
 }
 
 /// Solves `m x = b` for a symmetric positive definite `m` (Cholesky); `None` when `m` is
@@ -230,32 +238,32 @@ pub(crate) fn minimize<const N: usize, P: Problem<N> + ?Sized>(
 ) -> Report<N> {
     let loss = opts.loss;
     let mut p = opts.project(start);
-    problem.residuals(&p, &mut ws.r);
-    problem.jacobian(&p, &mut ws.j);
+    problem.residuals_and_jacobian(&p, &mut ws.r, &mut ws.j);
     let mut cost = loss.cost(&ws.r);
     let mut mu = -1.0;
     let mut nu = 2.0;
     let mut iterations = 1;
-    // The free parameters' indices: the normal equations are summed over them only (a
-    // fixed one's row and column are replaced below).
-    let (mut free, mut nf) = ([0usize; N], 0);
-    for k in (0..N).filter(|&k| opts.free[k]) {
-        free[nf] = k;
-        nf += 1;
-    }
-    let free = &free[..nf];
     let stop = loop {
-        // The reweighted normal equations.
+        // The reweighted normal equations, summed over every parameter (a fixed size the
+        // compiler unrolls), then the fixed parameters' rows and columns cleared: they
+        // are never summed otherwise, and a fixed parameter's derivatives do not enter.
         let mut a = [[0.0; N]; N];
         let mut g = [0.0; N];
         for (row, &r) in ws.j.iter().zip(&ws.r) {
             let w = loss.weight(r);
-            for (fi, &i) in free.iter().enumerate() {
+            for i in 0..N {
                 let wi = w * row[i];
                 g[i] += wi * r;
-                for &k in &free[..=fi] {
+                for k in 0..=i {
                     a[i][k] += wi * row[k];
                 }
+            }
+        }
+        for i in (0..N).filter(|&i| !opts.free[i]) {
+            g[i] = 0.0;
+            for k in 0..N {
+                a[i][k] = 0.0;
+                a[k][i] = 0.0;
             }
         }
         for i in 0..N {
@@ -320,7 +328,14 @@ pub(crate) fn minimize<const N: usize, P: Problem<N> + ?Sized>(
                 accepted = Some(None);
                 break;
             }
-            problem.residuals(&q, &mut ws.trial);
+            // The Jacobian at the trial point too, in the same pass, where an accepted
+            // step would need it next (almost every step is accepted).
+            let more = iterations < opts.max_iterations;
+            if more {
+                problem.residuals_and_jacobian(&q, &mut ws.trial, &mut ws.trial_j);
+            } else {
+                problem.residuals(&q, &mut ws.trial);
+            }
             let trial_cost = loss.cost(&ws.trial);
             if trial_cost < cost {
                 // Gain ratio against the model's predicted decrease for the projected step.
@@ -341,7 +356,7 @@ pub(crate) fn minimize<const N: usize, P: Problem<N> + ?Sized>(
                 };
                 mu *= (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0);
                 nu = 2.0;
-                accepted = Some(Some((q, trial_cost)));
+                accepted = Some(Some((q, trial_cost, more)));
                 break;
             }
             mu *= nu;
@@ -350,9 +365,12 @@ pub(crate) fn minimize<const N: usize, P: Problem<N> + ?Sized>(
         match accepted {
             None => break Stop::NoDescent,
             Some(None) => break Stop::Step,
-            Some(Some((q, trial_cost))) => {
+            Some(Some((q, trial_cost, with_jacobian))) => {
                 let decrease = cost - trial_cost;
                 std::mem::swap(&mut ws.r, &mut ws.trial);
+                if with_jacobian {
+                    std::mem::swap(&mut ws.j, &mut ws.trial_j);
+                }
                 p = q;
                 cost = trial_cost;
                 if decrease <= opts.cost_tolerance * cost {
@@ -363,7 +381,6 @@ pub(crate) fn minimize<const N: usize, P: Problem<N> + ?Sized>(
         if iterations >= opts.max_iterations {
             break Stop::Iterations;
         }
-        problem.jacobian(&p, &mut ws.j);
         iterations += 1;
     };
     Report {

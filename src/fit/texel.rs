@@ -156,6 +156,7 @@ impl Fixed {
 }
 
 /// What a parameter vector gives at one image: the normal's cosine and the lobe.
+#[derive(Clone, Copy)]
 struct Shading {
     nl: f64,
     lobe: f64,
@@ -206,6 +207,21 @@ impl<'a> Texel<'a> {
             lum: luminance_weights(),
             eps,
             targets,
+            lobe: model != FitModel::Lambert,
+            tilt: matches!(model, FitModel::Ward | FitModel::Auto),
+            fixed: None,
+        }
+    }
+
+    /// The problem of the same observations and log targets for another model (the
+    /// targets copied, not recomputed).
+    fn with_model(&self, model: FitModel) -> Self {
+        Self {
+            geometry: self.geometry,
+            obs: self.obs,
+            lum: self.lum,
+            eps: self.eps,
+            targets: self.targets.clone(),
             lobe: model != FitModel::Lambert,
             tilt: matches!(model, FitModel::Ward | FitModel::Auto),
             fixed: None,
@@ -274,16 +290,21 @@ impl<'a> Texel<'a> {
     /// Model values at `p`, one per observation.
     pub(crate) fn model_values(&self, p: &[f64; N], out: &mut Vec<f64>) {
         out.clear();
-        self.for_each(p, false, |_, m, _| out.push(m));
+        self.for_each(p, false, |_, m, _, _| out.push(m));
     }
 
-    /// Calls `f(index, model value, gradient)` for every observation (the gradient only
-    /// with `jac`).
-    fn for_each(&self, p: &[f64; N], jac: bool, mut f: impl FnMut(usize, f64, &[f64; N])) {
-        let lobe = self.lobe && (p[S] != 0.0 || jac);
+    /// Calls `f(index, model value, model value of the gradient, gradient)` for every
+    /// observation (the gradient only with `jac`). The two values differ only where the
+    /// strength `p[S]` is 0: the value leaves the lobe out there (it contributes nothing),
+    /// the gradient's value takes it in (its derivative in the strength does not vanish).
+    /// Without `jac` both are the value.
+    fn for_each(&self, p: &[f64; N], jac: bool, mut f: impl FnMut(usize, f64, f64, &[f64; N])) {
+        // Whether the value takes the lobe in, and whether the shading computes it.
+        let value_lobe = self.lobe && p[S] != 0.0;
+        let lobe = value_lobe || (self.lobe && jac);
         if let Some((t, fixed)) = &self.fixed {
             debug_assert_eq!(*t, [p[TX], p[TX + 1]], "evaluated off the held normal");
-            return self.for_each_fixed(fixed, p, lobe, jac, f);
+            return self.for_each_fixed(fixed, p, [lobe, value_lobe], jac, f);
         }
         let (n, len) = normal_of(p[TX], p[TX + 1]);
         let tilt = self.tilt && jac;
@@ -296,21 +317,28 @@ impl<'a> Texel<'a> {
             }
             let (_, sh) = current.as_ref().expect("set above");
             let m = self.value(o, p, sh, jac.then_some(&mut j));
-            f(k, m, &j);
+            let value = if lobe == value_lobe {
+                m
+            } else {
+                self.value(o, p, &Shading { lobe: 0.0, ..*sh }, None)
+            };
+            f(k, value, m, &j);
         }
     }
 
     /// [`Texel::for_each`] with the normal held: the same values and gradients (the same
     /// operations in the same order, [`Texel::value`] with [`Fixed::shade`]), in one loop
-    /// without the per-image shading records; the tilt's derivatives are zero.
+    /// without the per-image shading records; the tilt's derivatives are zero. `lobes`:
+    /// whether the shading computes the lobe, and whether the value takes it in.
     fn for_each_fixed(
         &self,
         fixed: &[Fixed],
         p: &[f64; N],
-        lobe: bool,
+        lobes: [bool; 2],
         jac: bool,
-        mut f: impl FnMut(usize, f64, &[f64; N]),
+        mut f: impl FnMut(usize, f64, f64, &[f64; N]),
     ) {
+        let [lobe, value_lobe] = lobes;
         let w = [0, 1, 2, LUMINANCE].map(|c| self.coefficients(c));
         let diffuse = w.map(|w| (w[0] * p[0] + w[1] * p[1] + w[2] * p[2]) / PI);
         let mut image = u32::MAX;
@@ -322,11 +350,16 @@ impl<'a> Texel<'a> {
                 sh = fixed[image as usize].shade(p[ALPHA], lobe, jac);
             }
             if sh.nl <= 0.0 {
-                f(k, 0.0, &[0.0; N]);
+                f(k, 0.0, 0.0, &[0.0; N]);
                 continue;
             }
             let c = (o.channel as usize).min(3);
             let v = diffuse[c] + p[S] * sh.lobe;
+            let value = if lobe == value_lobe {
+                v
+            } else {
+                diffuse[c] + p[S] * 0.0
+            };
             if jac {
                 let wc = &w[c];
                 for i in 0..3 {
@@ -335,7 +368,7 @@ impl<'a> Texel<'a> {
                 j[S] = sh.lobe * sh.nl;
                 j[ALPHA] = p[S] * sh.dlobe_alpha * sh.nl;
             }
-            f(k, v * sh.nl, &j);
+            f(k, value * sh.nl, v * sh.nl, &j);
         }
     }
 }
@@ -343,21 +376,35 @@ impl<'a> Texel<'a> {
 impl Problem<N> for Texel<'_> {
     fn residuals(&self, p: &[f64; N], r: &mut Vec<f64>) {
         r.clear();
-        self.for_each(p, false, |k, m, _| {
+        self.for_each(p, false, |k, m, _, _| {
             r.push(self.residual(m, self.targets[k]))
         });
     }
 
     fn jacobian(&self, p: &[f64; N], j: &mut Vec<[f64; N]>) {
         j.clear();
-        self.for_each(p, true, |_, m, dm| {
-            let scale = self.derivative(m);
-            let mut row = *dm;
-            for x in &mut row {
-                *x *= scale;
-            }
-            j.push(row);
+        self.for_each(p, true, |_, _, m, dm| j.push(self.row(m, dm)));
+    }
+
+    fn residuals_and_jacobian(&self, p: &[f64; N], r: &mut Vec<f64>, j: &mut Vec<[f64; N]>) {
+        r.clear();
+        j.clear();
+        self.for_each(p, true, |k, value, m, dm| {
+            r.push(self.residual(value, self.targets[k]));
+            j.push(self.row(m, dm));
         });
+    }
+}
+
+impl Texel<'_> {
+    /// The Jacobian row of an observation of model value `m` and gradient `dm`.
+    fn row(&self, m: f64, dm: &[f64; N]) -> [f64; N] {
+        let scale = self.derivative(m);
+        let mut row = *dm;
+        for x in &mut row {
+            *x *= scale;
+        }
+        row
     }
 }
 
@@ -557,6 +604,45 @@ pub(crate) fn refine(
     (p, relative_rms(&t, &p))
 }
 
+/// [`refine`] with the normal held ([`FitModel::WardNoNormal`], `iterations` steps from
+/// `start`), then with it free ([`FitModel::Ward`], `free_iterations` steps from
+/// `restart(held result)`): bit for bit the two [`refine`] calls, with the texel's log
+/// targets computed once.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn refine_held_then_free(
+    geometry: &[Geometry],
+    obs: &[Obs],
+    start: &[f64; N],
+    alpha_min: f64,
+    iterations: usize,
+    free_iterations: usize,
+    restart: &dyn Fn(&[f64; N]) -> [f64; N],
+    ws: &mut lm::Workspace<N>,
+) -> [([f64; N], f64); 2] {
+    let opts = |model, steps: usize| {
+        let mut o = options(model, Loss::Huber(HUBER_DELTA), alpha_min);
+        o.max_iterations = steps.max(1);
+        o
+    };
+    let free = Texel::new(geometry, obs, log_eps(obs), FitModel::Ward);
+    let h = {
+        let o = opts(FitModel::WardNoNormal, iterations);
+        let start = o.project(start);
+        let t = free
+            .with_model(FitModel::WardNoNormal)
+            .fix_normal(start[TX], start[TX + 1]);
+        let p = lm::minimize(&t, &start, &o, ws).params;
+        (p, relative_rms(&t, &p))
+    };
+    let f = {
+        let o = opts(FitModel::Ward, free_iterations);
+        let start = o.project(&restart(&h.0));
+        let p = lm::minimize(&free, &start, &o, ws).params;
+        (p, relative_rms(&free, &p))
+    };
+    [h, f]
+}
+
 /// Folds of the held-out model choice ([`FitModel::Auto`](crate::fit::FitModel::Auto)).
 pub const SELECTION_FOLDS: usize = 4;
 
@@ -732,6 +818,58 @@ mod tests {
             }
             assert!(worst < 1e-4, "eps {eps}: worst relative difference {worst}");
         }
+    }
+
+    /// The fused pass ([`Problem::residuals_and_jacobian`]) gives bit for bit what the two
+    /// separate passes give, for the general problem and with the normal held, with a lobe
+    /// and with a strength of 0 (where the value leaves the lobe out and the gradient
+    /// takes it in), with images below a tilted normal's horizon.
+    #[test]
+    fn the_fused_pass_equals_the_separate_ones() {
+        let g = geometry();
+        let obs = observations(g.len(), 4, |i, c| {
+            0.03 + 0.017 * ((i * 5 + c as usize) % 13) as f64
+        });
+        let mut checked = 0;
+        for (model, tilt) in [
+            (FitModel::Ward, [0.5, -0.7]),
+            (FitModel::Ward, [0.0, 0.0]),
+            (FitModel::WardNoNormal, [0.9, -0.6]),
+            (FitModel::Lambert, [0.0, 0.0]),
+        ] {
+            let general = Texel::new(&g, &obs, 1e-3, model);
+            let problems: Vec<Texel> = if model == FitModel::Ward {
+                vec![general]
+            } else {
+                let held = Texel::new(&g, &obs, 1e-3, model).fix_normal(tilt[0], tilt[1]);
+                vec![general, held]
+            };
+            for t in &problems {
+                for p in [
+                    [0.3, 0.2, 0.1, 0.15, 0.2, tilt[0], tilt[1]],
+                    [0.05, 0.4, 0.2, 0.0, 0.07, tilt[0], tilt[1]],
+                ] {
+                    let (mut r, mut j) = (vec![], vec![]);
+                    t.residuals(&p, &mut r);
+                    t.jacobian(&p, &mut j);
+                    let (mut fr, mut fj) = (vec![1.0; 3], vec![[f64::NAN; N]; 2]);
+                    t.residuals_and_jacobian(&p, &mut fr, &mut fj);
+                    assert_eq!(r.len(), obs.len());
+                    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&r), bits(&fr), "{model:?} {p:?}");
+                    let flat = |v: &[[f64; N]]| {
+                        v.iter().flatten().map(|x| x.to_bits()).collect::<Vec<_>>()
+                    };
+                    assert_eq!(flat(&j), flat(&fj), "{model:?} {p:?}");
+                    // A strength of 0 still has a derivative in the strength.
+                    if p[S] == 0.0 && model != FitModel::Lambert {
+                        assert!(j.iter().any(|x| x[S] != 0.0), "{model:?}");
+                    }
+                    checked += 1;
+                }
+            }
+        }
+        assert_eq!(checked, 12);
     }
 
     /// The held-normal evaluation ([`Texel::fix_normal`]) gives exactly the general one's

@@ -111,6 +111,8 @@ pub struct FreeNormalsProvenance {
     pub share: f64,
     /// View zenith, degrees, where the share starts to fall and where it is gone.
     pub ramp_degrees: [f64; 2],
+    /// Where the free-normal refinement started ([`crate::residual::FreeStart::name`]).
+    pub start: String,
 }
 
 /// The sidecar's path for an output: `OUT.btf` -> `OUT.btf.json`.
@@ -229,6 +231,7 @@ pub fn reconstruct_files(
                     .then_some(FreeNormalsProvenance {
                         share: b.weight,
                         ramp_degrees: b.ramp,
+                        start: b.start.name(),
                     })
             },
         },

@@ -33,10 +33,14 @@ pub const SAMPLE_TEXELS: usize = 384;
 /// the development set).
 pub const DEFAULT_CARRIER_RANK: usize = 64;
 
-/// Rows at which every texel's carrier is fitted in the subspace: `4 rank`, at least 1024,
-/// at most all, spread evenly (`i * rows / m`).
-pub(crate) fn sample_rows(rows: usize, rank: usize) -> Vec<usize> {
-    let m = (4 * rank).max(1024).min(rows);
+/// The fewest rows at which every texel's carrier is fitted in the subspace by default
+/// ([`sample_rows`]).
+pub const MIN_SAMPLE_ROWS: usize = 1024;
+
+/// Rows at which every texel's carrier is fitted in the subspace: `4 rank`, at least
+/// `min_rows`, at most all, spread evenly (`i * rows / m`).
+pub(crate) fn sample_rows(rows: usize, rank: usize, min_rows: usize) -> Vec<usize> {
+    let m = (4 * rank).max(min_rows).min(rows);
     (0..m).map(|i| i * rows / m).collect()
 }
 
@@ -55,10 +59,15 @@ pub(crate) fn carrier_factors(
     views: &DirectionSet,
     lights: &DirectionSet,
     rank: usize,
+    min_rows: usize,
 ) -> Result<[CarrierChannel; 3], ResidualError> {
-    factors_of(fit.texels.len(), views, lights, rank, &|t, _, v, l| {
-        carrier_encoded(&fit.texels[t], v, l)
-    })
+    factors_of(
+        fit.texels.len(),
+        views,
+        lights,
+        [rank, min_rows],
+        &|t, _, v, l| carrier_encoded(&fit.texels[t], v, l),
+    )
 }
 
 /// The mixed carrier of [`super::NormalBlend`] as `rank` factors per channel: per view
@@ -71,6 +80,7 @@ pub(crate) fn blended_carrier_factors(
     views: &DirectionSet,
     lights: &DirectionSet,
     rank: usize,
+    min_rows: usize,
 ) -> Result<[CarrierChannel; 3], ResidualError> {
     if free.texels.len() != held.texels.len() || weights.len() != views.len() {
         return Err(ResidualError::Shape(format!(
@@ -81,7 +91,8 @@ pub(crate) fn blended_carrier_factors(
             views.len()
         )));
     }
-    factors_of(held.texels.len(), views, lights, rank, &|t, view, v, l| {
+    let sizes = [rank, min_rows];
+    factors_of(held.texels.len(), views, lights, sizes, &|t, view, v, l| {
         let a = carrier_encoded(&held.texels[t], v, l);
         let w = weights[view];
         if w <= 0.0 {
@@ -93,12 +104,13 @@ pub(crate) fn blended_carrier_factors(
 }
 
 /// The encoded carrier `carrier(texel, view index, view, light)` of `n` texels at the
-/// rows of `views` x `lights`, as `rank` factors per channel (module documentation).
+/// rows of `views` x `lights`, as `rank` factors per channel, every texel fitted at
+/// [`sample_rows`] (at least `min_rows`) (module documentation).
 fn factors_of(
     n: usize,
     views: &DirectionSet,
     lights: &DirectionSet,
-    rank: usize,
+    [rank, min_rows]: [usize; 2],
     carrier: &(dyn Fn(usize, usize, DVec3, DVec3) -> [f64; 3] + Sync),
 ) -> Result<[CarrierChannel; 3], ResidualError> {
     let (nv, nl) = (views.len(), lights.len());
@@ -134,7 +146,7 @@ fn factors_of(
             c
         })
         .collect();
-    let picked = sample_rows(rows, rank);
+    let picked = sample_rows(rows, rank, min_rows);
     let mut q_s = Vec::with_capacity(3);
     let mut channels = Vec::with_capacity(3);
     #[allow(clippy::needless_range_loop)] // three channels of parallel arrays
@@ -270,19 +282,19 @@ pub(crate) fn join(
         let (k, kc) = (ch.components, c.sigma.len());
         let total = k + kc;
         let mut u = vec![0.0; rows * total];
-        for r in 0..rows {
-            u[r * total..r * total + k].copy_from_slice(&ch.u[r * k..(r + 1) * k]);
+        u.par_chunks_mut(total).enumerate().for_each(|(r, dst)| {
+            dst[..k].copy_from_slice(&ch.u[r * k..(r + 1) * k]);
             for j in 0..kc {
-                u[r * total + k + j] = c.u[(r, j)];
+                dst[k + j] = c.u[(r, j)];
             }
-        }
+        });
         let mut sxv = vec![0.0; n * total];
-        for t in 0..n {
-            sxv[t * total..t * total + k].copy_from_slice(&ch.sxv[t * k..(t + 1) * k]);
+        sxv.par_chunks_mut(total).enumerate().for_each(|(t, dst)| {
+            dst[..k].copy_from_slice(&ch.sxv[t * k..(t + 1) * k]);
             for j in 0..kc {
-                sxv[t * total + k + j] = c.a[(j, t)];
+                dst[k + j] = c.a[(j, t)];
             }
-        }
+        });
         ch.sigma.extend_from_slice(&c.sigma);
         ch.components = total;
         ch.u = u;
@@ -340,7 +352,7 @@ mod tests {
         let set = DirectionSet::new(DirectionSet::ubo2014().as_slice()[..15].to_vec());
         let n = 2 * 512 + 37;
         let fit = fit_of(n);
-        let f = carrier_factors(&fit, &set, &set, 4).unwrap();
+        let f = carrier_factors(&fit, &set, &set, 4, MIN_SAMPLE_ROWS).unwrap();
         assert!(f.iter().all(|c| c.sigma.len() <= 4 && c.a.ncols() == n));
         let rows = set.len() * set.len();
         // A residual of 2 components, made-up values.
@@ -388,7 +400,7 @@ mod tests {
     fn fewer_components_approximate_and_mismatches_are_refused() {
         let set = DirectionSet::new(DirectionSet::ubo2014().as_slice()[..20].to_vec());
         let fit = fit_of(300);
-        let f = carrier_factors(&fit, &set, &set, 3).unwrap();
+        let f = carrier_factors(&fit, &set, &set, 3, MIN_SAMPLE_ROWS).unwrap();
         let rows = set.len() * set.len();
         let (mut se, mut ss) = (0.0, 0.0);
         for r in 0..rows {
@@ -440,7 +452,8 @@ mod tests {
             }
         }
         let weights: Vec<f64> = (0..set.len()).map(|v| [0.0, 0.5, 1.0][v % 3]).collect();
-        let f = blended_carrier_factors(&held, &free, &weights, &set, &set, 12).unwrap();
+        let f = blended_carrier_factors(&held, &free, &weights, &set, &set, 12, MIN_SAMPLE_ROWS)
+            .unwrap();
         let mut worst = 0.0f64;
         for r in 0..set.len() * set.len() {
             let view = r / set.len();
@@ -461,18 +474,27 @@ mod tests {
         assert!(worst < 1e-8, "largest error {worst}");
         // All weights 0: the held carrier's own factors.
         let zero = vec![0.0; set.len()];
-        let f0 = blended_carrier_factors(&held, &free, &zero, &set, &set, 4).unwrap();
-        let g = carrier_factors(&held, &set, &set, 4).unwrap();
+        let f0 =
+            blended_carrier_factors(&held, &free, &zero, &set, &set, 4, MIN_SAMPLE_ROWS).unwrap();
+        let g = carrier_factors(&held, &set, &set, 4, MIN_SAMPLE_ROWS).unwrap();
         for c in 0..3 {
             assert_eq!(f0[c].sigma, g[c].sigma);
             assert_eq!(f0[c].a, g[c].a);
         }
         assert!(matches!(
-            blended_carrier_factors(&held, &free, &weights[1..], &set, &set, 4),
+            blended_carrier_factors(&held, &free, &weights[1..], &set, &set, 4, MIN_SAMPLE_ROWS),
             Err(ResidualError::Shape(_))
         ));
         assert!(matches!(
-            blended_carrier_factors(&held, &fit_of(n - 1), &weights, &set, &set, 4),
+            blended_carrier_factors(
+                &held,
+                &fit_of(n - 1),
+                &weights,
+                &set,
+                &set,
+                4,
+                MIN_SAMPLE_ROWS
+            ),
             Err(ResidualError::Shape(_))
         ));
     }

@@ -136,11 +136,13 @@ pub(crate) fn fit_carrier(
 pub const RESIDUAL_STANDARD_ERRORS: f64 = 0.5;
 
 /// The product's [`NormalBlend`]: half the free-normal carrier at view zeniths below 56
-/// degrees (UBO2014's view rings up to 52.5), none above (`docs/method.md#free-normals-toward-the-normal`,
-/// chosen on two development seeds).
+/// degrees (UBO2014's view rings up to 52.5), none above, its normals refined one step
+/// from the held fit (`docs/method.md#free-normals-toward-the-normal`, chosen on two
+/// development seeds; the step within the cost bound).
 pub const DEFAULT_NORMAL_BLEND: NormalBlend = NormalBlend {
     weight: 0.5,
     ramp: [56.0, 56.0],
+    start: FreeStart::Held(1),
 };
 
 /// The normals' window radius of the product's carrier (5 x 5 texels: `docs/method.md`,
@@ -546,6 +548,29 @@ pub struct NormalBlend {
     pub weight: f64,
     /// View zenith in degrees where the share starts to fall and where it is gone.
     pub ramp: [f64; 2],
+    /// Where the free-normal refinement starts, and how many steps it takes.
+    pub start: FreeStart,
+}
+
+/// Where the free-normal refinement of a [`NormalBlend`] starts
+/// (`docs/method.md#free-normals-toward-the-normal`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum FreeStart {
+    /// From the closed-form fit, [`REFINE_ITERATIONS`] steps: the held refinement's start
+    /// and steps, with the normals free.
+    ClosedForm,
+    /// From the held-normal refinement's result, this many steps (at least 1).
+    Held(usize),
+}
+
+impl FreeStart {
+    /// The name the sidecar records: `closed-form` or `held+K`.
+    pub fn name(&self) -> String {
+        match self {
+            FreeStart::ClosedForm => "closed-form".into(),
+            FreeStart::Held(k) => format!("held+{k}"),
+        }
+    }
 }
 
 impl NormalBlend {
@@ -553,6 +578,7 @@ impl NormalBlend {
     pub const OFF: NormalBlend = NormalBlend {
         weight: 0.0,
         ramp: [90.0, 90.0],
+        start: FreeStart::ClosedForm,
     };
 
     /// The free-normal carrier's share at view zenith `theta` (radians).
@@ -581,6 +607,9 @@ impl NormalBlend {
             return Err(format!(
                 "the free normals' view-zenith ramp [{a}, {b}] is not 0 <= start <= end"
             ));
+        }
+        if self.start == FreeStart::Held(0) {
+            return Err("the free normals' refinement from the held fit takes no step".into());
         }
         Ok(())
     }
@@ -718,6 +747,7 @@ mod tests {
         let b = NormalBlend {
             weight: 0.5,
             ramp: [30.0, 60.0],
+            start: FreeStart::ClosedForm,
         };
         let at = |deg: f64| b.at(deg.to_radians());
         assert_eq!(at(0.0), 0.5);
@@ -743,6 +773,10 @@ mod tests {
             },
             NormalBlend {
                 ramp: [f64::NAN, 30.0],
+                ..d
+            },
+            NormalBlend {
+                start: FreeStart::Held(0),
                 ..d
             },
         ] {

@@ -11,6 +11,8 @@
 
 use std::time::Instant;
 
+use rayon::prelude::*;
+
 use super::factors::{blended_carrier_factors, carrier_factors, join, DEFAULT_CARRIER_RANK};
 use super::{residual_in_memory, ResidualError, CARRIERS, REFINE_ITERATIONS, WARD_LOBE};
 use crate::basis::Basis;
@@ -60,6 +62,20 @@ pub fn reconstruct_carrier(
     rank: CarrierRank,
     progress: &mut dyn FnMut(&str),
 ) -> Result<CarrierReconstruction, ReconstructError> {
+    let min_rows = super::factors::MIN_SAMPLE_ROWS;
+    reconstruct_carrier_rows(basis, capture, options, rank, min_rows, progress)
+}
+
+/// [`reconstruct_carrier`] with every texel's carrier fitted in the carrier subspace at
+/// no fewer than `min_rows` rows ([`super::factors::sample_rows`]).
+pub(crate) fn reconstruct_carrier_rows(
+    basis: &Basis,
+    capture: &Capture,
+    options: &Options,
+    rank: CarrierRank,
+    min_rows: usize,
+    progress: &mut dyn FnMut(&str),
+) -> Result<CarrierReconstruction, ReconstructError> {
     let Some(spec) = &basis.residual else {
         return Err(crate::solve::SolveError::BasisKind(
             "the carrier reconstruction needs a residual basis: learn one with `btfgpu basis --residual --device DEVICE`".into(),
@@ -92,9 +108,18 @@ pub fn reconstruct_carrier(
     let fit_error = |e| ReconstructError::Residual(ResidualError::Fit(Box::new(e)));
     let blend = options.normal_blend;
     let (fit, free) = if spec.carrier == WARD_LOBE && blend.weight > 0.0 {
-        let (held, free) =
-            crate::fit::linear::fit_refined_pair(capture, &all, spec.radius, REFINE_ITERATIONS)
-                .map_err(fit_error)?;
+        let from_held = match blend.start {
+            super::FreeStart::ClosedForm => None,
+            super::FreeStart::Held(k) => Some(k),
+        };
+        let (held, free) = crate::fit::linear::fit_refined_pair(
+            capture,
+            &all,
+            spec.radius,
+            REFINE_ITERATIONS,
+            from_held,
+        )
+        .map_err(fit_error)?;
         (held, Some(free))
     } else {
         (
@@ -131,15 +156,16 @@ pub fn reconstruct_carrier(
                 .map(|v| blend.at(basis.views.get(v).theta))
                 .collect();
             scale_rows(&mut r.btf, &weights);
-            blended_carrier_factors(&fit, free, &weights, &basis.views, &basis.lights, rank.0)?
+            let (views, lights) = (&basis.views, &basis.lights);
+            blended_carrier_factors(&fit, free, &weights, views, lights, rank.0, min_rows)?
         }
-        None => carrier_factors(&fit, &basis.views, &basis.lights, rank.0)?,
+        None => carrier_factors(&fit, &basis.views, &basis.lights, rank.0, min_rows)?,
     };
     let mut btf = join(r.btf, factors)?;
     for ch in &mut btf.channels {
         let s = ch.scalar;
-        ch.u.iter_mut()
-            .chain(ch.sxv.iter_mut())
+        ch.u.par_iter_mut()
+            .chain(ch.sxv.par_iter_mut())
             .for_each(|x| *x = s.round(*x));
     }
     lap("carrier factors", &mut seconds);

@@ -237,33 +237,41 @@ impl Stack {
     /// Builds the stack from loaded capture images.
     pub fn new(images: Vec<CaptureImage>) -> Result<Self, SolveError> {
         let texels = images.first().map_or(0, |i| i.image.width * i.image.height);
-        let mut out = Vec::with_capacity(images.len());
-        for (index, ci) in images.into_iter().enumerate() {
-            let n = ci.image.width * ci.image.height;
-            if n != texels {
-                return Err(SolveError::Size {
-                    index,
-                    found: n,
-                    expected: texels,
-                });
-            }
-            let c = ci.image.channels;
-            let planes = (0..c)
-                .map(|p| {
-                    (0..n)
-                        .map(|t| {
-                            let ok = ci.mask.as_ref().is_none_or(|m| m[t]);
-                            if ok {
-                                ci.image.data[t * c + p]
-                            } else {
-                                f32::NAN
-                            }
-                        })
-                        .collect()
-                })
-                .collect();
-            out.push((ci.entry.kind, planes));
+        if let Some((index, ci)) = images
+            .iter()
+            .enumerate()
+            .find(|(_, ci)| ci.image.width * ci.image.height != texels)
+        {
+            return Err(SolveError::Size {
+                index,
+                found: ci.image.width * ci.image.height,
+                expected: texels,
+            });
         }
+        // The planes of each image, images in parallel.
+        use rayon::prelude::*;
+        let out = images
+            .into_par_iter()
+            .map(|ci| {
+                let n = texels;
+                let c = ci.image.channels;
+                let planes = (0..c)
+                    .map(|p| {
+                        (0..n)
+                            .map(|t| {
+                                let ok = ci.mask.as_ref().is_none_or(|m| m[t]);
+                                if ok {
+                                    ci.image.data[t * c + p]
+                                } else {
+                                    f32::NAN
+                                }
+                            })
+                            .collect()
+                    })
+                    .collect();
+                (ci.entry.kind, planes)
+            })
+            .collect();
         Ok(Self {
             texels,
             images: out,

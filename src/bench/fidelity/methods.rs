@@ -6,7 +6,7 @@ use super::*;
 
 /// The methods scored, in table order: the reconstruction variants ([`VARIANTS`]), then
 /// the baselines.
-pub const METHODS: [&str; 60] = [
+pub const METHODS: [&str; 62] = [
     "btf",
     "btf-nearest",
     "btf-w-lum",
@@ -37,6 +37,8 @@ pub const METHODS: [&str; 60] = [
     "btf-carrier-lm",
     "btf-carrier-lobe",
     "btf-carrier-lobe-held",
+    "btf-carrier-lobe-cf3",
+    "btf-carrier-lobe-h1r",
     "btf-carrier-lobe-c16",
     "btf-carrier-lobe-c1",
     "btf-carrier-lobe-3x3",

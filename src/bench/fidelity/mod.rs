@@ -45,7 +45,12 @@
 //!   normals held at the closed form's ([`crate::residual::WARD_LOBE`]), and half the
 //!   free-normal carrier mixed in below 56 degrees of view zenith
 //!   ([`crate::residual::DEFAULT_NORMAL_BLEND`]); `btf-carrier-lobe-held`: without the
-//!   free normals (the product of stop 32); `btf-carrier-lobe-c16`,
+//!   free normals (the product of stop 32); `btf-carrier-lobe-cf3`: the free normals
+//!   refined three steps from the closed form instead of one from the held fit
+//!   ([`crate::residual::FreeStart`]; the product of stop 33); `btf-carrier-lobe-h1r`:
+//!   the product with each texel's carrier fitted in the carrier subspace at 4 rows per
+//!   component (256) instead of at least 1024
+//!   ([`crate::residual::factors::MIN_SAMPLE_ROWS`]); `btf-carrier-lobe-c16`,
 //!   `btf-carrier-lobe-c1`: that with a residual basis of rank 16 or 1 in the two color
 //!   channels (`basis --residual --rank K,16`): the residual's chroma, which the capture's
 //!   few rgb images determine poorly, mostly left to the carrier's; `btf-carrier-lobe-3x3`:
@@ -566,11 +571,12 @@ pub fn run(
                             normal_blend: m.normal_blend,
                             ..Options::default()
                         };
-                        let mut r = crate::residual::reconstruct_carrier(
+                        let mut r = crate::residual::reconstruct::reconstruct_carrier_rows(
                             &basis,
                             &capture,
                             &options,
                             crate::residual::reconstruct::CarrierRank(m.rank),
+                            m.min_rows,
                             &mut |_| {},
                         )
                         .map_err(stage("carrier reconstruction"))?;
@@ -597,6 +603,7 @@ pub fn run(
                         let blend = crate::residual::NormalBlend {
                             weight: b.scale,
                             ramp: b.ramp,
+                            start: crate::residual::FreeStart::ClosedForm,
                         };
                         let low: &dyn Appearance = match b.low {
                             Partner::Carrier(name) => &carrier_of(name).expect("computed above").0,
@@ -769,6 +776,9 @@ struct CarrierMethod {
     standard_errors: Option<f64>,
     /// The free-normal carrier mixed in toward the normal ([`crate::residual::NormalBlend`]).
     normal_blend: crate::residual::NormalBlend,
+    /// The fewest rows at which each texel's carrier is fitted in the carrier subspace
+    /// ([`crate::residual::factors::MIN_SAMPLE_ROWS`] by default).
+    min_rows: usize,
 }
 
 impl CarrierMethod {
@@ -787,6 +797,7 @@ impl CarrierMethod {
             lambda: (false, false),
             standard_errors: None,
             normal_blend: crate::residual::NormalBlend::OFF,
+            min_rows: crate::residual::factors::MIN_SAMPLE_ROWS,
         }
     }
 }
@@ -824,7 +835,7 @@ fn smooth_residual(btf: &mut FactorizedBtf, basis: &crate::basis::Basis, channel
 }
 
 /// The product's carrier reconstructions, in [`METHODS`] order.
-const CARRIER_METHODS: [CarrierMethod; 18] = [
+const CARRIER_METHODS: [CarrierMethod; 20] = [
     CarrierMethod::product("btf-carrier", LINEAR_NORMALS),
     CarrierMethod {
         rank: 32,
@@ -848,6 +859,18 @@ const CARRIER_METHODS: [CarrierMethod; 18] = [
         ..CarrierMethod::product("btf-carrier-lobe", WARD_LOBE)
     },
     CarrierMethod::product("btf-carrier-lobe-held", WARD_LOBE),
+    CarrierMethod {
+        normal_blend: crate::residual::NormalBlend {
+            start: crate::residual::FreeStart::ClosedForm,
+            ..crate::residual::DEFAULT_NORMAL_BLEND
+        },
+        ..CarrierMethod::product("btf-carrier-lobe-cf3", WARD_LOBE)
+    },
+    CarrierMethod {
+        normal_blend: crate::residual::DEFAULT_NORMAL_BLEND,
+        min_rows: 0,
+        ..CarrierMethod::product("btf-carrier-lobe-h1r", WARD_LOBE)
+    },
     CarrierMethod {
         color_rank: Some(16),
         ..CarrierMethod::product("btf-carrier-lobe-c16", WARD_LOBE)

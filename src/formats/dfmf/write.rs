@@ -143,28 +143,43 @@ pub(super) fn write_scalars_f32(
     }
 }
 
+/// Writes `xs` as `scalar`s, little endian. Large inputs are converted a batch of chunks at
+/// a time in parallel (the same bytes, in order).
 pub(super) fn write_scalars(w: &mut impl Write, scalar: Scalar, xs: &[f64]) -> std::io::Result<()> {
-    let mut buf = Vec::with_capacity(xs.len().min(1 << 16) * scalar.size() as usize);
-    for chunk in xs.chunks(1 << 16) {
-        buf.clear();
-        match scalar {
-            Scalar::F16 => {
-                for &x in chunk {
-                    buf.extend_from_slice(&f16::from_f64(x).to_le_bytes());
-                }
-            }
-            Scalar::F32 => {
-                for &x in chunk {
-                    buf.extend_from_slice(&(x as f32).to_le_bytes());
-                }
-            }
-            Scalar::F64 => {
-                for &x in chunk {
-                    buf.extend_from_slice(&x.to_le_bytes());
-                }
-            }
+    use rayon::prelude::*;
+    const CHUNK: usize = 1 << 16;
+    const BATCH: usize = 32 * CHUNK;
+    for batch in xs.chunks(BATCH) {
+        let bytes: Vec<Vec<u8>> = batch
+            .par_chunks(CHUNK)
+            .map(|chunk| scalar_bytes(scalar, chunk))
+            .collect();
+        for b in &bytes {
+            w.write_all(b)?;
         }
-        w.write_all(&buf)?;
     }
     Ok(())
+}
+
+/// The bytes of `xs` as `scalar`s, little endian.
+fn scalar_bytes(scalar: Scalar, xs: &[f64]) -> Vec<u8> {
+    let mut buf = Vec::with_capacity(xs.len() * scalar.size() as usize);
+    match scalar {
+        Scalar::F16 => {
+            for &x in xs {
+                buf.extend_from_slice(&f16::from_f64(x).to_le_bytes());
+            }
+        }
+        Scalar::F32 => {
+            for &x in xs {
+                buf.extend_from_slice(&(x as f32).to_le_bytes());
+            }
+        }
+        Scalar::F64 => {
+            for &x in xs {
+                buf.extend_from_slice(&x.to_le_bytes());
+            }
+        }
+    }
+    buf
 }
