@@ -539,31 +539,38 @@ fn fit_texel(
             }
         }
     }
-    let mut best: Option<(f64, [f64; 4], usize)> = None;
-    for g in 0..ALPHA_GRID.len() {
-        let (mut n, mut b) = (n0, b0);
-        for (&(i, d, y), &wgt) in rows.iter().zip(&wgts) {
-            let a = [d[0], d[1], d[2], geo[i].specular[g]];
-            b[3] += wgt * a[3] * y;
+    // Every roughness of the grid in one pass over the samples (each sum still taken in
+    // sample order), then each one's solution and weighted residual in a second pass.
+    const G: usize = ALPHA_GRID.len();
+    let (mut n, mut b) = ([n0; G], [b0; G]);
+    for (&(i, d, y), &wgt) in rows.iter().zip(&wgts) {
+        let spec = &geo[i].specular;
+        for g in 0..G {
+            let a = [d[0], d[1], d[2], spec[g]];
+            b[g][3] += wgt * a[3] * y;
             for q in 0..4 {
-                n[3][q] += wgt * a[3] * a[q];
+                n[g][3][q] += wgt * a[3] * a[q];
             }
             for p in 0..3 {
-                n[p][3] += wgt * a[p] * a[3];
+                n[g][p][3] += wgt * a[p] * a[3];
             }
         }
-        let x = clamped_solution(&n, &b);
-        // The weighted residual of x: sum w (a.x - y)^2.
-        let cost: f64 = rows
-            .iter()
-            .zip(&wgts)
-            .map(|(&(i, d, y), &wgt)| {
-                let p = d[0] * x[0] + d[1] * x[1] + d[2] * x[2] + geo[i].specular[g] * x[3];
-                wgt * (p - y) * (p - y)
-            })
-            .sum();
-        if best.is_none_or(|(c, _, _)| cost < c) {
-            best = Some((cost, x, g));
+    }
+    let xs: [[f64; 4]; G] = std::array::from_fn(|g| clamped_solution(&n[g], &b[g]));
+    // The weighted residual of each solution: sum w (a.x - y)^2.
+    let mut costs = [0.0f64; G];
+    for (&(i, d, y), &wgt) in rows.iter().zip(&wgts) {
+        let spec = &geo[i].specular;
+        for g in 0..G {
+            let x = &xs[g];
+            let p = d[0] * x[0] + d[1] * x[1] + d[2] * x[2] + spec[g] * x[3];
+            costs[g] += wgt * (p - y) * (p - y);
+        }
+    }
+    let mut best: Option<(f64, [f64; 4], usize)> = None;
+    for g in 0..G {
+        if best.is_none_or(|(c, _, _)| costs[g] < c) {
+            best = Some((costs[g], xs[g], g));
         }
     }
     let (cost, x, g) = best.expect("the grid is not empty");
