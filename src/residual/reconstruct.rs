@@ -51,9 +51,10 @@ impl Default for CarrierRank {
 /// residual solve with `options` (its prior is the residual's: zero, that is the
 /// carrier; an automatic lambda without a tolerance of its own takes
 /// [`super::RESIDUAL_STANDARD_ERRORS`]), carrier factors. With the lobe-refined carrier
-/// and a share in `options.normal_blend`, the same closed form is also refined with the
-/// normals free and mixed in by view zenith ([`super::NormalBlend`]: the residual's rows
-/// scaled by the rest of the share, the mixed carrier's factors). `progress(stage)` names
+/// and a share in `options.normal_blend`, the fit is also refined with the normals free
+/// (from where [`super::NormalBlend::start`] says) and mixed in by view zenith
+/// ([`super::NormalBlend`]: the residual's rows scaled by the rest of the share, the mixed
+/// carrier's factors). `progress(stage)` names
 /// each stage as it starts.
 pub fn reconstruct_carrier(
     basis: &Basis,

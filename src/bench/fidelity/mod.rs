@@ -50,7 +50,7 @@
 //!   ([`crate::residual::FreeStart`]; the product of stop 33); `btf-carrier-lobe-h1r`:
 //!   the product with each texel's carrier fitted in the carrier subspace at 4 rows per
 //!   component (256) instead of at least 1024
-//!   ([`crate::residual::factors::MIN_SAMPLE_ROWS`]); `btf-carrier-lobe-c16`,
+//!   (`residual::factors::MIN_SAMPLE_ROWS`); `btf-carrier-lobe-c16`,
 //!   `btf-carrier-lobe-c1`: that with a residual basis of rank 16 or 1 in the two color
 //!   channels (`basis --residual --rank K,16`): the residual's chroma, which the capture's
 //!   few rgb images determine poorly, mostly left to the carrier's; `btf-carrier-lobe-3x3`:
