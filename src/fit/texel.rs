@@ -591,10 +591,23 @@ pub(crate) fn refine(
     iterations: usize,
     ws: &mut lm::Workspace<N>,
 ) -> ([f64; N], f64) {
+    let t = Texel::new(geometry, obs, log_eps(obs), model);
+    refine_problem(t, start, model, alpha_min, iterations, ws)
+}
+
+/// [`refine`] on a texel's problem `t` (of `model`; without a free tilt, the normal is
+/// held at the projected start's).
+fn refine_problem(
+    t: Texel<'_>,
+    start: &[f64; N],
+    model: FitModel,
+    alpha_min: f64,
+    iterations: usize,
+    ws: &mut lm::Workspace<N>,
+) -> ([f64; N], f64) {
     let mut opts = options(model, Loss::Huber(HUBER_DELTA), alpha_min);
     opts.max_iterations = iterations.max(1);
     let start = opts.project(start);
-    let t = Texel::new(geometry, obs, log_eps(obs), model);
     let t = if t.tilt {
         t
     } else {
@@ -619,27 +632,24 @@ pub(crate) fn refine_held_then_free(
     restart: &dyn Fn(&[f64; N]) -> [f64; N],
     ws: &mut lm::Workspace<N>,
 ) -> [([f64; N], f64); 2] {
-    let opts = |model, steps: usize| {
-        let mut o = options(model, Loss::Huber(HUBER_DELTA), alpha_min);
-        o.max_iterations = steps.max(1);
-        o
-    };
     let free = Texel::new(geometry, obs, log_eps(obs), FitModel::Ward);
-    let h = {
-        let o = opts(FitModel::WardNoNormal, iterations);
-        let start = o.project(start);
-        let t = free
-            .with_model(FitModel::WardNoNormal)
-            .fix_normal(start[TX], start[TX + 1]);
-        let p = lm::minimize(&t, &start, &o, ws).params;
-        (p, relative_rms(&t, &p))
-    };
-    let f = {
-        let o = opts(FitModel::Ward, free_iterations);
-        let start = o.project(&restart(&h.0));
-        let p = lm::minimize(&free, &start, &o, ws).params;
-        (p, relative_rms(&free, &p))
-    };
+    let held = free.with_model(FitModel::WardNoNormal);
+    let h = refine_problem(
+        held,
+        start,
+        FitModel::WardNoNormal,
+        alpha_min,
+        iterations,
+        ws,
+    );
+    let f = refine_problem(
+        free,
+        &restart(&h.0),
+        FitModel::Ward,
+        alpha_min,
+        free_iterations,
+        ws,
+    );
     [h, f]
 }
 
