@@ -4,7 +4,8 @@
 //! libm's `exp` and `log` are calls with branches, so a loop over a slice that uses them
 //! runs one element at a time. These are polynomials on a reduced argument with the
 //! exponent handled by bit operations, accurate to a few units in the last place
-//! (`tests` below), for the renderer's inner loops ([`crate::synth`]).
+//! (`tests` below), for the renderer's inner loops ([`crate::synth`]) and the Ward fit's
+//! ([`crate::fit`]: [`exp_in_place`] and [`ln_in_place`] over a texel's images and samples).
 
 /// `2^52 + 2^51`: adding it to a number of magnitude below `2^51` rounds that number to
 /// the nearest integer, which then sits in the low bits of the sum's representation.
@@ -120,6 +121,45 @@ pub(crate) fn ln_with<const FMA: bool>(x: f64) -> f64 {
     e * LN2_HI - ((hfsq - (s * (hfsq + r) + e * LN2_LO)) - f)
 }
 
+/// `x = e^x` for every element: [`exp`] over the slice, in a loop the compiler
+/// vectorizes (AVX2 with fused multiply-adds where the CPU has them, `exp_with::<true>`;
+/// elsewhere [`exp`]: the two differ in the last bits, each within 2 ulp).
+pub(crate) fn exp_in_place(xs: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2_fma() {
+        // SAFETY: the CPU has AVX2 and FMA (checked just above).
+        unsafe { exp_wide(xs) };
+        return;
+    }
+    xs.iter_mut().for_each(|x| *x = exp(*x));
+}
+
+/// `x = ln x` for every element (positive, finite, normal values; [`ln`]), vectorized as
+/// [`exp_in_place`] is.
+pub(crate) fn ln_in_place(xs: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if avx2_fma() {
+        // SAFETY: the CPU has AVX2 and FMA (checked just above).
+        unsafe { ln_wide(xs) };
+        return;
+    }
+    xs.iter_mut().for_each(|x| *x = ln(*x));
+}
+
+/// [`exp_in_place`] compiled for AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn exp_wide(xs: &mut [f64]) {
+    xs.iter_mut().for_each(|x| *x = exp_with::<true>(*x));
+}
+
+/// [`ln_in_place`] compiled for AVX2 and FMA.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn ln_wide(xs: &mut [f64]) {
+    xs.iter_mut().for_each(|x| *x = ln_with::<true>(*x));
+}
+
 /// Whether the CPU has AVX2 and FMA, for functions compiled with
 /// `#[target_feature(enable = "avx2,fma")]` around an `#[inline(always)]` body (std caches
 /// the detection: a load and a test).
@@ -147,6 +187,36 @@ mod tests {
     fn ln_is_within_two_ulp_over_normal_numbers() {
         ln_bound(ln);
         ln_bound(ln_with::<true>);
+    }
+
+    #[test]
+    fn the_slice_forms_give_the_element_forms() {
+        // Odd lengths (a vector loop's tail) and the element form the CPU's path takes.
+        #[cfg(target_arch = "x86_64")]
+        let wide = avx2_fma();
+        #[cfg(not(target_arch = "x86_64"))]
+        let wide = false;
+        for n in [0, 1, 3, 4, 5, 17] {
+            let xs: Vec<f64> = (0..n).map(|i| -20.0 + 3.1 * i as f64).collect();
+            let mut e = xs.clone();
+            exp_in_place(&mut e);
+            let mut l: Vec<f64> = xs.iter().map(|x| x.abs() + 0.1).collect();
+            let ys = l.clone();
+            ln_in_place(&mut l);
+            for i in 0..n {
+                let (ex, lx) = if wide {
+                    (exp_with::<true>(xs[i]), ln_with::<true>(ys[i]))
+                } else {
+                    (exp(xs[i]), ln(ys[i]))
+                };
+                assert_eq!(e[i].to_bits(), ex.to_bits(), "exp({})", xs[i]);
+                assert_eq!(l[i].to_bits(), lx.to_bits(), "ln({})", ys[i]);
+                assert!(ulps(e[i], xs[i].exp()) <= 2.0);
+                assert!(
+                    (l[i] - ys[i].ln()).abs() <= 2.0 * f64::EPSILON * ys[i].ln().abs().max(1.0)
+                );
+            }
+        }
     }
 
     fn exp_bound(exp: fn(f64) -> f64) {

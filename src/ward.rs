@@ -35,8 +35,19 @@ impl Half {
 
     /// The lobe at roughness `alpha`.
     pub(crate) fn lobe(&self, alpha: f64) -> f64 {
+        self.lobe_with(alpha, self.exponent(alpha).exp())
+    }
+
+    /// The lobe's exponent at roughness `alpha`, `-tan^2 / alpha^2`: for callers that take
+    /// the exponential of many at once ([`crate::vmath::exp_in_place`]).
+    pub(crate) fn exponent(&self, alpha: f64) -> f64 {
+        -self.tan2 / (alpha * alpha)
+    }
+
+    /// The lobe at roughness `alpha` from `e`, the exponential of [`Half::exponent`].
+    pub(crate) fn lobe_with(&self, alpha: f64, e: f64) -> f64 {
         let a2 = alpha * alpha;
-        self.hh / (std::f64::consts::PI * a2 * self.hn.powi(4)) * (-self.tan2 / a2).exp()
+        self.hh / (std::f64::consts::PI * a2 * self.hn.powi(4)) * e
     }
 
     /// `d ln lobe / d alpha`.
@@ -56,16 +67,24 @@ pub fn lobe(l: DVec3, v: DVec3, n: DVec3, alpha: f64) -> f64 {
 /// is taken as a free vector (the lobe depends on it through `h.n` only, and `n` is
 /// expected to be unit length when it is evaluated). All zero when either direction is
 /// below the surface, as in [`lobe`].
+#[cfg(test)]
 pub(crate) fn lobe_and_gradient(l: DVec3, v: DVec3, n: DVec3, alpha: f64) -> (f64, DVec3, f64) {
     let Some(half) = Half::new(l, v, n) else {
         return (0.0, DVec3::ZERO, 0.0);
     };
-    let Half { h, hn, hh, .. } = half;
-    let a2 = alpha * alpha;
-    let f = half.lobe(alpha);
-    // ln f = ln(h.h) - ln(pi) - 2 ln(alpha) - 4 ln(h_n) + 1/alpha^2 - h.h / (h_n^2 alpha^2)
-    let dln_dhn = -4.0 / hn + 2.0 * hh / (hn * hn * hn * a2);
-    (f, h * (f * dln_dhn), f * half.dln_dalpha(alpha))
+    half.lobe_and_gradient(alpha, half.exponent(alpha).exp())
+}
+
+impl Half {
+    /// [`lobe_and_gradient`] from `e`, the exponential of [`Half::exponent`].
+    pub(crate) fn lobe_and_gradient(&self, alpha: f64, e: f64) -> (f64, DVec3, f64) {
+        let Half { h, hn, hh, .. } = *self;
+        let a2 = alpha * alpha;
+        let f = self.lobe_with(alpha, e);
+        // ln f = ln(h.h) - ln(pi) - 2 ln(alpha) - 4 ln(h_n) + 1/alpha^2 - h.h / (h_n^2 alpha^2)
+        let dln_dhn = -4.0 / hn + 2.0 * hh / (hn * hn * hn * a2);
+        (f, h * (f * dln_dhn), f * self.dln_dalpha(alpha))
+    }
 }
 
 #[cfg(test)]

@@ -59,18 +59,34 @@ fn directions(entries: &[crate::capture::Entry]) -> Vec<(DVec3, DVec3)> {
 }
 
 fn factors_at(dirs: &[(DVec3, DVec3)], n: DVec3) -> Vec<Factors> {
-    dirs.iter()
+    const G: usize = ALPHA_GRID.len();
+    // The lobe's direction terms once for the whole grid (`ward::lobe` per roughness, the
+    // same terms), and every image's exponentials of one roughness at once.
+    let terms: Vec<(f64, Option<crate::ward::Half>)> = dirs
+        .iter()
         .map(|&(v, l)| {
             let nl = n.dot(l).max(0.0);
-            Factors {
-                diffuse: nl / std::f64::consts::PI,
-                // The lobe's direction terms once for the whole grid (`ward::lobe` per
-                // roughness, the same values).
-                specular: match crate::ward::Half::new(l, v, n) {
-                    Some(half) if nl > 0.0 => ALPHA_GRID.map(|a| half.lobe(a) * nl),
-                    _ => [0.0; ALPHA_GRID.len()],
-                },
-            }
+            let half = crate::ward::Half::new(l, v, n).filter(|_| nl > 0.0);
+            (nl, half)
+        })
+        .collect();
+    let exps: [Vec<f64>; G] = std::array::from_fn(|g| {
+        let mut e: Vec<f64> = terms
+            .iter()
+            .map(|(_, half)| half.map_or(0.0, |h| h.exponent(ALPHA_GRID[g])))
+            .collect();
+        crate::vmath::exp_in_place(&mut e);
+        e
+    });
+    terms
+        .iter()
+        .enumerate()
+        .map(|(i, &(nl, half))| Factors {
+            diffuse: nl / std::f64::consts::PI,
+            specular: match half {
+                Some(h) => std::array::from_fn(|g| h.lobe_with(ALPHA_GRID[g], exps[g][i]) * nl),
+                None => [0.0; G],
+            },
         })
         .collect()
 }

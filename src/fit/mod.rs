@@ -48,7 +48,7 @@
 //!   (least squares against the lobe's shape) and the diffuse again without it; each start
 //!   takes one iteration and the best continues (100 at most, until the cost falls by
 //!   less than a relative 1e-5 per step). The normal starts at `z`.
-//! - **Jacobian**: analytic (`crate::ward::lobe_and_gradient`).
+//! - **Jacobian**: analytic (`crate::ward::Half::lobe_and_gradient`).
 //!
 //! The per-texel residual [`WardFit::rms`] is the relative RMS error of the linear values,
 //! `sqrt(sum (m - y)^2 / sum y^2)` over the texel's valid values.

@@ -98,13 +98,31 @@ pub(crate) struct Texel<'a> {
     eps: f64,
     /// Per observation: `ln(max(y, 0) + eps)`.
     targets: Vec<f64>,
+    /// The observations' runs of one image: (image, number of observations), in order.
+    runs: Vec<(u32, u32)>,
     /// Whether the lobe enters (not in a Lambert fit).
     lobe: bool,
     /// Whether the normal moves (derivatives in the tilt).
     tilt: bool,
-    /// With the normal held ([`Texel::fix_normal`]): its tilt and, per image, the shading
-    /// terms that do not depend on the parameters.
+    /// With the normal held ([`Texel::fix_normal`]): its tilt and, per run of
+    /// [`Texel::runs`], the shading terms that do not depend on the parameters.
     fixed: Option<([f64; 2], Vec<Fixed>)>,
+}
+
+/// Images shaded at once: their lobes' exponentials are taken together
+/// ([`crate::vmath::exp_in_place`]), in buffers on the stack.
+const CHUNK: usize = 64;
+
+/// The runs of consecutive observations of one image: (image, number of observations).
+fn runs(obs: &[Obs]) -> Vec<(u32, u32)> {
+    let mut runs: Vec<(u32, u32)> = Vec::new();
+    for o in obs {
+        match runs.last_mut() {
+            Some((i, n)) if *i == o.image => *n += 1,
+            _ => runs.push((o.image, 1)),
+        }
+    }
+    runs
 }
 
 /// One image's shading at a held normal `n`: `n.l` and the lobe's direction terms
@@ -116,12 +134,6 @@ struct Fixed {
 }
 
 impl Fixed {
-    /// Below every horizon.
-    const ZERO: Fixed = Fixed {
-        nl: 0.0,
-        half: None,
-    };
-
     fn new(g: &Geometry, n: DVec3) -> Self {
         Self {
             nl: n.dot(g.l),
@@ -129,11 +141,21 @@ impl Fixed {
         }
     }
 
-    /// The shading at roughness `alpha` (the lobe's derivative in alpha with `gradient`).
-    fn shade(&self, alpha: f64, lobe: bool, gradient: bool) -> Shading {
+    /// The lobe's exponent at roughness `alpha` ([`crate::ward::Half::exponent`]; 0 where
+    /// the lobe does not enter).
+    fn exponent(&self, alpha: f64, lobe: bool) -> f64 {
+        match self.half {
+            Some(half) if lobe && self.nl > 0.0 => half.exponent(alpha),
+            _ => 0.0,
+        }
+    }
+
+    /// The shading at roughness `alpha` (the lobe's derivative in alpha with `gradient`),
+    /// `e` the exponential of [`Fixed::exponent`].
+    fn shade(&self, alpha: f64, lobe: bool, gradient: bool, e: f64) -> Shading {
         let (f, da) = match self.half {
             Some(half) if lobe && self.nl > 0.0 => {
-                let f = half.lobe(alpha);
+                let f = half.lobe_with(alpha, e);
                 (
                     f,
                     if gradient {
@@ -168,17 +190,25 @@ struct Shading {
     dlobe_alpha: f64,
 }
 
-/// The shading terms at one image; derivatives only with `gradient` (in the tilt only
-/// with `tilt`).
-fn shade(g: &Geometry, p: &[f64; N], n: DVec3, len: f64, flags: [bool; 3]) -> Shading {
-    let [lobe, gradient, tilt] = flags;
-    let nl = n.dot(g.l);
-    let (f, dn, da) = if !(lobe && nl > 0.0) {
-        (0.0, DVec3::ZERO, 0.0)
-    } else if gradient {
-        crate::ward::lobe_and_gradient(g.l, g.v, n, p[ALPHA])
-    } else {
-        (crate::ward::lobe(g.l, g.v, n, p[ALPHA]), DVec3::ZERO, 0.0)
+/// The shading terms at one image of normal `n` (`len`: its tilt vector's length) and
+/// roughness `alpha`: `nl = n.l`, `half` the lobe's direction terms where the lobe enters
+/// (`None` elsewhere) and `e` the exponential of its exponent; derivatives only with
+/// `gradient` (in the tilt only with `tilt`).
+#[allow(clippy::too_many_arguments)]
+fn shade(
+    g: &Geometry,
+    alpha: f64,
+    n: DVec3,
+    len: f64,
+    nl: f64,
+    half: Option<crate::ward::Half>,
+    e: f64,
+    [gradient, tilt]: [bool; 2],
+) -> Shading {
+    let (f, dn, da) = match half {
+        None => (0.0, DVec3::ZERO, 0.0),
+        Some(h) if gradient => h.lobe_and_gradient(alpha, e),
+        Some(h) => (h.lobe_with(alpha, e), DVec3::ZERO, 0.0),
     };
     // d f(n)/d t_k for a function f of a free vector n with gradient grad.
     let dt = |grad: DVec3| {
@@ -200,13 +230,15 @@ fn shade(g: &Geometry, p: &[f64; N], n: DVec3, len: f64, flags: [bool; 3]) -> Sh
 impl<'a> Texel<'a> {
     /// The problem of a texel's observations for a model.
     pub fn new(geometry: &'a [Geometry], obs: &'a [Obs], eps: f64, model: FitModel) -> Self {
-        let targets = obs.iter().map(|o| (o.y.max(0.0) + eps).ln()).collect();
+        let mut targets: Vec<f64> = obs.iter().map(|o| o.y.max(0.0) + eps).collect();
+        crate::vmath::ln_in_place(&mut targets);
         Self {
             geometry,
             obs,
             lum: luminance_weights(),
             eps,
             targets,
+            runs: runs(obs),
             lobe: model != FitModel::Lambert,
             tilt: matches!(model, FitModel::Ward | FitModel::Auto),
             fixed: None,
@@ -222,6 +254,7 @@ impl<'a> Texel<'a> {
             lum: self.lum,
             eps: self.eps,
             targets: self.targets.clone(),
+            runs: self.runs.clone(),
             lobe: model != FitModel::Lambert,
             tilt: matches!(model, FitModel::Ward | FitModel::Auto),
             fixed: None,
@@ -237,7 +270,10 @@ impl<'a> Texel<'a> {
         let (n, _) = normal_of(tx, ty);
         self.fixed = Some((
             [tx, ty],
-            self.geometry.iter().map(|g| Fixed::new(g, n)).collect(),
+            self.runs
+                .iter()
+                .map(|&(i, _)| Fixed::new(&self.geometry[i as usize], n))
+                .collect(),
         ));
         self
     }
@@ -277,9 +313,19 @@ impl<'a> Texel<'a> {
         f * sh.nl
     }
 
-    /// The residual of model value `m` against target `target`: `ln(m + eps) - target`.
-    fn residual(&self, m: f64, target: f64) -> f64 {
-        (m.max(0.0) + self.eps).ln() - target
+    /// The residuals from `r[k] = max(m_k, 0) + eps` for the model values `m_k`:
+    /// `ln(max(m_k, 0) + eps) - target_k`, the logarithms taken together.
+    fn log_residuals(&self, r: &mut [f64]) {
+        crate::vmath::ln_in_place(r);
+        for (r, t) in r.iter_mut().zip(&self.targets) {
+            *r -= t;
+        }
+    }
+
+    /// `max(m, 0) + eps`, whose logarithm less the target is the residual of model value
+    /// `m` ([`Texel::log_residuals`]).
+    fn offset(&self, m: f64) -> f64 {
+        m.max(0.0) + self.eps
     }
 
     /// The residual's derivative in the model value `m`.
@@ -307,22 +353,39 @@ impl<'a> Texel<'a> {
             return self.for_each_fixed(fixed, p, [lobe, value_lobe], jac, f);
         }
         let (n, len) = normal_of(p[TX], p[TX + 1]);
-        let tilt = self.tilt && jac;
-        let mut current: Option<(u32, Shading)> = None;
+        let alpha = p[ALPHA];
+        let flags = [jac, self.tilt && jac];
         let mut j = [0.0; N];
-        for (k, o) in self.obs.iter().enumerate() {
-            if current.as_ref().is_none_or(|(i, _)| *i != o.image) {
-                let g = &self.geometry[o.image as usize];
-                current = Some((o.image, shade(g, p, n, len, [lobe, jac, tilt])));
+        let mut k = 0;
+        let (mut nls, mut halves, mut es) = ([0.0; CHUNK], [None; CHUNK], [0.0; CHUNK]);
+        for runs in self.runs.chunks(CHUNK) {
+            for (i, &(image, _)) in runs.iter().enumerate() {
+                let g = &self.geometry[image as usize];
+                nls[i] = n.dot(g.l);
+                halves[i] = if lobe && nls[i] > 0.0 {
+                    crate::ward::Half::new(g.l, g.v, n)
+                } else {
+                    None
+                };
+                es[i] = halves[i].map_or(0.0, |h| h.exponent(alpha));
             }
-            let (_, sh) = current.as_ref().expect("set above");
-            let m = self.value(o, p, sh, jac.then_some(&mut j));
-            let value = if lobe == value_lobe {
-                m
-            } else {
-                self.value(o, p, &Shading { lobe: 0.0, ..*sh }, None)
-            };
-            f(k, value, m, &j);
+            if lobe {
+                crate::vmath::exp_in_place(&mut es[..runs.len()]);
+            }
+            for (i, &(image, count)) in runs.iter().enumerate() {
+                let g = &self.geometry[image as usize];
+                let sh = shade(g, alpha, n, len, nls[i], halves[i], es[i], flags);
+                for o in &self.obs[k..k + count as usize] {
+                    let m = self.value(o, p, &sh, jac.then_some(&mut j));
+                    let value = if lobe == value_lobe {
+                        m
+                    } else {
+                        self.value(o, p, &Shading { lobe: 0.0, ..sh }, None)
+                    };
+                    f(k, value, m, &j);
+                    k += 1;
+                }
+            }
         }
     }
 
@@ -341,34 +404,45 @@ impl<'a> Texel<'a> {
         let [lobe, value_lobe] = lobes;
         let w = [0, 1, 2, LUMINANCE].map(|c| self.coefficients(c));
         let diffuse = w.map(|w| (w[0] * p[0] + w[1] * p[1] + w[2] * p[2]) / PI);
-        let mut image = u32::MAX;
-        let mut sh = Fixed::ZERO.shade(p[ALPHA], false, false);
+        let alpha = p[ALPHA];
         let mut j = [0.0; N];
-        for (k, o) in self.obs.iter().enumerate() {
-            if o.image != image {
-                image = o.image;
-                sh = fixed[image as usize].shade(p[ALPHA], lobe, jac);
+        let mut es = [0.0; CHUNK];
+        let mut k = 0;
+        for (runs, fixed) in self.runs.chunks(CHUNK).zip(fixed.chunks(CHUNK)) {
+            let es = &mut es[..runs.len()];
+            for (e, fx) in es.iter_mut().zip(fixed) {
+                *e = fx.exponent(alpha, lobe);
             }
-            if sh.nl <= 0.0 {
-                f(k, 0.0, 0.0, &[0.0; N]);
-                continue;
+            if lobe {
+                crate::vmath::exp_in_place(es);
             }
-            let c = (o.channel as usize).min(3);
-            let v = diffuse[c] + p[S] * sh.lobe;
-            let value = if lobe == value_lobe {
-                v
-            } else {
-                diffuse[c] + p[S] * 0.0
-            };
-            if jac {
-                let wc = &w[c];
-                for i in 0..3 {
-                    j[i] = wc[i] * sh.nl / PI;
+            for ((&(_, count), fx), &e) in runs.iter().zip(fixed).zip(es.iter()) {
+                let sh = fx.shade(alpha, lobe, jac, e);
+                for o in &self.obs[k..k + count as usize] {
+                    if sh.nl <= 0.0 {
+                        f(k, 0.0, 0.0, &[0.0; N]);
+                        k += 1;
+                        continue;
+                    }
+                    let c = (o.channel as usize).min(3);
+                    let v = diffuse[c] + p[S] * sh.lobe;
+                    let value = if lobe == value_lobe {
+                        v
+                    } else {
+                        diffuse[c] + p[S] * 0.0
+                    };
+                    if jac {
+                        let wc = &w[c];
+                        for i in 0..3 {
+                            j[i] = wc[i] * sh.nl / PI;
+                        }
+                        j[S] = sh.lobe * sh.nl;
+                        j[ALPHA] = p[S] * sh.dlobe_alpha * sh.nl;
+                    }
+                    f(k, value * sh.nl, v * sh.nl, &j);
+                    k += 1;
                 }
-                j[S] = sh.lobe * sh.nl;
-                j[ALPHA] = p[S] * sh.dlobe_alpha * sh.nl;
             }
-            f(k, value * sh.nl, v * sh.nl, &j);
         }
     }
 }
@@ -376,9 +450,8 @@ impl<'a> Texel<'a> {
 impl Problem<N> for Texel<'_> {
     fn residuals(&self, p: &[f64; N], r: &mut Vec<f64>) {
         r.clear();
-        self.for_each(p, false, |k, m, _, _| {
-            r.push(self.residual(m, self.targets[k]))
-        });
+        self.for_each(p, false, |_, m, _, _| r.push(self.offset(m)));
+        self.log_residuals(r);
     }
 
     fn jacobian(&self, p: &[f64; N], j: &mut Vec<[f64; N]>) {
@@ -389,10 +462,11 @@ impl Problem<N> for Texel<'_> {
     fn residuals_and_jacobian(&self, p: &[f64; N], r: &mut Vec<f64>, j: &mut Vec<[f64; N]>) {
         r.clear();
         j.clear();
-        self.for_each(p, true, |k, value, m, dm| {
-            r.push(self.residual(value, self.targets[k]));
+        self.for_each(p, true, |_, value, m, dm| {
+            r.push(self.offset(value));
             j.push(self.row(m, dm));
         });
+        self.log_residuals(r);
     }
 }
 
