@@ -358,15 +358,16 @@ fn fit_closed_form_from(
     let field = normals.map(|radius| normal_field(stack, &dirs, lum, w, h, radius));
     let fitted: Vec<(WardParams, f32, bool)> = texels
         .par_iter()
-        .map(|&t| {
-            let flat = fit_texel(stack, &geo, lum, t);
+        .map_init(Vec::new, |samples, &t| {
+            texel_samples(stack, t, samples);
+            let flat = fit_samples(samples, &geo, lum);
             let Some(n) = field.as_ref().and_then(|f| f[t]) else {
                 return flat;
             };
             if flat.2 {
                 return flat;
             }
-            let tilted = fit_texel(stack, &factors_at(&dirs, n), lum, t);
+            let tilted = fit_samples(samples, &factors_at(&dirs, n), lum);
             if tilted.3 < flat.3 {
                 let mut p = tilted.0;
                 p.normal = n.as_vec3().to_array();
@@ -505,84 +506,127 @@ fn stereo_estimate(
     Some(solve3(&|l, y| y <= 1.5 * first.dot(l).max(0.0) + 0.1 * m).unwrap_or(first))
 }
 
-/// One texel: the best roughness of the grid by weighted residual; (parameters, relative
-/// RMS error of the linear values, no valid sample, weighted residual).
+/// One valid sample of a texel: its image, its channel (0, 1, 2: R, G, B of an rgb
+/// image; [`MONO`]: a mono image's luminance) and its value.
+type Sample = (u32, u8, f64);
+
+/// The channel of a mono image's sample in a [`Sample`].
+const MONO: u8 = 3;
+
+/// The valid (finite) samples of texel `t`, into `out`.
+fn texel_samples(stack: &Stack, t: usize, out: &mut Vec<Sample>) {
+    out.clear();
+    for (i, (kind, planes)) in stack.images.iter().enumerate() {
+        for (c, plane) in planes.iter().enumerate() {
+            let y = plane[t] as f64;
+            if y.is_finite() {
+                let c = match kind {
+                    Kind::Mono => MONO,
+                    Kind::Rgb => c as u8,
+                };
+                out.push((i as u32, c, y));
+            }
+        }
+    }
+}
+
+/// The weighted normal equations `N x = b` of every roughness of the grid, in the
+/// unknowns `x = (rho_d R, G, B, rho_s)`, and `sum w y^2`, from the samples with weights
+/// `w = 1 / (max(y, 0) + m)^2`. A sample's design row is `d e_c` for an rgb sample of
+/// channel `c` and `d lum` for a mono one (`d` the image's diffuse factor), then its
+/// specular factor `s_g`; the diffuse block is therefore `sum_mono w d^2 lum lum^T` plus
+/// the diagonal of the rgb channels' `sum w d^2`, and the specular column `sum_mono w d
+/// s_g lum` plus the rgb channels' `sum w d s_g`: sums of scalars per sample, the
+/// outer products assembled once (`tests`: the same system as the rows summed one by one).
+struct Grid {
+    n: [[[f64; 4]; 4]; ALPHA_GRID.len()],
+    b: [[f64; 4]; ALPHA_GRID.len()],
+    wyy: f64,
+}
+
+fn normal_equations(samples: &[Sample], geo: &[Factors], lum: [f64; 3], m: f64) -> Grid {
+    const G: usize = ALPHA_GRID.len();
+    // Per channel (R, G, B, mono): sum w d^2, sum w d y, and sum w d s_g per roughness.
+    let mut dd = [0.0f64; 4];
+    let mut dy = [0.0f64; 4];
+    let mut ds = [[0.0f64; G]; 4];
+    let (mut ss, mut sy, mut wyy) = ([0.0f64; G], [0.0f64; G], 0.0f64);
+    for &(i, c, y) in samples {
+        let w = 1.0 / (y.max(0.0) + m).powi(2);
+        let f = &geo[i as usize];
+        let c = c as usize;
+        let wd = w * f.diffuse;
+        dd[c] += wd * f.diffuse;
+        dy[c] += wd * y;
+        for g in 0..G {
+            let spec = f.specular[g];
+            ds[c][g] += wd * spec;
+            ss[g] += w * spec * spec;
+            sy[g] += w * spec * y;
+        }
+        wyy += w * y * y;
+    }
+    let mono = MONO as usize;
+    let mut n0 = [[0.0f64; 4]; 4];
+    let mut b0 = [0.0f64; 4];
+    for p in 0..3 {
+        for q in 0..3 {
+            n0[p][q] = dd[mono] * lum[p] * lum[q];
+        }
+        n0[p][p] += dd[p];
+        b0[p] = dy[mono] * lum[p] + dy[p];
+    }
+    let (mut n, mut b) = ([n0; G], [b0; G]);
+    for g in 0..G {
+        for p in 0..3 {
+            let v = ds[mono][g] * lum[p] + ds[p][g];
+            n[g][p][3] = v;
+            n[g][3][p] = v;
+        }
+        n[g][3][3] = ss[g];
+        b[g][3] = sy[g];
+    }
+    Grid { n, b, wyy }
+}
+
+/// One texel: the best roughness of the grid by weighted residual ([`fit_samples`] of
+/// [`texel_samples`]).
+#[cfg(test)]
 fn fit_texel(
     stack: &Stack,
     geo: &[Factors],
     lum: [f64; 3],
     t: usize,
 ) -> (WardParams, f32, bool, f64) {
-    // The valid samples: (image, design row without the specular factor, value).
-    let mut rows: Vec<(usize, [f64; 3], f64)> = Vec::with_capacity(stack.images.len() * 3);
-    for (i, (kind, planes)) in stack.images.iter().enumerate() {
-        for (c, plane) in planes.iter().enumerate() {
-            let y = plane[t] as f64;
-            if !y.is_finite() {
-                continue;
-            }
-            let d = geo[i].diffuse;
-            let row = match kind {
-                Kind::Mono => lum.map(|w| w * d),
-                Kind::Rgb => {
-                    let mut r = [0.0; 3];
-                    r[c] = d;
-                    r
-                }
-            };
-            rows.push((i, row, y));
-        }
-    }
-    if rows.is_empty() {
+    let mut samples = Vec::new();
+    texel_samples(stack, t, &mut samples);
+    fit_samples(&samples, geo, lum)
+}
+
+/// A texel's samples: the best roughness of the grid by weighted residual; (parameters,
+/// relative RMS error of the linear values, no valid sample, weighted residual).
+fn fit_samples(samples: &[Sample], geo: &[Factors], lum: [f64; 3]) -> (WardParams, f32, bool, f64) {
+    const G: usize = ALPHA_GRID.len();
+    if samples.is_empty() {
         return (WardParams::EMPTY, 0.0, true, f64::INFINITY);
     }
-    let mean = rows.iter().map(|r| r.2.abs()).sum::<f64>() / rows.len() as f64;
+    let mean = samples.iter().map(|s| s.2.abs()).sum::<f64>() / samples.len() as f64;
     let m = mean.max(1e-12);
-    let yy: f64 = rows.iter().map(|r| r.2 * r.2).sum();
-    // Each sample's weight, and the diffuse block of the normal equations, which no
-    // roughness changes (summed in the same order as the full system would be).
-    let wgts: Vec<f64> = rows
-        .iter()
-        .map(|&(_, _, y)| 1.0 / (y.max(0.0) + m).powi(2))
-        .collect();
-    let mut n0 = [[0.0f64; 4]; 4];
-    let mut b0 = [0.0f64; 4];
-    for (&(_, d, y), &wgt) in rows.iter().zip(&wgts) {
-        for p in 0..3 {
-            b0[p] += wgt * d[p] * y;
-            for q in 0..3 {
-                n0[p][q] += wgt * d[p] * d[q];
-            }
-        }
-    }
-    // Every roughness of the grid in one pass over the samples (each sum still taken in
-    // sample order), then each one's solution and weighted residual in a second pass.
-    const G: usize = ALPHA_GRID.len();
-    let (mut n, mut b) = ([n0; G], [b0; G]);
-    for (&(i, d, y), &wgt) in rows.iter().zip(&wgts) {
-        let spec = &geo[i].specular;
-        for g in 0..G {
-            let a = [d[0], d[1], d[2], spec[g]];
-            b[g][3] += wgt * a[3] * y;
+    let grid = normal_equations(samples, geo, lum, m);
+    let xs: [[f64; 4]; G] = std::array::from_fn(|g| clamped_solution(&grid.n[g], &grid.b[g]));
+    // The weighted residual of each solution, sum w (a.x - y)^2 = x.N x - 2 b.x + sum w y^2
+    // (exact for any x, the clamped ones too).
+    let costs: [f64; G] = std::array::from_fn(|g| {
+        let (x, n, b) = (&xs[g], &grid.n[g], &grid.b[g]);
+        let mut c = grid.wyy;
+        for p in 0..4 {
+            c -= 2.0 * b[p] * x[p];
             for q in 0..4 {
-                n[g][3][q] += wgt * a[3] * a[q];
-            }
-            for p in 0..3 {
-                n[g][p][3] += wgt * a[p] * a[3];
+                c += x[p] * n[p][q] * x[q];
             }
         }
-    }
-    let xs: [[f64; 4]; G] = std::array::from_fn(|g| clamped_solution(&n[g], &b[g]));
-    // The weighted residual of each solution: sum w (a.x - y)^2.
-    let mut costs = [0.0f64; G];
-    for (&(i, d, y), &wgt) in rows.iter().zip(&wgts) {
-        let spec = &geo[i].specular;
-        for g in 0..G {
-            let x = &xs[g];
-            let p = d[0] * x[0] + d[1] * x[1] + d[2] * x[2] + spec[g] * x[3];
-            costs[g] += wgt * (p - y) * (p - y);
-        }
-    }
+        c
+    });
     let mut best: Option<(f64, [f64; 4], usize)> = None;
     for g in 0..G {
         if best.is_none_or(|(c, _, _)| costs[g] < c) {
@@ -590,13 +634,15 @@ fn fit_texel(
         }
     }
     let (cost, x, g) = best.expect("the grid is not empty");
-    let sse: f64 = rows
-        .iter()
-        .map(|&(i, d, y)| {
-            let p = d[0] * x[0] + d[1] * x[1] + d[2] * x[2] + geo[i].specular[g] * x[3];
-            (p - y) * (p - y)
-        })
-        .sum();
+    let lx = lum[0] * x[0] + lum[1] * x[1] + lum[2] * x[2];
+    let (mut sse, mut yy) = (0.0f64, 0.0f64);
+    for &(i, c, y) in samples {
+        let f = &geo[i as usize];
+        let diffuse = if c == MONO { lx } else { x[c as usize] };
+        let p = f.diffuse * diffuse + f.specular[g] * x[3];
+        sse += (p - y) * (p - y);
+        yy += y * y;
+    }
     let params = WardParams {
         diffuse: [x[0] as f32, x[1] as f32, x[2] as f32],
         specular: x[3] as f32,
@@ -698,6 +744,69 @@ mod tests {
                 (c.kind, planes)
             })
             .collect()
+    }
+
+    /// The normal equations assembled from per-channel sums are the design rows' summed
+    /// one sample at a time, on random samples of mono and rgb images.
+    #[test]
+    fn normal_equations_are_the_rows_summed() {
+        let configs = crate::capture::device::Device::preset("tac7-30")
+            .unwrap()
+            .configurations();
+        let entries: Vec<_> = configs.iter().map(|c| c.entry("x.exr".into())).collect();
+        let n = DVec3::new(0.2, -0.1, 1.0).normalize();
+        let geo = factors_at(&directions(&entries), n);
+        let lum = luminance_weights();
+        let mut rng = 0x2545_f491_4f6c_dd1du64;
+        let mut next = || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            (rng >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let samples: Vec<Sample> = (0..geo.len())
+            .flat_map(|i| {
+                let c = if i % 5 == 0 {
+                    vec![0, 1, 2]
+                } else {
+                    vec![MONO]
+                };
+                c.into_iter().map(move |c| (i as u32, c, 0.0))
+            })
+            .collect::<Vec<_>>()
+            .into_iter()
+            .map(|(i, c, _)| (i, c, next() * 2.0 - 0.2))
+            .collect();
+        let m = 0.37;
+        let grid = normal_equations(&samples, &geo, lum, m);
+        for g in 0..ALPHA_GRID.len() {
+            let (mut nn, mut bb, mut wyy) = ([[0.0f64; 4]; 4], [0.0f64; 4], 0.0);
+            for &(i, c, y) in &samples {
+                let f = &geo[i as usize];
+                let mut a = [0.0, 0.0, 0.0, f.specular[g]];
+                if c == MONO {
+                    (0..3).for_each(|k| a[k] = lum[k] * f.diffuse);
+                } else {
+                    a[c as usize] = f.diffuse;
+                }
+                let w = 1.0 / (y.max(0.0) + m).powi(2);
+                for p in 0..4 {
+                    bb[p] += w * a[p] * y;
+                    for q in 0..4 {
+                        nn[p][q] += w * a[p] * a[q];
+                    }
+                }
+                wyy += w * y * y;
+            }
+            let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * (1.0 + b.abs());
+            assert!(close(grid.wyy, wyy));
+            for p in 0..4 {
+                assert!(close(grid.b[g][p], bb[p]), "b[{g}][{p}]");
+                for q in 0..4 {
+                    assert!(close(grid.n[g][p][q], nn[p][q]), "n[{g}][{p}][{q}]");
+                }
+            }
+        }
     }
 
     /// Ward values with the normal z and a roughness of the grid are recovered exactly,
