@@ -195,7 +195,7 @@ fn refine_from(
         .zip(fit.rms.par_iter_mut())
         .zip(texels.par_iter())
         .map_init(
-            || (Vec::new(), super::lm::Workspace::default()),
+            || (Vec::new(), super::texel::Workspace::default()),
             |(obs, ws), ((p, r), &t)| {
                 super::observations(stack, t, obs);
                 if obs.is_empty() {
@@ -278,7 +278,7 @@ fn refine_pair_from(
         .zip(free.texels.par_iter_mut().zip(free.rms.par_iter_mut()))
         .zip(texels.par_iter())
         .map_init(
-            || (Vec::new(), super::lm::Workspace::default()),
+            || (Vec::new(), super::texel::Workspace::default()),
             |(obs, ws), (((ph, rh), (pf, rf)), &t)| {
                 super::observations(stack, t, obs);
                 if obs.is_empty() {

@@ -433,7 +433,7 @@ fn fit_indexed(
         for start in (0..texels).step_by(BLOCK_TEXELS) {
             let end = (start + BLOCK_TEXELS).min(texels);
             scores[start..end].par_iter_mut().enumerate().for_each_init(
-                || (Vec::new(), lm::Workspace::default()),
+                || (Vec::new(), texel::Workspace::default()),
                 |(obs, ws), (k, s)| {
                     observations(&stack, index[start + k], obs);
                     if !obs.is_empty() {
@@ -459,7 +459,7 @@ fn fit_indexed(
             .zip(chosen[start..end].par_iter())
             .enumerate()
             .for_each_init(
-                || (Vec::new(), lm::Workspace::default()),
+                || (Vec::new(), texel::Workspace::default()),
                 |(obs, ws), (k, (((p, r), e), c))| {
                     observations(&stack, index[start + k], obs);
                     if obs.is_empty() {

@@ -482,6 +482,90 @@ impl Texel<'_> {
     }
 }
 
+/// Parameters that move with the normal held: `p` without the tilt.
+pub(crate) const HELD: usize = TX;
+
+/// A texel's problem with the normal held ([`Texel::fix_normal`]) in the parameters that
+/// move, `p[..HELD]`: the same residuals and derivatives as the full problem at the held
+/// tilt, minimised in `HELD` dimensions instead of `N` (the normal equations the same
+/// values, without the tilt's rows and columns of zeros).
+struct Held<'a, 'b> {
+    t: &'b Texel<'a>,
+    tilt: [f64; 2],
+}
+
+impl Held<'_, '_> {
+    fn full(&self, q: &[f64; HELD]) -> [f64; N] {
+        std::array::from_fn(|k| if k < HELD { q[k] } else { self.tilt[k - HELD] })
+    }
+}
+
+/// The first `HELD` entries of `a`.
+fn head<T: Copy>(a: &[T; N]) -> [T; HELD] {
+    std::array::from_fn(|k| a[k])
+}
+
+impl Problem<HELD> for Held<'_, '_> {
+    fn residuals(&self, q: &[f64; HELD], r: &mut Vec<f64>) {
+        self.t.residuals(&self.full(q), r);
+    }
+
+    fn jacobian(&self, q: &[f64; HELD], j: &mut Vec<[f64; HELD]>) {
+        j.clear();
+        self.t.for_each(&self.full(q), true, |_, _, m, dm| {
+            j.push(head(&self.t.row(m, dm)))
+        });
+    }
+
+    fn residuals_and_jacobian(&self, q: &[f64; HELD], r: &mut Vec<f64>, j: &mut Vec<[f64; HELD]>) {
+        r.clear();
+        j.clear();
+        self.t.for_each(&self.full(q), true, |_, value, m, dm| {
+            r.push(self.t.offset(value));
+            j.push(head(&self.t.row(m, dm)));
+        });
+        self.t.log_residuals(r);
+    }
+}
+
+/// The minimisation buffers of both problem sizes (one per thread).
+#[derive(Default)]
+pub(crate) struct Workspace {
+    full: lm::Workspace<N>,
+    held: lm::Workspace<HELD>,
+}
+
+/// [`lm::minimize`] of a texel's problem; with its normal held, in the parameters that
+/// move ([`Held`]: the same steps, `opts` must not free the tilt).
+fn minimize(
+    t: &Texel<'_>,
+    start: &[f64; N],
+    opts: &Options<N>,
+    ws: &mut Workspace,
+) -> lm::Report<N> {
+    let Some(([tx, ty], _)) = t.fixed else {
+        return lm::minimize(t, start, opts, &mut ws.full);
+    };
+    debug_assert!(!opts.free[TX] && !opts.free[TX + 1], "a held tilt freed");
+    let held = Held { t, tilt: [tx, ty] };
+    let o = Options {
+        loss: opts.loss,
+        lower: head(&opts.lower),
+        upper: head(&opts.upper),
+        free: head(&opts.free),
+        max_iterations: opts.max_iterations,
+        cost_tolerance: opts.cost_tolerance,
+        step_tolerance: opts.step_tolerance,
+    };
+    let rep = lm::minimize(&held, &head(start), &o, &mut ws.held);
+    lm::Report {
+        params: held.full(&rep.params),
+        cost: rep.cost,
+        iterations: rep.iterations,
+        stop: rep.stop,
+    }
+}
+
 /// The closed-form Lambertian start with `n = z`: the luminance `w . rho_d` by least
 /// squares over every luminance value (mono images, and rgb images through `w`), the
 /// chroma from per-channel least squares over the rgb values, scaled to that luminance
@@ -611,7 +695,7 @@ pub(crate) fn fit(
     obs: &[Obs],
     model: FitModel,
     alpha_min: f64,
-    ws: &mut lm::Workspace<N>,
+    ws: &mut Workspace,
 ) -> ([f64; N], f64) {
     let t = Texel::new(geometry, obs, log_eps(obs), model);
     // Every start has the tilt (0, 0).
@@ -620,7 +704,7 @@ pub(crate) fn fit(
     let d0 = lambert_start(&t, &|_| 0.0);
     let best = if model == FitModel::Lambert {
         let start = [d0[0], d0[1], d0[2], 0.0, ALPHA_MAX, 0.0, 0.0];
-        lm::minimize(&t, &start, &opts, ws)
+        minimize(&t, &start, &opts, ws)
     } else {
         let mut best: Option<lm::Report<N>> = None;
         let final_iterations = opts.max_iterations;
@@ -633,7 +717,7 @@ pub(crate) fn fit(
                 s * crate::ward::lobe(g.l, g.v, DVec3::Z, alpha) * g.l.z.max(0.0)
             });
             let start = [d[0], d[1], d[2], s.min(SPECULAR_MAX), alpha, 0.0, 0.0];
-            let rep = lm::minimize(&t, &start, &opts, ws);
+            let rep = minimize(&t, &start, &opts, ws);
             if best.as_ref().is_none_or(|b| rep.cost < b.cost) {
                 best = Some(rep);
             }
@@ -641,7 +725,7 @@ pub(crate) fn fit(
         let best = best.expect("three starts");
         opts.max_iterations = final_iterations;
         if matches!(best.stop, lm::Stop::Iterations) {
-            lm::minimize(&t, &best.params, &opts, ws)
+            minimize(&t, &best.params, &opts, ws)
         } else {
             best
         }
@@ -663,7 +747,7 @@ pub(crate) fn refine(
     model: FitModel,
     alpha_min: f64,
     iterations: usize,
-    ws: &mut lm::Workspace<N>,
+    ws: &mut Workspace,
 ) -> ([f64; N], f64) {
     let t = Texel::new(geometry, obs, log_eps(obs), model);
     refine_problem(t, start, model, alpha_min, iterations, ws)
@@ -677,7 +761,7 @@ fn refine_problem(
     model: FitModel,
     alpha_min: f64,
     iterations: usize,
-    ws: &mut lm::Workspace<N>,
+    ws: &mut Workspace,
 ) -> ([f64; N], f64) {
     let mut opts = options(model, Loss::Huber(HUBER_DELTA), alpha_min);
     opts.max_iterations = iterations.max(1);
@@ -687,7 +771,7 @@ fn refine_problem(
     } else {
         t.fix_normal(start[TX], start[TX + 1])
     };
-    let p = lm::minimize(&t, &start, &opts, ws).params;
+    let p = minimize(&t, &start, &opts, ws).params;
     (p, relative_rms(&t, &p))
 }
 
@@ -704,7 +788,7 @@ pub(crate) fn refine_held_then_free(
     iterations: usize,
     free_iterations: usize,
     restart: &dyn Fn(&[f64; N]) -> [f64; N],
-    ws: &mut lm::Workspace<N>,
+    ws: &mut Workspace,
 ) -> [([f64; N], f64); 2] {
     let free = Texel::new(geometry, obs, log_eps(obs), FitModel::Ward);
     let held = free.with_model(FitModel::WardNoNormal);
@@ -766,7 +850,7 @@ pub(crate) fn fold_scores(
     geometry: &[Geometry],
     obs: &[Obs],
     alpha_min: f64,
-    ws: &mut lm::Workspace<N>,
+    ws: &mut Workspace,
 ) -> [[f64; CANDIDATES.len()]; SELECTION_FOLDS] {
     let mut train = Vec::with_capacity(obs.len());
     let mut test = Vec::with_capacity(obs.len());
@@ -1005,7 +1089,7 @@ mod tests {
             o
         };
         let general = Texel::new(&g, &obs, log_eps(&obs), FitModel::WardNoNormal);
-        let expected = lm::minimize(&general, &start, &opts, &mut Default::default()).params;
+        let expected = lm::minimize(&general, &start, &opts, &mut lm::Workspace::default()).params;
         let (p, _) = refine(
             &g,
             &obs,

@@ -17,11 +17,12 @@
 //! and coefficients with the carrier's appended, `s` the carrier's singular values), the
 //! sum `U r_t + Q a_t` that the DFMF readers decode.
 
-use faer::{Mat, Par};
+use faer::{Mat, MatRef, Par};
 use glam::DVec3;
 use rayon::prelude::*;
 
-use super::{carrier_encoded, ResidualError};
+use super::carriers::{Carriers, Luminance};
+use super::ResidualError;
 use crate::directions::DirectionSet;
 use crate::fit::WardFit;
 use crate::formats::dfmf::FactorizedBtf;
@@ -61,13 +62,11 @@ pub(crate) fn carrier_factors(
     rank: usize,
     min_rows: usize,
 ) -> Result<[CarrierChannel; 3], ResidualError> {
-    factors_of(
-        fit.texels.len(),
-        views,
-        lights,
-        [rank, min_rows],
-        &|t, _, v, l| carrier_encoded(&fit.texels[t], v, l),
-    )
+    let source = Source {
+        held: fit,
+        free: None,
+    };
+    factors_of(fit.texels.len(), views, lights, [rank, min_rows], &source)
 }
 
 /// The mixed carrier of [`super::NormalBlend`] as `rank` factors per channel: per view
@@ -91,27 +90,90 @@ pub(crate) fn blended_carrier_factors(
             views.len()
         )));
     }
-    let sizes = [rank, min_rows];
-    factors_of(held.texels.len(), views, lights, sizes, &|t, view, v, l| {
-        let a = carrier_encoded(&held.texels[t], v, l);
-        let w = weights[view];
-        if w <= 0.0 {
-            return a;
-        }
-        let b = carrier_encoded(&free.texels[t], v, l);
-        [0, 1, 2].map(|c| (1.0 - w) * a[c] + w * b[c])
-    })
+    let source = Source {
+        held,
+        free: Some((free, weights)),
+    };
+    factors_of(held.texels.len(), views, lights, [rank, min_rows], &source)
 }
 
-/// The encoded carrier `carrier(texel, view index, view, light)` of `n` texels at the
-/// rows of `views` x `lights`, as `rank` factors per channel, every texel fitted at
-/// [`sample_rows`] (at least `min_rows`) (module documentation).
+/// The encoded carrier that [`factors_of`] factors: one fit's, or two fits' mixed per
+/// view, `(1 - w_v) c_held + w_v c_free` ([`blended_carrier_factors`]).
+struct Source<'a> {
+    held: &'a WardFit,
+    free: Option<(&'a WardFit, &'a [f64])>,
+}
+
+impl Source<'_> {
+    /// The carriers of `texels` (all with `None`) as columns.
+    fn columns(&self, texels: Option<&[usize]>) -> Columns<'_> {
+        let of = |fit: &WardFit| match texels {
+            Some(ts) => Carriers::new(ts.iter().map(|&t| &fit.texels[t])),
+            None => Carriers::new(fit.texels.iter()),
+        };
+        Columns {
+            held: of(self.held),
+            free: self.free.map(|(fit, w)| (of(fit), w)),
+        }
+    }
+}
+
+/// A [`Source`]'s carriers as columns ([`Carriers`]).
+struct Columns<'a> {
+    held: Carriers,
+    free: Option<(Carriers, &'a [f64])>,
+}
+
+impl Columns<'_> {
+    /// The encoded carriers of columns `t0..t0 + out[0].len()` at view `view` (unit
+    /// direction `v`) and light `l`; `scratch` holds the free carriers while they are mixed
+    /// in.
+    fn at(
+        &self,
+        t0: usize,
+        (view, v, l): (usize, DVec3, DVec3),
+        out: [&mut [f64]; 3],
+        scratch: &mut [Vec<f64>; 3],
+    ) {
+        let n = out[0].len();
+        let [o0, o1, o2] = out;
+        self.held
+            .at(t0, v, l, Luminance::Log, [&mut *o0, &mut *o1, &mut *o2]);
+        let Some((free, weights)) = &self.free else {
+            return;
+        };
+        let w = weights[view];
+        if w <= 0.0 {
+            return;
+        }
+        for b in scratch.iter_mut() {
+            b.resize(n, 0.0);
+        }
+        let [b0, b1, b2] = scratch;
+        free.at(
+            t0,
+            v,
+            l,
+            Luminance::Log,
+            [&mut b0[..n], &mut b1[..n], &mut b2[..n]],
+        );
+        for (o, b) in [o0, o1, o2].into_iter().zip([&*b0, &*b1, &*b2]) {
+            for (a, b) in o.iter_mut().zip(&b[..n]) {
+                *a = (1.0 - w) * *a + w * b;
+            }
+        }
+    }
+}
+
+/// The encoded carrier of `source`'s `n` texels at the rows of `views` x `lights`, as
+/// `rank` factors per channel, every texel fitted at [`sample_rows`] (at least
+/// `min_rows`) (module documentation).
 fn factors_of(
     n: usize,
     views: &DirectionSet,
     lights: &DirectionSet,
     [rank, min_rows]: [usize; 2],
-    carrier: &(dyn Fn(usize, usize, DVec3, DVec3) -> [f64; 3] + Sync),
+    source: &Source<'_>,
 ) -> Result<[CarrierChannel; 3], ResidualError> {
     let (nv, nl) = (views.len(), lights.len());
     let rows = nv * nl;
@@ -131,27 +193,32 @@ fn factors_of(
             )
         })
         .collect();
-    // The sampled texels' carriers, rows x s per channel (column-major: a texel's column
-    // is contiguous).
-    let columns: Vec<[Vec<f64>; 3]> = sampled
-        .par_iter()
-        .map(|&t| {
-            let mut c = [vec![0.0; rows], vec![0.0; rows], vec![0.0; rows]];
-            for (r, &(view, v, l)) in dirs.iter().enumerate() {
-                let e = carrier(t, view, v, l);
-                for ch in 0..3 {
-                    c[ch][r] = e[ch];
-                }
-            }
-            c
-        })
-        .collect();
+    // The sampled texels' carriers, rows x s per channel (row-major: a row's carriers of
+    // every sampled texel are computed together).
+    let sub = source.columns(Some(&sampled));
+    let mut columns = [
+        vec![0.0; rows * s],
+        vec![0.0; rows * s],
+        vec![0.0; rows * s],
+    ];
+    {
+        let [c0, c1, c2] = &mut columns;
+        c0.par_chunks_mut(s)
+            .zip(c1.par_chunks_mut(s))
+            .zip(c2.par_chunks_mut(s))
+            .zip(dirs.par_iter())
+            .for_each_init(
+                || [Vec::new(), Vec::new(), Vec::new()],
+                |scratch, (((a, b), c), &dir)| sub.at(0, dir, [a, b, c], scratch),
+            );
+    }
+    drop(sub);
     let picked = sample_rows(rows, rank, min_rows);
     let mut q_s = Vec::with_capacity(3);
     let mut channels = Vec::with_capacity(3);
     #[allow(clippy::needless_range_loop)] // three channels of parallel arrays
     for ch in 0..3 {
-        let c = Mat::from_fn(rows, s, |r, j| columns[j][ch][r]);
+        let c = Mat::from_fn(rows, s, |r, j| columns[ch][r * s + j]);
         let (q, sigma) = leading(&c, rank, ch)?;
         q_s.push(Mat::from_fn(picked.len(), q.ncols(), |i, j| {
             q[(picked[i], j)]
@@ -181,35 +248,45 @@ fn factors_of(
         })
         .collect::<Result<_, ResidualError>>()?;
     let picked_dirs: Vec<_> = picked.iter().map(|&r| dirs[r]).collect();
-    // Every texel's coefficients, a chunk of texels at a time.
+    // Every texel's coefficients, a chunk of texels at a time: its carriers at the picked
+    // rows (texels x rows, column-major: one row's carriers of the chunk's texels are
+    // computed together), times the maps.
+    let all = source.columns(None);
+    debug_assert_eq!(all.held.len(), n, "a column per texel");
     const CHUNK: usize = 512;
     let chunks: Vec<[Mat<f64>; 3]> = (0..n.div_ceil(CHUNK))
         .into_par_iter()
-        .map(|c| {
-            let t0 = c * CHUNK;
-            let t1 = (t0 + CHUNK).min(n);
-            let mut e = [0, 1, 2].map(|_| Mat::<f64>::zeros(picked.len(), t1 - t0));
-            for t in t0..t1 {
-                for (i, &(view, v, l)) in picked_dirs.iter().enumerate() {
-                    let x = carrier(t, view, v, l);
-                    for ch in 0..3 {
-                        e[ch][(i, t - t0)] = x[ch];
+        .map_init(
+            || [Vec::new(), Vec::new(), Vec::new()],
+            |scratch, c| {
+                let t0 = c * CHUNK;
+                let nt = (t0 + CHUNK).min(n) - t0;
+                let mut e = [0, 1, 2].map(|_| vec![0.0; nt * picked.len()]);
+                {
+                    let [e0, e1, e2] = &mut e;
+                    let cols = e0
+                        .chunks_exact_mut(nt)
+                        .zip(e1.chunks_exact_mut(nt))
+                        .zip(e2.chunks_exact_mut(nt));
+                    for (((a, b), c), &dir) in cols.zip(&picked_dirs) {
+                        all.at(t0, dir, [a, b, c], scratch);
                     }
                 }
-            }
-            [0, 1, 2].map(|ch| {
-                let mut a = Mat::<f64>::zeros(maps[ch].nrows(), t1 - t0);
-                faer::linalg::matmul::matmul(
-                    a.as_mut(),
-                    faer::Accum::Replace,
-                    maps[ch].as_ref(),
-                    e[ch].as_ref(),
-                    1.0,
-                    Par::Seq,
-                );
-                a
-            })
-        })
+                [0, 1, 2].map(|ch| {
+                    let e = MatRef::from_column_major_slice(&e[ch], nt, picked.len());
+                    let mut a = Mat::<f64>::zeros(maps[ch].nrows(), nt);
+                    faer::linalg::matmul::matmul(
+                        a.as_mut(),
+                        faer::Accum::Replace,
+                        maps[ch].as_ref(),
+                        e.transpose(),
+                        1.0,
+                        Par::Seq,
+                    );
+                    a
+                })
+            },
+        )
         .collect();
     let mut out = Vec::with_capacity(3);
     for (ch, (u, sigma)) in channels.into_iter().enumerate() {
@@ -308,6 +385,7 @@ pub(crate) fn join(
 mod tests {
     use super::*;
     use crate::fit::{FitModel, WardParams};
+    use crate::residual::carrier_encoded;
 
     /// A fit of `n` texels cycling through a few Ward texels (one black).
     fn fit_of(n: usize) -> WardFit {

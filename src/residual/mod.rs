@@ -31,6 +31,7 @@
 //! - the view blends `bench fidelity` scores before a mix becomes a product
 //!   (`ViewBlend`, `CarrierSwap`).
 
+mod carriers;
 pub(crate) mod factors;
 pub mod learn;
 pub mod reconstruct;
@@ -45,9 +46,10 @@ use faer::Mat;
 use glam::DVec3;
 use rayon::prelude::*;
 
+use self::carriers::{Carriers, Luminance};
 use crate::capture::MemoryImage;
 use crate::capture::{Capture, CaptureError, CaptureWriter, Kind};
-use crate::color::{decode, encode, encode_luminance, EPS, Y_MIN};
+use crate::color::{decode, encode, EPS, Y_MIN};
 use crate::directions::Direction;
 use crate::eval::{Appearance, EvalError};
 use crate::fit::{WardFit, WardParams};
@@ -334,6 +336,7 @@ pub(crate) fn residual_capture(
     out: &Path,
 ) -> Result<Capture, ResidualError> {
     let (w, h) = fit_size(capture, fit)?;
+    let carriers = Carriers::new(fit.texels.iter());
     if let Some(e) = capture.manifest.images.iter().find(|e| e.mask.is_some()) {
         return Err(ResidualError::Shape(format!(
             "{}: image {} has a mask; the residual model takes unmasked captures",
@@ -350,7 +353,7 @@ pub(crate) fn residual_capture(
         .try_for_each(|i| -> Result<(), ResidualError> {
             let img = capture.load(i)?;
             let (v, l) = (img.entry.view.to_vec(), img.entry.light.to_vec());
-            let data = residual_values(&img.image, img.entry.kind, fit, v, l);
+            let data = residual_values(&img.image, img.entry.kind, &carriers, v, l);
             let res = Image {
                 width: w,
                 height: h,
@@ -386,12 +389,13 @@ pub(crate) fn residual_in_memory(
     fit: &WardFit,
 ) -> Result<Capture, ResidualError> {
     let (w, h) = fit_size(capture, fit)?;
+    let carriers = Carriers::new(fit.texels.iter());
     let images = (0..capture.len())
         .into_par_iter()
         .map(|i| -> Result<MemoryImage, ResidualError> {
             let img = capture.load(i)?;
             let (v, l) = (img.entry.view.to_vec(), img.entry.light.to_vec());
-            let data = residual_values(&img.image, img.entry.kind, fit, v, l);
+            let data = residual_values(&img.image, img.entry.kind, &carriers, v, l);
             Ok(MemoryImage {
                 kind: img.entry.kind,
                 view: img.entry.view,
@@ -409,26 +413,56 @@ pub(crate) fn residual_in_memory(
     Ok(Capture::from_memory(&capture.dir, w, h, images)?)
 }
 
-/// The residual image's values for one image (see `residual_capture`).
-fn residual_values(img: &Image, kind: Kind, fit: &WardFit, v: DVec3, l: DVec3) -> Vec<f32> {
+/// The residual image's values for one image (see `residual_capture`):
+/// `decode(encode(y) - encode(carrier))`, the carriers of a chunk of texels at a time
+/// ([`carriers::Carriers`]). Its luminance is the ratio of the two clamped luminances
+/// (`exp(ln a - ln b) = a / b`), so neither logarithm is taken; a non-finite sample gives
+/// the carrier's own value, a residual of 0.
+fn residual_values(img: &Image, kind: Kind, carriers: &Carriers, v: DVec3, l: DVec3) -> Vec<f32> {
+    const CHUNK: usize = 256;
     let ch = img.channels;
     let mut out = vec![0f32; img.data.len()];
-    for (t, (o, p)) in out
-        .chunks_exact_mut(ch)
-        .zip(img.data.chunks_exact(ch))
+    let mut c = [[0.0f64; CHUNK]; 3];
+    for (block, (ob, pb)) in out
+        .chunks_mut(ch * CHUNK)
+        .zip(img.data.chunks(ch * CHUNK))
         .enumerate()
     {
-        let e = carrier_encoded(&fit.texels[t], v, l);
-        match kind {
-            Kind::Mono => {
-                let y = encode_luminance(p[0] as f64).unwrap_or(e[0]);
-                o[0] = ((y - e[0]).exp() - EPS) as f32;
-            }
-            Kind::Rgb => {
-                let m = encode([p[0], p[1], p[2]].map(f64::from)).unwrap_or(e);
-                let rgb = decode([m[0] - e[0], m[1] - e[1], m[2] - e[2]]);
-                for c in 0..3 {
-                    o[c] = rgb[c] as f32;
+        let nt = pb.len() / ch;
+        let [c0, c1, c2] = &mut c;
+        let cs = [&mut c0[..nt], &mut c1[..nt], &mut c2[..nt]];
+        carriers.at(block * CHUNK, v, l, Luminance::Linear, cs);
+        for (t, (o, p)) in ob.chunks_exact_mut(ch).zip(pb.chunks_exact(ch)).enumerate() {
+            // The carrier's clamped luminance plus EPS, and its encoded chroma.
+            let (ye, e1, e2) = (c[0][t], c[1][t], c[2][t]);
+            match kind {
+                Kind::Mono => {
+                    let y = p[0] as f64;
+                    let ratio = if y.is_finite() {
+                        (y.max(Y_MIN) + EPS) / ye
+                    } else {
+                        1.0
+                    };
+                    o[0] = (ratio - EPS) as f32;
+                }
+                Kind::Rgb => {
+                    let rgb = [p[0], p[1], p[2]].map(f64::from);
+                    let (ratio, m1, m2) = if rgb.iter().all(|x| x.is_finite()) {
+                        let [y, u, v] = crate::color::rgb_to_yuv(rgb);
+                        if y <= Y_MIN {
+                            ((Y_MIN + EPS) / ye, 0.0, 0.0)
+                        } else {
+                            ((y + EPS) / ye, (u - EPS) / y, (v - EPS) / y)
+                        }
+                    } else {
+                        (1.0, e1, e2)
+                    };
+                    let y = ratio - EPS;
+                    let yuv = [y, (m1 - e1) * y + EPS, (m2 - e2) * y + EPS];
+                    let rgb = crate::color::yuv_to_rgb(yuv);
+                    for c in 0..3 {
+                        o[c] = rgb[c] as f32;
+                    }
                 }
             }
         }
@@ -730,6 +764,7 @@ impl Appearance for CarrierSwap<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::color::encode_luminance;
 
     fn params() -> WardParams {
         WardParams {
@@ -803,47 +838,67 @@ mod tests {
 
     #[test]
     fn a_residual_image_encodes_to_the_difference_of_encodings() {
-        let p = params();
+        // More texels than a chunk of carriers (and a tail), of three kinds; samples
+        // bright, dark, negative and missing.
+        let kinds = [
+            params(),
+            WardParams::EMPTY,
+            WardParams {
+                diffuse: [0.1, 0.3, 0.2],
+                specular: 0.4,
+                alpha: 0.1,
+                normal: [0.2, 0.1, 0.974_679_4],
+            },
+        ];
+        let n = 600;
+        let texels: Vec<WardParams> = (0..n).map(|t| kinds[t % 3]).collect();
         let fit = WardFit {
-            width: 2,
+            width: n,
             height: 1,
             model: crate::fit::FitModel::Ward,
-            texels: vec![p, WardParams::EMPTY],
-            rms: vec![0.0; 2],
-            empty_texels: 1,
+            texels,
+            rms: vec![0.0; n],
+            empty_texels: n / 3,
             alpha_min: 0.05,
             selected: [0, 0, 1],
             capture: "x".into(),
         };
+        let carriers = Carriers::new(fit.texels.iter());
         let (v, l) = (
             Direction::new(0.3, 0.0).to_vec(),
             Direction::new(0.5, 2.0).to_vec(),
         );
+        let value = |t: usize, c: usize| match (t * 7 + c) % 11 {
+            0 => -0.01,
+            1 => 0.0,
+            2 if t % 5 == 0 => f32::NAN,
+            k => 0.002 + 0.05 * k as f32 + 0.01 * c as f32,
+        };
         let img = Image {
-            width: 2,
+            width: n,
             height: 1,
             channels: 3,
-            data: vec![0.5, 0.4, 0.2, 0.01, 0.02, 0.03],
+            data: (0..3 * n).map(|i| value(i / 3, i % 3)).collect(),
         };
-        let out = residual_values(&img, Kind::Rgb, &fit, v, l);
-        for t in 0..2 {
-            let m = encode([0, 1, 2].map(|c| img.data[t * 3 + c] as f64)).unwrap();
+        let out = residual_values(&img, Kind::Rgb, &carriers, v, l);
+        for t in 0..n {
             let e = carrier_encoded(&fit.texels[t], v, l);
+            let m = encode([0, 1, 2].map(|c| img.data[t * 3 + c] as f64)).unwrap_or(e);
             let r = encode([0, 1, 2].map(|c| out[t * 3 + c] as f64)).unwrap();
             for c in 0..3 {
                 assert!((r[c] - (m[c] - e[c])).abs() < 1e-4, "{t} {c}: {r:?}");
             }
         }
         let mono = Image {
-            width: 2,
+            width: n,
             height: 1,
             channels: 1,
-            data: vec![0.3, 0.002],
+            data: (0..n).map(|t| value(t, 0)).collect(),
         };
-        let out = residual_values(&mono, Kind::Mono, &fit, v, l);
+        let out = residual_values(&mono, Kind::Mono, &carriers, v, l);
         for (t, (&y, &o)) in mono.data.iter().zip(&out).enumerate() {
-            let m = encode_luminance(y as f64).unwrap();
             let e = carrier_encoded(&fit.texels[t], v, l);
+            let m = encode_luminance(y as f64).unwrap_or(e[0]);
             let r = encode_luminance(o as f64).unwrap();
             assert!((r - (m - e[0])).abs() < 1e-4, "{t}: {r} {m} {e:?}");
         }
