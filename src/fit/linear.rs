@@ -749,6 +749,7 @@ mod tests {
     /// The normal equations assembled from per-channel sums are the design rows' summed
     /// one sample at a time, on random samples of mono and rgb images.
     #[test]
+    #[allow(clippy::needless_range_loop)] // a 4 x 4 system's entries
     fn normal_equations_are_the_rows_summed() {
         let configs = crate::capture::device::Device::preset("tac7-30")
             .unwrap()
