@@ -152,15 +152,26 @@ pub(crate) fn fit_refined(
 /// (second): with `free_from_held` `None`, from the same closed-form start with the same
 /// steps, bit for bit what two [`fit_refined`] calls give, for the cost of one closed
 /// form; with `Some(k)`, `k` steps from the held refinement's result.
+///
+/// `stages` receives the seconds of each part: the capture's images loaded, the closed
+/// form (normals included), the refinements.
 pub(crate) fn fit_refined_pair(
     capture: &Capture,
     texels: &[usize],
     radius: usize,
     iterations: usize,
     free_from_held: Option<usize>,
+    stages: &mut Vec<(String, f64)>,
 ) -> Result<(WardFit, WardFit), FitError> {
+    let mut t = std::time::Instant::now();
+    let mut lap = |name: &str, stages: &mut Vec<(String, f64)>| {
+        stages.push((name.to_string(), t.elapsed().as_secs_f64()));
+        t = std::time::Instant::now();
+    };
     let stack = load_texels(capture, texels)?;
+    lap("load", stages);
     let start = fit_closed_form_from(capture, &stack, texels, Some(radius))?;
+    lap("closed form", stages);
     let (held, free) = match free_from_held {
         None => {
             let held = refine_from(capture, &stack, texels, start.clone(), iterations, false);
@@ -169,6 +180,7 @@ pub(crate) fn fit_refined_pair(
         }
         Some(k) => refine_pair_from(capture, &stack, texels, start, iterations, k),
     };
+    lap("refinements", stages);
     Ok((held, free))
 }
 
@@ -1007,13 +1019,13 @@ mod tests {
             start.texels[0]
         );
         // Both ways from one start: bit for bit the two separate fits.
-        let (h, f) = fit_refined_pair(&capture, &texels, 0, 3, None).unwrap();
+        let (h, f) = fit_refined_pair(&capture, &texels, 0, 3, None, &mut Vec::new()).unwrap();
         assert_eq!(h, held);
         assert_eq!(f, few);
         // The free refinement from the held one: the same held fit, the free steps taken
         // from its result (bit for bit a refinement of it), and one step brings the
         // glossy texel's normal closer to the truth than the held normal is.
-        let (h, f) = fit_refined_pair(&capture, &texels, 0, 3, Some(1)).unwrap();
+        let (h, f) = fit_refined_pair(&capture, &texels, 0, 3, Some(1), &mut Vec::new()).unwrap();
         assert_eq!(h, held);
         let stack = load_texels(&capture, &texels).unwrap();
         assert_eq!(

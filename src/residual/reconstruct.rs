@@ -32,8 +32,9 @@ pub struct CarrierReconstruction {
     pub free: Option<WardFit>,
     /// The residual solve's report (its lambda, sampling, backend, flagged texels).
     pub report: StreamedReconstruction,
-    /// Seconds per stage: carrier fit, residual images, the residual solve, carrier
-    /// factors.
+    /// Seconds per stage: carrier fit (with the lobe-refined carrier's free twin, also
+    /// its parts: `carrier fit: load`, `: closed form`, `: refinements`), residual
+    /// images, the residual solve, carrier factors.
     pub seconds: Vec<(String, f64)>,
 }
 
@@ -108,6 +109,7 @@ pub(crate) fn reconstruct_carrier_rows(
     let all: Vec<usize> = (0..capture.manifest.width * capture.manifest.height).collect();
     let fit_error = |e| ReconstructError::Residual(ResidualError::Fit(Box::new(e)));
     let blend = options.normal_blend;
+    let mut parts = Vec::new();
     let (fit, free) = if spec.carrier == WARD_LOBE && blend.weight > 0.0 {
         let from_held = match blend.start {
             super::FreeStart::ClosedForm => None,
@@ -119,6 +121,7 @@ pub(crate) fn reconstruct_carrier_rows(
             spec.radius,
             REFINE_ITERATIONS,
             from_held,
+            &mut parts,
         )
         .map_err(fit_error)?;
         (held, Some(free))
@@ -129,6 +132,11 @@ pub(crate) fn reconstruct_carrier_rows(
         )
     };
     lap("carrier fit", &mut seconds);
+    seconds.extend(
+        parts
+            .into_iter()
+            .map(|(n, s)| (format!("carrier fit: {n}"), s)),
+    );
     progress("residual images");
     let rcap = residual_in_memory(capture, &fit)?;
     lap("residual images", &mut seconds);
