@@ -390,8 +390,8 @@ impl<'a> Texel<'a> {
     }
 
     /// [`Texel::for_each`] with the normal held: the same values and gradients (the same
-    /// operations in the same order, [`Texel::value`] with [`Fixed::shade`]), in one loop
-    /// without the per-image shading records; the tilt's derivatives are zero. `lobes`:
+    /// operations in the same order, [`Texel::value`] with [`Fixed::shade`]), each run's
+    /// shading from its held terms; the tilt's derivatives are zero. `lobes`:
     /// whether the shading computes the lobe, and whether the value takes it in.
     fn for_each_fixed(
         &self,
@@ -455,16 +455,34 @@ impl Problem<N> for Texel<'_> {
     }
 
     fn jacobian(&self, p: &[f64; N], j: &mut Vec<[f64; N]>) {
-        j.clear();
-        self.for_each(p, true, |_, _, m, dm| j.push(self.row(m, dm)));
+        self.rows(p, j);
     }
 
     fn residuals_and_jacobian(&self, p: &[f64; N], r: &mut Vec<f64>, j: &mut Vec<[f64; N]>) {
+        self.residuals_and_rows(p, r, j);
+    }
+}
+
+impl Texel<'_> {
+    /// The Jacobian rows' first `M` entries at `p` into `j` (cleared first).
+    fn rows<const M: usize>(&self, p: &[f64; N], j: &mut Vec<[f64; M]>) {
+        j.clear();
+        self.for_each(p, true, |_, _, m, dm| j.push(head(&self.row(m, dm))));
+    }
+
+    /// The residuals at `p` into `r` and the Jacobian rows' first `M` entries into `j`, in
+    /// one pass (both cleared first).
+    fn residuals_and_rows<const M: usize>(
+        &self,
+        p: &[f64; N],
+        r: &mut Vec<f64>,
+        j: &mut Vec<[f64; M]>,
+    ) {
         r.clear();
         j.clear();
         self.for_each(p, true, |_, value, m, dm| {
             r.push(self.offset(value));
-            j.push(self.row(m, dm));
+            j.push(head(&self.row(m, dm)));
         });
         self.log_residuals(r);
     }
@@ -500,8 +518,8 @@ impl Held<'_, '_> {
     }
 }
 
-/// The first `HELD` entries of `a`.
-fn head<T: Copy>(a: &[T; N]) -> [T; HELD] {
+/// The first `M` entries of `a` (`M <= N`).
+fn head<T: Copy, const M: usize>(a: &[T; N]) -> [T; M] {
     std::array::from_fn(|k| a[k])
 }
 
@@ -511,20 +529,11 @@ impl Problem<HELD> for Held<'_, '_> {
     }
 
     fn jacobian(&self, q: &[f64; HELD], j: &mut Vec<[f64; HELD]>) {
-        j.clear();
-        self.t.for_each(&self.full(q), true, |_, _, m, dm| {
-            j.push(head(&self.t.row(m, dm)))
-        });
+        self.t.rows(&self.full(q), j);
     }
 
     fn residuals_and_jacobian(&self, q: &[f64; HELD], r: &mut Vec<f64>, j: &mut Vec<[f64; HELD]>) {
-        r.clear();
-        j.clear();
-        self.t.for_each(&self.full(q), true, |_, value, m, dm| {
-            r.push(self.t.offset(value));
-            j.push(head(&self.t.row(m, dm)));
-        });
-        self.t.log_residuals(r);
+        self.t.residuals_and_rows(&self.full(q), r, j);
     }
 }
 

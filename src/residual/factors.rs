@@ -196,13 +196,13 @@ fn factors_of(
     // The sampled texels' carriers, rows x s per channel (row-major: a row's carriers of
     // every sampled texel are computed together).
     let sub = source.columns(Some(&sampled));
-    let mut columns = [
+    let mut carriers = [
         vec![0.0; rows * s],
         vec![0.0; rows * s],
         vec![0.0; rows * s],
     ];
     {
-        let [c0, c1, c2] = &mut columns;
+        let [c0, c1, c2] = &mut carriers;
         c0.par_chunks_mut(s)
             .zip(c1.par_chunks_mut(s))
             .zip(c2.par_chunks_mut(s))
@@ -218,7 +218,7 @@ fn factors_of(
     let mut channels = Vec::with_capacity(3);
     #[allow(clippy::needless_range_loop)] // three channels of parallel arrays
     for ch in 0..3 {
-        let c = Mat::from_fn(rows, s, |r, j| columns[ch][r * s + j]);
+        let c = Mat::from_fn(rows, s, |r, j| carriers[ch][r * s + j]);
         let (q, sigma) = leading(&c, rank, ch)?;
         q_s.push(Mat::from_fn(picked.len(), q.ncols(), |i, j| {
             q[(picked[i], j)]
@@ -226,7 +226,7 @@ fn factors_of(
         let u = Mat::from_fn(rows, q.ncols(), |r, j| q[(r, j)] * sigma[j]);
         channels.push((u, sigma));
     }
-    drop(columns);
+    drop(carriers);
     // The shared least-squares maps (Q_S^T Q_S)^-1 Q_S^T, divided by s.
     let maps: Vec<Mat<f64>> = q_s
         .iter()
