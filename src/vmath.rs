@@ -5,7 +5,7 @@
 //! runs one element at a time. These are polynomials on a reduced argument with the
 //! exponent handled by bit operations, accurate to a few units in the last place
 //! (`tests` below), for the renderer's inner loops ([`crate::synth`]) and the Ward fit's
-//! ([`crate::fit`]: [`exp_in_place`] and [`ln_in_place`] over a texel's images and samples).
+//! ([`crate::fit`]: `exp_in_place` and `ln_in_place` over a texel's images and samples).
 
 /// `2^52 + 2^51`: adding it to a number of magnitude below `2^51` rounds that number to
 /// the nearest integer, which then sits in the low bits of the sum's representation.

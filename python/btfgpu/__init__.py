@@ -24,6 +24,7 @@ from ._btfgpu import (
     Basis,
     Btf,
     Capture,
+    DEFAULT_FREE_NORMALS,
     __version__,
     evaluate,
     fit_ward,
@@ -35,7 +36,7 @@ from ._btfgpu import reconstruct as _reconstruct
 
 def reconstruct(basis, capture, lam="auto", sampling="interpolated", backend="auto",
                 confidence=False, precision="f16", weights="uniform", prior="auto",
-                anchor=0.0, free_normals=0.5, block_mib=256, progress=None):
+                anchor=0.0, free_normals=DEFAULT_FREE_NORMALS, block_mib=256, progress=None):
     """Reconstructs ``capture`` with the class ``basis`` as ``btfgpu reconstruct`` does
     (the same options, defaults and result, bit for bit on the same backend) and returns
     ``(btf, report)``.
@@ -50,7 +51,8 @@ def reconstruct(basis, capture, lam="auto", sampling="interpolated", backend="au
     ``"zero"`` or ``"mean"``. ``anchor``:
     the tap anchors' weight in [0, 1). ``free_normals``: with the carrier prior and the
     lobe-refined carrier, the share of the per-texel-normal carrier mixed in below 56
-    degrees of view zenith, in [0, 1] (0: none). ``progress(done, total)``: texels solved.
+    degrees of view zenith, in [0, 1] (0: none; default ``DEFAULT_FREE_NORMALS``, the
+    library's). ``progress(done, total)``: texels solved.
 
     The report is a dict: ``lambda`` (``luminance``, ``color``), ``lambda_choice`` (the
     automatic choice with its cross-validation ``curves``, or None), ``seconds`` per
@@ -68,6 +70,7 @@ __all__ = [
     "Basis",
     "Btf",
     "Capture",
+    "DEFAULT_FREE_NORMALS",
     "Error",
     "FileError",
     "evaluate",

@@ -6,6 +6,8 @@ import numpy as np
 import numpy.typing as npt
 
 __version__: str
+#: The share of the free-normal carrier `reconstruct` mixes in by default (the library's).
+DEFAULT_FREE_NORMALS: float
 
 PathLike = Union[str, "os.PathLike[str]"]
 Progress = Optional[Callable[[int, int], Any]]

@@ -38,5 +38,9 @@ fn _btfgpu(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(synth, m)?)?;
     m.add_function(wrap_pyfunction!(simulate, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    m.add(
+        "DEFAULT_FREE_NORMALS",
+        btfgpu::residual::DEFAULT_NORMAL_BLEND.weight,
+    )?;
     Ok(())
 }

@@ -183,3 +183,12 @@ def test_the_gpu_backend_agrees_with_the_cpu(basis_path, capture_path):
         scale = float(np.abs(a).max())
         np.testing.assert_allclose(b, a, atol=2e-3 * scale, rtol=0)
     np.testing.assert_allclose(gpu.decode(3, 5), cpu.decode(3, 5), rtol=1e-2, atol=1e-4)
+
+
+def test_the_wrappers_defaults_are_the_librarys():
+    # The Python wrapper names its defaults; the free-normal share is the library's own
+    # constant, not a copy of its value.
+    import inspect
+    default = inspect.signature(btfgpu.reconstruct).parameters["free_normals"].default
+    assert default is btfgpu.DEFAULT_FREE_NORMALS
+    assert 0.0 < btfgpu.DEFAULT_FREE_NORMALS <= 1.0

@@ -575,7 +575,7 @@ impl Appearance for CoverageBlend<'_> {
 /// one, by view zenith (`docs/method.md#free-normals-toward-the-normal`): the share is
 /// `weight` up to `ramp[0]` degrees of view zenith, 0 from `ramp[1]`, linear between. The
 /// mix is in the color model, so the written file holds it exactly
-/// ([`factors::blended_carrier_factors`], the residual's rows scaled by the rest).
+/// (`factors::blended_carrier_factors`, the residual's rows scaled by the rest).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct NormalBlend {
     /// The free-normal carrier's largest share, in `[0, 1]` (0: the held normals alone).

@@ -65,7 +65,7 @@
 //!   included (variants measured before it changed were measured with 1), but not the
 //!   free normals (they are `btf-carrier-lobe-held`'s variants);
 //! - `btf-vb-*`: view blends, a model mixed into `btf-carrier-lobe-held` by view zenith in
-//!   the color model ([`crate::residual::ViewBlend`]): `lm` the refined carrier with its
+//!   the color model (`residual::ViewBlend`): `lm` the refined carrier with its
 //!   own residual (`btf-carrier-lm`), `free` that carrier's fit alone, `ward` the Ward
 //!   baseline; `56` all of it below 56 degrees, `30-60` (`45-75`) all of it up to 30 (45)
 //!   degrees and none from 60 (75), linear between; `h` half of it (`h90`: half at every
